@@ -1,0 +1,423 @@
+//! Text CSV recordings: `t,ax,ay,az[,wx,wy,wz]` (s, m/s^2, rad/s), the
+//! simplest way to bring any device's data (and the simulator's trials) to the
+//! filter.
+//!
+//! A header line is required; columns are found by name (case-insensitive, in
+//! any order, extra columns ignored) and the gyroscope columns are optional.
+//! Rows are parsed by hand (`str::parse::<f64>`) while streaming from an
+//! [`std::io::BufRead`], so a day at 100 Hz (8.64 M rows) reads in seconds.
+//!
+//! A malformed row (wrong number of columns, text that is not a number, bytes
+//! that are not UTF-8) is not fatal: it is skipped and counted in the
+//! [`CsvReport`], which keeps the first few line numbers and reasons. `NaN`
+//! and `inf` are numbers here and pass through (the filter flags them).
+//! Blank lines and a trailing `\r` (CRLF files) are fine.
+
+use std::io::BufRead;
+
+use incline_filter::Sample;
+use serde::Serialize;
+
+/// How many skipped rows a [`CsvReport`] keeps in detail.
+pub const MAX_REPORTED_ROWS: usize = 10;
+
+/// The longest offending field text kept in a [`RowFault::BadNumber`].
+const MAX_FIELD_TEXT: usize = 40;
+
+/// Where the wanted quantities are in each row (0-based column indices).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+pub struct Columns {
+    /// Column of `t` (s).
+    pub t: usize,
+    /// Columns of `ax`, `ay`, `az` (m/s^2).
+    pub acc: [usize; 3],
+    /// Columns of `wx`, `wy`, `wz` (rad/s), when the file has a gyroscope.
+    pub gyr: Option<[usize; 3]>,
+    /// Number of columns in the header; every data row must have as many.
+    pub count: usize,
+}
+
+/// Why a data row was skipped.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, thiserror::Error)]
+pub enum RowFault {
+    /// The row does not have as many columns as the header.
+    #[error("expected {expected} columns, found {found}")]
+    ColumnCount {
+        /// Columns in the header.
+        expected: usize,
+        /// Columns in this row.
+        found: usize,
+    },
+    /// A wanted field is not a number (empty, or text `f64` does not parse).
+    #[error("column {column}: {text:?} is not a number")]
+    BadNumber {
+        /// Name of the column (`t`, `ax`, ..., `wz`).
+        column: &'static str,
+        /// The field's text (cut to 40 characters).
+        text: String,
+    },
+    /// The line is not valid UTF-8.
+    #[error("line is not valid UTF-8")]
+    NotUtf8,
+}
+
+/// One skipped row: where and why.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize)]
+pub struct SkippedRow {
+    /// 1-based line number in the file (the header is a line).
+    pub line: u64,
+    /// Why it was skipped.
+    pub fault: RowFault,
+}
+
+/// What a read did: rows taken, rows skipped and why.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize)]
+pub struct CsvReport {
+    /// The columns found in the header.
+    pub columns: Columns,
+    /// Data rows decoded into samples.
+    pub rows_read: u64,
+    /// Malformed data rows skipped.
+    pub rows_skipped: u64,
+    /// Blank (empty or whitespace-only) lines ignored.
+    pub blank_lines: u64,
+    /// The first [`MAX_REPORTED_ROWS`] skipped rows, in file order.
+    pub first_skipped: Vec<SkippedRow>,
+}
+
+impl CsvReport {
+    /// Whether the file has gyroscope columns.
+    pub fn has_gyro(&self) -> bool {
+        self.columns.gyr.is_some()
+    }
+}
+
+/// Why a CSV header could not be used (fatal: nothing can be read).
+#[derive(Debug, thiserror::Error)]
+pub enum CsvHeaderError {
+    /// Reading the header line failed.
+    #[error("reading the CSV header: {0}")]
+    Io(#[from] std::io::Error),
+    /// The input has no header line (it is empty or only blank lines).
+    #[error("the CSV input is empty: a header line (t,ax,ay,az[,wx,wy,wz]) is required")]
+    Empty,
+    /// The header line is not valid UTF-8.
+    #[error("the CSV header line is not valid UTF-8")]
+    NotUtf8,
+    /// A required column is not in the header (a file without a header
+    /// line ends up here, as its first row is taken for the header).
+    #[error("the CSV header has no column {0:?} (header: {1:?}); required: t,ax,ay,az")]
+    MissingColumn(&'static str, String),
+    /// A wanted column name appears more than once.
+    #[error("the CSV header has column {0:?} more than once")]
+    DuplicateColumn(&'static str),
+    /// Some but not all of the gyroscope columns `wx,wy,wz` are present.
+    #[error(
+        "the CSV header has some gyroscope columns but not {0:?}: give all of wx,wy,wz or none"
+    )]
+    PartialGyro(&'static str),
+}
+
+/// Why reading CSV rows stopped (fatal; malformed rows are not errors).
+#[derive(Debug, thiserror::Error)]
+pub enum CsvReadError {
+    /// The underlying reader failed.
+    #[error("reading CSV line {line}: {source}")]
+    Io {
+        /// 1-based number of the line being read.
+        line: u64,
+        /// The reader's error.
+        source: std::io::Error,
+    },
+}
+
+/// Why [`read`] failed: the header, or the reader part-way.
+#[derive(Debug, thiserror::Error)]
+pub enum CsvError {
+    /// The header line is missing or unusable.
+    #[error(transparent)]
+    Header(#[from] CsvHeaderError),
+    /// The reader failed part-way through the rows.
+    #[error(transparent)]
+    Read(#[from] CsvReadError),
+}
+
+/// Column names, in the order of the slots of a parsed row.
+const NAMES: [&str; 7] = ["t", "ax", "ay", "az", "wx", "wy", "wz"];
+
+/// Finds the wanted columns in a header line (without its line ending).
+///
+/// Names are trimmed, unquoted (`"t"`) and compared case-insensitively;
+/// `time` is accepted for `t`. A leading UTF-8 byte-order mark is ignored.
+pub fn parse_header(line: &str) -> Result<Columns, CsvHeaderError> {
+    let line = line.strip_prefix('\u{feff}').unwrap_or(line);
+    let line = line.strip_suffix('\r').unwrap_or(line);
+    let mut slots: [Option<usize>; 7] = [None; 7];
+    let mut count = 0;
+    for (i, raw) in line.split(',').enumerate() {
+        count = i + 1;
+        let name = raw.trim();
+        let name = name
+            .strip_prefix('"')
+            .and_then(|n| n.strip_suffix('"'))
+            .unwrap_or(name)
+            .trim();
+        let slot = if name.eq_ignore_ascii_case("time") {
+            Some(0)
+        } else {
+            NAMES.iter().position(|n| name.eq_ignore_ascii_case(n))
+        };
+        if let Some(s) = slot {
+            if slots[s].is_some() {
+                return Err(CsvHeaderError::DuplicateColumn(NAMES[s]));
+            }
+            slots[s] = Some(i);
+        }
+    }
+    let required =
+        |s: usize| slots[s].ok_or_else(|| CsvHeaderError::MissingColumn(NAMES[s], line.to_owned()));
+    let t = required(0)?;
+    let acc = [required(1)?, required(2)?, required(3)?];
+    let gyr = match (slots[4], slots[5], slots[6]) {
+        (None, None, None) => None,
+        (Some(x), Some(y), Some(z)) => Some([x, y, z]),
+        (x, y, _) => {
+            let missing = if x.is_none() {
+                "wx"
+            } else if y.is_none() {
+                "wy"
+            } else {
+                "wz"
+            };
+            return Err(CsvHeaderError::PartialGyro(missing));
+        }
+    };
+    Ok(Columns { t, acc, gyr, count })
+}
+
+/// Streaming CSV reader: an iterator of samples over any [`BufRead`].
+///
+/// Malformed rows are skipped and counted ([`CsvReader::report`]); an item is
+/// an error only when the underlying reader fails, after which the iterator
+/// ends.
+#[derive(Debug)]
+pub struct CsvReader<R> {
+    reader: R,
+    /// For each column, the slot it fills (index into [`NAMES`]), if wanted.
+    slot_of_column: Vec<Option<u8>>,
+    buf: Vec<u8>,
+    line: u64,
+    done: bool,
+    report: CsvReport,
+}
+
+impl<R: BufRead> CsvReader<R> {
+    /// Reads the header line (skipping blank lines before it) and prepares
+    /// to stream the rows.
+    pub fn new(mut reader: R) -> Result<Self, CsvHeaderError> {
+        let mut buf = Vec::new();
+        let mut line = 0u64;
+        let mut blank_lines = 0u64;
+        let columns = loop {
+            buf.clear();
+            if reader.read_until(b'\n', &mut buf)? == 0 {
+                return Err(CsvHeaderError::Empty);
+            }
+            line += 1;
+            let text =
+                std::str::from_utf8(trim_line_end(&buf)).map_err(|_| CsvHeaderError::NotUtf8)?;
+            let text = match line {
+                1 => text.strip_prefix('\u{feff}').unwrap_or(text),
+                _ => text,
+            };
+            if text.trim().is_empty() {
+                blank_lines += 1;
+                continue;
+            }
+            break parse_header(text)?;
+        };
+        let mut slot_of_column = vec![None; columns.count];
+        let mut set = |col: usize, slot: u8| {
+            if let Some(c) = slot_of_column.get_mut(col) {
+                *c = Some(slot);
+            }
+        };
+        set(columns.t, 0);
+        for (k, &c) in columns.acc.iter().enumerate() {
+            set(c, 1 + k as u8);
+        }
+        if let Some(g) = columns.gyr {
+            for (k, &c) in g.iter().enumerate() {
+                set(c, 4 + k as u8);
+            }
+        }
+        Ok(Self {
+            reader,
+            slot_of_column,
+            buf,
+            line,
+            done: false,
+            report: CsvReport {
+                columns,
+                rows_read: 0,
+                rows_skipped: 0,
+                blank_lines,
+                first_skipped: Vec::new(),
+            },
+        })
+    }
+
+    /// The columns found in the header.
+    pub fn columns(&self) -> &Columns {
+        &self.report.columns
+    }
+
+    /// What has been read so far.
+    pub fn report(&self) -> &CsvReport {
+        &self.report
+    }
+
+    /// The report, consuming the reader.
+    pub fn into_report(self) -> CsvReport {
+        self.report
+    }
+
+    fn skip(&mut self, fault: RowFault) {
+        self.report.rows_skipped += 1;
+        if self.report.first_skipped.len() < MAX_REPORTED_ROWS {
+            self.report.first_skipped.push(SkippedRow {
+                line: self.line,
+                fault,
+            });
+        }
+    }
+
+    /// Parses the row in `self.buf`: `Ok(None)` for a blank line.
+    fn parse_row(&self) -> Result<Option<Sample>, RowFault> {
+        let text = std::str::from_utf8(trim_line_end(&self.buf)).map_err(|_| RowFault::NotUtf8)?;
+        if text.trim().is_empty() {
+            return Ok(None);
+        }
+        let mut values = [0.0f64; 7];
+        let mut found = 0usize;
+        for field in text.split(',') {
+            if let Some(Some(slot)) = self.slot_of_column.get(found) {
+                let slot = usize::from(*slot);
+                let f = field.trim();
+                match f.parse::<f64>() {
+                    Ok(v) => {
+                        if let Some(dst) = values.get_mut(slot) {
+                            *dst = v;
+                        }
+                    }
+                    Err(_) => {
+                        return Err(RowFault::BadNumber {
+                            column: NAMES.get(slot).copied().unwrap_or("?"),
+                            text: f.chars().take(MAX_FIELD_TEXT).collect(),
+                        });
+                    }
+                }
+            }
+            found += 1;
+        }
+        let expected = self.report.columns.count;
+        if found != expected {
+            return Err(RowFault::ColumnCount { expected, found });
+        }
+        let [t, ax, ay, az, wx, wy, wz] = values;
+        Ok(Some(Sample {
+            t,
+            acc: [ax, ay, az],
+            gyr: self.report.columns.gyr.map(|_| [wx, wy, wz]),
+        }))
+    }
+}
+
+impl<R: BufRead> Iterator for CsvReader<R> {
+    type Item = Result<Sample, CsvReadError>;
+
+    fn next(&mut self) -> Option<Self::Item> {
+        while !self.done {
+            self.buf.clear();
+            match self.reader.read_until(b'\n', &mut self.buf) {
+                Ok(0) => self.done = true,
+                Ok(_) => {
+                    self.line += 1;
+                    match self.parse_row() {
+                        Ok(Some(s)) => {
+                            self.report.rows_read += 1;
+                            return Some(Ok(s));
+                        }
+                        Ok(None) => self.report.blank_lines += 1,
+                        Err(fault) => self.skip(fault),
+                    }
+                }
+                Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
+                Err(source) => {
+                    self.done = true;
+                    return Some(Err(CsvReadError::Io {
+                        line: self.line + 1,
+                        source,
+                    }));
+                }
+            }
+        }
+        None
+    }
+}
+
+/// Reads a whole CSV recording into memory.
+pub fn read<R: BufRead>(reader: R) -> Result<(Vec<Sample>, CsvReport), CsvError> {
+    let mut rows = CsvReader::new(reader)?;
+    let mut samples = Vec::new();
+    for s in rows.by_ref() {
+        samples.push(s?);
+    }
+    Ok((samples, rows.into_report()))
+}
+
+/// Reads CSV text already in memory (see [`read`]).
+pub fn decode(bytes: &[u8]) -> Result<(Vec<Sample>, CsvReport), CsvError> {
+    read(bytes)
+}
+
+/// The line without its `\n` or `\r\n`.
+fn trim_line_end(buf: &[u8]) -> &[u8] {
+    let buf = buf.strip_suffix(b"\n").unwrap_or(buf);
+    buf.strip_suffix(b"\r").unwrap_or(buf)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn header_in_any_order_with_extras() {
+        let c = parse_header("Extra, AZ ,\"t\",ax,ay,wz,foo,wx,wy").expect("header");
+        assert_eq!(c.t, 2);
+        assert_eq!(c.acc, [3, 4, 1]);
+        assert_eq!(c.gyr, Some([7, 8, 5]));
+        assert_eq!(c.count, 9);
+    }
+
+    #[test]
+    fn header_errors() {
+        assert!(matches!(
+            parse_header("t,ax,ay"),
+            Err(CsvHeaderError::MissingColumn("az", _))
+        ));
+        assert!(matches!(
+            parse_header("t,ax,ay,az,ax"),
+            Err(CsvHeaderError::DuplicateColumn("ax"))
+        ));
+        assert!(matches!(
+            parse_header("t,ax,ay,az,wx,wz"),
+            Err(CsvHeaderError::PartialGyro("wy"))
+        ));
+        // A file without a header: its first row is not a header.
+        assert!(matches!(
+            parse_header("0.0,1,2,3"),
+            Err(CsvHeaderError::MissingColumn("t", _))
+        ));
+    }
+}

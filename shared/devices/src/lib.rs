@@ -1,0 +1,20 @@
+//! Device decoders: turn the bytes of a recording into
+//! [`incline_filter::Sample`]s (time in s, specific force in m/s^2, rate of
+//! turn in rad/s), so that the filter never sees a device format.
+//!
+//! Pure: every decoder takes bytes (`&[u8]`, `impl Read` or `impl BufRead`)
+//! and returns samples plus a report of what it skipped. Opening files is the
+//! caller's business. No decoder panics on any input: damaged input is skipped
+//! and counted, and only input that cannot be the format at all is an error.
+//!
+//! - [`csv`]: text `t,ax,ay,az[,wx,wy,wz]` with a header line.
+//! - [`cwa`]: Axivity AX3 / AX6 `.cwa` binary files.
+#![warn(missing_docs)]
+
+pub mod csv;
+pub mod cwa;
+
+pub use incline_filter::Sample;
+
+/// Standard gravity, m/s^2 (the unit "g" of accelerometer data sheets).
+pub const STANDARD_GRAVITY: f64 = 9.80665;

@@ -1,0 +1,518 @@
+//! The real-time (causal) filter: the Luinge-Veltink model (ALGORITHM.md §1,
+//! §2, §4) with what §8 shows is needed to make it work.
+//!
+//! Signal model, sensor frame: `y = a + h + b + v` with `h = -g = g0 * up`.
+//! Per axis the state is `[h, h', s_t, s_{t-1}]`:
+//!
+//! * `h` rotates with the segment; its rate `h'` is a first-order Markov
+//!   process with the segment's rms angular velocity (`rate_sd_radps`,
+//!   eq. 17's `sw`) and correlation time `rate_tau_s`: the rotation of
+//!   eq. 5-8 carried as a state, so the prediction follows a movement instead
+//!   of lagging behind it.
+//! * the acceleration is AR(2) (eq. 2). §8.1: an identified AR with a DC gain
+//!   of 20-40 lets every gravity error hide in the acceleration; with
+//!   `zero_dc` the AR(2) drives `s` and `a = s_t - s_{t-1}`, so the model has
+//!   no power at DC: the paper's assumption that acceleration is zero-mean,
+//!   enforced.
+//! * the acceleration variance adapts to the measured activity (a running
+//!   mean of the innovation power, `activity_tau_s`): quiet periods trust the
+//!   accelerometer, vigorous ones the model.
+//!
+//! The three axes share dynamics and isotropic noise, so they share one 4x4
+//! covariance and one gain: one Riccati step per sample serves all three.
+//! After each update the gravity estimate is put back on the sphere |h| = g0
+//! and its rate made tangent to it (eq. 4). The offset is estimated apart
+//! (see [`crate::offset`]): from the gravity norm and the vertical-velocity
+//! constraint, per window, along the directions gravity visits (§8.2-8.5).
+
+use crate::math::{dot, incl_deg, is_finite3, norm, scale, sub, V3};
+use crate::offset::OffsetState;
+use crate::params::{AccelerationModel, Params, ParamsError};
+use crate::{flags, Estimate, Sample};
+use serde::{Deserialize, Serialize};
+
+type M4 = [[f64; 4]; 4];
+
+/// Coefficients derived from [`Params`] at one sample rate (VQF's
+/// `Coefficients`): private, recomputed on `new`.
+#[derive(Debug, Clone)]
+struct Coefficients {
+    dt: f64,
+    g0: f64,
+    /// Rate decay per step.
+    rho: f64,
+    /// Rate process noise per step (the floor when adaptive).
+    q_rate: f64,
+    /// Rate noise per step per unit of measured rate power.
+    q_rate_gain: f64,
+    /// AR(2) coefficients of s.
+    c1: f64,
+    c2: f64,
+    /// s process noise per unit of acceleration variance.
+    q_s_per_var: f64,
+    /// Stationary covariance of [s_t, s_{t-1}] per unit acceleration variance.
+    p_s_per_var: [f64; 2],
+    /// Measurement row: a = s_t - h_s * s_{t-1}.
+    h_s: f64,
+    r_v: f64,
+    act_alpha: f64,
+    var_min: f64,
+    var_max: f64,
+    gain: f64,
+    norm_gain: f64,
+    gap_s: f64,
+    settle_s: f64,
+    window_n: u64,
+    window_s: f64,
+    axis: usize,
+    saturation: f64,
+}
+
+/// AR(2) coefficients of the acceleration model at sample interval `dt`.
+pub fn ar2_coefficients(m: &AccelerationModel, dt: f64) -> [f64; 2] {
+    if let (Some(c), Some(r)) = (m.ar, m.ar_rate_hz) {
+        if (r * dt - 1.0).abs() < 1e-3 {
+            return c;
+        }
+    }
+    let w = 2.0 * std::f64::consts::PI * m.freq_hz * dt;
+    let z = m.damping;
+    if z < 1.0 {
+        let r = (-z * w).exp();
+        let th = w * (1.0 - z * z).sqrt();
+        [2.0 * r * th.cos(), -r * r]
+    } else {
+        // Two real poles.
+        let d = (z * z - 1.0).sqrt();
+        let p1 = (-(z - d) * w).exp();
+        let p2 = (-(z + d) * w).exp();
+        [p1 + p2, -p1 * p2]
+    }
+}
+
+impl Coefficients {
+    fn new(p: &Params, fs: f64) -> Result<Self, ParamsError> {
+        p.validate()?;
+        if !(fs.is_finite() && fs > 0.0) {
+            return Err(ParamsError {
+                key: "sample_rate_hz",
+                value: fs.to_string(),
+                why: "must be a finite number > 0",
+            });
+        }
+        let dt = 1.0 / fs;
+        let g0 = p.gravity_mps2;
+        let rho = (-dt / p.rate_tau_s).exp();
+        let rate_var = (g0 * p.rate_sd_radps).powi(2);
+        let a = &p.acceleration;
+        let [c1, c2] = ar2_coefficients(a, dt);
+        // Stationary AR(2): gamma0 = q (1-c2) / ((1+c2)((1-c2)^2 - c1^2)), gamma1 = c1 gamma0/(1-c2).
+        let f = (1.0 - c2) / ((1.0 + c2) * ((1.0 - c2).powi(2) - c1 * c1));
+        let g1_per_g0 = c1 / (1.0 - c2);
+        let (h_s, var_per_g0) = if a.zero_dc {
+            (1.0, 2.0 * (1.0 - g1_per_g0))
+        } else {
+            (0.0, 1.0)
+        };
+        let g0_per_var = 1.0 / var_per_g0;
+        let window_n = (p.offset.window_s * fs).round().max(2.0) as u64;
+        Ok(Self {
+            dt,
+            g0,
+            rho,
+            q_rate: rate_var * (1.0 - rho * rho),
+            q_rate_gain: p.rate_activity_gain * (1.0 - rho * rho),
+            c1,
+            c2,
+            q_s_per_var: g0_per_var / f,
+            p_s_per_var: [g0_per_var, g0_per_var * g1_per_g0],
+            h_s,
+            r_v: p.noise_sd_mps2 * p.noise_sd_mps2,
+            act_alpha: 1.0 - (-dt / a.activity_tau_s).exp(),
+            var_min: a.sd_min_mps2 * a.sd_min_mps2,
+            var_max: a.sd_max_mps2 * a.sd_max_mps2,
+            gain: a.activity_gain,
+            norm_gain: a.norm_gain,
+            gap_s: p.gap_intervals * dt,
+            settle_s: p.settle_s,
+            window_n,
+            window_s: window_n as f64 * dt,
+            axis: p.reference_axis.index(),
+            saturation: p.saturation_mps2.unwrap_or(f64::INFINITY),
+        })
+    }
+}
+
+/// Everything that changes: serialisable, so it is the calibration
+/// checkpoint (`state()` / `set_state()`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct State {
+    /// Per axis `[h, h', s_t, s_{t-1}]`, m/s^2 and m/s^3.
+    pub x: [[f64; 4]; 3],
+    /// Shared covariance of the per-axis state.
+    pub p: M4,
+    /// Running acceleration variance (activity), (m/s^2)^2 per axis.
+    pub activity: f64,
+    /// Running mean square of the gravity rate, (m/s^3)^2 per axis.
+    pub rate_activity: f64,
+    /// The offset estimator.
+    pub offset: OffsetState,
+    /// Whether gravity has been initialised (false at start and after a gap).
+    pub initialised: bool,
+    /// Time of the last sample, s.
+    pub t_last: Option<f64>,
+    /// Time since the last (re)initialisation, s.
+    pub since_init_s: f64,
+    /// Samples seen.
+    pub samples: u64,
+    /// Samples not used (non-finite or saturated).
+    pub unused: u64,
+    /// Time gaps seen.
+    pub gaps: u64,
+}
+
+/// The causal filter.
+#[derive(Debug, Clone)]
+pub struct Kalman {
+    params: Params,
+    c: Coefficients,
+    st: State,
+    /// Gravity before the last update and its variance per axis (for the
+    /// smoother); infinite variance when the last step (re)initialised.
+    prior: (V3, f64),
+}
+
+impl Kalman {
+    /// A filter for sample rate `fs` (Hz).
+    pub fn new(params: &Params, fs: f64) -> Result<Self, ParamsError> {
+        let c = Coefficients::new(params, fs)?;
+        let st = Self::initial_state(params);
+        Ok(Self {
+            params: params.clone(),
+            c,
+            st,
+            prior: ([0.0; 3], f64::INFINITY),
+        })
+    }
+
+    fn initial_state(params: &Params) -> State {
+        State {
+            x: [[0.0; 4]; 3],
+            p: [[0.0; 4]; 4],
+            activity: 0.0,
+            rate_activity: 0.0,
+            offset: OffsetState::new(&params.offset),
+            initialised: false,
+            t_last: None,
+            since_init_s: 0.0,
+            samples: 0,
+            unused: 0,
+            gaps: 0,
+        }
+    }
+
+    /// The parameters in use.
+    pub fn params(&self) -> &Params {
+        &self.params
+    }
+
+    /// The state (checkpoint).
+    pub fn state(&self) -> &State {
+        &self.st
+    }
+
+    /// Resume from a checkpoint. Non-finite values are repaired: a broken
+    /// offset returns to the prior, broken gravity re-initialises.
+    pub fn set_state(&mut self, mut st: State) {
+        st.offset.repair(&self.params.offset);
+        let ok = st.x.iter().flatten().all(|v| v.is_finite())
+            && st.p.iter().flatten().all(|v| v.is_finite())
+            && st.activity.is_finite();
+        if !ok {
+            st.initialised = false;
+            st.activity = 0.0;
+            st.x = [[0.0; 4]; 3];
+            st.p = [[0.0; 4]; 4];
+        }
+        self.st = st;
+    }
+
+    /// Keep only the calibration (offset) of a checkpoint: for the next
+    /// day's start, when gravity and time must start afresh.
+    pub fn set_calibration(&mut self, offset: OffsetState) {
+        let mut o = offset;
+        o.repair(&self.params.offset);
+        o.discard_window();
+        self.st.offset = o;
+    }
+
+    /// Back to the start (the configured initial offset).
+    pub fn reset(&mut self) {
+        self.st = Self::initial_state(&self.params);
+    }
+
+    fn init_gravity(&mut self, y: V3) {
+        let c = &self.c;
+        let v = sub(y, self.st.offset.b);
+        let n = norm(v);
+        let up = if n > 1e-6 {
+            scale(v, 1.0 / n)
+        } else {
+            [1.0, 0.0, 0.0]
+        };
+        let var_a = c.var_min.max(self.st.activity.min(c.var_max));
+        for k in 0..3 {
+            self.st.x[k] = [c.g0 * up[k], 0.0, 0.0, 0.0];
+        }
+        let mut p = [[0.0; 4]; 4];
+        // Start: h from one sample, its error the acceleration in it.
+        p[0][0] = (0.3 * c.g0).powi(2);
+        p[1][1] = c.q_rate / (1.0 - c.rho * c.rho);
+        p[2][2] = c.p_s_per_var[0] * var_a;
+        p[3][3] = c.p_s_per_var[0] * var_a;
+        p[2][3] = c.p_s_per_var[1] * var_a;
+        p[3][2] = p[2][3];
+        self.st.p = p;
+        self.st.initialised = true;
+        self.st.since_init_s = 0.0;
+    }
+
+    /// One sample in, one estimate out. Never returns NaN.
+    pub fn step(&mut self, s: &Sample) -> Estimate {
+        let mut fl = 0u32;
+        let y = s.acc;
+        let usable = if !is_finite3(y) {
+            fl |= flags::NONFINITE;
+            false
+        } else if y[0].abs() >= self.c.saturation
+            || y[1].abs() >= self.c.saturation
+            || y[2].abs() >= self.c.saturation
+        {
+            fl |= flags::SATURATED;
+            false
+        } else {
+            true
+        };
+        // Time.
+        let mut steps = 1.0;
+        match self.st.t_last {
+            Some(tl) if s.t.is_finite() => {
+                let d = s.t - tl;
+                if !(d > 0.0) {
+                    fl |= flags::TIME_NOT_INCREASING;
+                } else if d > self.c.gap_s {
+                    fl |= flags::GAP_BEFORE;
+                    steps = d / self.c.dt;
+                }
+            }
+            Some(_) => fl |= flags::TIME_NOT_INCREASING,
+            None => {}
+        }
+        if s.t.is_finite() {
+            self.st.t_last = Some(s.t);
+        }
+        self.st.samples += 1;
+        if !usable {
+            self.st.unused += 1;
+        }
+        if fl & flags::GAP_BEFORE != 0 {
+            self.st.gaps += 1;
+            // Gravity may have turned any way during the gap: start it again
+            // (the offset is kept; the window spanning the gap is dropped).
+            self.st.initialised = false;
+            self.st.offset.discard_window();
+            let _ = steps;
+        }
+        self.prior.1 = f64::INFINITY;
+        if !self.st.initialised {
+            if usable {
+                self.init_gravity(y);
+            } else {
+                // Nothing to go on yet: report the configured start.
+                return self.output(s, y, fl | flags::SETTLING, false);
+            }
+        } else {
+            self.predict();
+            self.prior = (
+                [self.st.x[0][0], self.st.x[1][0], self.st.x[2][0]],
+                self.st.p[0][0],
+            );
+            if usable {
+                self.update(y);
+            }
+        }
+        self.st.since_init_s += self.c.dt;
+        if self.st.since_init_s < self.c.settle_s {
+            fl |= flags::SETTLING;
+        }
+        self.output(s, y, fl, usable)
+    }
+
+    #[inline(always)]
+    fn predict(&mut self) {
+        let c = &self.c;
+        let var_a = (c.gain * self.st.activity).clamp(c.var_min, c.var_max);
+        // x = F x, F = [[1,dt,0,0],[0,rho,0,0],[0,0,c1,c2],[0,0,1,0]].
+        for x in self.st.x.iter_mut() {
+            let s1 = c.c1 * x[2] + c.c2 * x[3];
+            *x = [x[0] + c.dt * x[1], c.rho * x[1], s1, x[2]];
+        }
+        // P = F P F^T + Q, written out for this F.
+        let p = &self.st.p;
+        // A = F P.
+        let mut a: M4 = [[0.0; 4]; 4];
+        for j in 0..4 {
+            a[0][j] = p[0][j] + c.dt * p[1][j];
+            a[1][j] = c.rho * p[1][j];
+            a[2][j] = c.c1 * p[2][j] + c.c2 * p[3][j];
+            a[3][j] = p[2][j];
+        }
+        // P' = A F^T.
+        let mut q: M4 = [[0.0; 4]; 4];
+        for i in 0..4 {
+            q[i][0] = a[i][0] + c.dt * a[i][1];
+            q[i][1] = c.rho * a[i][1];
+            q[i][2] = c.c1 * a[i][2] + c.c2 * a[i][3];
+            q[i][3] = a[i][2];
+        }
+        q[1][1] += c.q_rate.max(c.q_rate_gain * self.st.rate_activity);
+        q[2][2] += c.q_s_per_var * var_a;
+        self.st.p = q;
+    }
+
+    #[inline(always)]
+    fn update(&mut self, y: V3) {
+        let c = &self.c;
+        let hs = c.h_s;
+        let p = &mut self.st.p;
+        // P H^T with H = [1, 0, 1, -hs].
+        let ph = [
+            p[0][0] + p[0][2] - hs * p[0][3],
+            p[1][0] + p[1][2] - hs * p[1][3],
+            p[2][0] + p[2][2] - hs * p[2][3],
+            p[3][0] + p[3][2] - hs * p[3][3],
+        ];
+        let b = self.st.offset.b;
+        let dn = norm(sub(y, b)) - c.g0;
+        let s = ph[0] + ph[2] - hs * ph[3] + c.r_v + c.norm_gain * dn * dn;
+        let inv_s = 1.0 / s;
+        let k = [ph[0] * inv_s, ph[1] * inv_s, ph[2] * inv_s, ph[3] * inv_s];
+        let mut z2 = 0.0;
+        for (ax, x) in self.st.x.iter_mut().enumerate() {
+            let z = y[ax] - b[ax] - (x[0] + x[2] - hs * x[3]);
+            z2 += z * z;
+            for i in 0..4 {
+                x[i] += k[i] * z;
+            }
+        }
+        for i in 0..4 {
+            for j in 0..4 {
+                p[i][j] -= k[i] * ph[j];
+            }
+        }
+        for i in 0..4 {
+            for j in 0..i {
+                let v = 0.5 * (p[i][j] + p[j][i]);
+                p[i][j] = v;
+                p[j][i] = v;
+            }
+            p[i][i] = p[i][i].max(1e-12);
+        }
+        // Activity: innovation power per axis, less what the model explains
+        // without acceleration.
+        self.st.activity += c.act_alpha * ((z2 / 3.0 - c.r_v).max(0.0) - self.st.activity);
+        // Back on the sphere |h| = g0, rate tangent to it (eq. 4).
+        let h = [self.st.x[0][0], self.st.x[1][0], self.st.x[2][0]];
+        let n = norm(h);
+        if n > 1e-6 && n.is_finite() {
+            let u = scale(h, 1.0 / n);
+            let hd = [self.st.x[0][1], self.st.x[1][1], self.st.x[2][1]];
+            let radial = dot(hd, u);
+            let mut r2 = 0.0;
+            for k in 0..3 {
+                self.st.x[k][0] = c.g0 * u[k];
+                self.st.x[k][1] = hd[k] - radial * u[k];
+                r2 += self.st.x[k][1] * self.st.x[k][1];
+            }
+            self.st.rate_activity += c.act_alpha * (r2 / 3.0 - self.st.rate_activity);
+        } else {
+            // Free fall or a broken state: start again at the next sample.
+            self.st.initialised = false;
+        }
+    }
+
+    fn output(&mut self, s: &Sample, y: V3, mut fl: u32, usable: bool) -> Estimate {
+        let c = &self.c;
+        let h = [self.st.x[0][0], self.st.x[1][0], self.st.x[2][0]];
+        let n = norm(h);
+        let up = if n > 1e-6 && n.is_finite() {
+            scale(h, 1.0 / n)
+        } else {
+            let mut u = [0.0; 3];
+            u[c.axis] = 1.0;
+            u
+        };
+        let b = self.st.offset.b;
+        if usable && self.st.initialised {
+            self.st.offset.add(y, up);
+            if self.st.offset.window_len() >= c.window_n {
+                fl |= flags::OFFSET_UPDATED;
+                let nv = c.r_v;
+                if let Some(r) =
+                    self.st
+                        .offset
+                        .finish_window(&self.params.offset, c.window_s, nv, c.g0)
+                {
+                    if r.quasi_static {
+                        fl |= flags::QUASI_STATIC;
+                    }
+                }
+            }
+        }
+        let free_acc = if usable {
+            sub(sub(y, scale(up, c.g0)), b)
+        } else {
+            [0.0; 3]
+        };
+        Estimate {
+            t: if s.t.is_finite() {
+                s.t
+            } else {
+                self.st.t_last.unwrap_or(0.0)
+            },
+            incl_deg: incl_deg(up, c.axis),
+            up,
+            offset: b,
+            offset_sd: self.st.offset.sd(),
+            free_acc,
+            flags: fl,
+        }
+    }
+
+    /// Gravity (g0 * up) before the last update and its variance per axis,
+    /// (m/s^2)^2; infinite when the last step had no prediction.
+    pub fn gravity_prior(&self) -> (V3, f64) {
+        self.prior
+    }
+
+    /// Gravity (g0 * up) after the last update and its variance per axis.
+    pub fn gravity_posterior(&self) -> (V3, f64) {
+        let v = if self.st.initialised {
+            self.st.p[0][0]
+        } else {
+            f64::INFINITY
+        };
+        ([self.st.x[0][0], self.st.x[1][0], self.st.x[2][0]], v)
+    }
+
+    /// Set the offset used from the next sample on (the smoother's passes
+    /// with a known offset track).
+    pub fn set_offset(&mut self, b: V3) {
+        self.st.offset.b = b;
+    }
+
+    /// Run over a batch of samples.
+    pub fn run(&mut self, samples: &[Sample]) -> Vec<Estimate> {
+        samples.iter().map(|s| self.step(s)).collect()
+    }
+}

@@ -1,0 +1,182 @@
+//! The offset estimator (the paper's autocalibration, ALGORITHM.md §2 eq. 9
+//! and §8.2-8.5): a 3-state Kalman filter on the offset b, updated once per
+//! window from two facts that hold for any body-worn sensor over a window:
+//!
+//! * gravity has length g0, and
+//! * the body does not fly away: the mean vertical acceleration over a window
+//!   is the change of vertical velocity divided by the window length, small
+//!   and known to within `velocity_per_acc_s * dynamic_rms / window`.
+//!
+//! So `mean(u·y) - g0 = mean(u)·b + e`, with u the estimated up vector,
+//! a scalar measurement of b along the window's mean up direction. The
+//! offset is observable only along directions that gravity takes: the
+//! covariance keeps the prior on every other direction, so the reported
+//! standard deviation never claims what the data cannot reveal (§8.2, §8.5).
+//!
+//! Windows do not overlap and each is one measurement, so correlated noise
+//! within a window does not make the filter over-confident. A quasi-static
+//! window also yields the offset-health figure: `| |mean(y) - b| - g0 |`
+//! (GGIR's calibration error), in mg.
+
+use crate::math::{dot, norm, sub, V3};
+use crate::params::OffsetModel;
+use serde::{Deserialize, Serialize};
+
+/// The offset estimator's state (part of the calibration checkpoint).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct OffsetState {
+    /// Offset estimate, m/s^2.
+    pub b: V3,
+    /// Its covariance, (m/s^2)^2.
+    pub p: [[f64; 3]; 3],
+    /// Windows used so far.
+    pub windows: u64,
+    /// Quasi-static windows so far.
+    pub quasi_static_windows: u64,
+    /// Offset health of the last quasi-static window, mg (`None` before one).
+    pub last_health_mg: Option<f64>,
+    /// Running sums of the current window.
+    acc: WindowSums,
+}
+
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+struct WindowSums {
+    n: u64,
+    uy: f64,
+    u: V3,
+    y: V3,
+    yy: f64,
+}
+
+/// What a finished window produced.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct WindowResult {
+    /// Whether the window was quasi-static.
+    pub quasi_static: bool,
+    /// Offset health, mg, for a quasi-static window.
+    pub health_mg: Option<f64>,
+}
+
+impl OffsetState {
+    /// A fresh estimator at the configured initial offset and prior.
+    pub fn new(m: &OffsetModel) -> Self {
+        let v = m.prior_sd_mps2 * m.prior_sd_mps2;
+        Self {
+            b: m.initial_mps2,
+            p: [[v, 0.0, 0.0], [0.0, v, 0.0], [0.0, 0.0, v]],
+            windows: 0,
+            quasi_static_windows: 0,
+            last_health_mg: None,
+            acc: WindowSums::default(),
+        }
+    }
+
+    /// Standard deviation per axis, m/s^2.
+    pub fn sd(&self) -> V3 {
+        [
+            self.p[0][0].max(0.0).sqrt(),
+            self.p[1][1].max(0.0).sqrt(),
+            self.p[2][2].max(0.0).sqrt(),
+        ]
+    }
+
+    /// Add one used sample: accelerometer output `y` and the estimated up `u`.
+    #[inline]
+    pub fn add(&mut self, y: V3, u: V3) {
+        let a = &mut self.acc;
+        a.n += 1;
+        a.uy += dot(u, y);
+        for k in 0..3 {
+            a.u[k] += u[k];
+            a.y[k] += y[k];
+        }
+        a.yy += dot(y, y);
+    }
+
+    /// Samples in the current window.
+    pub fn window_len(&self) -> u64 {
+        self.acc.n
+    }
+
+    /// Drop the current window (after a gap: it would span the gap).
+    pub fn discard_window(&mut self) {
+        self.acc = WindowSums::default();
+    }
+
+    /// Close the window: one Kalman update of b. `window_s` is its length,
+    /// `noise_var` the accelerometer noise variance per axis, `g0` gravity.
+    pub fn finish_window(
+        &mut self,
+        m: &OffsetModel,
+        window_s: f64,
+        noise_var: f64,
+        g0: f64,
+    ) -> Option<WindowResult> {
+        let a = std::mem::take(&mut self.acc);
+        if a.n < 2 {
+            return None;
+        }
+        let n = a.n as f64;
+        let ybar = [a.y[0] / n, a.y[1] / n, a.y[2] / n];
+        let ubar = [a.u[0] / n, a.u[1] / n, a.u[2] / n];
+        // Dynamic part: rms of |y - mean(y)| (per axis), m/s^2.
+        let dyn_var = ((a.yy / n) - dot(ybar, ybar)).max(0.0) / 3.0;
+        let dyn_rms = dyn_var.sqrt();
+        let quasi_static = dyn_rms < m.quasi_static_sd_mps2;
+        let health_mg =
+            quasi_static.then(|| ((norm(sub(ybar, self.b)) - g0).abs() / g0 * 1000.0).min(1e6));
+        if quasi_static {
+            self.quasi_static_windows += 1;
+            self.last_health_mg = health_mg;
+        }
+        self.windows += 1;
+        // Random walk of b over the window (eq. 9).
+        let q = (m.drift_mps2_per_sqrt_h * m.drift_mps2_per_sqrt_h) * window_s / 3600.0;
+        for k in 0..3 {
+            self.p[k][k] += q;
+        }
+        if m.estimate {
+            let z = a.uy / n - g0 - dot(ubar, self.b);
+            let vel = m.velocity_per_acc_s * dyn_rms * std::f64::consts::SQRT_2 / window_s;
+            let r = m.floor_sd_mps2 * m.floor_sd_mps2 + vel * vel + noise_var / n;
+            let ph = [
+                dot(self.p[0], ubar),
+                dot(self.p[1], ubar),
+                dot(self.p[2], ubar),
+            ];
+            let s = dot(ubar, ph) + r;
+            if s.is_finite() && s > 0.0 && z.is_finite() {
+                let kf = [ph[0] / s, ph[1] / s, ph[2] / s];
+                for i in 0..3 {
+                    self.b[i] += kf[i] * z;
+                    for j in 0..3 {
+                        self.p[i][j] -= kf[i] * ph[j];
+                    }
+                }
+                // Keep P symmetric and positive.
+                for i in 0..3 {
+                    for j in 0..i {
+                        let v = 0.5 * (self.p[i][j] + self.p[j][i]);
+                        self.p[i][j] = v;
+                        self.p[j][i] = v;
+                    }
+                    self.p[i][i] = self.p[i][i].max(1e-10);
+                }
+            }
+        }
+        Some(WindowResult {
+            quasi_static,
+            health_mg,
+        })
+    }
+
+    /// Replace non-finite values (a thawed checkpoint) with the prior.
+    pub fn repair(&mut self, m: &OffsetModel) {
+        let ok = self.b.iter().all(|v| v.is_finite())
+            && self.p.iter().flatten().all(|v| v.is_finite())
+            && (0..3).all(|k| self.p[k][k] > 0.0);
+        if !ok {
+            *self = Self::new(m);
+        }
+    }
+}

@@ -1,0 +1,405 @@
+//! Tuning of the filter: every (choice) of ALGORITHM.md is a setting here,
+//! with its unit and default. Parameters are independent of the sample rate;
+//! the coefficients derived from them at a given rate are private to each
+//! filter.
+//!
+//! The defaults were tuned on a subset of the simulated trials in
+//! ../shared/data/sim and serve unknown recordings without per-file tuning;
+//! `incline identify` refines the acceleration model from a recording with a
+//! reference orientation.
+
+use serde::{Deserialize, Serialize};
+
+/// The estimation methods.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Method {
+    /// Real-time (causal) Kalman filter.
+    Kalman,
+    /// Offline smoother: forward filter plus a backward pass, whole recording.
+    Smoother,
+    /// Zero-phase Butterworth low-pass of each axis (the paper's baseline).
+    Lowpass,
+    /// Causal Butterworth low-pass of each axis (the fair real-time baseline).
+    LowpassCausal,
+}
+
+impl Method {
+    /// Every method, in the order of the help text.
+    pub const ALL: [Method; 4] = [
+        Method::Kalman,
+        Method::Smoother,
+        Method::Lowpass,
+        Method::LowpassCausal,
+    ];
+
+    /// The name used on the command line and in reports.
+    pub fn name(self) -> &'static str {
+        match self {
+            Method::Kalman => "kalman",
+            Method::Smoother => "smoother",
+            Method::Lowpass => "lowpass",
+            Method::LowpassCausal => "lowpass-causal",
+        }
+    }
+}
+
+impl std::str::FromStr for Method {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        Method::ALL
+            .into_iter()
+            .find(|m| m.name() == s)
+            .ok_or_else(|| {
+                format!("unknown method '{s}': use kalman, smoother, lowpass or lowpass-causal")
+            })
+    }
+}
+
+/// The sensor axis that inclination is measured from (ALGORITHM.md §5).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Axis {
+    /// x (the paper: mounted cranially).
+    #[default]
+    X,
+    /// y.
+    Y,
+    /// z.
+    Z,
+}
+
+impl Axis {
+    /// Index 0, 1 or 2.
+    pub fn index(self) -> usize {
+        match self {
+            Axis::X => 0,
+            Axis::Y => 1,
+            Axis::Z => 2,
+        }
+    }
+}
+
+impl std::str::FromStr for Axis {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        match s {
+            "x" | "X" => Ok(Axis::X),
+            "y" | "Y" => Ok(Axis::Y),
+            "z" | "Z" => Ok(Axis::Z),
+            _ => Err(format!("unknown axis '{s}': use x, y or z")),
+        }
+    }
+}
+
+/// How the free acceleration is modelled (ALGORITHM.md §2, eq. 2).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct AccelerationModel {
+    /// Resonance frequency of the AR(2) acceleration model, Hz.
+    pub freq_hz: f64,
+    /// Damping ratio of the AR(2) poles (0 < damping; 1 = critically damped).
+    pub damping: f64,
+    /// Enforce the paper's assumption 2 (acceleration has zero mean): the
+    /// AR(2) drives the first difference, so the model has no power at DC
+    /// (ALGORITHM.md §8.1).
+    pub zero_dc: bool,
+    /// AR(2) coefficients identified by `incline identify` at `ar_rate_hz`;
+    /// when set (and the rate matches) they replace `freq_hz` / `damping`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub ar: Option<[f64; 2]>,
+    /// The sample rate the `ar` coefficients belong to, Hz.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub ar_rate_hz: Option<f64>,
+    /// Floor of the acceleration standard deviation, m/s^2 per axis.
+    pub sd_min_mps2: f64,
+    /// Ceiling of the acceleration standard deviation, m/s^2 per axis.
+    pub sd_max_mps2: f64,
+    /// Time constant of the running activity estimate that scales the
+    /// acceleration variance (adaptive noise), s.
+    pub activity_tau_s: f64,
+    /// Gain from the measured activity (innovation power) to the
+    /// acceleration variance, dimensionless.
+    pub activity_gain: f64,
+    /// Extra measurement variance per (m/s^2)^2 of the sample's deviation
+    /// from the gravity norm, `(|y - b| - g0)^2`: a sample whose length is
+    /// not g0 carries acceleration, so it is trusted less (dimensionless).
+    pub norm_gain: f64,
+}
+
+impl Default for AccelerationModel {
+    fn default() -> Self {
+        Self {
+            freq_hz: 1.0,
+            damping: 0.7,
+            zero_dc: true,
+            ar: None,
+            ar_rate_hz: None,
+            sd_min_mps2: 0.05,
+            sd_max_mps2: 30.0,
+            activity_tau_s: 1.0,
+            activity_gain: 1.0,
+            norm_gain: 0.0,
+        }
+    }
+}
+
+/// Offset (autocalibration) settings (ALGORITHM.md §2 eq. 9, §5).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct OffsetModel {
+    /// Offset at the start (or a stored calibration), m/s^2.
+    pub initial_mps2: [f64; 3],
+    /// Prior standard deviation of the offset per axis, m/s^2: how far the
+    /// real offset may be from `initial_mps2`.
+    pub prior_sd_mps2: f64,
+    /// Random walk of the offset (eq. 9), m/s^2 per sqrt(hour).
+    pub drift_mps2_per_sqrt_h: f64,
+    /// Length of the windows over which the vertical-acceleration and
+    /// gravity-norm constraints are applied, s.
+    pub window_s: f64,
+    /// Vertical velocity standard deviation per m/s^2 of dynamic
+    /// acceleration in the window, s: how far a window's mean vertical
+    /// acceleration may be from zero.
+    pub velocity_per_acc_s: f64,
+    /// Error floor of one window's offset measurement, m/s^2 (model errors:
+    /// gain, misalignment, residual acceleration).
+    pub floor_sd_mps2: f64,
+    /// A window is quasi-static when the rms of the dynamic acceleration
+    /// in it is below this, m/s^2 (offset health, GGIR's criterion).
+    pub quasi_static_sd_mps2: f64,
+    /// Estimate the offset at all (false: keep `initial_mps2`).
+    pub estimate: bool,
+}
+
+impl Default for OffsetModel {
+    fn default() -> Self {
+        Self {
+            initial_mps2: [0.0; 3],
+            prior_sd_mps2: 0.5,
+            drift_mps2_per_sqrt_h: 0.02,
+            window_s: 8.0,
+            velocity_per_acc_s: 0.3,
+            floor_sd_mps2: 0.03,
+            quasi_static_sd_mps2: 0.13,
+            estimate: true,
+        }
+    }
+}
+
+/// Gyroscope settings (ALGORITHM.md §3, beyond the paper).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct GyroModel {
+    /// Use the rate of turn when a sample carries one.
+    pub enabled: bool,
+    /// Gyroscope white noise, rad/s per axis.
+    pub noise_sd_radps: f64,
+    /// Prior standard deviation of the gyroscope bias, rad/s.
+    pub bias_prior_sd_radps: f64,
+    /// Random walk of the gyroscope bias, rad/s per sqrt(s).
+    pub bias_rw_radps_per_sqrt_s: f64,
+}
+
+impl Default for GyroModel {
+    fn default() -> Self {
+        Self {
+            enabled: true,
+            noise_sd_radps: 0.01,
+            bias_prior_sd_radps: 0.05,
+            bias_rw_radps_per_sqrt_s: 1e-4,
+        }
+    }
+}
+
+/// Every setting of the filters. `Params::default()` serves unknown
+/// recordings; a TOML file (`--params`) may refine any key.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct Params {
+    /// Local gravity g0, m/s^2.
+    pub gravity_mps2: f64,
+    /// Inclination is the angle between up and this sensor axis.
+    pub reference_axis: Axis,
+    /// Sample rate, Hz; `None`: the median of the recording's time steps.
+    pub sample_rate_hz: Option<f64>,
+    /// Accelerometer white noise, m/s^2 per axis (eq. 1, `sv`).
+    pub noise_sd_mps2: f64,
+    /// Root-mean-square angular velocity of the segment, rad/s (`sw`, eq. 17).
+    pub rate_sd_radps: f64,
+    /// Correlation time of the angular velocity, s.
+    pub rate_tau_s: f64,
+    /// Gain from the estimated rotation (running mean square of the
+    /// estimated gravity rate) to the rate variance; 0 keeps `rate_sd_radps`
+    /// fixed, otherwise `rate_sd_radps` is the floor.
+    pub rate_activity_gain: f64,
+    /// The acceleration model.
+    pub acceleration: AccelerationModel,
+    /// The offset model.
+    pub offset: OffsetModel,
+    /// The gyroscope model.
+    pub gyro: GyroModel,
+    /// Device range, m/s^2: a sample with an axis at or beyond it is flagged
+    /// saturated and not used. `None`: no check.
+    pub saturation_mps2: Option<f64>,
+    /// A time step longer than this many nominal intervals is a gap.
+    pub gap_intervals: f64,
+    /// After the start or a gap, estimates are flagged settling for this long, s.
+    pub settle_s: f64,
+    /// Cut-off of the low-pass baselines, Hz (the paper: 4).
+    pub lowpass_cutoff_hz: f64,
+    /// Order of the low-pass baselines (the paper: 4).
+    pub lowpass_order: usize,
+}
+
+impl Default for Params {
+    fn default() -> Self {
+        Self {
+            gravity_mps2: crate::STANDARD_GRAVITY,
+            reference_axis: Axis::X,
+            sample_rate_hz: None,
+            noise_sd_mps2: 0.05,
+            rate_sd_radps: 1.0,
+            rate_tau_s: 0.3,
+            rate_activity_gain: 0.0,
+            acceleration: AccelerationModel::default(),
+            offset: OffsetModel::default(),
+            gyro: GyroModel::default(),
+            saturation_mps2: None,
+            gap_intervals: 2.5,
+            settle_s: 2.0,
+            lowpass_cutoff_hz: 4.0,
+            lowpass_order: 4,
+        }
+    }
+}
+
+/// A setting that is out of its range: names the key and says why.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("parameter `{key}` = {value}: {why}")]
+pub struct ParamsError {
+    /// The TOML key, dotted (`acceleration.freq_hz`).
+    pub key: &'static str,
+    /// The offending value, as text.
+    pub value: String,
+    /// What it must be.
+    pub why: &'static str,
+}
+
+fn positive(key: &'static str, v: f64) -> Result<(), ParamsError> {
+    if v.is_finite() && v > 0.0 {
+        Ok(())
+    } else {
+        Err(ParamsError {
+            key,
+            value: v.to_string(),
+            why: "must be a finite number > 0",
+        })
+    }
+}
+
+fn non_negative(key: &'static str, v: f64) -> Result<(), ParamsError> {
+    if v.is_finite() && v >= 0.0 {
+        Ok(())
+    } else {
+        Err(ParamsError {
+            key,
+            value: v.to_string(),
+            why: "must be a finite number >= 0",
+        })
+    }
+}
+
+impl Params {
+    /// Check every setting; the error names the first bad key.
+    pub fn validate(&self) -> Result<(), ParamsError> {
+        positive("gravity_mps2", self.gravity_mps2)?;
+        if let Some(fs) = self.sample_rate_hz {
+            positive("sample_rate_hz", fs)?;
+        }
+        positive("noise_sd_mps2", self.noise_sd_mps2)?;
+        positive("rate_sd_radps", self.rate_sd_radps)?;
+        positive("rate_tau_s", self.rate_tau_s)?;
+        non_negative("rate_activity_gain", self.rate_activity_gain)?;
+        let a = &self.acceleration;
+        positive("acceleration.freq_hz", a.freq_hz)?;
+        positive("acceleration.damping", a.damping)?;
+        positive("acceleration.sd_min_mps2", a.sd_min_mps2)?;
+        positive("acceleration.sd_max_mps2", a.sd_max_mps2)?;
+        if a.sd_max_mps2 < a.sd_min_mps2 {
+            return Err(ParamsError {
+                key: "acceleration.sd_max_mps2",
+                value: a.sd_max_mps2.to_string(),
+                why: "must be >= acceleration.sd_min_mps2",
+            });
+        }
+        positive("acceleration.activity_tau_s", a.activity_tau_s)?;
+        non_negative("acceleration.activity_gain", a.activity_gain)?;
+        non_negative("acceleration.norm_gain", a.norm_gain)?;
+        if let Some(c) = a.ar {
+            // Stationary AR(2): the triangle |c2| < 1, c2 < 1 - |c1|.
+            if !(c[0].is_finite()
+                && c[1].is_finite()
+                && c[1].abs() < 1.0
+                && c[1] < 1.0 - c[0].abs())
+            {
+                return Err(ParamsError {
+                    key: "acceleration.ar",
+                    value: format!("{c:?}"),
+                    why: "must be a stationary AR(2): |c2| < 1 and c2 < 1 - |c1|",
+                });
+            }
+            match a.ar_rate_hz {
+                Some(r) => positive("acceleration.ar_rate_hz", r)?,
+                None => {
+                    return Err(ParamsError {
+                        key: "acceleration.ar_rate_hz",
+                        value: "missing".into(),
+                        why:
+                            "is required with acceleration.ar (the rate the coefficients belong to)",
+                    })
+                }
+            }
+        }
+        let o = &self.offset;
+        for (i, v) in o.initial_mps2.iter().enumerate() {
+            if !v.is_finite() {
+                return Err(ParamsError {
+                    key: "offset.initial_mps2",
+                    value: format!("[{i}] = {v}"),
+                    why: "must be finite",
+                });
+            }
+        }
+        positive("offset.prior_sd_mps2", o.prior_sd_mps2)?;
+        non_negative("offset.drift_mps2_per_sqrt_h", o.drift_mps2_per_sqrt_h)?;
+        positive("offset.window_s", o.window_s)?;
+        non_negative("offset.velocity_per_acc_s", o.velocity_per_acc_s)?;
+        positive("offset.floor_sd_mps2", o.floor_sd_mps2)?;
+        positive("offset.quasi_static_sd_mps2", o.quasi_static_sd_mps2)?;
+        let g = &self.gyro;
+        positive("gyro.noise_sd_radps", g.noise_sd_radps)?;
+        positive("gyro.bias_prior_sd_radps", g.bias_prior_sd_radps)?;
+        non_negative("gyro.bias_rw_radps_per_sqrt_s", g.bias_rw_radps_per_sqrt_s)?;
+        if let Some(s) = self.saturation_mps2 {
+            positive("saturation_mps2", s)?;
+        }
+        if !(self.gap_intervals.is_finite() && self.gap_intervals > 1.0) {
+            return Err(ParamsError {
+                key: "gap_intervals",
+                value: self.gap_intervals.to_string(),
+                why: "must be a finite number > 1",
+            });
+        }
+        non_negative("settle_s", self.settle_s)?;
+        positive("lowpass_cutoff_hz", self.lowpass_cutoff_hz)?;
+        if self.lowpass_order < 2 || self.lowpass_order > 16 || self.lowpass_order % 2 != 0 {
+            return Err(ParamsError {
+                key: "lowpass_order",
+                value: self.lowpass_order.to_string(),
+                why: "must be even, from 2 to 16",
+            });
+        }
+        Ok(())
+    }
+}

@@ -1,0 +1,470 @@
+//! [`EventLoop`]: the one way an incline process waits for samples.
+//!
+//! Why: processes must wake on events and never poll with sleeps. iceoryx2
+//! 0.10's `WaitSet` wakes on `Listener`s (a `Subscriber` cannot be
+//! attached), reports silent ones through deadlines, and returns on
+//! SIGINT/SIGTERM. This loop attaches each [`StreamSubscriber`]'s listener
+//! (with a deadline if asked), and on every wake drains that subscriber's
+//! events *and* samples (notifications merge), then hands each sample to the
+//! callback registered for it. It returns when a callback says
+//! [`Flow::Stop`], a [`StopHandle`] is triggered from another thread, or the
+//! process receives SIGINT/SIGTERM.
+
+use std::io::Write;
+use std::os::fd::AsRawFd;
+use std::os::unix::net::UnixStream;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::time::Duration;
+
+use iceoryx2::port::listener::Listener;
+use iceoryx2::prelude::{
+    ipc, CallbackProgression, FileDescriptor, FileDescriptorBased, SignalHandlingMode,
+    SynchronousMultiplexing, WaitSetBuilder,
+};
+use iceoryx2::waitset::{
+    WaitSetAttachmentError, WaitSetAttachmentId, WaitSetCreateError, WaitSetGuard,
+    WaitSetRunError, WaitSetRunResult,
+};
+
+use crate::stream::{DrainError, Drained, StreamPayload, StreamSubscriber};
+
+/// What a callback wants the loop to do next.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Flow {
+    /// Keep running.
+    Continue,
+    /// Return from [`EventLoop::run`] with [`LoopExit::Stopped`] (the rest
+    /// of the current wake-up's samples are still delivered first).
+    Stop,
+}
+
+/// A change in the publishers of a watched stream.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum PublisherEvent {
+    /// A publisher connected.
+    Connected,
+    /// A publisher went away cleanly.
+    Disconnected,
+    /// A publisher's process died (reported once its resources were cleaned
+    /// up, e.g. when another process of the station was started or ran
+    /// `cleanup_dead_nodes`).
+    Died,
+}
+
+/// What a watched stream reports to its callback.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum StreamEvent<'s, T> {
+    /// A received sample (in publishing order per publisher).
+    Sample(&'s T),
+    /// The stream stayed silent for its whole deadline. Repeats every
+    /// deadline while the silence lasts.
+    DeadlineMissed,
+    /// A publisher connected, left or died.
+    Publisher(PublisherEvent),
+}
+
+/// Why [`EventLoop::run`] returned.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum LoopExit {
+    /// A callback returned [`Flow::Stop`].
+    Stopped,
+    /// [`StopHandle::request_stop`] was called.
+    StopRequested,
+    /// The process received SIGINT or SIGTERM (iceoryx2's signal handling).
+    TerminationRequested,
+}
+
+/// Why [`EventLoop::run`] failed.
+#[derive(Debug, thiserror::Error)]
+pub enum LoopError {
+    /// The WaitSet could not be created (no epoll instance available).
+    #[error("creating the WaitSet: {0:?}")]
+    Create(WaitSetCreateError),
+    /// A listener, deadline, interval or stop signal could not be attached
+    /// (WaitSet capacity, attached twice).
+    #[error("attaching to the WaitSet: {0:?}")]
+    Attach(WaitSetAttachmentError),
+    /// Waiting failed (permissions, an internal error).
+    #[error("waiting in the WaitSet: {0:?}")]
+    Wait(WaitSetRunError),
+    /// Draining a stream failed.
+    #[error(transparent)]
+    Drain(#[from] DrainError),
+    /// Nothing to wait for: no stream, interval or stop signal was added.
+    #[error("the event loop has nothing to wait for")]
+    NothingToWaitFor,
+}
+
+struct StopShared {
+    requested: AtomicBool,
+    writer: UnixStream,
+}
+
+/// A wake-up source that stops an [`EventLoop`] from another thread: the
+/// loop waits on the read end of a socket pair, [`StopHandle::request_stop`]
+/// writes to the other end. One-shot: once requested, every run returns
+/// [`LoopExit::StopRequested`] at once.
+#[derive(Debug)]
+pub struct StopSignal {
+    shared: Arc<StopShared>,
+    // Declared before `_reader`: dropped first; it does not own the fd.
+    fd: FileDescriptor,
+    // Owns the socket `fd` refers to.
+    _reader: UnixStream,
+}
+
+impl core::fmt::Debug for StopShared {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        f.debug_struct("StopShared")
+            .field("requested", &self.requested.load(Ordering::Relaxed))
+            .finish_non_exhaustive()
+    }
+}
+
+/// Triggers a [`StopSignal`]; `Clone + Send + Sync`, for other threads and a
+/// watchdog.
+#[derive(Debug, Clone)]
+pub struct StopHandle {
+    shared: Arc<StopShared>,
+}
+
+impl StopSignal {
+    /// A new, untriggered stop signal.
+    pub fn new() -> std::io::Result<Self> {
+        let (reader, writer) = UnixStream::pair()?;
+        writer.set_nonblocking(true)?;
+        reader.set_nonblocking(true)?;
+        let fd = FileDescriptor::non_owning_new(reader.as_raw_fd()).ok_or_else(|| {
+            std::io::Error::other("socket pair returned an invalid file descriptor")
+        })?;
+        Ok(Self {
+            shared: Arc::new(StopShared {
+                requested: AtomicBool::new(false),
+                writer,
+            }),
+            fd,
+            _reader: reader,
+        })
+    }
+
+    /// A handle that triggers this signal.
+    pub fn handle(&self) -> StopHandle {
+        StopHandle {
+            shared: Arc::clone(&self.shared),
+        }
+    }
+
+    /// True once a stop was requested.
+    pub fn is_requested(&self) -> bool {
+        self.shared.requested.load(Ordering::Acquire)
+    }
+}
+
+impl StopHandle {
+    /// Makes the loop waiting on the signal return
+    /// [`LoopExit::StopRequested`]. Never blocks; idempotent.
+    pub fn request_stop(&self) {
+        if !self.shared.requested.swap(true, Ordering::AcqRel) {
+            // A full socket buffer would already wake the loop; ignore it.
+            let _ = (&self.shared.writer).write(&[1]);
+        }
+    }
+
+    /// True once a stop was requested.
+    pub fn is_requested(&self) -> bool {
+        self.shared.requested.load(Ordering::Acquire)
+    }
+}
+
+impl FileDescriptorBased for StopSignal {
+    fn file_descriptor(&self) -> &FileDescriptor {
+        &self.fd
+    }
+}
+
+impl SynchronousMultiplexing for StopSignal {}
+
+trait Watch<S> {
+    /// Drains the stream and calls the callback; `missed` when woken by the
+    /// deadline rather than an event.
+    fn wake(&mut self, state: &mut S, missed: bool) -> Result<Flow, DrainError>;
+}
+
+struct StreamWatch<'a, T: StreamPayload, S, F>
+where
+    F: FnMut(&mut S, StreamEvent<'_, T>) -> Flow,
+{
+    subscriber: &'a StreamSubscriber<T>,
+    callback: F,
+    _state: core::marker::PhantomData<fn(&mut S)>,
+}
+
+impl<T: StreamPayload, S, F> Watch<S> for StreamWatch<'_, T, S, F>
+where
+    F: FnMut(&mut S, StreamEvent<'_, T>) -> Flow,
+{
+    fn wake(&mut self, state: &mut S, missed: bool) -> Result<Flow, DrainError> {
+        let mut flow = Flow::Continue;
+        let mut merge = |f: Flow| {
+            if f == Flow::Stop {
+                flow = Flow::Stop;
+            }
+        };
+        if missed {
+            merge((self.callback)(state, StreamEvent::DeadlineMissed));
+        }
+        let callback = &mut self.callback;
+        // Samples are handed over inside drain (no copy out of shared
+        // memory); publisher events afterwards, in the order connected,
+        // disconnected, died.
+        let drained: Drained = self.subscriber.drain(|sample| {
+            merge(callback(state, StreamEvent::Sample(sample)));
+        })?;
+        for (n, ev) in [
+            (drained.publishers_connected, PublisherEvent::Connected),
+            (drained.publishers_disconnected, PublisherEvent::Disconnected),
+            (drained.publishers_died, PublisherEvent::Died),
+        ] {
+            for _ in 0..n {
+                merge(callback(state, StreamEvent::Publisher(ev)));
+            }
+        }
+        Ok(flow)
+    }
+}
+
+struct Entry<'a, S> {
+    listener: &'a Listener<ipc::Service>,
+    deadline: Option<Duration>,
+    watch: Box<dyn Watch<S> + 'a>,
+}
+
+type TickFn<'a, S> = Box<dyn FnMut(&mut S) -> Flow + 'a>;
+
+/// An event-driven loop over any number of streams, sharing one state `S`
+/// between their callbacks.
+///
+/// ```no_run
+/// # use incline_ipc::*;
+/// # use incline_layout::RawSample;
+/// # use std::time::Duration;
+/// # fn main() -> Result<(), Box<dyn std::error::Error>> {
+/// let station = Station::from_env()?;
+/// let node = station.create_node("worker/thigh")?;
+/// let raw = RawSubscriber::open(&node, "thigh-left")?;
+/// let mut received = 0u64;
+/// let mut lp = EventLoop::new();
+/// lp.watch(&raw, Some(Duration::from_secs(1)), |n: &mut u64, ev| {
+///     match ev {
+///         StreamEvent::Sample(_s) => *n += 1,
+///         StreamEvent::DeadlineMissed => eprintln!("thigh-left is silent"),
+///         StreamEvent::Publisher(p) => eprintln!("publisher {p:?}"),
+///     }
+///     Flow::Continue
+/// });
+/// let exit = lp.run(&mut received)?;
+/// # Ok(()) }
+/// ```
+pub struct EventLoop<'a, S> {
+    entries: Vec<Entry<'a, S>>,
+    ticks: Vec<(Duration, TickFn<'a, S>)>,
+    stop: Option<&'a StopSignal>,
+    signal_handling: SignalHandlingMode,
+}
+
+impl<S> Default for EventLoop<'_, S> {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl<'a, S> EventLoop<'a, S> {
+    /// An empty loop that returns on SIGINT/SIGTERM.
+    pub fn new() -> Self {
+        Self {
+            entries: Vec::new(),
+            ticks: Vec::new(),
+            stop: None,
+            signal_handling: SignalHandlingMode::HandleTerminationRequests,
+        }
+    }
+
+    /// Whether SIGINT/SIGTERM end the loop (default: yes). Turn it off in a
+    /// process that handles signals itself; then only callbacks and
+    /// [`EventLoop::stop_on`] end it.
+    pub fn handle_termination_signals(&mut self, on: bool) -> &mut Self {
+        self.signal_handling = if on {
+            SignalHandlingMode::HandleTerminationRequests
+        } else {
+            SignalHandlingMode::Disabled
+        };
+        self
+    }
+
+    /// Ends the loop with [`LoopExit::StopRequested`] when `stop` is
+    /// triggered.
+    pub fn stop_on(&mut self, stop: &'a StopSignal) -> &mut Self {
+        self.stop = Some(stop);
+        self
+    }
+
+    /// Watches `subscriber`: every wake-up drains its events and samples and
+    /// calls `callback` per sample; with a `deadline`, also when the stream
+    /// stayed silent that long ([`StreamEvent::DeadlineMissed`]).
+    pub fn watch<T, F>(
+        &mut self,
+        subscriber: &'a StreamSubscriber<T>,
+        deadline: Option<Duration>,
+        callback: F,
+    ) -> &mut Self
+    where
+        T: StreamPayload,
+        F: FnMut(&mut S, StreamEvent<'_, T>) -> Flow + 'a,
+        S: 'a,
+    {
+        self.entries.push(Entry {
+            listener: subscriber.listener(),
+            deadline,
+            watch: Box::new(StreamWatch {
+                subscriber,
+                callback,
+                _state: core::marker::PhantomData,
+            }),
+        });
+        self
+    }
+
+    /// Calls `callback` every `interval` (a WaitSet interval, not a sleep):
+    /// for periodic work such as flushing metrics.
+    pub fn every(
+        &mut self,
+        interval: Duration,
+        callback: impl FnMut(&mut S) -> Flow + 'a,
+    ) -> &mut Self {
+        self.ticks.push((interval, Box::new(callback)));
+        self
+    }
+
+    /// Runs until a callback returns [`Flow::Stop`], the stop signal fires,
+    /// or SIGINT/SIGTERM arrives. Drains every stream once before the first
+    /// wait (samples may be queued already, e.g. history).
+    pub fn run(&mut self, state: &mut S) -> Result<LoopExit, LoopError> {
+        if self.entries.is_empty() && self.ticks.is_empty() && self.stop.is_none() {
+            return Err(LoopError::NothingToWaitFor);
+        }
+        let waitset = WaitSetBuilder::new()
+            .signal_handling_mode(self.signal_handling)
+            .create::<ipc::Service>()
+            .map_err(LoopError::Create)?;
+
+        let mut stream_guards: Vec<WaitSetGuard<'_, 'a, ipc::Service>> = Vec::new();
+        for e in &self.entries {
+            let guard = match e.deadline {
+                Some(d) => waitset.attach_deadline(e.listener, d),
+                None => waitset.attach_notification(e.listener),
+            }
+            .map_err(LoopError::Attach)?;
+            stream_guards.push(guard);
+        }
+        let mut tick_guards = Vec::new();
+        for (interval, _) in &self.ticks {
+            tick_guards.push(
+                waitset
+                    .attach_interval(*interval)
+                    .map_err(LoopError::Attach)?,
+            );
+        }
+        let stop_guard = match self.stop {
+            Some(stop) => Some(waitset.attach_notification(stop).map_err(LoopError::Attach)?),
+            None => None,
+        };
+
+        // Catch up on what arrived before the listeners were attached.
+        for e in &mut self.entries {
+            if e.watch.wake(state, false)? == Flow::Stop {
+                return Ok(LoopExit::Stopped);
+            }
+        }
+
+        let entries = &mut self.entries;
+        let ticks = &mut self.ticks;
+        let stop = self.stop;
+        loop {
+            if stop.is_some_and(StopSignal::is_requested) {
+                return Ok(LoopExit::StopRequested);
+            }
+            let mut exit: Option<LoopExit> = None;
+            let mut failure: Option<DrainError> = None;
+            let on_wake = |id: WaitSetAttachmentId<ipc::Service>| {
+                if let Some(g) = &stop_guard {
+                    if id.has_event_from(g) {
+                        exit = Some(LoopExit::StopRequested);
+                        return CallbackProgression::Stop;
+                    }
+                }
+                for (e, g) in entries.iter_mut().zip(&stream_guards) {
+                    let missed = id.has_missed_deadline(g);
+                    if missed || id.has_event_from(g) {
+                        match e.watch.wake(state, missed) {
+                            Ok(Flow::Continue) => {}
+                            Ok(Flow::Stop) => {
+                                exit = Some(LoopExit::Stopped);
+                                return CallbackProgression::Stop;
+                            }
+                            Err(err) => {
+                                failure = Some(err);
+                                return CallbackProgression::Stop;
+                            }
+                        }
+                        return CallbackProgression::Continue;
+                    }
+                }
+                for ((_, tick), g) in ticks.iter_mut().zip(&tick_guards) {
+                    if id.has_event_from(g) {
+                        if tick(state) == Flow::Stop {
+                            exit = Some(LoopExit::Stopped);
+                            return CallbackProgression::Stop;
+                        }
+                        return CallbackProgression::Continue;
+                    }
+                }
+                CallbackProgression::Continue
+            };
+            let result = waitset
+                .wait_and_process_once(on_wake)
+                .map_err(LoopError::Wait)?;
+            if let Some(err) = failure {
+                return Err(err.into());
+            }
+            if let Some(exit) = exit {
+                return Ok(exit);
+            }
+            match result {
+                WaitSetRunResult::TerminationRequest => return Ok(LoopExit::TerminationRequested),
+                // EINTR: iceoryx2 checks for SIGINT/SIGTERM at the start of
+                // the next wait and then returns TerminationRequest.
+                WaitSetRunResult::Interrupt
+                | WaitSetRunResult::AllEventsHandled
+                | WaitSetRunResult::StopRequest => {}
+            }
+        }
+    }
+}
+
+/// Installs iceoryx2's SIGINT/SIGTERM handler now rather than at the first
+/// wait, so a termination request that arrives while a process is still
+/// setting up is not fatal but ends its first [`EventLoop::run`] (or shows
+/// in [`termination_requested`]).
+pub fn install_termination_handler() {
+    // The handler is registered on first use of iceoryx2's signal handler;
+    // reading the flag is that first use. Nothing can be pending yet.
+    let _ = iceoryx2_bb_posix::signal::SignalHandler::termination_requested();
+}
+
+/// True if SIGINT or SIGTERM arrived since the last check (consumes the
+/// request, like iceoryx2's WaitSet does). For loops that are not an
+/// [`EventLoop`], e.g. an acquisition read loop.
+pub fn termination_requested() -> bool {
+    iceoryx2_bb_posix::signal::SignalHandler::termination_requested()
+}

@@ -1,0 +1,2 @@
+//! The `incline` command line.
+fn main() {}
