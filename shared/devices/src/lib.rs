@@ -13,6 +13,7 @@
 
 pub mod csv;
 pub mod cwa;
+pub mod estimate_csv;
 
 pub use incline_filter::Sample;
 

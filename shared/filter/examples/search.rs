@@ -95,43 +95,63 @@ fn main() {
         seed ^= seed << 17;
         (seed >> 11) as f64 / (1u64 << 53) as f64
     };
+    // Log-scaled knobs: (name, accessor). The smoother's runs read its own
+    // overrides, so the search perturbs those for it.
+    type Knob = (&'static str, fn(&mut Params) -> &mut f64);
+    let knobs: Vec<Knob> = if method == Method::Smoother {
+        vec![
+            ("rate_sd", |p| p.smoother.rate_sd_radps.get_or_insert(1.0)),
+            ("rate_tau", |p| p.smoother.rate_tau_s.get_or_insert(0.3)),
+            ("freq", |p| p.smoother.freq_hz.get_or_insert(1.0)),
+            ("damping", |p| p.smoother.damping.get_or_insert(0.7)),
+            ("sd_min", |p| p.smoother.sd_min_mps2.get_or_insert(0.05)),
+            ("act_tau", |p| p.smoother.activity_tau_s.get_or_insert(1.0)),
+            ("act_gain", |p| p.smoother.activity_gain.get_or_insert(1.0)),
+            ("noise", |p| p.smoother.noise_sd_mps2.get_or_insert(0.05)),
+            ("norm_gain", |p| p.smoother.norm_gain.get_or_insert(1.0)),
+            ("sch_tau", |p| &mut p.smoother.schedule_tau_s),
+            ("sch_acc", |p| &mut p.smoother.schedule_acc_gain),
+            ("sch_rate", |p| &mut p.smoother.schedule_rate_gain),
+            ("sch_floor", |p| &mut p.smoother.schedule_rate_floor_radps),
+        ]
+    } else {
+        vec![
+            ("rate_sd", |p| &mut p.rate_sd_radps),
+            ("rate_tau", |p| &mut p.rate_tau_s),
+            ("freq", |p| &mut p.acceleration.freq_hz),
+            ("damping", |p| &mut p.acceleration.damping),
+            ("sd_min", |p| &mut p.acceleration.sd_min_mps2),
+            ("act_tau", |p| &mut p.acceleration.activity_tau_s),
+            ("act_gain", |p| &mut p.acceleration.activity_gain),
+            ("noise", |p| &mut p.noise_sd_mps2),
+            ("norm_gain", |p| &mut p.acceleration.norm_gain),
+            ("rate_gain", |p| &mut p.rate_activity_gain),
+        ]
+    };
     for it in 0..n {
         let mut p = best.clone();
-        // Perturb a few log-scaled settings.
-        let k = (rnd() * 10.0) as usize;
+        let k = ((rnd() * knobs.len() as f64) as usize).min(knobs.len() - 1);
         let f = (2.0f64).powf((rnd() - 0.5) * 2.0);
-        match k {
-            0 => p.rate_sd_radps *= f,
-            1 => p.rate_tau_s *= f,
-            2 => p.acceleration.freq_hz *= f,
-            3 => p.acceleration.damping = (p.acceleration.damping * f).min(3.0),
-            4 => p.acceleration.sd_min_mps2 *= f,
-            5 => p.acceleration.activity_tau_s *= f,
-            6 => p.acceleration.activity_gain *= f,
-            7 => p.noise_sd_mps2 *= f,
-            8 => {
-                p.acceleration.norm_gain = if p.acceleration.norm_gain == 0.0 {
-                    1.0 * f
-                } else {
-                    p.acceleration.norm_gain * f
-                }
-            }
-            _ => {
-                p.rate_activity_gain = if p.rate_activity_gain == 0.0 {
-                    0.5 * f
-                } else {
-                    p.rate_activity_gain * f
-                }
-            }
+        let v = (knobs[k].1)(&mut p);
+        *v = if *v == 0.0 { 0.5 * f } else { *v * f };
+        if p.acceleration.damping > 3.0 {
+            p.acceleration.damping = 3.0;
+        }
+        if p.validate().is_err() {
+            continue;
         }
         let (m, x) = score(&p);
         let s = m + 0.5 * x;
         if s < best_s {
             best_s = s;
             best = p;
-            println!("{it}: mean {m:.3} max {x:.3}  rate_sd {:.3} tau {:.3} f {:.3} z {:.3} sdmin {:.3} atau {:.3} gain {:.3} noise {:.3} rgain {:.3} ngain {:.3}",
-                best.rate_sd_radps, best.rate_tau_s, best.acceleration.freq_hz, best.acceleration.damping,
-                best.acceleration.sd_min_mps2, best.acceleration.activity_tau_s, best.acceleration.activity_gain, best.noise_sd_mps2, best.rate_activity_gain, best.acceleration.norm_gain);
+            let mut q = best.clone();
+            let vals: Vec<String> = knobs
+                .iter()
+                .map(|(nm, g)| format!("{nm} {:.4}", *g(&mut q)))
+                .collect();
+            println!("{it}: mean {m:.3} max {x:.3}  {}", vals.join(" "));
         }
     }
+    println!("{}", toml::to_string(&best).unwrap_or_default());
 }

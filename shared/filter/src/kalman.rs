@@ -31,7 +31,9 @@ use crate::params::{AccelerationModel, Params, ParamsError};
 use crate::{flags, Estimate, Sample};
 use serde::{Deserialize, Serialize};
 
-type M4 = [[f64; 4]; 4];
+/// Per-axis state length: `[h, h', s_t, s_{t-1}, s_{t-2}]`.
+pub const NS: usize = 5;
+type MS = [[f64; NS]; NS];
 
 /// Coefficients derived from [`Params`] at one sample rate (VQF's
 /// `Coefficients`): private, recomputed on `new`.
@@ -50,10 +52,10 @@ struct Coefficients {
     c2: f64,
     /// s process noise per unit of acceleration variance.
     q_s_per_var: f64,
-    /// Stationary covariance of [s_t, s_{t-1}] per unit acceleration variance.
-    p_s_per_var: [f64; 2],
-    /// Measurement row: a = s_t - h_s * s_{t-1}.
-    h_s: f64,
+    /// Stationary covariance of [s_t, s_{t-1}, s_{t-2}] per unit acceleration variance.
+    p_s_per_var: [[f64; 3]; 3],
+    /// Measurement row of the acceleration: a = m . [s_t, s_{t-1}, s_{t-2}].
+    m: [f64; 3],
     r_v: f64,
     act_alpha: f64,
     var_min: f64,
@@ -90,6 +92,46 @@ pub fn ar2_coefficients(m: &AccelerationModel, dt: f64) -> [f64; 2] {
     }
 }
 
+/// Stationary covariance of `[s_t, s_{t-1}, s_{t-2}]` for the AR(2)
+/// `s_t = c1 s_{t-1} + c2 s_{t-2} + w`, `var(w) = 1`: the discrete Lyapunov
+/// equation `P = A P A^T + e1 e1^T`, solved by doubling.
+fn ar2_stationary(c1: f64, c2: f64) -> [[f64; 3]; 3] {
+    type M = [[f64; 3]; 3];
+    let mul = |a: &M, b: &M| -> M {
+        let mut r = [[0.0; 3]; 3];
+        for i in 0..3 {
+            for j in 0..3 {
+                r[i][j] = (0..3).map(|k| a[i][k] * b[k][j]).sum();
+            }
+        }
+        r
+    };
+    let tr = |a: &M| -> M {
+        let mut r = [[0.0; 3]; 3];
+        for i in 0..3 {
+            for j in 0..3 {
+                r[i][j] = a[j][i];
+            }
+        }
+        r
+    };
+    let mut a: M = [[c1, c2, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]];
+    let mut p: M = [[1.0, 0.0, 0.0], [0.0; 3], [0.0; 3]];
+    for _ in 0..64 {
+        let apa = mul(&mul(&a, &p), &tr(&a));
+        for i in 0..3 {
+            for j in 0..3 {
+                p[i][j] += apa[i][j];
+            }
+        }
+        a = mul(&a, &a);
+        if a.iter().flatten().all(|v| v.abs() < 1e-18) {
+            break;
+        }
+    }
+    p
+}
+
 impl Coefficients {
     fn new(p: &Params, fs: f64) -> Result<Self, ParamsError> {
         p.validate()?;
@@ -106,15 +148,26 @@ impl Coefficients {
         let rate_var = (g0 * p.rate_sd_radps).powi(2);
         let a = &p.acceleration;
         let [c1, c2] = ar2_coefficients(a, dt);
-        // Stationary AR(2): gamma0 = q (1-c2) / ((1+c2)((1-c2)^2 - c1^2)), gamma1 = c1 gamma0/(1-c2).
-        let f = (1.0 - c2) / ((1.0 + c2) * ((1.0 - c2).powi(2) - c1 * c1));
-        let g1_per_g0 = c1 / (1.0 - c2);
-        let (h_s, var_per_g0) = if a.zero_dc {
-            (1.0, 2.0 * (1.0 - g1_per_g0))
-        } else {
-            (0.0, 1.0)
+        let m = match a.zeros_at_dc {
+            0 => [1.0, 0.0, 0.0],
+            1 => [1.0, -1.0, 0.0],
+            _ => [1.0, -2.0, 1.0],
         };
-        let g0_per_var = 1.0 / var_per_g0;
+        let ps = ar2_stationary(c1, c2);
+        // Variance of a per unit driving noise: m P m^T.
+        let mut var_per_q = 0.0;
+        for i in 0..3 {
+            for j in 0..3 {
+                var_per_q += m[i] * ps[i][j] * m[j];
+            }
+        }
+        let q_per_var = 1.0 / var_per_q.max(1e-300);
+        let mut p_s_per_var = ps;
+        for row in p_s_per_var.iter_mut() {
+            for v in row.iter_mut() {
+                *v *= q_per_var;
+            }
+        }
         let window_n = (p.offset.window_s * fs).round().max(2.0) as u64;
         Ok(Self {
             dt,
@@ -124,9 +177,9 @@ impl Coefficients {
             q_rate_gain: p.rate_activity_gain * (1.0 - rho * rho),
             c1,
             c2,
-            q_s_per_var: g0_per_var / f,
-            p_s_per_var: [g0_per_var, g0_per_var * g1_per_g0],
-            h_s,
+            q_s_per_var: q_per_var,
+            p_s_per_var,
+            m,
             r_v: p.noise_sd_mps2 * p.noise_sd_mps2,
             act_alpha: 1.0 - (-dt / a.activity_tau_s).exp(),
             var_min: a.sd_min_mps2 * a.sd_min_mps2,
@@ -147,10 +200,11 @@ impl Coefficients {
 /// checkpoint (`state()` / `set_state()`).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct State {
-    /// Per axis `[h, h', s_t, s_{t-1}]`, m/s^2 and m/s^3.
-    pub x: [[f64; 4]; 3],
+    /// Per axis `[h, h', s_t, s_{t-1}, s_{t-2}]`, m/s^2 and m/s^3 (s in
+    /// the units that make its `zeros_at_dc`-th difference m/s^2).
+    pub x: [[f64; NS]; 3],
     /// Shared covariance of the per-axis state.
-    pub p: M4,
+    pub p: MS,
     /// Running acceleration variance (activity), (m/s^2)^2 per axis.
     pub activity: f64,
     /// Running mean square of the gravity rate, (m/s^3)^2 per axis.
@@ -180,6 +234,21 @@ pub struct Kalman {
     /// Gravity before the last update and its variance per axis (for the
     /// smoother); infinite variance when the last step (re)initialised.
     prior: (V3, f64),
+    /// Noise schedule for the next prediction (the smoother's final passes):
+    /// acceleration variance per axis, (m/s^2)^2, and rate variance of h'
+    /// per axis, (m/s^3)^2, in place of the causal activity estimates.
+    schedule: Option<(f64, f64)>,
+    /// Gravity and its rate before the last update, with their covariance.
+    joint_prior: Option<Joint>,
+}
+
+/// Gravity `h = g0 * up` and its rate `h'` with their shared per-axis
+/// covariance `[var h, cov(h, h'), var h']` (for the smoother's fusion).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(crate) struct Joint {
+    pub h: V3,
+    pub hd: V3,
+    pub p: [f64; 3],
 }
 
 impl Kalman {
@@ -192,13 +261,15 @@ impl Kalman {
             c,
             st,
             prior: ([0.0; 3], f64::INFINITY),
+            schedule: None,
+            joint_prior: None,
         })
     }
 
     fn initial_state(params: &Params) -> State {
         State {
-            x: [[0.0; 4]; 3],
-            p: [[0.0; 4]; 4],
+            x: [[0.0; NS]; 3],
+            p: [[0.0; NS]; NS],
             activity: 0.0,
             rate_activity: 0.0,
             offset: OffsetState::new(&params.offset),
@@ -231,8 +302,8 @@ impl Kalman {
         if !ok {
             st.initialised = false;
             st.activity = 0.0;
-            st.x = [[0.0; 4]; 3];
-            st.p = [[0.0; 4]; 4];
+            st.x = [[0.0; NS]; 3];
+            st.p = [[0.0; NS]; NS];
         }
         self.st = st;
     }
@@ -262,16 +333,17 @@ impl Kalman {
         };
         let var_a = c.var_min.max(self.st.activity.min(c.var_max));
         for k in 0..3 {
-            self.st.x[k] = [c.g0 * up[k], 0.0, 0.0, 0.0];
+            self.st.x[k] = [c.g0 * up[k], 0.0, 0.0, 0.0, 0.0];
         }
-        let mut p = [[0.0; 4]; 4];
+        let mut p = [[0.0; NS]; NS];
         // Start: h from one sample, its error the acceleration in it.
         p[0][0] = (0.3 * c.g0).powi(2);
         p[1][1] = c.q_rate / (1.0 - c.rho * c.rho);
-        p[2][2] = c.p_s_per_var[0] * var_a;
-        p[3][3] = c.p_s_per_var[0] * var_a;
-        p[2][3] = c.p_s_per_var[1] * var_a;
-        p[3][2] = p[2][3];
+        for i in 0..3 {
+            for j in 0..3 {
+                p[2 + i][2 + j] = c.p_s_per_var[i][j] * var_a;
+            }
+        }
         self.st.p = p;
         self.st.initialised = true;
         self.st.since_init_s = 0.0;
@@ -324,6 +396,7 @@ impl Kalman {
             let _ = steps;
         }
         self.prior.1 = f64::INFINITY;
+        self.joint_prior = None;
         if !self.st.initialised {
             if usable {
                 self.init_gravity(y);
@@ -337,6 +410,7 @@ impl Kalman {
                 [self.st.x[0][0], self.st.x[1][0], self.st.x[2][0]],
                 self.st.p[0][0],
             );
+            self.joint_prior = self.joint();
             if usable {
                 self.update(y);
             }
@@ -351,31 +425,43 @@ impl Kalman {
     #[inline(always)]
     fn predict(&mut self) {
         let c = &self.c;
-        let var_a = (c.gain * self.st.activity).clamp(c.var_min, c.var_max);
-        // x = F x, F = [[1,dt,0,0],[0,rho,0,0],[0,0,c1,c2],[0,0,1,0]].
+        let mut var_a = (c.gain * self.st.activity).clamp(c.var_min, c.var_max);
+        let mut q_rate = c.q_rate.max(c.q_rate_gain * self.st.rate_activity);
+        if let Some((va, vr)) = self.schedule {
+            // A scheduled value of 0 leaves the causal estimate in place.
+            if va > 0.0 {
+                var_a = va;
+            }
+            if vr > 0.0 {
+                q_rate = vr * (1.0 - c.rho * c.rho);
+            }
+        }
+        // x = F x: h += dt h', h' *= rho, s AR(2) and shifted.
         for x in self.st.x.iter_mut() {
             let s1 = c.c1 * x[2] + c.c2 * x[3];
-            *x = [x[0] + c.dt * x[1], c.rho * x[1], s1, x[2]];
+            *x = [x[0] + c.dt * x[1], c.rho * x[1], s1, x[2], x[3]];
         }
         // P = F P F^T + Q, written out for this F.
         let p = &self.st.p;
-        // A = F P.
-        let mut a: M4 = [[0.0; 4]; 4];
-        for j in 0..4 {
+        let mut a: MS = [[0.0; NS]; NS];
+        for j in 0..NS {
             a[0][j] = p[0][j] + c.dt * p[1][j];
             a[1][j] = c.rho * p[1][j];
             a[2][j] = c.c1 * p[2][j] + c.c2 * p[3][j];
             a[3][j] = p[2][j];
+            a[4][j] = p[3][j];
         }
-        // P' = A F^T.
-        let mut q: M4 = [[0.0; 4]; 4];
-        for i in 0..4 {
-            q[i][0] = a[i][0] + c.dt * a[i][1];
-            q[i][1] = c.rho * a[i][1];
-            q[i][2] = c.c1 * a[i][2] + c.c2 * a[i][3];
-            q[i][3] = a[i][2];
+        let mut q: MS = [[0.0; NS]; NS];
+        for (qi, ai) in q.iter_mut().zip(a.iter()) {
+            *qi = [
+                ai[0] + c.dt * ai[1],
+                c.rho * ai[1],
+                c.c1 * ai[2] + c.c2 * ai[3],
+                ai[2],
+                ai[3],
+            ];
         }
-        q[1][1] += c.q_rate.max(c.q_rate_gain * self.st.rate_activity);
+        q[1][1] += q_rate;
         q[2][2] += c.q_s_per_var * var_a;
         self.st.p = q;
     }
@@ -383,36 +469,32 @@ impl Kalman {
     #[inline(always)]
     fn update(&mut self, y: V3) {
         let c = &self.c;
-        let hs = c.h_s;
+        let [m0, m1, m2] = c.m;
         let p = &mut self.st.p;
-        // P H^T with H = [1, 0, 1, -hs].
-        let ph = [
-            p[0][0] + p[0][2] - hs * p[0][3],
-            p[1][0] + p[1][2] - hs * p[1][3],
-            p[2][0] + p[2][2] - hs * p[2][3],
-            p[3][0] + p[3][2] - hs * p[3][3],
-        ];
+        // P H^T with H = [1, 0, m0, m1, m2].
+        let mut ph = [0.0; NS];
+        for (v, row) in ph.iter_mut().zip(p.iter()) {
+            *v = row[0] + m0 * row[2] + m1 * row[3] + m2 * row[4];
+        }
         let b = self.st.offset.b;
         let dn = norm(sub(y, b)) - c.g0;
-        let s = ph[0] + ph[2] - hs * ph[3] + c.r_v + c.norm_gain * dn * dn;
+        let s = ph[0] + m0 * ph[2] + m1 * ph[3] + m2 * ph[4] + c.r_v + c.norm_gain * dn * dn;
         let inv_s = 1.0 / s;
-        let k = [ph[0] * inv_s, ph[1] * inv_s, ph[2] * inv_s, ph[3] * inv_s];
+        let mut k = [0.0; NS];
+        for (ki, v) in k.iter_mut().zip(ph.iter()) {
+            *ki = v * inv_s;
+        }
         let mut z2 = 0.0;
         for (ax, x) in self.st.x.iter_mut().enumerate() {
-            let z = y[ax] - b[ax] - (x[0] + x[2] - hs * x[3]);
+            let z = y[ax] - b[ax] - (x[0] + m0 * x[2] + m1 * x[3] + m2 * x[4]);
             z2 += z * z;
-            for i in 0..4 {
-                x[i] += k[i] * z;
+            for (xi, ki) in x.iter_mut().zip(k.iter()) {
+                *xi += ki * z;
             }
         }
-        for i in 0..4 {
-            for j in 0..4 {
-                p[i][j] -= k[i] * ph[j];
-            }
-        }
-        for i in 0..4 {
-            for j in 0..i {
-                let v = 0.5 * (p[i][j] + p[j][i]);
+        for i in 0..NS {
+            for j in 0..=i {
+                let v = p[i][j] - k[i] * ph[j];
                 p[i][j] = v;
                 p[j][i] = v;
             }
@@ -495,6 +577,26 @@ impl Kalman {
         self.prior
     }
 
+    fn joint(&self) -> Option<Joint> {
+        let x = &self.st.x;
+        let p = &self.st.p;
+        self.st.initialised.then_some(Joint {
+            h: [x[0][0], x[1][0], x[2][0]],
+            hd: [x[0][1], x[1][1], x[2][1]],
+            p: [p[0][0], p[0][1], p[1][1]],
+        })
+    }
+
+    /// Gravity and rate before the last update (`None`: no prediction).
+    pub(crate) fn joint_prior(&self) -> Option<Joint> {
+        self.joint_prior
+    }
+
+    /// Gravity and rate after the last update (`None`: not initialised).
+    pub(crate) fn joint_posterior(&self) -> Option<Joint> {
+        self.joint()
+    }
+
     /// Gravity (g0 * up) after the last update and its variance per axis.
     pub fn gravity_posterior(&self) -> (V3, f64) {
         let v = if self.st.initialised {
@@ -509,6 +611,13 @@ impl Kalman {
     /// with a known offset track).
     pub fn set_offset(&mut self, b: V3) {
         self.st.offset.b = b;
+    }
+
+    /// Use this acceleration variance ((m/s^2)^2 per axis) and rate variance
+    /// ((m/s^3)^2 per axis, of h') for the coming predictions instead of the
+    /// causal activity estimates (the smoother's two-sided schedule).
+    pub(crate) fn set_schedule(&mut self, var_a: f64, var_rate: f64) {
+        self.schedule = Some((var_a, var_rate));
     }
 
     /// Run over a batch of samples.

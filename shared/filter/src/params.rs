@@ -100,10 +100,13 @@ pub struct AccelerationModel {
     pub freq_hz: f64,
     /// Damping ratio of the AR(2) poles (0 < damping; 1 = critically damped).
     pub damping: f64,
-    /// Enforce the paper's assumption 2 (acceleration has zero mean): the
-    /// AR(2) drives the first difference, so the model has no power at DC
-    /// (ALGORITHM.md §8.1).
-    pub zero_dc: bool,
+    /// Zeros of the acceleration model at DC, 0, 1 or 2 (default 1). The
+    /// AR(2) drives a process `s` and the acceleration is its `d`-th
+    /// difference, `a = (1 - z^-1)^d s`. 0: the paper's plain AR; 1: the
+    /// paper's assumption 2 enforced (acceleration has zero mean, no power at
+    /// DC, ALGORITHM.md §8.1); 2: also the velocity is bounded (`s` is then
+    /// a position: a body-worn sensor does not drift away).
+    pub zeros_at_dc: u32,
     /// AR(2) coefficients identified by `incline identify` at `ar_rate_hz`;
     /// when set (and the rate matches) they replace `freq_hz` / `damping`.
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -132,7 +135,7 @@ impl Default for AccelerationModel {
         Self {
             freq_hz: 1.0,
             damping: 0.7,
-            zero_dc: true,
+            zeros_at_dc: 1,
             ar: None,
             ar_rate_hz: None,
             sd_min_mps2: 0.05,
@@ -212,6 +215,105 @@ impl Default for GyroModel {
     }
 }
 
+/// Settings of the offline smoother (ALGORITHM.md §8.6). The smoother has
+/// the whole recording, so it smooths harder than the causal filter and
+/// adapts its strength to the motion seen from both sides: after a pilot
+/// smoothing it measures, two-sided, the power of the rate of the up vector
+/// and of the residual acceleration, and sets the process and acceleration
+/// noise of its final passes from them (strong smoothing in quiet periods,
+/// fast tracking during movement).
+///
+/// Each `Option` field overrides the top-level setting of the same name for
+/// the smoother only (`None`: use the top-level value).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SmootherModel {
+    /// Overrides `rate_sd_radps` (rad/s).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub rate_sd_radps: Option<f64>,
+    /// Overrides `rate_tau_s` (s).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub rate_tau_s: Option<f64>,
+    /// Overrides `noise_sd_mps2` (m/s^2).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub noise_sd_mps2: Option<f64>,
+    /// Overrides `acceleration.freq_hz` (Hz).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub freq_hz: Option<f64>,
+    /// Overrides `acceleration.damping`.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub damping: Option<f64>,
+    /// Overrides `acceleration.sd_min_mps2` (m/s^2).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub sd_min_mps2: Option<f64>,
+    /// Overrides `acceleration.activity_tau_s` (s).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub activity_tau_s: Option<f64>,
+    /// Overrides `acceleration.activity_gain`.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub activity_gain: Option<f64>,
+    /// Overrides `acceleration.norm_gain`.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub norm_gain: Option<f64>,
+    /// Fuse the forward and backward gravity together with their rates
+    /// (2x2 per axis) instead of gravity alone (default true).
+    pub joint_fusion: bool,
+    /// Use the two-sided noise schedule (default true).
+    pub schedule: bool,
+    /// Time constant of the two-sided (forward-backward exponential)
+    /// smoothing of the pilot's rate and acceleration power, s.
+    pub schedule_tau_s: f64,
+    /// Acceleration variance per unit of the pilot's residual acceleration
+    /// power (dimensionless); floored by `sd_min_mps2`.
+    pub schedule_acc_gain: f64,
+    /// Rate variance of h' per unit of the pilot's h' power
+    /// (dimensionless); floored by `schedule_rate_floor_radps`.
+    pub schedule_rate_gain: f64,
+    /// Floor of the scheduled rms rate, rad/s.
+    pub schedule_rate_floor_radps: f64,
+}
+
+impl Default for SmootherModel {
+    fn default() -> Self {
+        Self {
+            rate_sd_radps: Some(0.345),
+            rate_tau_s: Some(0.157),
+            noise_sd_mps2: Some(0.003),
+            freq_hz: Some(2.086),
+            damping: Some(0.459),
+            sd_min_mps2: Some(1.0),
+            activity_tau_s: Some(0.166),
+            activity_gain: Some(1.37),
+            norm_gain: Some(1.26),
+            joint_fusion: true,
+            schedule: true,
+            schedule_tau_s: 0.5,
+            schedule_acc_gain: 1.0,
+            schedule_rate_gain: 1.0,
+            schedule_rate_floor_radps: 0.05,
+        }
+    }
+}
+
+impl SmootherModel {
+    /// No overrides, no schedule: the smoother runs the causal settings.
+    pub fn plain() -> Self {
+        Self {
+            rate_sd_radps: None,
+            rate_tau_s: None,
+            noise_sd_mps2: None,
+            freq_hz: None,
+            damping: None,
+            sd_min_mps2: None,
+            activity_tau_s: None,
+            activity_gain: None,
+            norm_gain: None,
+            schedule: false,
+            ..Self::default()
+        }
+    }
+}
+
 /// Every setting of the filters. `Params::default()` serves unknown
 /// recordings; a TOML file (`--params`) may refine any key.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -239,6 +341,8 @@ pub struct Params {
     pub offset: OffsetModel,
     /// The gyroscope model.
     pub gyro: GyroModel,
+    /// The smoother's own settings and overrides.
+    pub smoother: SmootherModel,
     /// Device range, m/s^2: a sample with an axis at or beyond it is flagged
     /// saturated and not used. `None`: no check.
     pub saturation_mps2: Option<f64>,
@@ -265,12 +369,58 @@ impl Default for Params {
             acceleration: AccelerationModel::default(),
             offset: OffsetModel::default(),
             gyro: GyroModel::default(),
+            smoother: SmootherModel::default(),
             saturation_mps2: None,
             gap_intervals: 2.5,
             settle_s: 2.0,
             lowpass_cutoff_hz: 4.0,
             lowpass_order: 4,
         }
+    }
+}
+
+impl Params {
+    /// The settings the smoother's passes run with: these, with the
+    /// `smoother` overrides applied (and `sd_max_mps2` raised to the floor
+    /// when the override would cross it).
+    pub fn for_smoother(&self) -> Params {
+        let mut p = self.clone();
+        let s = &self.smoother;
+        if let Some(v) = s.rate_sd_radps {
+            p.rate_sd_radps = v;
+        }
+        if let Some(v) = s.rate_tau_s {
+            p.rate_tau_s = v;
+        }
+        if let Some(v) = s.noise_sd_mps2 {
+            p.noise_sd_mps2 = v;
+        }
+        let a = &mut p.acceleration;
+        if let Some(v) = s.freq_hz {
+            a.freq_hz = v;
+            // Identified coefficients describe another model: the override wins.
+            a.ar = None;
+            a.ar_rate_hz = None;
+        }
+        if let Some(v) = s.damping {
+            a.damping = v;
+            a.ar = None;
+            a.ar_rate_hz = None;
+        }
+        if let Some(v) = s.sd_min_mps2 {
+            a.sd_min_mps2 = v;
+            a.sd_max_mps2 = a.sd_max_mps2.max(v);
+        }
+        if let Some(v) = s.activity_tau_s {
+            a.activity_tau_s = v;
+        }
+        if let Some(v) = s.activity_gain {
+            a.activity_gain = v;
+        }
+        if let Some(v) = s.norm_gain {
+            a.norm_gain = v;
+        }
+        p
     }
 }
 
@@ -333,6 +483,13 @@ impl Params {
                 why: "must be >= acceleration.sd_min_mps2",
             });
         }
+        if a.zeros_at_dc > 2 {
+            return Err(ParamsError {
+                key: "acceleration.zeros_at_dc",
+                value: a.zeros_at_dc.to_string(),
+                why: "must be 0, 1 or 2",
+            });
+        }
         positive("acceleration.activity_tau_s", a.activity_tau_s)?;
         non_negative("acceleration.activity_gain", a.activity_gain)?;
         non_negative("acceleration.norm_gain", a.norm_gain)?;
@@ -381,6 +538,35 @@ impl Params {
         positive("gyro.noise_sd_radps", g.noise_sd_radps)?;
         positive("gyro.bias_prior_sd_radps", g.bias_prior_sd_radps)?;
         non_negative("gyro.bias_rw_radps_per_sqrt_s", g.bias_rw_radps_per_sqrt_s)?;
+        let sm = &self.smoother;
+        for (key, v) in [
+            ("smoother.rate_sd_radps", sm.rate_sd_radps),
+            ("smoother.rate_tau_s", sm.rate_tau_s),
+            ("smoother.noise_sd_mps2", sm.noise_sd_mps2),
+            ("smoother.freq_hz", sm.freq_hz),
+            ("smoother.damping", sm.damping),
+            ("smoother.sd_min_mps2", sm.sd_min_mps2),
+            ("smoother.activity_tau_s", sm.activity_tau_s),
+        ] {
+            if let Some(v) = v {
+                positive(key, v)?;
+            }
+        }
+        for (key, v) in [
+            ("smoother.activity_gain", sm.activity_gain),
+            ("smoother.norm_gain", sm.norm_gain),
+        ] {
+            if let Some(v) = v {
+                non_negative(key, v)?;
+            }
+        }
+        positive("smoother.schedule_tau_s", sm.schedule_tau_s)?;
+        non_negative("smoother.schedule_acc_gain", sm.schedule_acc_gain)?;
+        non_negative("smoother.schedule_rate_gain", sm.schedule_rate_gain)?;
+        positive(
+            "smoother.schedule_rate_floor_radps",
+            sm.schedule_rate_floor_radps,
+        )?;
         if let Some(s) = self.saturation_mps2 {
             positive("saturation_mps2", s)?;
         }

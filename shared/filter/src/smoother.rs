@@ -13,7 +13,8 @@
 //! Memory: one gravity vector and variance per sample, plus one offset per
 //! window.
 
-use crate::math::{inv3, mat_vec, norm, scale, sub, M3, V3};
+use crate::math::{dot, inv3, is_finite3, mat_vec, norm, scale, sub, M3, V3};
+use crate::kalman::Joint;
 use crate::{flags, Estimate, EstimateError, Kalman, Params, Sample};
 
 /// A sample seen backwards in time: t -> -t, rate of turn reversed.
@@ -52,9 +53,10 @@ pub fn smooth(
     fs: f64,
 ) -> Result<Vec<Estimate>, EstimateError> {
     let n = samples.len();
+    let sp = params.for_smoother();
     // Passes 1-2: the offset from both directions.
-    let fwd = offset_track(&mut Kalman::new(params, fs)?, samples, false);
-    let bwd = offset_track(&mut Kalman::new(params, fs)?, samples, true);
+    let fwd = offset_track(&mut Kalman::new(&sp, fs)?, samples, false);
+    let bwd = offset_track(&mut Kalman::new(&sp, fs)?, samples, true);
     let prior_var = params.offset.prior_sd_mps2.powi(2);
     let b0 = params.offset.initial_mps2;
     let prior_p: M3 = [
@@ -102,32 +104,142 @@ pub fn smooth(
         }
         let _ = &mut bi;
     }
-    // Passes 3-4: gravity with the fused offset held fixed.
-    let mut fixed = params.clone();
+    // Passes 3-4: gravity with the fused offset held fixed (the pilot).
+    let mut fixed = sp.clone();
     fixed.offset.estimate = false;
-    let mut kf = Kalman::new(&fixed, fs)?;
-    let mut fwd_g: Vec<(V3, f64, u32)> = Vec::with_capacity(n);
-    for (i, s) in samples.iter().enumerate() {
-        kf.set_offset(fused[i].0);
-        let e = kf.step(s);
-        let (h, v) = kf.gravity_posterior();
-        fwd_g.push((h, v, e.flags));
+    let (mut up, fl) = gravity_passes(samples, &fixed, fs, &fused, None)?;
+    // Passes 5-6: again, with the noise scheduled from the pilot, two-sided.
+    if sp.smoother.schedule && n > 2 {
+        let sched = schedule(samples, &sp, fs, &fused, &up);
+        up = gravity_passes(samples, &fixed, fs, &fused, Some(&sched))?.0;
     }
-    let mut kb = Kalman::new(&fixed, fs)?;
     let g0 = params.gravity_mps2;
     let axis = params.reference_axis.index();
-    let mut out = vec![
-        Estimate {
-            t: 0.0,
-            incl_deg: 0.0,
-            up: [0.0; 3],
-            offset: [0.0; 3],
-            offset_sd: [0.0; 3],
-            free_acc: [0.0; 3],
-            flags: 0,
-        };
-        n
-    ];
+    Ok(samples
+        .iter()
+        .enumerate()
+        .map(|(i, s)| {
+            let (b, sd) = fused[i];
+            let u = up[i];
+            let usable = fl[i] & flags::NOT_USED == 0;
+            Estimate {
+                t: if s.t.is_finite() { s.t } else { 0.0 },
+                incl_deg: crate::math::incl_deg(u, axis),
+                up: u,
+                offset: b,
+                offset_sd: sd,
+                free_acc: if usable {
+                    sub(sub(s.acc, scale(u, g0)), b)
+                } else {
+                    [0.0; 3]
+                },
+                flags: fl[i] & !(flags::OFFSET_UPDATED | flags::QUASI_STATIC | flags::SETTLING),
+            }
+        })
+        .collect())
+}
+
+/// Per-sample noise for the final passes: (acceleration variance, rate
+/// variance of h'), both per axis, from the pilot's up track, smoothed
+/// forward and backward so that both directions see the same schedule.
+fn schedule(
+    samples: &[Sample],
+    p: &Params,
+    fs: f64,
+    fused: &[(V3, V3)],
+    up: &[V3],
+) -> Vec<(f64, f64)> {
+    let n = samples.len();
+    let g0 = p.gravity_mps2;
+    let sm = &p.smoother;
+    let mut acc = vec![0.0; n];
+    let mut rate = vec![0.0; n];
+    let mut last_a = 0.0;
+    for i in 0..n {
+        let y = samples[i].acc;
+        if is_finite3(y) {
+            let a = sub(sub(y, fused[i].0), scale(up[i], g0));
+            last_a = dot(a, a) / 3.0;
+        }
+        acc[i] = last_a;
+        let (lo, hi) = (i.saturating_sub(1), (i + 1).min(n - 1));
+        let d = sub(up[hi], up[lo]);
+        let span = (hi - lo).max(1) as f64 / fs;
+        rate[i] = g0 * g0 * dot(d, d) / (span * span) / 3.0;
+    }
+    let alpha = 1.0 - (-1.0 / (fs * sm.schedule_tau_s)).exp();
+    for x in [&mut acc, &mut rate] {
+        let mut m = x[0];
+        for v in x.iter_mut() {
+            m += alpha * (*v - m);
+            *v = m;
+        }
+        let mut m = x[n - 1];
+        for v in x.iter_mut().rev() {
+            m += alpha * (*v - m);
+            *v = m;
+        }
+    }
+    let a = &p.acceleration;
+    let (vmin, vmax) = (a.sd_min_mps2.powi(2), a.sd_max_mps2.powi(2));
+    let rfloor = (g0 * sm.schedule_rate_floor_radps).powi(2);
+    acc.iter()
+        .zip(&rate)
+        .map(|(&va, &vr)| {
+            // A gain of 0 leaves that noise to the causal estimate (0 = none).
+            let va = if sm.schedule_acc_gain > 0.0 {
+                (sm.schedule_acc_gain * va).clamp(vmin, vmax)
+            } else {
+                0.0
+            };
+            let vr = if sm.schedule_rate_gain > 0.0 {
+                (sm.schedule_rate_gain * vr).max(rfloor)
+            } else {
+                0.0
+            };
+            (
+                if va.is_finite() { va } else { vmax },
+                if vr.is_finite() { vr } else { rfloor },
+            )
+        })
+        .collect()
+}
+
+/// The forward pass and the backward pass over gravity with the offset track
+/// held fixed, fused per sample: the forward posterior with the backward
+/// prediction (which has not seen that sample), weighted by their variances,
+/// projected back on the sphere. Returns the up vector and the forward
+/// flags per sample.
+fn gravity_passes(
+    samples: &[Sample],
+    fixed: &Params,
+    fs: f64,
+    fused: &[(V3, V3)],
+    sched: Option<&[(f64, f64)]>,
+) -> Result<(Vec<V3>, Vec<u32>), EstimateError> {
+    let n = samples.len();
+    let mut kf = Kalman::new(fixed, fs)?;
+    let joint = fixed.smoother.joint_fusion;
+    let mut fwd_g: Vec<(V3, f64)> = Vec::with_capacity(n);
+    let mut fwd_j: Vec<Option<Joint>> = Vec::with_capacity(if joint { n } else { 0 });
+    let mut fl = Vec::with_capacity(n);
+    for (i, s) in samples.iter().enumerate() {
+        kf.set_offset(fused[i].0);
+        if let Some(sc) = sched {
+            kf.set_schedule(sc[i].0, sc[i].1);
+        }
+        let e = kf.step(s);
+        let (h, v) = kf.gravity_posterior();
+        fwd_g.push((h, v));
+        if joint {
+            fwd_j.push(kf.joint_posterior());
+        }
+        fl.push(e.flags);
+    }
+    let mut kb = Kalman::new(fixed, fs)?;
+    let g0 = fixed.gravity_mps2;
+    let axis = fixed.reference_axis.index();
+    let mut out = vec![[0.0; 3]; n];
     let mut prev_up = {
         let mut u = [0.0; 3];
         u[axis] = 1.0;
@@ -137,10 +249,27 @@ pub fn smooth(
         let i = n - 1 - j;
         let s = &samples[i];
         kb.set_offset(fused[i].0);
+        if let Some(sc) = sched {
+            // The backward step into sample i predicts across the interval
+            // (i, i+1]: use that interval's schedule.
+            let k = (i + 1).min(n - 1);
+            kb.set_schedule(sc[k].0, sc[k].1);
+        }
         let eb = kb.step(&reversed(s));
         let (hb, vb) = kb.gravity_prior();
-        let (hf, vf, fl) = fwd_g[i];
-        let h = match (vf.is_finite(), vb.is_finite()) {
+        let (hf, vf) = fwd_g[i];
+        let fused_joint = if joint {
+            match (fwd_j[i], kb.joint_prior()) {
+                (Some(f), Some(b)) => fuse_joint(&f, &b),
+                _ => None,
+            }
+        } else {
+            None
+        };
+        let h = if let Some(h) = fused_joint {
+            h
+        } else {
+            match (vf.is_finite(), vb.is_finite()) {
             (true, true) => {
                 let w = vb / (vf + vb);
                 [
@@ -152,6 +281,7 @@ pub fn smooth(
             (true, false) => hf,
             (false, true) => hb,
             (false, false) => scale(eb.up, g0),
+            }
         };
         let nh = norm(h);
         let up = if nh > 1e-6 && nh.is_finite() {
@@ -160,23 +290,33 @@ pub fn smooth(
             prev_up
         };
         prev_up = up;
-        let (b, sd) = fused[i];
-        let usable = fl & flags::NOT_USED == 0;
-        out[i] = Estimate {
-            t: s.t,
-            incl_deg: crate::math::incl_deg(up, axis),
-            up,
-            offset: b,
-            offset_sd: sd,
-            free_acc: if usable {
-                sub(sub(s.acc, scale(up, g0)), b)
-            } else {
-                [0.0; 3]
-            },
-            flags: fl & !(flags::OFFSET_UPDATED | flags::QUASI_STATIC | flags::SETTLING),
-        };
+        out[i] = up;
     }
-    Ok(out)
+    Ok((out, fl))
+}
+
+/// Fuse forward `[h, h']` with the backward prediction (time reversed, so
+/// its rate has the other sign), per axis, in information form with the
+/// shared 2x2 covariances. `None` when a covariance is not positive.
+fn fuse_joint(f: &Joint, b: &Joint) -> Option<V3> {
+    let inv2 = |p: [f64; 3]| -> Option<[f64; 3]> {
+        let det = p[0] * p[2] - p[1] * p[1];
+        (det > 0.0 && det.is_finite()).then(|| [p[2] / det, -p[1] / det, p[0] / det])
+    };
+    // Backward rate reversed: cov(h, -h') = -cov(h, h').
+    let fi = inv2(f.p)?;
+    let bi = inv2([b.p[0], -b.p[1], b.p[2]])?;
+    let s = [fi[0] + bi[0], fi[1] + bi[1], fi[2] + bi[2]];
+    let ps = inv2(s)?;
+    let mut h = [0.0; 3];
+    for k in 0..3 {
+        let (xf0, xf1) = (f.h[k], f.hd[k]);
+        let (xb0, xb1) = (b.h[k], -b.hd[k]);
+        let y0 = fi[0] * xf0 + fi[1] * xf1 + bi[0] * xb0 + bi[1] * xb1;
+        let y1 = fi[1] * xf0 + fi[2] * xf1 + bi[1] * xb0 + bi[2] * xb1;
+        h[k] = ps[0] * y0 + ps[1] * y1;
+    }
+    h.iter().all(|v| v.is_finite()).then_some(h)
 }
 
 /// Information-form fusion of two estimates that share one prior: the

@@ -20,6 +20,11 @@
 //!   `R/nodes/<id>/P*` (node details, service and port tags),
 //!   `R/P<id>.event` (the listeners' Unix datagram sockets).
 //!
+//! * `/dev/shm/P<hash>_node.<iceoryx2 version>.global_mgmt`: the station's
+//!   *domain segment* (a node counter for unique ids). iceoryx2 never removes
+//!   it by design (it outlives every node); [`cleanup_station`] does, and
+//!   [`is_domain_segment`] recognises it.
+//!
 //! Shared memory and the files under `R` belong together: [`cleanup_station`]
 //! removes both or, while a node of the station is alive, neither.
 
@@ -166,14 +171,31 @@ pub struct StationCleanupReport {
     /// Services that were still registered with no node left, and were
     /// removed by force.
     pub services_removed: Vec<String>,
-    /// Files that iceoryx2 had not removed (shared memory and files under
-    /// the root path), deleted last. Empty after a clean shutdown.
+    /// The station's domain segment was removed (it exists once any node of
+    /// the station was created; iceoryx2 keeps it by design).
+    pub domain_segment_removed: bool,
+    /// Other files that iceoryx2 had not removed (shared memory and files
+    /// under the root path), deleted last. Empty after a clean shutdown.
     pub files_removed: Vec<PathBuf>,
+}
+
+/// File-name suffix of a station's domain segment (`..global_mgmt`), the
+/// one file iceoryx2 0.10 keeps after the last node of a prefix is gone.
+pub const DOMAIN_SEGMENT_SUFFIX: &str = ".global_mgmt";
+
+/// True for the station's domain segment
+/// (`/dev/shm/<prefix><hash>_node.<version>.global_mgmt`), which iceoryx2
+/// keeps while the station is not running; false for every other file.
+pub fn is_domain_segment(path: &Path) -> bool {
+    path.starts_with(SHM_DIR)
+        && path
+            .file_name()
+            .is_some_and(|n| n.to_string_lossy().ends_with(DOMAIN_SEGMENT_SUFFIX))
 }
 
 /// Removes every resource of `station`: dead nodes' resources, services
 /// left registered, and finally any file of its prefix under /dev/shm and the
-/// root path. For the supervisor after all its children have exited (and it
+/// root path, including the domain segment iceoryx2 keeps by design. For the supervisor after all its children have exited (and it
 /// has dropped its own nodes); refuses with [`CleanupError::StationInUse`]
 /// while any node of the station is alive.
 pub fn cleanup_station(station: &Station) -> Result<StationCleanupReport, CleanupError> {
@@ -245,7 +267,11 @@ pub fn cleanup_station(station: &Station) -> Result<StationCleanupReport, Cleanu
         if let Some(parent) = path.parent() {
             parents.insert(parent.to_path_buf());
         }
-        report.files_removed.push(path);
+        if is_domain_segment(&path) {
+            report.domain_segment_removed = true;
+        } else {
+            report.files_removed.push(path);
+        }
     }
     // Node directories (`R/nodes/<id>/`) carry no prefix; remove those that
     // held only this station's files.

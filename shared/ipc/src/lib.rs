@@ -23,8 +23,8 @@ pub mod station;
 pub mod stream;
 
 pub use cleanup::{
-    cleanup_dead_nodes, cleanup_station, station_files, CleanupError, DeadNodeReport,
-    StationCleanupReport,
+    cleanup_dead_nodes, cleanup_station, is_domain_segment, station_files, CleanupError,
+    DeadNodeReport, StationCleanupReport,
 };
 pub use clock::monotonic_ns;
 pub use event_loop::{

@@ -16,7 +16,7 @@ use std::thread::JoinHandle;
 use std::time::Duration;
 
 use incline_ipc::{
-    cleanup_dead_nodes, cleanup_station, monotonic_ns, station_files, EventLoop, Flow, LoopExit,
+    cleanup_dead_nodes, cleanup_station, is_domain_segment, monotonic_ns, station_files, EventLoop, Flow, LoopExit,
     PublisherEvent, RawSubscriber, Station, StopHandle, StopSignal, StreamEvent,
 };
 use incline_layout::{raw_flags, RawSample};
@@ -119,9 +119,18 @@ fn expect_line(out: &mut BufReader<ChildStdout>, starts: &str) -> String {
     line
 }
 
+/// After every process of the station has exited: iceoryx2 removed all but
+/// the domain segment (kept by design); `cleanup_station` removes that, and
+/// then no file of the prefix remains.
 fn assert_no_files(station: &Station) {
     let left = station_files(station).expect("list station files");
-    assert!(left.is_empty(), "files left behind: {left:#?}");
+    let unexpected: Vec<_> = left.iter().filter(|p| !is_domain_segment(p)).collect();
+    assert!(unexpected.is_empty(), "files left behind: {unexpected:#?}");
+    let report = cleanup_station(station).expect("cleanup station");
+    assert!(report.files_removed.is_empty(), "{report:?}");
+    assert!(report.services_removed.is_empty(), "{report:?}");
+    let left = station_files(station).expect("list station files");
+    assert!(left.is_empty(), "files left after cleanup_station: {left:#?}");
 }
 
 fn percentile(sorted: &[u64], p: f64) -> u64 {
@@ -241,6 +250,20 @@ fn burst_is_received_without_loss() {
         expect_line(&mut out, "ready");
 
         let (exit, rx) = receive_until_end(&sub, &stop);
+        if exit != LoopExit::Stopped {
+            let mut rest = String::new();
+            let _ = std::io::Read::read_to_string(&mut out, &mut rest);
+            eprintln!(
+                "DEBUG burst: got {} samples, last {:?}, misses {}, events {:?}, child said {rest:?}, status {:?}",
+                rx.samples.len(),
+                rx.samples.last().map(|s| s.seq),
+                rx.deadline_misses,
+                rx.publisher_events,
+                child.try_wait()
+            );
+            let d = sub.drain(|_| {}).expect("drain");
+            eprintln!("DEBUG burst: after: {d:?}");
+        }
         assert_eq!(exit, LoopExit::Stopped);
         assert!(child.wait().expect("wait child").success());
         dog.finish();

@@ -59,7 +59,7 @@ impl Geometry {
         let k = rng.gauss_clip(1.0, 0.05, 0.88, 1.12);
         let s = |v: V3| scale(v, k);
         Geometry {
-            sacrum: s([0.04, -0.10, 0.0]),
+            sacrum: s([0.05, -0.07, 0.0]),
             l5: s([0.10, -0.05, 0.0]),
             t4: s([0.37, -0.09, 0.0]),
             hip_joint: s([0.0, 0.0, -0.09]),

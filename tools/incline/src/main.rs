@@ -1,2 +1,142 @@
-//! The `incline` command line.
-fn main() {}
+//! `incline`: inclination and accelerometer offset from body-worn 3-D
+//! accelerometers (Luinge & Veltink 2004), offline on files.
+//!
+//! Exit codes: 0 success, 1 bad input or configuration, 2 runtime failure.
+
+mod bench;
+mod estimate;
+mod evaluate;
+mod input;
+mod simulate;
+
+use clap::{Parser, Subcommand};
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+#[derive(Parser)]
+#[command(
+    name = "incline",
+    version,
+    about = "Inclination and accelerometer offset from body-worn accelerometers",
+    long_about = "Inclination and accelerometer offset from body-worn 3-D accelerometers, \
+with the Kalman filter of Luinge & Veltink (2004), made to work on real movement.\n\n\
+Typical use:\n  incline estimate day1.cwa -o day1.csv            real-time filter, offline\n  \
+incline estimate day1.cwa -o day1.csv --method smoother   best offline estimate\n  \
+incline simulate --scenario crate --segment trunk --out sim/ --name t1\n  \
+incline evaluate day1.csv truth.csv --plot report.svg"
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Estimate inclination and offset for every sample of a recording.
+    ///
+    /// INPUT is a CSV with header `t,ax,ay,az[,wx,wy,wz]` (s, m/s^2, rad/s) or
+    /// an Axivity .cwa file (AX3/AX6). OUT gets one row per input sample:
+    /// `t,incl_deg,upx,upy,upz,bx,by,bz,sbx,sby,sbz,pitch_deg,roll_deg,fax,fay,faz,flags`
+    /// (up = -g/|g| in the sensor frame; b = offset estimate and sb its
+    /// standard deviation, m/s^2; fa = free acceleration; flags: 1 non-finite,
+    /// 2 saturated, 4 gap before, 8 time not increasing, 16 settling).
+    /// The defaults serve unknown recordings without tuning.
+    Estimate {
+        /// Recording: CSV or .cwa.
+        input: PathBuf,
+        /// Output CSV.
+        #[arg(short = 'o', long = "output")]
+        output: PathBuf,
+        /// kalman: real-time (causal) filter. smoother: offline, uses the
+        /// whole recording. lowpass: zero-phase 4 Hz Butterworth (the paper's
+        /// baseline). lowpass-causal: causal 4 Hz Butterworth.
+        #[arg(long, default_value = "kalman")]
+        method: incline_filter::Method,
+        /// TOML file refining the parameters (see `incline params`).
+        #[arg(long)]
+        params: Option<PathBuf>,
+        /// Reference axis for the inclination (the paper: x, cranial).
+        #[arg(long)]
+        axis: Option<incline_filter::params::Axis>,
+        /// Device range in m/s^2: samples at or beyond it are flagged
+        /// saturated and not used (e.g. 78.5 for +-8 g).
+        #[arg(long)]
+        saturation: Option<f64>,
+    },
+    /// Identify the acceleration model and noise levels from a recording with
+    /// a reference orientation; writes a parameter file for `--params`.
+    Identify {
+        /// Recording (CSV or .cwa).
+        recording: PathBuf,
+        /// Reference: CSV `t,upx,upy,upz[,bx,by,bz]`, one row per sample.
+        truth: PathBuf,
+        /// Output TOML.
+        #[arg(short = 'o', long = "output")]
+        output: PathBuf,
+    },
+    /// Simulate a body-worn accelerometer recording with ground truth.
+    Simulate(simulate::SimulateArgs),
+    /// Compare estimates with a reference: JSON on stdout.
+    Evaluate {
+        /// Estimates (the output of `incline estimate`).
+        estimates: PathBuf,
+        /// Reference: CSV `t,upx,upy,upz[,bx,by,bz]`.
+        truth: PathBuf,
+        /// Write an SVG plot: inclination estimate vs truth, offset error with
+        /// its 3-sd band.
+        #[arg(long)]
+        plot: Option<PathBuf>,
+        /// Reference axis for the inclination.
+        #[arg(long, default_value = "x")]
+        axis: incline_filter::params::Axis,
+    },
+    /// Print the default parameters as TOML (every key, documented in the
+    /// crate docs), a starting point for `--params`.
+    Params,
+    /// Benchmarks that print JSON lines.
+    Bench {
+        #[command(subcommand)]
+        what: bench::BenchWhat,
+    },
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Command::Estimate {
+            input,
+            output,
+            method,
+            params,
+            axis,
+            saturation,
+        } => estimate::run(&input, &output, method, params.as_deref(), axis, saturation),
+        Command::Identify {
+            recording,
+            truth,
+            output,
+        } => estimate::identify(&recording, &truth, &output),
+        Command::Simulate(args) => simulate::run(&args),
+        Command::Evaluate {
+            estimates,
+            truth,
+            plot,
+            axis,
+        } => evaluate::run(&estimates, &truth, plot.as_deref(), axis),
+        Command::Params => toml::to_string(&incline_filter::Params::default())
+            .map(|s| print!("{s}"))
+            .map_err(anyhow::Error::from),
+        Command::Bench { what } => bench::run(what),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("incline: {e:#}");
+            if e.downcast_ref::<std::io::Error>().is_some() && !e.to_string().contains("reading") {
+                ExitCode::from(2)
+            } else {
+                ExitCode::from(1)
+            }
+        }
+    }
+}

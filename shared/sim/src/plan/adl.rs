@@ -322,6 +322,8 @@ impl AdlPlan {
             // Roll over: hips lifted a little, trunk leads, thigh follows.
             let d = r.range(1.6, 3.0);
             let lift = r.range(0.03, 0.08);
+            body.ch[HIP + 2].move_to(t0, t0 + 0.5 * d, pose.z + lift);
+            body.ch[HIP + 2].move_to(t0 + 0.5 * d, t0 + d, pose.z);
             let roll = |ch: usize, tgt: f64, a: f64, b: f64, body: &mut Body| {
                 let cur = body.ch[ch].last_x();
                 let mut t = crate::math::nearest_angle(cur, tgt);
@@ -375,53 +377,76 @@ impl AdlPlan {
         let base = self.pose;
         let u = r.range(0.15, 1.0);
         let mut t = t0 + r.range(0.2, 1.0);
-        while t < t1 - 2.5 {
-            let end = match r.weighted(&[0.25, 0.25, 0.15, 0.15, 0.2]) {
+        let last = t1 - 1.2;
+        loop {
+            match r.weighted(&[0.25, 0.25, 0.15, 0.15, 0.2]) {
                 0 => {
                     // Weight shift.
                     let d = r.range(0.8, 2.0);
+                    if t + d > last {
+                        break;
+                    }
                     shift_hip(body, t, t + d, 0.0, r.sign() * r.range(0.02, 0.06) * u);
-                    move_angle(body, PEL + 1, t, t + d, base.pel[1] + r.sign() * rad(r.range(1.0, 3.0)) * u);
-                    t + d
+                    let lat = base.pel[1] + r.sign() * rad(r.range(1.0, 3.0)) * u;
+                    move_angle(body, PEL + 1, t, t + d, lat);
+                    t += d;
                 }
                 1 => {
                     // A step or two.
                     let d = r.range(0.7, 1.5);
+                    if t + d > last {
+                        break;
+                    }
                     shift_hip(body, t, t + d, r.range(-0.3, 0.3) * u, r.range(-0.2, 0.2) * u);
                     let psi = body.ch[HEADING].last_x() + rad(r.gauss(0.0, 20.0)) * u;
                     move_angle(body, HEADING, t, t + d, psi);
                     steps(body, r, t, t + d, 0.025 * u);
-                    t + d
+                    t += d;
                 }
                 2 => {
                     // Bend / reach and come back.
                     let dn = r.range(0.6, 1.5) / (0.5 + u);
                     let hold = r.range(0.3, 2.5);
+                    if t + 2.0 * dn + hold > last {
+                        break;
+                    }
                     let depth = rad(r.range(10.0, 45.0)) * u;
                     let bent = Pose {
                         pel: [base.pel[0] + 0.45 * depth, base.pel[1], base.pel[2]],
-                        trk: [base.trk[0] + depth, base.trk[1] + rad(r.gauss(0.0, 4.0)), base.trk[2] + rad(r.gauss(0.0, 8.0))],
+                        trk: [
+                            base.trk[0] + depth,
+                            base.trk[1] + rad(r.gauss(0.0, 4.0)),
+                            base.trk[2] + rad(r.gauss(0.0, 8.0)),
+                        ],
                         thi: [base.thi[0] + 0.2 * depth, base.thi[1], base.thi[2]],
                         z: -0.3 * (1.0 - (0.2 * depth).cos()),
                     };
                     move_pose(body, t, t + dn, &bent);
                     move_pose(body, t + dn + hold, t + 2.0 * dn + hold, &base);
-                    t + 2.0 * dn + hold
+                    t += 2.0 * dn + hold;
                 }
                 3 => {
                     // Turn round with steps.
                     let dpsi = rad(r.range(30.0, 150.0)) * u * r.sign();
                     let d = 0.6 + dpsi.abs() / 2.0;
+                    if t + d > last {
+                        break;
+                    }
                     let psi = body.ch[HEADING].last_x() + dpsi;
                     move_angle(body, HEADING, t, t + d, psi);
                     steps(body, r, t, t + d, 0.025 * u);
-                    t + d
+                    t += d;
                 }
-                _ => t + r.range(1.0, 4.0),
-            };
-            t = end + r.range(0.2, 1.0);
+                _ => t += r.range(1.0, 4.0),
+            }
+            t += r.range(0.2, 1.0);
+            if t > last {
+                break;
+            }
         }
-        move_pose(body, t.min(t1 - 1.0), t1 - 0.2, &base);
+        // Back to the plain standing pose by the end of the bout.
+        let t_back = t.min(last).max(body.planned_end());
+        move_pose(body, t_back, (t_back + 1.0).min(t1), &base);
     }
 
     /// Walking: gait oscillations at the step and stride frequencies, speed
@@ -440,16 +465,16 @@ impl AdlPlan {
             osc(body, ch, t0, t1, ramp, amp, freq, phase);
         };
         let hp = -FRAC_PI_2; // sin(x - π/2) = -cos(x): extreme at heel strike
-        o(body, HIP + 2, 0.013 * k, fstep, hp);
+        o(body, HIP + 2, 0.015 * k, fstep, hp);
         o(body, HIP + 2, 0.0012 * k, 2.0 * fstep, hp);
         o(body, HIP + 1, 0.02 * k, f, PI);
         o(body, SPEED, 0.07 * k, fstep, FRAC_PI_2 + 0.5);
         o(body, PEL, rad(1.5) * k, fstep, 0.3);
         o(body, PEL + 1, rad(3.5) * k, f, 0.0);
         o(body, PEL + 2, rad(4.5) * k, f, FRAC_PI_2);
-        o(body, TRK, rad(1.0) * k, fstep, 0.6);
-        o(body, TRK + 1, rad(2.0) * k, f, 0.2);
-        o(body, TRK + 2, rad(3.0) * k, f, -FRAC_PI_2);
+        o(body, TRK, rad(0.6) * k, fstep, 0.6);
+        o(body, TRK + 1, rad(1.2) * k, f, 0.2);
+        o(body, TRK + 2, rad(2.0) * k, f, -FRAC_PI_2);
         o(body, THI, rad(20.0) * k.sqrt(), f, FRAC_PI_2);
         o(body, THI, rad(3.0), 2.0 * f, 0.4);
         o(body, THI + 1, rad(2.0), f, 0.0);

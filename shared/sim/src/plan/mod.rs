@@ -178,8 +178,8 @@ pub fn steps(body: &mut Body, rng: &mut Rng, t0: f64, t1: f64, amp: f64) {
     let f_stride = n / (2.0 * d);
     let ph = if rng.chance(0.5) { 0.0 } else { std::f64::consts::PI };
     osc(body, HIP + 1, t0, t1, 0.3 * d, amp, f_stride, ph);
-    osc(body, HIP + 2, t0, t1, 0.3 * d, 0.4 * amp, 2.0 * f_stride, -std::f64::consts::FRAC_PI_2);
-    osc(body, PEL + 1, t0, t1, 0.3 * d, 1.5 * amp, f_stride, ph + 0.3);
+    osc(body, HIP + 2, t0, t1, 0.3 * d, 0.15 * amp, 2.0 * f_stride, -std::f64::consts::FRAC_PI_2);
+    osc(body, PEL + 1, t0, t1, 0.3 * d, 0.6 * amp, f_stride, ph + 0.3);
 }
 
 /// What the sway layer should look like.
@@ -201,8 +201,8 @@ pub fn sway(body: &mut Body, rng: &mut Rng, t0: f64, t1: f64, pose: &Pose, kind:
     }
     let (hip_amp, ang_amp, adj_deg, adj_every) = match kind {
         Still::Upright => (0.0025, 0.25, 0.6, 12.0),
-        Still::Seated => (0.0008, 0.35, 1.0, 20.0),
-        Still::Lying => (0.0004, 0.12, 0.8, 40.0),
+        Still::Seated => (0.0015, 0.35, 1.0, 20.0),
+        Still::Lying => (0.0012, 0.15, 0.8, 40.0),
     };
     let ramp = 1.5f64.min(0.3 * (t1 - t0));
     for ch in [HIP, HIP + 1] {
@@ -265,9 +265,8 @@ impl Planner {
             Planner::Crate(p) => p.plan(body),
             Planner::Adl(p) => p.plan(body),
         };
-        // Everything is planned at least to the horizon: afterwards the body
-        // rests (exactly) until the next chunk starts there.
-        let end = end.max(body.planned_end());
+        // Every channel is planned at least to the horizon (some beyond):
+        // a channel rests exactly after its last knot until its next move.
         body.hold_all(end);
         debug_assert!(body.ch[SPEED].last_x().abs() < 1e-12);
         end

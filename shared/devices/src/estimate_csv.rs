@@ -1,0 +1,137 @@
+//! The estimate file format: what `incline estimate` writes and the station's
+//! publisher records, so both produce the same bytes for the same estimates
+//! (one formatter, fixed decimals, no locale).
+//!
+//! Columns: `t,incl_deg,upx,upy,upz,bx,by,bz,sbx,sby,sbz` (the interface;
+//! s, degrees, unit vector, m/s^2, m/s^2), then `pitch_deg,roll_deg`,
+//! `fax,fay,faz` (free acceleration, m/s^2) and `flags`.
+
+use incline_filter::Estimate;
+
+/// The header line, without the newline.
+pub const HEADER: &str =
+    "t,incl_deg,upx,upy,upz,bx,by,bz,sbx,sby,sbz,pitch_deg,roll_deg,fax,fay,faz,flags";
+
+/// Append `v` with `decimals` decimals (round half away from zero), fast
+/// for the common range; non-finite values are written as `nan`/`inf`.
+pub fn push_fixed(out: &mut Vec<u8>, v: f64, decimals: u32) {
+    const POW: [f64; 10] = [1.0, 1e1, 1e2, 1e3, 1e4, 1e5, 1e6, 1e7, 1e8, 1e9];
+    let d = decimals.min(9) as usize;
+    if !v.is_finite() {
+        out.extend_from_slice(if v.is_nan() {
+            b"nan"
+        } else if v > 0.0 {
+            b"inf"
+        } else {
+            b"-inf"
+        });
+        return;
+    }
+    let scaled = (v.abs() * POW[d]).round();
+    if scaled >= 9.0e15 {
+        out.extend_from_slice(format!("{v:.d$}").as_bytes());
+        return;
+    }
+    let mut n = scaled as u64;
+    if v < 0.0 && n != 0 {
+        out.push(b'-');
+    }
+    let mut buf = [0u8; 24];
+    let mut i = buf.len();
+    let mut digits = 0usize;
+    loop {
+        i -= 1;
+        buf[i] = b'0' + (n % 10) as u8;
+        n /= 10;
+        digits += 1;
+        if digits == d {
+            i -= 1;
+            buf[i] = b'.';
+        }
+        if n == 0 && digits > d {
+            break;
+        }
+    }
+    out.extend_from_slice(&buf[i..]);
+}
+
+/// Append one estimate as a CSV row, with the newline.
+pub fn push_row(out: &mut Vec<u8>, e: &Estimate) {
+    let (pitch, roll) = e.pitch_roll_deg();
+    push_fixed(out, e.t, 6);
+    out.push(b',');
+    push_fixed(out, e.incl_deg, 4);
+    for v in e.up {
+        out.push(b',');
+        push_fixed(out, v, 6);
+    }
+    for v in e.offset.iter().chain(e.offset_sd.iter()) {
+        out.push(b',');
+        push_fixed(out, *v, 5);
+    }
+    out.push(b',');
+    push_fixed(out, pitch, 3);
+    out.push(b',');
+    push_fixed(out, roll, 3);
+    for v in e.free_acc {
+        out.push(b',');
+        push_fixed(out, v, 4);
+    }
+    out.push(b',');
+    out.extend_from_slice(e.flags.to_string().as_bytes());
+    out.push(b'\n');
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn f(v: f64, d: u32) -> String {
+        let mut o = Vec::new();
+        push_fixed(&mut o, v, d);
+        String::from_utf8(o).unwrap()
+    }
+
+    #[test]
+    fn fixed_matches_std_formatting() {
+        for &v in &[
+            0.0,
+            1.0,
+            -1.0,
+            0.5,
+            -0.000_04,
+            12.345_678_9,
+            -98.7654,
+            1e9,
+            3.0e-7,
+            179.99995,
+        ] {
+            for d in 0..8 {
+                let want = format!("{v:.*}", d as usize);
+                let want = if want.starts_with("-")
+                    && want.trim_start_matches(['-', '0', '.']).is_empty()
+                {
+                    want[1..].to_string()
+                } else {
+                    want
+                };
+                let got = f(v, d);
+                // std rounds half to even on the binary value; allow the last digit to differ by one.
+                let (a, b): (f64, f64) = (got.parse().unwrap(), want.parse().unwrap());
+                assert!(
+                    (a - b).abs() <= 1.01 / 10f64.powi(d as i32),
+                    "{v} {d}: {got} vs {want}"
+                );
+            }
+        }
+        assert_eq!(f(-0.0, 3), "0.000");
+        assert_eq!(f(-0.00001, 3), "0.000");
+        assert_eq!(f(2.5, 0), "3");
+        assert_eq!(f(f64::NAN, 3), "nan");
+    }
+
+    #[test]
+    fn header_starts_with_the_interface() {
+        assert!(HEADER.starts_with("t,incl_deg,upx,upy,upz,bx,by,bz,sbx,sby,sbz"));
+    }
+}

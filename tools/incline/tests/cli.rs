@@ -1,0 +1,270 @@
+//! End-to-end tests of the `incline` binary: the interfaces users and
+//! checks depend on (commands, flags, the output header), run as a real
+//! process on real files.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+fn bin() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_incline"))
+}
+
+fn data() -> Option<PathBuf> {
+    let d = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../../shared/data");
+    if d.is_dir() {
+        Some(d)
+    } else {
+        eprintln!("skipping: ../shared/data not found");
+        None
+    }
+}
+
+fn tmp(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("incline-cli-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+fn run_ok(c: &mut Command) -> std::process::Output {
+    let o = c.output().unwrap();
+    assert!(
+        o.status.success(),
+        "{:?} failed: {}",
+        c,
+        String::from_utf8_lossy(&o.stderr)
+    );
+    o
+}
+
+const HEADER: &str = "t,incl_deg,upx,upy,upz,bx,by,bz,sbx,sby,sbz";
+
+#[test]
+fn simulate_estimate_evaluate_round_trip_is_deterministic() {
+    let d = tmp("round");
+    for name in ["a", "b"] {
+        run_ok(
+            bin()
+                .args([
+                    "simulate",
+                    "--scenario",
+                    "crate",
+                    "--segment",
+                    "trunk",
+                    "--duration",
+                    "30",
+                    "--seed",
+                    "5",
+                    "--offset",
+                    "0.5,0,0",
+                    "--name",
+                    name,
+                    "--out",
+                ])
+                .arg(&d),
+        );
+    }
+    let a = std::fs::read(d.join("a.csv")).unwrap();
+    assert_eq!(
+        a,
+        std::fs::read(d.join("b.csv")).unwrap(),
+        "simulation is not deterministic"
+    );
+    assert!(d.join("a.truth.csv").is_file() && d.join("meta/a.json").is_file());
+    let rows = a.iter().filter(|&&c| c == b'\n').count() - 1;
+    for method in ["kalman", "smoother", "lowpass", "lowpass-causal"] {
+        let out1 = d.join(format!("{method}1.csv"));
+        let out2 = d.join(format!("{method}2.csv"));
+        for o in [&out1, &out2] {
+            run_ok(
+                bin()
+                    .arg("estimate")
+                    .arg(d.join("a.csv"))
+                    .arg("-o")
+                    .arg(o)
+                    .args(["--method", method]),
+            );
+        }
+        let e1 = std::fs::read(&out1).unwrap();
+        assert_eq!(
+            e1,
+            std::fs::read(&out2).unwrap(),
+            "{method}: output differs between runs"
+        );
+        let text = String::from_utf8(e1).unwrap();
+        assert!(text.starts_with(HEADER), "{method}: header {}", &text[..80]);
+        assert_eq!(
+            text.lines().count() - 1,
+            rows,
+            "{method}: one row per sample"
+        );
+        assert!(
+            !text.contains("nan") && !text.contains("inf"),
+            "{method}: non-finite output"
+        );
+        let ev = run_ok(
+            bin()
+                .arg("evaluate")
+                .arg(&out1)
+                .arg(d.join("a.truth.csv"))
+                .arg("--plot")
+                .arg(d.join("p.svg")),
+        );
+        let j: serde_json::Value = serde_json::from_slice(&ev.stdout).unwrap();
+        let rms = j["rms_incl_deg"].as_f64().unwrap();
+        assert!(rms.is_finite() && rms < 20.0, "{method}: rms {rms}");
+        assert!(j["rms_tilt_deg"].as_f64().unwrap() >= 0.0);
+        assert!(j["offset"]["final_error_mps2"].as_array().unwrap().len() == 3);
+        assert!(std::fs::read_to_string(d.join("p.svg"))
+            .unwrap()
+            .starts_with("<svg"));
+    }
+}
+
+#[test]
+fn cwa_files_estimate_to_finite_rows() {
+    let Some(data) = data() else { return };
+    let d = tmp("cwa");
+    for (file, n) in [("ax3_testfile.cwa", 17_400), ("ax6_testfile.cwa", 11_320)] {
+        for method in ["kalman", "smoother"] {
+            let out = d.join(format!("{file}.{method}.csv"));
+            run_ok(
+                bin()
+                    .arg("estimate")
+                    .arg(data.join("cwa").join(file))
+                    .arg("-o")
+                    .arg(&out)
+                    .args(["--method", method]),
+            );
+            let text = std::fs::read_to_string(&out).unwrap();
+            assert_eq!(text.lines().count() - 1, n, "{file}");
+            for line in text.lines().skip(1) {
+                for v in line.split(',') {
+                    let x: f64 = v.parse().unwrap();
+                    assert!(x.is_finite(), "{file} {method}: {line}");
+                }
+            }
+        }
+    }
+}
+
+#[test]
+fn bad_params_name_the_key() {
+    let d = tmp("params");
+    run_ok(
+        bin()
+            .args(["simulate", "--duration", "5", "--name", "s", "--out"])
+            .arg(&d),
+    );
+    let cases = [
+        ("rate_sd_radps = -1.0\n", "rate_sd_radps"),
+        ("[acceleration]\nfreq_hz = 0.0\n", "acceleration.freq_hz"),
+        ("no_such_key = 1\n", "no_such_key"),
+        ("[offset]\nprior_sd_mps2 = \"big\"\n", "prior_sd_mps2"),
+    ];
+    for (toml, key) in cases {
+        let p = d.join("p.toml");
+        std::fs::write(&p, toml).unwrap();
+        let o = bin()
+            .arg("estimate")
+            .arg(d.join("s.csv"))
+            .arg("-o")
+            .arg(d.join("o.csv"))
+            .arg("--params")
+            .arg(&p)
+            .output()
+            .unwrap();
+        assert_eq!(o.status.code(), Some(1), "{toml}");
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(err.contains(key), "{toml}: {err}");
+    }
+    // The defaults printed by `incline params` are accepted back.
+    let o = run_ok(bin().arg("params"));
+    std::fs::write(d.join("defaults.toml"), &o.stdout).unwrap();
+    run_ok(
+        bin()
+            .arg("estimate")
+            .arg(d.join("s.csv"))
+            .arg("-o")
+            .arg(d.join("o.csv"))
+            .arg("--params")
+            .arg(d.join("defaults.toml")),
+    );
+}
+
+#[test]
+fn corrupt_rows_are_skipped_counted_and_nothing_is_nan() {
+    let d = tmp("corrupt");
+    let mut text = String::from("t,ax,ay,az\n");
+    for i in 0..2000 {
+        let t = i as f64 / 100.0;
+        match i {
+            100 => text.push_str("1.00,garbage,1,2\n"),
+            200 => text.push_str("2.00,NaN,0,9.81\n"),
+            300 => text.push_str("3.00,inf,-inf,9.81\n"),
+            400 => text.push_str("4.00,1,2\n"),
+            _ => text.push_str(&format!("{t:.2},{:.3},0.1,0.2\n", 9.81 * (t * 0.5).cos())),
+        }
+    }
+    std::fs::write(d.join("c.csv"), text).unwrap();
+    let o = run_ok(
+        bin()
+            .arg("estimate")
+            .arg(d.join("c.csv"))
+            .arg("-o")
+            .arg(d.join("o.csv")),
+    );
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains("2 rows skipped"), "{err}");
+    assert!(err.contains("2 non-finite"), "{err}");
+    let out = std::fs::read_to_string(d.join("o.csv")).unwrap();
+    assert_eq!(out.lines().count() - 1, 1998);
+    assert!(!out.contains("nan") && !out.contains("inf"));
+}
+
+#[test]
+fn identify_writes_params_that_estimate_accepts() {
+    let d = tmp("identify");
+    run_ok(
+        bin()
+            .args(["simulate", "--duration", "60", "--name", "s", "--out"])
+            .arg(&d),
+    );
+    run_ok(
+        bin()
+            .arg("identify")
+            .arg(d.join("s.csv"))
+            .arg(d.join("s.truth.csv"))
+            .arg("-o")
+            .arg(d.join("id.toml")),
+    );
+    let t = std::fs::read_to_string(d.join("id.toml")).unwrap();
+    assert!(t.contains("[acceleration]"), "{t}");
+    run_ok(
+        bin()
+            .arg("estimate")
+            .arg(d.join("s.csv"))
+            .arg("-o")
+            .arg(d.join("o.csv"))
+            .arg("--params")
+            .arg(d.join("id.toml")),
+    );
+}
+
+#[test]
+fn bench_filter_prints_one_json_line_per_method() {
+    let o = run_ok(bin().args(["bench", "filter", "--samples", "20000", "--repeat", "1"]));
+    let text = String::from_utf8(o.stdout).unwrap();
+    let methods: Vec<String> = text
+        .lines()
+        .map(|l| {
+            let j: serde_json::Value = serde_json::from_str(l).unwrap();
+            assert!(j["samples_per_s"].as_f64().unwrap() > 0.0);
+            assert_eq!(j["samples"].as_u64(), Some(20000));
+            j["method"].as_str().unwrap().to_string()
+        })
+        .collect();
+    for m in ["kalman", "smoother", "lowpass", "lowpass-causal"] {
+        assert!(methods.iter().any(|x| x == m), "{m} missing: {text}");
+    }
+}
