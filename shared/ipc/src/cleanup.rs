@@ -9,17 +9,19 @@
 //! sure a stopped station "leaves no shared memory behind".
 //!
 //! Where iceoryx2 0.10 keeps a station's resources (prefix `P`, root path
-//! `R`, default `/tmp/iceoryx2/`):
+//! `R`, default `/tmp/iceoryx2/`; `<h>` a hash iceoryx2 adds to flat shared
+//! memory names, `<id>` a u128 port/node/service id):
 //!
-//! * `/dev/shm/P<id>.dynamic` (service dynamic configs),
-//!   `/dev/shm/P<id>.data` (publisher data segments),
-//!   `/dev/shm/P<id>_<id>.connection` (publisher-subscriber queues), and
-//!   the listeners' event bit sets;
+//! * `/dev/shm/P<h>_<id>.dynamic` (a service's dynamic config),
+//!   `/dev/shm/P<h>_<id>.data` (a publisher's data segment, about 2.5 MB for
+//!   a raw stream), `/dev/shm/P<h>_<id>.event_mgmt` (a listener's event
+//!   bits), and the publisher-subscriber connection queues;
 //! * `R/services/P<hash>.service` (static service configs),
-//!   `R/nodes/P<id>.node_monitor` (the lock that tells alive from dead),
-//!   `R/nodes/<id>/P*` (node details, service and port tags),
-//!   `R/P<id>.event` (the listeners' Unix datagram sockets).
-//!
+//!   `R/nodes/P<id>.node_monitor{,_context,_owner_lock}` (the lock that
+//!   tells an alive node from a dead one),
+//!   `R/nodes/<id>/P{node.details,<hash>.service_tag,<id>.port_tag}` (what a
+//!   node owns, for cleaning up after it), `R/P<id>.event` (a listener's Unix
+//!   datagram socket);
 //! * `/dev/shm/P<hash>_node.<iceoryx2 version>.global_mgmt`: the station's
 //!   *domain segment* (a node counter for unique ids). iceoryx2 never removes
 //!   it by design (it outlives every node); [`cleanup_station`] does, and
@@ -327,7 +329,9 @@ fn collect(
         })?;
         let path = entry.path();
         // Entries vanish while others shut down; skip what is gone.
-        let Ok(kind) = entry.file_type() else { continue };
+        let Ok(kind) = entry.file_type() else {
+            continue;
+        };
         if kind.is_dir() {
             if recurse {
                 collect(&path, prefix, true, found)?;

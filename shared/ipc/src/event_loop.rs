@@ -23,8 +23,8 @@ use iceoryx2::prelude::{
     SynchronousMultiplexing, WaitSetBuilder,
 };
 use iceoryx2::waitset::{
-    WaitSetAttachmentError, WaitSetAttachmentId, WaitSetCreateError, WaitSetGuard,
-    WaitSetRunError, WaitSetRunResult,
+    WaitSetAttachmentError, WaitSetAttachmentId, WaitSetCreateError, WaitSetGuard, WaitSetRunError,
+    WaitSetRunResult,
 };
 
 use crate::stream::{DrainError, Drained, StreamPayload, StreamSubscriber};
@@ -223,7 +223,10 @@ where
         })?;
         for (n, ev) in [
             (drained.publishers_connected, PublisherEvent::Connected),
-            (drained.publishers_disconnected, PublisherEvent::Disconnected),
+            (
+                drained.publishers_disconnected,
+                PublisherEvent::Disconnected,
+            ),
             (drained.publishers_died, PublisherEvent::Died),
         ] {
             for _ in 0..n {
@@ -376,7 +379,11 @@ impl<'a, S> EventLoop<'a, S> {
             );
         }
         let stop_guard = match self.stop {
-            Some(stop) => Some(waitset.attach_notification(stop).map_err(LoopError::Attach)?),
+            Some(stop) => Some(
+                waitset
+                    .attach_notification(stop)
+                    .map_err(LoopError::Attach)?,
+            ),
             None => None,
         };
 

@@ -31,7 +31,9 @@ pub use event_loop::{
     install_termination_handler, termination_requested, EventLoop, Flow, LoopError, LoopExit,
     PublisherEvent, StopHandle, StopSignal, StreamEvent,
 };
-pub use station::{NodeCreateError, Station, StationError, DEFAULT_ROOT_PATH, PREFIX_ENV, ROOT_ENV};
+pub use station::{
+    NodeCreateError, Station, StationError, DEFAULT_ROOT_PATH, PREFIX_ENV, ROOT_ENV,
+};
 pub use stream::{
     DrainError, Drained, EstimatePublisher, EstimateSubscriber, PublishError, PublisherOpenError,
     RawPublisher, RawSubscriber, ServiceOpenError, StreamPayload, StreamPublisher,

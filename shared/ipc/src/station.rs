@@ -165,7 +165,10 @@ impl Station {
         if !root_path.is_absolute() {
             return Err(bad("not absolute"));
         }
-        let mut root = root_path.to_str().ok_or_else(|| bad("not UTF-8"))?.to_owned();
+        let mut root = root_path
+            .to_str()
+            .ok_or_else(|| bad("not UTF-8"))?
+            .to_owned();
         if !root.ends_with('/') {
             root.push('/');
         }
@@ -173,10 +176,11 @@ impl Station {
             return Err(bad("too long for iceoryx2's Unix socket paths"));
         }
         let mut config = Config::default();
-        config.global.prefix = FileName::new(prefix.as_bytes())
-            .map_err(|_| StationError::Name(NameError::NotAStationPrefix {
+        config.global.prefix = FileName::new(prefix.as_bytes()).map_err(|_| {
+            StationError::Name(NameError::NotAStationPrefix {
                 prefix: prefix.clone(),
-            }))?;
+            })
+        })?;
         config
             .global
             .set_root_path(&Path::new(root.as_bytes()).map_err(|_| bad("not an iceoryx2 path"))?);
@@ -290,7 +294,10 @@ mod tests {
             "/run/incline/".to_owned()
         );
         assert_eq!(r.env_vars().len(), 2);
-        assert_eq!(Station::from_prefix("inc_lab-1_").expect("valid").name(), "lab-1");
+        assert_eq!(
+            Station::from_prefix("inc_lab-1_").expect("valid").name(),
+            "lab-1"
+        );
     }
 
     #[test]

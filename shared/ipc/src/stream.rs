@@ -18,8 +18,8 @@ use iceoryx2::port::subscriber::{Subscriber, SubscriberCreateError};
 use iceoryx2::port::update_connections::{ConnectionFailure, UpdateConnections};
 use iceoryx2::port::{LoanError, ReceiveError, SendError};
 use iceoryx2::prelude::{
-    ipc, EventId, FileDescriptor, FileDescriptorBased, Node, ServiceName,
-    SynchronousMultiplexing, ZeroCopySend,
+    ipc, EventId, FileDescriptor, FileDescriptorBased, Node, ServiceName, SynchronousMultiplexing,
+    ZeroCopySend,
 };
 use iceoryx2::service::builder::event::EventOpenOrCreateError;
 use iceoryx2::service::builder::publish_subscribe::PublishSubscribeOpenOrCreateError;
@@ -356,7 +356,11 @@ impl<T: StreamPayload> StreamPublisher<T> {
     /// Like [`StreamPublisher::publish`], but lets `fill` finish the sample in
     /// place right before it is sent (e.g. to stamp `acq_send_ns`). The
     /// sample starts as `initial`.
-    pub fn publish_with(&self, initial: T, fill: impl FnOnce(&mut T)) -> Result<usize, PublishError> {
+    pub fn publish_with(
+        &self,
+        initial: T,
+        fill: impl FnOnce(&mut T),
+    ) -> Result<usize, PublishError> {
         let sample = self.publisher.loan_uninit().map_err(PublishError::Loan)?;
         let mut sample = sample.write_payload(initial);
         fill(sample.payload_mut());
@@ -410,12 +414,14 @@ impl<T: StreamPayload> StreamSubscriber<T> {
         let spec = T::STREAM.spec();
         // The listener first: a notification sent between the two creations
         // then still wakes us for the sample.
-        let listener = services.event.listener_builder().create().map_err(|source| {
-            SubscriberOpenError::Listener {
+        let listener = services
+            .event
+            .listener_builder()
+            .create()
+            .map_err(|source| SubscriberOpenError::Listener {
                 name: services.names.event.clone(),
                 source,
-            }
-        })?;
+            })?;
         let subscriber = services
             .data
             .subscriber_builder()
@@ -482,10 +488,13 @@ impl<T: StreamPayload> StreamSubscriber<T> {
                 source,
             })?;
         loop {
-            let sample = self.subscriber.receive().map_err(|source| DrainError::Receive {
-                name: self.services.names.data.clone(),
-                source,
-            })?;
+            let sample = self
+                .subscriber
+                .receive()
+                .map_err(|source| DrainError::Receive {
+                    name: self.services.names.data.clone(),
+                    source,
+                })?;
             let Some(sample) = sample else { break };
             on_sample(sample.payload());
             drained.samples += 1;

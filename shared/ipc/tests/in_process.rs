@@ -5,9 +5,9 @@ use std::sync::mpsc;
 use std::time::Duration;
 
 use incline_ipc::{
-    cleanup_station, is_domain_segment, station_files, EstimatePublisher, EstimateSubscriber,
-    EventLoop, Flow, LoopError, LoopExit, PublisherOpenError, RawPublisher, RawSubscriber,
-    ServiceOpenError, Station, StopSignal, StreamEvent,
+    cleanup_station, is_domain_segment, station_files, CleanupError, EstimatePublisher,
+    EstimateSubscriber, EventLoop, Flow, LoopError, LoopExit, PublisherOpenError, RawPublisher,
+    RawSubscriber, ServiceOpenError, Station, StopSignal, StreamEvent,
 };
 use incline_layout::services::NameError;
 use incline_layout::{Estimate, RawSample};
@@ -111,7 +111,11 @@ fn same_process_publish_and_history() {
             incl_deg: 12.5,
             ..Default::default()
         };
-        assert_eq!(publisher.publish(first).expect("publish"), 0, "nobody listens yet");
+        assert_eq!(
+            publisher.publish(first).expect("publish"),
+            0,
+            "nobody listens yet"
+        );
 
         // A late subscriber gets the last estimate (history 1) once the
         // publisher updates its connections.
@@ -121,10 +125,7 @@ fn same_process_publish_and_history() {
         sub.drain(|e| got.push(*e)).expect("drain");
         assert_eq!(got, vec![first]);
 
-        let second = Estimate {
-            seq: 42,
-            ..first
-        };
+        let second = Estimate { seq: 42, ..first };
         assert_eq!(publisher.publish(second).expect("publish"), 1);
         let mut got = Vec::new();
         let d = sub.drain(|e| got.push(e.seq)).expect("drain");
@@ -186,6 +187,29 @@ fn publisher_and_subscriber_in_one_loop_with_stamping() {
 }
 
 #[test]
+fn cleanup_station_refuses_while_a_node_is_alive() {
+    let station = Station::unique_for_test();
+    {
+        let node = station.create_node("test/alive").expect("node");
+        let _sub = RawSubscriber::open(&node, "x").expect("sub");
+        match cleanup_station(&station) {
+            Err(CleanupError::StationInUse { alive, .. }) => {
+                assert_eq!(alive.len(), 1);
+                assert_eq!(alive[0].0, std::process::id() as i32);
+                assert_eq!(alive[0].1, "test/alive");
+            }
+            other => panic!("expected StationInUse, got {other:?}"),
+        }
+        // Nothing was removed under the live node.
+        assert!(station_files(&station)
+            .expect("list")
+            .iter()
+            .any(|p| p.starts_with("/dev/shm") && !is_domain_segment(p)));
+    }
+    finish(&station);
+}
+
+#[test]
 fn bad_keys_and_empty_loops_are_errors() {
     let station = Station::unique_for_test();
     {
@@ -193,7 +217,10 @@ fn bad_keys_and_empty_loops_are_errors() {
         let err = RawPublisher::open(&node, "a/b").expect_err("bad key");
         assert!(matches!(
             err,
-            PublisherOpenError::Service(ServiceOpenError::Key(NameError::InvalidChar { ch: '/', .. }))
+            PublisherOpenError::Service(ServiceOpenError::Key(NameError::InvalidChar {
+                ch: '/',
+                ..
+            }))
         ));
         let mut lp: EventLoop<'_, ()> = EventLoop::new();
         assert!(matches!(lp.run(&mut ()), Err(LoopError::NothingToWaitFor)));

@@ -16,8 +16,8 @@ use std::thread::JoinHandle;
 use std::time::Duration;
 
 use incline_ipc::{
-    cleanup_dead_nodes, cleanup_station, is_domain_segment, monotonic_ns, station_files, EventLoop, Flow, LoopExit,
-    PublisherEvent, RawSubscriber, Station, StopHandle, StopSignal, StreamEvent,
+    cleanup_dead_nodes, cleanup_station, is_domain_segment, monotonic_ns, station_files, EventLoop,
+    Flow, LoopExit, PublisherEvent, RawSubscriber, Station, StopHandle, StopSignal, StreamEvent,
 };
 use incline_layout::{raw_flags, RawSample};
 
@@ -97,16 +97,25 @@ impl Drop for StationGuard {
     }
 }
 
+/// Starts `incline-ipc-probe` in `station`. Its stdin stays open until the
+/// returned `Child` is told to finish (`release`): a `publish` probe keeps
+/// its publisher until then, so no sample goes away unreceived.
 fn spawn_probe(station: &Station, args: &[&str]) -> (Child, BufReader<ChildStdout>) {
     let mut cmd = Command::new(PROBE);
     cmd.args(args)
-        .stdin(Stdio::null())
+        .stdin(Stdio::piped())
         .stdout(Stdio::piped())
         .stderr(Stdio::inherit());
     station.configure_command(&mut cmd);
     let mut child = cmd.spawn().expect("spawn incline-ipc-probe");
     let stdout = BufReader::new(child.stdout.take().expect("piped stdout"));
     (child, stdout)
+}
+
+/// Closes the probe's stdin (it exits after `publish`) and waits for it.
+fn release(child: &mut Child) -> std::process::ExitStatus {
+    drop(child.stdin.take());
+    child.wait().expect("wait child")
 }
 
 fn expect_line(out: &mut BufReader<ChildStdout>, starts: &str) -> String {
@@ -130,7 +139,10 @@ fn assert_no_files(station: &Station) {
     assert!(report.files_removed.is_empty(), "{report:?}");
     assert!(report.services_removed.is_empty(), "{report:?}");
     let left = station_files(station).expect("list station files");
-    assert!(left.is_empty(), "files left after cleanup_station: {left:#?}");
+    assert!(
+        left.is_empty(),
+        "files left after cleanup_station: {left:#?}"
+    );
 }
 
 fn percentile(sorted: &[u64], p: f64) -> u64 {
@@ -151,22 +163,26 @@ struct Received {
 fn receive_until_end(sub: &RawSubscriber, stop: &StopSignal) -> (LoopExit, Received) {
     let mut rx = Received::default();
     let mut lp = EventLoop::new();
-    lp.stop_on(stop)
-        .watch(sub, Some(Duration::from_secs(5)), |rx: &mut Received, ev| {
+    lp.stop_on(stop).watch(
+        sub,
+        Some(Duration::from_secs(5)),
+        |rx: &mut Received, ev| {
             match ev {
                 StreamEvent::Sample(s) => {
                     if s.has(raw_flags::END_OF_STREAM) {
                         rx.end_of_stream = Some(s.seq);
                         return Flow::Stop;
                     }
-                    rx.latency_ns.push(monotonic_ns().saturating_sub(s.host_recv_ns));
+                    rx.latency_ns
+                        .push(monotonic_ns().saturating_sub(s.host_recv_ns));
                     rx.samples.push(*s);
                 }
                 StreamEvent::DeadlineMissed => rx.deadline_misses += 1,
                 StreamEvent::Publisher(p) => rx.publisher_events.push(p),
             }
             Flow::Continue
-        });
+        },
+    );
     let exit = lp.run(&mut rx).expect("event loop");
     (exit, rx)
 }
@@ -215,15 +231,14 @@ fn child_publisher_at_fixed_rate_delivers_every_sample_in_order() {
     {
         let node = station.create_node("test/parent").expect("node");
         let sub = RawSubscriber::open(&node, "s1").expect("subscriber");
-        let (mut child, mut out) =
-            spawn_probe(&station, &["publish", "s1", &N.to_string(), "500"]);
+        let (mut child, mut out) = spawn_probe(&station, &["publish", "s1", &N.to_string(), "500"]);
         let dog = Watchdog::start("fixed-rate", Some(child.id()), Some(stop.handle()));
         expect_line(&mut out, "ready");
 
         let (exit, rx) = receive_until_end(&sub, &stop);
         assert_eq!(exit, LoopExit::Stopped);
         expect_line(&mut out, &format!("sent {N}"));
-        assert!(child.wait().expect("wait child").success());
+        assert!(release(&mut child).success());
         dog.finish();
 
         assert_complete_in_order(&rx, N);
@@ -245,27 +260,14 @@ fn burst_is_received_without_loss() {
     {
         let node = station.create_node("test/parent").expect("node");
         let sub = RawSubscriber::open(&node, "burst").expect("subscriber");
-        let (mut child, mut out) = spawn_probe(&station, &["publish", "burst", &N.to_string(), "0"]);
+        let (mut child, mut out) =
+            spawn_probe(&station, &["publish", "burst", &N.to_string(), "0"]);
         let dog = Watchdog::start("burst", Some(child.id()), Some(stop.handle()));
         expect_line(&mut out, "ready");
 
         let (exit, rx) = receive_until_end(&sub, &stop);
-        if exit != LoopExit::Stopped {
-            let mut rest = String::new();
-            let _ = std::io::Read::read_to_string(&mut out, &mut rest);
-            eprintln!(
-                "DEBUG burst: got {} samples, last {:?}, misses {}, events {:?}, child said {rest:?}, status {:?}",
-                rx.samples.len(),
-                rx.samples.last().map(|s| s.seq),
-                rx.deadline_misses,
-                rx.publisher_events,
-                child.try_wait()
-            );
-            let d = sub.drain(|_| {}).expect("drain");
-            eprintln!("DEBUG burst: after: {d:?}");
-        }
         assert_eq!(exit, LoopExit::Stopped);
-        assert!(child.wait().expect("wait child").success());
+        assert!(release(&mut child).success());
         dog.finish();
 
         assert_complete_in_order(&rx, N);
@@ -294,17 +296,18 @@ fn killed_publisher_is_cleaned_up_and_replaced() {
         // Receive until the stream flows, then kill the publisher.
         let mut got = 0u64;
         let mut lp = EventLoop::new();
-        lp.stop_on(&stop).watch(&sub, None, |got: &mut u64, ev| match ev {
-            StreamEvent::Sample(_) => {
-                *got += 1;
-                if *got >= 20 {
-                    Flow::Stop
-                } else {
-                    Flow::Continue
+        lp.stop_on(&stop)
+            .watch(&sub, None, |got: &mut u64, ev| match ev {
+                StreamEvent::Sample(_) => {
+                    *got += 1;
+                    if *got >= 20 {
+                        Flow::Stop
+                    } else {
+                        Flow::Continue
+                    }
                 }
-            }
-            _ => Flow::Continue,
-        });
+                _ => Flow::Continue,
+            });
         assert_eq!(lp.run(&mut got).expect("loop"), LoopExit::Stopped);
         drop(lp);
         child.kill().expect("SIGKILL");
@@ -320,7 +323,11 @@ fn killed_publisher_is_cleaned_up_and_replaced() {
         let report = cleanup_dead_nodes(&station).expect("cleanup");
         assert_eq!(report.removed, 1, "{report:?}");
         assert!(report.failed.is_empty());
-        assert_eq!(report.alive.len(), 1, "only the parent is alive: {report:?}");
+        assert_eq!(
+            report.alive.len(),
+            1,
+            "only the parent is alive: {report:?}"
+        );
         assert_eq!(cleanup_dead_nodes(&station).expect("again").removed, 0);
 
         // The old subscriber hears that its publisher died and drains the rest.
@@ -335,13 +342,64 @@ fn killed_publisher_is_cleaned_up_and_replaced() {
         expect_line(&mut out2, "ready");
         let (exit, rx) = receive_until_end(&sub, &stop);
         assert_eq!(exit, LoopExit::Stopped);
-        assert!(child2.wait().expect("wait").success());
+        assert!(release(&mut child2).success());
         dog2.finish();
         dog.finish();
         assert_complete_in_order(&rx, 100);
-        assert!(rx.publisher_events.contains(&PublisherEvent::Connected) || rx.samples.len() == 100);
     }
     assert_no_files(&station);
+    drop(guard);
+}
+
+/// The supervisor's path: a child crashed (SIGKILL) after every other
+/// process of the station had gone; `cleanup_station` removes what it left.
+/// (Had another node still been alive, its drop would have cleaned the dead
+/// node already: iceoryx2's `cleanup_dead_nodes_on_destruction`.)
+#[test]
+fn cleanup_station_after_a_crash_leaves_nothing() {
+    let station = Station::unique_for_test();
+    let guard = StationGuard(station.clone());
+    let stop = StopSignal::new().expect("stop signal");
+    let (mut child, mut out) = spawn_probe(&station, &["publish-forever", "c1", "200"]);
+    let dog = Watchdog::start("crash", Some(child.id()), Some(stop.handle()));
+    expect_line(&mut out, "ready");
+    {
+        let node = station.create_node("test/parent").expect("node");
+        let sub = RawSubscriber::open(&node, "c1").expect("subscriber");
+        let mut got = 0u64;
+        let mut lp = EventLoop::new();
+        lp.stop_on(&stop).watch(&sub, None, |got: &mut u64, ev| {
+            if let StreamEvent::Sample(_) = ev {
+                *got += 1;
+            }
+            if *got >= 5 {
+                Flow::Stop
+            } else {
+                Flow::Continue
+            }
+        });
+        assert_eq!(lp.run(&mut got).expect("loop"), LoopExit::Stopped);
+    }
+    // Only the child is left in the station; now it crashes.
+    child.kill().expect("SIGKILL");
+    let _ = child.wait();
+    dog.finish();
+
+    let left = station_files(&station).expect("files");
+    assert!(
+        left.iter()
+            .any(|p| p.starts_with("/dev/shm") && !is_domain_segment(p)),
+        "the crashed child's shared memory should still be there: {left:#?}"
+    );
+    let report = cleanup_station(&station).expect("cleanup station");
+    assert_eq!(report.dead_nodes_removed, 1, "{report:?}");
+    assert!(report.domain_segment_removed);
+    assert!(
+        report.files_removed.is_empty() && report.services_removed.is_empty(),
+        "iceoryx2's dead-node cleanup missed something: {report:?}"
+    );
+    let left = station_files(&station).expect("files");
+    assert!(left.is_empty(), "{left:#?}");
     drop(guard);
 }
 
@@ -386,22 +444,29 @@ fn two_stations_do_not_see_each_other() {
                 }
                 Flow::Continue
             })
-            .watch(&sub_b, Some(Duration::from_millis(50)), |st: &mut Both, ev| {
-                match ev {
-                    StreamEvent::Sample(_) => st.b_samples += 1,
-                    StreamEvent::DeadlineMissed => st.a.deadline_misses += 1,
-                    StreamEvent::Publisher(_) => st.b_samples += 1_000_000,
-                }
-                Flow::Continue
-            });
+            .watch(
+                &sub_b,
+                Some(Duration::from_millis(50)),
+                |st: &mut Both, ev| {
+                    match ev {
+                        StreamEvent::Sample(_) => st.b_samples += 1,
+                        StreamEvent::DeadlineMissed => st.a.deadline_misses += 1,
+                        StreamEvent::Publisher(_) => st.b_samples += 1_000_000,
+                    }
+                    Flow::Continue
+                },
+            );
         assert_eq!(lp.run(&mut both).expect("loop"), LoopExit::Stopped);
         drop(lp);
-        assert!(child.wait().expect("wait").success());
+        assert!(release(&mut child).success());
         dog.finish();
 
         assert_complete_in_order(&both.a, N);
         assert_eq!(both.b_samples, 0, "station b saw station a's stream");
-        assert!(both.a.deadline_misses >= 1, "silent station b never missed its deadline");
+        assert!(
+            both.a.deadline_misses >= 1,
+            "silent station b never missed its deadline"
+        );
 
         // Files are per prefix: b's files are not a's.
         let fa = station_files(&a).expect("a files");

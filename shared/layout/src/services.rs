@@ -226,6 +226,27 @@ pub const ESTIMATE: ServiceSpec = ServiceSpec {
     },
 };
 
+/// True when a spec's limits fit together: a buffer at least as large as the
+/// history, a notifier per publisher and a listener per subscriber, room
+/// for every event id. Checked at compile time for [`RAW`] and [`ESTIMATE`].
+pub const fn spec_is_consistent(s: &ServiceSpec) -> bool {
+    let d = &s.data;
+    let e = &s.event;
+    d.subscriber_max_buffer_size >= d.history_size
+        && d.subscriber_max_buffer_size >= 1
+        && e.max_notifiers >= d.max_publishers
+        && e.max_listeners >= d.max_subscribers
+        && e.max_nodes >= d.max_nodes
+        && d.publisher_max_loaned_samples >= 1
+        && d.subscriber_max_borrowed_samples >= 1
+        && e.event_id_max_value >= event_ids::PUBLISHER_DEAD
+}
+
+const _: () = assert!(spec_is_consistent(&RAW));
+const _: () = assert!(spec_is_consistent(&ESTIMATE));
+// 40 s of raw samples at 100 Hz.
+const _: () = assert!(RAW.data.subscriber_max_buffer_size >= 4000);
+
 /// Why a station name, stream key or prefix was refused.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub enum NameError {
@@ -319,13 +340,9 @@ fn check_name(
 /// Checks a station name: 1..=[`MAX_STATION_NAME_LEN`] bytes of `[a-z0-9-]`,
 /// starting with a letter or digit.
 pub fn validate_station_name(name: &str) -> Result<(), NameError> {
-    check_name(
-        "station",
-        name,
-        MAX_STATION_NAME_LEN,
-        STATION_CHARS,
-        |c| c.is_ascii_lowercase() || c.is_ascii_digit() || c == '-',
-    )
+    check_name("station", name, MAX_STATION_NAME_LEN, STATION_CHARS, |c| {
+        c.is_ascii_lowercase() || c.is_ascii_digit() || c == '-'
+    })
 }
 
 /// Checks a stream key (sensor or segment name): 1..=[`MAX_KEY_LEN`] bytes of
@@ -423,6 +440,7 @@ mod tests {
         for stream in Stream::ALL {
             let s = stream.spec();
             assert_eq!(s.stream, stream);
+            assert!(spec_is_consistent(s));
             assert!(s.data.subscriber_max_buffer_size >= s.data.history_size.max(1));
             // one notifier per publisher, one listener per subscriber
             assert!(s.event.max_notifiers >= s.data.max_publishers);
@@ -432,8 +450,6 @@ mod tests {
             assert!(s.data.subscriber_max_borrowed_samples >= 1);
             assert!(event_ids::PUBLISHER_DEAD <= s.event.event_id_max_value);
         }
-        // 40 s at 100 Hz
-        assert!(RAW.data.subscriber_max_buffer_size >= 4000);
     }
 
     #[test]

@@ -8,15 +8,20 @@
 //! ```
 //!
 //! The station comes from `INCLINE_STATION_PREFIX` (see `Station::from_env`).
-//! Prints `ready` on stdout once its publisher exists, and `sent <n>` before
-//! it exits. `publish` ends with an end-of-stream marker (seq = count).
+//! Prints `ready` on stdout once its publisher exists, and `sent <n>` when it
+//! is done. `publish` ends with an end-of-stream marker (seq = count) and
+//! then keeps its publisher until its stdin closes: a subscriber maps a
+//! publisher's shared memory only when it next receives, so a publisher that
+//! exits at once can take unreceived samples with it (iceoryx2 0.10).
 //! Exit codes: 0 clean (finished or SIGINT/SIGTERM), 1 usage, 2 runtime.
 
-use std::io::Write;
+use std::io::Write as _;
 use std::process::ExitCode;
 use std::time::Duration;
 
-use incline_ipc::{monotonic_ns, EventLoop, Flow, LoopExit, RawPublisher, Station};
+use incline_ipc::{
+    install_termination_handler, monotonic_ns, EventLoop, Flow, LoopExit, RawPublisher, Station,
+};
 use incline_layout::{raw_flags, RawSample};
 
 struct Args {
@@ -82,6 +87,8 @@ fn publish_one(publisher: &RawPublisher, value: RawSample) -> Result<(), String>
 }
 
 fn run(args: Args) -> Result<u64, String> {
+    // SIGTERM during set-up must end the run cleanly, not kill the process.
+    install_termination_handler();
     let station = Station::from_env().map_err(|e| e.to_string())?;
     let node = station
         .create_node(&format!("probe/{}", args.sensor))
@@ -128,6 +135,13 @@ fn run(args: Args) -> Result<u64, String> {
     }
     println!("sent {sent}");
     let _ = std::io::stdout().flush();
+    if args.count.is_some() {
+        // Linger until the parent closes our stdin (a blocking read, no
+        // polling), so every subscriber has received before the publisher
+        // and its shared memory go away.
+        let _ = std::io::Read::read_to_end(&mut std::io::stdin(), &mut Vec::new());
+    }
+    drop(publisher);
     Ok(sent)
 }
 
