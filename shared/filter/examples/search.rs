@@ -1,5 +1,6 @@
 //! Developer harness: random search of the defaults on the tuning trials.
 //! `cargo run --release -p incline-filter --example search -- METHOD N [trial...]`
+#![allow(clippy::unwrap_used)] // a developer harness: a bad file should stop it loudly
 use incline_filter::{Method, Params, Sample};
 use std::io::BufRead;
 

@@ -20,7 +20,11 @@ fn synth(n: usize, gyro: bool) -> Vec<Sample> {
             let w = 0.6 * 0.4 * (0.4 * t).cos();
             Sample {
                 t,
-                acc: [g0 * th.cos() + 0.1 * rnd(), g0 * th.sin() + 0.1 * rnd(), 0.1 * rnd()],
+                acc: [
+                    g0 * th.cos() + 0.1 * rnd(),
+                    g0 * th.sin() + 0.1 * rnd(),
+                    0.1 * rnd(),
+                ],
                 gyr: gyro.then_some([0.0, 0.0, w]),
             }
         })
@@ -43,7 +47,11 @@ fn main() {
         let el = t0.elapsed().as_secs_f64();
         println!(
             "{}: {n} samples in {el:.3} s: {:.2} M samples/s (checksum {acc:.3})",
-            if gyro { "gyro-aided" } else { "accelerometer only" },
+            if gyro {
+                "gyro-aided"
+            } else {
+                "accelerometer only"
+            },
             n as f64 / el / 1e6
         );
     }

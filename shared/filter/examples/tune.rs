@@ -1,5 +1,6 @@
 //! Developer harness: RMS inclination error of each method on ../shared/data/sim.
 //! `cargo run --release -p incline-filter --example tune -- [trial-substring...]`
+#![allow(clippy::unwrap_used)] // a developer harness: a bad file should stop it loudly
 use std::io::BufRead;
 
 fn read(path: &str) -> Vec<Vec<f64>> {
@@ -33,6 +34,19 @@ fn main() {
         Ok(t) => toml::from_str(&t).unwrap(),
         Err(_) => Default::default(),
     };
+    // GYRO_BIAS=0.02 (all axes) or GYRO_BIAS=bx,by,bz adds a constant gyro bias, rad/s.
+    let gyro_bias: [f64; 3] = match std::env::var("GYRO_BIAS") {
+        Ok(v) => {
+            let p: Vec<f64> = v.split(',').map(|x| x.trim().parse().unwrap()).collect();
+            if p.len() == 3 {
+                [p[0], p[1], p[2]]
+            } else {
+                [p[0]; 3]
+            }
+        }
+        Err(_) => [0.0; 3],
+    };
+    let mut honesty = Vec::new();
     let mut ratios_k = Vec::new();
     let mut ratios_s = Vec::new();
     for n in &names {
@@ -43,7 +57,13 @@ fn main() {
             .map(|r| incline_filter::Sample {
                 t: r[0],
                 acc: [r[1], r[2], r[3]],
-                gyr: (r.len() >= 7).then(|| [r[4], r[5], r[6]]),
+                gyr: (r.len() >= 7).then(|| {
+                    [
+                        r[4] + gyro_bias[0],
+                        r[5] + gyro_bias[1],
+                        r[6] + gyro_bias[2],
+                    ]
+                }),
             })
             .collect();
         print!("{n:28}");
@@ -86,6 +106,48 @@ fn main() {
             if m == incline_filter::Method::Kalman {
                 last = est.last().copied();
             }
+            if matches!(
+                m,
+                incline_filter::Method::Kalman | incline_filter::Method::Smoother
+            ) {
+                // Worst |err| / (3 sd + 0.05) over all samples, per axis.
+                let mut worst = [0.0f64; 3];
+                for (e, tr) in est.iter().zip(&truth) {
+                    for k in 0..3 {
+                        let r = (e.offset[k] - tr[4 + k]).abs() / (3.0 * e.offset_sd[k] + 0.05);
+                        worst[k] = worst[k].max(r);
+                    }
+                }
+                if std::env::var("TRACE").map(|d| d == *n).unwrap_or(false) {
+                    for (i, (e, tr)) in est.iter().zip(&truth).enumerate().step_by(400) {
+                        println!(
+                            "  {} t {:7.1} err [{:+.3} {:+.3} {:+.3}] sd [{:.3} {:.3} {:.3}]",
+                            m.name(),
+                            i as f64 / 100.0,
+                            e.offset[0] - tr[4],
+                            e.offset[1] - tr[5],
+                            e.offset[2] - tr[6],
+                            e.offset_sd[0],
+                            e.offset_sd[1],
+                            e.offset_sd[2]
+                        );
+                    }
+                }
+                let (e, tr) = (est.last().unwrap(), truth.last().unwrap());
+                honesty.push(format!(
+                    "{n:28} {:9} end err [{:+.3} {:+.3} {:+.3}] sd [{:.3} {:.3} {:.3}] worst |err|/(3sd+.05) [{:.2} {:.2} {:.2}]",
+                    m.name(),
+                    e.offset[0] - tr[4],
+                    e.offset[1] - tr[5],
+                    e.offset[2] - tr[6],
+                    e.offset_sd[0],
+                    e.offset_sd[1],
+                    e.offset_sd[2],
+                    worst[0],
+                    worst[1],
+                    worst[2]
+                ));
+            }
         }
         if n.starts_with("crate") && !n.contains("gyro") {
             ratios_k.push(rms[0] / rms[3]);
@@ -105,6 +167,11 @@ fn main() {
             );
         }
         println!();
+    }
+    if std::env::var("HONESTY").is_ok() {
+        for h in &honesty {
+            println!("{h}");
+        }
     }
     let avg = |v: &Vec<f64>| v.iter().sum::<f64>() / v.len().max(1) as f64;
     let mx = |v: &Vec<f64>| v.iter().cloned().fold(0.0, f64::max);

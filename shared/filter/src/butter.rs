@@ -77,7 +77,7 @@ impl Butterworth {
                 nyquist_hz,
             });
         }
-        if order < 2 || order > 16 || order % 2 != 0 {
+        if !(2..=16).contains(&order) || !order.is_multiple_of(2) {
             return Err(DesignError::BadOrder(order));
         }
         // Pre-warped analogue cut-off; bilinear transform s = 2 fs (z-1)/(z+1).
@@ -190,7 +190,7 @@ mod tests {
     #[test]
     fn butterworth_has_unity_dc_and_minus_3db_at_cutoff() {
         for &(fs, fc) in &[(100.0, 4.0), (50.0, 1.0), (1000.0, 40.0), (12.5, 4.0)] {
-            let f = Butterworth::lowpass(4, fc, fs).unwrap();
+            let f = Butterworth::lowpass(4, fc, fs).expect("design");
             let dc: f64 = f.sections.iter().map(|s| s.dc_gain()).product();
             assert!((dc - 1.0).abs() < 1e-12, "dc {dc}");
             let g = gain_at(&f, fc, fs);
@@ -208,14 +208,14 @@ mod tests {
     #[test]
     fn matches_scipy_design() {
         // scipy.signal.butter(4, 4, fs=100, output='sos')
-        let f = Butterworth::lowpass(4, 4.0, 100.0).unwrap();
+        let f = Butterworth::lowpass(4, 4.0, 100.0).expect("design");
         let b0 = f.sections[0].b[0] * f.sections[1].b[0];
         assert!((b0 - 0.000_183_216_023_369_7).abs() < 1e-12, "{b0}");
     }
 
     #[test]
     fn filtfilt_is_zero_phase_and_keeps_constants() {
-        let f = Butterworth::lowpass(4, 2.0, 100.0).unwrap();
+        let f = Butterworth::lowpass(4, 2.0, 100.0).expect("design");
         let c = vec![3.5; 500];
         for v in f.filtfilt(&c, 60) {
             assert!((v - 3.5).abs() < 1e-9);

@@ -119,7 +119,7 @@ pub(crate) fn fit_ar<const N: usize>(series: &[Vec<f64>]) -> Option<[f64; N]> {
 fn solve<const N: usize>(mut a: Vec<[f64; N]>, mut b: [f64; N]) -> Option<[f64; N]> {
     for c in 0..N {
         let p = (c..N).max_by(|&i, &j| a[i][c].abs().total_cmp(&a[j][c].abs()))?;
-        if !(a[p][c].abs() > 0.0) {
+        if a[p][c] == 0.0 || !a[p][c].is_finite() {
             return None;
         }
         a.swap(c, p);
@@ -297,10 +297,7 @@ pub fn identify_with(
     let mut var = 0.0;
     for a in &acc {
         for k in 0..3 {
-            var += a[k]
-                .iter()
-                .map(|v| (v - acc_mean[k]).powi(2))
-                .sum::<f64>();
+            var += a[k].iter().map(|v| (v - acc_mean[k]).powi(2)).sum::<f64>();
         }
     }
     let acc_sd = (var / (3 * used) as f64).sqrt();

@@ -2,30 +2,41 @@
 //! §2, §4) with what §8 shows is needed to make it work.
 //!
 //! Signal model, sensor frame: `y = a + h + b + v` with `h = -g = g0 * up`.
-//! Per axis the state is `[h, h', s_t, s_{t-1}]`:
+//! Accelerometer only, per axis the state is `[h, h', s_t, s_{t-1}, s_{t-2}]`:
 //!
 //! * `h` rotates with the segment; its rate `h'` is a first-order Markov
 //!   process with the segment's rms angular velocity (`rate_sd_radps`,
 //!   eq. 17's `sw`) and correlation time `rate_tau_s`: the rotation of
 //!   eq. 5-8 carried as a state, so the prediction follows a movement instead
-//!   of lagging behind it.
-//! * the acceleration is AR(2) (eq. 2). §8.1: an identified AR with a DC gain
-//!   of 20-40 lets every gravity error hide in the acceleration; with
-//!   `zero_dc` the AR(2) drives `s` and `a = s_t - s_{t-1}`, so the model has
-//!   no power at DC: the paper's assumption that acceleration is zero-mean,
-//!   enforced.
+//!   of lagging behind it. With `rate_activity_gain > 0` the rate noise
+//!   follows the running power of the estimated rate (fast tracking during
+//!   movement, strong smoothing when still).
+//! * the acceleration is AR(2) (eq. 2) on a driven process `s`, and
+//!   `a = (1 - z^-1)^d s` with `d = zeros_at_dc` (default 1). §8.1: an
+//!   identified AR with a DC gain of 20-40 lets every gravity error hide in
+//!   the acceleration; with `d >= 1` the model has no power at DC: the
+//!   paper's assumption that acceleration is zero-mean, enforced. When
+//!   `d < 2` the last state feeds nothing and the step runs on 4 states.
 //! * the acceleration variance adapts to the measured activity (a running
 //!   mean of the innovation power, `activity_tau_s`): quiet periods trust the
 //!   accelerometer, vigorous ones the model.
 //!
-//! The three axes share dynamics and isotropic noise, so they share one 4x4
-//! covariance and one gain: one Riccati step per sample serves all three.
-//! After each update the gravity estimate is put back on the sphere |h| = g0
-//! and its rate made tangent to it (eq. 4). The offset is estimated apart
-//! (see [`crate::offset`]): from the gravity norm and the vertical-velocity
-//! constraint, per window, along the directions gravity visits (§8.2-8.5).
+//! The three axes share dynamics and isotropic noise, so they share one
+//! covariance and one gain: one small Riccati step per sample serves all
+//! three (about 10 M samples/s on one core). After each update the gravity
+//! estimate is put back on the sphere |h| = g0 and its rate made tangent to
+//! it (eq. 4).
+//!
+//! With a gyroscope (`gyro.enabled` and a sample carrying a rate of turn)
+//! the step switches to the gyro-aided EKF of [`crate::gyro`]: gravity
+//! predicted by the measured rotation, the gyro bias a state.
+//!
+//! The offset is estimated apart (see [`crate::offset`]): from the gravity
+//! norm and the vertical-velocity constraint, per window, along the
+//! directions gravity visits (§8.2-8.5).
 
-use crate::math::{dot, incl_deg, is_finite3, norm, scale, sub, V3};
+use crate::gyro::{GyroCoefficients, GyroState};
+use crate::math::{cross, dot, incl_deg, is_finite3, is_plausible3, norm, scale, sub, V3};
 use crate::offset::OffsetState;
 use crate::params::{AccelerationModel, Params, ParamsError};
 use crate::{flags, Estimate, Sample};
@@ -68,6 +79,8 @@ struct Coefficients {
     window_s: f64,
     axis: usize,
     saturation: f64,
+    gyro_enabled: bool,
+    gyro: GyroCoefficients,
 }
 
 /// AR(2) coefficients of the acceleration model at sample interval `dt`.
@@ -192,6 +205,17 @@ impl Coefficients {
             window_s: window_n as f64 * dt,
             axis: p.reference_axis.index(),
             saturation: p.saturation_mps2.unwrap_or(f64::INFINITY),
+            gyro_enabled: p.gyro.enabled,
+            gyro: GyroCoefficients {
+                var_w: p.gyro.noise_sd_radps.powi(2),
+                q_bias: p.gyro.bias_rw_radps_per_sqrt_s.powi(2) * dt,
+                p_bias: p.gyro.bias_prior_sd_radps.powi(2),
+                var_rate: p.rate_sd_radps.powi(2),
+                var_min: p.gyro.acc_sd_min_mps2.powi(2),
+                var_max: a.sd_max_mps2.max(p.gyro.acc_sd_min_mps2).powi(2),
+                gain: p.gyro.activity_gain,
+                norm_gain: p.gyro.norm_gain,
+            },
         })
     }
 }
@@ -211,6 +235,9 @@ pub struct State {
     pub rate_activity: f64,
     /// The offset estimator.
     pub offset: OffsetState,
+    /// The gyro-aided path, once a sample with a rate of turn was used.
+    #[serde(default)]
+    pub gyro: Option<GyroState>,
     /// Whether gravity has been initialised (false at start and after a gap).
     pub initialised: bool,
     /// Time of the last sample, s.
@@ -240,6 +267,9 @@ pub struct Kalman {
     schedule: Option<(f64, f64)>,
     /// Gravity and its rate before the last update, with their covariance.
     joint_prior: Option<Joint>,
+    /// Keep the predictions (`gravity_prior`, `joint_prior`) of every step:
+    /// only the smoother needs them, so the real-time path skips the copies.
+    record_priors: bool,
 }
 
 /// Gravity `h = g0 * up` and its rate `h'` with their shared per-axis
@@ -263,6 +293,7 @@ impl Kalman {
             prior: ([0.0; 3], f64::INFINITY),
             schedule: None,
             joint_prior: None,
+            record_priors: false,
         })
     }
 
@@ -273,6 +304,7 @@ impl Kalman {
             activity: 0.0,
             rate_activity: 0.0,
             offset: OffsetState::new(&params.offset),
+            gyro: None,
             initialised: false,
             t_last: None,
             since_init_s: 0.0,
@@ -299,6 +331,15 @@ impl Kalman {
         let ok = st.x.iter().flatten().all(|v| v.is_finite())
             && st.p.iter().flatten().all(|v| v.is_finite())
             && st.activity.is_finite();
+        if let Some(g) = &st.gyro {
+            let gok = g.h.iter().chain(g.bias.iter()).all(|v| v.is_finite())
+                && g.p.iter().flatten().all(|v| v.is_finite())
+                && g.activity.is_finite();
+            if !gok {
+                st.gyro = None;
+                st.initialised = false;
+            }
+        }
         if !ok {
             st.initialised = false;
             st.activity = 0.0;
@@ -356,6 +397,10 @@ impl Kalman {
         let usable = if !is_finite3(y) {
             fl |= flags::NONFINITE;
             false
+        } else if !is_plausible3(y) {
+            // Finite but no device's reading: as good as non-finite.
+            fl |= flags::NONFINITE;
+            false
         } else if y[0].abs() >= self.c.saturation
             || y[1].abs() >= self.c.saturation
             || y[2].abs() >= self.c.saturation
@@ -370,7 +415,7 @@ impl Kalman {
         match self.st.t_last {
             Some(tl) if s.t.is_finite() => {
                 let d = s.t - tl;
-                if !(d > 0.0) {
+                if d.is_nan() || d <= 0.0 {
                     fl |= flags::TIME_NOT_INCREASING;
                 } else if d > self.c.gap_s {
                     fl |= flags::GAP_BEFORE;
@@ -397,22 +442,54 @@ impl Kalman {
         }
         self.prior.1 = f64::INFINITY;
         self.joint_prior = None;
+        // The rate of turn, when the device has one and it is to be used.
+        let w = match s.gyr {
+            Some(w) if self.c.gyro_enabled => {
+                if is_plausible3(w) {
+                    Some(w)
+                } else {
+                    fl |= flags::GYRO_UNUSED;
+                    None
+                }
+            }
+            _ => None,
+        };
         if !self.st.initialised {
             if usable {
                 self.init_gravity(y);
+                if w.is_some() || self.st.gyro.is_some() {
+                    self.start_gyro();
+                }
             } else {
                 // Nothing to go on yet: report the configured start.
                 return self.output(s, y, fl | flags::SETTLING, false);
             }
         } else {
-            self.predict();
-            self.prior = (
-                [self.st.x[0][0], self.st.x[1][0], self.st.x[2][0]],
-                self.st.p[0][0],
-            );
-            self.joint_prior = self.joint();
-            if usable {
-                self.update(y);
+            if w.is_some() && self.st.gyro.is_none() {
+                self.start_gyro();
+            }
+            if self.st.gyro.is_some() {
+                self.step_gyro(w, y, usable);
+            } else {
+                if self.c.m[2] == 0.0 {
+                    self.predict::<4>();
+                } else {
+                    self.predict::<NS>();
+                }
+                if self.record_priors {
+                    self.prior = (
+                        [self.st.x[0][0], self.st.x[1][0], self.st.x[2][0]],
+                        self.st.p[0][0],
+                    );
+                    self.joint_prior = self.joint();
+                }
+                if usable {
+                    if self.c.m[2] == 0.0 {
+                        self.update::<4>(y);
+                    } else {
+                        self.update::<NS>(y);
+                    }
+                }
             }
         }
         self.st.since_init_s += self.c.dt;
@@ -422,8 +499,42 @@ impl Kalman {
         self.output(s, y, fl, usable)
     }
 
+    /// Start (or restart after a gap) the gyro path at the current gravity,
+    /// keeping a bias estimate it already had.
+    fn start_gyro(&mut self) {
+        let h = [self.st.x[0][0], self.st.x[1][0], self.st.x[2][0]];
+        let keep = self.st.gyro.as_ref().map(GyroState::bias_with_var);
+        self.st.gyro = Some(GyroState::start(h, keep, &self.c.gyro, self.c.g0));
+    }
+
+    fn step_gyro(&mut self, w: Option<V3>, y: V3, usable: bool) {
+        let c = &self.c;
+        let Some(g) = self.st.gyro.as_mut() else {
+            return;
+        };
+        g.predict(w, c.dt, &c.gyro);
+        self.prior = (g.h, g.gravity_var());
+        self.joint_prior = None;
+        let mut ok = true;
+        if usable {
+            ok = g.update(y, self.st.offset.b, c.g0, c.r_v, c.act_alpha, &c.gyro);
+        }
+        let h = g.h;
+        let rate = match w {
+            Some(w) => cross(h, sub(w, g.bias)),
+            None => [0.0; 3],
+        };
+        for k in 0..3 {
+            self.st.x[k][0] = h[k];
+            self.st.x[k][1] = rate[k];
+        }
+        if !ok {
+            self.st.initialised = false;
+        }
+    }
+
     #[inline(always)]
-    fn predict(&mut self) {
+    fn predict<const N: usize>(&mut self) {
         let c = &self.c;
         let mut var_a = (c.gain * self.st.activity).clamp(c.var_min, c.var_max);
         let mut q_rate = c.q_rate.max(c.q_rate_gain * self.st.rate_activity);
@@ -441,25 +552,29 @@ impl Kalman {
             let s1 = c.c1 * x[2] + c.c2 * x[3];
             *x = [x[0] + c.dt * x[1], c.rho * x[1], s1, x[2], x[3]];
         }
-        // P = F P F^T + Q, written out for this F.
+        // P = F P F^T + Q, written out for this F (N = 4 when the last
+        // state is not measured: it then feeds nothing and is skipped).
         let p = &self.st.p;
         let mut a: MS = [[0.0; NS]; NS];
-        for j in 0..NS {
+        for j in 0..N {
             a[0][j] = p[0][j] + c.dt * p[1][j];
             a[1][j] = c.rho * p[1][j];
             a[2][j] = c.c1 * p[2][j] + c.c2 * p[3][j];
             a[3][j] = p[2][j];
-            a[4][j] = p[3][j];
+            if N == NS {
+                a[4][j] = p[3][j];
+            }
         }
         let mut q: MS = [[0.0; NS]; NS];
-        for (qi, ai) in q.iter_mut().zip(a.iter()) {
-            *qi = [
-                ai[0] + c.dt * ai[1],
-                c.rho * ai[1],
-                c.c1 * ai[2] + c.c2 * ai[3],
-                ai[2],
-                ai[3],
-            ];
+        for i in 0..N {
+            let ai = &a[i];
+            q[i][0] = ai[0] + c.dt * ai[1];
+            q[i][1] = c.rho * ai[1];
+            q[i][2] = c.c1 * ai[2] + c.c2 * ai[3];
+            q[i][3] = ai[2];
+            if N == NS {
+                q[i][4] = ai[3];
+            }
         }
         q[1][1] += q_rate;
         q[2][2] += c.q_s_per_var * var_a;
@@ -467,32 +582,39 @@ impl Kalman {
     }
 
     #[inline(always)]
-    fn update(&mut self, y: V3) {
+    fn update<const N: usize>(&mut self, y: V3) {
         let c = &self.c;
         let [m0, m1, m2] = c.m;
         let p = &mut self.st.p;
         // P H^T with H = [1, 0, m0, m1, m2].
         let mut ph = [0.0; NS];
-        for (v, row) in ph.iter_mut().zip(p.iter()) {
-            *v = row[0] + m0 * row[2] + m1 * row[3] + m2 * row[4];
+        for i in 0..N {
+            let row = &p[i];
+            ph[i] = row[0] + m0 * row[2] + m1 * row[3];
+            if N == NS {
+                ph[i] += m2 * row[4];
+            }
         }
         let b = self.st.offset.b;
-        let dn = norm(sub(y, b)) - c.g0;
-        let s = ph[0] + m0 * ph[2] + m1 * ph[3] + m2 * ph[4] + c.r_v + c.norm_gain * dn * dn;
+        let mut s = ph[0] + m0 * ph[2] + m1 * ph[3] + m2 * ph[4] + c.r_v;
+        if c.norm_gain > 0.0 {
+            let dn = norm(sub(y, b)) - c.g0;
+            s += c.norm_gain * dn * dn;
+        }
         let inv_s = 1.0 / s;
         let mut k = [0.0; NS];
-        for (ki, v) in k.iter_mut().zip(ph.iter()) {
-            *ki = v * inv_s;
+        for i in 0..N {
+            k[i] = ph[i] * inv_s;
         }
         let mut z2 = 0.0;
         for (ax, x) in self.st.x.iter_mut().enumerate() {
             let z = y[ax] - b[ax] - (x[0] + m0 * x[2] + m1 * x[3] + m2 * x[4]);
             z2 += z * z;
-            for (xi, ki) in x.iter_mut().zip(k.iter()) {
-                *xi += ki * z;
+            for i in 0..N {
+                x[i] += k[i] * z;
             }
         }
-        for i in 0..NS {
+        for i in 0..N {
             for j in 0..=i {
                 let v = p[i][j] - k[i] * ph[j];
                 p[i][j] = v;
@@ -534,7 +656,6 @@ impl Kalman {
             u[c.axis] = 1.0;
             u
         };
-        let b = self.st.offset.b;
         if usable && self.st.initialised {
             self.st.offset.add(y, up);
             if self.st.offset.window_len() >= c.window_n {
@@ -551,6 +672,9 @@ impl Kalman {
                 }
             }
         }
+        // The offset and its sd as they stand after this sample (a window
+        // may just have updated both).
+        let b = self.st.offset.b;
         let free_acc = if usable {
             sub(sub(y, scale(up, c.g0)), b)
         } else {
@@ -572,12 +696,16 @@ impl Kalman {
     }
 
     /// Gravity (g0 * up) before the last update and its variance per axis,
-    /// (m/s^2)^2; infinite when the last step had no prediction.
+    /// (m/s^2)^2; infinite when the last step had no prediction (or the
+    /// filter does not record its predictions: the smoother turns that on).
     pub fn gravity_prior(&self) -> (V3, f64) {
         self.prior
     }
 
     fn joint(&self) -> Option<Joint> {
+        if self.st.gyro.is_some() {
+            return None;
+        }
         let x = &self.st.x;
         let p = &self.st.p;
         self.st.initialised.then_some(Joint {
@@ -585,6 +713,12 @@ impl Kalman {
             hd: [x[0][1], x[1][1], x[2][1]],
             p: [p[0][0], p[0][1], p[1][1]],
         })
+    }
+
+    /// Record the predictions of every step (for [`Self::gravity_prior`]
+    /// and the smoother's fusion).
+    pub(crate) fn record_priors(&mut self) {
+        self.record_priors = true;
     }
 
     /// Gravity and rate before the last update (`None`: no prediction).
@@ -599,7 +733,9 @@ impl Kalman {
 
     /// Gravity (g0 * up) after the last update and its variance per axis.
     pub fn gravity_posterior(&self) -> (V3, f64) {
-        let v = if self.st.initialised {
+        let v = if let (true, Some(g)) = (self.st.initialised, &self.st.gyro) {
+            g.gravity_var()
+        } else if self.st.initialised {
             self.st.p[0][0]
         } else {
             f64::INFINITY

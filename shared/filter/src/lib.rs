@@ -6,8 +6,12 @@
 //! independent of the sample rate), derived coefficients (private), and a
 //! serialisable [`State`] that is the calibration checkpoint.
 #![warn(missing_docs)]
+// The filters are small dense linear algebra; index loops over matrix rows
+// and columns are the clearest way to write it (and match the equations).
+#![allow(clippy::needless_range_loop)]
 
 pub mod butter;
+pub mod gyro;
 pub mod identify;
 pub mod kalman;
 pub mod lowpass;
@@ -144,3 +148,6 @@ pub fn estimate(
         Method::LowpassCausal => lowpass::lowpass(samples, params, fs, false)?,
     })
 }
+
+#[cfg(test)]
+mod tests;

@@ -5,7 +5,7 @@
 //! standard deviation (what is known about it).
 
 use crate::butter::Butterworth;
-use crate::math::{incl_deg, is_finite3, norm, scale, sub};
+use crate::math::{incl_deg, is_finite3, is_plausible3, norm, scale, sub};
 use crate::{flags, Estimate, EstimateError, Params, Sample};
 
 /// Low-pass estimates for a whole recording. Non-finite samples are
@@ -32,13 +32,16 @@ pub fn lowpass(
     let b = params.offset.initial_mps2;
     let mut flag = vec![0u32; samples.len()];
     let mut last = [0.0, 0.0, g0];
-    if let Some(s) = samples.iter().find(|s| is_finite3(s.acc)) {
+    if let Some(s) = samples
+        .iter()
+        .find(|s| is_finite3(s.acc) && is_plausible3(s.acc))
+    {
         last = s.acc;
     }
     let mut ch: [Vec<f64>; 3] = Default::default();
     for (i, s) in samples.iter().enumerate() {
         let mut a = s.acc;
-        if !is_finite3(a) {
+        if !is_finite3(a) || !is_plausible3(a) {
             flag[i] |= flags::NONFINITE;
             a = last;
         } else if let Some(sat) = params.saturation_mps2 {
@@ -66,6 +69,11 @@ pub fn lowpass(
     let axis = params.reference_axis.index();
     let sd = params.offset.prior_sd_mps2;
     let mut prev_up = [1.0, 0.0, 0.0];
+    let mut last_t = samples
+        .iter()
+        .map(|s| s.t)
+        .find(|t| t.is_finite())
+        .unwrap_or(0.0);
     Ok(samples
         .iter()
         .enumerate()
@@ -78,13 +86,16 @@ pub fn lowpass(
                 prev_up
             };
             prev_up = up;
-            let ya = if is_finite3(s.acc) {
+            let ya = if is_finite3(s.acc) && is_plausible3(s.acc) {
                 s.acc
             } else {
                 sub(scale(up, g0), [0.0; 3])
             };
+            if s.t.is_finite() {
+                last_t = s.t;
+            }
             Estimate {
-                t: s.t,
+                t: last_t,
                 incl_deg: incl_deg(up, axis),
                 up,
                 offset: b,

@@ -32,6 +32,16 @@ pub(crate) fn cross(a: V3, b: V3) -> V3 {
     ]
 }
 
+/// Largest magnitude taken as a measurement (m/s^2 or rad/s): beyond it a
+/// value is no reading of any device, and squaring it would overflow.
+pub(crate) const MAX_ABS: f64 = 1e6;
+
+/// Finite and within [`MAX_ABS`] on every axis.
+#[inline(always)]
+pub(crate) fn is_plausible3(a: V3) -> bool {
+    a[0].abs() < MAX_ABS && a[1].abs() < MAX_ABS && a[2].abs() < MAX_ABS
+}
+
 #[inline(always)]
 pub(crate) fn is_finite3(a: V3) -> bool {
     a[0].is_finite() && a[1].is_finite() && a[2].is_finite()

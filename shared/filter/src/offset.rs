@@ -138,7 +138,8 @@ impl OffsetState {
         if m.estimate {
             let z = a.uy / n - g0 - dot(ubar, self.b);
             let vel = m.velocity_per_acc_s * dyn_rms * std::f64::consts::SQRT_2 / window_s;
-            let r = m.floor_sd_mps2 * m.floor_sd_mps2 + vel * vel + noise_var / n;
+            let bias = m.dynamic_sd_per_var * dyn_var;
+            let r = m.floor_sd_mps2 * m.floor_sd_mps2 + vel * vel + bias * bias + noise_var / n;
             let ph = [
                 dot(self.p[0], ubar),
                 dot(self.p[1], ubar),

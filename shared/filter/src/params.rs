@@ -133,15 +133,15 @@ pub struct AccelerationModel {
 impl Default for AccelerationModel {
     fn default() -> Self {
         Self {
-            freq_hz: 1.0,
-            damping: 0.7,
+            freq_hz: 1.2,
+            damping: 0.37,
             zeros_at_dc: 1,
             ar: None,
             ar_rate_hz: None,
-            sd_min_mps2: 0.05,
+            sd_min_mps2: 0.087,
             sd_max_mps2: 30.0,
-            activity_tau_s: 1.0,
-            activity_gain: 1.0,
+            activity_tau_s: 0.63,
+            activity_gain: 1.52,
             norm_gain: 0.0,
         }
     }
@@ -168,6 +168,12 @@ pub struct OffsetModel {
     /// Error floor of one window's offset measurement, m/s^2 (model errors:
     /// gain, misalignment, residual acceleration).
     pub floor_sd_mps2: f64,
+    /// Extra error of one window's measurement per unit of its dynamic
+    /// variance, (m/s^2)^-1: `sd += k * dyn_rms^2`. During vigorous movement
+    /// the up estimate's error correlates with the acceleration, which
+    /// biases `mean(u·y)` by about `|a_h|^2 / g0` in every window alike, so
+    /// averaging windows does not remove it (default 0.05).
+    pub dynamic_sd_per_var: f64,
     /// A window is quasi-static when the rms of the dynamic acceleration
     /// in it is below this, m/s^2 (offset health, GGIR's criterion).
     pub quasi_static_sd_mps2: f64,
@@ -184,6 +190,7 @@ impl Default for OffsetModel {
             window_s: 8.0,
             velocity_per_acc_s: 0.3,
             floor_sd_mps2: 0.03,
+            dynamic_sd_per_var: 0.05,
             quasi_static_sd_mps2: 0.13,
             estimate: true,
         }
@@ -202,6 +209,14 @@ pub struct GyroModel {
     pub bias_prior_sd_radps: f64,
     /// Random walk of the gyroscope bias, rad/s per sqrt(s).
     pub bias_rw_radps_per_sqrt_s: f64,
+    /// Floor of the acceleration sd treated as measurement noise, m/s^2.
+    pub acc_sd_min_mps2: f64,
+    /// Gain from the innovation power (activity) to the acceleration
+    /// variance, dimensionless.
+    pub activity_gain: f64,
+    /// Extra measurement variance per (m/s^2)^2 of the deviation from the
+    /// gravity norm, dimensionless.
+    pub norm_gain: f64,
 }
 
 impl Default for GyroModel {
@@ -211,6 +226,9 @@ impl Default for GyroModel {
             noise_sd_radps: 0.01,
             bias_prior_sd_radps: 0.05,
             bias_rw_radps_per_sqrt_s: 1e-4,
+            acc_sd_min_mps2: 0.3,
+            activity_gain: 5.0,
+            norm_gain: 0.3,
         }
     }
 }
@@ -276,21 +294,21 @@ pub struct SmootherModel {
 impl Default for SmootherModel {
     fn default() -> Self {
         Self {
-            rate_sd_radps: Some(0.345),
-            rate_tau_s: Some(0.157),
-            noise_sd_mps2: Some(0.003),
-            freq_hz: Some(2.086),
-            damping: Some(0.459),
-            sd_min_mps2: Some(1.0),
-            activity_tau_s: Some(0.166),
-            activity_gain: Some(1.37),
-            norm_gain: Some(1.26),
+            rate_sd_radps: Some(0.223),
+            rate_tau_s: Some(0.135),
+            noise_sd_mps2: Some(0.296),
+            freq_hz: Some(1.95),
+            damping: Some(0.19),
+            sd_min_mps2: Some(0.559),
+            activity_tau_s: Some(0.229),
+            activity_gain: Some(0.467),
+            norm_gain: Some(3.43),
             joint_fusion: true,
             schedule: true,
-            schedule_tau_s: 0.5,
-            schedule_acc_gain: 1.0,
-            schedule_rate_gain: 1.0,
-            schedule_rate_floor_radps: 0.05,
+            schedule_tau_s: 0.121,
+            schedule_acc_gain: 0.479,
+            schedule_rate_gain: 0.698,
+            schedule_rate_floor_radps: 0.0207,
         }
     }
 }
@@ -362,10 +380,10 @@ impl Default for Params {
             gravity_mps2: crate::STANDARD_GRAVITY,
             reference_axis: Axis::X,
             sample_rate_hz: None,
-            noise_sd_mps2: 0.05,
-            rate_sd_radps: 1.0,
-            rate_tau_s: 0.3,
-            rate_activity_gain: 0.0,
+            noise_sd_mps2: 0.018,
+            rate_sd_radps: 0.17,
+            rate_tau_s: 1.03,
+            rate_activity_gain: 1.62,
             acceleration: AccelerationModel::default(),
             offset: OffsetModel::default(),
             gyro: GyroModel::default(),
@@ -533,11 +551,15 @@ impl Params {
         positive("offset.window_s", o.window_s)?;
         non_negative("offset.velocity_per_acc_s", o.velocity_per_acc_s)?;
         positive("offset.floor_sd_mps2", o.floor_sd_mps2)?;
+        non_negative("offset.dynamic_sd_per_var", o.dynamic_sd_per_var)?;
         positive("offset.quasi_static_sd_mps2", o.quasi_static_sd_mps2)?;
         let g = &self.gyro;
         positive("gyro.noise_sd_radps", g.noise_sd_radps)?;
         positive("gyro.bias_prior_sd_radps", g.bias_prior_sd_radps)?;
         non_negative("gyro.bias_rw_radps_per_sqrt_s", g.bias_rw_radps_per_sqrt_s)?;
+        positive("gyro.acc_sd_min_mps2", g.acc_sd_min_mps2)?;
+        non_negative("gyro.activity_gain", g.activity_gain)?;
+        non_negative("gyro.norm_gain", g.norm_gain)?;
         let sm = &self.smoother;
         for (key, v) in [
             ("smoother.rate_sd_radps", sm.rate_sd_radps),
@@ -579,7 +601,7 @@ impl Params {
         }
         non_negative("settle_s", self.settle_s)?;
         positive("lowpass_cutoff_hz", self.lowpass_cutoff_hz)?;
-        if self.lowpass_order < 2 || self.lowpass_order > 16 || self.lowpass_order % 2 != 0 {
+        if !(2..=16).contains(&self.lowpass_order) || !self.lowpass_order.is_multiple_of(2) {
             return Err(ParamsError {
                 key: "lowpass_order",
                 value: self.lowpass_order.to_string(),

@@ -1,20 +1,32 @@
 //! The offline smoother: the whole recording at hand (a day's `.cwa` file),
 //! the natural match for the zero-phase baseline (ALGORITHM.md §8.6).
 //!
-//! Two-filter smoothing, in four passes of the causal filter:
-//! 1. forward and 2. backward (time reversed) with offset estimation; their
-//!    window estimates are fused in information form, the prior counted
-//!    once, so directions no window revealed keep the prior's spread;
-//! 3. forward and 4. backward again with the fused offset track held fixed,
-//!    fusing at each sample the forward posterior gravity with the backward
-//!    prediction (which has not seen that sample), weighted by their
-//!    variances, and projecting the result back on the sphere |g| = g0.
+//! Two-filter smoothing, in six passes of the causal filter:
+//! 1. forward and 2. backward (time reversed) with offset estimation, with
+//!    the causal settings; their window estimates are fused in information
+//!    form, the prior counted once, so directions no window revealed keep
+//!    the prior's spread;
+//! 3. forward and 4. backward again with the fused offset track held fixed
+//!    and the smoother's own settings ([`crate::params::SmootherModel`]:
+//!    harder smoothing than real time can afford), fusing at each sample the
+//!    forward posterior `[h, h']` with the backward prediction (which has not
+//!    seen that sample; its rate reversed) in information form, and
+//!    projecting the result back on the sphere |g| = g0: the pilot;
+//! 5. forward and 6. backward once more, with the noise scheduled from the
+//!    pilot, two-sided: the power of the pilot's rate of up and of its
+//!    residual acceleration, smoothed forward and backward, set the rate and
+//!    acceleration variance of each sample, so the smoothing strength
+//!    follows the motion intensity seen from both sides (both directions
+//!    use the same schedule).
 //!
-//! Memory: one gravity vector and variance per sample, plus one offset per
-//! window.
+//! With a gyroscope the passes run the gyro-aided path and fuse gravity
+//! alone (per-axis variance).
+//!
+//! Memory: one gravity vector, rate and covariance per sample, plus one
+//! offset per window.
 
-use crate::math::{dot, inv3, is_finite3, mat_vec, norm, scale, sub, M3, V3};
 use crate::kalman::Joint;
+use crate::math::{dot, inv3, is_finite3, mat_vec, norm, scale, sub, M3, V3};
 use crate::{flags, Estimate, EstimateError, Kalman, Params, Sample};
 
 /// A sample seen backwards in time: t -> -t, rate of turn reversed.
@@ -55,8 +67,10 @@ pub fn smooth(
     let n = samples.len();
     let sp = params.for_smoother();
     // Passes 1-2: the offset from both directions.
-    let fwd = offset_track(&mut Kalman::new(&sp, fs)?, samples, false);
-    let bwd = offset_track(&mut Kalman::new(&sp, fs)?, samples, true);
+    // (with the causal settings: the smoother's harder smoothing leaves more
+    // acceleration in the up estimate's errors, which biases the windows).
+    let fwd = offset_track(&mut Kalman::new(params, fs)?, samples, false);
+    let bwd = offset_track(&mut Kalman::new(params, fs)?, samples, true);
     let prior_var = params.offset.prior_sd_mps2.powi(2);
     let b0 = params.offset.initial_mps2;
     let prior_p: M3 = [
@@ -115,6 +129,21 @@ pub fn smooth(
     }
     let g0 = params.gravity_mps2;
     let axis = params.reference_axis.index();
+    // Time: the sample's, or the last finite one before it.
+    let mut last_t = samples
+        .iter()
+        .map(|s| s.t)
+        .find(|t| t.is_finite())
+        .unwrap_or(0.0);
+    let fl_t: Vec<f64> = samples
+        .iter()
+        .map(|s| {
+            if s.t.is_finite() {
+                last_t = s.t;
+            }
+            last_t
+        })
+        .collect();
     Ok(samples
         .iter()
         .enumerate()
@@ -123,7 +152,7 @@ pub fn smooth(
             let u = up[i];
             let usable = fl[i] & flags::NOT_USED == 0;
             Estimate {
-                t: if s.t.is_finite() { s.t } else { 0.0 },
+                t: fl_t[i],
                 incl_deg: crate::math::incl_deg(u, axis),
                 up: u,
                 offset: b,
@@ -157,7 +186,7 @@ fn schedule(
     let mut last_a = 0.0;
     for i in 0..n {
         let y = samples[i].acc;
-        if is_finite3(y) {
+        if is_finite3(y) && crate::math::is_plausible3(y) {
             let a = sub(sub(y, fused[i].0), scale(up[i], g0));
             last_a = dot(a, a) / 3.0;
         }
@@ -237,6 +266,7 @@ fn gravity_passes(
         fl.push(e.flags);
     }
     let mut kb = Kalman::new(fixed, fs)?;
+    kb.record_priors();
     let g0 = fixed.gravity_mps2;
     let axis = fixed.reference_axis.index();
     let mut out = vec![[0.0; 3]; n];
@@ -270,17 +300,17 @@ fn gravity_passes(
             h
         } else {
             match (vf.is_finite(), vb.is_finite()) {
-            (true, true) => {
-                let w = vb / (vf + vb);
-                [
-                    w * hf[0] + (1.0 - w) * hb[0],
-                    w * hf[1] + (1.0 - w) * hb[1],
-                    w * hf[2] + (1.0 - w) * hb[2],
-                ]
-            }
-            (true, false) => hf,
-            (false, true) => hb,
-            (false, false) => scale(eb.up, g0),
+                (true, true) => {
+                    let w = vb / (vf + vb);
+                    [
+                        w * hf[0] + (1.0 - w) * hb[0],
+                        w * hf[1] + (1.0 - w) * hb[1],
+                        w * hf[2] + (1.0 - w) * hb[2],
+                    ]
+                }
+                (true, false) => hf,
+                (false, true) => hb,
+                (false, false) => scale(eb.up, g0),
             }
         };
         let nh = norm(h);

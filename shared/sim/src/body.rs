@@ -15,7 +15,7 @@
 //! computed analytically from the channels' first and second derivatives.
 
 use crate::config::Segment;
-use crate::math::{add, col, cross, mul_v, post_rotate, scale, Axis, M3, V3, I3};
+use crate::math::{add, col, cross, mul_v, post_rotate, scale, Axis, I3, M3, V3};
 use crate::rng::Rng;
 use crate::track::{Jet, Track};
 
@@ -208,7 +208,10 @@ impl Body {
             }
             Segment::Thigh => {
                 let thigh = self.segment_frame(&base, THI, t, true);
-                let a = add(add(hip, pelvis.lever(geo.hip_joint)), thigh.lever(geo.thigh));
+                let a = add(
+                    add(hip, pelvis.lever(geo.hip_joint)),
+                    thigh.lever(geo.thigh),
+                );
                 (thigh, a)
             }
         };
@@ -314,7 +317,10 @@ mod tests {
                 let a = moving_body().kinematics(seg, &geo, t).acc;
                 let err = sub(fd, a);
                 let e = crate::math::norm2(err).sqrt();
-                assert!(e < 2e-3 * (1.0 + crate::math::norm2(a).sqrt()), "{seg:?} t={t} fd={fd:?} a={a:?}");
+                assert!(
+                    e < 2e-3 * (1.0 + crate::math::norm2(a).sqrt()),
+                    "{seg:?} t={t} fd={fd:?} a={a:?}"
+                );
             }
         }
     }
@@ -337,14 +343,18 @@ mod tests {
             }
             // W = R' R^T
             let mut wm = [[0.0; 3]; 3];
-            for i in 0..3 {
-                for j in 0..3 {
-                    wm[i][j] = (0..3).map(|m| rd[i][m] * k.seg.r[j][m]).sum();
+            for (i, row) in wm.iter_mut().enumerate() {
+                for (j, x) in row.iter_mut().enumerate() {
+                    *x = (0..3).map(|m| rd[i][m] * k.seg.r[j][m]).sum();
                 }
             }
             let w = [wm[2][1], wm[0][2], wm[1][0]];
             for i in 0..3 {
-                assert!((w[i] - k.seg.w[i]).abs() < 1e-6, "{seg:?} {w:?} {:?}", k.seg.w);
+                assert!(
+                    (w[i] - k.seg.w[i]).abs() < 1e-6,
+                    "{seg:?} {w:?} {:?}",
+                    k.seg.w
+                );
             }
         }
     }

@@ -345,31 +345,44 @@ mod tests {
             fs: 0.0,
             ..Default::default()
         };
-        assert_eq!(c.validate().unwrap_err().to_string(), "fs must be > 0");
+        assert_eq!(
+            c.validate().expect_err("invalid").to_string(),
+            "fs must be > 0"
+        );
         let c = SimConfig {
             noise: -1.0,
             ..Default::default()
         };
-        assert_eq!(c.validate().unwrap_err().to_string(), "noise must be >= 0");
+        assert_eq!(
+            c.validate().expect_err("invalid").to_string(),
+            "noise must be >= 0"
+        );
         let c = SimConfig {
             dropout_min: 2.0,
             dropout_max: 1.0,
             ..Default::default()
         };
         assert_eq!(
-            c.validate().unwrap_err().to_string(),
+            c.validate().expect_err("invalid").to_string(),
             "dropout_max must be >= dropout_min"
         );
         let c = SimConfig {
             pace: 0.5,
             ..Default::default()
         };
-        assert!(c.validate().unwrap_err().to_string().starts_with("pace"));
+        assert!(c
+            .validate()
+            .expect_err("invalid")
+            .to_string()
+            .starts_with("pace"));
         let c = SimConfig {
             dur: f64::NAN,
             ..Default::default()
         };
-        assert_eq!(c.validate().unwrap_err().to_string(), "dur must be finite");
+        assert_eq!(
+            c.validate().expect_err("invalid").to_string(),
+            "dur must be finite"
+        );
     }
 
     #[test]

@@ -176,6 +176,6 @@ mod tests {
     fn nearest_angle_wraps() {
         let pi = std::f64::consts::PI;
         assert!((nearest_angle(0.0, 1.5 * pi) + 0.5 * pi).abs() < 1e-12);
-        assert!((nearest_angle(3.0 * pi, 0.0) - 2.0 * pi).abs() < 1e-12);
+        assert!((nearest_angle(3.0 * pi, 0.5) - (2.0 * pi + 0.5)).abs() < 1e-12);
     }
 }

@@ -298,7 +298,14 @@ impl Iterator for Simulation {
             let r = &mut self.noise_rng;
             let mut y = add(add(free, scale(up, c.g0)), b);
             if c.noise > 0.0 {
-                y = add(y, [c.noise * r.normal(), c.noise * r.normal(), c.noise * r.normal()]);
+                y = add(
+                    y,
+                    [
+                        c.noise * r.normal(),
+                        c.noise * r.normal(),
+                        c.noise * r.normal(),
+                    ],
+                );
             }
             let mut saturated = false;
             if c.sat > 0.0 {

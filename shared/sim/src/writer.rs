@@ -6,14 +6,59 @@
 //! Number formats: `t` with [`SimConfig::time_decimals`] decimals (2 at
 //! 100 Hz); recorded values with `decimals`; the up vector with
 //! `truth_decimals`; the offset with [`SimConfig::offset_decimals`].
+//! A day of recording is ~8.6 M rows, so numbers are formatted by a small
+//! fixed-point formatter ([`push_fixed`]) rather than `format!`.
 
-use std::fmt::Write as _;
 use std::fs::{self, File};
 use std::io::{BufWriter, Write};
 use std::path::Path;
 
 use crate::config::{SimConfig, SimError};
 use crate::sim::{SimMeta, SimRow, Simulation};
+
+/// Powers of ten for the fast fixed-point formatter.
+const POW10: [f64; 10] = [1.0, 1e1, 1e2, 1e3, 1e4, 1e5, 1e6, 1e7, 1e8, 1e9];
+
+/// Append `x` with `d` decimals, like `format!("{x:.d$}")` (a negative value
+/// keeps its sign even when it rounds to zero, e.g. `-0.000`, as printf
+/// does). Fast path: scaled integer rounding (half away from zero);
+/// very large values, NaN and more than 9 decimals go through `format!`.
+pub fn push_fixed(buf: &mut Vec<u8>, x: f64, d: usize) {
+    if d > 9 || !x.is_finite() || x.abs() >= 1e6 {
+        let _ = write!(buf, "{x:.d$}");
+        return;
+    }
+    let p = POW10[d];
+    let v = (x.abs() * p).round() as u64;
+    if x.is_sign_negative() {
+        buf.push(b'-');
+    }
+    let p_int = p as u64;
+    let int = v / p_int;
+    let frac = v % p_int;
+    let mut tmp = [0u8; 20];
+    let mut i = tmp.len();
+    let mut n = int;
+    loop {
+        i -= 1;
+        tmp[i] = b'0' + (n % 10) as u8;
+        n /= 10;
+        if n == 0 {
+            break;
+        }
+    }
+    buf.extend_from_slice(&tmp[i..]);
+    if d > 0 {
+        buf.push(b'.');
+        let mut f = frac;
+        let start = buf.len();
+        buf.resize(start + d, b'0');
+        for k in (0..d).rev() {
+            buf[start + k] = b'0' + (f % 10) as u8;
+            f /= 10;
+        }
+    }
+}
 
 /// Writes the recording and truth CSV files row by row.
 #[derive(Debug)]
@@ -25,7 +70,7 @@ pub struct SimWriter<R: Write, T: Write> {
     up_dec: usize,
     off_dec: usize,
     gyro: bool,
-    buf: String,
+    buf: Vec<u8>,
 }
 
 impl<R: Write, T: Write> SimWriter<R, T> {
@@ -47,7 +92,7 @@ impl<R: Write, T: Write> SimWriter<R, T> {
             up_dec: cfg.truth_decimals as usize,
             off_dec: cfg.offset_decimals(),
             gyro,
-            buf: String::with_capacity(128),
+            buf: Vec::with_capacity(160),
         })
     }
 
@@ -56,24 +101,32 @@ impl<R: Write, T: Write> SimWriter<R, T> {
         let s = &row.sample;
         let b = &mut self.buf;
         b.clear();
-        let (td, d) = (self.t_dec, self.dec);
-        // Writing to a String cannot fail.
-        let _ = write!(b, "{:.*},{:.*},{:.*},{:.*}", td, s.t, d, s.acc[0], d, s.acc[1], d, s.acc[2]);
-        if self.gyro {
-            let w = s.gyr.unwrap_or([0.0; 3]);
-            let _ = write!(b, ",{:.*},{:.*},{:.*}", d, w[0], d, w[1], d, w[2]);
+        push_fixed(b, s.t, self.t_dec);
+        for v in s.acc {
+            b.push(b',');
+            push_fixed(b, v, self.dec);
         }
-        b.push('\n');
-        self.rec.write_all(b.as_bytes())?;
+        if self.gyro {
+            for v in s.gyr.unwrap_or([0.0; 3]) {
+                b.push(b',');
+                push_fixed(b, v, self.dec);
+            }
+        }
+        b.push(b'\n');
+        self.rec.write_all(b)?;
 
         b.clear();
-        let (u, o) = (self.up_dec, self.off_dec);
-        let _ = writeln!(
-            b,
-            "{:.*},{:.*},{:.*},{:.*},{:.*},{:.*},{:.*}",
-            td, s.t, u, row.up[0], u, row.up[1], u, row.up[2], o, row.offset[0], o, row.offset[1], o, row.offset[2]
-        );
-        self.truth.write_all(b.as_bytes())?;
+        push_fixed(b, s.t, self.t_dec);
+        for v in row.up {
+            b.push(b',');
+            push_fixed(b, v, self.up_dec);
+        }
+        for v in row.offset {
+            b.push(b',');
+            push_fixed(b, v, self.off_dec);
+        }
+        b.push(b'\n');
+        self.truth.write_all(b)?;
         Ok(())
     }
 
@@ -105,7 +158,12 @@ pub fn write_meta(meta: &SimMeta, mut w: impl Write) -> Result<(), SimError> {
 
 /// Simulate a whole trial into three writers (recording, truth, meta);
 /// returns the meta (settings and derived statistics).
-pub fn run(cfg: &SimConfig, rec: impl Write, truth: impl Write, meta: impl Write) -> Result<SimMeta, SimError> {
+pub fn run(
+    cfg: &SimConfig,
+    rec: impl Write,
+    truth: impl Write,
+    meta: impl Write,
+) -> Result<SimMeta, SimError> {
     let mut sim = Simulation::new(cfg)?;
     let mut w = SimWriter::new(cfg, rec, truth)?;
     for row in sim.by_ref() {
@@ -123,7 +181,53 @@ pub fn write_trial(cfg: &SimConfig, dir: &Path, name: &str) -> Result<SimMeta, S
     cfg.validate()?;
     fs::create_dir_all(dir.join("meta"))?;
     let rec = BufWriter::with_capacity(1 << 16, File::create(dir.join(format!("{name}.csv")))?);
-    let truth = BufWriter::with_capacity(1 << 16, File::create(dir.join(format!("{name}.truth.csv")))?);
+    let truth = BufWriter::with_capacity(
+        1 << 16,
+        File::create(dir.join(format!("{name}.truth.csv")))?,
+    );
     let meta = File::create(dir.join("meta").join(format!("{name}.json")))?;
     run(cfg, rec, truth, meta)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::push_fixed;
+
+    fn f(x: f64, d: usize) -> String {
+        let mut b = Vec::new();
+        push_fixed(&mut b, x, d);
+        String::from_utf8(b).expect("utf8")
+    }
+
+    #[test]
+    fn fixed_point_formatting() {
+        assert_eq!(f(0.0, 2), "0.00");
+        assert_eq!(f(119.99, 2), "119.99");
+        assert_eq!(f(9.6293, 4), "9.6293");
+        assert_eq!(f(-1.0984, 4), "-1.0984");
+        assert_eq!(f(-0.00001, 3), "-0.000");
+        assert_eq!(f(0.99999, 4), "1.0000");
+        assert_eq!(f(12.5, 0), "13");
+        assert_eq!(f(-3.25, 1), "-3.3");
+        assert_eq!(f(1e7, 2), "10000000.00");
+        assert_eq!(f(1.5, 11), "1.50000000000");
+        assert_eq!(f(f64::NAN, 3), "NaN");
+    }
+
+    #[test]
+    fn agrees_with_format_away_from_ties() {
+        let mut x = -50.0;
+        while x < 50.0 {
+            for d in [2, 3, 4, 5] {
+                let a = f(x, d);
+                let b = format!("{x:.d$}");
+                if a != b {
+                    // Only exact-looking ties may differ in the last digit.
+                    let scaled = x.abs() * 10f64.powi(d as i32);
+                    assert!((scaled.fract() - 0.5).abs() < 1e-6, "{x} {d}: {a} vs {b}");
+                }
+            }
+            x += 0.123_456_7;
+        }
+    }
 }

@@ -67,7 +67,11 @@ fn compare_with_reference_meta() {
     for f in files {
         let text = std::fs::read_to_string(&f).expect("read");
         let reference: SimMeta = serde_json::from_str(&text).expect("meta parses as SimMeta");
-        let name = f.file_stem().and_then(|s| s.to_str()).unwrap_or("?").to_string();
+        let name = f
+            .file_stem()
+            .and_then(|s| s.to_str())
+            .unwrap_or("?")
+            .to_string();
         let r = &reference.stats;
         let mut runs = vec![reference.config.seed];
         runs.extend(seeds.iter().copied());
@@ -110,7 +114,28 @@ fn write_reference_like_trials() {
     for e in rd.filter_map(|e| e.ok()) {
         let text = std::fs::read_to_string(e.path()).expect("read");
         let reference: SimMeta = serde_json::from_str(&text).expect("meta");
-        let name = e.path().file_stem().and_then(|s| s.to_str()).unwrap_or("x").to_string();
-        incline_sim::write_trial(&reference.config, std::path::Path::new(&out), &name).expect("write");
+        let name = e
+            .path()
+            .file_stem()
+            .and_then(|s| s.to_str())
+            .unwrap_or("x")
+            .to_string();
+        incline_sim::write_trial(&reference.config, std::path::Path::new(&out), &name)
+            .expect("write");
     }
+}
+
+/// Writes one trial with settings from `$SIM_CFG` (JSON, partial) as
+/// `$SIM_OUT/$SIM_NAME.*`.
+/// `SIM_CFG='{"scenario":"adl","dur":86400}' SIM_OUT=/tmp/x SIM_NAME=day cargo test -p incline-sim --test reference -- --ignored write_custom`
+#[test]
+#[ignore = "tool"]
+fn write_custom_trial() {
+    let (Ok(cfg), Ok(out)) = (std::env::var("SIM_CFG"), std::env::var("SIM_OUT")) else {
+        return;
+    };
+    let name = std::env::var("SIM_NAME").unwrap_or_else(|_| "trial".into());
+    let cfg: SimConfig = serde_json::from_str(&cfg).expect("SIM_CFG is a JSON SimConfig");
+    let meta = incline_sim::write_trial(&cfg, std::path::Path::new(&out), &name).expect("write");
+    println!("{}", serde_json::to_string(&meta.stats).expect("json"));
 }

@@ -9,9 +9,7 @@
 use std::collections::VecDeque;
 use std::f64::consts::{FRAC_PI_2, PI};
 
-use super::{
-    move_angle, move_pose, osc, shift_hip, steps, sway, Activity, Pose, Posture, Still,
-};
+use super::{move_angle, move_pose, osc, shift_hip, steps, sway, Activity, Pose, Posture, Still};
 use crate::body::{Body, HEADING, HIP, N_CH, PEL, SPEED, THI, TRK};
 use crate::math::rad;
 use crate::rng::Rng;
@@ -41,9 +39,21 @@ impl AdlPlan {
     /// A new recording; `rng` is the plan stream.
     pub fn new(mut rng: Rng, sway: f64, start_hour: f64) -> Self {
         let stand = Pose::deg(
-            [rng.gauss(4.0, 2.0), rng.gauss(0.0, 1.0), rng.gauss(0.0, 2.0)],
-            [rng.gauss(4.0, 2.5), rng.gauss(0.0, 1.5), rng.gauss(0.0, 2.0)],
-            [rng.gauss(3.0, 2.0), rng.gauss(0.0, 1.5), rng.gauss(0.0, 4.0)],
+            [
+                rng.gauss(4.0, 2.0),
+                rng.gauss(0.0, 1.0),
+                rng.gauss(0.0, 2.0),
+            ],
+            [
+                rng.gauss(4.0, 2.5),
+                rng.gauss(0.0, 1.5),
+                rng.gauss(0.0, 2.0),
+            ],
+            [
+                rng.gauss(3.0, 2.0),
+                rng.gauss(0.0, 1.5),
+                rng.gauss(0.0, 4.0),
+            ],
             0.0,
         );
         AdlPlan {
@@ -148,7 +158,10 @@ impl AdlPlan {
             Stand => (&[Walk, StandActive, Sit], &[0.35, 0.25, 0.4]),
             StandActive => (&[Stand, Walk, Sit], &[0.45, 0.4, 0.15]),
             Walk => (&[Stand, StandActive, Sit], &[0.45, 0.3, 0.25]),
-            Sit => (&[Stand, LieBack, LieLeft, LieRight], &[0.65, 0.2, 0.075, 0.075]),
+            Sit => (
+                &[Stand, LieBack, LieLeft, LieRight],
+                &[0.65, 0.2, 0.075, 0.075],
+            ),
             LieBack => (&[LieLeft, LieRight, Prone, Sit], &[0.3, 0.3, 0.05, 0.35]),
             LieLeft => (&[LieBack, LieRight, Prone, Sit], &[0.45, 0.15, 0.05, 0.35]),
             LieRight => (&[LieBack, LieLeft, Prone, Sit], &[0.45, 0.15, 0.05, 0.35]),
@@ -185,9 +198,21 @@ impl AdlPlan {
         let j = |r: &mut Rng, sd: f64| rad(r.gauss(0.0, sd));
         match p {
             Posture::Stand | Posture::StandActive => Pose {
-                pel: [st.pel[0] + j(r, 1.0), st.pel[1] + j(r, 0.7), st.pel[2] + j(r, 1.0)],
-                trk: [st.trk[0] + j(r, 1.5), st.trk[1] + j(r, 1.0), st.trk[2] + j(r, 1.5)],
-                thi: [st.thi[0] + j(r, 1.0), st.thi[1] + j(r, 1.0), st.thi[2] + j(r, 2.0)],
+                pel: [
+                    st.pel[0] + j(r, 1.0),
+                    st.pel[1] + j(r, 0.7),
+                    st.pel[2] + j(r, 1.0),
+                ],
+                trk: [
+                    st.trk[0] + j(r, 1.5),
+                    st.trk[1] + j(r, 1.0),
+                    st.trk[2] + j(r, 1.5),
+                ],
+                thi: [
+                    st.thi[0] + j(r, 1.0),
+                    st.thi[1] + j(r, 1.0),
+                    st.thi[2] + j(r, 2.0),
+                ],
                 z: 0.0,
             },
             Posture::Walk => Pose {
@@ -222,16 +247,40 @@ impl AdlPlan {
             Posture::LieLeft | Posture::LieRight => {
                 let s = if p == Posture::LieLeft { 1.0 } else { -1.0 };
                 Pose::deg(
-                    [-r.range(84.0, 96.0), r.gauss(0.0, 4.0), s * r.range(75.0, 100.0)],
-                    [-r.range(70.0, 95.0), r.gauss(0.0, 5.0), s * r.range(70.0, 100.0)],
-                    [r.range(60.0, 110.0), r.gauss(0.0, 6.0), s * r.range(70.0, 100.0)],
+                    [
+                        -r.range(84.0, 96.0),
+                        r.gauss(0.0, 4.0),
+                        s * r.range(75.0, 100.0),
+                    ],
+                    [
+                        -r.range(70.0, 95.0),
+                        r.gauss(0.0, 5.0),
+                        s * r.range(70.0, 100.0),
+                    ],
+                    [
+                        r.range(60.0, 110.0),
+                        r.gauss(0.0, 6.0),
+                        s * r.range(70.0, 100.0),
+                    ],
                     -0.32,
                 )
             }
             Posture::Prone => Pose::deg(
-                [-r.range(86.0, 94.0), r.gauss(0.0, 3.0), 180.0 + r.gauss(0.0, 5.0)],
-                [-r.range(80.0, 95.0), r.gauss(0.0, 3.0), 180.0 + r.gauss(0.0, 8.0)],
-                [r.range(85.0, 95.0), r.gauss(0.0, 4.0), 180.0 + r.gauss(0.0, 8.0)],
+                [
+                    -r.range(86.0, 94.0),
+                    r.gauss(0.0, 3.0),
+                    180.0 + r.gauss(0.0, 5.0),
+                ],
+                [
+                    -r.range(80.0, 95.0),
+                    r.gauss(0.0, 3.0),
+                    180.0 + r.gauss(0.0, 8.0),
+                ],
+                [
+                    r.range(85.0, 95.0),
+                    r.gauss(0.0, 4.0),
+                    180.0 + r.gauss(0.0, 8.0),
+                ],
                 -0.38,
             ),
         }
@@ -239,7 +288,14 @@ impl AdlPlan {
 
     /// Plan the transition from `from` to `to` starting at t0; returns when
     /// the new posture is reached.
-    fn transition(&mut self, body: &mut Body, from: Posture, to: Posture, pose: &Pose, t0: f64) -> f64 {
+    fn transition(
+        &mut self,
+        body: &mut Body,
+        from: Posture,
+        to: Posture,
+        pose: &Pose,
+        t0: f64,
+    ) -> f64 {
         let r = &mut self.rng;
         if from.is_upright() && to.is_upright() {
             let d = r.range(1.5, 2.6);
@@ -260,7 +316,11 @@ impl AdlPlan {
             let tm = t0 + 0.68 * d;
             let mid = Pose {
                 pel: [rad(r.range(5.0, 15.0)), pose.pel[1], pose.pel[2]],
-                trk: [pose.trk[0] + rad(r.range(20.0, 35.0)), pose.trk[1], pose.trk[2]],
+                trk: [
+                    pose.trk[0] + rad(r.range(20.0, 35.0)),
+                    pose.trk[1],
+                    pose.trk[2],
+                ],
                 thi: [rad(r.range(45.0, 60.0)), pose.thi[1], pose.thi[2]],
                 z: -0.22,
             };
@@ -331,7 +391,11 @@ impl AdlPlan {
                 // when the two ways are about as long.
                 if (t - cur).abs() > rad(170.0) {
                     let supine = (cur / std::f64::consts::TAU).round() * std::f64::consts::TAU;
-                    let alt = if t > cur { t - std::f64::consts::TAU } else { t + std::f64::consts::TAU };
+                    let alt = if t > cur {
+                        t - std::f64::consts::TAU
+                    } else {
+                        t + std::f64::consts::TAU
+                    };
                     let passes = |x: f64| (cur.min(x)..=cur.max(x)).contains(&supine);
                     if !passes(t) && passes(alt) {
                         t = alt;
@@ -361,7 +425,15 @@ impl AdlPlan {
         let t1 = t0 + d;
         let pose = self.pose;
         match p {
-            Posture::Stand => sway(body, &mut self.rng, t0, t1, &pose, Still::Upright, self.sway),
+            Posture::Stand => sway(
+                body,
+                &mut self.rng,
+                t0,
+                t1,
+                &pose,
+                Still::Upright,
+                self.sway,
+            ),
             Posture::Sit => sway(body, &mut self.rng, t0, t1, &pose, Still::Seated, self.sway),
             Posture::LieBack | Posture::LieLeft | Posture::LieRight | Posture::Prone => {
                 sway(body, &mut self.rng, t0, t1, &pose, Still::Lying, self.sway)
@@ -397,7 +469,13 @@ impl AdlPlan {
                     if t + d > last {
                         break;
                     }
-                    shift_hip(body, t, t + d, r.range(-0.3, 0.3) * u, r.range(-0.2, 0.2) * u);
+                    shift_hip(
+                        body,
+                        t,
+                        t + d,
+                        r.range(-0.3, 0.3) * u,
+                        r.range(-0.2, 0.2) * u,
+                    );
                     let psi = body.ch[HEADING].last_x() + rad(r.gauss(0.0, 20.0)) * u;
                     move_angle(body, HEADING, t, t + d, psi);
                     steps(body, r, t, t + d, 0.025 * u);
@@ -465,11 +543,15 @@ impl AdlPlan {
             osc(body, ch, t0, t1, ramp, amp, freq, phase);
         };
         let hp = -FRAC_PI_2; // sin(x - π/2) = -cos(x): extreme at heel strike
-        o(body, HIP + 2, 0.015 * k, fstep, hp);
-        o(body, HIP + 2, 0.0012 * k, 2.0 * fstep, hp);
+        o(body, HIP + 2, 0.017 * k, fstep, hp);
+        // Harmonics in phase at heel strike: sharp impacts, flat troughs.
+        o(body, HIP + 2, 0.0011 * k, 2.0 * fstep, hp);
+        o(body, HIP + 2, 0.0004 * k, 3.0 * fstep, hp);
+        o(body, HIP + 2, 0.0002 * k, 4.0 * fstep, hp);
         o(body, HIP + 1, 0.02 * k, f, PI);
         o(body, SPEED, 0.07 * k, fstep, FRAC_PI_2 + 0.5);
-        o(body, PEL, rad(1.5) * k, fstep, 0.3);
+        o(body, SPEED, 0.02 * k, 2.0 * fstep, FRAC_PI_2 + 1.0);
+        o(body, PEL, rad(2.0) * k, fstep, 0.3);
         o(body, PEL + 1, rad(3.5) * k, f, 0.0);
         o(body, PEL + 2, rad(4.5) * k, f, FRAC_PI_2);
         o(body, TRK, rad(0.6) * k, fstep, 0.6);
@@ -483,7 +565,12 @@ impl AdlPlan {
         let mut t = t0 + ramp + r.range(2.0, 10.0);
         while t < t1 - ramp - 2.0 {
             let big = r.chance(0.15);
-            let dpsi = r.sign() * rad(if big { r.range(120.0, 180.0) } else { r.range(15.0, 120.0) });
+            let dpsi = r.sign()
+                * rad(if big {
+                    r.range(120.0, 180.0)
+                } else {
+                    r.range(15.0, 120.0)
+                });
             let dt = 0.8 + dpsi.abs() / 1.2;
             if t + dt > t1 - ramp {
                 break;

@@ -10,7 +10,7 @@
 //! small steps; the hip moves back and down as the trunk flexes.
 
 use super::{move_angle, move_pose, osc, shift_hip, Pose};
-use crate::body::{Body, HEADING, HIP, N_CH, WORLD};
+use crate::body::{Body, HEADING, HIP, N_CH, PEL, TRK, WORLD};
 use crate::math::rad;
 use crate::rng::Rng;
 
@@ -55,9 +55,21 @@ impl CratePlan {
         let depth = 1.0 - (-(pace - 1.4) / 1.05).exp();
         let f_floor = rad(88.0 * depth.max(0.2) * rng.range(0.93, 1.04));
         let upright = Pose::deg(
-            [rng.gauss(5.0, 2.0), rng.gauss(0.0, 1.0), rng.gauss(0.0, 1.5)],
-            [rng.gauss(4.0, 2.0), rng.gauss(0.0, 1.5), rng.gauss(0.0, 2.0)],
-            [rng.gauss(3.0, 2.0), rng.gauss(0.0, 1.5), rng.gauss(0.0, 3.0)],
+            [
+                rng.gauss(5.0, 2.0),
+                rng.gauss(0.0, 1.0),
+                rng.gauss(0.0, 1.5),
+            ],
+            [
+                rng.gauss(4.0, 2.0),
+                rng.gauss(0.0, 1.5),
+                rng.gauss(0.0, 2.0),
+            ],
+            [
+                rng.gauss(3.0, 2.0),
+                rng.gauss(0.0, 1.5),
+                rng.gauss(0.0, 3.0),
+            ],
             0.0,
         );
         CratePlan {
@@ -94,7 +106,16 @@ impl CratePlan {
         let y = self.home[1] + c * sign * half;
         body.ch[WORLD].move_to(t0, t1, x);
         body.ch[WORLD + 1].move_to(t0, t1, y);
-        osc(body, HIP + 2, t0, t1, 0.5 * (t1 - t0), 0.003, 1.0 / (t1 - t0), 0.0);
+        osc(
+            body,
+            HIP + 2,
+            t0,
+            t1,
+            0.5 * (t1 - t0),
+            0.003,
+            1.0 / (t1 - t0),
+            0.0,
+        );
     }
 
     /// Trunk flexion (rad) to reach handles at height `grip` (m).
@@ -136,8 +157,7 @@ impl CratePlan {
             // the deeper bend taking longer.
             let grip_pick =
                 self.base[self.from] + f64::from(self.stack[self.from]) * self.crate_h - 0.05;
-            let grip_place =
-                self.base[to] + f64::from(self.stack[to] + 1) * self.crate_h - 0.05;
+            let grip_place = self.base[to] + f64::from(self.stack[to] + 1) * self.crate_h - 0.05;
             let f_pick = self.flexion_for(grip_pick);
             let f_place = self.flexion_for(grip_place);
             let period = self.pace * self.rng.gauss_clip(1.0, 0.06, 0.85, 1.15);
@@ -159,15 +179,24 @@ impl CratePlan {
         let lean = self.upright.trk[0];
         let bend = f - lean;
         let pel = self.upright.pel[0] + bend * (0.45 + 0.1 * (1.0 - bend / rad(90.0)).max(0.0));
-        let gamma = (self.upright.thi[0] + 1.3 * self.squat * bend * rng.range(0.8, 1.2)).min(rad(110.0));
+        let gamma =
+            (self.upright.thi[0] + 1.3 * self.squat * bend * rng.range(0.8, 1.2)).min(rad(110.0));
         let hip_z = -0.5 * (1.0 - gamma.cos()) - 0.02 * bend / rad(90.0);
         let back = -0.08 * bend.sin() * (1.0 - 0.5 * self.squat);
         let lat = rad(rng.gauss(0.0, 4.0));
         let twist = rad(rng.gauss(0.0, 7.0));
         let bottom = Pose {
-            pel: [pel, self.upright.pel[1] + 0.4 * lat, self.upright.pel[2] + 0.4 * twist],
+            pel: [
+                pel,
+                self.upright.pel[1] + 0.4 * lat,
+                self.upright.pel[2] + 0.4 * twist,
+            ],
             trk: [f, self.upright.trk[1] + lat, self.upright.trk[2] + twist],
-            thi: [gamma, self.upright.thi[1], self.upright.thi[2] + 0.3 * twist],
+            thi: [
+                gamma,
+                self.upright.thi[1],
+                self.upright.thi[2] + 0.3 * twist,
+            ],
             z: hip_z,
         };
         let mut up = self.upright;
@@ -187,6 +216,10 @@ impl CratePlan {
 
         move_pose(body, t0, t0 + td, &bottom);
         shift_hip(body, t0, t0 + td, back, 0.0);
+        // Never quite still at the bottom: reaching, gripping, letting go.
+        let creep = rad(rng.range(-1.0, 3.0)) * (th / 0.4).powi(2).min(1.0);
+        body.ch[TRK].move_to(t0 + td, t0 + td + th, f + creep);
+        body.ch[PEL].move_to(t0 + td, t0 + td + th, pel + 0.4 * creep);
         let t2 = t0 + td + th;
         move_pose(body, t2, t2 + tu, &up);
         shift_hip(body, t2, t2 + tu, -back, 0.0);

@@ -156,7 +156,16 @@ pub fn shift_hip(body: &mut Body, t0: f64, t1: f64, fwd: f64, left: f64) {
 
 /// Add an oscillator to channel `ch`.
 #[allow(clippy::too_many_arguments)]
-pub fn osc(body: &mut Body, ch: usize, t_on: f64, t_off: f64, ramp: f64, amp: f64, freq: f64, phase: f64) {
+pub fn osc(
+    body: &mut Body,
+    ch: usize,
+    t_on: f64,
+    t_off: f64,
+    ramp: f64,
+    amp: f64,
+    freq: f64,
+    phase: f64,
+) {
     body.ch[ch].add_osc(Osc {
         t_on,
         t_off,
@@ -176,10 +185,32 @@ pub fn steps(body: &mut Body, rng: &mut Rng, t0: f64, t1: f64, amp: f64) {
     }
     let n = (d * 2.0).round().max(1.0); // steps, ~2 per second
     let f_stride = n / (2.0 * d);
-    let ph = if rng.chance(0.5) { 0.0 } else { std::f64::consts::PI };
+    let ph = if rng.chance(0.5) {
+        0.0
+    } else {
+        std::f64::consts::PI
+    };
     osc(body, HIP + 1, t0, t1, 0.3 * d, amp, f_stride, ph);
-    osc(body, HIP + 2, t0, t1, 0.3 * d, 0.15 * amp, 2.0 * f_stride, -std::f64::consts::FRAC_PI_2);
-    osc(body, PEL + 1, t0, t1, 0.3 * d, 0.6 * amp, f_stride, ph + 0.3);
+    osc(
+        body,
+        HIP + 2,
+        t0,
+        t1,
+        0.3 * d,
+        0.15 * amp,
+        2.0 * f_stride,
+        -std::f64::consts::FRAC_PI_2,
+    );
+    osc(
+        body,
+        PEL + 1,
+        t0,
+        t1,
+        0.3 * d,
+        0.6 * amp,
+        f_stride,
+        ph + 0.3,
+    );
 }
 
 /// What the sway layer should look like.

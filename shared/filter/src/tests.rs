@@ -1,0 +1,477 @@
+//! Unit and property tests of the filters on inline synthetic signals (no
+//! data files, no other crates): convergence, determinism, offset recovery,
+//! gyro bias, checkpoints, and no NaN out for any input.
+
+use crate::identify::{identify_with, Identified};
+use crate::{estimate, Estimate, Kalman, Method, Params, Sample, STANDARD_GRAVITY};
+use proptest::prelude::*;
+
+const G0: f64 = STANDARD_GRAVITY;
+
+/// A small deterministic generator (xorshift) with Gaussian draws.
+struct Rng(u64);
+impl Rng {
+    fn uniform(&mut self) -> f64 {
+        self.0 ^= self.0 << 13;
+        self.0 ^= self.0 >> 7;
+        self.0 ^= self.0 << 17;
+        ((self.0 >> 11) as f64 + 0.5) / (1u64 << 53) as f64
+    }
+    fn normal(&mut self) -> f64 {
+        let (u, v) = (self.uniform(), self.uniform());
+        (-2.0 * u.ln()).sqrt() * (2.0 * std::f64::consts::PI * v).cos()
+    }
+}
+
+/// Up vector tilted by `th` (rad) from x towards y, and by `ph` towards z.
+fn up_of(th: f64, ph: f64) -> [f64; 3] {
+    [th.cos() * ph.cos(), th.sin() * ph.cos(), ph.sin()]
+}
+
+/// Samples of a sensor whose up vector follows `up(t)`, with offset `b`,
+/// white noise `sd` and no free acceleration; rate of turn when `gyro`
+/// (from finite differences of up, about the axis up x up').
+fn synth(
+    n: usize,
+    up: impl Fn(f64) -> [f64; 3],
+    b: [f64; 3],
+    sd: f64,
+    seed: u64,
+) -> (Vec<Sample>, Vec<[f64; 3]>) {
+    let mut r = Rng(seed);
+    let mut s = Vec::with_capacity(n);
+    let mut u = Vec::with_capacity(n);
+    for i in 0..n {
+        let t = i as f64 * 0.01;
+        let v = up(t);
+        s.push(Sample {
+            t,
+            acc: [
+                G0 * v[0] + b[0] + sd * r.normal(),
+                G0 * v[1] + b[1] + sd * r.normal(),
+                G0 * v[2] + b[2] + sd * r.normal(),
+            ],
+            gyr: None,
+        });
+        u.push(v);
+    }
+    (s, u)
+}
+
+/// Add the rate of turn of `up(t)` (the smallest rotation, perpendicular to
+/// up) plus `bias` to the samples.
+fn add_gyro(s: &mut [Sample], up: &[[f64; 3]], bias: [f64; 3]) {
+    let n = s.len();
+    for i in 0..n {
+        let (a, c) = (up[i.saturating_sub(1)], up[(i + 1).min(n - 1)]);
+        let span = ((i + 1).min(n - 1) - i.saturating_sub(1)) as f64 * 0.01;
+        let d = [
+            (c[0] - a[0]) / span,
+            (c[1] - a[1]) / span,
+            (c[2] - a[2]) / span,
+        ];
+        // u' = u x w  ->  w = -(u x u') for w perpendicular to u.
+        let u = up[i];
+        let w = [
+            -(u[1] * d[2] - u[2] * d[1]),
+            -(u[2] * d[0] - u[0] * d[2]),
+            -(u[0] * d[1] - u[1] * d[0]),
+        ];
+        s[i].gyr = Some([w[0] + bias[0], w[1] + bias[1], w[2] + bias[2]]);
+    }
+}
+
+fn rms_incl_err(est: &[Estimate], up: &[[f64; 3]], skip: usize) -> f64 {
+    let se: f64 = est[skip..]
+        .iter()
+        .zip(&up[skip..])
+        .map(|(e, u)| (e.incl_deg - u[0].clamp(-1.0, 1.0).acos().to_degrees()).powi(2))
+        .sum();
+    (se / (est.len() - skip) as f64).sqrt()
+}
+
+fn all_finite(e: &Estimate) -> bool {
+    e.t.is_finite()
+        && e.incl_deg.is_finite()
+        && e.up.iter().all(|v| v.is_finite())
+        && e.offset.iter().all(|v| v.is_finite())
+        && e.offset_sd.iter().all(|v| v.is_finite())
+        && e.free_acc.iter().all(|v| v.is_finite())
+}
+
+#[test]
+fn static_tilt_converges_for_every_method() {
+    let (s, up) = synth(3000, |_| up_of(0.5, 0.2), [0.0; 3], 0.05, 1);
+    for m in Method::ALL {
+        let est = estimate(&s, &Params::default(), m).expect("estimate");
+        let e = rms_incl_err(&est, &up, 300);
+        assert!(e < 0.5, "{}: {e} deg", m.name());
+    }
+}
+
+#[test]
+fn slow_rotation_is_followed() {
+    // 0.2 Hz, +-30 deg, no acceleration: the filter must not lag (§8.1).
+    let f = |t: f64| {
+        up_of(
+            0.3 + 0.5 * (2.0 * std::f64::consts::PI * 0.2 * t).sin(),
+            0.1,
+        )
+    };
+    let (s, up) = synth(6000, f, [0.0; 3], 0.05, 2);
+    let p = Params::default();
+    let k = rms_incl_err(&estimate(&s, &p, Method::Kalman).expect("kalman"), &up, 300);
+    let sm = rms_incl_err(
+        &estimate(&s, &p, Method::Smoother).expect("smoother"),
+        &up,
+        300,
+    );
+    assert!(k < 2.0, "kalman {k} deg");
+    assert!(sm < 1.5, "smoother {sm} deg");
+}
+
+#[test]
+fn same_input_gives_identical_output() {
+    let f = |t: f64| up_of(0.4 * (0.7 * t).sin(), 0.2 * (0.3 * t).cos());
+    let (mut s, up) = synth(4000, f, [0.1, -0.2, 0.05], 0.2, 3);
+    s[100].acc[1] = f64::NAN;
+    s[2000].t = s[1999].t; // time not increasing
+    for m in Method::ALL {
+        let a = estimate(&s, &Params::default(), m).expect("a");
+        let b = estimate(&s, &Params::default(), m).expect("b");
+        assert_eq!(a, b, "{}", m.name());
+    }
+    add_gyro(&mut s, &up, [0.01, 0.0, -0.02]);
+    for m in [Method::Kalman, Method::Smoother] {
+        let a = estimate(&s, &Params::default(), m).expect("a");
+        let b = estimate(&s, &Params::default(), m).expect("b");
+        assert_eq!(a, b, "{} with gyro", m.name());
+    }
+}
+
+/// Six postures of 30 s each, changing over 2 s: the offset becomes
+/// observable on every axis.
+fn postures(t: f64) -> [f64; 3] {
+    let poses = [
+        up_of(0.0, 0.0),
+        up_of(1.4, 0.0),
+        up_of(0.2, 1.3),
+        up_of(-1.2, 0.3),
+        up_of(0.6, -1.0),
+        up_of(0.0, 0.0),
+    ];
+    let k = ((t / 30.0) as usize).min(poses.len() - 1);
+    let into = t - 30.0 * k as f64;
+    let (a, b) = (poses[k.saturating_sub(1)], poses[k]);
+    let w = if k == 0 { 1.0 } else { (into / 2.0).min(1.0) };
+    let v = [
+        a[0] + w * (b[0] - a[0]),
+        a[1] + w * (b[1] - a[1]),
+        a[2] + w * (b[2] - a[2]),
+    ];
+    let n = (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
+    [v[0] / n, v[1] / n, v[2] / n]
+}
+
+#[test]
+fn offset_is_recovered_when_several_orientations_are_visited() {
+    let b = [0.3, -0.2, 0.4];
+    let (s, _) = synth(18_000, postures, b, 0.05, 4);
+    for m in [Method::Kalman, Method::Smoother] {
+        let est = estimate(&s, &Params::default(), m).expect("estimate");
+        let e = est.last().expect("last");
+        for k in 0..3 {
+            assert!(
+                (e.offset[k] - b[k]).abs() < 0.05,
+                "{} axis {k}: {:?}",
+                m.name(),
+                e.offset
+            );
+        }
+        // Honest at all times: |error| <= 3 sd + 0.05.
+        for e in &est {
+            for k in 0..3 {
+                assert!(
+                    (e.offset[k] - b[k]).abs() <= 3.0 * e.offset_sd[k] + 0.05,
+                    "{} t {} axis {k}: {:?} sd {:?}",
+                    m.name(),
+                    e.t,
+                    e.offset,
+                    e.offset_sd
+                );
+            }
+        }
+    }
+}
+
+#[test]
+fn unobservable_offset_keeps_its_prior() {
+    // Upright all the time: the horizontal offsets cannot be seen.
+    let (s, _) = synth(12_000, |_| up_of(0.05, 0.0), [0.0, 0.3, 0.0], 0.05, 5);
+    let est = estimate(&s, &Params::default(), Method::Kalman).expect("estimate");
+    let e = est.last().expect("last");
+    assert!(
+        e.offset_sd[1] > 0.3 && e.offset_sd[2] > 0.3,
+        "{:?}",
+        e.offset_sd
+    );
+    assert!(e.offset_sd[0] < 0.1, "{:?}", e.offset_sd);
+}
+
+#[test]
+fn gyro_bias_is_estimated() {
+    let f = |t: f64| {
+        up_of(
+            0.3 + 0.6 * (2.0 * std::f64::consts::PI * 0.3 * t).sin(),
+            0.3 * (0.5 * t).sin(),
+        )
+    };
+    let (mut s, up) = synth(12_000, f, [0.0; 3], 0.05, 6);
+    // Horizontal acceleration bursts that the accelerometer alone would
+    // take for tilt.
+    let mut r = Rng(7);
+    let mut a = [0.0; 3];
+    for x in s.iter_mut() {
+        for v in a.iter_mut() {
+            *v = 0.95 * *v + 0.1 * r.normal();
+        }
+        for k in 0..3 {
+            x.acc[k] += a[k];
+        }
+    }
+    let bias = [0.02, -0.02, 0.02];
+    add_gyro(&mut s, &up, bias);
+    let p = Params::default();
+    let mut k = Kalman::new(&p, 100.0).expect("kalman");
+    let est = k.run(&s);
+    let err = rms_incl_err(&est, &up, 1000);
+    assert!(err < 1.0, "kalman with gyro {err} deg");
+    let g = k.state().gyro.as_ref().expect("gyro path in use");
+    // The bias across gravity is observable; along gravity it is not.
+    let u = up[up.len() - 1];
+    let d = [
+        g.bias[0] - bias[0],
+        g.bias[1] - bias[1],
+        g.bias[2] - bias[2],
+    ];
+    let along = d[0] * u[0] + d[1] * u[1] + d[2] * u[2];
+    let across = (d.iter().map(|v| v * v).sum::<f64>() - along * along)
+        .max(0.0)
+        .sqrt();
+    assert!(across < 0.005, "bias {:?}", g.bias);
+    let sm = rms_incl_err(
+        &estimate(&s, &p, Method::Smoother).expect("smoother"),
+        &up,
+        1000,
+    );
+    assert!(sm < 1.0, "smoother with gyro {sm} deg");
+}
+
+#[test]
+fn checkpoint_round_trip_continues_identically() {
+    let f = |t: f64| up_of(0.5 * (0.9 * t).sin(), 0.2);
+    let (mut s, up) = synth(3000, f, [0.2, 0.0, -0.1], 0.1, 8);
+    for gyro in [false, true] {
+        if gyro {
+            add_gyro(&mut s, &up, [0.01; 3]);
+        }
+        let p = Params::default();
+        let mut a = Kalman::new(&p, 100.0).expect("a");
+        a.run(&s[..1234]);
+        let json = serde_json::to_string(a.state()).expect("serialize");
+        let st: crate::State = serde_json::from_str(&json).expect("deserialize");
+        assert_eq!(&st, a.state());
+        let mut b = Kalman::new(&p, 100.0).expect("b");
+        b.set_state(st);
+        assert_eq!(a.run(&s[1234..]), b.run(&s[1234..]), "gyro {gyro}");
+    }
+}
+
+#[test]
+fn calibration_carries_over_and_reset_starts_afresh() {
+    let b = [0.3, -0.2, 0.4];
+    let (s, _) = synth(18_000, postures, b, 0.05, 9);
+    let p = Params::default();
+    let mut k = Kalman::new(&p, 100.0).expect("k");
+    k.run(&s);
+    let cal = k.state().offset.clone();
+    let mut next = Kalman::new(&p, 100.0).expect("next");
+    next.set_calibration(cal.clone());
+    let e = next.step(&s[0]);
+    assert_eq!(e.offset, cal.b);
+    next.reset();
+    assert_eq!(next.state().offset.b, p.offset.initial_mps2);
+}
+
+#[test]
+fn params_round_trip_through_toml() {
+    let p = Params::default();
+    let t = toml::to_string(&p).expect("to toml");
+    let q: Params = toml::from_str(&t).expect("from toml");
+    assert_eq!(p, q);
+    assert!(toml::from_str::<Params>("no_such_key = 1").is_err());
+    let mut bad = Params::default();
+    bad.acceleration.zeros_at_dc = 3;
+    assert_eq!(
+        bad.validate().expect_err("bad").key,
+        "acceleration.zeros_at_dc"
+    );
+}
+
+/// AR(2) series with known coefficients.
+fn ar2_series(n: usize, c: [f64; 2], sd: f64, seed: u64) -> Vec<f64> {
+    let mut r = Rng(seed);
+    let mut x = vec![0.0; n];
+    for t in 2..n {
+        x[t] = c[0] * x[t - 1] + c[1] * x[t - 2] + sd * r.normal();
+    }
+    x
+}
+
+fn identify_synthetic(c: [f64; 2], zeros: u32) -> Identified {
+    let n = 60_000;
+    // Per axis an AR(2) driven process s; a = (1 - z^-1)^zeros s.
+    let mut acc = [vec![], vec![], vec![]];
+    for (k, a) in acc.iter_mut().enumerate() {
+        let mut s = ar2_series(n + 2, c, 0.05, 10 + k as u64);
+        for _ in 0..zeros {
+            s = s.windows(2).map(|w| w[1] - w[0]).collect();
+        }
+        *a = s[s.len() - n..].to_vec();
+    }
+    let up = vec![up_of(0.3, 0.1); n];
+    let samples: Vec<Sample> = (0..n)
+        .map(|i| Sample {
+            t: i as f64 * 0.01,
+            acc: [
+                G0 * up[i][0] + acc[0][i] + 0.1,
+                G0 * up[i][1] + acc[1][i],
+                G0 * up[i][2] + acc[2][i] - 0.2,
+            ],
+            gyr: None,
+        })
+        .collect();
+    let mut p = Params::default();
+    p.acceleration.zeros_at_dc = zeros;
+    identify_with(&samples, &up, None, 100.0, &p).expect("identify")
+}
+
+#[test]
+fn identify_recovers_known_ar2() {
+    for (c, zeros) in [([1.6, -0.7], 0), ([1.8, -0.85], 1), ([1.2, -0.5], 0)] {
+        let id = identify_synthetic(c, zeros);
+        assert!(
+            (id.ar2[0] - c[0]).abs() < 0.02 && (id.ar2[1] - c[1]).abs() < 0.02,
+            "{c:?} zeros {zeros}: {:?}",
+            id.ar2
+        );
+        assert!(id.offset_estimated);
+        assert!(
+            (id.offset_mps2[0] - 0.1).abs() < 0.02 && (id.offset_mps2[2] + 0.2).abs() < 0.02,
+            "{:?}",
+            id.offset_mps2
+        );
+        // The AR(2) maps to a model the filter accepts, with its rate.
+        let mut p = Params::default();
+        id.apply(&mut p);
+        p.validate().expect("identified params validate");
+        assert_eq!(p.acceleration.ar, Some(id.ar2));
+        assert_eq!(p.acceleration.zeros_at_dc, zeros);
+        let k = crate::kalman::ar2_coefficients(&p.acceleration, 0.01);
+        assert_eq!(k, id.ar2);
+        // The equivalent frequency / damping give back the coefficients.
+        let mut q = p.acceleration.clone();
+        q.ar = None;
+        q.freq_hz = id.freq_hz;
+        q.damping = id.damping;
+        let c2 = crate::kalman::ar2_coefficients(&q, 0.01);
+        assert!(
+            (c2[0] - id.ar2[0]).abs() < 1e-6 && (c2[1] - id.ar2[1]).abs() < 1e-6,
+            "{c2:?} vs {:?}",
+            id.ar2
+        );
+        // Serialisable.
+        let t = toml::to_string(&id).expect("toml");
+        let back: Identified = toml::from_str(&t).expect("back");
+        assert_eq!(back.ar2, id.ar2);
+    }
+}
+
+#[test]
+fn identify_measures_noise_and_rate() {
+    let f = |t: f64| up_of(0.5 * (2.0 * std::f64::consts::PI * 0.5 * t).sin(), 0.0);
+    let (s, up) = synth(20_000, f, [0.0; 3], 0.05, 11);
+    let id = identify_with(
+        &s,
+        &up,
+        Some(&vec![[0.0; 3]; s.len()]),
+        100.0,
+        &Params::default(),
+    )
+    .expect("identify");
+    assert!(
+        (id.noise_sd_mps2 - 0.05).abs() < 0.005,
+        "{}",
+        id.noise_sd_mps2
+    );
+    // |u'| rms = 0.5 * 2 pi 0.5 / sqrt 2; per axis / sqrt 3.
+    let want = 0.5 * std::f64::consts::PI / 2f64.sqrt() / 3f64.sqrt();
+    assert!(
+        (id.rate_sd_radps - want).abs() < 0.02 * want,
+        "{} vs {want}",
+        id.rate_sd_radps
+    );
+    assert!(!id.offset_estimated);
+    assert!(identify_with(&s[..50], &up[..50], None, 100.0, &Params::default()).is_err());
+    assert!(identify_with(&s, &up[..10], None, 100.0, &Params::default()).is_err());
+}
+
+fn value() -> impl Strategy<Value = f64> {
+    prop_oneof![
+        8 => -200.0f64..200.0,
+        1 => Just(f64::NAN),
+        1 => Just(f64::INFINITY),
+        1 => Just(f64::NEG_INFINITY),
+        1 => Just(0.0),
+        1 => Just(1e300),
+        1 => Just(-1e-300),
+    ]
+}
+
+fn sample() -> impl Strategy<Value = (f64, [f64; 3], Option<[f64; 3]>)> {
+    (
+        prop_oneof![8 => 0.0f64..0.05, 1 => Just(f64::NAN), 1 => Just(-1.0), 1 => Just(5.0)],
+        [value(), value(), value()],
+        prop::option::of([value(), value(), value()]),
+    )
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig { cases: 200, ..ProptestConfig::default() })]
+
+    /// No input, finite or not, makes any field of any estimate non-finite.
+    #[test]
+    fn never_nan(steps in prop::collection::vec(sample(), 1..400), finite_only in any::<bool>()) {
+        let mut t = 0.0;
+        let samples: Vec<Sample> = steps
+            .iter()
+            .map(|(dt, a, w)| {
+                t += if dt.is_finite() { *dt } else { 0.01 };
+                let fix = |v: f64| if finite_only && !v.is_finite() { 9.0 } else { v };
+                Sample {
+                    t: if finite_only || dt.is_finite() { t } else { f64::NAN },
+                    acc: a.map(fix),
+                    gyr: w.map(|w| w.map(fix)),
+                }
+            })
+            .collect();
+        let p = Params { sample_rate_hz: Some(100.0), ..Params::default() };
+        for m in Method::ALL {
+            let est = estimate(&samples, &p, m).expect("estimate");
+            prop_assert_eq!(est.len(), samples.len());
+            for e in &est {
+                prop_assert!(all_finite(e), "{}: {:?}", m.name(), e);
+            }
+        }
+    }
+}
