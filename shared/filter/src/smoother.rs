@@ -127,6 +127,32 @@ pub fn smooth(
         let sched = schedule(samples, &sp, fs, &fused, &up);
         up = gravity_passes(samples, &fixed, fs, &fused, Some(&sched))?.0;
     }
+    // Lever-arm passes: remove the segment's own rotation from the samples
+    // and run the gravity passes again on what is left.
+    let gyro = samples.iter().any(|s| s.gyr.is_some()) && params.gyro.enabled;
+    if !gyro && n > 8 {
+        let mut corrected: Vec<Sample> = Vec::new();
+        for _ in 0..sp.smoother.lever_passes {
+            let Some(r) = fit_lever(samples, &sp, fs, &fused, &up, &fl) else {
+                break;
+            };
+            let r = match std::env::var("LEVER_R") {
+                Ok(v) => [v.parse().unwrap_or(0.0), 0.0, 0.0],
+                Err(_) => r,
+            };
+            if std::env::var("LEVER_DEBUG").is_ok() {
+                eprintln!("lever r = {r:?}");
+            }
+            corrected = remove_lever(samples, &sp, fs, &up, r);
+            let (u2, _) = gravity_passes(&corrected, &fixed, fs, &fused, None)?;
+            up = u2;
+            if sp.smoother.schedule {
+                let sched = schedule(&corrected, &sp, fs, &fused, &up);
+                up = gravity_passes(&corrected, &fixed, fs, &fused, Some(&sched))?.0;
+            }
+        }
+        let _ = corrected;
+    }
     let g0 = params.gravity_mps2;
     let axis = params.reference_axis.index();
     // Time: the sample's, or the last finite one before it.
@@ -384,4 +410,129 @@ fn fuse(f: &(V3, M3), b: &(V3, M3), b0: V3, prior_var: f64) -> (V3, V3) {
     } else {
         (f.0, [f.1[0][0].sqrt(), f.1[1][1].sqrt(), f.1[2][2].sqrt()])
     }
+}
+
+/// The rotation seen in an up track, per sample: the matrix `M` with
+/// `M r = alpha x r + omega x (omega x r)`, `omega = u' x u`,
+/// `alpha = u'' x u` (the rotation about up, yaw, is not seen). The track is
+/// low-passed (zero-phase) before it is differentiated.
+fn rotation_matrices(p: &Params, fs: f64, up: &[V3]) -> Vec<M3> {
+    let n = up.len();
+    let dt = 1.0 / fs;
+    let cutoff = p.smoother.lever_cutoff_hz.min(0.45 * fs);
+    let mut comp: Vec<Vec<f64>> = (0..3).map(|k| up.iter().map(|u| u[k]).collect()).collect();
+    if let Ok(bw) = crate::butter::Butterworth::lowpass(2, cutoff, fs) {
+        let pad = ((3.0 * fs / cutoff) as usize).max(6);
+        for c in comp.iter_mut() {
+            *c = bw.filtfilt(c, pad);
+        }
+    }
+    let skew = |v: V3| -> M3 { [[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]] };
+    (0..n)
+        .map(|i| {
+            if i == 0 || i + 1 >= n {
+                return [[0.0; 3]; 3];
+            }
+            let g = |j: usize| [comp[0][j], comp[1][j], comp[2][j]];
+            let (a, u, b) = (g(i - 1), g(i), g(i + 1));
+            let du = scale(sub(b, a), 0.5 / dt);
+            let ddu = scale([b[0] - 2.0 * u[0] + a[0], b[1] - 2.0 * u[1] + a[1], b[2] - 2.0 * u[2] + a[2]], 1.0 / (dt * dt));
+            let w = crate::math::cross(du, u);
+            let al = crate::math::cross(ddu, u);
+            let (sa, sw) = (skew(al), skew(w));
+            let mut m = sa;
+            for r in 0..3 {
+                for c in 0..3 {
+                    m[r][c] += (0..3).map(|k| sw[r][k] * sw[k][c]).sum::<f64>();
+                }
+            }
+            if m.iter().flatten().all(|v| v.is_finite()) {
+                m
+            } else {
+                [[0.0; 3]; 3]
+            }
+        })
+        .collect()
+}
+
+/// The lever vector `r` (sensor frame, m) that best explains the residual
+/// acceleration `y - b - g0 u` as rotation, least squares over the
+/// recording; `None` when not identifiable.
+fn fit_lever(
+    samples: &[Sample],
+    p: &Params,
+    fs: f64,
+    fused: &[(V3, V3)],
+    up: &[V3],
+    fl: &[u32],
+) -> Option<V3> {
+    let g0 = p.gravity_mps2;
+    let ms = rotation_matrices(p, fs, up);
+    let mut a_mat = [[0.0; 3]; 3];
+    let mut c = [0.0; 3];
+    for i in 1..samples.len().saturating_sub(1) {
+        let bad = |j: usize| fl[j] & (flags::NOT_USED | flags::GAP_BEFORE) != 0;
+        if bad(i) || bad(i + 1) || bad(i - 1) {
+            continue;
+        }
+        let y = samples[i].acc;
+        let u = up[i];
+        let m = &ms[i];
+        // Along up only: the smoother's tilt follows any tangential
+        // acceleration in phase with it, so only the part along gravity
+        // (the norm of the sample) reveals the lever.
+        let d = norm(sub(y, fused[i].0)) - g0;
+        let q = [
+            (0..3).map(|j| m[j][0] * u[j]).sum::<f64>(),
+            (0..3).map(|j| m[j][1] * u[j]).sum::<f64>(),
+            (0..3).map(|j| m[j][2] * u[j]).sum::<f64>(),
+        ];
+        for r in 0..3 {
+            for k in 0..3 {
+                a_mat[r][k] += q[r] * q[k];
+            }
+            c[r] += q[r] * d;
+        }
+    }
+    let tr = a_mat[0][0] + a_mat[1][1] + a_mat[2][2];
+    if !(tr.is_finite() && tr > 0.0) {
+        return None;
+    }
+    // A little ridge keeps directions the rotation never excites at zero.
+    for k in 0..3 {
+        a_mat[k][k] += 1e-3 * tr;
+    }
+    let r = mat_vec(&inv3(&a_mat)?, c);
+    if std::env::var("LEVER_DEBUG").is_ok() {
+        // explained fraction: r.c / sum a^2
+        let mut va = 0.0;
+        for i in 1..samples.len().saturating_sub(1) {
+            if fl[i] & flags::NOT_USED != 0 { continue; }
+            let a = sub(sub(samples[i].acc, fused[i].0), scale(up[i], g0));
+            va += dot(a, a);
+        }
+        eprintln!("explained {:.3}", dot(r, c) / va);
+    }
+    let len = norm(r);
+    if !len.is_finite() {
+        return None;
+    }
+    let max = p.smoother.lever_max_m;
+    Some(if len > max { scale(r, max / len) } else { r })
+}
+
+/// The samples with the lever-arm acceleration `M r` removed.
+fn remove_lever(samples: &[Sample], p: &Params, fs: f64, up: &[V3], r: V3) -> Vec<Sample> {
+    let ms = rotation_matrices(p, fs, up);
+    samples
+        .iter()
+        .zip(&ms)
+        .map(|(s, m)| {
+            let mut s = *s;
+            if is_finite3(s.acc) {
+                s.acc = sub(s.acc, mat_vec(m, r));
+            }
+            s
+        })
+        .collect()
 }

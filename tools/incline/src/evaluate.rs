@@ -328,7 +328,7 @@ fn plot_svg(est: &[EstRow], truth: &[TruthRow], pairs: &[(usize, usize)], k: usi
         let mut lines: Vec<(&str, Vec<(f64, f64)>)> = Vec::new();
         let mut lo = f64::INFINITY;
         let mut hi = f64::NEG_INFINITY;
-        for a in 0..3 {
+        for (a, color) in colors.iter().enumerate() {
             let err: Vec<(f64, f64)> = idx
                 .iter()
                 .map(|&i| {
@@ -348,9 +348,9 @@ fn plot_svg(est: &[EstRow], truth: &[TruthRow], pairs: &[(usize, usize)], k: usi
                 hi = hi.max(*v);
             }
             let neg: Vec<(f64, f64)> = band.iter().map(|(t, v)| (*t, -v)).collect();
-            lines.push((colors[a], err));
-            lines.push((colors[a], band));
-            lines.push((colors[a], neg));
+            lines.push((color, err));
+            lines.push((color, band));
+            lines.push((color, neg));
         }
         let lim = hi.max(-lo).min(3.0);
         panel(

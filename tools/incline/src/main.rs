@@ -75,7 +75,7 @@ enum Command {
         output: PathBuf,
     },
     /// Simulate a body-worn accelerometer recording with ground truth.
-    Simulate(simulate::SimulateArgs),
+    Simulate(Box<simulate::SimulateArgs>),
     /// Compare estimates with a reference: JSON on stdout.
     Evaluate {
         /// Estimates (the output of `incline estimate`).

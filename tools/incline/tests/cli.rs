@@ -1,3 +1,4 @@
+#![allow(clippy::unwrap_used)]
 //! End-to-end tests of the `incline` binary: the interfaces users and
 //! checks depend on (commands, flags, the output header), run as a real
 //! process on real files.

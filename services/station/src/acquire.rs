@@ -1,0 +1,351 @@
+//! Acquisition: a [`Transport`] delivers decoded samples, this module stamps
+//! and publishes them as `RawSample`s on `incline/v1/raw/<sensor>`.
+//!
+//! Why: replay is acquisition with a file transport (DESIGN.md), so the same
+//! publishing path serves a recording and (later) a serial or HID device.
+//! [`FileTransport`] decodes a CSV or `.cwa` recording with
+//! `incline_devices`.
+//!
+//! Pacing: [`Speed::Factor`] replays at N x real time by the samples' own
+//! times. [`Speed::Max`] goes as fast as the pipeline takes, losslessly:
+//! the raw service overwrites the oldest sample when a subscriber's buffer
+//! (4096) is full, so acquisition never runs more than [`ACK_WINDOW`]
+//! samples ahead of the estimates it sees on the acknowledging segment's
+//! estimate stream (`--ack-segment`; every estimate carries its raw `seq`).
+//! After the end-of-stream marker it waits for that marker's estimate, so
+//! its publisher stays until the worker has everything.
+
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
+
+use anyhow::Context;
+use incline_filter::Sample;
+use incline_ipc::{
+    monotonic_ns, termination_requested, EstimateSubscriber, EventLoop, Flow, LoopExit,
+    RawPublisher, Station, StreamEvent,
+};
+use incline_layout::{raw_flags, RawSample};
+
+use crate::{config_err, convert};
+
+/// Most raw samples in flight (published, no estimate seen yet) at
+/// [`Speed::Max`]; half the raw subscriber buffer, so none is overwritten.
+pub const ACK_WINDOW: u64 = 2048;
+
+/// How long acquisition waits for an acknowledgement before it gives up
+/// (the worker is gone); then it exits without waiting further.
+pub const ACK_PATIENCE: Duration = Duration::from_secs(30);
+
+/// How long acquisition waits for its worker to subscribe at start.
+pub const SUBSCRIBER_TIMEOUT: Duration = Duration::from_secs(30);
+
+/// One decoded sample from a transport.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TransportSample {
+    /// The sample (device time, acceleration, rate of turn).
+    pub sample: Sample,
+    /// `raw_flags` the transport knows (gap, corrupt bytes skipped, replayed).
+    pub flags: u32,
+    /// Device counter (here: the sample's index in the recording).
+    pub device_counter: u64,
+}
+
+/// A source of decoded samples: a recording file, a serial port, a HID
+/// device.
+pub trait Transport {
+    /// What the transport reads from, for messages.
+    fn describe(&self) -> String;
+    /// The next sample; `Ok(None)` at the end of the stream.
+    fn next_sample(&mut self) -> anyhow::Result<Option<TransportSample>>;
+}
+
+/// Replays a recording: CSV (`t,ax,ay,az[,wx,wy,wz]`) or Axivity `.cwa`,
+/// decoded whole by `incline_devices` (the decoders are pure and fast).
+#[derive(Debug)]
+pub struct FileTransport {
+    path: PathBuf,
+    samples: Vec<Sample>,
+    pos: usize,
+}
+
+impl FileTransport {
+    /// Reads and decodes `path` (`.cwa` by extension, otherwise CSV).
+    /// Unreadable or undecodable files are configuration errors.
+    pub fn open(path: &Path) -> anyhow::Result<Self> {
+        let bytes = std::fs::read(path)
+            .with_context(|| format!("reading {}", path.display()))
+            .map_err(config_err)?;
+        let is_cwa = path
+            .extension()
+            .is_some_and(|e| e.eq_ignore_ascii_case("cwa"));
+        let samples = if is_cwa {
+            incline_devices::cwa::decode(&bytes)
+                .with_context(|| format!("decoding {}", path.display()))
+                .map_err(config_err)?
+                .samples
+        } else {
+            let (samples, report) = incline_devices::csv::decode(&bytes)
+                .with_context(|| format!("decoding {}", path.display()))
+                .map_err(config_err)?;
+            if report.rows_skipped > 0 {
+                eprintln!(
+                    "incline-acquire: {}: skipped {} malformed rows",
+                    path.display(),
+                    report.rows_skipped
+                );
+            }
+            samples
+        };
+        Ok(Self {
+            path: path.to_path_buf(),
+            samples,
+            pos: 0,
+        })
+    }
+
+    /// Number of samples in the recording.
+    pub fn len(&self) -> usize {
+        self.samples.len()
+    }
+
+    /// True for a recording without samples.
+    pub fn is_empty(&self) -> bool {
+        self.samples.is_empty()
+    }
+}
+
+impl Transport for FileTransport {
+    fn describe(&self) -> String {
+        self.path.display().to_string()
+    }
+
+    fn next_sample(&mut self) -> anyhow::Result<Option<TransportSample>> {
+        let Some(s) = self.samples.get(self.pos) else {
+            return Ok(None);
+        };
+        let t = TransportSample {
+            sample: *s,
+            flags: raw_flags::REPLAYED,
+            device_counter: self.pos as u64,
+        };
+        self.pos += 1;
+        Ok(Some(t))
+    }
+}
+
+/// Replay speed.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Speed {
+    /// As fast as the pipeline takes (lossless with an acknowledging
+    /// segment).
+    Max,
+    /// N x real time by the samples' times (N > 0).
+    Factor(f64),
+}
+
+impl std::str::FromStr for Speed {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        if s.eq_ignore_ascii_case("max") {
+            return Ok(Speed::Max);
+        }
+        match s.parse::<f64>() {
+            Ok(f) if f.is_finite() && f > 0.0 => Ok(Speed::Factor(f)),
+            _ => Err(format!(
+                "speed must be `max` or a positive number, not {s:?}"
+            )),
+        }
+    }
+}
+
+/// Everything acquisition needs, resolved.
+#[derive(Debug, Clone)]
+pub struct AcquireConfig {
+    /// Raw stream key (`incline/v1/raw/<sensor>`).
+    pub sensor: String,
+    /// Station-wide sensor number, copied into every sample.
+    pub sensor_id: u32,
+    /// Replay speed.
+    pub speed: Speed,
+    /// Segment whose estimates acknowledge this sensor's samples.
+    pub ack_segment: Option<String>,
+    /// Subscribers (workers, recorders) to wait for before publishing.
+    pub wait_subscribers: usize,
+}
+
+/// What a run published.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct AcquireReport {
+    /// Samples published (without the end-of-stream marker).
+    pub samples: u64,
+    /// Whether the end-of-stream marker was published.
+    pub ended: bool,
+    /// Wall time from the first to the last publication, s.
+    pub elapsed_s: f64,
+}
+
+struct Acks {
+    acked: Option<u64>,
+    target: u64,
+    sent: u64,
+    silent_for: Duration,
+}
+
+/// Waits until an estimate with `seq >= target` was seen. Returns false when
+/// the acknowledgements stopped for [`ACK_PATIENCE`] or on SIGINT/SIGTERM.
+fn wait_for_ack(sub: &EstimateSubscriber, acks: &mut Acks, target: u64) -> anyhow::Result<bool> {
+    if acks.acked.is_some_and(|a| a >= target) {
+        return Ok(true);
+    }
+    acks.target = target;
+    acks.silent_for = Duration::ZERO;
+    let tick = Duration::from_millis(500);
+    let mut lp = EventLoop::new();
+    lp.watch(sub, Some(tick), |a: &mut Acks, ev| match ev {
+        StreamEvent::Sample(e) => {
+            // An estimate from before this run (history) cannot be ours.
+            if e.seq <= a.sent {
+                a.acked = Some(a.acked.map_or(e.seq, |x| x.max(e.seq)));
+                a.silent_for = Duration::ZERO;
+            }
+            if a.acked.is_some_and(|x| x >= a.target) {
+                Flow::Stop
+            } else {
+                Flow::Continue
+            }
+        }
+        StreamEvent::DeadlineMissed => {
+            a.silent_for += tick;
+            if a.silent_for >= ACK_PATIENCE {
+                Flow::Stop
+            } else {
+                Flow::Continue
+            }
+        }
+        StreamEvent::Publisher(_) => Flow::Continue,
+    });
+    let exit = lp.run(acks).context("waiting for acknowledgements")?;
+    Ok(exit == LoopExit::Stopped && acks.acked.is_some_and(|a| a >= target))
+}
+
+/// Publishes everything `transport` delivers, then the end-of-stream marker.
+/// Returns early (without the marker) on SIGINT/SIGTERM.
+pub fn run(
+    station: &Station,
+    cfg: &AcquireConfig,
+    transport: &mut dyn Transport,
+) -> anyhow::Result<AcquireReport> {
+    incline_ipc::install_termination_handler();
+    let node = station
+        .create_node(&format!("acquire/{}", cfg.sensor))
+        .context("creating the acquisition node")?;
+    let publisher = RawPublisher::open(&node, &cfg.sensor).map_err(|e| {
+        anyhow::Error::new(e).context(format!("raw publisher for {:?}", cfg.sensor))
+    })?;
+    let ack = match &cfg.ack_segment {
+        Some(seg) => Some(EstimateSubscriber::open(&node, seg).map_err(|e| {
+            anyhow::Error::new(e).context(format!("acknowledgement subscriber for {seg:?}"))
+        })?),
+        None => None,
+    };
+    if cfg.speed == Speed::Max && ack.is_none() {
+        eprintln!(
+            "incline-acquire {}: --speed max without --ack-segment may overrun the worker",
+            cfg.sensor
+        );
+    }
+    let mut report = AcquireReport::default();
+    if cfg.wait_subscribers > 0
+        && !crate::wait_for_subscribers::<RawSample>(
+            &node,
+            &cfg.sensor,
+            cfg.wait_subscribers,
+            SUBSCRIBER_TIMEOUT,
+        )?
+    {
+        if termination_requested() {
+            return Ok(report);
+        }
+        anyhow::bail!(
+            "no {} subscriber(s) on {:?} after {SUBSCRIBER_TIMEOUT:?}",
+            cfg.wait_subscribers,
+            cfg.sensor
+        );
+    }
+
+    let mut acks = Acks {
+        acked: None,
+        target: 0,
+        sent: 0,
+        silent_for: Duration::ZERO,
+    };
+    let start = Instant::now();
+    let mut t0: Option<f64> = None;
+    let mut seq: u64 = 0;
+    let publish = |raw: RawSample| {
+        publisher
+            .publish_with(raw, |r| r.acq_send_ns = monotonic_ns())
+            .map_err(|e| anyhow::Error::new(e).context("publishing a raw sample"))
+    };
+    while let Some(ts) = transport
+        .next_sample()
+        .with_context(|| format!("reading {}", transport.describe()))?
+    {
+        if termination_requested() {
+            report.elapsed_s = start.elapsed().as_secs_f64();
+            return Ok(report);
+        }
+        match cfg.speed {
+            Speed::Factor(f) if ts.sample.t.is_finite() => {
+                let t0 = *t0.get_or_insert(ts.sample.t);
+                let due = Duration::try_from_secs_f64(((ts.sample.t - t0) / f).max(0.0))
+                    .unwrap_or(Duration::ZERO);
+                let now = start.elapsed();
+                if due > now {
+                    std::thread::sleep(due - now);
+                }
+            }
+            Speed::Factor(_) => {}
+            Speed::Max => {
+                if let Some(sub) = &ack {
+                    if seq >= ACK_WINDOW {
+                        let need = seq - ACK_WINDOW;
+                        if acks.acked.is_none_or(|a| a < need)
+                            && !wait_for_ack(sub, &mut acks, seq - ACK_WINDOW / 2)?
+                        {
+                            if termination_requested() {
+                                return Ok(report);
+                            }
+                            anyhow::bail!(
+                                "no estimates from {:?} for {ACK_PATIENCE:?}: is the worker running?",
+                                cfg.ack_segment
+                            );
+                        }
+                    }
+                }
+            }
+        }
+        let mut raw = convert::raw_sample(cfg.sensor_id, ts.device_counter, &ts.sample, ts.flags);
+        raw.seq = seq;
+        raw.host_recv_ns = monotonic_ns();
+        publish(raw)?;
+        seq += 1;
+        acks.sent = seq;
+        report.samples += 1;
+    }
+    let mut end = RawSample::end_of_stream(cfg.sensor_id, seq);
+    end.host_recv_ns = monotonic_ns();
+    publish(end)?;
+    acks.sent = seq + 1;
+    report.ended = true;
+    report.elapsed_s = start.elapsed().as_secs_f64();
+    if let Some(sub) = &ack {
+        if !wait_for_ack(sub, &mut acks, seq)? && !termination_requested() {
+            eprintln!(
+                "incline-acquire {}: end of stream not acknowledged within {ACK_PATIENCE:?}",
+                cfg.sensor
+            );
+        }
+    }
+    Ok(report)
+}

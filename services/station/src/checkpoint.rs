@@ -1,0 +1,127 @@
+//! The worker's calibration checkpoint: the filter state (offset estimate,
+//! covariance, gravity) as serde_json, written atomically.
+//!
+//! Why: calibration outlives a process (DESIGN.md). A worker writes the
+//! checkpoint every 60 s of data and when it stops, and resumes from it on
+//! start. Writing a temporary file beside the target, syncing it and renaming
+//! it over the target means a crash leaves either the old or the new
+//! checkpoint, never a torn one.
+
+use std::fs;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+use anyhow::Context;
+use serde::{Deserialize, Serialize};
+
+/// Version of the checkpoint file format.
+pub const CHECKPOINT_VERSION: u32 = 1;
+
+/// What a checkpoint file holds.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Checkpoint {
+    /// [`CHECKPOINT_VERSION`].
+    pub version: u32,
+    /// The sensor (raw stream key) whose calibration this is.
+    pub sensor: String,
+    /// The filter's sample rate, Hz, when the checkpoint was written.
+    pub rate_hz: f64,
+    /// The filter state (`Kalman::state()`).
+    pub state: incline_filter::State,
+}
+
+fn tmp_path(path: &Path) -> PathBuf {
+    let mut name = path
+        .file_name()
+        .map(|n| n.to_os_string())
+        .unwrap_or_default();
+    name.push(".tmp");
+    path.with_file_name(name)
+}
+
+/// Writes `cp` to `path` atomically (temporary file, fsync, rename).
+pub fn save(path: &Path, cp: &Checkpoint) -> anyhow::Result<()> {
+    let tmp = tmp_path(path);
+    let json = serde_json::to_vec(cp).context("serialising the checkpoint")?;
+    {
+        let mut f =
+            fs::File::create(&tmp).with_context(|| format!("creating {}", tmp.display()))?;
+        f.write_all(&json)
+            .and_then(|()| f.sync_all())
+            .with_context(|| format!("writing {}", tmp.display()))?;
+    }
+    fs::rename(&tmp, path)
+        .with_context(|| format!("renaming {} to {}", tmp.display(), path.display()))?;
+    Ok(())
+}
+
+/// Reads the checkpoint at `path`; `Ok(None)` when there is none.
+pub fn load(path: &Path) -> anyhow::Result<Option<Checkpoint>> {
+    let bytes = match fs::read(path) {
+        Ok(b) => b,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(None),
+        Err(e) => return Err(e).with_context(|| format!("reading {}", path.display())),
+    };
+    let cp: Checkpoint =
+        serde_json::from_slice(&bytes).with_context(|| format!("parsing {}", path.display()))?;
+    if cp.version != CHECKPOINT_VERSION {
+        anyhow::bail!(
+            "{}: checkpoint version {} (this worker reads {CHECKPOINT_VERSION})",
+            path.display(),
+            cp.version
+        );
+    }
+    Ok(Some(cp))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use incline_filter::{Kalman, Params, Sample};
+
+    #[test]
+    fn save_then_load_gives_the_same_state_and_resumes_identically() {
+        let dir = std::env::temp_dir().join(format!("incline-cp-{}", std::process::id()));
+        fs::create_dir_all(&dir).expect("dir");
+        let path = dir.join("s1.json");
+        assert_eq!(load(&path).expect("none"), None);
+
+        let p = Params::default();
+        let mut k = Kalman::new(&p, 100.0).expect("filter");
+        let sample = |i: u32| Sample {
+            t: f64::from(i) * 0.01,
+            acc: [9.81, 0.1 * (f64::from(i) * 0.1).sin(), 0.2],
+            gyr: None,
+        };
+        for i in 0..500 {
+            k.step(&sample(i));
+        }
+        let cp = Checkpoint {
+            version: CHECKPOINT_VERSION,
+            sensor: "s1".into(),
+            rate_hz: 100.0,
+            state: k.state().clone(),
+        };
+        save(&path, &cp).expect("save");
+        assert!(!tmp_path(&path).exists());
+        let back = load(&path).expect("load").expect("some");
+        assert_eq!(back.sensor, "s1");
+        let mut k2 = Kalman::new(&p, 100.0).expect("filter");
+        k2.set_state(back.state);
+        for i in 500..700 {
+            assert_eq!(k.step(&sample(i)), k2.step(&sample(i)));
+        }
+        fs::remove_dir_all(&dir).expect("clean");
+    }
+
+    #[test]
+    fn a_damaged_checkpoint_is_an_error_not_a_panic() {
+        let dir = std::env::temp_dir().join(format!("incline-cp-bad-{}", std::process::id()));
+        fs::create_dir_all(&dir).expect("dir");
+        let path = dir.join("bad.json");
+        fs::write(&path, b"{\"version\":1,\"sens").expect("write");
+        assert!(load(&path).is_err());
+        fs::remove_dir_all(&dir).expect("clean");
+    }
+}

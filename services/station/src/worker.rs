@@ -1,0 +1,253 @@
+//! One segment's worker: raw samples of its sensor in, one estimate per
+//! sample out, through the same `incline_filter::Kalman` that `incline
+//! estimate` runs offline.
+//!
+//! Why a process of its own per segment: a filter stuck on bad data or a
+//! crash stops one segment, not the station. Calibration (the filter state)
+//! is checkpointed every [`CHECKPOINT_INTERVAL_S`] of data, at end of stream
+//! and on SIGINT/SIGTERM, and resumed on start.
+//!
+//! An end-of-stream marker (`raw_flags::END_OF_STREAM | NO_DATA`) is not fed
+//! to the filter: the worker publishes an estimate that repeats the last
+//! state with `filter_flags::NO_UPDATE` and the marker's flags, so the stream
+//! end reaches the publisher, and keeps running until it is stopped.
+
+use std::path::PathBuf;
+use std::time::Duration;
+
+use anyhow::Context;
+use incline_filter::{Kalman, Params};
+use incline_ipc::{
+    monotonic_ns, EstimatePublisher, EventLoop, Flow, LoopExit, RawSubscriber, Station, StreamEvent,
+};
+use incline_layout::{filter_flags, raw_flags, Estimate, RawSample};
+
+use crate::checkpoint::{self, Checkpoint, CHECKPOINT_VERSION};
+use crate::config_err;
+use crate::convert;
+
+/// Seconds of data (device time) between two checkpoints.
+pub const CHECKPOINT_INTERVAL_S: f64 = 60.0;
+
+/// A silent sensor is reported after this long without a sample.
+pub const SILENCE_DEADLINE: Duration = Duration::from_secs(5);
+
+/// Everything a worker needs, resolved.
+#[derive(Debug, Clone)]
+pub struct WorkerConfig {
+    /// Key of the raw stream to filter (`incline/v1/raw/<sensor>`).
+    pub sensor: String,
+    /// Key of the estimate stream to publish (`incline/v1/estimate/<segment>`).
+    pub segment: String,
+    /// Station-wide segment number, copied into every estimate.
+    pub segment_id: u32,
+    /// The filter's sample rate, Hz.
+    pub rate_hz: f64,
+    /// Filter parameters.
+    pub params: Params,
+    /// Where the calibration checkpoint lives, if anywhere.
+    pub checkpoint: Option<PathBuf>,
+}
+
+/// Loads filter parameters from a TOML file (the same keys as `incline
+/// estimate --params`), or the defaults; validated.
+pub fn load_params(path: Option<&std::path::Path>) -> anyhow::Result<Params> {
+    let p: Params = match path {
+        None => Params::default(),
+        Some(path) => {
+            let text = std::fs::read_to_string(path)
+                .with_context(|| format!("reading {}", path.display()))
+                .map_err(config_err)?;
+            toml::from_str(&text)
+                .with_context(|| format!("in {}", path.display()))
+                .map_err(config_err)?
+        }
+    };
+    p.validate().map_err(config_err)?;
+    Ok(p)
+}
+
+struct WorkerState {
+    kalman: Kalman,
+    cfg: WorkerConfig,
+    last_seq: Option<u64>,
+    gaps: u64,
+    resumed_pending: bool,
+    last_checkpoint_t: Option<f64>,
+    last: Estimate,
+    published: u64,
+    error: Option<anyhow::Error>,
+}
+
+impl WorkerState {
+    fn checkpoint(&mut self) {
+        let Some(path) = &self.cfg.checkpoint else {
+            return;
+        };
+        let cp = Checkpoint {
+            version: CHECKPOINT_VERSION,
+            sensor: self.cfg.sensor.clone(),
+            rate_hz: self.cfg.rate_hz,
+            state: self.kalman.state().clone(),
+        };
+        // A failed checkpoint must not stop the segment's estimates.
+        if let Err(e) = checkpoint::save(path, &cp) {
+            eprintln!(
+                "incline-worker {}: checkpoint failed: {e:#}",
+                self.cfg.segment
+            );
+            tracing::warn!(segment = %self.cfg.segment, error = %e, "checkpoint failed");
+        }
+    }
+
+    /// The estimate for one raw sample (without `worker_send_ns`).
+    fn estimate(&mut self, s: &RawSample, worker_recv_ns: u64) -> Estimate {
+        if s.has(raw_flags::GAP_BEFORE) || self.last_seq.is_some_and(|l| s.seq != l.wrapping_add(1))
+        {
+            self.gaps += 1;
+        }
+        self.last_seq = Some(s.seq);
+        let mut e = if s.has(raw_flags::NO_DATA) {
+            let mut e = self.last;
+            e.filter_flags |= filter_flags::NO_UPDATE;
+            e
+        } else {
+            let k = self.kalman.step(&convert::filter_sample(s));
+            let mut e = Estimate::default();
+            convert::fill_estimate(&mut e, &k);
+            let st = self.kalman.state();
+            e.offset_health_mg = st.offset.last_health_mg.unwrap_or(f64::NAN);
+            e.quasi_static_fraction = if st.offset.windows == 0 {
+                0.0
+            } else {
+                st.offset.quasi_static_windows as f64 / st.offset.windows as f64
+            };
+            e.acc_mps2 = s.acc_mps2;
+            e
+        };
+        if self.resumed_pending {
+            e.filter_flags |= filter_flags::RESUMED_FROM_CHECKPOINT;
+            self.resumed_pending = false;
+        }
+        e.segment_id = self.cfg.segment_id;
+        e.flags = s.flags;
+        e.seq = s.seq;
+        e.host_recv_ns = s.host_recv_ns;
+        e.acq_send_ns = s.acq_send_ns;
+        e.worker_recv_ns = worker_recv_ns;
+        e.gaps = self.gaps;
+        if !s.has(raw_flags::NO_DATA) {
+            self.last = e;
+        }
+        e
+    }
+
+    fn checkpoint_due(&mut self, s: &RawSample) -> bool {
+        if s.has(raw_flags::END_OF_STREAM) {
+            return true;
+        }
+        if s.has(raw_flags::NO_DATA) || !s.device_time_s.is_finite() {
+            return false;
+        }
+        match self.last_checkpoint_t {
+            None => {
+                self.last_checkpoint_t = Some(s.device_time_s);
+                false
+            }
+            // A new device session (time went back) restarts the interval.
+            Some(t0) if s.device_time_s < t0 => {
+                self.last_checkpoint_t = Some(s.device_time_s);
+                false
+            }
+            Some(t0) => s.device_time_s - t0 >= CHECKPOINT_INTERVAL_S,
+        }
+    }
+}
+
+/// Runs the worker until SIGINT/SIGTERM; checkpoints on the way out.
+pub fn run(station: &Station, cfg: WorkerConfig) -> anyhow::Result<()> {
+    incline_ipc::install_termination_handler();
+    let mut kalman = Kalman::new(&cfg.params, cfg.rate_hz).map_err(config_err)?;
+    let mut resumed = false;
+    if let Some(path) = &cfg.checkpoint {
+        match checkpoint::load(path) {
+            Ok(Some(cp)) if cp.sensor == cfg.sensor => {
+                kalman.set_state(cp.state);
+                resumed = true;
+            }
+            Ok(Some(cp)) => eprintln!(
+                "incline-worker {}: checkpoint {} is of sensor {:?}, not {:?}; starting fresh",
+                cfg.segment,
+                path.display(),
+                cp.sensor,
+                cfg.sensor
+            ),
+            Ok(None) => {}
+            // A damaged checkpoint costs the calibration, not the segment.
+            Err(e) => eprintln!("incline-worker {}: {e:#}; starting fresh", cfg.segment),
+        }
+    }
+
+    let node = station
+        .create_node(&format!("worker/{}", cfg.segment))
+        .context("creating the worker's node")?;
+    // Estimates first, so the raw subscriber (which acquisition waits for)
+    // appears only when the worker can publish.
+    let out = EstimatePublisher::open(&node, &cfg.segment).map_err(|e| {
+        anyhow::Error::new(e).context(format!("estimate publisher for {:?}", cfg.segment))
+    })?;
+    let raw = RawSubscriber::open(&node, &cfg.sensor).map_err(|e| {
+        anyhow::Error::new(e).context(format!("raw subscriber for {:?}", cfg.sensor))
+    })?;
+
+    let segment = cfg.segment.clone();
+    let mut st = WorkerState {
+        kalman,
+        cfg,
+        last_seq: None,
+        gaps: 0,
+        resumed_pending: resumed,
+        last_checkpoint_t: None,
+        last: Estimate::default(),
+        published: 0,
+        error: None,
+    };
+    let exit = {
+        let mut lp = EventLoop::new();
+        lp.watch(&raw, Some(SILENCE_DEADLINE), |st: &mut WorkerState, ev| {
+            match ev {
+                StreamEvent::Sample(s) => {
+                    let recv = monotonic_ns();
+                    let e = st.estimate(s, recv);
+                    if let Err(err) = out.publish_with(e, |e| e.worker_send_ns = monotonic_ns()) {
+                        st.error = Some(anyhow::Error::new(err).context("publishing an estimate"));
+                        return Flow::Stop;
+                    }
+                    st.published += 1;
+                    if st.checkpoint_due(s) {
+                        st.checkpoint();
+                        if !s.has(raw_flags::NO_DATA) {
+                            st.last_checkpoint_t = Some(s.device_time_s);
+                        }
+                    }
+                }
+                StreamEvent::DeadlineMissed => {
+                    tracing::warn!(segment = %segment, "sensor silent");
+                }
+                StreamEvent::Publisher(p) => {
+                    tracing::info!(segment = %segment, event = ?p, "raw publisher");
+                }
+            }
+            Flow::Continue
+        });
+        lp.run(&mut st).context("worker event loop")?
+    };
+    if let Some(e) = st.error.take() {
+        st.checkpoint();
+        return Err(e);
+    }
+    st.checkpoint();
+    match exit {
+        LoopExit::TerminationRequested | LoopExit::Stopped | LoopExit::StopRequested => Ok(()),
+    }
+}

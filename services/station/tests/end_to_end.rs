@@ -1,0 +1,454 @@
+//! The station end to end with real processes: `incline-acquire` replays a
+//! simulated 60 s recording at `--speed max` into `incline-worker`, whose
+//! estimates `incline-publisher` records. The recording must be
+//! byte-identical to what `incline_filter::Kalman` and the shared estimate
+//! formatter produce offline for the same samples (the promise "one filter,
+//! two front ends"), and the station must leave no shared memory behind.
+//!
+//! Runs in its own station (prefix) behind a watchdog: a child that does not
+//! finish in time is killed and the test fails. No run time is asserted.
+
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, ExitStatus, Stdio};
+use std::time::{Duration, Instant};
+
+use incline_devices::estimate_csv;
+use incline_filter::{Kalman, Params};
+use incline_ipc::{cleanup_station, is_domain_segment, station_files, Station};
+use incline_layout::Estimate;
+use incline_sim::{write_trial, SimConfig};
+
+const ACQUIRE: &str = env!("CARGO_BIN_EXE_incline-acquire");
+const WORKER: &str = env!("CARGO_BIN_EXE_incline-worker");
+const PUBLISHER: &str = env!("CARGO_BIN_EXE_incline-publisher");
+const TIMEOUT: Duration = Duration::from_secs(120);
+
+/// The station's children; every one still running is killed when the test
+/// ends (passed, failed or timed out).
+struct Children(Vec<(&'static str, Child)>);
+
+impl Children {
+    fn spawn(&mut self, station: &Station, name: &'static str, exe: &str, args: &[&str]) -> usize {
+        let mut cmd = Command::new(exe);
+        cmd.args(args)
+            .stdin(Stdio::null())
+            .stdout(Stdio::inherit())
+            .stderr(Stdio::inherit());
+        station.configure_command(&mut cmd);
+        let child = cmd.spawn().unwrap_or_else(|e| panic!("spawn {name}: {e}"));
+        self.0.push((name, child));
+        self.0.len() - 1
+    }
+
+    /// The watchdog: waits for child `i` until `deadline`, then kills every
+    /// child and fails.
+    fn wait(&mut self, i: usize, deadline: Instant) -> ExitStatus {
+        loop {
+            let (name, child) = &mut self.0[i];
+            if let Some(status) = child.try_wait().expect("try_wait") {
+                return status;
+            }
+            if Instant::now() >= deadline {
+                let name = *name;
+                self.kill_all();
+                panic!("watchdog: {name} did not finish within {TIMEOUT:?}");
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    }
+
+    fn signal(&self, i: usize, signal: i32) {
+        let pid = i32::try_from(self.0[i].1.id()).expect("pid fits i32");
+        // SAFETY: kill(2) has no memory-safety preconditions; `pid` is our
+        // own child, not yet reaped (we hold its `Child`).
+        #[allow(unsafe_code)]
+        let rc = unsafe { libc::kill(pid, signal) };
+        assert_eq!(rc, 0, "kill({pid}, {signal})");
+    }
+
+    fn kill_all(&mut self) {
+        for (_, c) in &mut self.0 {
+            if let Ok(None) = c.try_wait() {
+                let _ = c.kill();
+                let _ = c.wait();
+            }
+        }
+    }
+}
+
+impl Drop for Children {
+    fn drop(&mut self) {
+        self.kill_all();
+    }
+}
+
+/// Removes the station's resources when the test ends, passed or failed.
+struct StationGuard(Station);
+
+impl Drop for StationGuard {
+    fn drop(&mut self) {
+        if let Err(e) = cleanup_station(&self.0) {
+            eprintln!("cleanup of {}: {e}", self.0.prefix());
+        }
+    }
+}
+
+struct TempDir(PathBuf);
+
+impl TempDir {
+    fn new(tag: &str) -> Self {
+        let nanos = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map(|d| d.subsec_nanos())
+            .unwrap_or(0);
+        let p = std::env::temp_dir().join(format!("incline-{tag}-{}-{nanos}", std::process::id()));
+        std::fs::create_dir_all(&p).expect("temp dir");
+        Self(p)
+    }
+}
+
+impl Drop for TempDir {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.0);
+    }
+}
+
+/// What `incline estimate` writes for this recording with the default
+/// parameters at `rate_hz`.
+fn offline_recording(csv: &Path, rate_hz: f64) -> (Vec<u8>, usize) {
+    let bytes = std::fs::read(csv).expect("read recording");
+    let (samples, _) = incline_devices::csv::decode(&bytes).expect("decode");
+    let mut k = Kalman::new(&Params::default(), rate_hz).expect("filter");
+    let mut out = Vec::new();
+    out.extend_from_slice(estimate_csv::HEADER.as_bytes());
+    out.push(b'\n');
+    for s in &samples {
+        estimate_csv::push_row(&mut out, &k.step(s));
+    }
+    (out, samples.len())
+}
+
+fn assert_no_files(station: &Station) {
+    let left = station_files(station).expect("list station files");
+    let unexpected: Vec<_> = left.iter().filter(|p| !is_domain_segment(p)).collect();
+    assert!(unexpected.is_empty(), "files left behind: {unexpected:#?}");
+    let report = cleanup_station(station).expect("cleanup station");
+    assert!(report.files_removed.is_empty(), "{report:?}");
+    assert!(report.services_removed.is_empty(), "{report:?}");
+    let left = station_files(station).expect("list station files");
+    assert!(
+        left.is_empty(),
+        "files left after cleanup_station: {left:#?}"
+    );
+}
+
+/// Replays a simulated recording of `dur` s at `speed` through the three
+/// processes; asserts the recording is byte-identical to the offline filter,
+/// the checkpoint was written and no shared memory remains.
+fn replay_and_compare(dur: f64, speed: &str) {
+    let tmp = TempDir::new("e2e");
+    let cfg = SimConfig {
+        dur,
+        ..SimConfig::default()
+    };
+    write_trial(&cfg, &tmp.0, "trunk").expect("simulate");
+    let recording = tmp.0.join("trunk.csv");
+    let (expected, n) = offline_recording(&recording, cfg.fs);
+    let out_dir = tmp.0.join("out");
+    let checkpoint = tmp.0.join("trunk.checkpoint.json");
+    let rate = cfg.fs.to_string();
+
+    let station = Station::unique_for_test();
+    let guard = StationGuard(station.clone());
+    let mut kids = Children(Vec::new());
+    let deadline = Instant::now() + TIMEOUT;
+    let finished = {
+        let node = station.create_node("test/e2e").expect("node");
+        let publisher = kids.spawn(
+            &station,
+            "incline-publisher",
+            PUBLISHER,
+            &[
+                "--dir",
+                out_dir.to_str().expect("utf8"),
+                "--segment",
+                "trunk",
+            ],
+        );
+        // Estimates have a history of one only: the recorder subscribes
+        // before the worker publishes.
+        assert!(
+            incline_station::wait_for_subscribers::<Estimate>(&node, "trunk", 1, TIMEOUT)
+                .expect("wait for the recorder"),
+            "the recorder never subscribed"
+        );
+        drop(node);
+        let worker = kids.spawn(
+            &station,
+            "incline-worker",
+            WORKER,
+            &[
+                "--sensor",
+                "s1",
+                "--segment",
+                "trunk",
+                "--segment-id",
+                "1",
+                "--rate",
+                &rate,
+                "--checkpoint",
+                checkpoint.to_str().expect("utf8"),
+            ],
+        );
+        let started = Instant::now();
+        let acquire = kids.spawn(
+            &station,
+            "incline-acquire",
+            ACQUIRE,
+            &[
+                "--sensor",
+                "s1",
+                "--sensor-id",
+                "1",
+                "--file",
+                recording.to_str().expect("utf8"),
+                "--speed",
+                speed,
+                "--ack-segment",
+                "trunk",
+                "--wait-subscribers",
+                "1",
+            ],
+        );
+        let status = kids.wait(publisher, deadline);
+        let finished = started.elapsed();
+        assert!(status.success(), "publisher: {status:?}");
+        let status = kids.wait(acquire, deadline);
+        assert!(status.success(), "acquire: {status:?}");
+        // The worker runs until stopped; SIGTERM checkpoints and exits 0.
+        kids.signal(worker, libc::SIGTERM);
+        let status = kids.wait(worker, deadline);
+        assert!(status.success(), "worker: {status:?}");
+        finished
+    };
+    println!(
+        "end to end, speed {speed}: {n} samples ({dur} s at {} Hz) replayed, filtered and \
+         recorded in {:.3} s ({:.0} samples/s, incl. process start)",
+        cfg.fs,
+        finished.as_secs_f64(),
+        n as f64 / finished.as_secs_f64()
+    );
+
+    let recorded = std::fs::read(out_dir.join("trunk.csv")).expect("recording");
+    if recorded != expected {
+        let r = String::from_utf8_lossy(&recorded);
+        let e = String::from_utf8_lossy(&expected);
+        let first = r.lines().zip(e.lines()).position(|(a, b)| a != b).map(|i| {
+            format!(
+                "line {}: {:?} vs {:?}",
+                i + 1,
+                r.lines().nth(i),
+                e.lines().nth(i)
+            )
+        });
+        panic!(
+            "recording differs from the offline filter: {} vs {} lines; first difference {first:?}",
+            r.lines().count(),
+            e.lines().count()
+        );
+    }
+    let cp = incline_station::checkpoint::load(&checkpoint)
+        .expect("checkpoint readable")
+        .expect("checkpoint written");
+    assert_eq!(cp.sensor, "s1");
+    assert_eq!(cp.state.samples, n as u64);
+
+    drop(kids);
+    assert_no_files(&station);
+    drop(guard);
+}
+
+/// 60 s at `--speed max`: lossless (acknowledgement window), byte-identical.
+#[test]
+fn replay_at_max_speed_records_exactly_what_the_offline_filter_writes() {
+    replay_and_compare(60.0, "max");
+}
+
+/// 10 s at 20x real time (paced by the samples' times): the latency figures
+/// the publisher prints are those of an unloaded pipeline.
+#[test]
+fn paced_replay_records_exactly_what_the_offline_filter_writes() {
+    replay_and_compare(10.0, "20");
+}
+
+/// Configuration problems exit with code 1 (the supervisor does not restart
+/// them): no station in the environment, a recording that does not exist,
+/// bad arguments.
+#[test]
+fn configuration_errors_exit_with_code_1() {
+    let run = |exe: &str, args: &[&str], station: Option<&Station>| {
+        let mut cmd = Command::new(exe);
+        cmd.args(args)
+            .stdin(Stdio::null())
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .env_remove(incline_ipc::PREFIX_ENV);
+        if let Some(s) = station {
+            s.configure_command(&mut cmd);
+        }
+        cmd.status().expect("run").code()
+    };
+    let station = Station::unique_for_test();
+    let guard = StationGuard(station.clone());
+    let worker = ["--sensor", "s1", "--segment-id", "1", "--rate", "100"];
+    assert_eq!(run(WORKER, &worker, None), Some(1), "no station");
+    assert_eq!(
+        run(WORKER, &["--sensor", "s1"], Some(&station)),
+        Some(1),
+        "bad args"
+    );
+    let missing = ["--sensor", "s1", "--file", "/nonexistent/incline.csv"];
+    assert_eq!(
+        run(ACQUIRE, &missing, Some(&station)),
+        Some(1),
+        "missing file"
+    );
+    let bad_speed = ["--sensor", "s1", "--file", "x.csv", "--speed", "fast"];
+    assert_eq!(
+        run(ACQUIRE, &bad_speed, Some(&station)),
+        Some(1),
+        "bad speed"
+    );
+    assert_eq!(
+        run(PUBLISHER, &["--dir", "/tmp"], Some(&station)),
+        Some(1),
+        "no segment"
+    );
+    assert_no_files(&station);
+    drop(guard);
+}
+
+/// A worker started with an existing checkpoint resumes from it: its first
+/// estimate says so, and its estimates equal an offline filter thawed from
+/// the same state. On SIGTERM it checkpoints the state it reached.
+#[test]
+fn worker_resumes_from_its_checkpoint() {
+    use incline_ipc::{EstimateSubscriber, EventLoop, Flow, RawPublisher, StopSignal, StreamEvent};
+    use incline_layout::{filter_flags, raw_flags, RawSample};
+    use incline_station::checkpoint::{self, Checkpoint, CHECKPOINT_VERSION};
+
+    let sample = |i: u64| incline_filter::Sample {
+        t: i as f64 * 0.01,
+        acc: [9.7, 0.3 * (i as f64 * 0.05).sin(), 0.5],
+        gyr: None,
+    };
+    let p = Params::default();
+    let mut offline = Kalman::new(&p, 100.0).expect("filter");
+    for i in 0..500 {
+        offline.step(&sample(i));
+    }
+    let tmp = TempDir::new("resume");
+    let cp_path = tmp.0.join("s1.json");
+    checkpoint::save(
+        &cp_path,
+        &Checkpoint {
+            version: CHECKPOINT_VERSION,
+            sensor: "s1".into(),
+            rate_hz: 100.0,
+            state: offline.state().clone(),
+        },
+    )
+    .expect("save");
+
+    let station = Station::unique_for_test();
+    let guard = StationGuard(station.clone());
+    let mut kids = Children(Vec::new());
+    let deadline = Instant::now() + TIMEOUT;
+    let stop = StopSignal::new().expect("stop signal");
+    {
+        let node = station.create_node("test/resume").expect("node");
+        let estimates = EstimateSubscriber::open(&node, "seg").expect("subscriber");
+        let raw = RawPublisher::open(&node, "s1").expect("publisher");
+        let worker = kids.spawn(
+            &station,
+            "incline-worker",
+            WORKER,
+            &[
+                "--sensor",
+                "s1",
+                "--segment",
+                "seg",
+                "--segment-id",
+                "7",
+                "--rate",
+                "100",
+                "--checkpoint",
+                cp_path.to_str().expect("utf8"),
+            ],
+        );
+        assert!(
+            incline_station::wait_for_subscribers::<RawSample>(&node, "s1", 1, TIMEOUT)
+                .expect("wait for the worker"),
+            "the worker never subscribed"
+        );
+        for (seq, i) in (500..600).enumerate() {
+            let r = incline_station::convert::raw_sample(1, i, &sample(i), 0);
+            raw.publish(RawSample {
+                seq: seq as u64,
+                ..r
+            })
+            .expect("publish");
+        }
+        raw.publish(RawSample::end_of_stream(1, 100))
+            .expect("publish end");
+
+        // Watchdog for the loop below.
+        let handle = stop.handle();
+        let (cancel, wait) = std::sync::mpsc::channel::<()>();
+        let dog = std::thread::spawn(move || {
+            if wait.recv_timeout(TIMEOUT).is_err() {
+                handle.request_stop();
+            }
+        });
+        let mut got: Vec<Estimate> = Vec::new();
+        let mut lp = EventLoop::new();
+        lp.stop_on(&stop)
+            .watch(&estimates, None, |got: &mut Vec<Estimate>, ev| {
+                if let StreamEvent::Sample(e) = ev {
+                    got.push(*e);
+                    if e.flags & raw_flags::END_OF_STREAM != 0 {
+                        return Flow::Stop;
+                    }
+                }
+                Flow::Continue
+            });
+        let exit = lp.run(&mut got).expect("loop");
+        drop(lp);
+        drop(cancel);
+        let _ = dog.join();
+        assert_eq!(exit, incline_ipc::LoopExit::Stopped, "watchdog fired");
+        assert_eq!(got.len(), 101);
+        assert!(got[0].has_filter_flag(filter_flags::RESUMED_FROM_CHECKPOINT));
+        assert!(!got[1].has_filter_flag(filter_flags::RESUMED_FROM_CHECKPOINT));
+        for (k, e) in got[..100].iter().enumerate() {
+            assert_eq!(e.segment_id, 7);
+            assert_eq!(e.seq, k as u64);
+            let want = offline.step(&sample(500 + k as u64));
+            assert_eq!(
+                incline_station::convert::filter_estimate(e),
+                want,
+                "sample {k}"
+            );
+        }
+        assert!(got[100].has_filter_flag(filter_flags::NO_UPDATE));
+
+        kids.signal(worker, libc::SIGTERM);
+        let status = kids.wait(worker, deadline);
+        assert!(status.success(), "worker: {status:?}");
+    }
+    let cp = checkpoint::load(&cp_path).expect("load").expect("written");
+    assert_eq!(&cp.state, offline.state());
+    drop(kids);
+    assert_no_files(&station);
+    drop(guard);
+}

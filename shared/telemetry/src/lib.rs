@@ -1,0 +1,322 @@
+//! Station metrics for Prometheus dashboards, and the small synchronous
+//! HTTP server that exposes them at `/metrics` (127.0.0.1 unless
+//! configured otherwise).
+//!
+//! Names follow Prometheus conventions: an `incline_` namespace, base units
+//! in the name (`_seconds`, `_meters_per_second_squared`), `_total` on
+//! counters. Per sensor: samples, gaps, dropped samples. Per segment and
+//! stage: latency histograms (device read -> worker, worker -> publisher,
+//! end to end). Per segment: inclination, offset estimate and its sd per
+//! axis, the offset-health figure (GGIR's calibration error over
+//! quasi-static windows, mg) and the quasi-static fraction. Per process:
+//! restarts.
+#![warn(missing_docs)]
+
+use incline_layout::Estimate;
+use prometheus::{
+    Encoder, GaugeVec, HistogramOpts, HistogramVec, IntCounterVec, IntGaugeVec, Opts, Registry,
+    TextEncoder,
+};
+use std::net::SocketAddr;
+use std::sync::Arc;
+use std::thread::JoinHandle;
+
+/// Errors setting up metrics or their endpoint.
+#[derive(Debug, thiserror::Error)]
+pub enum TelemetryError {
+    /// A metric could not be created or registered (a programming error:
+    /// duplicate or malformed name).
+    #[error("metric set-up: {0}")]
+    Metric(#[from] prometheus::Error),
+    /// The HTTP endpoint could not bind its address.
+    #[error("cannot serve /metrics on {addr}: {why}")]
+    Bind {
+        /// The address asked for.
+        addr: SocketAddr,
+        /// What the OS said.
+        why: String,
+    },
+}
+
+/// Latency histogram buckets, seconds: 5 us to 1 s.
+pub const LATENCY_BUCKETS_S: [f64; 14] = [
+    5e-6, 1e-5, 2e-5, 5e-5, 1e-4, 2e-4, 5e-4, 1e-3, 2e-3, 5e-3, 1e-2, 5e-2, 0.2, 1.0,
+];
+
+/// Every metric of a station.
+#[derive(Clone)]
+pub struct StationMetrics {
+    /// The registry to gather from.
+    pub registry: Registry,
+    /// Estimates received per sensor.
+    pub samples_total: IntCounterVec,
+    /// Time gaps per sensor (device counter jumps, reconnects).
+    pub gaps_total: IntCounterVec,
+    /// Samples lost between acquisition and publisher (sequence jumps).
+    pub dropped_total: IntCounterVec,
+    /// Latency per segment and stage, seconds.
+    pub latency_seconds: HistogramVec,
+    /// Inclination per segment, degrees.
+    pub inclination_degrees: GaugeVec,
+    /// Offset estimate per segment and axis, m/s^2.
+    pub offset_mps2: GaugeVec,
+    /// Offset standard deviation per segment and axis, m/s^2.
+    pub offset_sd_mps2: GaugeVec,
+    /// Offset health per segment: mean | |y - b| - g | over quasi-static windows, mg.
+    pub offset_health_mg: GaugeVec,
+    /// Fraction of windows that were quasi-static, per segment.
+    pub quasi_static_fraction: GaugeVec,
+    /// Process restarts by the supervisor, per process.
+    pub restarts_total: IntCounterVec,
+    /// Last estimate's sequence number per segment (to spot stalls).
+    pub last_seq: IntGaugeVec,
+}
+
+impl StationMetrics {
+    /// Create and register every metric.
+    pub fn new() -> Result<Self, TelemetryError> {
+        let registry = Registry::new();
+        let counter =
+            |name: &str, help: &str, labels: &[&str]| -> Result<IntCounterVec, TelemetryError> {
+                let c = IntCounterVec::new(Opts::new(name, help), labels)?;
+                registry.register(Box::new(c.clone()))?;
+                Ok(c)
+            };
+        let gauge = |name: &str, help: &str, labels: &[&str]| -> Result<GaugeVec, TelemetryError> {
+            let g = GaugeVec::new(Opts::new(name, help), labels)?;
+            registry.register(Box::new(g.clone()))?;
+            Ok(g)
+        };
+        let samples_total = counter(
+            "incline_samples_total",
+            "Estimates received by the publisher, per sensor.",
+            &["sensor"],
+        )?;
+        let gaps_total = counter(
+            "incline_gaps_total",
+            "Time gaps seen in a sensor's stream (device counter jumps, reconnects, restarts).",
+            &["sensor"],
+        )?;
+        let dropped_total = counter(
+            "incline_dropped_samples_total",
+            "Samples lost between acquisition and publisher (sequence number jumps).",
+            &["sensor"],
+        )?;
+        let latency_seconds = HistogramVec::new(
+            HistogramOpts::new(
+                "incline_latency_seconds",
+                "Latency per stage: device_to_worker (host receive to worker), worker_to_publisher, end_to_end (host receive to publisher).",
+            )
+            .buckets(LATENCY_BUCKETS_S.to_vec()),
+            &["segment", "stage"],
+        )?;
+        registry.register(Box::new(latency_seconds.clone()))?;
+        let inclination_degrees = gauge(
+            "incline_inclination_degrees",
+            "Inclination of the segment: angle between up and its reference axis.",
+            &["segment"],
+        )?;
+        let offset_mps2 = gauge(
+            "incline_offset_meters_per_second_squared",
+            "Accelerometer offset estimate per axis (autocalibration).",
+            &["segment", "axis"],
+        )?;
+        let offset_sd_mps2 = gauge(
+            "incline_offset_sd_meters_per_second_squared",
+            "Standard deviation of the offset estimate per axis: large where the data cannot reveal the offset.",
+            &["segment", "axis"],
+        )?;
+        let offset_health_mg = gauge(
+            "incline_offset_health_mg",
+            "Offset health: | |y - b| - g | over the last quasi-static window, in mg (GGIR's calibration error, live).",
+            &["segment"],
+        )?;
+        let quasi_static_fraction = gauge(
+            "incline_quasi_static_ratio",
+            "Fraction of offset windows that were quasi-static.",
+            &["segment"],
+        )?;
+        let restarts_total = counter(
+            "incline_process_restarts_total",
+            "Processes restarted by the supervisor.",
+            &["process"],
+        )?;
+        let last_seq = IntGaugeVec::new(
+            Opts::new(
+                "incline_last_sequence",
+                "Sequence number of the last estimate per segment.",
+            ),
+            &["segment"],
+        )?;
+        registry.register(Box::new(last_seq.clone()))?;
+        Ok(Self {
+            registry,
+            samples_total,
+            gaps_total,
+            dropped_total,
+            latency_seconds,
+            inclination_degrees,
+            offset_mps2,
+            offset_sd_mps2,
+            offset_health_mg,
+            quasi_static_fraction,
+            restarts_total,
+            last_seq,
+        })
+    }
+
+    /// Record one estimate of `segment` from `sensor`, received by the
+    /// publisher at `recv_ns` (host monotonic clock).
+    pub fn observe(&self, sensor: &str, segment: &str, e: &Estimate, recv_ns: u64) {
+        self.samples_total.with_label_values(&[sensor]).inc();
+        let s = |a: u64, b: u64| b.saturating_sub(a) as f64 * 1e-9;
+        if e.host_recv_ns > 0 {
+            self.latency_seconds
+                .with_label_values(&[segment, "device_to_worker"])
+                .observe(s(e.host_recv_ns, e.worker_recv_ns));
+            self.latency_seconds
+                .with_label_values(&[segment, "end_to_end"])
+                .observe(s(e.host_recv_ns, recv_ns));
+        }
+        self.latency_seconds
+            .with_label_values(&[segment, "worker_to_publisher"])
+            .observe(s(e.worker_send_ns, recv_ns));
+        if e.incl_deg.is_finite() {
+            self.inclination_degrees
+                .with_label_values(&[segment])
+                .set(e.incl_deg);
+        }
+        for (k, axis) in ["x", "y", "z"].iter().enumerate() {
+            self.offset_mps2
+                .with_label_values(&[segment, axis])
+                .set(e.offset_mps2[k]);
+            self.offset_sd_mps2
+                .with_label_values(&[segment, axis])
+                .set(e.offset_sd_mps2[k]);
+        }
+        if e.offset_health_mg.is_finite() {
+            self.offset_health_mg
+                .with_label_values(&[segment])
+                .set(e.offset_health_mg);
+        }
+        if e.quasi_static_fraction.is_finite() {
+            self.quasi_static_fraction
+                .with_label_values(&[segment])
+                .set(e.quasi_static_fraction);
+        }
+        self.last_seq
+            .with_label_values(&[segment])
+            .set(e.seq.min(i64::MAX as u64) as i64);
+    }
+
+    /// The text exposition (format 0.0.4).
+    pub fn render(&self) -> Vec<u8> {
+        let mut buf = Vec::new();
+        if let Err(e) = TextEncoder::new().encode(&self.registry.gather(), &mut buf) {
+            tracing::warn!("encoding metrics: {e}");
+        }
+        buf
+    }
+}
+
+/// The running `/metrics` endpoint. Dropping it stops the server thread.
+pub struct MetricsServer {
+    server: Arc<tiny_http::Server>,
+    thread: Option<JoinHandle<()>>,
+    /// The address actually bound (port 0 picks a free one).
+    pub addr: SocketAddr,
+}
+
+/// Serve `render()` at `GET /metrics` on `addr`, on a thread of its own.
+pub fn serve<F>(addr: SocketAddr, render: F) -> Result<MetricsServer, TelemetryError>
+where
+    F: Fn() -> Vec<u8> + Send + 'static,
+{
+    let server = tiny_http::Server::http(addr).map_err(|e| TelemetryError::Bind {
+        addr,
+        why: e.to_string(),
+    })?;
+    let bound = server.server_addr().to_ip().unwrap_or(addr);
+    let server = Arc::new(server);
+    let s = server.clone();
+    let thread = std::thread::Builder::new()
+        .name("metrics-http".into())
+        .spawn(move || {
+            for req in s.incoming_requests() {
+                let resp = if req.url() == "/metrics" || req.url().starts_with("/metrics?") {
+                    let ct = tiny_http::Header::from_bytes(
+                        &b"Content-Type"[..],
+                        &b"text/plain; version=0.0.4; charset=utf-8"[..],
+                    );
+                    let mut r = tiny_http::Response::from_data(render());
+                    if let Ok(h) = ct {
+                        r = r.with_header(h);
+                    }
+                    r
+                } else {
+                    tiny_http::Response::from_data(b"incline: see /metrics\n".to_vec())
+                        .with_status_code(404)
+                };
+                if let Err(e) = req.respond(resp) {
+                    tracing::debug!("metrics response: {e}");
+                }
+            }
+        })
+        .map_err(|e| TelemetryError::Bind {
+            addr,
+            why: e.to_string(),
+        })?;
+    Ok(MetricsServer {
+        server,
+        thread: Some(thread),
+        addr: bound,
+    })
+}
+
+impl Drop for MetricsServer {
+    fn drop(&mut self) {
+        self.server.unblock();
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::io::{Read, Write};
+
+    #[test]
+    fn serves_metrics_over_http() {
+        let m = StationMetrics::new().unwrap();
+        let e = Estimate {
+            seq: 7,
+            incl_deg: 12.5,
+            host_recv_ns: 1_000,
+            worker_recv_ns: 21_000,
+            worker_send_ns: 22_000,
+            offset_health_mg: 3.0,
+            ..Default::default()
+        };
+        m.observe("s1", "trunk", &e, 50_000);
+        let mc = m.clone();
+        let srv = serve("127.0.0.1:0".parse().unwrap(), move || mc.render()).unwrap();
+        let mut c = std::net::TcpStream::connect(srv.addr).unwrap();
+        c.write_all(b"GET /metrics HTTP/1.0\r\nHost: x\r\n\r\n")
+            .unwrap();
+        let mut body = String::new();
+        c.read_to_string(&mut body).unwrap();
+        assert!(body.contains("200 OK"), "{body}");
+        assert!(
+            body.contains("incline_inclination_degrees{segment=\"trunk\"} 12.5"),
+            "{body}"
+        );
+        assert!(
+            body.contains("incline_samples_total{sensor=\"s1\"} 1"),
+            "{body}"
+        );
+        assert!(body.contains("incline_latency_seconds_bucket{segment=\"trunk\",stage=\"end_to_end\",le=\"0.00005\"} 1"), "{body}");
+        drop(srv);
+    }
+}
