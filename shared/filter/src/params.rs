@@ -289,20 +289,6 @@ pub struct SmootherModel {
     pub schedule_rate_gain: f64,
     /// Floor of the scheduled rms rate, rad/s.
     pub schedule_rate_floor_radps: f64,
-    /// Lever-arm passes (default 2; 0 = none). The sensor sits at a
-    /// distance from the joint its segment rotates about, so part of the
-    /// acceleration is the segment's own rotation, `alpha x r + omega x
-    /// (omega x r)`. Each pass takes the rotation from the current up track
-    /// (`omega = u' x u`, `alpha = u'' x u`: yaw is not seen), fits the
-    /// lever vector `r` by least squares over the whole recording, removes
-    /// that acceleration from the samples and runs the gravity passes again.
-    pub lever_passes: u32,
-    /// Largest lever-arm length accepted, m (default 1.0): a fitted `r`
-    /// longer than this is scaled back to it.
-    pub lever_max_m: f64,
-    /// Cut-off of the zero-phase low-pass applied to the up track before it
-    /// is differentiated for the lever-arm fit, Hz (default 6).
-    pub lever_cutoff_hz: f64,
 }
 
 impl Default for SmootherModel {
@@ -323,9 +309,6 @@ impl Default for SmootherModel {
             schedule_acc_gain: 0.479,
             schedule_rate_gain: 0.698,
             schedule_rate_floor_radps: 0.0207,
-            lever_passes: 2,
-            lever_max_m: 1.0,
-            lever_cutoff_hz: 6.0,
         }
     }
 }
@@ -344,7 +327,6 @@ impl SmootherModel {
             activity_gain: None,
             norm_gain: None,
             schedule: false,
-            lever_passes: 0,
             ..Self::default()
         }
     }
@@ -607,8 +589,6 @@ impl Params {
             "smoother.schedule_rate_floor_radps",
             sm.schedule_rate_floor_radps,
         )?;
-        non_negative("smoother.lever_max_m", sm.lever_max_m)?;
-        positive("smoother.lever_cutoff_hz", sm.lever_cutoff_hz)?;
         if let Some(s) = self.saturation_mps2 {
             positive("saturation_mps2", s)?;
         }
