@@ -1,13 +1,18 @@
 //! The monitoring station's processes as libraries: each binary's `main`
-//! parses its arguments and calls one `run(..)` here, so tests drive the same
-//! code the station runs.
+//! parses its arguments ([`cli`]) and calls one `cli::run_*(..)` here, so
+//! tests, the standalone binaries and the `incline` binary's subcommands run
+//! the same code.
 //!
+//! * [`cli`]: the processes' command lines ([`cli::AcquireArgs`],
+//!   [`cli::WorkerArgs`], [`cli::PublisherArgs`]) and `run_*` returning the
+//!   exit code.
 //! * [`acquire`]: a [`acquire::Transport`] (here: a recording file) decoded
 //!   into `RawSample`s and published on `incline/v1/raw/<sensor>`.
 //! * [`worker`]: one segment's Kalman filter between the raw and the
 //!   estimate stream, with calibration checkpoints.
 //! * [`recorder`]: the publisher's recording: every segment's estimates into
-//!   `DIR/<segment>.csv`, byte-identical to `incline estimate`.
+//!   `DIR/<segment>.csv`, byte-identical to `incline estimate`, and the
+//!   station's Prometheus metrics.
 //! * [`convert`]: the exact conversions between the layout payloads and the
 //!   filter's types.
 //! * [`checkpoint`]: the worker's atomic, serde_json calibration checkpoint.
@@ -19,6 +24,7 @@
 
 pub mod acquire;
 pub mod checkpoint;
+pub mod cli;
 pub mod convert;
 pub mod recorder;
 pub mod worker;

@@ -13,16 +13,25 @@
 //! Estimates that carry no measurement (`raw_flags::NO_DATA`, e.g. the
 //! end-of-stream marker) are not rows. The recorder returns once every
 //! segment has seen `raw_flags::END_OF_STREAM`, or on SIGINT/SIGTERM.
+//!
+//! Metrics (when given a `StationMetrics`): every recorded row is observed
+//! (samples, latency per stage, the segment's gauges) under the segment's
+//! sensor label; [`SeqTracker`] counts gaps and dropped samples. Latency
+//! for the end-of-run report is kept in a bounded HDR histogram per segment
+//! (a week-long run must not grow memory).
 
+use std::collections::BTreeMap;
 use std::fs::{File, OpenOptions};
 use std::io::{Read, Seek, SeekFrom, Write};
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
 use anyhow::Context;
+use hdrhistogram::Histogram;
 use incline_devices::estimate_csv;
 use incline_ipc::{monotonic_ns, EstimateSubscriber, EventLoop, Flow, Station, StreamEvent};
-use incline_layout::{raw_flags, Estimate};
+use incline_layout::{filter_flags, raw_flags, Estimate};
+use incline_telemetry::StationMetrics;
 
 use crate::convert;
 
@@ -39,6 +48,67 @@ pub struct RecorderConfig {
     pub dir: PathBuf,
     /// Estimate stream keys (segments) to record.
     pub segments: Vec<String>,
+    /// The sensor label of a segment's metrics; a segment missing here is
+    /// labelled with its own name.
+    pub sensor_of: BTreeMap<String, String>,
+}
+
+impl RecorderConfig {
+    /// The sensor label of `segment`'s metrics.
+    pub fn sensor(&self, segment: &str) -> String {
+        self.sensor_of
+            .get(segment)
+            .cloned()
+            .unwrap_or_else(|| segment.to_string())
+    }
+}
+
+/// Highest latency the histograms hold, ns (60 s; larger values are
+/// clamped to it).
+pub const LATENCY_MAX_NS: u64 = 60_000_000_000;
+
+/// An empty latency histogram: 1 ns..[`LATENCY_MAX_NS`], 3 significant
+/// digits (about 190 kB, whatever the run's length).
+pub fn latency_histogram() -> Histogram<u64> {
+    Histogram::new_with_bounds(1, LATENCY_MAX_NS, 3).expect("valid histogram bounds")
+}
+
+/// Gaps and dropped samples of one segment's estimate stream, from its
+/// sequence numbers and flags.
+///
+/// Every estimate carries its raw sample's `seq`, which acquisition
+/// increments by one per sample. An estimate is a gap when its raw flags
+/// carry `raw_flags::GAP_BEFORE` (the device's own counter jumped), when
+/// the worker flags it `filter_flags::RESUMED_FROM_CHECKPOINT` (its first
+/// estimate after a (re)start from a checkpoint), or when `seq` is not the
+/// previous one plus 1. A forward jump by k also means k - 1 samples were
+/// lost (e.g. published while the worker was down); a backward jump (a
+/// restarted acquisition) is a gap without drops. The first estimate seen
+/// has nothing to compare its `seq` with. One estimate counts one gap at
+/// most.
+#[derive(Debug, Default, Clone)]
+pub struct SeqTracker {
+    last_seq: Option<u64>,
+}
+
+impl SeqTracker {
+    /// Looks at the next estimate: (is it a gap, samples dropped before it).
+    pub fn next(&mut self, e: &Estimate) -> (bool, u64) {
+        let mut gap = e.flags & raw_flags::GAP_BEFORE != 0
+            || e.filter_flags & filter_flags::RESUMED_FROM_CHECKPOINT != 0;
+        let mut dropped = 0;
+        if let Some(last) = self.last_seq {
+            let want = last.wrapping_add(1);
+            if e.seq != want {
+                gap = true;
+                if e.seq > want {
+                    dropped = e.seq - want;
+                }
+            }
+        }
+        self.last_seq = Some(e.seq);
+        (gap, dropped)
+    }
 }
 
 /// One segment's recording file.
@@ -56,7 +126,7 @@ pub struct SegmentFile {
     /// Whether the end-of-stream marker arrived.
     pub ended: bool,
     /// worker_send - host_recv per row, ns (for the report).
-    pub latency_ns: Vec<u64>,
+    pub latency_ns: Histogram<u64>,
 }
 
 impl SegmentFile {
@@ -101,33 +171,37 @@ impl SegmentFile {
             resume_last_line,
             rows: 0,
             ended: false,
-            latency_ns: Vec::new(),
+            latency_ns: latency_histogram(),
         })
     }
 
-    /// Records one estimate (buffered).
-    pub fn push(&mut self, e: &Estimate) -> anyhow::Result<()> {
+    /// Records one estimate (buffered); returns whether it became a new row
+    /// (not a marker without data, not the repeat of the file's last row).
+    pub fn push(&mut self, e: &Estimate) -> anyhow::Result<bool> {
         if e.flags & raw_flags::END_OF_STREAM != 0 {
             self.ended = true;
         }
         if e.flags & raw_flags::NO_DATA != 0 {
-            return Ok(());
+            return Ok(false);
         }
         self.row.clear();
         estimate_csv::push_row(&mut self.row, &convert::filter_estimate(e));
         if let Some(last) = self.resume_last_line.take() {
             if last == self.row {
-                return Ok(());
+                return Ok(false);
             }
         }
         self.buf.extend_from_slice(&self.row);
         self.rows += 1;
-        self.latency_ns
-            .push(e.worker_send_ns.saturating_sub(e.host_recv_ns));
+        self.latency_ns.saturating_record(
+            e.worker_send_ns
+                .saturating_sub(e.host_recv_ns)
+                .clamp(1, LATENCY_MAX_NS),
+        );
         if self.buf.len() >= FLUSH_BYTES {
             self.flush()?;
         }
-        Ok(())
+        Ok(true)
     }
 
     /// Writes the buffered rows to the file.
@@ -142,9 +216,41 @@ impl SegmentFile {
     }
 }
 
+/// One segment's metric labels and sequence tracking.
+struct SegmentMetrics {
+    segment: String,
+    sensor: String,
+    seq: SeqTracker,
+}
+
 struct RecorderState {
     files: Vec<SegmentFile>,
+    labels: Vec<SegmentMetrics>,
+    metrics: Option<StationMetrics>,
     error: Option<anyhow::Error>,
+}
+
+impl RecorderState {
+    fn on_estimate(&mut self, i: usize, e: &Estimate) -> anyhow::Result<()> {
+        let recv_ns = monotonic_ns();
+        let row = self.files[i].push(e)?;
+        if let Some(m) = &self.metrics {
+            let l = &mut self.labels[i];
+            let (gap, dropped) = l.seq.next(e);
+            if gap {
+                m.gaps_total.with_label_values(&[l.sensor.as_str()]).inc();
+            }
+            if dropped > 0 {
+                m.dropped_total
+                    .with_label_values(&[l.sensor.as_str()])
+                    .inc_by(dropped);
+            }
+            if row {
+                m.observe(&l.sensor, &l.segment, e, recv_ns);
+            }
+        }
+        Ok(())
+    }
 }
 
 impl RecorderState {
@@ -156,12 +262,30 @@ impl RecorderState {
     }
 }
 
-/// What a recorder run did, per segment: (segment, rows, ended, latency
-/// samples in ns).
-pub type RecorderReport = Vec<(String, u64, bool, Vec<u64>)>;
+/// What a recorder run did for one segment.
+#[derive(Debug, Clone)]
+pub struct SegmentReport {
+    /// The segment (estimate stream key).
+    pub segment: String,
+    /// Rows this process appended.
+    pub rows: u64,
+    /// Whether the end-of-stream marker arrived.
+    pub ended: bool,
+    /// worker_send - host_recv per row, ns.
+    pub latency_ns: Histogram<u64>,
+}
 
-/// Records until every segment ended or SIGINT/SIGTERM arrives.
-pub fn run(station: &Station, cfg: &RecorderConfig) -> anyhow::Result<RecorderReport> {
+/// What a recorder run did, per segment (in the order of the config).
+pub type RecorderReport = Vec<SegmentReport>;
+
+/// Records until every segment ended or SIGINT/SIGTERM arrives; with
+/// `metrics`, observes every estimate into them (served by the caller on a
+/// thread of its own while this runs).
+pub fn run(
+    station: &Station,
+    cfg: &RecorderConfig,
+    metrics: Option<&StationMetrics>,
+) -> anyhow::Result<RecorderReport> {
     incline_ipc::install_termination_handler();
     if cfg.segments.is_empty() {
         return Err(crate::config_err(anyhow::anyhow!("no segment to record")));
@@ -171,6 +295,16 @@ pub fn run(station: &Station, cfg: &RecorderConfig) -> anyhow::Result<RecorderRe
         .map_err(crate::config_err)?;
     let mut st = RecorderState {
         files: Vec::new(),
+        labels: cfg
+            .segments
+            .iter()
+            .map(|seg| SegmentMetrics {
+                segment: seg.clone(),
+                sensor: cfg.sensor(seg),
+                seq: SeqTracker::default(),
+            })
+            .collect(),
+        metrics: metrics.cloned(),
         error: None,
     };
     for seg in &cfg.segments {
@@ -194,7 +328,7 @@ pub fn run(station: &Station, cfg: &RecorderConfig) -> anyhow::Result<RecorderRe
         for (i, sub) in subs.iter().enumerate() {
             lp.watch(sub, None, move |st: &mut RecorderState, ev| {
                 if let StreamEvent::Sample(e) = ev {
-                    if let Err(err) = st.files[i].push(e) {
+                    if let Err(err) = st.on_estimate(i, e) {
                         st.error = Some(err);
                         return Flow::Stop;
                     }
@@ -232,7 +366,12 @@ pub fn run(station: &Station, cfg: &RecorderConfig) -> anyhow::Result<RecorderRe
         .segments
         .iter()
         .zip(st.files)
-        .map(|(s, f)| (s.clone(), f.rows, f.ended, f.latency_ns))
+        .map(|(s, f)| SegmentReport {
+            segment: s.clone(),
+            rows: f.rows,
+            ended: f.ended,
+            latency_ns: f.latency_ns,
+        })
         .collect())
 }
 
@@ -291,5 +430,59 @@ mod tests {
         let text = std::fs::read_to_string(&path).expect("read");
         assert_eq!(text, format!("{}\n", estimate_csv::HEADER));
         std::fs::remove_dir_all(&dir).expect("clean");
+    }
+
+    #[test]
+    fn latency_histogram_is_bounded_and_keeps_the_report_figures() {
+        let dir = std::env::temp_dir().join(format!("incline-rec-h-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).expect("dir");
+        let mut f = SegmentFile::open(&dir.join("seg.csv")).expect("open");
+        for k in 1..=1000u64 {
+            let e = Estimate {
+                host_recv_ns: 1_000,
+                worker_send_ns: 1_000 + k * 1_000,
+                ..est(k as f64 * 0.01, 0)
+            };
+            assert!(f.push(&e).expect("push"));
+        }
+        // A latency beyond the bounds is clamped, not an error.
+        let e = Estimate {
+            worker_send_ns: u64::MAX,
+            ..est(10.01, 0)
+        };
+        f.push(&e).expect("push");
+        let h = &f.latency_ns;
+        assert_eq!(h.len(), 1001);
+        let p50 = h.value_at_quantile(0.5);
+        // 3 significant digits: within 0.1% of the 501st value.
+        assert!((500_000..=501_600).contains(&p50), "{p50}");
+        assert!(h.max() >= LATENCY_MAX_NS - LATENCY_MAX_NS / 1000);
+        drop(f);
+        std::fs::remove_dir_all(&dir).expect("clean");
+    }
+
+    #[test]
+    fn seq_jumps_count_gaps_and_dropped_samples() {
+        let mut t = SeqTracker::default();
+        let e = |seq: u64, flags: u32, ff: u32| Estimate {
+            seq,
+            flags,
+            filter_flags: ff,
+            ..Estimate::default()
+        };
+        // The first estimate has nothing to compare its seq with.
+        assert_eq!(t.next(&e(5, 0, 0)), (false, 0));
+        assert_eq!(t.next(&e(6, 0, 0)), (false, 0));
+        // A jump of 4: three lost, one gap.
+        assert_eq!(t.next(&e(10, 0, 0)), (true, 3));
+        assert_eq!(t.next(&e(11, raw_flags::GAP_BEFORE, 0)), (true, 0));
+        // A worker restarted from its checkpoint after losing 2 samples:
+        // one gap, two dropped.
+        let resumed = filter_flags::RESUMED_FROM_CHECKPOINT;
+        assert_eq!(t.next(&e(14, 0, resumed)), (true, 2));
+        assert_eq!(t.next(&e(15, 0, resumed)), (true, 0));
+        // Acquisition restarted: seq back to 0, a gap without drops.
+        assert_eq!(t.next(&e(0, 0, 0)), (true, 0));
+        assert_eq!(t.next(&e(1, 0, 0)), (false, 0));
     }
 }

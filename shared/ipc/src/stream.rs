@@ -306,6 +306,12 @@ impl<T: StreamPayload> StreamPublisher<T> {
             .data
             .publisher_builder()
             .max_loaned_samples(spec.data.publisher_max_loaned_samples)
+            // Without safe overflow, a full subscriber is waited for.
+            .backpressure_strategy(if spec.data.enable_safe_overflow {
+                iceoryx2::prelude::BackpressureStrategy::DiscardData
+            } else {
+                iceoryx2::prelude::BackpressureStrategy::RetryUntilDelivered
+            })
             .create()
             .map_err(|source| PublisherOpenError::Publisher {
                 name: services.names.data.clone(),

@@ -216,7 +216,12 @@ pub const ESTIMATE: ServiceSpec = ServiceSpec {
         max_nodes: 8,
         publisher_max_loaned_samples: 2,
         subscriber_max_borrowed_samples: 4,
-        enable_safe_overflow: true,
+        // Estimates are never dropped between worker and publisher: a
+        // subscriber with a full buffer holds the worker back (backpressure),
+        // so loss can only happen on the raw stream, where it is counted as
+        // a sequence jump. Measured: with overflow on, a publisher descheduled
+        // during a fast replay lost 5000 consecutive estimates.
+        enable_safe_overflow: false,
     },
     event: EventLimits {
         max_notifiers: 4,

@@ -19,6 +19,23 @@ pub enum BenchWhat {
         #[arg(long, default_value_t = 3)]
         repeat: usize,
     },
+    /// The whole multi-process station on N simulated sensors: one JSON
+    /// line per stage (`{"stage":"end_to_end","samples":..,"lost":0,
+    /// "p50_us":..,"p99_us":..,"p999_us":..,"max_us":..,"cpu_percent":..}`),
+    /// one per process with its CPU, and with `--rate max` one line with
+    /// `"throughput_samples_per_s"`.
+    Pipeline {
+        /// Simulated sensors (one segment each).
+        #[arg(long, default_value_t = 8)]
+        sensors: usize,
+        /// Sample rate in Hz, replayed in real time, or `max`: as fast as
+        /// the pipeline takes.
+        #[arg(long, default_value = "100")]
+        rate: String,
+        /// Seconds of data per sensor.
+        #[arg(long, default_value_t = 30.0)]
+        seconds: f64,
+    },
 }
 
 fn simulated(n: usize, gyro: bool) -> Result<Vec<Sample>> {
@@ -96,5 +113,219 @@ pub fn run(what: BenchWhat) -> Result<()> {
             }
             Ok(())
         }
+        BenchWhat::Pipeline {
+            sensors,
+            rate,
+            seconds,
+        } => pipeline(sensors, &rate, seconds),
     }
+}
+
+/// Per-stage latency histograms of `incline bench pipeline`.
+struct PipeStats {
+    stages: [hdrhistogram::Histogram<u64>; 3],
+    received: Vec<u64>,
+    ended: Vec<bool>,
+    first_ns: u64,
+    last_ns: u64,
+}
+
+/// `incline bench pipeline`: the whole multi-process station on simulated
+/// sensors; this process subscribes to every estimate stream beside the
+/// publisher and measures each stage from the time stamps the samples carry.
+pub fn pipeline(sensors: usize, rate: &str, seconds: f64) -> Result<()> {
+    use crate::station::{commands, supervisor};
+    use incline_ipc::{EstimateSubscriber, EventLoop, Flow, StopSignal, StreamEvent};
+    use incline_layout::raw_flags;
+    use std::sync::atomic::{AtomicBool, Ordering};
+    use std::sync::{Arc, Mutex};
+    use std::time::Duration;
+    if sensors == 0 || sensors > 32 {
+        anyhow::bail!("--sensors {sensors}: give 1 to 32");
+    }
+    let (fs, speed) = if rate == "max" {
+        (100.0, "max".to_string())
+    } else {
+        let r: f64 = rate
+            .parse()
+            .map_err(|_| anyhow::anyhow!("--rate {rate:?}: give a rate in Hz or max"))?;
+        (r, "1".to_string())
+    };
+    let dir = commands::temp_dir("bench")?;
+    let mut files = Vec::new();
+    let mut expected = Vec::new();
+    for i in 0..sensors {
+        let c = incline_sim::SimConfig {
+            scenario: incline_sim::Scenario::Adl,
+            dur: seconds,
+            fs,
+            seed: 100 + i as u64,
+            ..Default::default()
+        };
+        let name = format!("s{i}");
+        let meta = incline_sim::write_trial(&c, &dir, &name)?;
+        expected.push(meta.stats.samples);
+        files.push((name.clone(), dir.join(format!("{name}.csv"))));
+    }
+    let cfg = commands::file_station(
+        format!("bench-{}", std::process::id()),
+        &files,
+        &speed,
+        dir.join("state"),
+        dir.join("recordings"),
+        None,
+    )?;
+    let names: Vec<String> = cfg.segments.iter().map(|g| g.name.clone()).collect();
+    let result: Arc<Mutex<Option<PipeStats>>> = Arc::new(Mutex::new(None));
+    let all_ended = Arc::new(AtomicBool::new(false));
+    type Slot = Option<(std::thread::JoinHandle<()>, Option<incline_ipc::StopHandle>)>;
+    let slot: Arc<Mutex<Slot>> = Arc::new(Mutex::new(None));
+    let (s1, s2, res, ended1, ended2) = (
+        slot.clone(),
+        slot.clone(),
+        result.clone(),
+        all_ended.clone(),
+        all_ended.clone(),
+    );
+    let opts = supervisor::RunOptions {
+        until_complete: true,
+        quiet_children: true,
+        on_started: Some(Arc::new(move |station: &incline_ipc::Station| {
+            let (tx, rx) = std::sync::mpsc::channel();
+            let station = station.clone();
+            let names = names.clone();
+            let res = res.clone();
+            let ended = ended1.clone();
+            let h = std::thread::spawn(move || {
+                let go = || -> Result<()> {
+                    let node = station.create_node("bench/probe")?;
+                    let stop = StopSignal::new()?;
+                    let _ = tx.send(stop.handle());
+                    let subs: Vec<EstimateSubscriber> = names
+                        .iter()
+                        .map(|n| EstimateSubscriber::open(&node, n))
+                        .collect::<Result<_, _>>()?;
+                    let mk =
+                        || hdrhistogram::Histogram::<u64>::new_with_bounds(1, 60_000_000_000, 3);
+                    let mut st = PipeStats {
+                        stages: [mk()?, mk()?, mk()?],
+                        received: vec![0; names.len()],
+                        ended: vec![false; names.len()],
+                        first_ns: 0,
+                        last_ns: 0,
+                    };
+                    let mut lp = EventLoop::new();
+                    lp.stop_on(&stop);
+                    for (i, s) in subs.iter().enumerate() {
+                        let ended = ended.clone();
+                        lp.watch(s, None, move |st: &mut PipeStats, ev| {
+                            if let StreamEvent::Sample(e) = ev {
+                                let now = incline_ipc::monotonic_ns();
+                                if e.flags & raw_flags::NO_DATA == 0 {
+                                    st.received[i] += 1;
+                                    if st.first_ns == 0 {
+                                        st.first_ns = now;
+                                    }
+                                    st.last_ns = now;
+                                    let d = |a: u64, b: u64| b.saturating_sub(a).max(1);
+                                    let _ =
+                                        st.stages[0].record(d(e.host_recv_ns, e.worker_recv_ns));
+                                    let _ = st.stages[1].record(d(e.worker_send_ns, now));
+                                    let _ = st.stages[2].record(d(e.host_recv_ns, now));
+                                }
+                                if e.flags & raw_flags::END_OF_STREAM != 0 {
+                                    st.ended[i] = true;
+                                    if st.ended.iter().all(|&x| x) {
+                                        ended.store(true, Ordering::Release);
+                                    }
+                                }
+                            }
+                            Flow::Continue
+                        });
+                    }
+                    lp.run(&mut st)?;
+                    if let Ok(mut g) = res.lock() {
+                        *g = Some(st);
+                    }
+                    Ok(())
+                };
+                if let Err(e) = go() {
+                    eprintln!("incline bench: probe: {e:#}");
+                }
+            });
+            let handle = rx.recv_timeout(Duration::from_secs(10)).ok();
+            if let Ok(mut g) = s1.lock() {
+                *g = Some((h, handle));
+            }
+        })),
+        before_shutdown: Some(Arc::new(move || {
+            // Let the probe see the last estimates before it stops.
+            let t = std::time::Instant::now();
+            while !ended2.load(Ordering::Acquire) && t.elapsed() < Duration::from_secs(10) {
+                std::thread::sleep(Duration::from_millis(10));
+            }
+            if let Ok(mut g) = s2.lock() {
+                if let Some((h, handle)) = g.take() {
+                    if let Some(hd) = handle {
+                        hd.request_stop();
+                    }
+                    let _ = h.join();
+                }
+            }
+        })),
+        ..Default::default()
+    };
+    let report = supervisor::run(&cfg, &opts)?;
+    let _ = std::fs::remove_dir_all(&dir);
+    let stats = result
+        .lock()
+        .ok()
+        .and_then(|mut g| g.take())
+        .ok_or_else(|| anyhow::anyhow!("the probe measured nothing"))?;
+    let total_cpu: f64 = report.cpu_s.values().sum();
+    let cpu_percent = 100.0 * total_cpu / report.wall_s.max(1e-9);
+    let received: u64 = stats.received.iter().sum();
+    let expected_total: u64 = expected.iter().sum();
+    let lost = expected_total.saturating_sub(received);
+    for (k, name) in ["device_to_worker", "worker_to_publisher", "end_to_end"]
+        .iter()
+        .enumerate()
+    {
+        let h = &stats.stages[k];
+        let us = |q: f64| h.value_at_quantile(q) as f64 / 1e3;
+        println!(
+            "{}",
+            serde_json::json!({
+                "stage": name,
+                "sensors": sensors,
+                "rate": rate,
+                "samples": h.len(),
+                "lost": lost,
+                "p50_us": us(0.5),
+                "p99_us": us(0.99),
+                "p999_us": us(0.999),
+                "max_us": h.max() as f64 / 1e3,
+                "cpu_percent": (cpu_percent * 100.0).round() / 100.0,
+            })
+        );
+    }
+    for (p, c) in &report.cpu_s {
+        println!(
+            "{}",
+            serde_json::json!({"process": p, "cpu_s": c, "cpu_percent": (10000.0 * c / report.wall_s.max(1e-9)).round() / 100.0})
+        );
+    }
+    if rate == "max" {
+        let secs = stats.last_ns.saturating_sub(stats.first_ns) as f64 / 1e9;
+        println!(
+            "{}",
+            serde_json::json!({
+                "throughput_samples_per_s": (received as f64 / secs.max(1e-9)).round(),
+                "samples": received,
+                "lost": lost,
+                "sensors": sensors,
+            })
+        );
+    }
+    Ok(())
 }

@@ -8,6 +8,7 @@ mod estimate;
 mod evaluate;
 mod input;
 mod simulate;
+mod station;
 
 use clap::{Parser, Subcommand};
 use std::path::PathBuf;
@@ -93,6 +94,57 @@ enum Command {
     /// Print the default parameters as TOML (every key, documented in the
     /// crate docs), a starting point for `--params`.
     Params,
+    /// Run a monitoring station: every process of station.toml (acquisition
+    /// per sensor, a filter worker per segment, the publisher with /metrics
+    /// and recordings), supervised and restarted per its policy, until
+    /// SIGINT/SIGTERM stops it cleanly.
+    Run {
+        /// The station file (see station.toml in the repository).
+        station: std::path::PathBuf,
+    },
+    /// Replay recordings through the whole multi-process station, writing
+    /// DIR/<segment>.csv (the `incline estimate` format); exits 0 when every
+    /// file is consumed and every estimate written.
+    Replay {
+        /// Recordings (CSV or .cwa), one per segment.
+        #[arg(required = true)]
+        files: Vec<PathBuf>,
+        /// Segment names, one per file, comma-separated.
+        #[arg(long, value_delimiter = ',', required = true)]
+        segment: Vec<String>,
+        /// `max` (as fast as the pipeline takes) or a factor of real time.
+        #[arg(long, default_value = "max")]
+        speed: String,
+        /// Output folder.
+        #[arg(long)]
+        out: PathBuf,
+        /// Also serve /metrics here (e.g. 127.0.0.1:9464).
+        #[arg(long)]
+        metrics: Option<std::net::SocketAddr>,
+    },
+    /// The whole station on three simulated wearables (trunk, pelvis,
+    /// thigh) in real time: a live table, and /metrics for Prometheus.
+    Demo {
+        /// Stop after this many seconds (default: when the simulated
+        /// recording ends, or Ctrl-C).
+        #[arg(long)]
+        seconds: Option<f64>,
+        /// /metrics address, or `off`.
+        #[arg(long, default_value = "127.0.0.1:9464")]
+        metrics: String,
+        /// Minutes of simulated daily life.
+        #[arg(long, default_value_t = 30.0)]
+        minutes: f64,
+    },
+    /// (station process) acquisition of one sensor; started by the supervisor.
+    #[command(hide = true)]
+    Acquire(incline_station::cli::AcquireArgs),
+    /// (station process) filter worker of one segment; started by the supervisor.
+    #[command(hide = true)]
+    Worker(incline_station::cli::WorkerArgs),
+    /// (station process) publisher: recordings and /metrics; started by the supervisor.
+    #[command(hide = true)]
+    Publisher(incline_station::cli::PublisherArgs),
     /// Benchmarks that print JSON lines.
     Bench {
         #[command(subcommand)]
@@ -101,8 +153,24 @@ enum Command {
 }
 
 fn main() -> ExitCode {
-    let cli = Cli::parse();
+    // A bad command line is a configuration error (exit 1), as for every
+    // station process; --help and --version exit 0.
+    let cli = match Cli::try_parse() {
+        Ok(c) => c,
+        Err(e) => {
+            let _ = e.print();
+            return if e.use_stderr() {
+                ExitCode::from(1)
+            } else {
+                ExitCode::SUCCESS
+            };
+        }
+    };
+    let code = |c: i32| ExitCode::from(c.clamp(0, 255) as u8);
     let result = match cli.command {
+        Command::Acquire(a) => return code(incline_station::cli::run_acquire(a)),
+        Command::Worker(a) => return code(incline_station::cli::run_worker(a)),
+        Command::Publisher(a) => return code(incline_station::cli::run_publisher(a)),
         Command::Estimate {
             input,
             output,
@@ -127,6 +195,29 @@ fn main() -> ExitCode {
             .map(|s| print!("{s}"))
             .map_err(anyhow::Error::from),
         Command::Bench { what } => bench::run(what),
+        Command::Run { station } => station::commands::run_station(&station),
+        Command::Replay {
+            files,
+            segment,
+            speed,
+            out,
+            metrics,
+        } => station::commands::replay(&files, &segment, &speed, &out, metrics),
+        Command::Demo {
+            seconds,
+            metrics,
+            minutes,
+        } => {
+            let m = if metrics == "off" {
+                Ok(None)
+            } else {
+                metrics
+                    .parse()
+                    .map(Some)
+                    .map_err(|e| anyhow::anyhow!("--metrics {metrics:?}: {e}"))
+            };
+            m.and_then(|m| station::commands::demo(seconds, m, minutes))
+        }
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -1,0 +1,305 @@
+//! `incline run`, `incline replay`, `incline demo` and `incline bench
+//! pipeline`: the supervisor driven from a station file, from a list of
+//! recordings, from the simulator, or as a measurement.
+
+use super::config::{self, Policy, Restart, Segment, Sensor, StationConfig};
+use super::supervisor::{self, RunOptions};
+use anyhow::{bail, Context, Result};
+use incline_ipc::{EstimateSubscriber, EventLoop, Flow, StopSignal, StreamEvent};
+use incline_layout::{raw_flags, Estimate};
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
+
+pub(crate) fn temp_dir(what: &str) -> Result<PathBuf> {
+    let d = std::env::temp_dir().join(format!("incline-{what}-{}", std::process::id()));
+    std::fs::create_dir_all(&d).with_context(|| format!("creating {}", d.display()))?;
+    Ok(d)
+}
+
+fn restart_default() -> Restart {
+    Restart {
+        policy: Policy::OnFailure,
+        max_restarts: 5,
+        window: Duration::from_secs(60),
+        backoff_initial: Duration::from_millis(200),
+        backoff_max: Duration::from_secs(5),
+        stop_timeout: Duration::from_secs(5),
+    }
+}
+
+pub(crate) fn file_station(
+    name: String,
+    files: &[(String, PathBuf)],
+    speed: &str,
+    state_dir: PathBuf,
+    record_dir: PathBuf,
+    metrics: Option<std::net::SocketAddr>,
+) -> Result<StationConfig> {
+    let mut sensors = Vec::new();
+    let mut segments = Vec::new();
+    for (i, (seg, path)) in files.iter().enumerate() {
+        let rec = crate::input::load(path)?;
+        let rate_hz = incline_filter::nominal_rate_hz(&rec.samples)
+            .with_context(|| format!("{}", path.display()))?;
+        sensors.push(Sensor {
+            name: format!("{seg}-src"),
+            id: i as u32,
+            path: path.clone(),
+            speed: speed.to_string(),
+            rate_hz,
+        });
+        segments.push(Segment {
+            name: seg.clone(),
+            id: i as u32,
+            sensor: i,
+            params: None,
+        });
+    }
+    Ok(StationConfig {
+        name,
+        state_dir,
+        record_dir,
+        metrics,
+        restart: restart_default(),
+        sensors,
+        segments,
+    })
+}
+
+fn print_report(r: &supervisor::RunReport) {
+    let restarts: u64 = r.restarts.values().sum();
+    if restarts > 0 {
+        eprintln!("incline: restarts: {:?}", r.restarts);
+    }
+    if !r.failed.is_empty() {
+        eprintln!("incline: gave up on: {}", r.failed.join(", "));
+    }
+    if !r.files_left.is_empty() {
+        eprintln!("incline: shared-memory files left: {:?}", r.files_left);
+    }
+}
+
+/// `incline run station.toml`.
+pub fn run_station(path: &Path) -> Result<()> {
+    let cfg = config::load(path)?;
+    eprintln!(
+        "incline: station {:?}: {} sensors, {} segments, recordings in {}, /metrics on {}",
+        cfg.name,
+        cfg.sensors.len(),
+        cfg.segments.len(),
+        cfg.record_dir.display(),
+        cfg.metrics
+            .map(|m| m.to_string())
+            .unwrap_or_else(|| "off".into())
+    );
+    let r = supervisor::run(&cfg, &RunOptions::default())?;
+    print_report(&r);
+    Ok(())
+}
+
+/// `incline replay FILE... --segment NAME,... --speed S --out DIR`.
+pub fn replay(
+    files: &[PathBuf],
+    segments: &[String],
+    speed: &str,
+    out: &Path,
+    metrics: Option<std::net::SocketAddr>,
+) -> Result<()> {
+    if files.len() != segments.len() {
+        bail!(
+            "{} files but {} segment names: give one --segment name per file (comma-separated)",
+            files.len(),
+            segments.len()
+        );
+    }
+    let pairs: Vec<(String, PathBuf)> = segments
+        .iter()
+        .cloned()
+        .zip(files.iter().cloned())
+        .collect();
+    let state = temp_dir("replay")?;
+    // A fresh state folder: no checkpoint to resume from, so the estimates
+    // equal `incline estimate`'s.
+    let cfg = file_station(
+        format!("replay-{}", std::process::id()),
+        &pairs,
+        speed,
+        state.clone(),
+        out.to_path_buf(),
+        metrics,
+    )?;
+    let opts = RunOptions {
+        until_complete: true,
+        ..Default::default()
+    };
+    let r = supervisor::run(&cfg, &opts);
+    let _ = std::fs::remove_dir_all(&state);
+    let r = r?;
+    print_report(&r);
+    if !r.completed {
+        bail!("the replay did not complete");
+    }
+    for g in &cfg.segments {
+        eprintln!("incline: {}", out.join(format!("{}.csv", g.name)).display());
+    }
+    Ok(())
+}
+
+/// Latest estimate per segment, for the demo's table.
+struct Latest {
+    names: Vec<String>,
+    last: Vec<Option<(Estimate, u64)>>,
+}
+
+fn table_thread(
+    station: incline_ipc::Station,
+    names: Vec<String>,
+) -> (
+    std::thread::JoinHandle<()>,
+    std::sync::mpsc::Receiver<incline_ipc::StopHandle>,
+) {
+    let (tx, rx) = std::sync::mpsc::channel();
+    let h = std::thread::spawn(move || {
+        let run = || -> Result<()> {
+            let node = station.create_node("demo/table")?;
+            let stop = StopSignal::new()?;
+            let _ = tx.send(stop.handle());
+            let subs: Vec<EstimateSubscriber> = names
+                .iter()
+                .map(|n| EstimateSubscriber::open(&node, n))
+                .collect::<Result<_, _>>()?;
+            let mut st = Latest {
+                last: vec![None; names.len()],
+                names: names.clone(),
+            };
+            let mut lp = EventLoop::new();
+            lp.stop_on(&stop);
+            for (i, s) in subs.iter().enumerate() {
+                lp.watch(s, None, move |st: &mut Latest, ev| {
+                    if let StreamEvent::Sample(e) = ev {
+                        if e.flags & raw_flags::NO_DATA == 0 {
+                            st.last[i] = Some((*e, incline_ipc::monotonic_ns()));
+                        }
+                    }
+                    Flow::Continue
+                });
+            }
+            lp.every(Duration::from_secs(1), |st: &mut Latest| {
+                println!(
+                    "{:<8} {:>9} {:>26} {:>22} {:>11} {:>9}",
+                    "segment", "incl_deg", "offset m/s^2 (x,y,z)", "sd (x,y,z)", "latency_us", "t_s"
+                );
+                for (n, l) in st.names.iter().zip(&st.last) {
+                    match l {
+                        Some((e, recv)) => println!(
+                            "{:<8} {:>9.2} {:>8.3},{:>7.3},{:>7.3}  {:>6.3},{:>6.3},{:>6.3} {:>11.1} {:>9.1}",
+                            n,
+                            e.incl_deg,
+                            e.offset_mps2[0],
+                            e.offset_mps2[1],
+                            e.offset_mps2[2],
+                            e.offset_sd_mps2[0],
+                            e.offset_sd_mps2[1],
+                            e.offset_sd_mps2[2],
+                            recv.saturating_sub(e.host_recv_ns) as f64 / 1e3,
+                            e.device_time_s
+                        ),
+                        None => println!("{n:<8} (waiting)"),
+                    }
+                }
+                println!();
+                Flow::Continue
+            });
+            lp.run(&mut st)?;
+            Ok(())
+        };
+        if let Err(e) = run() {
+            eprintln!("incline demo: table: {e:#}");
+        }
+    });
+    (h, rx)
+}
+
+/// `incline demo`: three simulated wearables (trunk, pelvis, thigh) of one
+/// subject in daily life, replayed in real time through the whole station.
+pub fn demo(
+    seconds: Option<f64>,
+    metrics: Option<std::net::SocketAddr>,
+    minutes: f64,
+) -> Result<()> {
+    let dir = temp_dir("demo")?;
+    let mut files = Vec::new();
+    for seg in ["trunk", "pelvis", "thigh"] {
+        let c = incline_sim::SimConfig {
+            scenario: incline_sim::Scenario::Adl,
+            seg: match seg {
+                "trunk" => incline_sim::Segment::Trunk,
+                "pelvis" => incline_sim::Segment::Pelvis,
+                _ => incline_sim::Segment::Thigh,
+            },
+            dur: minutes * 60.0,
+            seed: 2004,
+            offset: [0.3, -0.2, 0.25],
+            ..Default::default()
+        };
+        incline_sim::write_trial(&c, &dir, seg)?;
+        files.push((seg.to_string(), dir.join(format!("{seg}.csv"))));
+    }
+    let cfg = file_station(
+        format!("demo-{}", std::process::id()),
+        &files,
+        "1",
+        dir.join("state"),
+        dir.join("recordings"),
+        metrics,
+    )?;
+    eprintln!(
+        "incline demo: 3 simulated wearables (trunk, pelvis, thigh), {minutes} min of daily life in real time; /metrics on {}; recordings in {}; Ctrl-C stops",
+        metrics.map(|m| format!("http://{m}/metrics")).unwrap_or_else(|| "off".into()),
+        cfg.record_dir.display()
+    );
+    let stop = Arc::new(AtomicBool::new(false));
+    if let Some(s) = seconds {
+        let st = stop.clone();
+        std::thread::spawn(move || {
+            std::thread::sleep(Duration::from_secs_f64(s));
+            st.store(true, Ordering::Release);
+        });
+    }
+    let table: Arc<Mutex<Option<(std::thread::JoinHandle<()>, Option<incline_ipc::StopHandle>)>>> =
+        Arc::new(Mutex::new(None));
+    let names: Vec<String> = cfg.segments.iter().map(|g| g.name.clone()).collect();
+    let t1 = table.clone();
+    let t2 = table.clone();
+    let opts = RunOptions {
+        until_complete: true,
+        stop: Some(stop),
+        quiet_children: false,
+        on_started: Some(Arc::new(move |station: &incline_ipc::Station| {
+            let (h, rx) = table_thread(station.clone(), names.clone());
+            let handle = rx.recv_timeout(Duration::from_secs(10)).ok();
+            if let Ok(mut g) = t1.lock() {
+                *g = Some((h, handle));
+            }
+        })),
+        before_shutdown: Some(Arc::new(move || {
+            if let Ok(mut g) = t2.lock() {
+                if let Some((h, handle)) = g.take() {
+                    if let Some(hd) = handle {
+                        hd.request_stop();
+                    }
+                    let _ = h.join();
+                }
+            }
+        })),
+    };
+    let r = supervisor::run(&cfg, &opts)?;
+    print_report(&r);
+    eprintln!(
+        "incline demo: recordings kept in {}",
+        cfg.record_dir.display()
+    );
+    Ok(())
+}

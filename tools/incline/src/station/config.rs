@@ -1,0 +1,361 @@
+//! The station file (`station.toml`): parsed with unknown keys refused,
+//! then validated into resolved types; every error names the key and says
+//! why. Relative paths are relative to the station file's folder.
+
+use anyhow::{anyhow, bail, Context, Result};
+use serde::Deserialize;
+use std::collections::BTreeSet;
+use std::net::SocketAddr;
+use std::path::{Path, PathBuf};
+
+/// `[station]`.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct StationSection {
+    /// Station name: `[a-z0-9-]`, isolates its shared memory from any other.
+    pub name: String,
+    /// Folder for checkpoints, status and (by default) recordings.
+    pub state_dir: PathBuf,
+    /// Folder of the per-segment estimate recordings (default `state_dir/recordings`).
+    #[serde(default)]
+    pub record_dir: Option<PathBuf>,
+    /// Address of /metrics (default 127.0.0.1:9464; "off" to disable).
+    #[serde(default)]
+    pub metrics: Option<String>,
+}
+
+/// `[restart]`: what the supervisor does when a process dies.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RestartSection {
+    /// `never`, `on-failure` (default) or `always`.
+    pub policy: String,
+    /// Give up on a process after this many restarts within `window_s`.
+    pub max_restarts: u32,
+    /// Window for `max_restarts`, s.
+    pub window_s: f64,
+    /// First restart delay, s; doubles with each restart in the window.
+    pub backoff_initial_s: f64,
+    /// Cap of the restart delay, s.
+    pub backoff_max_s: f64,
+    /// On stop, how long a process may take after SIGTERM before SIGKILL, s.
+    pub stop_timeout_s: f64,
+}
+
+impl Default for RestartSection {
+    fn default() -> Self {
+        Self {
+            policy: "on-failure".into(),
+            max_restarts: 10,
+            window_s: 300.0,
+            backoff_initial_s: 0.2,
+            backoff_max_s: 10.0,
+            stop_timeout_s: 5.0,
+        }
+    }
+}
+
+/// `[[sensor]]`: one device and how to read it.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SensorSection {
+    /// Sensor name (stream key): `[a-z0-9-]`.
+    pub name: String,
+    /// Transport: `file` (a CSV or .cwa recording replayed).
+    pub kind: String,
+    /// `file`: the recording.
+    #[serde(default)]
+    pub path: Option<PathBuf>,
+    /// `file`: replay speed, `"max"` or a factor of real time (default "1").
+    #[serde(default)]
+    pub speed: Option<String>,
+    /// Sample rate, Hz (default: from the file's time stamps).
+    #[serde(default)]
+    pub rate_hz: Option<f64>,
+}
+
+/// `[[segment]]`: one body segment and the sensor strapped to it.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SegmentSection {
+    /// Segment name (stream key and recording file name): `[a-z0-9-]`.
+    pub name: String,
+    /// The sensor's name.
+    pub sensor: String,
+    /// Filter parameters (TOML, as for `incline estimate --params`).
+    #[serde(default)]
+    pub params: Option<PathBuf>,
+}
+
+/// The whole file.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct StationFile {
+    /// `[station]`.
+    pub station: StationSection,
+    /// `[restart]`.
+    #[serde(default)]
+    pub restart: RestartSection,
+    /// `[[sensor]]`.
+    #[serde(default)]
+    pub sensor: Vec<SensorSection>,
+    /// `[[segment]]`.
+    #[serde(default)]
+    pub segment: Vec<SegmentSection>,
+}
+
+/// Restart policy.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Policy {
+    /// Never restart.
+    Never,
+    /// Restart after a non-zero exit or a signal.
+    OnFailure,
+    /// Restart after any exit.
+    Always,
+}
+
+/// Resolved restart settings.
+#[derive(Debug, Clone)]
+pub struct Restart {
+    /// The policy.
+    pub policy: Policy,
+    /// Restarts allowed per window.
+    pub max_restarts: u32,
+    /// The window.
+    pub window: std::time::Duration,
+    /// First delay.
+    pub backoff_initial: std::time::Duration,
+    /// Delay cap.
+    pub backoff_max: std::time::Duration,
+    /// SIGTERM to SIGKILL.
+    pub stop_timeout: std::time::Duration,
+}
+
+/// A resolved sensor.
+#[derive(Debug, Clone)]
+pub struct Sensor {
+    /// Name.
+    pub name: String,
+    /// Numeric id (its index).
+    pub id: u32,
+    /// The recording.
+    pub path: PathBuf,
+    /// `max` or a factor.
+    pub speed: String,
+    /// Rate, Hz.
+    pub rate_hz: f64,
+}
+
+/// A resolved segment.
+#[derive(Debug, Clone)]
+pub struct Segment {
+    /// Name.
+    pub name: String,
+    /// Numeric id (its index).
+    pub id: u32,
+    /// Index into the sensors.
+    pub sensor: usize,
+    /// Parameters file, checked to parse.
+    pub params: Option<PathBuf>,
+}
+
+/// A resolved station.
+#[derive(Debug, Clone)]
+pub struct StationConfig {
+    /// Name.
+    pub name: String,
+    /// State folder.
+    pub state_dir: PathBuf,
+    /// Recording folder.
+    pub record_dir: PathBuf,
+    /// /metrics address.
+    pub metrics: Option<SocketAddr>,
+    /// Restart settings.
+    pub restart: Restart,
+    /// Sensors.
+    pub sensors: Vec<Sensor>,
+    /// Segments.
+    pub segments: Vec<Segment>,
+}
+
+fn key_name(key: &str, v: &str) -> Result<()> {
+    if v.is_empty()
+        || v.len() > 32
+        || !v
+            .chars()
+            .all(|c| c.is_ascii_lowercase() || c.is_ascii_digit() || c == '-')
+    {
+        bail!("`{key}` = {v:?}: must be 1-32 characters of a-z, 0-9 and -");
+    }
+    Ok(())
+}
+
+fn secs(key: &str, v: f64) -> Result<std::time::Duration> {
+    if !(v.is_finite() && v >= 0.0 && v < 1e7) {
+        bail!("`{key}` = {v}: must be a number of seconds >= 0");
+    }
+    Ok(std::time::Duration::from_secs_f64(v))
+}
+
+impl StationFile {
+    /// Parse a station file's text (errors name the key and line).
+    pub fn parse(text: &str) -> Result<Self> {
+        toml::from_str(text).map_err(|e| anyhow!("{e}"))
+    }
+
+    /// Validate and resolve; `base` is the folder relative paths start from.
+    pub fn resolve(self, base: &Path) -> Result<StationConfig> {
+        let abs = |p: &Path| {
+            if p.is_absolute() {
+                p.to_path_buf()
+            } else {
+                base.join(p)
+            }
+        };
+        key_name("station.name", &self.station.name)?;
+        let state_dir = abs(&self.station.state_dir);
+        let record_dir = self
+            .station
+            .record_dir
+            .as_deref()
+            .map(abs)
+            .unwrap_or_else(|| state_dir.join("recordings"));
+        let metrics = match self.station.metrics.as_deref() {
+            None => Some(SocketAddr::from(([127, 0, 0, 1], 9464))),
+            Some("off") => None,
+            Some(a) => Some(a.parse().map_err(|e| {
+                anyhow!("`station.metrics` = {a:?}: {e} (give ip:port, e.g. 127.0.0.1:9464, or \"off\")")
+            })?),
+        };
+        let r = &self.restart;
+        let policy = match r.policy.as_str() {
+            "never" => Policy::Never,
+            "on-failure" => Policy::OnFailure,
+            "always" => Policy::Always,
+            p => bail!("`restart.policy` = {p:?}: use never, on-failure or always"),
+        };
+        let restart = Restart {
+            policy,
+            max_restarts: r.max_restarts,
+            window: secs("restart.window_s", r.window_s)?,
+            backoff_initial: secs("restart.backoff_initial_s", r.backoff_initial_s)?,
+            backoff_max: secs("restart.backoff_max_s", r.backoff_max_s)?,
+            stop_timeout: secs("restart.stop_timeout_s", r.stop_timeout_s)?,
+        };
+        if self.sensor.is_empty() {
+            bail!("`sensor`: the station needs at least one [[sensor]]");
+        }
+        if self.segment.is_empty() {
+            bail!("`segment`: the station needs at least one [[segment]]");
+        }
+        let mut names = BTreeSet::new();
+        let mut sensors = Vec::new();
+        for (i, s) in self.sensor.iter().enumerate() {
+            key_name(&format!("sensor[{i}].name"), &s.name)?;
+            if !names.insert(s.name.clone()) {
+                bail!(
+                    "`sensor[{i}].name` = {:?}: a second sensor of that name",
+                    s.name
+                );
+            }
+            if s.kind != "file" {
+                bail!(
+                    "`sensor[{i}].kind` = {:?}: use \"file\" (a recording replayed)",
+                    s.kind
+                );
+            }
+            let path = s
+                .path
+                .as_deref()
+                .map(abs)
+                .ok_or_else(|| anyhow!("`sensor[{i}].path`: required for kind = \"file\""))?;
+            if !path.is_file() {
+                bail!("`sensor[{i}].path` = {:?}: no such file", path.display());
+            }
+            let speed = s.speed.clone().unwrap_or_else(|| "1".into());
+            if speed != "max"
+                && !speed
+                    .parse::<f64>()
+                    .map(|v| v > 0.0 && v.is_finite())
+                    .unwrap_or(false)
+            {
+                bail!("`sensor[{i}].speed` = {speed:?}: use \"max\" or a factor > 0, e.g. \"1\"");
+            }
+            let rate_hz = match s.rate_hz {
+                Some(r) if r.is_finite() && r > 0.0 => r,
+                Some(r) => bail!("`sensor[{i}].rate_hz` = {r}: must be > 0"),
+                None => {
+                    let rec =
+                        crate::input::load(&path).with_context(|| format!("`sensor[{i}].path`"))?;
+                    incline_filter::nominal_rate_hz(&rec.samples)
+                        .map_err(|e| anyhow!("`sensor[{i}].rate_hz`: not given and {e}"))?
+                }
+            };
+            sensors.push(Sensor {
+                name: s.name.clone(),
+                id: i as u32,
+                path,
+                speed,
+                rate_hz,
+            });
+        }
+        let mut seg_names = BTreeSet::new();
+        let mut used = BTreeSet::new();
+        let mut segments = Vec::new();
+        for (i, g) in self.segment.iter().enumerate() {
+            key_name(&format!("segment[{i}].name"), &g.name)?;
+            if !seg_names.insert(g.name.clone()) {
+                bail!(
+                    "`segment[{i}].name` = {:?}: a second segment of that name",
+                    g.name
+                );
+            }
+            let sensor = sensors
+                .iter()
+                .position(|s| s.name == g.sensor)
+                .ok_or_else(|| {
+                    anyhow!(
+                        "`segment[{i}].sensor` = {:?}: no [[sensor]] of that name",
+                        g.sensor
+                    )
+                })?;
+            if !used.insert(sensor) {
+                bail!(
+                    "`segment[{i}].sensor` = {:?}: already strapped to another segment",
+                    g.sensor
+                );
+            }
+            let params = g.params.as_deref().map(abs);
+            if let Some(p) = &params {
+                crate::input::load_params(Some(p))
+                    .with_context(|| format!("`segment[{i}].params`"))?;
+            }
+            segments.push(Segment {
+                name: g.name.clone(),
+                id: i as u32,
+                sensor,
+                params,
+            });
+        }
+        Ok(StationConfig {
+            name: self.station.name,
+            state_dir,
+            record_dir,
+            metrics,
+            restart,
+            sensors,
+            segments,
+        })
+    }
+}
+
+/// Read, parse and resolve a station file.
+pub fn load(path: &Path) -> Result<StationConfig> {
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    let base = path.parent().unwrap_or(Path::new("."));
+    StationFile::parse(&text)
+        .and_then(|f| f.resolve(base))
+        .with_context(|| format!("in {}", path.display()))
+}
