@@ -9,7 +9,7 @@
 //! Pacing: [`Speed::Factor`] replays at N x real time by the samples' own
 //! times. [`Speed::Max`] goes as fast as the pipeline takes, losslessly:
 //! the raw service overwrites the oldest sample when a subscriber's buffer
-//! (4096) is full, so acquisition never runs more than [`ACK_WINDOW`]
+//! (16384) is full, so acquisition never runs more than [`ACK_WINDOW`]
 //! samples ahead of the estimates it sees on the acknowledging segment's
 //! estimate stream (`--ack-segment`; every estimate carries its raw `seq`).
 //! After the end-of-stream marker it waits for that marker's estimate, so
@@ -28,9 +28,12 @@ use incline_layout::{raw_flags, RawSample};
 
 use crate::{config_err, convert};
 
+/// At `--speed max`, samples sent per notification.
+const BURST: usize = 256;
+
 /// Most raw samples in flight (published, no estimate seen yet) at
 /// [`Speed::Max`]; half the raw subscriber buffer, so none is overwritten.
-pub const ACK_WINDOW: u64 = 2048;
+pub const ACK_WINDOW: u64 = 8192;
 
 /// How long acquisition waits for an acknowledgement before it gives up
 /// (the worker is gone); then it exits without waiting further.
@@ -287,6 +290,19 @@ pub fn run(
             .publish_with(raw, |r| r.acq_send_ns = monotonic_ns())
             .map_err(|e| anyhow::Error::new(e).context("publishing a raw sample"))
     };
+    // At full speed, samples go out in bursts with one notification each
+    // (a notification is a system call); paced, every sample is announced.
+    let burst = matches!(cfg.speed, Speed::Max);
+    let mut unannounced = 0usize;
+    let announce = |n: &mut usize| -> anyhow::Result<()> {
+        if *n > 0 {
+            *n = 0;
+            publisher
+                .notify_subscribers()
+                .map_err(|e| anyhow::Error::new(e).context("notifying raw subscribers"))?;
+        }
+        Ok(())
+    };
     while let Some(ts) = transport
         .next_sample()
         .with_context(|| format!("reading {}", transport.describe()))?
@@ -310,6 +326,9 @@ pub fn run(
                 if let Some(sub) = &ack {
                     if seq >= ACK_WINDOW {
                         let need = seq - ACK_WINDOW;
+                        if acks.acked.is_none_or(|a| a < need) {
+                            announce(&mut unannounced)?;
+                        }
                         if acks.acked.is_none_or(|a| a < need)
                             && !wait_for_ack(sub, &mut acks, seq - ACK_WINDOW / 2)?
                         {
@@ -328,11 +347,22 @@ pub fn run(
         let mut raw = convert::raw_sample(cfg.sensor_id, ts.device_counter, &ts.sample, ts.flags);
         raw.seq = seq;
         raw.host_recv_ns = monotonic_ns();
-        publish(raw)?;
+        if burst {
+            publisher
+                .send_with(raw, |r| r.acq_send_ns = monotonic_ns())
+                .map_err(|e| anyhow::Error::new(e).context("publishing a raw sample"))?;
+            unannounced += 1;
+            if unannounced >= BURST {
+                announce(&mut unannounced)?;
+            }
+        } else {
+            publish(raw)?;
+        }
         seq += 1;
         acks.sent = seq;
         report.samples += 1;
     }
+    announce(&mut unannounced)?;
     let mut end = RawSample::end_of_stream(cfg.sensor_id, seq);
     end.host_recv_ns = monotonic_ns();
     publish(end)?;

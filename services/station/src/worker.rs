@@ -76,6 +76,8 @@ struct WorkerState {
     last_checkpoint_t: Option<f64>,
     last: Estimate,
     published: u64,
+    /// Estimates sent since the last notification.
+    unannounced: bool,
     error: Option<anyhow::Error>,
 }
 
@@ -210,6 +212,7 @@ pub fn run(station: &Station, cfg: WorkerConfig) -> anyhow::Result<()> {
         last_checkpoint_t: None,
         last: Estimate::default(),
         published: 0,
+        unannounced: false,
         error: None,
     };
     let exit = {
@@ -219,11 +222,12 @@ pub fn run(station: &Station, cfg: WorkerConfig) -> anyhow::Result<()> {
                 StreamEvent::Sample(s) => {
                     let recv = monotonic_ns();
                     let e = st.estimate(s, recv);
-                    if let Err(err) = out.publish_with(e, |e| e.worker_send_ns = monotonic_ns()) {
+                    if let Err(err) = out.send_with(e, |e| e.worker_send_ns = monotonic_ns()) {
                         st.error = Some(anyhow::Error::new(err).context("publishing an estimate"));
                         return Flow::Stop;
                     }
                     st.published += 1;
+                    st.unannounced = true;
                     if st.checkpoint_due(s) {
                         st.checkpoint();
                         if !s.has(raw_flags::NO_DATA) {
@@ -236,6 +240,18 @@ pub fn run(station: &Station, cfg: WorkerConfig) -> anyhow::Result<()> {
                 }
                 StreamEvent::Publisher(p) => {
                     tracing::info!(segment = %segment, event = ?p, "raw publisher");
+                }
+            }
+            Flow::Continue
+        });
+        // One notification per drained burst (one per sample when paced).
+        lp.after_each_wake(|st: &mut WorkerState| {
+            if st.unannounced {
+                st.unannounced = false;
+                if let Err(err) = out.notify_subscribers() {
+                    st.error =
+                        Some(anyhow::Error::new(err).context("notifying estimate subscribers"));
+                    return Flow::Stop;
                 }
             }
             Flow::Continue

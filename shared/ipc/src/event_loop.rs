@@ -274,6 +274,7 @@ pub struct EventLoop<'a, S> {
     ticks: Vec<(Duration, TickFn<'a, S>)>,
     stop: Option<&'a StopSignal>,
     signal_handling: SignalHandlingMode,
+    after_wake: Option<TickFn<'a, S>>,
 }
 
 impl<S> Default for EventLoop<'_, S> {
@@ -290,7 +291,15 @@ impl<'a, S> EventLoop<'a, S> {
             ticks: Vec::new(),
             stop: None,
             signal_handling: SignalHandlingMode::HandleTerminationRequests,
+            after_wake: None,
         }
+    }
+
+    /// Calls `callback` after every wake-up has been handled (every stream
+    /// drained): where a stage that sent a burst quietly notifies once.
+    pub fn after_each_wake(&mut self, callback: impl FnMut(&mut S) -> Flow + 'a) -> &mut Self {
+        self.after_wake = Some(Box::new(callback));
+        self
     }
 
     /// Whether SIGINT/SIGTERM end the loop (default: yes). Turn it off in a
@@ -394,8 +403,14 @@ impl<'a, S> EventLoop<'a, S> {
             }
         }
 
+        if let Some(after) = self.after_wake.as_mut() {
+            if after(state) == Flow::Stop {
+                return Ok(LoopExit::Stopped);
+            }
+        }
         let entries = &mut self.entries;
         let ticks = &mut self.ticks;
+        let after_wake = &mut self.after_wake;
         let stop = self.stop;
         loop {
             if stop.is_some_and(StopSignal::is_requested) {
@@ -441,6 +456,13 @@ impl<'a, S> EventLoop<'a, S> {
             let result = waitset
                 .wait_and_process_once(on_wake)
                 .map_err(LoopError::Wait)?;
+            if let Some(after) = after_wake.as_mut() {
+                // Also on the way out: what a stopping callback sent is
+                // announced.
+                if after(state) == Flow::Stop && exit.is_none() && failure.is_none() {
+                    exit = Some(LoopExit::Stopped);
+                }
+            }
             if let Some(err) = failure {
                 return Err(err.into());
             }

@@ -374,6 +374,22 @@ impl<T: StreamPayload> StreamPublisher<T> {
         self.notify(delivered)
     }
 
+    /// Like [`StreamPublisher::publish_with`] but without the notification:
+    /// for bursts, followed by one [`StreamPublisher::notify_subscribers`]
+    /// (a notification is a system call; subscribers drain everything on
+    /// each wake, so one per burst loses nothing).
+    pub fn send_with(&self, initial: T, fill: impl FnOnce(&mut T)) -> Result<usize, PublishError> {
+        let sample = self.publisher.loan_uninit().map_err(PublishError::Loan)?;
+        let mut sample = sample.write_payload(initial);
+        fill(sample.payload_mut());
+        sample.send().map_err(PublishError::Send)
+    }
+
+    /// Wake the subscribers for what [`StreamPublisher::send_with`] sent.
+    pub fn notify_subscribers(&self) -> Result<(), PublishError> {
+        self.notify(0).map(|_| ())
+    }
+
     fn notify(&self, delivered: usize) -> Result<usize, PublishError> {
         self.notifier
             .notify()

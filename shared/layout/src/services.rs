@@ -172,14 +172,14 @@ pub struct ServiceSpec {
 
 /// Raw samples: `incline/v1/raw/<sensor>`, payload [`crate::RawSample`].
 ///
-/// 4096 samples of subscriber buffer are 40 s at 100 Hz (10 s at 400 Hz):
+/// 16384 samples of subscriber buffer are 160 s at 100 Hz (40 s at 400 Hz):
 /// a worker may stall that long without losing a sample.
 pub const RAW: ServiceSpec = ServiceSpec {
     stream: Stream::Raw,
     type_name: "incline::RawSample/v1",
     payload_size: RAW_SAMPLE_SIZE,
     data: PubSubLimits {
-        subscriber_max_buffer_size: 4096,
+        subscriber_max_buffer_size: 16384,
         // A restarted worker starts fresh (it resumes calibration from its
         // checkpoint), so it gets no replay of old samples.
         history_size: 0,
@@ -207,7 +207,7 @@ pub const ESTIMATE: ServiceSpec = ServiceSpec {
     type_name: "incline::Estimate/v1",
     payload_size: ESTIMATE_SIZE,
     data: PubSubLimits {
-        subscriber_max_buffer_size: 4096,
+        subscriber_max_buffer_size: 16384,
         // A late dashboard or publisher gets the segment's latest state at
         // once.
         history_size: 1,

@@ -200,11 +200,11 @@ pub fn pipeline(sensors: usize, rate: &str, seconds: f64) -> Result<()> {
                 let go = || -> Result<()> {
                     let node = station.create_node("bench/probe")?;
                     let stop = StopSignal::new()?;
-                    let _ = tx.send(stop.handle());
                     let subs: Vec<EstimateSubscriber> = names
                         .iter()
                         .map(|n| EstimateSubscriber::open(&node, n))
                         .collect::<Result<_, _>>()?;
+                    let _ = tx.send(stop.handle());
                     let mk =
                         || hdrhistogram::Histogram::<u64>::new_with_bounds(1, 60_000_000_000, 3);
                     let mut st = PipeStats {

@@ -165,11 +165,11 @@ fn table_thread(
         let run = || -> Result<()> {
             let node = station.create_node("demo/table")?;
             let stop = StopSignal::new()?;
-            let _ = tx.send(stop.handle());
             let subs: Vec<EstimateSubscriber> = names
                 .iter()
                 .map(|n| EstimateSubscriber::open(&node, n))
                 .collect::<Result<_, _>>()?;
+            let _ = tx.send(stop.handle());
             let mut st = Latest {
                 last: vec![None; names.len()],
                 names: names.clone(),

@@ -57,6 +57,10 @@ struct Proc {
     recent: VecDeque<Instant>,
     restarts: u64,
     next_start: Option<Instant>,
+    /// CPU time of this process and its earlier incarnations, s.
+    cpu_s: f64,
+    /// CPU time of the earlier incarnations, s.
+    cpu_prev_s: f64,
 }
 
 /// What a run did.
@@ -87,7 +91,8 @@ pub struct RunOptions {
     pub stop: Option<Arc<AtomicBool>>,
     /// Children's stderr goes to /dev/null instead of ours.
     pub quiet_children: bool,
-    /// Called once every process is started (the demo's live table).
+    /// Called once the publisher and workers run, before acquisition starts
+    /// (the demo's live table, the bench's probe subscribe then).
     pub on_started: Option<Arc<dyn Fn(&incline_ipc::Station) + Send + Sync>>,
     /// Called before the processes are stopped (to end the caller's own
     /// iceoryx2 nodes, so the station's shared memory can be removed).
@@ -120,6 +125,8 @@ fn processes(cfg: &StationConfig) -> Vec<Proc> {
         recent: VecDeque::new(),
         restarts: 0,
         next_start: Some(Instant::now()),
+        cpu_s: 0.0,
+        cpu_prev_s: 0.0,
     };
     let mut pa: Vec<OsString> = vec!["--dir".into(), cfg.record_dir.clone().into()];
     for g in &cfg.segments {
@@ -229,6 +236,7 @@ pub fn run(cfg: &StationConfig, opts: &RunOptions) -> Result<RunReport> {
             .spawn()
             .with_context(|| format!("starting {} ({})", p.name, exe.display()))?;
         p.child = Some(child);
+        p.cpu_prev_s = p.cpu_s;
         p.state = ProcState::Running;
         p.next_start = None;
         Ok(())
@@ -237,6 +245,13 @@ pub fn run(cfg: &StationConfig, opts: &RunOptions) -> Result<RunReport> {
     // no estimate is published before it listens; then workers; then
     // acquisition (which waits for its worker itself).
     for role in [Role::Publisher, Role::Worker, Role::Acquire] {
+        if role == Role::Acquire {
+            // Observers (the demo's table, the bench's probe) subscribe
+            // before the first sample flows.
+            if let Some(cb) = &opts.on_started {
+                cb(&station);
+            }
+        }
         for p in procs.iter_mut().filter(|p| p.role == role) {
             start(p)?;
         }
@@ -258,9 +273,6 @@ pub fn run(cfg: &StationConfig, opts: &RunOptions) -> Result<RunReport> {
                 }
             }
         }
-    }
-    if let Some(cb) = &opts.on_started {
-        cb(&station);
     }
     let r = &cfg.restart;
     let started_at = Instant::now();
@@ -286,6 +298,10 @@ pub fn run(cfg: &StationConfig, opts: &RunOptions) -> Result<RunReport> {
                     let Some(child) = p.child.as_mut() else {
                         continue;
                     };
+                    // The last reading before it exits is its CPU time.
+                    if let Some(c) = cpu_seconds(child.id()) {
+                        p.cpu_s = p.cpu_prev_s + c;
+                    }
                     let status = match child.try_wait() {
                         Ok(Some(s)) => s,
                         Ok(None) => continue,
@@ -384,12 +400,13 @@ pub fn run(cfg: &StationConfig, opts: &RunOptions) -> Result<RunReport> {
         cb();
     }
     report.wall_s = started_at.elapsed().as_secs_f64();
-    for p in &procs {
+    for p in procs.iter_mut() {
         if let Some(c) = &p.child {
             if let Some(cpu) = cpu_seconds(c.id()) {
-                *report.cpu_s.entry(p.name.clone()).or_default() += cpu;
+                p.cpu_s = p.cpu_prev_s + cpu;
             }
         }
+        report.cpu_s.insert(p.name.clone(), p.cpu_s);
     }
     shutdown(&mut procs, cfg);
     drop(node);
