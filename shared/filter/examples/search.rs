@@ -45,8 +45,14 @@ fn main() {
     let trials: Vec<Trial> = names
         .iter()
         .map(|nm| {
-            let rec = read(&format!("{dir}/{nm}.csv"));
-            let truth = read(&format!("{dir}/{nm}.truth.csv"));
+            // A name with a '/' is a path (without .csv), e.g. a fresh trial.
+            let base = if nm.contains('/') {
+                nm.to_string()
+            } else {
+                format!("{dir}/{nm}")
+            };
+            let rec = read(&format!("{base}.csv"));
+            let truth = read(&format!("{base}.truth.csv"));
             let samples: Vec<Sample> = rec
                 .iter()
                 .map(|r| Sample {
@@ -114,6 +120,12 @@ fn main() {
             ("sch_acc", |p| &mut p.smoother.schedule_acc_gain),
             ("sch_rate", |p| &mut p.smoother.schedule_rate_gain),
             ("sch_floor", |p| &mut p.smoother.schedule_rate_floor_radps),
+            ("lev_sd_lo", |p| &mut p.smoother.lever_sd_lo_deg),
+            ("lev_sd_hi", |p| &mut p.smoother.lever_sd_hi_deg),
+            ("lev_fc_lo", |p| &mut p.smoother.lever_cutoff_lo_hz),
+            ("lev_fc_hi", |p| &mut p.smoother.lever_cutoff_hi_hz),
+            ("lev_w_lo", |p| &mut p.smoother.lever_weight_lo),
+            ("lev_w_hi", |p| &mut p.smoother.lever_weight_hi),
         ]
     } else {
         vec![

@@ -12,7 +12,11 @@ fn read(path: &str) -> Vec<Vec<f64>> {
 }
 
 fn main() {
-    let dir = concat!(env!("CARGO_MANIFEST_DIR"), "/../../../shared/data/sim");
+    let dir_env = std::env::var("DIR").ok();
+    let dir = dir_env.as_deref().unwrap_or(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../../../shared/data/sim"
+    ));
     let args: Vec<String> = std::env::args().skip(1).collect();
     let mut names: Vec<String> = std::fs::read_dir(dir)
         .unwrap()

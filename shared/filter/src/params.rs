@@ -289,6 +289,28 @@ pub struct SmootherModel {
     pub schedule_rate_gain: f64,
     /// Floor of the scheduled rms rate, rad/s.
     pub schedule_rate_floor_radps: f64,
+    /// Final lever-arm stage (accelerometer only; see `smoother.rs`): blend
+    /// the model smoother's up vector with the direction of a zero-phase
+    /// first-order low-pass of the offset-corrected acceleration (default
+    /// true).
+    pub lever_stage: bool,
+    /// Spread of the recording's inclination (standard deviation of the
+    /// 1 Hz first-order zero-phase estimate over the whole recording, deg)
+    /// at and below which the `_lo` settings apply (default 8).
+    pub lever_sd_lo_deg: f64,
+    /// Inclination spread at and above which the `_hi` settings apply, deg
+    /// (default 14; linear in between).
+    pub lever_sd_hi_deg: f64,
+    /// Cut-off of the first-order zero-phase low-pass at small spread, Hz
+    /// (default 1.2: short lever arm, r = g0 / (2 pi fc)^2 = 0.17 m).
+    pub lever_cutoff_lo_hz: f64,
+    /// Cut-off at large spread, Hz (default 0.8: r = 0.39 m).
+    pub lever_cutoff_hi_hz: f64,
+    /// Weight of the model smoother (the rest: the low-pass) at small
+    /// spread, 0-1 (default 0.85).
+    pub lever_weight_lo: f64,
+    /// Weight of the model smoother at large spread, 0-1 (default 0.2).
+    pub lever_weight_hi: f64,
 }
 
 impl Default for SmootherModel {
@@ -309,6 +331,13 @@ impl Default for SmootherModel {
             schedule_acc_gain: 0.479,
             schedule_rate_gain: 0.698,
             schedule_rate_floor_radps: 0.0207,
+            lever_stage: true,
+            lever_sd_lo_deg: 8.0,
+            lever_sd_hi_deg: 14.0,
+            lever_cutoff_lo_hz: 1.2,
+            lever_cutoff_hi_hz: 0.8,
+            lever_weight_lo: 0.85,
+            lever_weight_hi: 0.2,
         }
     }
 }
@@ -327,6 +356,7 @@ impl SmootherModel {
             activity_gain: None,
             norm_gain: None,
             schedule: false,
+            lever_stage: false,
             ..Self::default()
         }
     }
@@ -589,6 +619,28 @@ impl Params {
             "smoother.schedule_rate_floor_radps",
             sm.schedule_rate_floor_radps,
         )?;
+        non_negative("smoother.lever_sd_lo_deg", sm.lever_sd_lo_deg)?;
+        if !(sm.lever_sd_hi_deg.is_finite() && sm.lever_sd_hi_deg > sm.lever_sd_lo_deg) {
+            return Err(ParamsError {
+                key: "smoother.lever_sd_hi_deg",
+                value: sm.lever_sd_hi_deg.to_string(),
+                why: "must be finite and above smoother.lever_sd_lo_deg",
+            });
+        }
+        positive("smoother.lever_cutoff_lo_hz", sm.lever_cutoff_lo_hz)?;
+        positive("smoother.lever_cutoff_hi_hz", sm.lever_cutoff_hi_hz)?;
+        for (key, v) in [
+            ("smoother.lever_weight_lo", sm.lever_weight_lo),
+            ("smoother.lever_weight_hi", sm.lever_weight_hi),
+        ] {
+            if !(0.0..=1.0).contains(&v) {
+                return Err(ParamsError {
+                    key,
+                    value: v.to_string(),
+                    why: "must be from 0 to 1",
+                });
+            }
+        }
         if let Some(s) = self.saturation_mps2 {
             positive("saturation_mps2", s)?;
         }

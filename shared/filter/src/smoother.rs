@@ -1,7 +1,8 @@
 //! The offline smoother: the whole recording at hand (a day's `.cwa` file),
 //! the natural match for the zero-phase baseline (ALGORITHM.md §8.6).
 //!
-//! Two-filter smoothing, in six passes of the causal filter:
+//! Two-filter smoothing, in six passes of the causal filter, and a final
+//! linear stage:
 //! 1. forward and 2. backward (time reversed) with offset estimation, with
 //!    the causal settings; their window estimates are fused in information
 //!    form, the prior counted once, so directions no window revealed keep
@@ -18,9 +19,27 @@
 //!    acceleration variance of each sample, so the smoothing strength
 //!    follows the motion intensity seen from both sides (both directions
 //!    use the same schedule).
+//! 7. the lever-arm stage (accelerometer only, `smoother.lever_stage`): the
+//!    errors left are dominated by the segment's own tangential
+//!    acceleration r*alpha, in phase with the tilt (apparent tilt
+//!    (1 + r w^2 / g0) times the true one, r the distance from the pivot),
+//!    which no noise model separates from gravity. Its exact inverse is the
+//!    zero-phase gain 1 / (1 + (f/fc)^2) with fc = sqrt(g0 / r) / (2 pi): a
+//!    first-order low-pass run forward and backward over the
+//!    acceleration corrected by the fused offset track. The lever arm is not observable from
+//!    the tilt alone, so it is chosen per recording from the spread of the
+//!    inclination (sd of the 1 Hz first-order estimate): a segment that
+//!    bends far (trunk, sd >= `lever_sd_hi_deg`) sits far from its pivot
+//!    (fc `lever_cutoff_hi_hz`, r ~ 0.4 m) and the low-pass carries most of
+//!    the blend (model weight `lever_weight_hi`); one that tilts little
+//!    (pelvis, sd <= `lever_sd_lo_deg`) is close to the hip (fc
+//!    `lever_cutoff_lo_hz`, r ~ 0.17 m) and the model smoother carries it
+//!    (`lever_weight_lo`); linear in between. The unit vectors are blended
+//!    and renormalised. The offset track is not touched.
 //!
 //! With a gyroscope the passes run the gyro-aided path and fuse gravity
-//! alone (per-axis variance).
+//! alone (per-axis variance); the lever-arm stage is skipped (the gyro
+//! separates rotation from acceleration already).
 //!
 //! Memory: one gravity vector, rate and covariance per sample, plus one
 //! offset per window.
@@ -129,6 +148,10 @@ pub fn smooth(
     }
     let g0 = params.gravity_mps2;
     let axis = params.reference_axis.index();
+    // Pass 7: the lever-arm stage (accelerometer only).
+    if sp.smoother.lever_stage && n > 2 && samples.iter().all(|s| s.gyr.is_none()) {
+        lever_stage(samples, &sp, fs, &fused, &mut up);
+    }
     // Time: the sample's, or the last finite one before it.
     let mut last_t = samples
         .iter()
@@ -166,6 +189,101 @@ pub fn smooth(
             }
         })
         .collect())
+}
+
+/// Zero-phase first-order low-pass in place: forward then backward, each
+/// `y += (1 - a) (x - y)` with `a = exp(-2 pi fc / fs)`, started at the end
+/// values; the pair has the real, non-negative gain 1 / (1 + (f/fc)^2).
+fn forward_backward_first_order(x: &mut [f64], fc: f64, fs: f64) {
+    let a = (-2.0 * std::f64::consts::PI * fc / fs).exp();
+    let Some(&first) = x.first() else { return };
+    let mut m = first;
+    for v in x.iter_mut() {
+        m = a * m + (1.0 - a) * *v;
+        *v = m;
+    }
+    let mut m = x[x.len() - 1];
+    for v in x.iter_mut().rev() {
+        m = a * m + (1.0 - a) * *v;
+        *v = m;
+    }
+}
+
+/// The direction of the first-order zero-phase low-pass of the
+/// offset-corrected acceleration at `fc` Hz, per sample (non-finite or
+/// implausible samples are held at the last good one).
+fn first_order_up(samples: &[Sample], fused: &[(V3, V3)], fc: f64, fs: f64) -> Vec<V3> {
+    let n = samples.len();
+    let mut ch: [Vec<f64>; 3] = [vec![0.0; n], vec![0.0; n], vec![0.0; n]];
+    let mut last = samples
+        .iter()
+        .zip(fused)
+        .find(|(s, _)| is_finite3(s.acc) && crate::math::is_plausible3(s.acc))
+        .map(|(s, f)| sub(s.acc, f.0))
+        .unwrap_or([1.0, 0.0, 0.0]);
+    for (i, s) in samples.iter().enumerate() {
+        if is_finite3(s.acc) && crate::math::is_plausible3(s.acc) {
+            let a = sub(s.acc, fused[i].0);
+            if is_finite3(a) {
+                last = a;
+            }
+        }
+        for k in 0..3 {
+            ch[k][i] = last[k];
+        }
+    }
+    for c in ch.iter_mut() {
+        forward_backward_first_order(c, fc, fs);
+    }
+    (0..n).map(|i| [ch[0][i], ch[1][i], ch[2][i]]).collect()
+}
+
+/// The lever-arm stage: the segment's own tangential acceleration r*alpha is
+/// in phase with the tilt and makes the apparent tilt (1 + r w^2 / g0) times
+/// the true one, for a lever arm r from the pivot; its exact inverse is the
+/// zero-phase gain 1 / (1 + (w/w0)^2), w0 = sqrt(g0 / r), i.e. a
+/// first-order low-pass run forward and backward at fc = w0 / (2 pi). The
+/// lever arm is chosen from the recording's inclination spread (a segment
+/// that bends far, like the trunk, sits far from its pivot; a pelvis sensor
+/// tilts little and is close to the hip), and so is the weight of the model
+/// smoother in the blend of unit vectors.
+fn lever_stage(samples: &[Sample], p: &Params, fs: f64, fused: &[(V3, V3)], up: &mut [V3]) {
+    let sm = &p.smoother;
+    let axis = p.reference_axis.index();
+    // The spread, from the 1 Hz first-order zero-phase estimate.
+    let pilot = first_order_up(samples, fused, 1.0, fs);
+    let incl: Vec<f64> = pilot
+        .iter()
+        .filter(|u| is_finite3(**u) && norm(**u) > 1e-6)
+        .map(|u| crate::math::incl_deg(scale(*u, 1.0 / norm(*u)), axis))
+        .collect();
+    if incl.len() < 2 {
+        return;
+    }
+    let m = incl.iter().sum::<f64>() / incl.len() as f64;
+    let sd = (incl.iter().map(|x| (x - m).powi(2)).sum::<f64>() / incl.len() as f64).sqrt();
+    if !sd.is_finite() {
+        return;
+    }
+    let t = ((sd - sm.lever_sd_lo_deg) / (sm.lever_sd_hi_deg - sm.lever_sd_lo_deg)).clamp(0.0, 1.0);
+    let fc = sm.lever_cutoff_lo_hz + t * (sm.lever_cutoff_hi_hz - sm.lever_cutoff_lo_hz);
+    let w = sm.lever_weight_lo + t * (sm.lever_weight_hi - sm.lever_weight_lo);
+    let lp = first_order_up(samples, fused, fc, fs);
+    for (u, l) in up.iter_mut().zip(&lp) {
+        let nl = norm(*l);
+        if !(nl > 1e-6 && nl.is_finite()) {
+            continue;
+        }
+        let b = [
+            w * u[0] + (1.0 - w) * l[0] / nl,
+            w * u[1] + (1.0 - w) * l[1] / nl,
+            w * u[2] + (1.0 - w) * l[2] / nl,
+        ];
+        let nb = norm(b);
+        if nb > 1e-6 && nb.is_finite() {
+            *u = scale(b, 1.0 / nb);
+        }
+    }
 }
 
 /// Per-sample noise for the final passes: (acceleration variance, rate
@@ -383,5 +501,40 @@ fn fuse(f: &(V3, M3), b: &(V3, M3), b0: V3, prior_var: f64) -> (V3, V3) {
         (bs, sd)
     } else {
         (f.0, [f.1[0][0].sqrt(), f.1[1][1].sqrt(), f.1[2][2].sqrt()])
+    }
+}
+
+#[cfg(test)]
+mod lever_tests {
+    use super::forward_backward_first_order;
+
+    #[test]
+    fn first_order_pair_keeps_dc_and_matches_its_gain() {
+        let fs = 100.0;
+        let mut c = vec![3.5; 500];
+        forward_backward_first_order(&mut c, 0.8, fs);
+        assert!(c.iter().all(|v| (v - 3.5).abs() < 1e-12));
+        // A sinusoid at fc comes out at half amplitude (gain 1/(1+1)).
+        let (fc, n) = (0.8, 20_000);
+        let x: Vec<f64> = (0..n)
+            .map(|i| (2.0 * std::f64::consts::PI * fc * i as f64 / fs).sin())
+            .collect();
+        let mut y = x.clone();
+        forward_backward_first_order(&mut y, fc, fs);
+        let mid = n / 4..3 * n / 4;
+        let g =
+            mid.clone().map(|i| x[i] * y[i]).sum::<f64>() / mid.map(|i| x[i] * x[i]).sum::<f64>();
+        assert!((g - 0.5).abs() < 0.01, "gain {g}");
+    }
+
+    #[test]
+    fn lever_settings_are_validated() {
+        let mut p = crate::Params::default();
+        p.smoother.lever_weight_lo = 1.5;
+        assert!(p.validate().is_err());
+        let mut p = crate::Params::default();
+        p.smoother.lever_sd_hi_deg = p.smoother.lever_sd_lo_deg;
+        assert!(p.validate().is_err());
+        assert!(crate::Params::default().validate().is_ok());
     }
 }

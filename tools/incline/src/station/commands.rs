@@ -147,6 +147,10 @@ pub fn replay(
     Ok(())
 }
 
+/// An observer thread and the handle that stops it.
+pub(crate) type ObserverSlot =
+    Arc<Mutex<Option<(std::thread::JoinHandle<()>, Option<incline_ipc::StopHandle>)>>>;
+
 /// Latest estimate per segment, for the demo's table.
 struct Latest {
     names: Vec<String>,
@@ -268,8 +272,7 @@ pub fn demo(
             st.store(true, Ordering::Release);
         });
     }
-    let table: Arc<Mutex<Option<(std::thread::JoinHandle<()>, Option<incline_ipc::StopHandle>)>>> =
-        Arc::new(Mutex::new(None));
+    let table: ObserverSlot = Arc::new(Mutex::new(None));
     let names: Vec<String> = cfg.segments.iter().map(|g| g.name.clone()).collect();
     let t1 = table.clone();
     let t2 = table.clone();

@@ -192,7 +192,7 @@ fn key_name(key: &str, v: &str) -> Result<()> {
 }
 
 fn secs(key: &str, v: f64) -> Result<std::time::Duration> {
-    if !(v.is_finite() && v >= 0.0 && v < 1e7) {
+    if !(v.is_finite() && (0.0..1e7).contains(&v)) {
         bail!("`{key}` = {v}: must be a number of seconds >= 0");
     }
     Ok(std::time::Duration::from_secs_f64(v))

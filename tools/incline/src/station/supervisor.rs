@@ -81,6 +81,9 @@ pub struct RunReport {
     pub wall_s: f64,
 }
 
+/// A callback given the running station.
+pub type StationHook = Arc<dyn Fn(&incline_ipc::Station) + Send + Sync>;
+
 /// How a run behaves.
 #[derive(Clone, Default)]
 pub struct RunOptions {
@@ -93,7 +96,7 @@ pub struct RunOptions {
     pub quiet_children: bool,
     /// Called once the publisher and workers run, before acquisition starts
     /// (the demo's live table, the bench's probe subscribe then).
-    pub on_started: Option<Arc<dyn Fn(&incline_ipc::Station) + Send + Sync>>,
+    pub on_started: Option<StationHook>,
     /// Called before the processes are stopped (to end the caller's own
     /// iceoryx2 nodes, so the station's shared memory can be removed).
     pub before_shutdown: Option<Arc<dyn Fn() + Send + Sync>>,
