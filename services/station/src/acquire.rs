@@ -231,6 +231,19 @@ fn wait_for_ack(sub: &EstimateSubscriber, acks: &mut Acks, target: u64) -> anyho
     Ok(exit == LoopExit::Stopped && acks.acked.is_some_and(|a| a >= target))
 }
 
+/// Takes the acknowledgements that have arrived, without waiting: a paced
+/// acquisition must keep its estimate subscription drained, or its full
+/// buffer would hold the worker back (the estimate stream has backpressure).
+fn drain_acks(sub: &EstimateSubscriber, acks: &mut Acks) -> anyhow::Result<()> {
+    sub.drain(|e| {
+        if e.seq <= acks.sent {
+            acks.acked = Some(acks.acked.map_or(e.seq, |x| x.max(e.seq)));
+        }
+    })
+    .context("reading acknowledgements")?;
+    Ok(())
+}
+
 /// Publishes everything `transport` delivers, then the end-of-stream marker.
 /// Returns early (without the marker) on SIGINT/SIGTERM.
 pub fn run(
@@ -319,6 +332,9 @@ pub fn run(
                 let now = start.elapsed();
                 if due > now {
                     std::thread::sleep(due - now);
+                }
+                if let Some(sub) = &ack {
+                    drain_acks(sub, &mut acks)?;
                 }
             }
             Speed::Factor(_) => {}

@@ -194,7 +194,16 @@ fn write_status(cfg: &StationConfig, procs: &[Proc]) {
         .iter()
         .map(|p| (p.name.as_str(), p.restarts))
         .collect();
-    let body = serde_json::json!({ "restarts": restarts }).to_string();
+    let pids: BTreeMap<&str, u32> = procs
+        .iter()
+        .filter_map(|p| p.child.as_ref().map(|c| (p.name.as_str(), c.id())))
+        .collect();
+    let body = serde_json::json!({
+        "restarts": restarts,
+        "pids": pids,
+        "supervisor_pid": std::process::id(),
+    })
+    .to_string();
     let path = cfg.state_dir.join("status.json");
     let tmp = cfg.state_dir.join("status.json.tmp");
     if std::fs::write(&tmp, body)
@@ -277,6 +286,7 @@ pub fn run(cfg: &StationConfig, opts: &RunOptions) -> Result<RunReport> {
             }
         }
     }
+    write_status(cfg, &procs);
     let r = &cfg.restart;
     let started_at = Instant::now();
     let mut stop_reason = "stopped";
@@ -388,6 +398,7 @@ pub fn run(cfg: &StationConfig, opts: &RunOptions) -> Result<RunReport> {
                             p.state = ProcState::Failed;
                             report.failed.push(p.name.clone());
                         }
+                        changed = true;
                     }
                 }
                 ProcState::Done | ProcState::Failed => {}
