@@ -26,6 +26,9 @@ use crate::checkpoint::{self, Checkpoint, CHECKPOINT_VERSION};
 use crate::config_err;
 use crate::convert;
 
+/// Estimates sent per notification at most, within a burst.
+const NOTIFY_EVERY: usize = 256;
+
 /// Seconds of data (device time) between two checkpoints.
 pub const CHECKPOINT_INTERVAL_S: f64 = 60.0;
 
@@ -77,7 +80,7 @@ struct WorkerState {
     last: Estimate,
     published: u64,
     /// Estimates sent since the last notification.
-    unannounced: bool,
+    unannounced: usize,
     error: Option<anyhow::Error>,
 }
 
@@ -212,7 +215,7 @@ pub fn run(station: &Station, cfg: WorkerConfig) -> anyhow::Result<()> {
         last_checkpoint_t: None,
         last: Estimate::default(),
         published: 0,
-        unannounced: false,
+        unannounced: 0,
         error: None,
     };
     let exit = {
@@ -227,7 +230,18 @@ pub fn run(station: &Station, cfg: WorkerConfig) -> anyhow::Result<()> {
                         return Flow::Stop;
                     }
                     st.published += 1;
-                    st.unannounced = true;
+                    st.unannounced += 1;
+                    // Within a long burst too: a subscriber that is woken
+                    // only by notifications must be able to make room.
+                    if st.unannounced >= NOTIFY_EVERY {
+                        st.unannounced = 0;
+                        if let Err(err) = out.notify_subscribers() {
+                            st.error = Some(
+                                anyhow::Error::new(err).context("notifying estimate subscribers"),
+                            );
+                            return Flow::Stop;
+                        }
+                    }
                     if st.checkpoint_due(s) {
                         st.checkpoint();
                         if !s.has(raw_flags::NO_DATA) {
@@ -246,8 +260,8 @@ pub fn run(station: &Station, cfg: WorkerConfig) -> anyhow::Result<()> {
         });
         // One notification per drained burst (one per sample when paced).
         lp.after_each_wake(|st: &mut WorkerState| {
-            if st.unannounced {
-                st.unannounced = false;
+            if st.unannounced > 0 {
+                st.unannounced = 0;
                 if let Err(err) = out.notify_subscribers() {
                     st.error =
                         Some(anyhow::Error::new(err).context("notifying estimate subscribers"));

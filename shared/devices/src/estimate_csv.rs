@@ -32,27 +32,56 @@ pub fn push_fixed(out: &mut Vec<u8>, v: f64, decimals: u32) {
         out.extend_from_slice(format!("{v:.d$}").as_bytes());
         return;
     }
-    let mut n = scaled as u64;
+    let n = scaled as u64;
     if v < 0.0 && n != 0 {
         out.push(b'-');
     }
-    let mut buf = [0u8; 24];
-    let mut i = buf.len();
-    let mut digits = 0usize;
-    loop {
-        i -= 1;
-        buf[i] = b'0' + (n % 10) as u8;
-        n /= 10;
-        digits += 1;
-        if digits == d {
-            i -= 1;
-            buf[i] = b'.';
-        }
-        if n == 0 && digits > d {
-            break;
-        }
+    // Digits right to left, two at a time, at least d + 1 of them.
+    let mut buf = [b'0'; 24];
+    let len = write_digits(&mut buf, n).max(d + 1);
+    let digits = &buf[buf.len() - len..];
+    out.extend_from_slice(&digits[..len - d]);
+    if d > 0 {
+        out.push(b'.');
+        out.extend_from_slice(&digits[len - d..]);
     }
-    out.extend_from_slice(&buf[i..]);
+}
+
+const PAIRS: &[u8; 200] = b"0001020304050607080910111213141516171819\
+2021222324252627282930313233343536373839\
+4041424344454647484950515253545556575859\
+6061626364656667686970717273747576777879\
+8081828384858687888990919293949596979899";
+
+/// Writes the decimal digits of `n` at the end of `buf` (which is
+/// pre-filled with '0'); returns how many.
+#[inline]
+fn write_digits(buf: &mut [u8; 24], mut n: u64) -> usize {
+    let mut i = buf.len();
+    while n >= 100 {
+        let r = (n % 100) as usize * 2;
+        n /= 100;
+        i -= 2;
+        buf[i] = PAIRS[r];
+        buf[i + 1] = PAIRS[r + 1];
+    }
+    if n >= 10 {
+        let r = n as usize * 2;
+        i -= 2;
+        buf[i] = PAIRS[r];
+        buf[i + 1] = PAIRS[r + 1];
+    } else {
+        i -= 1;
+        buf[i] = b'0' + n as u8;
+    }
+    buf.len() - i
+}
+
+/// Append an unsigned integer.
+fn push_uint(out: &mut Vec<u8>, n: u64) {
+    let mut buf = [b'0'; 24];
+    let len = write_digits(&mut buf, n);
+    out.extend_from_slice(&buf[buf.len() - len..]);
 }
 
 /// Append one estimate as a CSV row, with the newline.
@@ -78,7 +107,7 @@ pub fn push_row(out: &mut Vec<u8>, e: &Estimate) {
         push_fixed(out, v, 4);
     }
     out.push(b',');
-    out.extend_from_slice(e.flags.to_string().as_bytes());
+    push_uint(out, u64::from(e.flags));
     out.push(b'\n');
 }
 

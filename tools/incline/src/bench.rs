@@ -175,6 +175,11 @@ pub fn pipeline(sensors: usize, rate: &str, seconds: f64) -> Result<()> {
         dir.join("recordings"),
         None,
     )?;
+    if rate == "max" {
+        let r = pipeline_max(&cfg, &expected);
+        let _ = std::fs::remove_dir_all(&dir);
+        return r;
+    }
     let names: Vec<String> = cfg.segments.iter().map(|g| g.name.clone()).collect();
     let result: Arc<Mutex<Option<PipeStats>>> = Arc::new(Mutex::new(None));
     let all_ended = Arc::new(AtomicBool::new(false));
@@ -315,17 +320,71 @@ pub fn pipeline(sensors: usize, rate: &str, seconds: f64) -> Result<()> {
             serde_json::json!({"process": p, "cpu_s": c, "cpu_percent": (10000.0 * c / report.wall_s.max(1e-9)).round() / 100.0})
         );
     }
-    if rate == "max" {
-        let secs = stats.last_ns.saturating_sub(stats.first_ns) as f64 / 1e9;
+    Ok(())
+}
+
+/// `--rate max`: no probe (it would take CPU from the station it measures):
+/// the time from the start of acquisition until the publisher has written
+/// and synced every row of every segment, and the rows counted in the
+/// recordings.
+fn pipeline_max(cfg: &crate::station::config::StationConfig, expected: &[u64]) -> Result<()> {
+    use crate::station::supervisor;
+    use std::sync::{Arc, Mutex};
+    use std::time::Instant;
+    let t0: Arc<Mutex<Option<Instant>>> = Arc::new(Mutex::new(None));
+    let t1: Arc<Mutex<Option<Instant>>> = Arc::new(Mutex::new(None));
+    let (a, b) = (t0.clone(), t1.clone());
+    let opts = supervisor::RunOptions {
+        until_complete: true,
+        on_started: Some(Arc::new(move |_: &incline_ipc::Station| {
+            if let Ok(mut g) = a.lock() {
+                *g = Some(Instant::now());
+            }
+        })),
+        before_shutdown: Some(Arc::new(move || {
+            if let Ok(mut g) = b.lock() {
+                *g = Some(Instant::now());
+            }
+        })),
+        ..Default::default()
+    };
+    let report = supervisor::run(cfg, &opts)?;
+    if !report.completed {
+        anyhow::bail!("the station did not complete: failed {:?}", report.failed);
+    }
+    let (Some(start), Some(end)) = (
+        t0.lock().ok().and_then(|g| *g),
+        t1.lock().ok().and_then(|g| *g),
+    ) else {
+        anyhow::bail!("the station did not start");
+    };
+    let mut rows = 0u64;
+    for g in &cfg.segments {
+        let p = cfg.record_dir.join(format!("{}.csv", g.name));
+        let text = std::fs::read(&p)?;
+        rows += text
+            .iter()
+            .filter(|&&c| c == b'\n')
+            .count()
+            .saturating_sub(1) as u64;
+    }
+    let expected_total: u64 = expected.iter().sum();
+    let secs = end.duration_since(start).as_secs_f64();
+    for (p, c) in &report.cpu_s {
         println!(
             "{}",
-            serde_json::json!({
-                "throughput_samples_per_s": (received as f64 / secs.max(1e-9)).round(),
-                "samples": received,
-                "lost": lost,
-                "sensors": sensors,
-            })
+            serde_json::json!({"process": p, "cpu_s": c, "cpu_percent": (10000.0 * c / report.wall_s.max(1e-9)).round() / 100.0})
         );
     }
+    println!(
+        "{}",
+        serde_json::json!({
+            "throughput_samples_per_s": (rows as f64 / secs.max(1e-9)).round(),
+            "samples": rows,
+            "lost": expected_total.saturating_sub(rows),
+            "sensors": cfg.sensors.len(),
+            "seconds": secs,
+        })
+    );
     Ok(())
 }

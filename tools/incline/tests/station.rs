@@ -415,3 +415,36 @@ fn killed_publisher_is_restarted_and_the_recording_continues() {
     );
     assert!(all.len() > 15_000, "{} rows", all.len());
 }
+
+#[test]
+fn deploy_alert_rules_pass_promtool() {
+    if Command::new("promtool").arg("--version").output().is_err() {
+        eprintln!("skipping: promtool not found");
+        return;
+    }
+    let deploy = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../deploy");
+    let o = Command::new("promtool")
+        .arg("check")
+        .arg("rules")
+        .arg(deploy.join("incline-alerts.yml"))
+        .output()
+        .unwrap();
+    assert!(
+        o.status.success(),
+        "{}{}",
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    );
+    let o = Command::new("promtool")
+        .arg("check")
+        .arg("config")
+        .arg(deploy.join("prometheus.yml"))
+        .output()
+        .unwrap();
+    assert!(
+        o.status.success(),
+        "{}{}",
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    );
+}
