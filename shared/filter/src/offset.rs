@@ -33,6 +33,9 @@ pub struct OffsetState {
     pub windows: u64,
     /// Quasi-static windows so far.
     pub quasi_static_windows: u64,
+    /// Windows whose measurement failed the innovation gate (not used).
+    #[serde(default)]
+    pub rejected_windows: u64,
     /// Offset health of the last quasi-static window, mg (`None` before one).
     pub last_health_mg: Option<f64>,
     /// Running sums of the current window.
@@ -66,6 +69,7 @@ impl OffsetState {
             p: [[v, 0.0, 0.0], [0.0, v, 0.0], [0.0, 0.0, v]],
             windows: 0,
             quasi_static_windows: 0,
+            rejected_windows: 0,
             last_health_mg: None,
             acc: WindowSums::default(),
         }
@@ -146,7 +150,15 @@ impl OffsetState {
                 dot(self.p[2], ubar),
             ];
             let s = dot(ubar, ph) + r;
-            if s.is_finite() && s > 0.0 && z.is_finite() {
+            // Innovation gate: a window whose offset measurement is
+            // further than `gate_sigma` standard deviations from what the
+            // estimate predicts is not gravity plus a small offset (a shaken
+            // device, a saturated gyro, a vehicle): it is counted, not used.
+            let gated = m.gate_sigma > 0.0 && z * z > m.gate_sigma * m.gate_sigma * s;
+            if gated {
+                self.rejected_windows += 1;
+            }
+            if !gated && s.is_finite() && s > 0.0 && z.is_finite() {
                 let kf = [ph[0] / s, ph[1] / s, ph[2] / s];
                 for i in 0..3 {
                     self.b[i] += kf[i] * z;
@@ -179,5 +191,46 @@ impl OffsetState {
         if !ok {
             *self = Self::new(m);
         }
+    }
+}
+
+#[cfg(test)]
+mod gate_tests {
+    use super::*;
+
+    fn window(st: &mut OffsetState, y: V3, u: V3, n: usize) {
+        for _ in 0..n {
+            st.add(y, u);
+        }
+    }
+
+    // Regression: a shaken AX6 file drove the offset to 6 m/s^2 with an sd
+    // of 0.24 before the innovation gate.
+    #[test]
+    fn an_implausible_window_is_counted_and_not_used() {
+        let m = OffsetModel::default();
+        let g0 = crate::STANDARD_GRAVITY;
+        let mut st = OffsetState::new(&m);
+        // Still, upright, gravity reads 9 m/s^2 too much along up: not an
+        // offset the prior (0.5 m/s^2) allows.
+        window(&mut st, [g0 + 9.0, 0.0, 0.0], [1.0, 0.0, 0.0], 800);
+        st.finish_window(&m, 8.0, 0.0025, g0);
+        assert_eq!(st.rejected_windows, 1);
+        assert_eq!(st.b, [0.0; 3]);
+        assert!((st.sd()[0] - m.prior_sd_mps2).abs() < 1e-3);
+        // A plausible one is used.
+        window(&mut st, [g0 + 0.3, 0.0, 0.0], [1.0, 0.0, 0.0], 800);
+        st.finish_window(&m, 8.0, 0.0025, g0);
+        assert_eq!(st.rejected_windows, 1);
+        assert!((st.b[0] - 0.3).abs() < 0.05, "{:?}", st.b);
+        // With the gate off, the implausible window moves the estimate.
+        let m0 = OffsetModel {
+            gate_sigma: 0.0,
+            ..OffsetModel::default()
+        };
+        let mut st = OffsetState::new(&m0);
+        window(&mut st, [g0 + 9.0, 0.0, 0.0], [1.0, 0.0, 0.0], 800);
+        st.finish_window(&m0, 8.0, 0.0025, g0);
+        assert!(st.b[0] > 5.0);
     }
 }

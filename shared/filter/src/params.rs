@@ -179,6 +179,10 @@ pub struct OffsetModel {
     pub quasi_static_sd_mps2: f64,
     /// Estimate the offset at all (false: keep `initial_mps2`).
     pub estimate: bool,
+    /// Innovation gate, standard deviations: a window whose offset
+    /// measurement is further than this from the prediction is counted and
+    /// not used (0: no gate). Default 4.
+    pub gate_sigma: f64,
 }
 
 impl Default for OffsetModel {
@@ -193,6 +197,7 @@ impl Default for OffsetModel {
             dynamic_sd_per_var: 0.05,
             quasi_static_sd_mps2: 0.13,
             estimate: true,
+            gate_sigma: 4.0,
         }
     }
 }
@@ -583,6 +588,7 @@ impl Params {
         positive("offset.floor_sd_mps2", o.floor_sd_mps2)?;
         non_negative("offset.dynamic_sd_per_var", o.dynamic_sd_per_var)?;
         positive("offset.quasi_static_sd_mps2", o.quasi_static_sd_mps2)?;
+        non_negative("offset.gate_sigma", o.gate_sigma)?;
         let g = &self.gyro;
         positive("gyro.noise_sd_radps", g.noise_sd_radps)?;
         positive("gyro.bias_prior_sd_radps", g.bias_prior_sd_radps)?;

@@ -52,8 +52,29 @@ pub fn load(path: &Path) -> Result<Recording> {
             i.measured_rate_hz.unwrap_or(f64::NAN),
             i.discontinuities
         );
+        let mut samples = rec.samples;
+        // A rate of turn at the gyroscope's range is clipped: the filter must
+        // not integrate it (it marks the sample GYRO_UNUSED and goes on
+        // with the accelerometer).
+        if let Some(range) = i.gyro_range_dps {
+            let lim = f64::from(range).to_radians() * 0.995;
+            let mut clipped = 0usize;
+            for s in samples.iter_mut() {
+                if let Some(w) = s.gyr {
+                    if w.iter().any(|v| v.abs() >= lim) {
+                        s.gyr = Some([f64::NAN; 3]);
+                        clipped += 1;
+                    }
+                }
+            }
+            if clipped > 0 {
+                problems.push(format!(
+                    "{clipped} samples with the gyroscope at its range (+-{range} deg/s): accelerometer only there"
+                ));
+            }
+        }
         Ok(Recording {
-            samples: rec.samples,
+            samples,
             summary,
             problems,
         })
