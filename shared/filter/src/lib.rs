@@ -81,9 +81,10 @@ pub struct Estimate {
 }
 
 impl Estimate {
-    /// Pitch and roll of the up vector, degrees: pitch is the rotation of the
-    /// reference axis out of the horizontal plane... given as the elevation of
-    /// the two axes other than x: `pitch = asin(up_y)`, `roll = atan2(up_z, up_x)`.
+    /// Pitch and roll of the up vector, degrees: `pitch = asin(up_y)` (the
+    /// tilt towards the y axis, forward in the paper's mounting) and
+    /// `roll = atan2(up_z, up_x)` (the tilt towards z, left). One
+    /// inclination angle hides the direction of tilt; these two give it.
     pub fn pitch_roll_deg(&self) -> (f64, f64) {
         let [ux, uy, uz] = self.up;
         (

@@ -86,10 +86,12 @@ pub fn lowpass(
                 prev_up
             };
             prev_up = up;
-            let ya = if is_finite3(s.acc) && is_plausible3(s.acc) {
-                s.acc
+            // An unusable sample has no free acceleration to report (as in
+            // the Kalman filter's output).
+            let free_acc = if is_finite3(s.acc) && is_plausible3(s.acc) {
+                sub(sub(s.acc, scale(up, g0)), b)
             } else {
-                sub(scale(up, g0), [0.0; 3])
+                [0.0; 3]
             };
             if s.t.is_finite() {
                 last_t = s.t;
@@ -100,7 +102,7 @@ pub fn lowpass(
                 up,
                 offset: b,
                 offset_sd: [sd; 3],
-                free_acc: sub(sub(ya, scale(up, g0)), b),
+                free_acc,
                 flags: flag[i],
             }
         })

@@ -81,28 +81,18 @@ pub fn run(what: BenchWhat) -> Result<()> {
                 );
             };
             // The causal filter, one sample at a time as the station runs it.
-            let (secs, _) = best_of(repeat, || {
-                let mut k = Kalman::new(&p, 100.0).map(Some).unwrap_or(None);
-                let mut sink = 0.0;
-                if let Some(k) = k.as_mut() {
-                    for s in &acc {
+            for (name, data) in [("kalman", &acc), ("kalman-gyro", &gyro)] {
+                let mut k = Kalman::new(&p, 100.0)?;
+                let (secs, _) = best_of(repeat, || {
+                    k.reset();
+                    let mut sink = 0.0;
+                    for s in data.iter() {
                         sink += std::hint::black_box(k.step(s)).incl_deg;
                     }
-                }
-                std::hint::black_box(sink) as usize
-            });
-            line("kalman", secs);
-            let (secs, _) = best_of(repeat, || {
-                let mut k = Kalman::new(&p, 100.0).map(Some).unwrap_or(None);
-                let mut sink = 0.0;
-                if let Some(k) = k.as_mut() {
-                    for s in &gyro {
-                        sink += std::hint::black_box(k.step(s)).incl_deg;
-                    }
-                }
-                std::hint::black_box(sink) as usize
-            });
-            line("kalman-gyro", secs);
+                    std::hint::black_box(sink) as usize
+                });
+                line(name, secs);
+            }
             for m in [Method::Smoother, Method::Lowpass, Method::LowpassCausal] {
                 let (secs, _) = best_of(repeat, || {
                     incline_filter::estimate(&acc, &p, m)
@@ -135,8 +125,6 @@ struct PipeStats {
 /// publisher and measures each stage from the time stamps the samples carry.
 pub fn pipeline(sensors: usize, rate: &str, seconds: f64) -> Result<()> {
     use crate::station::{commands, supervisor};
-    use incline_ipc::{EstimateSubscriber, EventLoop, Flow, StopSignal, StreamEvent};
-    use incline_layout::raw_flags;
     use std::sync::atomic::{AtomicBool, Ordering};
     use std::sync::{Arc, Mutex};
     use std::time::Duration;
@@ -183,11 +171,10 @@ pub fn pipeline(sensors: usize, rate: &str, seconds: f64) -> Result<()> {
     let names: Vec<String> = cfg.segments.iter().map(|g| g.name.clone()).collect();
     let result: Arc<Mutex<Option<PipeStats>>> = Arc::new(Mutex::new(None));
     let all_ended = Arc::new(AtomicBool::new(false));
-    type Slot = Option<(std::thread::JoinHandle<()>, Option<incline_ipc::StopHandle>)>;
-    let slot: Arc<Mutex<Slot>> = Arc::new(Mutex::new(None));
-    let (s1, s2, res, ended1, ended2) = (
-        slot.clone(),
-        slot.clone(),
+    let probe = commands::Observer::default();
+    let (p1, p2, res, ended1, ended2) = (
+        probe.clone(),
+        probe,
         result.clone(),
         all_ended.clone(),
         all_ended.clone(),
@@ -196,72 +183,14 @@ pub fn pipeline(sensors: usize, rate: &str, seconds: f64) -> Result<()> {
         until_complete: true,
         quiet_children: true,
         on_started: Some(Arc::new(move |station: &incline_ipc::Station| {
-            let (tx, rx) = std::sync::mpsc::channel();
-            let station = station.clone();
-            let names = names.clone();
-            let res = res.clone();
-            let ended = ended1.clone();
-            let h = std::thread::spawn(move || {
-                let go = || -> Result<()> {
-                    let node = station.create_node("bench/probe")?;
-                    let stop = StopSignal::new()?;
-                    let subs: Vec<EstimateSubscriber> = names
-                        .iter()
-                        .map(|n| EstimateSubscriber::open(&node, n))
-                        .collect::<Result<_, _>>()?;
-                    let _ = tx.send(stop.handle());
-                    let mk =
-                        || hdrhistogram::Histogram::<u64>::new_with_bounds(1, 60_000_000_000, 3);
-                    let mut st = PipeStats {
-                        stages: [mk()?, mk()?, mk()?],
-                        received: vec![0; names.len()],
-                        ended: vec![false; names.len()],
-                        first_ns: 0,
-                        last_ns: 0,
-                    };
-                    let mut lp = EventLoop::new();
-                    lp.stop_on(&stop);
-                    for (i, s) in subs.iter().enumerate() {
-                        let ended = ended.clone();
-                        lp.watch(s, None, move |st: &mut PipeStats, ev| {
-                            if let StreamEvent::Sample(e) = ev {
-                                let now = incline_ipc::monotonic_ns();
-                                if e.flags & raw_flags::NO_DATA == 0 {
-                                    st.received[i] += 1;
-                                    if st.first_ns == 0 {
-                                        st.first_ns = now;
-                                    }
-                                    st.last_ns = now;
-                                    let d = |a: u64, b: u64| b.saturating_sub(a).max(1);
-                                    let _ =
-                                        st.stages[0].record(d(e.host_recv_ns, e.worker_recv_ns));
-                                    let _ = st.stages[1].record(d(e.worker_send_ns, now));
-                                    let _ = st.stages[2].record(d(e.host_recv_ns, now));
-                                }
-                                if e.flags & raw_flags::END_OF_STREAM != 0 {
-                                    st.ended[i] = true;
-                                    if st.ended.iter().all(|&x| x) {
-                                        ended.store(true, Ordering::Release);
-                                    }
-                                }
-                            }
-                            Flow::Continue
-                        });
-                    }
-                    lp.run(&mut st)?;
-                    if let Ok(mut g) = res.lock() {
-                        *g = Some(st);
-                    }
-                    Ok(())
-                };
-                if let Err(e) = go() {
-                    eprintln!("incline bench: probe: {e:#}");
+            let (res, ended, n) = (res.clone(), ended1.clone(), names.len());
+            p1.start(station, "bench/probe", names.clone(), move |subs, stop| {
+                let st = probe_streams(subs, stop, n, &ended)?;
+                if let Ok(mut g) = res.lock() {
+                    *g = Some(st);
                 }
+                Ok(())
             });
-            let handle = rx.recv_timeout(Duration::from_secs(10)).ok();
-            if let Ok(mut g) = s1.lock() {
-                *g = Some((h, handle));
-            }
         })),
         before_shutdown: Some(Arc::new(move || {
             // Let the probe see the last estimates before it stops.
@@ -269,14 +198,7 @@ pub fn pipeline(sensors: usize, rate: &str, seconds: f64) -> Result<()> {
             while !ended2.load(Ordering::Acquire) && t.elapsed() < Duration::from_secs(10) {
                 std::thread::sleep(Duration::from_millis(10));
             }
-            if let Ok(mut g) = s2.lock() {
-                if let Some((h, handle)) = g.take() {
-                    if let Some(hd) = handle {
-                        hd.request_stop();
-                    }
-                    let _ = h.join();
-                }
-            }
+            p2.stop();
         })),
         ..Default::default()
     };
@@ -321,6 +243,56 @@ pub fn pipeline(sensors: usize, rate: &str, seconds: f64) -> Result<()> {
         );
     }
     Ok(())
+}
+
+/// The probe's event loop: latency per stage from the time stamps each
+/// estimate carries, until every stream has ended (or it is stopped).
+fn probe_streams(
+    subs: &[incline_ipc::EstimateSubscriber],
+    stop: &incline_ipc::StopSignal,
+    n: usize,
+    ended: &std::sync::atomic::AtomicBool,
+) -> Result<PipeStats> {
+    use incline_ipc::{EventLoop, Flow, StreamEvent};
+    use incline_layout::raw_flags;
+    use std::sync::atomic::Ordering;
+    let mk = || hdrhistogram::Histogram::<u64>::new_with_bounds(1, 60_000_000_000, 3);
+    let mut st = PipeStats {
+        stages: [mk()?, mk()?, mk()?],
+        received: vec![0; n],
+        ended: vec![false; n],
+        first_ns: 0,
+        last_ns: 0,
+    };
+    let mut lp = EventLoop::new();
+    lp.stop_on(stop);
+    for (i, s) in subs.iter().enumerate() {
+        lp.watch(s, None, move |st: &mut PipeStats, ev| {
+            if let StreamEvent::Sample(e) = ev {
+                let now = incline_ipc::monotonic_ns();
+                if e.flags & raw_flags::NO_DATA == 0 {
+                    st.received[i] += 1;
+                    if st.first_ns == 0 {
+                        st.first_ns = now;
+                    }
+                    st.last_ns = now;
+                    let d = |a: u64, b: u64| b.saturating_sub(a).max(1);
+                    let _ = st.stages[0].record(d(e.host_recv_ns, e.worker_recv_ns));
+                    let _ = st.stages[1].record(d(e.worker_send_ns, now));
+                    let _ = st.stages[2].record(d(e.host_recv_ns, now));
+                }
+                if e.flags & raw_flags::END_OF_STREAM != 0 {
+                    st.ended[i] = true;
+                    if st.ended.iter().all(|&x| x) {
+                        ended.store(true, Ordering::Release);
+                    }
+                }
+            }
+            Flow::Continue
+        });
+    }
+    lp.run(&mut st)?;
+    Ok(st)
 }
 
 /// `--rate max`: no probe (it would take CPU from the station it measures):

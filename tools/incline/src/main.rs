@@ -1,7 +1,9 @@
 //! `incline`: inclination and accelerometer offset from body-worn 3-D
 //! accelerometers (Luinge & Veltink 2004), offline on files.
 //!
-//! Exit codes: 0 success, 1 bad input or configuration, 2 runtime failure.
+//! Exit codes: 0 success, 1 bad input or configuration (offline commands,
+//! and a station file that does not validate), 2 a station that failed at
+//! run time.
 
 mod bench;
 mod estimate;
@@ -167,6 +169,10 @@ fn main() -> ExitCode {
         }
     };
     let code = |c: i32| ExitCode::from(c.clamp(0, 255) as u8);
+    let station_command = matches!(
+        cli.command,
+        Command::Run { .. } | Command::Replay { .. } | Command::Demo { .. }
+    );
     let result = match cli.command {
         Command::Acquire(a) => return code(incline_station::cli::run_acquire(a)),
         Command::Worker(a) => return code(incline_station::cli::run_worker(a)),
@@ -223,7 +229,9 @@ fn main() -> ExitCode {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("incline: {e:#}");
-            if e.downcast_ref::<std::io::Error>().is_some() && !e.to_string().contains("reading") {
+            // The station commands fail at run time (shared memory, a
+            // process given up on); the offline ones on their input.
+            if station_command && e.downcast_ref::<incline_station::ConfigError>().is_none() {
                 ExitCode::from(2)
             } else {
                 ExitCode::from(1)

@@ -147,9 +147,67 @@ pub fn replay(
     Ok(())
 }
 
-/// An observer thread and the handle that stops it.
-pub(crate) type ObserverSlot =
-    Arc<Mutex<Option<(std::thread::JoinHandle<()>, Option<incline_ipc::StopHandle>)>>>;
+/// An observer's thread and the handle that stops it.
+type ObserverThread = (std::thread::JoinHandle<()>, Option<incline_ipc::StopHandle>);
+
+/// An observer of a running station's estimate streams (the demo's table,
+/// the bench's probe): a thread with its own iceoryx2 node, subscribed
+/// before acquisition starts (from the supervisor's `on_started`) and
+/// stopped before the shutdown (`before_shutdown`), so that its node is gone
+/// when the station's shared memory is removed.
+#[derive(Clone, Default)]
+pub(crate) struct Observer {
+    slot: Arc<Mutex<Option<ObserverThread>>>,
+}
+
+impl Observer {
+    /// Subscribe to `names` on a new thread and run `body` there with the
+    /// subscribers and the stop signal its event loop must watch. Returns
+    /// once subscribed (or after 10 s).
+    pub(crate) fn start<F>(
+        &self,
+        station: &incline_ipc::Station,
+        node: &'static str,
+        names: Vec<String>,
+        body: F,
+    ) where
+        F: FnOnce(&[EstimateSubscriber], &StopSignal) -> Result<()> + Send + 'static,
+    {
+        let (tx, rx) = std::sync::mpsc::channel();
+        let station = station.clone();
+        let h = std::thread::spawn(move || {
+            let run = || -> Result<()> {
+                let n = station.create_node(node)?;
+                let stop = StopSignal::new()?;
+                let subs: Vec<EstimateSubscriber> = names
+                    .iter()
+                    .map(|s| EstimateSubscriber::open(&n, s))
+                    .collect::<Result<_, _>>()?;
+                let _ = tx.send(stop.handle());
+                body(&subs, &stop)
+            };
+            if let Err(e) = run() {
+                eprintln!("incline: {node}: {e:#}");
+            }
+        });
+        let handle = rx.recv_timeout(Duration::from_secs(10)).ok();
+        if let Ok(mut g) = self.slot.lock() {
+            *g = Some((h, handle));
+        }
+    }
+
+    /// Stop the thread and wait for it.
+    pub(crate) fn stop(&self) {
+        if let Ok(mut g) = self.slot.lock() {
+            if let Some((h, handle)) = g.take() {
+                if let Some(hd) = handle {
+                    hd.request_stop();
+                }
+                let _ = h.join();
+            }
+        }
+    }
+}
 
 /// Latest estimate per segment, for the demo's table.
 struct Latest {
@@ -157,73 +215,51 @@ struct Latest {
     last: Vec<Option<(Estimate, u64)>>,
 }
 
-fn table_thread(
-    station: incline_ipc::Station,
-    names: Vec<String>,
-) -> (
-    std::thread::JoinHandle<()>,
-    std::sync::mpsc::Receiver<incline_ipc::StopHandle>,
-) {
-    let (tx, rx) = std::sync::mpsc::channel();
-    let h = std::thread::spawn(move || {
-        let run = || -> Result<()> {
-            let node = station.create_node("demo/table")?;
-            let stop = StopSignal::new()?;
-            let subs: Vec<EstimateSubscriber> = names
-                .iter()
-                .map(|n| EstimateSubscriber::open(&node, n))
-                .collect::<Result<_, _>>()?;
-            let _ = tx.send(stop.handle());
-            let mut st = Latest {
-                last: vec![None; names.len()],
-                names: names.clone(),
-            };
-            let mut lp = EventLoop::new();
-            lp.stop_on(&stop);
-            for (i, s) in subs.iter().enumerate() {
-                lp.watch(s, None, move |st: &mut Latest, ev| {
-                    if let StreamEvent::Sample(e) = ev {
-                        if e.flags & raw_flags::NO_DATA == 0 {
-                            st.last[i] = Some((*e, incline_ipc::monotonic_ns()));
-                        }
-                    }
-                    Flow::Continue
-                });
-            }
-            lp.every(Duration::from_secs(1), |st: &mut Latest| {
-                println!(
-                    "{:<8} {:>9} {:>26} {:>22} {:>11} {:>9}",
-                    "segment", "incl_deg", "offset m/s^2 (x,y,z)", "sd (x,y,z)", "latency_us", "t_s"
-                );
-                for (n, l) in st.names.iter().zip(&st.last) {
-                    match l {
-                        Some((e, recv)) => println!(
-                            "{:<8} {:>9.2} {:>8.3},{:>7.3},{:>7.3}  {:>6.3},{:>6.3},{:>6.3} {:>11.1} {:>9.1}",
-                            n,
-                            e.incl_deg,
-                            e.offset_mps2[0],
-                            e.offset_mps2[1],
-                            e.offset_mps2[2],
-                            e.offset_sd_mps2[0],
-                            e.offset_sd_mps2[1],
-                            e.offset_sd_mps2[2],
-                            recv.saturating_sub(e.host_recv_ns) as f64 / 1e3,
-                            e.device_time_s
-                        ),
-                        None => println!("{n:<8} (waiting)"),
-                    }
+fn print_table(subs: &[EstimateSubscriber], stop: &StopSignal, names: Vec<String>) -> Result<()> {
+    let mut st = Latest {
+        last: vec![None; names.len()],
+        names,
+    };
+    let mut lp = EventLoop::new();
+    lp.stop_on(stop);
+    for (i, s) in subs.iter().enumerate() {
+        lp.watch(s, None, move |st: &mut Latest, ev| {
+            if let StreamEvent::Sample(e) = ev {
+                if e.flags & raw_flags::NO_DATA == 0 {
+                    st.last[i] = Some((*e, incline_ipc::monotonic_ns()));
                 }
-                println!();
-                Flow::Continue
-            });
-            lp.run(&mut st)?;
-            Ok(())
-        };
-        if let Err(e) = run() {
-            eprintln!("incline demo: table: {e:#}");
+            }
+            Flow::Continue
+        });
+    }
+    lp.every(Duration::from_secs(1), |st: &mut Latest| {
+        println!(
+            "{:<8} {:>9} {:>26} {:>22} {:>11} {:>9}",
+            "segment", "incl_deg", "offset m/s^2 (x,y,z)", "sd (x,y,z)", "latency_us", "t_s"
+        );
+        for (n, l) in st.names.iter().zip(&st.last) {
+            match l {
+                Some((e, recv)) => println!(
+                    "{:<8} {:>9.2} {:>8.3},{:>7.3},{:>7.3}  {:>6.3},{:>6.3},{:>6.3} {:>11.1} {:>9.1}",
+                    n,
+                    e.incl_deg,
+                    e.offset_mps2[0],
+                    e.offset_mps2[1],
+                    e.offset_mps2[2],
+                    e.offset_sd_mps2[0],
+                    e.offset_sd_mps2[1],
+                    e.offset_sd_mps2[2],
+                    recv.saturating_sub(e.host_recv_ns) as f64 / 1e3,
+                    e.device_time_s
+                ),
+                None => println!("{n:<8} (waiting)"),
+            }
         }
+        println!();
+        Flow::Continue
     });
-    (h, rx)
+    lp.run(&mut st)?;
+    Ok(())
 }
 
 /// `incline demo`: three simulated wearables (trunk, pelvis, thigh) of one
@@ -272,31 +308,20 @@ pub fn demo(
             st.store(true, Ordering::Release);
         });
     }
-    let table: ObserverSlot = Arc::new(Mutex::new(None));
+    let table = Observer::default();
     let names: Vec<String> = cfg.segments.iter().map(|g| g.name.clone()).collect();
-    let t1 = table.clone();
-    let t2 = table.clone();
+    let (t1, t2) = (table.clone(), table);
     let opts = RunOptions {
         until_complete: true,
         stop: Some(stop),
         quiet_children: false,
         on_started: Some(Arc::new(move |station: &incline_ipc::Station| {
-            let (h, rx) = table_thread(station.clone(), names.clone());
-            let handle = rx.recv_timeout(Duration::from_secs(10)).ok();
-            if let Ok(mut g) = t1.lock() {
-                *g = Some((h, handle));
-            }
+            let names = names.clone();
+            t1.start(station, "demo/table", names.clone(), move |subs, stop| {
+                print_table(subs, stop, names)
+            });
         })),
-        before_shutdown: Some(Arc::new(move || {
-            if let Ok(mut g) = t2.lock() {
-                if let Some((h, handle)) = g.take() {
-                    if let Some(hd) = handle {
-                        hd.request_stop();
-                    }
-                    let _ = h.join();
-                }
-            }
-        })),
+        before_shutdown: Some(Arc::new(move || t2.stop())),
     };
     let r = supervisor::run(&cfg, &opts)?;
     print_report(&r);

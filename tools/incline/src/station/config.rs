@@ -352,10 +352,12 @@ impl StationFile {
 
 /// Read, parse and resolve a station file.
 pub fn load(path: &Path) -> Result<StationConfig> {
-    let text =
-        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    let text = std::fs::read_to_string(path)
+        .with_context(|| format!("reading {}", path.display()))
+        .map_err(incline_station::config_err)?;
     let base = path.parent().unwrap_or(Path::new("."));
     StationFile::parse(&text)
         .and_then(|f| f.resolve(base))
         .with_context(|| format!("in {}", path.display()))
+        .map_err(incline_station::config_err)
 }
