@@ -9,11 +9,28 @@
 //!
 //! - [`csv`]: text `t,ax,ay,az[,wx,wy,wz]` with a header line.
 //! - [`cwa`]: Axivity AX3 / AX6 `.cwa` binary files.
+//!
+//! Live devices (byte streams and reports, decoded incrementally through the
+//! [`stream::Protocol`] state machine; each also has a [`stream::DeviceModel`]
+//! for its emulator):
+//! - [`xbus`]: Xsens MTi, Xbus over serial (MTData2).
+//! - [`shimmer`]: Shimmer3 LogAndStream over Bluetooth serial.
+//! - [`hid_sensor`]: HID Sensor Accelerometer 3D, decoded from its report
+//!   descriptor.
+//! - [`line`]: a configurable text line protocol for DIY wearables.
+//! - [`rawrec`]: the raw recording format (transport bytes with host times,
+//!   in checksummed blocks).
 #![warn(missing_docs)]
 
 pub mod csv;
 pub mod cwa;
 pub mod estimate_csv;
+pub mod hid_sensor;
+pub mod line;
+pub mod rawrec;
+pub mod shimmer;
+pub mod stream;
+pub mod xbus;
 
 pub use incline_filter::Sample;
 
