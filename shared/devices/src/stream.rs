@@ -138,6 +138,13 @@ pub trait Protocol: Send {
     fn rate_hz(&self) -> Option<f64> {
         None
     }
+
+    /// What is wrong with the stream seen so far and what to configure, for
+    /// the user (e.g. "MTData2 messages carry no Acceleration (0x4020):
+    /// add it to the device's output configuration"); `None` when fine.
+    fn advice(&self) -> Option<String> {
+        None
+    }
 }
 
 /// The device side of a protocol, for emulators: answers the host's
