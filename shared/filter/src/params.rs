@@ -316,6 +316,20 @@ pub struct SmootherModel {
     pub lever_weight_lo: f64,
     /// Weight of the model smoother at large spread, 0-1 (default 0.2).
     pub lever_weight_hi: f64,
+    /// Vertical-leak stage (accelerometer only; see `smoother.rs`): before
+    /// the gravity passes, remove from each axis the part of the
+    /// acceleration that moves with the vertical acceleration (|y| - g0),
+    /// its gain found per recording by regression (default true). Applied
+    /// in full at an inclination spread of `lever_sd_lo_deg` and below,
+    /// not at all from `lever_sd_hi_deg` on.
+    pub vertical_stage: bool,
+    /// Lower edge of the band of that regression, Hz (default 0.15).
+    pub vertical_band_lo_hz: f64,
+    /// Upper edge of the band of that regression, Hz (default 2.5).
+    pub vertical_band_hi_hz: f64,
+    /// Shrinkage of the regressed gains towards 0, 0-1 (default 0.7:
+    /// 1 takes them as estimated).
+    pub vertical_shrink: f64,
 }
 
 impl Default for SmootherModel {
@@ -343,6 +357,10 @@ impl Default for SmootherModel {
             lever_cutoff_hi_hz: 0.8,
             lever_weight_lo: 0.85,
             lever_weight_hi: 0.2,
+            vertical_stage: true,
+            vertical_band_lo_hz: 0.15,
+            vertical_band_hi_hz: 2.5,
+            vertical_shrink: 0.7,
         }
     }
 }
@@ -362,6 +380,7 @@ impl SmootherModel {
             norm_gain: None,
             schedule: false,
             lever_stage: false,
+            vertical_stage: false,
             ..Self::default()
         }
     }
@@ -635,9 +654,19 @@ impl Params {
         }
         positive("smoother.lever_cutoff_lo_hz", sm.lever_cutoff_lo_hz)?;
         positive("smoother.lever_cutoff_hi_hz", sm.lever_cutoff_hi_hz)?;
+        positive("smoother.vertical_band_lo_hz", sm.vertical_band_lo_hz)?;
+        if !(sm.vertical_band_hi_hz.is_finite() && sm.vertical_band_hi_hz > sm.vertical_band_lo_hz)
+        {
+            return Err(ParamsError {
+                key: "smoother.vertical_band_hi_hz",
+                value: sm.vertical_band_hi_hz.to_string(),
+                why: "must be finite and above smoother.vertical_band_lo_hz",
+            });
+        }
         for (key, v) in [
             ("smoother.lever_weight_lo", sm.lever_weight_lo),
             ("smoother.lever_weight_hi", sm.lever_weight_hi),
+            ("smoother.vertical_shrink", sm.vertical_shrink),
         ] {
             if !(0.0..=1.0).contains(&v) {
                 return Err(ParamsError {

@@ -84,6 +84,7 @@ pub fn smooth(
     fs: f64,
 ) -> Result<Vec<Estimate>, EstimateError> {
     let n = samples.len();
+    let original = samples;
     let sp = params.for_smoother();
     // Passes 1-2: the offset from both directions.
     // (with the causal settings: the smoother's harder smoothing leaves more
@@ -137,6 +138,17 @@ pub fn smooth(
         }
         let _ = &mut bi;
     }
+    // The vertical-leak stage (accelerometer only): the gravity passes run
+    // on the samples with the part of the acceleration that moves with the
+    // vertical acceleration taken out.
+    let accel_only = samples.iter().all(|s| s.gyr.is_none());
+    let corrected;
+    let samples = if sp.smoother.vertical_stage && n > 2 && accel_only {
+        corrected = vertical_stage(samples, &sp, fs, &fused);
+        &corrected[..]
+    } else {
+        samples
+    };
     // Passes 3-4: gravity with the fused offset held fixed (the pilot).
     let mut fixed = sp.clone();
     fixed.offset.estimate = false;
@@ -149,16 +161,16 @@ pub fn smooth(
     let g0 = params.gravity_mps2;
     let axis = params.reference_axis.index();
     // Pass 7: the lever-arm stage (accelerometer only).
-    if sp.smoother.lever_stage && n > 2 && samples.iter().all(|s| s.gyr.is_none()) {
+    if sp.smoother.lever_stage && n > 2 && accel_only {
         lever_stage(samples, &sp, fs, &fused, &mut up);
     }
     // Time: the sample's, or the last finite one before it.
-    let mut last_t = samples
+    let mut last_t = original
         .iter()
         .map(|s| s.t)
         .find(|t| t.is_finite())
         .unwrap_or(0.0);
-    let fl_t: Vec<f64> = samples
+    let fl_t: Vec<f64> = original
         .iter()
         .map(|s| {
             if s.t.is_finite() {
@@ -167,7 +179,7 @@ pub fn smooth(
             last_t
         })
         .collect();
-    Ok(samples
+    Ok(original
         .iter()
         .enumerate()
         .map(|(i, s)| {
@@ -236,6 +248,157 @@ fn first_order_up(samples: &[Sample], fused: &[(V3, V3)], fc: f64, fs: f64) -> V
         forward_backward_first_order(c, fc, fs);
     }
     (0..n).map(|i| [ch[0][i], ch[1][i], ch[2][i]]).collect()
+}
+
+/// Spread of the inclination (sd of the 1 Hz first-order zero-phase
+/// estimate, deg) mapped to 0 (at and below `lever_sd_lo_deg`) .. 1 (at and
+/// above `lever_sd_hi_deg`); `None` when it cannot be found.
+fn spread_t(pilot: &[V3], p: &Params) -> Option<f64> {
+    let sm = &p.smoother;
+    let axis = p.reference_axis.index();
+    let incl: Vec<f64> = pilot
+        .iter()
+        .filter(|u| is_finite3(**u) && norm(**u) > 1e-6)
+        .map(|u| crate::math::incl_deg(scale(*u, 1.0 / norm(*u)), axis))
+        .collect();
+    if incl.len() < 2 {
+        return None;
+    }
+    let m = incl.iter().sum::<f64>() / incl.len() as f64;
+    let sd = (incl.iter().map(|x| (x - m).powi(2)).sum::<f64>() / incl.len() as f64).sqrt();
+    sd.is_finite().then(|| {
+        ((sd - sm.lever_sd_lo_deg) / (sm.lever_sd_hi_deg - sm.lever_sd_lo_deg)).clamp(0.0, 1.0)
+    })
+}
+
+/// Zero-phase high-pass: `x` minus its zero-phase (twice first-order) low-pass.
+fn high_pass(x: &mut [f64], fc: f64, fs: f64) {
+    let mut l = x.to_vec();
+    forward_backward_first_order(&mut l, fc, fs);
+    forward_backward_first_order(&mut l, fc, fs);
+    for (v, l) in x.iter_mut().zip(&l) {
+        *v -= l;
+    }
+}
+
+/// The band of the vertical-leak regression: high-pass at `lo`, low-pass at `hi`.
+fn band_pass(x: &mut [f64], lo: f64, hi: f64, fs: f64) {
+    high_pass(x, lo, fs);
+    forward_backward_first_order(x, hi, fs);
+    forward_backward_first_order(x, hi, fs);
+}
+
+/// Integral over time with the mean taken out first and the drift high-passed
+/// at `lo` after.
+fn integrate(x: &[f64], lo: f64, fs: f64) -> Vec<f64> {
+    let m = x.iter().sum::<f64>() / x.len().max(1) as f64;
+    let mut acc = 0.0;
+    let mut out: Vec<f64> = x
+        .iter()
+        .map(|v| {
+            acc += (v - m) / fs;
+            acc
+        })
+        .collect();
+    high_pass(&mut out, lo, fs);
+    out
+}
+
+/// The vertical-leak stage. The norm of the offset-corrected specific force
+/// measures the vertical acceleration a_v = |y - b| - g0 (to first order,
+/// whatever the tilt). When a segment bends, the hip moves down *and*
+/// back together, so the horizontal acceleration that a smoother cannot tell
+/// from tilt moves with a_v: a_h ~ kappa a_v, kappa per recording. In the
+/// band where the movement lives, each axis is regressed on a_v and on its
+/// double integral (the vertical displacement, which stands in for the tilt
+/// that moves with it: the tilt is not a_v's second derivative's business),
+/// so kappa is the gain of the part in phase with the acceleration, not with
+/// the displacement. That part, shrunk by `vertical_shrink`, weighted by the
+/// spread (in full for a segment that tilts little, like the pelvis; not at
+/// all for one that bends far, like the trunk, whose acceleration is its own
+/// tangential r*alpha, left to the lever-arm stage) and projected
+/// perpendicular to up (along up it does not tilt anything), is taken out of
+/// every sample. Non-finite or implausible samples are left as they are.
+fn vertical_stage(samples: &[Sample], p: &Params, fs: f64, fused: &[(V3, V3)]) -> Vec<Sample> {
+    let sm = &p.smoother;
+    let g0 = p.gravity_mps2;
+    let n = samples.len();
+    let pilot = first_order_up(samples, fused, 1.0, fs);
+    let Some(t) = spread_t(&pilot, p) else {
+        return samples.to_vec();
+    };
+    let w = sm.vertical_shrink * (1.0 - t);
+    if w <= 0.0 {
+        return samples.to_vec();
+    }
+    let ok = |s: &Sample| is_finite3(s.acc) && crate::math::is_plausible3(s.acc);
+    // Offset-corrected specific force, held at the last good sample.
+    let mut last = samples
+        .iter()
+        .zip(fused)
+        .find(|(s, _)| ok(s))
+        .map(|(s, f)| sub(s.acc, f.0))
+        .unwrap_or([g0, 0.0, 0.0]);
+    let mut ch: [Vec<f64>; 3] = [vec![0.0; n], vec![0.0; n], vec![0.0; n]];
+    let mut av = vec![0.0; n];
+    for (i, s) in samples.iter().enumerate() {
+        if ok(s) {
+            let a = sub(s.acc, fused[i].0);
+            if is_finite3(a) {
+                last = a;
+            }
+        }
+        for k in 0..3 {
+            ch[k][i] = last[k];
+        }
+        av[i] = norm(last) - g0;
+    }
+    // a_v at the baseline's bandwidth (the noise above it is no movement).
+    forward_backward_first_order(&mut av, 4.0, fs);
+    forward_backward_first_order(&mut av, 4.0, fs);
+    let (lo, hi) = (sm.vertical_band_lo_hz, sm.vertical_band_hi_hz);
+    let z = integrate(&integrate(&av, lo, fs), lo, fs);
+    let mut zb = z;
+    band_pass(&mut zb, lo, hi, fs);
+    let mut wb = av.clone();
+    band_pass(&mut wb, lo, hi, fs);
+    let zz: f64 = zb.iter().map(|v| v * v).sum();
+    let ww: f64 = wb.iter().map(|v| v * v).sum();
+    let zw: f64 = zb.iter().zip(&wb).map(|(a, b)| a * b).sum();
+    let det = zz * ww - zw * zw;
+    if !(det > 1e-12 * zz * ww && det.is_finite()) {
+        return samples.to_vec();
+    }
+    let mut kappa = [0.0; 3];
+    for k in 0..3 {
+        let y = &mut ch[k];
+        band_pass(y, lo, hi, fs);
+        let zy: f64 = zb.iter().zip(y.iter()).map(|(a, b)| a * b).sum();
+        let wy: f64 = wb.iter().zip(y.iter()).map(|(a, b)| a * b).sum();
+        kappa[k] = w * (zz * wy - zw * zy) / det;
+    }
+    if !is_finite3(kappa) {
+        return samples.to_vec();
+    }
+    samples
+        .iter()
+        .enumerate()
+        .map(|(i, s)| {
+            let u = pilot[i];
+            let nu = norm(u);
+            if !(ok(s) && nu > 1e-6 && nu.is_finite()) {
+                return *s;
+            }
+            let u = scale(u, 1.0 / nu);
+            let c = scale(kappa, av[i]);
+            let c = sub(c, scale(u, dot(c, u)));
+            let acc = sub(s.acc, c);
+            Sample {
+                acc: if is_finite3(acc) { acc } else { s.acc },
+                ..*s
+            }
+        })
+        .collect()
 }
 
 /// The lever-arm stage: the segment's own tangential acceleration r*alpha is
