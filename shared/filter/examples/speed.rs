@@ -1,6 +1,7 @@
 //! Throughput of the causal filter: `cargo run --release -p incline-filter --example speed [N]`.
 //! Runs the Kalman filter (accelerometer only, and gyro-aided) over N simulated samples
-//! (default 10 M) and prints samples per second.
+//! (default 10 M) and prints samples per second; then the offline smoother
+//! (accelerometer only) over min(N, 2 M) samples.
 use incline_filter::{Kalman, Params, Sample};
 use std::time::Instant;
 
@@ -55,4 +56,19 @@ fn main() {
             n as f64 / el / 1e6
         );
     }
+    let m = n.min(2_000_000);
+    let samples = synth(m, false);
+    let t0 = Instant::now();
+    let est = incline_filter::estimate(
+        &samples,
+        &Params::default(),
+        incline_filter::Method::Smoother,
+    )
+    .expect("smoother");
+    let el = t0.elapsed().as_secs_f64();
+    let acc: f64 = est.iter().map(|e| e.incl_deg).sum();
+    println!(
+        "smoother: {m} samples in {el:.3} s: {:.2} M samples/s (checksum {acc:.3})",
+        m as f64 / el / 1e6
+    );
 }

@@ -323,11 +323,11 @@ pub struct SmootherModel {
     /// in full at an inclination spread of `lever_sd_lo_deg` and below,
     /// not at all from `lever_sd_hi_deg` on.
     pub vertical_stage: bool,
-    /// Lower edge of the band of that regression, Hz (default 0.15).
+    /// Lower edge of the band of that regression, Hz (default 0.2).
     pub vertical_band_lo_hz: f64,
-    /// Upper edge of the band of that regression, Hz (default 2.5).
+    /// Upper edge of the band of that regression, Hz (default 5).
     pub vertical_band_hi_hz: f64,
-    /// Shrinkage of the regressed gains towards 0, 0-1 (default 0.7:
+    /// Shrinkage of the regressed gains towards 0, 0-1 (default 0.5:
     /// 1 takes them as estimated).
     pub vertical_shrink: f64,
 }
@@ -358,9 +358,9 @@ impl Default for SmootherModel {
             lever_weight_lo: 0.85,
             lever_weight_hi: 0.2,
             vertical_stage: true,
-            vertical_band_lo_hz: 0.15,
-            vertical_band_hi_hz: 2.5,
-            vertical_shrink: 0.7,
+            vertical_band_lo_hz: 0.2,
+            vertical_band_hi_hz: 5.0,
+            vertical_shrink: 0.5,
         }
     }
 }

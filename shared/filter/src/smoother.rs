@@ -1,12 +1,31 @@
 //! The offline smoother: the whole recording at hand (a day's `.cwa` file),
 //! the natural match for the zero-phase baseline (ALGORITHM.md §8.6).
 //!
-//! Two-filter smoothing, in six passes of the causal filter, and a final
-//! linear stage:
+//! Two-filter smoothing, in six passes of the causal filter, a linear
+//! correction before the gravity passes and a final linear stage:
 //! 1. forward and 2. backward (time reversed) with offset estimation, with
 //!    the causal settings; their window estimates are fused in information
 //!    form, the prior counted once, so directions no window revealed keep
 //!    the prior's spread;
+//! 2b. the vertical-leak stage (accelerometer only, `smoother.vertical_stage`):
+//!    the norm of the offset-corrected specific force measures the vertical
+//!    acceleration a_v = |y - b| - g0 to first order whatever the tilt, but
+//!    the horizontal acceleration is what a smoother mistakes for tilt. When
+//!    a segment bends the hip goes down and back together, so the horizontal
+//!    part moves with a_v: a_h ~ kappa a_v, kappa per recording, found by
+//!    regressing each axis, in the movement band (`vertical_band_*_hz`), on
+//!    a_v and on its double integral (the vertical displacement, which
+//!    stands in for the tilt that moves with it, so kappa takes only the
+//!    part in phase with the acceleration). That part, shrunk
+//!    (`vertical_shrink`), weighted by the spread like stage 7 (in full for
+//!    a segment that tilts little, like the pelvis, whose error it is; not
+//!    for one that bends far, like the trunk, whose acceleration is its own
+//!    tangential r*alpha) and taken perpendicular to up, is removed from the
+//!    samples the gravity passes (3-7) see; the offset track and the free
+//!    acceleration output use the recorded samples. On the crate trials it
+//!    took the pelvis from 0.63-0.71 to 0.42-0.66 of the zero-phase low-pass;
+//!    the regression is the fragile part (its band matters; shrinkage and
+//!    the gate keep a wrong kappa from doing much harm);
 //! 3. forward and 4. backward again with the fused offset track held fixed
 //!    and the smoother's own settings ([`crate::params::SmootherModel`]:
 //!    harder smoothing than real time can afford), fusing at each sample the
