@@ -6,8 +6,7 @@
 //! 1. forward and 2. backward (time reversed) with offset estimation, with
 //!    the causal settings; their window estimates are fused in information
 //!    form, the prior counted once, so directions no window revealed keep
-//!    the prior's spread;
-//! 2b. the vertical-leak stage (accelerometer only, `smoother.vertical_stage`):
+//!    the prior's spread; then the vertical-leak stage (accelerometer only, `smoother.vertical_stage`):
 //!    the norm of the offset-corrected specific force measures the vertical
 //!    acceleration a_v = |y - b| - g0 to first order whatever the tilt, but
 //!    the horizontal acceleration is what a smoother mistakes for tilt. When
@@ -330,7 +329,7 @@ fn integrate(x: &[f64], lo: f64, fs: f64) -> Vec<f64> {
 /// from tilt moves with a_v: a_h ~ kappa a_v, kappa per recording. In the
 /// band where the movement lives, each axis is regressed on a_v and on its
 /// double integral (the vertical displacement, which stands in for the tilt
-/// that moves with it: the tilt is not a_v's second derivative's business),
+/// that moves with it),
 /// so kappa is the gain of the part in phase with the acceleration, not with
 /// the displacement. That part, shrunk by `vertical_shrink`, weighted by the
 /// spread (in full for a segment that tilts little, like the pelvis; not at
