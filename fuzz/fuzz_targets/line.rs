@@ -31,7 +31,13 @@ fn settings(pick: u8) -> LineSettings {
         },
         2 => LineSettings {
             separator: "whitespace".into(),
-            columns: vec![Column::Skip, Column::Ax, Column::Ay, Column::Az, Column::Counter],
+            columns: vec![
+                Column::Skip,
+                Column::Ax,
+                Column::Ay,
+                Column::Az,
+                Column::Counter,
+            ],
             counter_bits: 8,
             header_lines: 2,
             comment: "//".into(),
