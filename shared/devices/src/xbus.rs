@@ -1458,7 +1458,7 @@ pub struct XbusDecoder {
     held: Option<Reading>,
     ref_counter: Option<u16>,
     ref_ticks: Option<u32>,
-    local_seq: u64,
+    last_seq: Option<u64>,
     pending_missing: u64,
     rejections_at_sample: u64,
     mtdata2_seen: u64,
@@ -1501,7 +1501,7 @@ impl XbusDecoder {
             held: None,
             ref_counter: None,
             ref_ticks: None,
-            local_seq: 0,
+            last_seq: None,
             pending_missing: 0,
             rejections_at_sample: 0,
             mtdata2_seen: 0,
@@ -1783,11 +1783,7 @@ impl XbusDecoder {
                 self.pending_missing += step.saturating_sub(1);
                 v
             }
-            None => {
-                let v = self.local_seq;
-                self.local_seq += 1;
-                v
-            }
+            None => self.last_seq.map_or(0, |l| l.saturating_add(1)),
         };
         if !r.inertial() {
             // GNSS-only or orientation-only message: it used a counter value
@@ -1808,6 +1804,13 @@ impl XbusDecoder {
             }
         }
         self.last_sample_ticks = device_ticks;
+        // Monotonic even for a stream that mixes messages with and without
+        // PacketCounter.
+        let seq = match self.last_seq {
+            Some(l) if seq <= l => l.saturating_add(1),
+            _ => seq,
+        };
+        self.last_seq = Some(seq);
         let total = self.rejections.total();
         out.push(DeviceSample {
             counter: seq,
@@ -1848,6 +1851,7 @@ impl Protocol for XbusDecoder {
         self.counter.clear();
         self.time.clear();
         self.new_session();
+        self.last_seq = None;
         self.pending_missing = 0;
         self.ignored_mtdata2 = 0;
         self.rejections_at_sample = self.rejections.total();
