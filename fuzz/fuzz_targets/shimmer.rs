@@ -32,7 +32,12 @@ fuzz_target!(|data: &[u8]| {
             }
         }
         host.finish(&mut out);
-        let _ = (host.state(), host.advice(), host.rate_hz(), host.rejections().total());
+        let _ = (
+            host.state(),
+            host.advice(),
+            host.rate_hz(),
+            host.rejections().total(),
+        );
         for w in out.windows(2) {
             assert!(w[1].counter >= w[0].counter);
         }

@@ -70,29 +70,43 @@
 //!
 //! # What is checked, and what cannot be
 //!
-//! A data packet has no checksum. A packet is taken when it starts with
-//! `00`, its 12-bit ADC channels are ≤ 4095, the byte after it starts a frame
-//! (`00`, `FF`, `8A`) and its timestamp steps forward by close to a whole
-//! number of sample periods (within 1/8 period, at most 60 s) from the last
-//! one taken. While in sync the lookahead byte is not waited for when the
-//! timestamp fits, so a packet is delivered as soon as it is complete.
-//! Otherwise bytes are dropped one at a time (`garbage_bytes`, one `resync`
-//! per loss of sync) until a packet passes the lookahead and timestamp
-//! checks; a packet followed by a byte that cannot start a frame is dropped
-//! too. Rejections: `garbage_bytes`, `resync`, `timestamp` (framed packet
-//! with an implausible timestamp; three consecutive consistent ones are
-//! taken as a real jump and followed), `adc_range`, `truncated` (end of a
-//! capture), `bad_response`.
+//! A data packet has no checksum, so what can be checked is its framing,
+//! its timestamp and the top bits of its 12-bit ADC channels (≤ 4095):
 //!
-//! Not detectable: a corrupted value byte in an otherwise well-framed
-//! packet (except the top bits of 12-bit channels) — it is delivered as is.
-//! In the test with 1 % of the bytes of a 24-byte-packet stream replaced at
-//! random, about 98 % of the intact packets are decoded, and about 9 % of the
-//! samples delivered carry a corrupted value (a real RFCOMM link has its own
-//! frame check, so byte errors should be rare; loss of whole chunks is the
-//! realistic failure and is caught by the framing and timestamp checks).
-//! `missing_before` counts whole periods skipped by the timestamp (rounded),
-//! so a lost packet shows as a step of two periods.
+//! - In sync (the last frame ended where this one starts), a packet whose
+//!   timestamp is one period (± 1/8) after the last one is taken as soon as
+//!   it is complete: no added latency in the steady state.
+//! - Any other packet waits for the next bytes: the byte after it must start
+//!   a frame (`00`, `FF`, `8A`) and, when it is a data packet, that packet's
+//!   timestamp must come 1 to 16 periods later ("confirmed"). Confirmed
+//!   packets up to 60 s after the last one are taken (`missing_before` =
+//!   rounded step / period − 1); a confirmed packet that does not follow the
+//!   last one at all (a gap over 60 s, a device restart) restarts the
+//!   counter one period on. When the packet after it follows the last good
+//!   one instead, the framing holds and this packet's timestamp is damaged:
+//!   `timestamp`. A packet with an ADC value over 4095 is `adc_range`.
+//! - After a start is acknowledged (for a passive decoder: after any
+//!   acknowledgement) or a new inquiry, the first packet must be confirmed
+//!   and the counter goes on from the last one: a forward step as it is,
+//!   with `missing_before` 0 (a pause is not a loss), otherwise one period
+//!   on. The counter is monotonic until [`Protocol::on_connect`].
+//! - Anything else is dropped one byte at a time (`garbage_bytes`, one
+//!   `resync` per loss of sync) until a packet is confirmed; while
+//!   resynchronising `FF` and `8A` are not trusted (they are common data
+//!   bytes). `truncated` counts a partial packet at the end of a capture,
+//!   `bad_response` a response that fails its checks (an inquiry with
+//!   duplicate channels, over 64 channels or a zero divider).
+//!
+//! These decisions depend only on the bytes, never on how they were chunked
+//! (tested). Not detectable: a corrupted value byte in an otherwise
+//! well-framed packet (outside the top bits of 12-bit channels) is delivered
+//! as is; a lost byte inside a packet in sync corrupts that one sample (the
+//! loss shows at the next packet, which resynchronises). In the test with 1 %
+//! of the bytes of a 24-byte-packet stream replaced at random, 99.7 % of the
+//! intact packets are decoded and 9 % of the samples delivered carry a
+//! corrupted value. A real RFCOMM link has its own frame check, so byte
+//! errors should be rare; loss of whole chunks is the realistic failure and
+//! is what framing and timestamps catch.
 //!
 //! Not supported: BtStream firmware (2-byte timestamps; its packets are one
 //! byte shorter, so the stream only shows garbage), Shimmer3R (7 config
@@ -784,6 +798,9 @@ struct Clock {
     offset: i128,
     last_raw: Option<u32>,
     last_counter: u64,
+    /// The stream restarted (new layout, new start): the next packet must
+    /// be confirmed and is taken as a jump, so the counter stays monotonic.
+    restarted: bool,
 }
 
 impl Clock {
@@ -793,11 +810,16 @@ impl Clock {
             offset: 0,
             last_raw: None,
             last_counter: 0,
+            restarted: false,
         }
     }
 
+    fn restart(&mut self) {
+        self.restarted = self.last_raw.is_some();
+    }
+
     fn check(&self, raw: u32, divider: u32) -> TsCheck {
-        let Some(last) = self.last_raw else {
+        let Some(last) = self.last_raw.filter(|_| !self.restarted) else {
             return TsCheck::NoRef;
         };
         let step = ts_step(last, raw);
@@ -817,6 +839,9 @@ impl Clock {
     /// Takes `raw` (checked `Near`, `Far` or `NoRef`); returns (counter,
     /// missing periods before it).
     fn accept(&mut self, raw: u32, divider: u32) -> (u64, u64) {
+        if self.restarted {
+            return self.jump(raw, divider);
+        }
         let had_ref = self.last_raw.is_some();
         let (u, step) = self.unwrapper.push(u64::from(raw));
         let counter = (i128::from(u) + self.offset).clamp(0, i128::from(u64::MAX)) as u64;
@@ -835,10 +860,13 @@ impl Clock {
     /// reference): forward steps under half the range are followed as they
     /// are, otherwise the counter goes on one period after the last one.
     fn jump(&mut self, raw: u32, divider: u32) -> (u64, u64) {
+        // A pause between a stop and a start is not missing samples.
+        let restarted = std::mem::replace(&mut self.restarted, false);
         if let Some(last) = self.last_raw {
             let step = ts_step(last, raw);
             if step > 0 && step < (1 << (TIMESTAMP_BITS - 1)) {
-                return self.accept(raw, divider);
+                let (counter, missing) = self.accept(raw, divider);
+                return (counter, if restarted { 0 } else { missing });
             }
             self.unwrapper = CounterUnwrapper::new(TIMESTAMP_BITS);
             self.offset = i128::from(self.last_counter) + i128::from(divider) - i128::from(raw);
@@ -1085,9 +1113,12 @@ impl ShimmerDecoder {
             Phase::Await(Step::StartAck) => {
                 self.phase = Phase::Streaming;
                 self.in_sync = true;
-                self.clock = Clock::new();
+                self.clock.restart();
                 self.garbage_since_progress = 0;
             }
+            // A passive decoder cannot tell a start from other commands: any
+            // acknowledgement may be a restart, whose pause is not a loss.
+            _ if !self.settings.configure => self.clock.restart(),
             _ => {}
         }
     }
@@ -1095,7 +1126,7 @@ impl ShimmerDecoder {
     fn on_layout(&mut self, layout: ShimmerLayout, to_device: &mut Vec<u8>) {
         if self.layout.as_ref() != Some(&layout) {
             self.layout = Some(layout);
-            self.clock = Clock::new();
+            self.clock.restart();
             self.in_sync = true;
         }
         self.recompute_calibration();
@@ -2259,6 +2290,67 @@ mod tests {
         }
         assert_eq!(host.rejections().total(), 0);
         assert_eq!(host.stats().packets, n as u64);
+    }
+
+    #[test]
+    fn stop_ack_after_packets_and_stall_restart() {
+        let (mut host, mut dev, _) =
+            streaming_pair(ShimmerDeviceConfig::default(), ShimmerSettings::default());
+        let mut bytes = Vec::new();
+        for i in 0..10 {
+            dev.encode_sample(motion(i).0, Some(motion(i).1), &mut bytes);
+        }
+        // LogAndStream appends the stop acknowledgement to the last packet.
+        dev.on_host_bytes(&[STOP_STREAMING_COMMAND], &mut bytes);
+        assert!(!dev.is_streaming());
+        let (mut out, mut to_dev) = (Vec::new(), Vec::new());
+        host.push(&bytes, &mut out, &mut to_dev);
+        assert_eq!(out.len(), 10);
+        assert_eq!(host.rejections().total(), 0);
+        // Silence: after 5 s the exchange starts again and streams again.
+        host.on_idle(2.0, &mut to_dev);
+        assert!(to_dev.is_empty());
+        host.on_idle(5.0, &mut to_dev);
+        assert_eq!(to_dev, [STOP_STREAMING_COMMAND]);
+        assert_eq!(host.state(), LinkState::Configuring);
+        for _ in 0..10 {
+            let mut to_host = Vec::new();
+            dev.on_host_bytes(&to_dev, &mut to_host);
+            to_dev.clear();
+            host.push(&to_host, &mut out, &mut to_dev);
+        }
+        assert_eq!(host.state(), LinkState::Streaming);
+        assert_eq!(host.stats().restarts, 1);
+    }
+
+    #[test]
+    fn restart_keeps_the_counter_monotonic() {
+        let (mut bytes, mut dev) = messy_transcript();
+        // Stop and start again after a pause: no samples missing.
+        dev.on_host_bytes(&[STOP_STREAMING_COMMAND], &mut bytes);
+        dev.skip_samples(100);
+        dev.on_host_bytes(&[START_STREAMING_COMMAND], &mut bytes);
+        for i in 0..5 {
+            dev.encode_sample(motion(i).0, None, &mut bytes);
+        }
+        // A unit whose clock is behind (another session) started in the same capture.
+        let mut other = ShimmerDevice::new(ShimmerDeviceConfig {
+            initial_timestamp: 100,
+            ..ShimmerDeviceConfig::default()
+        });
+        other.on_host_bytes(&[INQUIRY_COMMAND, START_STREAMING_COMMAND], &mut bytes);
+        for i in 0..5 {
+            other.encode_sample(motion(i).0, None, &mut bytes);
+        }
+        let cap = decode_capture(&bytes, &ShimmerSettings::default()).expect("capture");
+        let s = &cap.samples;
+        assert!(s.len() > 400);
+        for w in s.windows(2) {
+            assert!(w[1].counter > w[0].counter);
+        }
+        let tail = &s[s.len() - 10..];
+        assert!(tail.iter().all(|x| x.missing_before == 0), "{tail:?}");
+        assert_eq!(tail[5].counter - tail[4].counter, 640);
     }
 
     #[test]
