@@ -1,5 +1,5 @@
 //! Acquisition: a [`Transport`] delivers decoded samples, this module stamps
-//! and publishes them as `RawSample`s on `incline/v1/raw/<sensor>`.
+//! and publishes them as `RawSample`s on `incline/v2/raw/<sensor>`.
 //!
 //! Why: replay is acquisition with a file transport (DESIGN.md), so the same
 //! publishing path serves a recording and (later) a serial or HID device.
@@ -30,6 +30,9 @@ use crate::{config_err, convert};
 
 /// At `--speed max`, samples sent per notification.
 const BURST: usize = 256;
+
+/// At `--speed max`, raw samples per shared-memory sample.
+const BATCH_LEN: usize = incline_layout::services::BATCH_LEN;
 
 /// Most raw samples in flight (published, no estimate seen yet) at
 /// [`Speed::Max`]; half the raw subscriber buffer, so none is overwritten.
@@ -164,7 +167,7 @@ impl std::str::FromStr for Speed {
 /// Everything acquisition needs, resolved.
 #[derive(Debug, Clone)]
 pub struct AcquireConfig {
-    /// Raw stream key (`incline/v1/raw/<sensor>`).
+    /// Raw stream key (`incline/v2/raw/<sensor>`).
     pub sensor: String,
     /// Station-wide sensor number, copied into every sample.
     pub sensor_id: u32,
@@ -305,9 +308,24 @@ pub fn run(
     };
     // At full speed, samples go out in bursts with one notification each
     // (a notification is a system call); paced, every sample is announced.
+    // At full speed they also travel in batches (one shared-memory sample
+    // per `BATCH_LEN` raw samples).
     let burst = matches!(cfg.speed, Speed::Max);
     let mut unannounced = 0usize;
-    let announce = |n: &mut usize| -> anyhow::Result<()> {
+    let mut batch: Vec<RawSample> = Vec::with_capacity(BATCH_LEN);
+    let send_batch = |batch: &mut Vec<RawSample>, n: &mut usize| -> anyhow::Result<()> {
+        if !batch.is_empty() {
+            let now = monotonic_ns();
+            publisher
+                .send_batch(batch, |r| r.acq_send_ns = now)
+                .map_err(|e| anyhow::Error::new(e).context("publishing raw samples"))?;
+            *n += batch.len();
+            batch.clear();
+        }
+        Ok(())
+    };
+    let announce = |batch: &mut Vec<RawSample>, n: &mut usize| -> anyhow::Result<()> {
+        send_batch(batch, n)?;
         if *n > 0 {
             *n = 0;
             publisher
@@ -343,7 +361,7 @@ pub fn run(
                     if seq >= ACK_WINDOW {
                         let need = seq - ACK_WINDOW;
                         if acks.acked.is_none_or(|a| a < need) {
-                            announce(&mut unannounced)?;
+                            announce(&mut batch, &mut unannounced)?;
                         }
                         if acks.acked.is_none_or(|a| a < need)
                             && !wait_for_ack(sub, &mut acks, seq - ACK_WINDOW / 2)?
@@ -364,12 +382,12 @@ pub fn run(
         raw.seq = seq;
         raw.host_recv_ns = monotonic_ns();
         if burst {
-            publisher
-                .send_with(raw, |r| r.acq_send_ns = monotonic_ns())
-                .map_err(|e| anyhow::Error::new(e).context("publishing a raw sample"))?;
-            unannounced += 1;
+            batch.push(raw);
+            if batch.len() >= BATCH_LEN {
+                send_batch(&mut batch, &mut unannounced)?;
+            }
             if unannounced >= BURST {
-                announce(&mut unannounced)?;
+                announce(&mut batch, &mut unannounced)?;
             }
         } else {
             publish(raw)?;
@@ -378,7 +396,7 @@ pub fn run(
         acks.sent = seq;
         report.samples += 1;
     }
-    announce(&mut unannounced)?;
+    announce(&mut batch, &mut unannounced)?;
     let mut end = RawSample::end_of_stream(cfg.sensor_id, seq);
     end.host_recv_ns = monotonic_ns();
     publish(end)?;

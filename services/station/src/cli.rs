@@ -41,7 +41,7 @@ pub fn parse_or_exit<P: clap::Parser>() -> P {
 /// `incline-acquire`: replay a recording onto a sensor's raw stream.
 #[derive(Debug, Clone, clap::Args)]
 pub struct AcquireArgs {
-    /// Raw stream key of the sensor (`incline/v1/raw/<SENSOR>`).
+    /// Raw stream key of the sensor (`incline/v2/raw/<SENSOR>`).
     #[arg(long)]
     pub sensor: String,
     /// Station-wide sensor number.
@@ -66,7 +66,7 @@ pub struct AcquireArgs {
 /// estimates.
 #[derive(Debug, Clone, clap::Args)]
 pub struct WorkerArgs {
-    /// Raw stream key of the sensor (`incline/v1/raw/<SENSOR>`).
+    /// Raw stream key of the sensor (`incline/v2/raw/<SENSOR>`).
     #[arg(long)]
     pub sensor: String,
     /// Estimate stream key of the segment (default: the sensor key).

@@ -7,7 +7,7 @@
 //!   [`cli::WorkerArgs`], [`cli::PublisherArgs`]) and `run_*` returning the
 //!   exit code.
 //! * [`acquire`]: a [`acquire::Transport`] (here: a recording file) decoded
-//!   into `RawSample`s and published on `incline/v1/raw/<sensor>`.
+//!   into `RawSample`s and published on `incline/v2/raw/<sensor>`.
 //! * [`worker`]: one segment's Kalman filter between the raw and the
 //!   estimate stream, with calibration checkpoints.
 //! * [`recorder`]: the publisher's recording: every segment's estimates into
@@ -101,7 +101,11 @@ pub fn wait_for_subscribers<T: incline_ipc::StreamPayload>(
             return Ok(false);
         }
         // The service may not exist yet (its consumer has not started).
-        if let Ok(service) = node.service_builder(&name).publish_subscribe::<T>().open() {
+        if let Ok(service) = node
+            .service_builder(&name)
+            .publish_subscribe::<[T]>()
+            .open()
+        {
             if service.dynamic_config().number_of_subscribers() >= n {
                 return Ok(true);
             }

@@ -31,7 +31,7 @@ use hdrhistogram::Histogram;
 use incline_devices::estimate_csv;
 use incline_ipc::{monotonic_ns, EstimateSubscriber, EventLoop, Flow, Station, StreamEvent};
 use incline_layout::{filter_flags, raw_flags, Estimate};
-use incline_telemetry::StationMetrics;
+use incline_telemetry::{SegmentMetrics, StationMetrics};
 
 use crate::convert;
 
@@ -184,14 +184,16 @@ impl SegmentFile {
         if e.flags & raw_flags::NO_DATA != 0 {
             return Ok(false);
         }
-        self.row.clear();
-        estimate_csv::push_row(&mut self.row, &convert::filter_estimate(e));
         if let Some(last) = self.resume_last_line.take() {
+            self.row.clear();
+            estimate_csv::push_row(&mut self.row, &convert::filter_estimate(e));
             if last == self.row {
                 return Ok(false);
             }
+            self.buf.extend_from_slice(&self.row);
+        } else {
+            estimate_csv::push_row(&mut self.buf, &convert::filter_estimate(e));
         }
-        self.buf.extend_from_slice(&self.row);
         self.rows += 1;
         self.latency_ns.saturating_record(
             e.worker_send_ns
@@ -216,17 +218,15 @@ impl SegmentFile {
     }
 }
 
-/// One segment's metric labels and sequence tracking.
-struct SegmentMetrics {
-    segment: String,
-    sensor: String,
+/// One segment's sequence tracking and its resolved metrics.
+struct SegmentLabels {
     seq: SeqTracker,
+    metrics: Option<SegmentMetrics>,
 }
 
 struct RecorderState {
     files: Vec<SegmentFile>,
-    labels: Vec<SegmentMetrics>,
-    metrics: Option<StationMetrics>,
+    labels: Vec<SegmentLabels>,
     error: Option<anyhow::Error>,
 }
 
@@ -234,19 +234,17 @@ impl RecorderState {
     fn on_estimate(&mut self, i: usize, e: &Estimate) -> anyhow::Result<()> {
         let recv_ns = monotonic_ns();
         let row = self.files[i].push(e)?;
-        if let Some(m) = &self.metrics {
-            let l = &mut self.labels[i];
+        let l = &mut self.labels[i];
+        if let Some(m) = &l.metrics {
             let (gap, dropped) = l.seq.next(e);
             if gap {
-                m.gaps_total.with_label_values(&[l.sensor.as_str()]).inc();
+                m.gaps_total.inc();
             }
             if dropped > 0 {
-                m.dropped_total
-                    .with_label_values(&[l.sensor.as_str()])
-                    .inc_by(dropped);
+                m.dropped_total.inc_by(dropped);
             }
             if row {
-                m.observe(&l.sensor, &l.segment, e, recv_ns);
+                m.observe(e, recv_ns);
             }
         }
         Ok(())
@@ -298,13 +296,11 @@ pub fn run(
         labels: cfg
             .segments
             .iter()
-            .map(|seg| SegmentMetrics {
-                segment: seg.clone(),
-                sensor: cfg.sensor(seg),
+            .map(|seg| SegmentLabels {
                 seq: SeqTracker::default(),
+                metrics: metrics.map(|m| m.segment(&cfg.sensor(seg), seg)),
             })
             .collect(),
-        metrics: metrics.cloned(),
         error: None,
     };
     for seg in &cfg.segments {

@@ -29,6 +29,12 @@ use crate::convert;
 /// Estimates sent per notification at most, within a burst.
 const NOTIFY_EVERY: usize = 256;
 
+/// Estimates held back at most before they are sent as one batch (the
+/// stream's batch length): within one wake-up, estimates go out in batches;
+/// at the end of every wake-up whatever is pending goes out, so a paced
+/// stream's estimate leaves as soon as its sample is filtered.
+const SEND_BATCH: usize = incline_layout::services::BATCH_LEN;
+
 /// Seconds of data (device time) between two checkpoints.
 pub const CHECKPOINT_INTERVAL_S: f64 = 60.0;
 
@@ -38,9 +44,9 @@ pub const SILENCE_DEADLINE: Duration = Duration::from_secs(5);
 /// Everything a worker needs, resolved.
 #[derive(Debug, Clone)]
 pub struct WorkerConfig {
-    /// Key of the raw stream to filter (`incline/v1/raw/<sensor>`).
+    /// Key of the raw stream to filter (`incline/v2/raw/<sensor>`).
     pub sensor: String,
-    /// Key of the estimate stream to publish (`incline/v1/estimate/<segment>`).
+    /// Key of the estimate stream to publish (`incline/v2/estimate/<segment>`).
     pub segment: String,
     /// Station-wide segment number, copied into every estimate.
     pub segment_id: u32,
@@ -81,6 +87,8 @@ struct WorkerState {
     published: u64,
     /// Estimates sent since the last notification.
     unannounced: usize,
+    /// Estimates made but not sent yet (at most [`SEND_BATCH`]).
+    pending: Vec<Estimate>,
     error: Option<anyhow::Error>,
 }
 
@@ -145,6 +153,37 @@ impl WorkerState {
             self.last = e;
         }
         e
+    }
+
+    /// Sends the pending estimates as one batch, stamping `worker_send_ns`.
+    /// False (with `error` set) when sending failed.
+    fn flush(&mut self, out: &EstimatePublisher) -> bool {
+        if self.pending.is_empty() {
+            return true;
+        }
+        let now = monotonic_ns();
+        if let Err(err) = out.send_batch(&self.pending, |e| e.worker_send_ns = now) {
+            self.error = Some(anyhow::Error::new(err).context("publishing estimates"));
+            return false;
+        }
+        self.published += self.pending.len() as u64;
+        self.unannounced += self.pending.len();
+        self.pending.clear();
+        true
+    }
+
+    /// Notifies the estimate subscribers of what was sent since the last
+    /// notification. False (with `error` set) when notifying failed.
+    fn announce(&mut self, out: &EstimatePublisher) -> bool {
+        if self.unannounced == 0 {
+            return true;
+        }
+        self.unannounced = 0;
+        if let Err(err) = out.notify_subscribers() {
+            self.error = Some(anyhow::Error::new(err).context("notifying estimate subscribers"));
+            return false;
+        }
+        true
     }
 
     fn checkpoint_due(&mut self, s: &RawSample) -> bool {
@@ -216,6 +255,7 @@ pub fn run(station: &Station, cfg: WorkerConfig) -> anyhow::Result<()> {
         last: Estimate::default(),
         published: 0,
         unannounced: 0,
+        pending: Vec::with_capacity(SEND_BATCH),
         error: None,
     };
     let exit = {
@@ -225,22 +265,14 @@ pub fn run(station: &Station, cfg: WorkerConfig) -> anyhow::Result<()> {
                 StreamEvent::Sample(s) => {
                     let recv = monotonic_ns();
                     let e = st.estimate(s, recv);
-                    if let Err(err) = out.send_with(e, |e| e.worker_send_ns = monotonic_ns()) {
-                        st.error = Some(anyhow::Error::new(err).context("publishing an estimate"));
+                    st.pending.push(e);
+                    if st.pending.len() >= SEND_BATCH && !st.flush(&out) {
                         return Flow::Stop;
                     }
-                    st.published += 1;
-                    st.unannounced += 1;
                     // Within a long burst too: a subscriber that is woken
                     // only by notifications must be able to make room.
-                    if st.unannounced >= NOTIFY_EVERY {
-                        st.unannounced = 0;
-                        if let Err(err) = out.notify_subscribers() {
-                            st.error = Some(
-                                anyhow::Error::new(err).context("notifying estimate subscribers"),
-                            );
-                            return Flow::Stop;
-                        }
+                    if st.unannounced >= NOTIFY_EVERY && !st.announce(&out) {
+                        return Flow::Stop;
                     }
                     if st.checkpoint_due(s) {
                         st.checkpoint();
@@ -260,18 +292,18 @@ pub fn run(station: &Station, cfg: WorkerConfig) -> anyhow::Result<()> {
         });
         // One notification per drained burst (one per sample when paced).
         lp.after_each_wake(|st: &mut WorkerState| {
-            if st.unannounced > 0 {
-                st.unannounced = 0;
-                if let Err(err) = out.notify_subscribers() {
-                    st.error =
-                        Some(anyhow::Error::new(err).context("notifying estimate subscribers"));
-                    return Flow::Stop;
-                }
+            if st.flush(&out) && st.announce(&out) {
+                Flow::Continue
+            } else {
+                Flow::Stop
             }
-            Flow::Continue
         });
         lp.run(&mut st).context("worker event loop")?
     };
+    // Whatever the last wake-up left pending (a stop in mid-burst).
+    if st.error.is_none() && st.flush(&out) {
+        st.announce(&out);
+    }
     if let Some(e) = st.error.take() {
         st.checkpoint();
         return Err(e);

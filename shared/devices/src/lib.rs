@@ -27,6 +27,7 @@ pub mod cwa;
 pub mod estimate_csv;
 pub mod hid_sensor;
 pub mod line;
+pub mod protocols;
 pub mod rawrec;
 pub mod shimmer;
 pub mod stream;

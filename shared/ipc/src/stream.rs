@@ -203,7 +203,7 @@ pub enum DrainError {
 /// What one [`StreamSubscriber::drain`] call found.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct Drained {
-    /// Samples received and handed to the callback.
+    /// Payloads received and handed to the callback (a batch counts each).
     pub samples: usize,
     /// "Samples sent" notifications consumed (several sends may merge into
     /// one).
@@ -219,7 +219,7 @@ pub struct Drained {
 
 struct Services<T: StreamPayload> {
     names: ServiceNames,
-    data: publish_subscribe::PortFactory<ipc::Service, T, ()>,
+    data: publish_subscribe::PortFactory<ipc::Service, [T], ()>,
     event: event::PortFactory<ipc::Service>,
 }
 
@@ -241,7 +241,7 @@ fn open_services<T: StreamPayload>(
     let d = &spec.data;
     let data = node
         .service_builder(&service_name(&names.data)?)
-        .publish_subscribe::<T>()
+        .publish_subscribe::<[T]>()
         .subscriber_max_buffer_size(d.subscriber_max_buffer_size)
         .history_size(d.history_size)
         .max_publishers(d.max_publishers)
@@ -282,7 +282,8 @@ fn open_services<T: StreamPayload>(
 pub struct StreamPublisher<T: StreamPayload> {
     key: String,
     // Ports first: fields drop in order, ports before their services.
-    publisher: Publisher<ipc::Service, T, ()>,
+    publisher: Publisher<ipc::Service, [T], ()>,
+    max_slice_len: usize,
     notifier: Notifier<ipc::Service>,
     services: Services<T>,
 }
@@ -306,6 +307,7 @@ impl<T: StreamPayload> StreamPublisher<T> {
             .data
             .publisher_builder()
             .max_loaned_samples(spec.data.publisher_max_loaned_samples)
+            .initial_max_slice_len(spec.data.max_slice_len)
             // Without safe overflow, a full subscriber is waited for.
             .backpressure_strategy(if spec.data.enable_safe_overflow {
                 iceoryx2::prelude::BackpressureStrategy::DiscardData
@@ -335,6 +337,7 @@ impl<T: StreamPayload> StreamPublisher<T> {
         Ok(Self {
             key: key.to_owned(),
             publisher,
+            max_slice_len: spec.data.max_slice_len,
             notifier,
             services,
         })
@@ -350,13 +353,11 @@ impl<T: StreamPayload> StreamPublisher<T> {
         &self.services.names
     }
 
-    /// Writes `value` into a loaned shared-memory sample, sends it and
-    /// notifies the listeners. Returns how many subscribers received it.
+    /// Writes `value` into a loaned shared-memory sample (a batch of one),
+    /// sends it and notifies the listeners. Returns how many subscribers
+    /// received it.
     pub fn publish(&self, value: T) -> Result<usize, PublishError> {
-        let sample = self.publisher.loan_uninit().map_err(PublishError::Loan)?;
-        let sample = sample.write_payload(value);
-        let delivered = sample.send().map_err(PublishError::Send)?;
-        self.notify(delivered)
+        self.publish_with(value, |_| {})
     }
 
     /// Like [`StreamPublisher::publish`], but lets `fill` finish the sample in
@@ -367,10 +368,7 @@ impl<T: StreamPayload> StreamPublisher<T> {
         initial: T,
         fill: impl FnOnce(&mut T),
     ) -> Result<usize, PublishError> {
-        let sample = self.publisher.loan_uninit().map_err(PublishError::Loan)?;
-        let mut sample = sample.write_payload(initial);
-        fill(sample.payload_mut());
-        let delivered = sample.send().map_err(PublishError::Send)?;
+        let delivered = self.send_with(initial, fill)?;
         self.notify(delivered)
     }
 
@@ -379,10 +377,48 @@ impl<T: StreamPayload> StreamPublisher<T> {
     /// (a notification is a system call; subscribers drain everything on
     /// each wake, so one per burst loses nothing).
     pub fn send_with(&self, initial: T, fill: impl FnOnce(&mut T)) -> Result<usize, PublishError> {
-        let sample = self.publisher.loan_uninit().map_err(PublishError::Loan)?;
-        let mut sample = sample.write_payload(initial);
-        fill(sample.payload_mut());
+        let sample = self
+            .publisher
+            .loan_slice_uninit(1)
+            .map_err(PublishError::Loan)?;
+        let mut sample = sample.write_from_fn(|_| initial);
+        if let Some(p) = sample.payload_mut().first_mut() {
+            fill(p);
+        }
         sample.send().map_err(PublishError::Send)
+    }
+
+    /// Sends `values` in batches of at most [`StreamPublisher::max_batch`]
+    /// payloads (one shared-memory sample each), letting `fill` finish each
+    /// payload in place right before its batch is sent; without a
+    /// notification (follow with [`StreamPublisher::notify_subscribers`]).
+    /// Subscribers see the payloads one by one, in order, exactly as if each
+    /// had been sent alone. Returns how many subscribers received the last
+    /// batch (0 for no values).
+    pub fn send_batch(
+        &self,
+        values: &[T],
+        mut fill: impl FnMut(&mut T),
+    ) -> Result<usize, PublishError> {
+        let mut delivered = 0;
+        for chunk in values.chunks(self.max_slice_len.max(1)) {
+            let sample = self
+                .publisher
+                .loan_slice_uninit(chunk.len())
+                .map_err(PublishError::Loan)?;
+            let mut sample = sample.write_from_slice(chunk);
+            for p in sample.payload_mut().iter_mut() {
+                fill(p);
+            }
+            delivered = sample.send().map_err(PublishError::Send)?;
+        }
+        Ok(delivered)
+    }
+
+    /// Payloads one shared-memory sample carries at most (the stream's
+    /// `max_slice_len`).
+    pub fn max_batch(&self) -> usize {
+        self.max_slice_len
     }
 
     /// Wake the subscribers for what [`StreamPublisher::send_with`] sent.
@@ -413,7 +449,7 @@ impl<T: StreamPayload> StreamPublisher<T> {
 /// Not `Send` (iceoryx2 `ipc::Service` ports are not).
 pub struct StreamSubscriber<T: StreamPayload> {
     key: String,
-    subscriber: Subscriber<ipc::Service, T, ()>,
+    subscriber: Subscriber<ipc::Service, [T], ()>,
     listener: Listener<ipc::Service>,
     services: Services<T>,
 }
@@ -518,8 +554,10 @@ impl<T: StreamPayload> StreamSubscriber<T> {
                     source,
                 })?;
             let Some(sample) = sample else { break };
-            on_sample(sample.payload());
-            drained.samples += 1;
+            for p in sample.payload() {
+                on_sample(p);
+            }
+            drained.samples += sample.payload().len();
         }
         Ok(drained)
     }

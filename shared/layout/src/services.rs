@@ -16,8 +16,8 @@
 //! * Inside a station, service names are
 //!   `incline/v<SERVICE_VERSION>/<stream>/<key>` for the data (publish-
 //!   subscribe) service and the same name plus `/event` for its event
-//!   service: `incline/v1/raw/thigh-left`, `incline/v1/raw/thigh-left/event`,
-//!   `incline/v1/estimate/thigh`, `incline/v1/estimate/thigh/event`.
+//!   service: `incline/v2/raw/thigh-left`, `incline/v2/raw/thigh-left/event`,
+//!   `incline/v2/estimate/thigh`, `incline/v2/estimate/thigh/event`.
 //! * A change of any payload layout changes its `type_name` (`/v2`); a change
 //!   of any limit here bumps [`SERVICE_VERSION`], so old and new processes
 //!   never open each other's services with mismatched limits.
@@ -32,7 +32,7 @@ pub const NAMESPACE: &str = "incline";
 
 /// Version of the service definitions (names and limits) in this module.
 /// Bump it whenever a limit below changes.
-pub const SERVICE_VERSION: u32 = 1;
+pub const SERVICE_VERSION: u32 = 2;
 
 /// Suffix of the event service name that belongs to a data service.
 pub const EVENT_SUFFIX: &str = "/event";
@@ -120,9 +120,16 @@ impl Stream {
 /// Limits of a publish-subscribe (data) service and of its ports.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct PubSubLimits {
-    /// Samples each subscriber can queue before the oldest is overwritten
-    /// (the service's maximum, and the buffer every subscriber asks for).
+    /// Iceoryx2 samples (batches) each subscriber can queue before the
+    /// oldest is overwritten (the service's maximum, and the buffer every
+    /// subscriber asks for).
     pub subscriber_max_buffer_size: usize,
+    /// Payloads one iceoryx2 sample carries at most: every service carries
+    /// slices `[T]`, so a burst crosses a process boundary as batches of up
+    /// to this many payloads (one loan, one send, one receive each), while a
+    /// paced stream sends each payload alone, at once. Shared memory per
+    /// publisher grows with `buffer x max_slice_len`.
+    pub max_slice_len: usize,
     /// Samples a publisher keeps and delivers to a subscriber that connects
     /// later.
     pub history_size: usize,
@@ -170,16 +177,20 @@ pub struct ServiceSpec {
     pub event: EventLimits,
 }
 
-/// Raw samples: `incline/v1/raw/<sensor>`, payload [`crate::RawSample`].
+/// Raw samples: `incline/v2/raw/<sensor>`, payload slices of
+/// [`crate::RawSample`].
 ///
-/// 16384 samples of subscriber buffer are 160 s at 100 Hz (40 s at 400 Hz):
-/// a worker may stall that long without losing a sample.
+/// 4096 batches of subscriber buffer: a live device's samples travel one per
+/// batch, so that is 41 s at 100 Hz (10 s at 400 Hz) that a worker may stall
+/// without losing a sample; a replay at full speed sends full batches
+/// (65,536 samples). About 27 MB of shared memory per sensor.
 pub const RAW: ServiceSpec = ServiceSpec {
     stream: Stream::Raw,
     type_name: "incline::RawSample/v1",
     payload_size: RAW_SAMPLE_SIZE,
     data: PubSubLimits {
-        subscriber_max_buffer_size: 16384,
+        subscriber_max_buffer_size: 4096,
+        max_slice_len: BATCH_LEN,
         // A restarted worker starts fresh (it resumes calibration from its
         // checkpoint), so it gets no replay of old samples.
         history_size: 0,
@@ -201,13 +212,17 @@ pub const RAW: ServiceSpec = ServiceSpec {
     },
 };
 
-/// Estimates: `incline/v1/estimate/<segment>`, payload [`crate::Estimate`].
+/// Estimates: `incline/v2/estimate/<segment>`, payload slices of
+/// [`crate::Estimate`]. 1024 batches of buffer (with backpressure, the
+/// buffer only sets how far a worker may run ahead of a slow subscriber);
+/// about 14 MB of shared memory per segment.
 pub const ESTIMATE: ServiceSpec = ServiceSpec {
     stream: Stream::Estimate,
     type_name: "incline::Estimate/v1",
     payload_size: ESTIMATE_SIZE,
     data: PubSubLimits {
-        subscriber_max_buffer_size: 16384,
+        subscriber_max_buffer_size: 1024,
+        max_slice_len: BATCH_LEN,
         // A late dashboard or publisher gets the segment's latest state at
         // once.
         history_size: 1,
@@ -231,6 +246,12 @@ pub const ESTIMATE: ServiceSpec = ServiceSpec {
     },
 };
 
+/// Payloads per iceoryx2 sample at most on every stream
+/// ([`PubSubLimits::max_slice_len`]). Measured on 2 cores: one sample per
+/// send cost about 0.6-0.8 us of CPU per hop; 16 per send amortise the
+/// loan/send/receive to a few tens of ns per payload.
+pub const BATCH_LEN: usize = 16;
+
 /// True when a spec's limits fit together: a buffer at least as large as the
 /// history, a notifier per publisher and a listener per subscriber, room
 /// for every event id. Checked at compile time for [`RAW`] and [`ESTIMATE`].
@@ -239,6 +260,7 @@ pub const fn spec_is_consistent(s: &ServiceSpec) -> bool {
     let e = &s.event;
     d.subscriber_max_buffer_size >= d.history_size
         && d.subscriber_max_buffer_size >= 1
+        && d.max_slice_len >= 1
         && e.max_notifiers >= d.max_publishers
         && e.max_listeners >= d.max_subscribers
         && e.max_nodes >= d.max_nodes
@@ -249,7 +271,7 @@ pub const fn spec_is_consistent(s: &ServiceSpec) -> bool {
 
 const _: () = assert!(spec_is_consistent(&RAW));
 const _: () = assert!(spec_is_consistent(&ESTIMATE));
-// 40 s of raw samples at 100 Hz.
+// 40 s of raw samples at 100 Hz, even unbatched.
 const _: () = assert!(RAW.data.subscriber_max_buffer_size >= 4000);
 
 /// Why a station name, stream key or prefix was refused.
@@ -389,7 +411,7 @@ pub struct ServiceNames {
 }
 
 /// The names of the data and event services of `stream` for `key`, e.g.
-/// `incline/v1/raw/thigh-left` and `incline/v1/raw/thigh-left/event`.
+/// `incline/v2/raw/thigh-left` and `incline/v2/raw/thigh-left/event`.
 pub fn service_names(stream: Stream, key: &str) -> Result<ServiceNames, NameError> {
     validate_key(stream, key)?;
     let data = format!(
@@ -460,16 +482,16 @@ mod tests {
     #[test]
     fn service_names_follow_the_scheme() {
         let n = service_names(Stream::Raw, "thigh-left").expect("valid key");
-        assert_eq!(n.data, "incline/v1/raw/thigh-left");
-        assert_eq!(n.event, "incline/v1/raw/thigh-left/event");
+        assert_eq!(n.data, "incline/v2/raw/thigh-left");
+        assert_eq!(n.event, "incline/v2/raw/thigh-left/event");
         let n = service_names(Stream::Estimate, "Trunk_1").expect("valid key");
-        assert_eq!(n.data, "incline/v1/estimate/Trunk_1");
+        assert_eq!(n.data, "incline/v2/estimate/Trunk_1");
         assert_eq!(
             parse_data_service_name(&n.data),
             Some((Stream::Estimate, "Trunk_1"))
         );
         assert_eq!(parse_data_service_name(&n.event), None);
-        assert_eq!(parse_data_service_name("incline/v2/raw/a"), None);
+        assert_eq!(parse_data_service_name("incline/v1/raw/a"), None);
         assert_eq!(parse_data_service_name("other/v1/raw/a"), None);
     }
 

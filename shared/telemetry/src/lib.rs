@@ -166,47 +166,34 @@ impl StationMetrics {
     }
 
     /// Record one estimate of `segment` from `sensor`, received by the
-    /// publisher at `recv_ns` (host monotonic clock).
+    /// publisher at `recv_ns` (host monotonic clock). Looks every label up;
+    /// for a stream of estimates, resolve them once with
+    /// [`StationMetrics::segment`].
     pub fn observe(&self, sensor: &str, segment: &str, e: &Estimate, recv_ns: u64) {
-        self.samples_total.with_label_values(&[sensor]).inc();
-        let s = |a: u64, b: u64| b.saturating_sub(a) as f64 * 1e-9;
-        if e.host_recv_ns > 0 {
-            self.latency_seconds
-                .with_label_values(&[segment, "device_to_worker"])
-                .observe(s(e.host_recv_ns, e.worker_recv_ns));
-            self.latency_seconds
-                .with_label_values(&[segment, "end_to_end"])
-                .observe(s(e.host_recv_ns, recv_ns));
+        self.segment(sensor, segment).observe(e, recv_ns);
+    }
+
+    /// The metrics of one segment (fed by `sensor`) with their labels
+    /// resolved: observing through it costs atomic updates only, no label
+    /// hashing (measured: the 13 label look-ups per estimate were most of
+    /// the publisher's time per row at full speed).
+    pub fn segment(&self, sensor: &str, segment: &str) -> SegmentMetrics {
+        let axes = ["x", "y", "z"];
+        let lat = |stage: &str| self.latency_seconds.with_label_values(&[segment, stage]);
+        SegmentMetrics {
+            samples_total: self.samples_total.with_label_values(&[sensor]),
+            gaps_total: self.gaps_total.with_label_values(&[sensor]),
+            dropped_total: self.dropped_total.with_label_values(&[sensor]),
+            device_to_worker: lat("device_to_worker"),
+            end_to_end: lat("end_to_end"),
+            worker_to_publisher: lat("worker_to_publisher"),
+            inclination_degrees: self.inclination_degrees.with_label_values(&[segment]),
+            offset_mps2: axes.map(|a| self.offset_mps2.with_label_values(&[segment, a])),
+            offset_sd_mps2: axes.map(|a| self.offset_sd_mps2.with_label_values(&[segment, a])),
+            offset_health_mg: self.offset_health_mg.with_label_values(&[segment]),
+            quasi_static_fraction: self.quasi_static_fraction.with_label_values(&[segment]),
+            last_seq: self.last_seq.with_label_values(&[segment]),
         }
-        self.latency_seconds
-            .with_label_values(&[segment, "worker_to_publisher"])
-            .observe(s(e.worker_send_ns, recv_ns));
-        if e.incl_deg.is_finite() {
-            self.inclination_degrees
-                .with_label_values(&[segment])
-                .set(e.incl_deg);
-        }
-        for (k, axis) in ["x", "y", "z"].iter().enumerate() {
-            self.offset_mps2
-                .with_label_values(&[segment, axis])
-                .set(e.offset_mps2[k]);
-            self.offset_sd_mps2
-                .with_label_values(&[segment, axis])
-                .set(e.offset_sd_mps2[k]);
-        }
-        if e.offset_health_mg.is_finite() {
-            self.offset_health_mg
-                .with_label_values(&[segment])
-                .set(e.offset_health_mg);
-        }
-        if e.quasi_static_fraction.is_finite() {
-            self.quasi_static_fraction
-                .with_label_values(&[segment])
-                .set(e.quasi_static_fraction);
-        }
-        self.last_seq
-            .with_label_values(&[segment])
-            .set(e.seq.min(i64::MAX as u64) as i64);
     }
 
     /// The text exposition (format 0.0.4).
@@ -216,6 +203,66 @@ impl StationMetrics {
             tracing::warn!("encoding metrics: {e}");
         }
         buf
+    }
+}
+
+/// One segment's metrics with their labels resolved
+/// ([`StationMetrics::segment`]).
+#[derive(Clone)]
+pub struct SegmentMetrics {
+    /// `incline_samples_total{sensor}`.
+    pub samples_total: prometheus::IntCounter,
+    /// `incline_gaps_total{sensor}`.
+    pub gaps_total: prometheus::IntCounter,
+    /// `incline_dropped_samples_total{sensor}`.
+    pub dropped_total: prometheus::IntCounter,
+    /// `incline_latency_seconds{segment,stage="device_to_worker"}`.
+    pub device_to_worker: prometheus::Histogram,
+    /// `incline_latency_seconds{segment,stage="end_to_end"}`.
+    pub end_to_end: prometheus::Histogram,
+    /// `incline_latency_seconds{segment,stage="worker_to_publisher"}`.
+    pub worker_to_publisher: prometheus::Histogram,
+    /// `incline_inclination_degrees{segment}`.
+    pub inclination_degrees: prometheus::Gauge,
+    /// `incline_offset_meters_per_second_squared{segment,axis}`, x y z.
+    pub offset_mps2: [prometheus::Gauge; 3],
+    /// `incline_offset_sd_meters_per_second_squared{segment,axis}`, x y z.
+    pub offset_sd_mps2: [prometheus::Gauge; 3],
+    /// `incline_offset_health_mg{segment}`.
+    pub offset_health_mg: prometheus::Gauge,
+    /// `incline_quasi_static_ratio{segment}`.
+    pub quasi_static_fraction: prometheus::Gauge,
+    /// `incline_last_sequence{segment}`.
+    pub last_seq: prometheus::IntGauge,
+}
+
+impl SegmentMetrics {
+    /// Record one estimate received by the publisher at `recv_ns` (host
+    /// monotonic clock).
+    pub fn observe(&self, e: &Estimate, recv_ns: u64) {
+        self.samples_total.inc();
+        let s = |a: u64, b: u64| b.saturating_sub(a) as f64 * 1e-9;
+        if e.host_recv_ns > 0 {
+            self.device_to_worker
+                .observe(s(e.host_recv_ns, e.worker_recv_ns));
+            self.end_to_end.observe(s(e.host_recv_ns, recv_ns));
+        }
+        self.worker_to_publisher
+            .observe(s(e.worker_send_ns, recv_ns));
+        if e.incl_deg.is_finite() {
+            self.inclination_degrees.set(e.incl_deg);
+        }
+        for k in 0..3 {
+            self.offset_mps2[k].set(e.offset_mps2[k]);
+            self.offset_sd_mps2[k].set(e.offset_sd_mps2[k]);
+        }
+        if e.offset_health_mg.is_finite() {
+            self.offset_health_mg.set(e.offset_health_mg);
+        }
+        if e.quasi_static_fraction.is_finite() {
+            self.quasi_static_fraction.set(e.quasi_static_fraction);
+        }
+        self.last_seq.set(e.seq.min(i64::MAX as u64) as i64);
     }
 }
 
