@@ -6,6 +6,7 @@
 //! run time.
 
 mod bench;
+mod decode;
 mod estimate;
 mod evaluate;
 mod input;
@@ -147,6 +148,10 @@ enum Command {
     /// (station process) publisher: recordings and /metrics; started by the supervisor.
     #[command(hide = true)]
     Publisher(incline_station::cli::PublisherArgs),
+    /// Decode a device's byte stream (a capture, or an incline raw
+    /// recording) into one CSV row per sample; rejected frames are skipped
+    /// and counted on stderr.
+    Decode(decode::DecodeArgs),
     /// Benchmarks that print JSON lines.
     Bench {
         #[command(subcommand)]
@@ -201,6 +206,7 @@ fn main() -> ExitCode {
             .map(|s| print!("{s}"))
             .map_err(anyhow::Error::from),
         Command::Bench { what } => bench::run(what),
+        Command::Decode(args) => decode::run(&args),
         Command::Run { station } => station::commands::run_station(&station),
         Command::Replay {
             files,
