@@ -1,0 +1,377 @@
+//! The Grafana dashboard (`deploy/grafana/incline-station.json`) against the
+//! metrics the station exports: every metric a panel or template variable
+//! queries must be one `incline-telemetry` registers, every label it
+//! filters or groups on must be one that metric carries, and the model must
+//! hang together (datasource variable, `segment` variable, defined
+//! variables only). With `promtool` on PATH (Debian package `prometheus`, as
+//! in CI) every expression is also parsed as PromQL.
+//!
+//! `incline-telemetry` is not a dependency of this crate, so the exported
+//! names and labels are read from its source (`shared/telemetry/src/lib.rs`):
+//! each complete `"incline_..."` string literal outside the tests is a
+//! metric name, the `&[...]` array that follows it its labels, and a name
+//! passed to `HistogramOpts::new` is a histogram (exposed as `_bucket`,
+//! `_sum` and `_count`).
+
+use serde_json::Value;
+use std::collections::{BTreeMap, BTreeSet};
+use std::path::PathBuf;
+
+fn repo() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../..")
+}
+
+fn dashboard() -> Value {
+    let path = repo().join("deploy/grafana/incline-station.json");
+    let text = std::fs::read_to_string(&path).expect("read deploy/grafana/incline-station.json");
+    serde_json::from_str(&text).expect("dashboard is JSON")
+}
+
+/// Labels Prometheus itself attaches at scrape time (`deploy/prometheus.yml`).
+const TARGET_LABELS: [&str; 3] = ["job", "instance", "station"];
+
+/// Exposed series names -> their labels, from the telemetry source.
+fn exported() -> BTreeMap<String, BTreeSet<String>> {
+    let path = repo().join("shared/telemetry/src/lib.rs");
+    let src = std::fs::read_to_string(&path).expect("read shared/telemetry/src/lib.rs");
+    let src = src.split("#[cfg(test)]").next().unwrap_or_default();
+    let mut out = BTreeMap::new();
+    let mut from = 0;
+    while let Some(k) = src[from..].find("\"incline_") {
+        let start = from + k + 1;
+        let len = src[start..]
+            .find(|c: char| !(c.is_ascii_alphanumeric() || c == '_'))
+            .unwrap_or(src.len() - start);
+        let name = &src[start..start + len];
+        from = start + len;
+        if !src[from..].starts_with('"') {
+            continue; // not a whole name (a format string, a sample line)
+        }
+        let before = src[..start - 1].trim_end();
+        let histogram = before.ends_with("HistogramOpts::new(");
+        // Its labels: the first `&[...]` after the name.
+        let rest = &src[from..];
+        let labels: BTreeSet<String> = rest
+            .find("&[")
+            .and_then(|a| rest[a..].find(']').map(|b| &rest[a + 2..a + b]))
+            .unwrap_or_default()
+            .split(',')
+            .map(|l| l.trim().trim_matches('"').to_string())
+            .filter(|l| !l.is_empty())
+            .chain(TARGET_LABELS.iter().map(|l| l.to_string()))
+            .collect();
+        if histogram {
+            let mut bucket = labels.clone();
+            bucket.insert("le".into());
+            out.insert(format!("{name}_bucket"), bucket);
+            out.insert(format!("{name}_sum"), labels.clone());
+            out.insert(format!("{name}_count"), labels);
+        } else {
+            out.insert(name.to_string(), labels);
+        }
+    }
+    out
+}
+
+/// Every PromQL string in the dashboard: panel and variable queries, with
+/// where they were found.
+fn queries(v: &Value, at: &str, out: &mut Vec<(String, String)>) {
+    match v {
+        Value::Object(m) => {
+            let here = match m.get("title").and_then(Value::as_str) {
+                Some(t) => format!("{at}/{t}"),
+                None => at.to_string(),
+            };
+            let is_query_var = m.get("type").and_then(Value::as_str) == Some("query");
+            for (k, x) in m {
+                match (k.as_str(), x) {
+                    ("expr", Value::String(s)) => out.push((here.clone(), s.clone())),
+                    ("definition", Value::String(s)) if is_query_var => {
+                        out.push((here.clone(), s.clone()))
+                    }
+                    ("query", Value::String(s)) if is_query_var => {
+                        out.push((here.clone(), s.clone()))
+                    }
+                    _ => queries(x, &here, out),
+                }
+            }
+        }
+        Value::Array(a) => a.iter().for_each(|x| queries(x, at, out)),
+        _ => {}
+    }
+}
+
+fn all_queries() -> Vec<(String, String)> {
+    let mut q = Vec::new();
+    queries(&dashboard(), "", &mut q);
+    q
+}
+
+fn is_ident(c: char) -> bool {
+    c.is_ascii_alphanumeric() || c == '_' || c == ':'
+}
+
+/// A query's `incline_*` series with the label names each is filtered on,
+/// and the label names of its `by (...)` clauses.
+struct Parsed {
+    series: Vec<(String, Vec<String>)>,
+    grouping: Vec<String>,
+}
+
+fn parse(expr: &str) -> Parsed {
+    let chars: Vec<char> = expr.chars().collect();
+    let mut series = Vec::new();
+    let mut grouping = Vec::new();
+    let mut i = 0;
+    while i < chars.len() {
+        let c = chars[i];
+        if c == '"' {
+            // A string (label value): skip it.
+            i += 1;
+            while i < chars.len() && chars[i] != '"' {
+                i += if chars[i] == '\\' { 2 } else { 1 };
+            }
+            i += 1;
+            continue;
+        }
+        if !is_ident(c) || c.is_ascii_digit() || (i > 0 && chars[i - 1] == '$') {
+            i += 1;
+            continue;
+        }
+        let start = i;
+        while i < chars.len() && is_ident(chars[i]) {
+            i += 1;
+        }
+        let word: String = chars[start..i].iter().collect();
+        let mut j = i;
+        while j < chars.len() && chars[j] == ' ' {
+            j += 1;
+        }
+        if word.starts_with("incline_") {
+            let mut labels = Vec::new();
+            if chars.get(j) == Some(&'{') {
+                let close = chars[j..]
+                    .iter()
+                    .position(|&c| c == '}')
+                    .expect("selector closed");
+                let inner: String = chars[j + 1..j + close].iter().collect();
+                for matcher in split_outside_quotes(&inner) {
+                    let name: String = matcher
+                        .trim()
+                        .chars()
+                        .take_while(|&c| is_ident(c))
+                        .collect();
+                    if !name.is_empty() {
+                        labels.push(name);
+                    }
+                }
+                i = j + close + 1;
+            }
+            series.push((word, labels));
+        } else if (word == "by" || word == "without") && chars.get(j) == Some(&'(') {
+            let close = chars[j..]
+                .iter()
+                .position(|&c| c == ')')
+                .expect("grouping closed");
+            let inner: String = chars[j + 1..j + close].iter().collect();
+            grouping.extend(
+                inner
+                    .split(',')
+                    .map(|l| l.trim().to_string())
+                    .filter(|l| !l.is_empty()),
+            );
+            i = j + close + 1;
+        }
+    }
+    Parsed { series, grouping }
+}
+
+fn split_outside_quotes(s: &str) -> Vec<String> {
+    let (mut parts, mut cur, mut quoted, mut escaped) = (Vec::new(), String::new(), false, false);
+    for c in s.chars() {
+        match c {
+            _ if escaped => escaped = false,
+            '\\' if quoted => escaped = true,
+            '"' => quoted = !quoted,
+            ',' if !quoted => {
+                parts.push(std::mem::take(&mut cur));
+                continue;
+            }
+            _ => {}
+        }
+        cur.push(c);
+    }
+    parts.push(cur);
+    parts
+}
+
+#[test]
+fn the_source_scan_finds_the_station_metrics() {
+    let names = exported();
+    for n in [
+        "incline_samples_total",
+        "incline_inclination_degrees",
+        "incline_last_sequence",
+        "incline_latency_seconds_bucket",
+        "incline_latency_seconds_count",
+    ] {
+        assert!(names.contains_key(n), "{n} not found in {names:?}");
+    }
+    assert!(!names.contains_key("incline_latency_seconds"));
+    let bucket = &names["incline_latency_seconds_bucket"];
+    for l in ["segment", "stage", "le"] {
+        assert!(bucket.contains(l), "{bucket:?}");
+    }
+    assert!(names["incline_samples_total"].contains("sensor"));
+    assert!(!names["incline_samples_total"].contains("segment"));
+}
+
+#[test]
+fn every_metric_in_the_dashboard_is_exported_with_its_labels() {
+    let names = exported();
+    let queries = all_queries();
+    assert!(queries.len() >= 10, "only {} queries found", queries.len());
+    let mut used = BTreeSet::new();
+    for (at, expr) in &queries {
+        let p = parse(expr);
+        assert!(
+            !p.series.is_empty(),
+            "{at}: `{expr}` queries no incline_ metric"
+        );
+        let mut labels_here = BTreeSet::new();
+        for (metric, filtered) in &p.series {
+            let Some(labels) = names.get(metric) else {
+                panic!("{at}: `{expr}` uses {metric}, which the station does not export (exported: {:?})", names.keys());
+            };
+            for l in filtered {
+                assert!(
+                    labels.contains(l),
+                    "{at}: `{expr}` filters {metric} on label {l}, which it does not carry ({labels:?})"
+                );
+            }
+            labels_here.extend(labels.iter().cloned());
+            used.insert(metric.clone());
+        }
+        for l in &p.grouping {
+            assert!(
+                labels_here.contains(l),
+                "{at}: `{expr}` groups by {l}, which none of its metrics carries"
+            );
+        }
+    }
+    // Each family the brief asks for is on the dashboard.
+    for n in [
+        "incline_inclination_degrees",
+        "incline_offset_meters_per_second_squared",
+        "incline_offset_sd_meters_per_second_squared",
+        "incline_offset_health_mg",
+        "incline_quasi_static_ratio",
+        "incline_latency_seconds_bucket",
+        "incline_samples_total",
+        "incline_gaps_total",
+        "incline_dropped_samples_total",
+        "incline_process_restarts_total",
+        "incline_last_sequence",
+    ] {
+        assert!(used.contains(n), "no panel shows {n}");
+    }
+}
+
+#[test]
+fn the_dashboard_model_hangs_together() {
+    let d = dashboard();
+    assert!(d["schemaVersion"].as_u64().is_some_and(|v| v >= 36));
+    assert!(d["uid"].as_str().is_some_and(|u| !u.is_empty()));
+    let vars = d["templating"]["list"].as_array().expect("templating.list");
+    let var = |name: &str| {
+        vars.iter()
+            .find(|v| v["name"] == name)
+            .unwrap_or_else(|| panic!("no template variable {name}"))
+    };
+    assert_eq!(var("DS_PROMETHEUS")["type"], "datasource");
+    assert_eq!(var("DS_PROMETHEUS")["query"], "prometheus");
+    assert_eq!(
+        var("segment")["definition"],
+        "label_values(incline_inclination_degrees, segment)"
+    );
+    let defined: BTreeSet<&str> = vars.iter().filter_map(|v| v["name"].as_str()).collect();
+
+    let panels = d["panels"].as_array().expect("panels");
+    let mut ids = BTreeSet::new();
+    let mut targets = 0;
+    for p in panels {
+        let title = p["title"].as_str().unwrap_or("?");
+        assert!(ids.insert(p["id"].as_u64()), "duplicate panel id: {title}");
+        for k in ["x", "y", "w", "h"] {
+            assert!(p["gridPos"][k].is_u64(), "{title}: gridPos.{k}");
+        }
+        if p["type"] == "row" {
+            if let Some(r) = p["repeat"].as_str() {
+                assert!(
+                    defined.contains(r),
+                    "row {title} repeats over undefined {r}"
+                );
+            }
+            continue;
+        }
+        assert_eq!(p["datasource"]["uid"], "${DS_PROMETHEUS}", "{title}");
+        let ts = p["targets"].as_array().expect("targets");
+        assert!(!ts.is_empty(), "{title}: no targets");
+        for t in ts {
+            targets += 1;
+            assert_eq!(t["datasource"]["uid"], "${DS_PROMETHEUS}", "{title}");
+            assert!(t["expr"].is_string(), "{title}: target without expr");
+        }
+    }
+    assert!(targets >= 10);
+    for (at, expr) in all_queries() {
+        for (k, _) in expr.match_indices('$') {
+            let name: String = expr[k + 1..]
+                .trim_start_matches('{')
+                .chars()
+                .take_while(|&c| is_ident(c))
+                .collect();
+            assert!(
+                defined.contains(name.as_str()) || name.starts_with("__"),
+                "{at}: `{expr}` uses undefined variable ${name}"
+            );
+        }
+    }
+}
+
+#[test]
+fn every_expression_is_promql() {
+    if std::process::Command::new("promtool")
+        .arg("--version")
+        .output()
+        .is_err()
+    {
+        eprintln!("promtool not on PATH (Debian package prometheus): PromQL syntax not checked");
+        return;
+    }
+    let mut rules = String::from("groups:\n  - name: dashboard\n    rules:\n");
+    for (k, (_, expr)) in all_queries().iter().enumerate() {
+        if expr.starts_with("label_values(") {
+            continue; // a Grafana function, not PromQL
+        }
+        let expr = expr.replace("$segment", ".*").replace("$sensor", ".*");
+        let quoted = serde_json::to_string(&expr).expect("quote");
+        rules.push_str(&format!(
+            "      - record: dashboard:q{k}\n        expr: {quoted}\n"
+        ));
+    }
+    let path = std::env::temp_dir().join(format!("incline-dashboard-{}.yml", std::process::id()));
+    std::fs::write(&path, rules).expect("write rules");
+    let out = std::process::Command::new("promtool")
+        .args(["check", "rules"])
+        .arg(&path)
+        .output()
+        .expect("promtool");
+    let _ = std::fs::remove_file(&path);
+    assert!(
+        out.status.success(),
+        "promtool check rules: {}{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+}
