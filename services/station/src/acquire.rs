@@ -52,8 +52,13 @@ pub struct TransportSample {
     pub sample: Sample,
     /// `raw_flags` the transport knows (gap, corrupt bytes skipped, replayed).
     pub flags: u32,
-    /// Device counter (here: the sample's index in the recording).
+    /// Device counter (for a recording: the sample's index in it).
     pub device_counter: u64,
+    /// Temperature, degrees Celsius, when the device reports it.
+    pub temperature_c: Option<f64>,
+    /// Host `CLOCK_MONOTONIC` ns when the bytes of this sample were read
+    /// (0: stamp at publication, as for a recording).
+    pub host_recv_ns: u64,
 }
 
 /// A source of decoded samples: a recording file, a serial port, a HID
@@ -61,34 +66,87 @@ pub struct TransportSample {
 pub trait Transport {
     /// What the transport reads from, for messages.
     fn describe(&self) -> String;
-    /// The next sample; `Ok(None)` at the end of the stream.
+    /// The next sample; `Ok(None)` at the end of the stream (or, for a live
+    /// device, on SIGINT/SIGTERM). A live transport blocks until a sample
+    /// arrives.
     fn next_sample(&mut self) -> anyhow::Result<Option<TransportSample>>;
+
+    /// A live device sets its own pace: acquisition publishes each sample as
+    /// it arrives, whatever `--speed` says.
+    fn is_live(&self) -> bool {
+        false
+    }
+
+    /// What the transport saw (connections, gaps, rejected frames), for the
+    /// report at exit; `None` when it has nothing to add.
+    fn summary(&self) -> Option<String> {
+        None
+    }
 }
 
-/// Replays a recording: CSV (`t,ax,ay,az[,wx,wy,wz]`) or Axivity `.cwa`,
-/// decoded whole by `incline_devices` (the decoders are pure and fast).
+/// Replays a recording: CSV (`t,ax,ay,az[,wx,wy,wz]`), Axivity `.cwa`
+/// (decoded whole by `incline_devices`; the decoders are pure and fast) or
+/// an incline raw recording of a live device (replayed through the same
+/// protocol code, [`crate::rawreplay`]).
 #[derive(Debug)]
 pub struct FileTransport {
     path: PathBuf,
-    samples: Vec<Sample>,
+    samples: Vec<TransportSample>,
     pos: usize,
 }
 
 impl FileTransport {
-    /// Reads and decodes `path` (`.cwa` by extension, otherwise CSV).
-    /// Unreadable or undecodable files are configuration errors.
+    /// Reads and decodes `path` (a raw recording or `.cwa` by content,
+    /// otherwise CSV). Unreadable or undecodable files are configuration
+    /// errors.
     pub fn open(path: &Path) -> anyhow::Result<Self> {
         let bytes = std::fs::read(path)
             .with_context(|| format!("reading {}", path.display()))
             .map_err(config_err)?;
-        let is_cwa = path
+        let replayed = |s: Sample, i: usize| TransportSample {
+            sample: s,
+            flags: raw_flags::REPLAYED,
+            device_counter: i as u64,
+            temperature_c: None,
+            host_recv_ns: 0,
+        };
+        let samples = if incline_devices::rawrec::looks_like_raw_recording(&bytes) {
+            let r = crate::rawreplay::replay(&bytes)
+                .with_context(|| format!("replaying {}", path.display()))
+                .map_err(config_err)?;
+            eprintln!(
+                "incline-acquire: {}: raw recording, {} sessions, {} connections, {} samples, {} gaps; blocks: {}; rejected frames: {}",
+                path.display(),
+                r.sessions,
+                r.connections,
+                r.samples.len(),
+                r.gaps,
+                r.report,
+                r.rejections
+            );
+            for p in &r.problems {
+                eprintln!("incline-acquire: {}: {p}", path.display());
+            }
+            r.samples
+                .into_iter()
+                .map(|mut s| {
+                    s.flags |= raw_flags::REPLAYED;
+                    s.host_recv_ns = 0;
+                    s
+                })
+                .collect()
+        } else if path
             .extension()
-            .is_some_and(|e| e.eq_ignore_ascii_case("cwa"));
-        let samples = if is_cwa {
+            .is_some_and(|e| e.eq_ignore_ascii_case("cwa"))
+        {
             incline_devices::cwa::decode(&bytes)
                 .with_context(|| format!("decoding {}", path.display()))
                 .map_err(config_err)?
                 .samples
+                .into_iter()
+                .enumerate()
+                .map(|(i, s)| replayed(s, i))
+                .collect()
         } else {
             let (samples, report) = incline_devices::csv::decode(&bytes)
                 .with_context(|| format!("decoding {}", path.display()))
@@ -101,6 +159,10 @@ impl FileTransport {
                 );
             }
             samples
+                .into_iter()
+                .enumerate()
+                .map(|(i, s)| replayed(s, i))
+                .collect()
         };
         Ok(Self {
             path: path.to_path_buf(),
@@ -129,13 +191,8 @@ impl Transport for FileTransport {
         let Some(s) = self.samples.get(self.pos) else {
             return Ok(None);
         };
-        let t = TransportSample {
-            sample: *s,
-            flags: raw_flags::REPLAYED,
-            device_counter: self.pos as u64,
-        };
         self.pos += 1;
-        Ok(Some(t))
+        Ok(Some(*s))
     }
 }
 
@@ -310,7 +367,8 @@ pub fn run(
     // (a notification is a system call); paced, every sample is announced.
     // At full speed they also travel in batches (one shared-memory sample
     // per `BATCH_LEN` raw samples).
-    let burst = matches!(cfg.speed, Speed::Max);
+    let live = transport.is_live();
+    let burst = matches!(cfg.speed, Speed::Max) && !live;
     let mut unannounced = 0usize;
     let mut batch: Vec<RawSample> = Vec::with_capacity(BATCH_LEN);
     let send_batch = |batch: &mut Vec<RawSample>, n: &mut usize| -> anyhow::Result<()> {
@@ -342,7 +400,9 @@ pub fn run(
             report.elapsed_s = start.elapsed().as_secs_f64();
             return Ok(report);
         }
-        match cfg.speed {
+        let speed = if live { Speed::Factor(1.0) } else { cfg.speed };
+        match speed {
+            Speed::Factor(_) if live => {}
             Speed::Factor(f) if ts.sample.t.is_finite() => {
                 let t0 = *t0.get_or_insert(ts.sample.t);
                 let due = Duration::try_from_secs_f64(((ts.sample.t - t0) / f).max(0.0))
@@ -379,8 +439,16 @@ pub fn run(
             }
         }
         let mut raw = convert::raw_sample(cfg.sensor_id, ts.device_counter, &ts.sample, ts.flags);
+        if let Some(temp) = ts.temperature_c.filter(|t| t.is_finite()) {
+            raw.temperature_c = temp;
+            raw.flags |= raw_flags::HAS_TEMPERATURE;
+        }
         raw.seq = seq;
-        raw.host_recv_ns = monotonic_ns();
+        raw.host_recv_ns = if ts.host_recv_ns > 0 {
+            ts.host_recv_ns
+        } else {
+            monotonic_ns()
+        };
         if burst {
             batch.push(raw);
             if batch.len() >= BATCH_LEN {

@@ -47,9 +47,51 @@ pub struct AcquireArgs {
     /// Station-wide sensor number.
     #[arg(long, default_value_t = 0)]
     pub sensor_id: u32,
-    /// The recording (CSV `t,ax,ay,az[,wx,wy,wz]` or Axivity `.cwa`).
+    /// Source: a recording (CSV `t,ax,ay,az[,wx,wy,wz]` or Axivity `.cwa`).
+    #[arg(long, group = "source", required_unless_present_any = ["serial", "hid"])]
+    pub file: Option<PathBuf>,
+    /// Source: a serial port (prefer /dev/serial/by-id/... names), decoded
+    /// with `--protocol`.
+    #[arg(long, group = "source")]
+    pub serial: Option<PathBuf>,
+    /// Source: a USB-HID sensor, `VID:PID[:SERIAL]` (hex ids), or `fake`
+    /// (an emulated accelerometer in this process, for tests and demos).
+    #[arg(long, group = "source")]
+    pub hid: Option<String>,
+    /// Device protocol of a serial or HID source: xbus, shimmer, line,
+    /// hid-sensor.
     #[arg(long)]
-    pub file: PathBuf,
+    pub protocol: Option<incline_devices::protocols::ProtocolKind>,
+    /// The protocol's settings as TOML text (the station file's
+    /// `[sensor.settings]` table).
+    #[arg(long, default_value = "")]
+    pub settings: String,
+    /// Serial baud rate.
+    #[arg(long, default_value_t = 115_200)]
+    pub baud: u32,
+    /// Serial data bits.
+    #[arg(long, default_value_t = 8)]
+    pub data_bits: u8,
+    /// Serial parity: none, odd, even.
+    #[arg(long, default_value = "none")]
+    pub parity: String,
+    /// Serial stop bits.
+    #[arg(long, default_value_t = 1)]
+    pub stop_bits: u8,
+    /// Serial flow control: none, software, hardware.
+    #[arg(long, default_value = "none")]
+    pub flow_control: String,
+    /// Record the raw transport bytes of a serial or HID source here
+    /// (appended, checksummed blocks; `incline decode` and `--file` replay
+    /// them).
+    #[arg(long)]
+    pub record_raw: Option<PathBuf>,
+    /// Longest wait between reconnection attempts, s.
+    #[arg(long, default_value_t = 1.0)]
+    pub reconnect_max_s: f64,
+    /// Sample rate of the fake HID device, Hz.
+    #[arg(long, default_value_t = 100.0)]
+    pub fake_rate: f64,
     /// `max` (as fast as the pipeline takes) or N (N x real time).
     #[arg(long, default_value = "1")]
     pub speed: Speed,
@@ -137,9 +179,110 @@ pub fn run_publisher(args: PublisherArgs) -> i32 {
     exit_code("incline-publisher", &publisher_main(args))
 }
 
+/// The transport an acquisition's arguments name.
+pub fn transport_from_args(args: &AcquireArgs) -> anyhow::Result<Box<dyn acquire::Transport>> {
+    use incline_devices::protocols::{ProtocolKind, ProtocolSettings};
+    let settings = |kind: ProtocolKind| -> anyhow::Result<(ProtocolSettings, String)> {
+        let table = toml::Deserializer::parse(&args.settings)
+            .map_err(|e| config_err(anyhow::anyhow!("--settings: {e}")))?;
+        let s = ProtocolSettings::deserialize(kind, table)
+            .map_err(|e| config_err(anyhow::anyhow!("{kind} settings: {e}")))?;
+        Ok((s, args.settings.clone()))
+    };
+    let live_cfg = |protocol: ProtocolSettings, text: String, source: String| {
+        let mut c = crate::live::LiveConfig::new(protocol, source);
+        c.settings_text = text;
+        c.sensor = args.sensor.clone();
+        c.record_raw = args.record_raw.clone();
+        c.reconnect_max =
+            std::time::Duration::from_secs_f64(args.reconnect_max_s.clamp(0.05, 3600.0));
+        c
+    };
+    if let Some(file) = &args.file {
+        return Ok(Box::new(FileTransport::open(file)?));
+    }
+    if let Some(port) = &args.serial {
+        let kind = args.protocol.ok_or_else(|| {
+            config_err(anyhow::anyhow!(
+                "--serial needs --protocol (xbus, shimmer or line)"
+            ))
+        })?;
+        if !kind.is_serial() {
+            return Err(config_err(anyhow::anyhow!(
+                "--protocol {kind} is a HID protocol: use --hid"
+            )));
+        }
+        let (protocol, text) = settings(kind)?;
+        let ss = crate::serial::SerialSettings {
+            port: port.clone(),
+            baud: args.baud,
+            data_bits: args.data_bits,
+            parity: args.parity.clone(),
+            stop_bits: args.stop_bits,
+            flow_control: args.flow_control.clone(),
+        };
+        let link = crate::serial::SerialLink::new(ss)?;
+        let source = format!("serial {} at {} baud", port.display(), args.baud);
+        return Ok(Box::new(crate::live::LiveTransport::new(
+            link,
+            live_cfg(protocol, text, source),
+        )?));
+    }
+    if let Some(hid) = &args.hid {
+        let kind = args.protocol.unwrap_or(ProtocolKind::HidSensor);
+        if kind != ProtocolKind::HidSensor {
+            return Err(config_err(anyhow::anyhow!(
+                "--hid reads HID Sensor accelerometers: --protocol hid-sensor, not {kind}"
+            )));
+        }
+        let (protocol, text) = settings(kind)?;
+        let ProtocolSettings::HidSensor(hs) = &protocol else {
+            return Err(config_err(anyhow::anyhow!("hid settings")));
+        };
+        let (backend, selector): (Box<dyn crate::hid::HidBackend>, crate::hid::HidSelector) =
+            if hid == "fake" {
+                let rate = args.fake_rate;
+                (
+                    Box::new(crate::hid::FakeHidBackend::new(rate, fake_motion())),
+                    crate::hid::HidSelector {
+                        vendor_id: 0,
+                        product_id: 0,
+                        serial: Some("fake".into()),
+                    },
+                )
+            } else {
+                (
+                    Box::new(crate::hid::HidApiBackend::new()),
+                    hid.parse()
+                        .map_err(|e: String| config_err(anyhow::anyhow!("--hid {e}")))?,
+                )
+            };
+        let source = selector.to_string();
+        let link = crate::hid::HidLink::new(backend, selector, hs.clone());
+        return Ok(Box::new(crate::live::LiveTransport::new(
+            link,
+            live_cfg(protocol, text, source),
+        )?));
+    }
+    Err(config_err(anyhow::anyhow!(
+        "no source: give --file, --serial or --hid"
+    )))
+}
+
+/// The fake HID device's motion: a slow sway of the trunk (about 10 degrees
+/// at 0.1 Hz) with a little tremor, at rest offset-free.
+fn fake_motion() -> crate::hid::Motion {
+    std::sync::Arc::new(|t: f64| {
+        let a = 0.17 * (2.0 * std::f64::consts::PI * 0.1 * t).sin();
+        let g = 9.81;
+        let tremor = 0.05 * (2.0 * std::f64::consts::PI * 7.0 * t).sin();
+        [g * a.cos(), g * a.sin() + tremor, 0.0]
+    })
+}
+
 fn acquire_main(args: AcquireArgs) -> anyhow::Result<()> {
     let station = crate::station_from_env()?;
-    let mut transport = FileTransport::open(&args.file)?;
+    let mut transport = transport_from_args(&args)?;
     let cfg = AcquireConfig {
         sensor: args.sensor,
         sensor_id: args.sensor_id,
@@ -147,7 +290,11 @@ fn acquire_main(args: AcquireArgs) -> anyhow::Result<()> {
         ack_segment: args.ack_segment,
         wait_subscribers: args.wait_subscribers,
     };
-    let r = acquire::run(&station, &cfg, &mut transport)?;
+    let r = acquire::run(&station, &cfg, transport.as_mut());
+    if let Some(summary) = transport.summary() {
+        eprintln!("incline-acquire {}: {summary}", cfg.sensor);
+    }
+    let r = r?;
     if r.elapsed_s > 0.0 {
         eprintln!(
             "incline-acquire {}: published {} samples in {:.3} s ({:.0} samples/s){}",

@@ -26,7 +26,12 @@ pub mod acquire;
 pub mod checkpoint;
 pub mod cli;
 pub mod convert;
+pub mod hid;
+pub mod live;
+pub mod rawreplay;
+pub mod rawsink;
 pub mod recorder;
+pub mod serial;
 pub mod worker;
 
 /// Exit code: the process finished cleanly (end of stream, SIGTERM).

@@ -15,8 +15,12 @@ pub fn run(
     params: Option<&Path>,
     axis: Option<Axis>,
     saturation: Option<f64>,
+    rate: Option<f64>,
 ) -> Result<()> {
     let mut p = input::load_params(params)?;
+    if let Some(r) = rate {
+        p.sample_rate_hz = Some(r);
+    }
     if let Some(a) = axis {
         p.reference_axis = a;
     }

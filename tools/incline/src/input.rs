@@ -1,5 +1,6 @@
-//! Loading recordings: CSV or Axivity `.cwa`, chosen by content (the `MD`
-//! header) rather than by name, with what was skipped reported on stderr.
+//! Loading recordings: CSV, Axivity `.cwa` or an incline raw recording of a
+//! live device, chosen by content (the `MD` header, the raw blocks) rather
+//! than by name, with what was skipped reported on stderr.
 
 use anyhow::{Context, Result};
 use incline_filter::Sample;
@@ -18,6 +19,31 @@ pub struct Recording {
 /// Read a CSV or `.cwa` file.
 pub fn load(path: &Path) -> Result<Recording> {
     let bytes = std::fs::read(path).with_context(|| format!("reading {}", path.display()))?;
+    if incline_devices::rawrec::looks_like_raw_recording(&bytes) {
+        let r = incline_station::rawreplay::replay(&bytes)
+            .with_context(|| format!("replaying {}", path.display()))?;
+        let mut problems = r.problems.clone();
+        if r.report.bad_blocks > 0 || r.report.torn_tail_bytes > 0 {
+            problems.push(format!("blocks: {}", r.report));
+        }
+        if r.rejections.total() > 0 {
+            problems.push(format!("rejected frames: {}", r.rejections));
+        }
+        let summary = format!(
+            "{}: raw recording ({}), {} sessions, {} connections, {} samples, {} gaps",
+            path.display(),
+            r.protocol.map(|p| p.name()).unwrap_or("?"),
+            r.sessions,
+            r.connections,
+            r.samples.len(),
+            r.gaps
+        );
+        return Ok(Recording {
+            samples: r.samples.into_iter().map(|s| s.sample).collect(),
+            summary,
+            problems,
+        });
+    }
     let is_cwa = bytes.len() >= 2 && &bytes[..2] == b"MD";
     if is_cwa {
         let rec = incline_devices::cwa::decode(&bytes)

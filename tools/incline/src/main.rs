@@ -7,6 +7,8 @@
 
 mod bench;
 mod decode;
+mod devices;
+mod emulate;
 mod estimate;
 mod evaluate;
 mod input;
@@ -38,8 +40,9 @@ struct Cli {
 enum Command {
     /// Estimate inclination and offset for every sample of a recording.
     ///
-    /// INPUT is a CSV with header `t,ax,ay,az[,wx,wy,wz]` (s, m/s^2, rad/s) or
-    /// an Axivity .cwa file (AX3/AX6). OUT gets one row per input sample:
+    /// INPUT is a CSV with header `t,ax,ay,az[,wx,wy,wz]` (s, m/s^2, rad/s),
+    /// an Axivity .cwa file (AX3/AX6), or a station's raw recording of a live
+    /// device (state_dir/raw/<sensor>.raw, replayed through its decoder). OUT gets one row per input sample:
     /// `t,incl_deg,upx,upy,upz,bx,by,bz,sbx,sby,sbz,pitch_deg,roll_deg,fax,fay,faz,flags`
     /// (up = -g/|g| in the sensor frame; b = offset estimate and sb its
     /// standard deviation, m/s^2; fa = free acceleration; flags: 1 non-finite,
@@ -66,6 +69,11 @@ enum Command {
         /// saturated and not used (e.g. 78.5 for +-8 g).
         #[arg(long)]
         saturation: Option<f64>,
+        /// Sample rate the filter assumes, Hz (default: from the time
+        /// stamps; give the station's `rate_hz` to reproduce its estimates
+        /// exactly).
+        #[arg(long)]
+        rate: Option<f64>,
     },
     /// Identify the acceleration model and noise levels from a recording with
     /// a reference orientation; writes a parameter file for `--params`.
@@ -152,6 +160,16 @@ enum Command {
     /// recording) into one CSV row per sample; rejected frames are skipped
     /// and counted on stderr.
     Decode(decode::DecodeArgs),
+    /// Emulate a serial device on a pseudo-terminal: prints the terminal's
+    /// path as the first line on stdout, then behaves like the device there
+    /// (answers its configuration, streams simulated motion at its rate).
+    ///
+    /// Example: `incline emulate xbus --pty --scenario crate --link /tmp/mti`
+    /// then a station file with `port = "/tmp/mti"`.
+    Emulate(emulate::EmulateArgs),
+    /// List serial ports (with USB ids where the system knows them) and HID
+    /// devices that look like accelerometers.
+    Devices,
     /// Benchmarks that print JSON lines.
     Bench {
         #[command(subcommand)]
@@ -189,7 +207,16 @@ fn main() -> ExitCode {
             params,
             axis,
             saturation,
-        } => estimate::run(&input, &output, method, params.as_deref(), axis, saturation),
+            rate,
+        } => estimate::run(
+            &input,
+            &output,
+            method,
+            params.as_deref(),
+            axis,
+            saturation,
+            rate,
+        ),
         Command::Identify {
             recording,
             truth,
@@ -207,6 +234,8 @@ fn main() -> ExitCode {
             .map_err(anyhow::Error::from),
         Command::Bench { what } => bench::run(what),
         Command::Decode(args) => decode::run(&args),
+        Command::Emulate(args) => emulate::run(&args),
+        Command::Devices => devices::run(),
         Command::Run { station } => station::commands::run_station(&station),
         Command::Replay {
             files,

@@ -17,7 +17,7 @@ fn vec3(s: &str) -> Result<[f64; 3], String> {
     }
 }
 
-fn scenario(s: &str) -> Result<Scenario, String> {
+pub fn scenario(s: &str) -> Result<Scenario, String> {
     match s {
         "crate" => Ok(Scenario::Crate),
         "adl" => Ok(Scenario::Adl),
@@ -25,7 +25,7 @@ fn scenario(s: &str) -> Result<Scenario, String> {
     }
 }
 
-fn segment(s: &str) -> Result<Segment, String> {
+pub fn segment(s: &str) -> Result<Segment, String> {
     match s {
         "trunk" => Ok(Segment::Trunk),
         "pelvis" => Ok(Segment::Pelvis),

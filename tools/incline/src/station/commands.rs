@@ -2,7 +2,7 @@
 //! pipeline`: the supervisor driven from a station file, from a list of
 //! recordings, from the simulator, or as a measurement.
 
-use super::config::{self, Policy, Restart, Segment, Sensor, StationConfig};
+use super::config::{self, Policy, Restart, Segment, Sensor, SensorSource, StationConfig};
 use super::supervisor::{self, RunOptions};
 use anyhow::{bail, Context, Result};
 use incline_ipc::{EstimateSubscriber, EventLoop, Flow, StopSignal, StreamEvent};
@@ -46,8 +46,10 @@ pub(crate) fn file_station(
         sensors.push(Sensor {
             name: format!("{seg}-src"),
             id: i as u32,
-            path: path.clone(),
-            speed: speed.to_string(),
+            source: SensorSource::File {
+                path: path.clone(),
+                speed: speed.to_string(),
+            },
             rate_hz,
         });
         segments.push(Segment {

@@ -61,7 +61,9 @@ impl Default for RestartSection {
 pub struct SensorSection {
     /// Sensor name (stream key): `[a-z0-9-]`.
     pub name: String,
-    /// Transport: `file` (a CSV or .cwa recording replayed).
+    /// Transport: `file` (a CSV, .cwa or raw recording replayed),
+    /// `serial` (a serial port: USB-serial, Bluetooth SPP) or `hid` (a
+    /// USB-HID sensor).
     pub kind: String,
     /// `file`: the recording.
     #[serde(default)]
@@ -69,9 +71,46 @@ pub struct SensorSection {
     /// `file`: replay speed, `"max"` or a factor of real time (default "1").
     #[serde(default)]
     pub speed: Option<String>,
-    /// Sample rate, Hz (default: from the file's time stamps).
+    /// Sample rate, Hz (default: from the file's time stamps, or the
+    /// device protocol's rate).
     #[serde(default)]
     pub rate_hz: Option<f64>,
+    /// `serial`/`hid`: the device protocol (`xbus`, `shimmer`, `line`;
+    /// `hid-sensor` for `hid`).
+    #[serde(default)]
+    pub protocol: Option<String>,
+    /// `serial`/`hid`: the protocol's settings table.
+    #[serde(default)]
+    pub settings: Option<toml::Value>,
+    /// `serial`: the port (prefer /dev/serial/by-id/... names).
+    #[serde(default)]
+    pub port: Option<PathBuf>,
+    /// `serial`: baud rate (default 115200).
+    #[serde(default)]
+    pub baud: Option<u32>,
+    /// `serial`: data bits (default 8).
+    #[serde(default)]
+    pub data_bits: Option<u8>,
+    /// `serial`: parity, none/odd/even (default none).
+    #[serde(default)]
+    pub parity: Option<String>,
+    /// `serial`: stop bits (default 1).
+    #[serde(default)]
+    pub stop_bits: Option<u8>,
+    /// `serial`: flow control, none/software/hardware (default none).
+    #[serde(default)]
+    pub flow_control: Option<String>,
+    /// `hid`: `VID:PID[:SERIAL]` in hex, or `fake` (an emulated device).
+    #[serde(default)]
+    pub hid: Option<String>,
+    /// `serial`/`hid`: record the raw transport bytes to
+    /// state_dir/raw/<name>.raw (default true).
+    #[serde(default)]
+    pub record_raw: Option<bool>,
+    /// `serial`/`hid`: longest wait between reconnection attempts, s
+    /// (default 1).
+    #[serde(default)]
+    pub reconnect_max_s: Option<f64>,
 }
 
 /// `[[segment]]`: one body segment and the sensor strapped to it.
@@ -139,12 +178,28 @@ pub struct Sensor {
     pub name: String,
     /// Numeric id (its index).
     pub id: u32,
-    /// The recording.
-    pub path: PathBuf,
-    /// `max` or a factor.
-    pub speed: String,
+    /// Where its samples come from.
+    pub source: SensorSource,
     /// Rate, Hz.
     pub rate_hz: f64,
+}
+
+/// Where a sensor's samples come from.
+#[derive(Debug, Clone)]
+pub enum SensorSource {
+    /// A recording replayed.
+    File {
+        /// The recording.
+        path: PathBuf,
+        /// `max` or a factor.
+        speed: String,
+    },
+    /// A live device: the acquisition arguments that name it (after
+    /// `--sensor`/`--sensor-id`).
+    Live {
+        /// `--serial ...` or `--hid ...` and their settings.
+        args: Vec<std::ffi::OsString>,
+    },
 }
 
 /// A resolved segment.
@@ -259,44 +314,17 @@ impl StationFile {
                     s.name
                 );
             }
-            if s.kind != "file" {
-                bail!(
-                    "`sensor[{i}].kind` = {:?}: use \"file\" (a recording replayed)",
-                    s.kind
-                );
-            }
-            let path = s
-                .path
-                .as_deref()
-                .map(abs)
-                .ok_or_else(|| anyhow!("`sensor[{i}].path`: required for kind = \"file\""))?;
-            if !path.is_file() {
-                bail!("`sensor[{i}].path` = {:?}: no such file", path.display());
-            }
-            let speed = s.speed.clone().unwrap_or_else(|| "1".into());
-            if speed != "max"
-                && !speed
-                    .parse::<f64>()
-                    .map(|v| v > 0.0 && v.is_finite())
-                    .unwrap_or(false)
-            {
-                bail!("`sensor[{i}].speed` = {speed:?}: use \"max\" or a factor > 0, e.g. \"1\"");
-            }
-            let rate_hz = match s.rate_hz {
-                Some(r) if r.is_finite() && r > 0.0 => r,
-                Some(r) => bail!("`sensor[{i}].rate_hz` = {r}: must be > 0"),
-                None => {
-                    let rec =
-                        crate::input::load(&path).with_context(|| format!("`sensor[{i}].path`"))?;
-                    incline_filter::nominal_rate_hz(&rec.samples)
-                        .map_err(|e| anyhow!("`sensor[{i}].rate_hz`: not given and {e}"))?
-                }
+            let (source, rate_hz) = match s.kind.as_str() {
+                "file" => resolve_file(i, s, &abs)?,
+                "serial" | "hid" => resolve_live(i, s, &abs, &state_dir)?,
+                other => bail!(
+                    "`sensor[{i}].kind` = {other:?}: use \"file\" (a recording replayed), \"serial\" or \"hid\""
+                ),
             };
             sensors.push(Sensor {
                 name: s.name.clone(),
                 id: i as u32,
-                path,
-                speed,
+                source,
                 rate_hz,
             });
         }
@@ -348,6 +376,205 @@ impl StationFile {
             segments,
         })
     }
+}
+
+fn check_rate(i: usize, r: Option<f64>) -> Result<Option<f64>> {
+    match r {
+        Some(r) if r.is_finite() && r > 0.0 => Ok(Some(r)),
+        Some(r) => bail!("`sensor[{i}].rate_hz` = {r}: must be > 0"),
+        None => Ok(None),
+    }
+}
+
+/// Keys that belong to one kind only.
+fn refuse_keys(i: usize, kind: &str, keys: &[(&str, bool)]) -> Result<()> {
+    for (k, present) in keys {
+        if *present {
+            bail!("`sensor[{i}].{k}`: not a setting of kind = {kind:?}");
+        }
+    }
+    Ok(())
+}
+
+fn resolve_file(
+    i: usize,
+    s: &SensorSection,
+    abs: &dyn Fn(&Path) -> PathBuf,
+) -> Result<(SensorSource, f64)> {
+    refuse_keys(
+        i,
+        "file",
+        &[
+            ("protocol", s.protocol.is_some()),
+            ("settings", s.settings.is_some()),
+            ("port", s.port.is_some()),
+            ("baud", s.baud.is_some()),
+            ("hid", s.hid.is_some()),
+            ("record_raw", s.record_raw.is_some()),
+        ],
+    )?;
+    let path = s
+        .path
+        .as_deref()
+        .map(abs)
+        .ok_or_else(|| anyhow!("`sensor[{i}].path`: required for kind = \"file\""))?;
+    if !path.is_file() {
+        bail!("`sensor[{i}].path` = {:?}: no such file", path.display());
+    }
+    let speed = s.speed.clone().unwrap_or_else(|| "1".into());
+    if speed != "max"
+        && !speed
+            .parse::<f64>()
+            .map(|v| v > 0.0 && v.is_finite())
+            .unwrap_or(false)
+    {
+        bail!("`sensor[{i}].speed` = {speed:?}: use \"max\" or a factor > 0, e.g. \"1\"");
+    }
+    let rate_hz = match check_rate(i, s.rate_hz)? {
+        Some(r) => r,
+        None => {
+            let rec = crate::input::load(&path).with_context(|| format!("`sensor[{i}].path`"))?;
+            incline_filter::nominal_rate_hz(&rec.samples)
+                .map_err(|e| anyhow!("`sensor[{i}].rate_hz`: not given and {e}"))?
+        }
+    };
+    Ok((SensorSource::File { path, speed }, rate_hz))
+}
+
+fn resolve_live(
+    i: usize,
+    s: &SensorSection,
+    abs: &dyn Fn(&Path) -> PathBuf,
+    state_dir: &Path,
+) -> Result<(SensorSource, f64)> {
+    use incline_devices::protocols::{ProtocolKind, ProtocolSettings};
+    refuse_keys(
+        i,
+        &s.kind,
+        &[("path", s.path.is_some()), ("speed", s.speed.is_some())],
+    )?;
+    let serial = s.kind == "serial";
+    let kind: ProtocolKind = match (&s.protocol, serial) {
+        (Some(p), _) => p
+            .parse()
+            .map_err(|e: String| anyhow!("`sensor[{i}].protocol`: {e}"))?,
+        (None, false) => ProtocolKind::HidSensor,
+        (None, true) => {
+            bail!("`sensor[{i}].protocol`: required for kind = \"serial\" (xbus, shimmer or line)")
+        }
+    };
+    if kind.is_serial() != serial {
+        bail!(
+            "`sensor[{i}].protocol` = {:?}: {} runs over {}, not kind = {:?}",
+            kind.name(),
+            kind.name(),
+            if kind.is_serial() {
+                "a serial port"
+            } else {
+                "USB-HID"
+            },
+            s.kind
+        );
+    }
+    let table = s
+        .settings
+        .clone()
+        .unwrap_or_else(|| toml::Value::Table(Default::default()));
+    let settings_text = match &table {
+        toml::Value::Table(t) => toml::to_string(t)?,
+        _ => bail!(
+            "`sensor[{i}].settings`: a table of {} settings",
+            kind.name()
+        ),
+    };
+    let settings = ProtocolSettings::deserialize(kind, table)
+        .map_err(|e| anyhow!("`sensor[{i}].settings`: {e}"))?;
+    settings
+        .validate()
+        .map_err(|e| anyhow!("`sensor[{i}].settings`: {e}"))?;
+    let protocol_rate = match &settings {
+        ProtocolSettings::Xbus(x) => Some(f64::from(x.rate_hz)),
+        ProtocolSettings::Line(l) => l.rate_hz,
+        ProtocolSettings::Shimmer(sh) => sh.rate_hz.or(Some(51.2)),
+        ProtocolSettings::HidSensor(h) => {
+            h.report_interval_ms.map(|ms| 1000.0 / f64::from(ms.max(1)))
+        }
+    };
+    let rate_hz = check_rate(i, s.rate_hz)?.or(protocol_rate).ok_or_else(|| {
+        anyhow!(
+            "`sensor[{i}].rate_hz`: required (the {} settings give no rate)",
+            kind.name()
+        )
+    })?;
+    let mut args: Vec<std::ffi::OsString> = Vec::new();
+    if serial {
+        refuse_keys(i, "serial", &[("hid", s.hid.is_some())])?;
+        let port = s.port.as_deref().map(abs).ok_or_else(|| {
+            anyhow!(
+                "`sensor[{i}].port`: required for kind = \"serial\" (e.g. /dev/serial/by-id/...)"
+            )
+        })?;
+        let ss = incline_station::serial::SerialSettings {
+            port: port.clone(),
+            baud: s.baud.unwrap_or(115_200),
+            data_bits: s.data_bits.unwrap_or(8),
+            parity: s.parity.clone().unwrap_or_else(|| "none".into()),
+            stop_bits: s.stop_bits.unwrap_or(1),
+            flow_control: s.flow_control.clone().unwrap_or_else(|| "none".into()),
+        };
+        ss.framing().map_err(|e| anyhow!("`sensor[{i}].{e}"))?;
+        for (k, v) in [
+            ("--serial", port.display().to_string()),
+            ("--baud", ss.baud.to_string()),
+            ("--data-bits", ss.data_bits.to_string()),
+            ("--parity", ss.parity.clone()),
+            ("--stop-bits", ss.stop_bits.to_string()),
+            ("--flow-control", ss.flow_control.clone()),
+        ] {
+            args.push(k.into());
+            args.push(v.into());
+        }
+    } else {
+        refuse_keys(
+            i,
+            "hid",
+            &[
+                ("port", s.port.is_some()),
+                ("baud", s.baud.is_some()),
+                ("data_bits", s.data_bits.is_some()),
+                ("parity", s.parity.is_some()),
+                ("stop_bits", s.stop_bits.is_some()),
+                ("flow_control", s.flow_control.is_some()),
+            ],
+        )?;
+        let hid = s.hid.clone().ok_or_else(|| {
+            anyhow!("`sensor[{i}].hid`: required for kind = \"hid\" (VID:PID[:SERIAL] in hex)")
+        })?;
+        if hid != "fake" {
+            hid.parse::<incline_station::hid::HidSelector>()
+                .map_err(|e| anyhow!("`sensor[{i}].hid`: {e}"))?;
+        }
+        args.push("--hid".into());
+        args.push(hid.into());
+        args.push("--fake-rate".into());
+        args.push(rate_hz.to_string().into());
+    }
+    args.push("--protocol".into());
+    args.push(kind.name().into());
+    args.push("--settings".into());
+    args.push(settings_text.into());
+    if s.record_raw.unwrap_or(true) {
+        args.push("--record-raw".into());
+        args.push(state_dir.join("raw").join(format!("{}.raw", s.name)).into());
+    }
+    if let Some(r) = s.reconnect_max_s {
+        if !(r.is_finite() && r > 0.0) {
+            bail!("`sensor[{i}].reconnect_max_s` = {r}: must be > 0");
+        }
+        args.push("--reconnect-max-s".into());
+        args.push(r.to_string().into());
+    }
+    Ok((SensorSource::Live { args }, rate_hz))
 }
 
 /// Read, parse and resolve a station file.

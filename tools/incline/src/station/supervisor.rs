@@ -9,7 +9,7 @@
 //! It watches its children with `try_wait` every 50 ms: process supervision
 //! is not the data path (the data path is event-driven, in shared memory).
 
-use super::config::{Policy, StationConfig};
+use super::config::{Policy, SensorSource, StationConfig};
 use anyhow::{bail, Context, Result};
 use std::collections::{BTreeMap, VecDeque};
 use std::ffi::OsString;
@@ -170,20 +170,30 @@ fn processes(cfg: &StationConfig) -> Vec<Proc> {
     }
     for g in &cfg.segments {
         let s = &cfg.sensors[g.sensor];
-        let a: Vec<OsString> = vec![
+        let mut a: Vec<OsString> = vec![
             "--sensor".into(),
             s.name.clone().into(),
             "--sensor-id".into(),
             s.id.to_string().into(),
-            "--file".into(),
-            s.path.clone().into(),
-            "--speed".into(),
-            s.speed.clone().into(),
-            "--ack-segment".into(),
-            g.name.clone().into(),
-            "--wait-subscribers".into(),
-            "1".into(),
         ];
+        match &s.source {
+            SensorSource::File { path, speed } => a.extend([
+                "--file".into(),
+                path.clone().into(),
+                "--speed".into(),
+                speed.clone().into(),
+                "--ack-segment".into(),
+                g.name.clone().into(),
+                "--wait-subscribers".into(),
+                "1".into(),
+            ]),
+            // A live device is read whether or not the worker is up yet
+            // (its samples are recorded raw either way).
+            SensorSource::Live { args } => {
+                a.extend(args.iter().cloned());
+                a.extend(["--wait-subscribers".into(), "0".into()]);
+            }
+        }
         v.push(mk(format!("acquire/{}", s.name), Role::Acquire, a));
     }
     v

@@ -1,0 +1,367 @@
+//! The USB-HID [`Link`]: a HID Sensor accelerometer chosen by vendor id,
+//! product id and (optionally) serial number, read report by report. The
+//! device is reached through a [`HidBackend`]: [`HidApiBackend`] (hidapi's
+//! pure-Rust Linux backend on /dev/hidraw*, no system libraries) on a
+//! station, [`FakeHidBackend`] (an emulated accelerometer in the same
+//! process, pluggable and unpluggable) in tests, since there is no USB
+//! hardware and no /dev/uhid here.
+//!
+//! Linux's hid-sensor-hub driver binds such devices for IIO; hidraw nodes
+//! stay available beside it, so reading them here needs only read access to
+//! /dev/hidraw* (a udev rule granting the station's user, see the README).
+
+use std::time::{Duration, Instant};
+
+use incline_devices::hid_sensor::{AccelLayout, HidSensorDevice, HidSensorSettings};
+use incline_devices::stream::DeviceModel;
+
+use crate::live::{Link, ReadOutcome};
+
+/// Which HID device: vendor and product id, and the serial number when
+/// several identical devices are plugged in.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct HidSelector {
+    /// USB vendor id.
+    pub vendor_id: u16,
+    /// USB product id.
+    pub product_id: u16,
+    /// Serial number (exact match), if given.
+    pub serial: Option<String>,
+}
+
+impl std::fmt::Display for HidSelector {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "hid {:04x}:{:04x}", self.vendor_id, self.product_id)?;
+        if let Some(s) = &self.serial {
+            write!(f, " serial {s}")?;
+        }
+        Ok(())
+    }
+}
+
+impl std::str::FromStr for HidSelector {
+    type Err = String;
+    /// `VID:PID[:SERIAL]`, ids in hex (`0483:5740:ABC123`).
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        let mut parts = s.splitn(3, ':');
+        let hex = |p: Option<&str>, what: &str| -> Result<u16, String> {
+            let p = p.ok_or_else(|| {
+                format!("{s:?}: expected VID:PID[:SERIAL] (hex ids), {what} missing")
+            })?;
+            u16::from_str_radix(p.trim_start_matches("0x"), 16)
+                .map_err(|_| format!("{s:?}: {what} {p:?} is not a 16-bit hex number"))
+        };
+        let vendor_id = hex(parts.next(), "vendor id")?;
+        let product_id = hex(parts.next(), "product id")?;
+        let serial = parts.next().filter(|p| !p.is_empty()).map(str::to_string);
+        Ok(Self {
+            vendor_id,
+            product_id,
+            serial,
+        })
+    }
+}
+
+/// An open HID device.
+pub trait HidDevice {
+    /// The device's report descriptor.
+    fn report_descriptor(&self) -> Result<Vec<u8>, String>;
+    /// Waits up to `timeout` for one input report; `Ok(0)` on timeout.
+    fn read_timeout(&mut self, buf: &mut [u8], timeout: Duration) -> Result<usize, String>;
+    /// Sends a Feature report (first byte: the report id).
+    fn send_feature_report(&mut self, data: &[u8]) -> Result<(), String>;
+}
+
+/// Where HID devices come from.
+pub trait HidBackend {
+    /// Opens the device `sel` names; an error means "not there (yet)".
+    fn open(&mut self, sel: &HidSelector) -> Result<Box<dyn HidDevice>, String>;
+}
+
+/// hidapi (Linux native backend): the real devices.
+pub struct HidApiBackend {
+    api: Option<hidapi::HidApi>,
+}
+
+impl HidApiBackend {
+    /// The backend; hidapi is initialised at the first open.
+    pub fn new() -> Self {
+        Self { api: None }
+    }
+}
+
+impl Default for HidApiBackend {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+struct HidApiDevice(hidapi::HidDevice);
+
+impl HidDevice for HidApiDevice {
+    fn report_descriptor(&self) -> Result<Vec<u8>, String> {
+        let mut buf = vec![0u8; hidapi::MAX_REPORT_DESCRIPTOR_SIZE];
+        let n = self
+            .0
+            .get_report_descriptor(&mut buf)
+            .map_err(|e| e.to_string())?;
+        buf.truncate(n);
+        Ok(buf)
+    }
+
+    fn read_timeout(&mut self, buf: &mut [u8], timeout: Duration) -> Result<usize, String> {
+        let ms = i32::try_from(timeout.as_millis()).unwrap_or(i32::MAX);
+        self.0.read_timeout(buf, ms).map_err(|e| e.to_string())
+    }
+
+    fn send_feature_report(&mut self, data: &[u8]) -> Result<(), String> {
+        self.0.send_feature_report(data).map_err(|e| e.to_string())
+    }
+}
+
+impl HidBackend for HidApiBackend {
+    fn open(&mut self, sel: &HidSelector) -> Result<Box<dyn HidDevice>, String> {
+        let api = match &mut self.api {
+            Some(api) => {
+                api.refresh_devices().map_err(|e| e.to_string())?;
+                api
+            }
+            None => self
+                .api
+                .insert(hidapi::HidApi::new().map_err(|e| format!("hidapi: {e}"))?),
+        };
+        let dev = match &sel.serial {
+            Some(sn) => api.open_serial(sel.vendor_id, sel.product_id, sn),
+            None => api.open(sel.vendor_id, sel.product_id),
+        }
+        .map_err(|e| e.to_string())?;
+        Ok(Box::new(HidApiDevice(dev)))
+    }
+}
+
+/// A HID device as `incline devices` lists it.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct HidInfo {
+    /// USB vendor id.
+    pub vendor_id: u16,
+    /// USB product id.
+    pub product_id: u16,
+    /// Serial number, if the device has one.
+    pub serial: Option<String>,
+    /// Product string.
+    pub product: String,
+    /// The hidraw path.
+    pub path: String,
+    /// HID usage page of its top-level collection.
+    pub usage_page: u16,
+}
+
+/// HID devices that may be accelerometers (HID Sensor usage page 0x20, or
+/// an unknown page: the report descriptor decides), for `incline devices`.
+pub fn list_hid_sensors() -> Result<Vec<HidInfo>, String> {
+    let api = hidapi::HidApi::new().map_err(|e| format!("hidapi: {e}"))?;
+    Ok(api
+        .device_list()
+        .filter(|d| d.usage_page() == 0x20 || d.usage_page() == 0)
+        .map(|d| HidInfo {
+            vendor_id: d.vendor_id(),
+            product_id: d.product_id(),
+            serial: d.serial_number().map(str::to_string),
+            product: d.product_string().unwrap_or("").to_string(),
+            path: d.path().to_string_lossy().into_owned(),
+            usage_page: d.usage_page(),
+        })
+        .collect())
+}
+
+/// The motion of an emulated device: acceleration (m/s^2) at device time t.
+pub type Motion = std::sync::Arc<dyn Fn(f64) -> [f64; 3] + Send + Sync>;
+
+/// An emulated HID Sensor accelerometer in this process: reports of
+/// simulated motion at the device's rate, with a schedule of unplugs.
+pub struct FakeHidBackend {
+    rate_hz: f64,
+    motion: Motion,
+    /// `(at_s, for_s)`: unplugged from `at_s` for `for_s` seconds after the
+    /// backend was created.
+    unplugs: Vec<(f64, f64)>,
+    born: Instant,
+    plugged_generation: u64,
+}
+
+impl FakeHidBackend {
+    /// A device at `rate_hz` whose acceleration at device time t is
+    /// `motion(t)`.
+    pub fn new(rate_hz: f64, motion: Motion) -> Self {
+        Self {
+            rate_hz,
+            motion,
+            unplugs: Vec::new(),
+            born: Instant::now(),
+            plugged_generation: 0,
+        }
+    }
+
+    /// Unplug the device at `at_s` for `for_s` seconds (from now).
+    pub fn with_unplug(mut self, at_s: f64, for_s: f64) -> Self {
+        self.unplugs.push((at_s, for_s));
+        self
+    }
+
+    fn plugged_at(unplugs: &[(f64, f64)], born: Instant, now: Instant) -> bool {
+        let t = now.duration_since(born).as_secs_f64();
+        !unplugs.iter().any(|&(a, d)| t >= a && t < a + d)
+    }
+}
+
+struct FakeHidDevice {
+    model: HidSensorDevice,
+    descriptor: Vec<u8>,
+    period: Duration,
+    next: Instant,
+    n: u64,
+    motion: Motion,
+    unplugs: Vec<(f64, f64)>,
+    born: Instant,
+}
+
+impl HidBackend for FakeHidBackend {
+    fn open(&mut self, _sel: &HidSelector) -> Result<Box<dyn HidDevice>, String> {
+        if !Self::plugged_at(&self.unplugs, self.born, Instant::now()) {
+            return Err("no such device (unplugged)".into());
+        }
+        self.plugged_generation += 1;
+        let model = HidSensorDevice::new(self.rate_hz);
+        let descriptor = model.descriptor().to_vec();
+        let period = Duration::from_secs_f64(1.0 / self.rate_hz.max(1.0));
+        Ok(Box::new(FakeHidDevice {
+            model,
+            descriptor,
+            period,
+            next: Instant::now(),
+            n: 0,
+            motion: self.motion.clone(),
+            unplugs: self.unplugs.clone(),
+            born: self.born,
+        }))
+    }
+}
+
+impl HidDevice for FakeHidDevice {
+    fn report_descriptor(&self) -> Result<Vec<u8>, String> {
+        Ok(self.descriptor.clone())
+    }
+
+    fn read_timeout(&mut self, buf: &mut [u8], timeout: Duration) -> Result<usize, String> {
+        let now = Instant::now();
+        if !FakeHidBackend::plugged_at(&self.unplugs, self.born, now) {
+            return Err("device disconnected".into());
+        }
+        if self.next > now {
+            let wait = self.next - now;
+            if wait > timeout {
+                std::thread::sleep(timeout);
+                return Ok(0);
+            }
+            std::thread::sleep(wait);
+        }
+        self.next += self.period;
+        let t = self.n as f64 * self.period.as_secs_f64();
+        self.n += 1;
+        let acc = (self.motion)(t);
+        let mut report = Vec::new();
+        self.model.encode_sample(acc, None, &mut report);
+        let n = report.len().min(buf.len());
+        buf[..n].copy_from_slice(&report[..n]);
+        Ok(n)
+    }
+
+    fn send_feature_report(&mut self, data: &[u8]) -> Result<(), String> {
+        let mut reply = Vec::new();
+        self.model.on_host_bytes(data, &mut reply);
+        Ok(())
+    }
+}
+
+/// The HID [`Link`]: opens the device through its backend, reads its report
+/// descriptor, and sets the report interval (and full power) with a Feature
+/// report when the descriptor has those fields.
+pub struct HidLink {
+    backend: Box<dyn HidBackend>,
+    selector: HidSelector,
+    settings: HidSensorSettings,
+    device: Option<Box<dyn HidDevice>>,
+    descriptor: Option<Vec<u8>>,
+}
+
+impl HidLink {
+    /// A link to the device `selector` names, through `backend`.
+    pub fn new(
+        backend: Box<dyn HidBackend>,
+        selector: HidSelector,
+        settings: HidSensorSettings,
+    ) -> Self {
+        Self {
+            backend,
+            selector,
+            settings,
+            device: None,
+            descriptor: None,
+        }
+    }
+}
+
+impl Link for HidLink {
+    fn describe(&self) -> String {
+        self.selector.to_string()
+    }
+
+    fn open(&mut self) -> anyhow::Result<()> {
+        let mut dev = self
+            .backend
+            .open(&self.selector)
+            .map_err(|e| anyhow::anyhow!(e))?;
+        let descriptor = dev
+            .report_descriptor()
+            .map_err(|e| anyhow::anyhow!("reading the report descriptor: {e}"))?;
+        if let Ok(layout) = AccelLayout::from_descriptor(&descriptor) {
+            if let Some(report) = layout.feature_report(&self.settings, None) {
+                if let Err(e) = dev.send_feature_report(&report) {
+                    eprintln!(
+                        "incline-acquire {}: setting the report interval failed ({e}); reading at the device's rate",
+                        self.selector
+                    );
+                }
+            }
+        }
+        self.descriptor = Some(descriptor);
+        self.device = Some(dev);
+        Ok(())
+    }
+
+    fn close(&mut self) {
+        self.device = None;
+    }
+
+    fn read(&mut self, buf: &mut [u8]) -> ReadOutcome {
+        let Some(dev) = &mut self.device else {
+            return ReadOutcome::Closed("not open".into());
+        };
+        match dev.read_timeout(buf, crate::serial::POLL_PERIOD) {
+            Ok(0) => ReadOutcome::Idle,
+            Ok(n) => ReadOutcome::Data(n),
+            Err(e) => ReadOutcome::Closed(e),
+        }
+    }
+
+    fn write(&mut self, data: &[u8]) -> Result<(), String> {
+        // HID sensors take settings as Feature reports (sent on open), not
+        // as a byte stream.
+        let _ = data;
+        Ok(())
+    }
+
+    fn hid_descriptor(&self) -> Option<Vec<u8>> {
+        self.descriptor.clone()
+    }
+}

@@ -1,0 +1,560 @@
+//! Live devices: a [`Link`] (a serial port, a HID device) carries bytes, a
+//! device [`Protocol`] (`incline_devices`) turns them into samples, and
+//! [`LiveTransport`] keeps the two going for days: it opens the link,
+//! runs the protocol's configuration exchange, reconnects with capped
+//! backoff after an unplug or I/O error (the outage is flagged as a gap on
+//! the first sample after it), maps the device's clock onto one continuous
+//! timeline across device restarts, and, when asked, records every byte it
+//! reads and writes in the raw recording format (`incline_devices::rawrec`)
+//! so that a recorded day replays through the same decoder.
+//!
+//! Why the split: reconnecting, timing and recording are the same for every
+//! device; what differs is how bytes move (the link) and what they mean (the
+//! protocol, pure and tested alone).
+
+use std::collections::VecDeque;
+use std::time::{Duration, Instant};
+
+use incline_devices::protocols::ProtocolSettings;
+use incline_devices::stream::{DeviceSample, LinkState, Protocol, Rejections};
+use incline_filter::Sample;
+use incline_ipc::{monotonic_ns, termination_requested};
+use incline_layout::raw_flags;
+
+use crate::acquire::{Transport, TransportSample};
+use crate::rawsink::{BlockKind, RawSink};
+
+/// What one read from a link found.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum ReadOutcome {
+    /// This many bytes (for HID: one whole report) are in the buffer.
+    Data(usize),
+    /// Nothing arrived within the link's poll period.
+    Idle,
+    /// The link is gone (unplugged, hung up, I/O error): why.
+    Closed(String),
+}
+
+/// A byte link to a device.
+pub trait Link {
+    /// What the link is, for messages (port path, HID ids).
+    fn describe(&self) -> String;
+    /// Opens the link; an error means "not there (yet)" and is retried.
+    fn open(&mut self) -> anyhow::Result<()>;
+    /// Closes the link (idempotent).
+    fn close(&mut self);
+    /// Waits up to the link's poll period (tens of ms) for bytes.
+    fn read(&mut self, buf: &mut [u8]) -> ReadOutcome;
+    /// Writes all of `data`.
+    fn write(&mut self, data: &[u8]) -> Result<(), String>;
+    /// The HID report descriptor of the open device (HID links only).
+    fn hid_descriptor(&self) -> Option<Vec<u8>> {
+        None
+    }
+}
+
+/// Reconnection and timing settings of a live source.
+#[derive(Debug, Clone)]
+pub struct LiveConfig {
+    /// The device protocol and its settings.
+    pub protocol: ProtocolSettings,
+    /// First delay before a reconnection attempt, doubled after every failed
+    /// one up to `reconnect_max`.
+    pub reconnect_initial: Duration,
+    /// Longest delay between reconnection attempts (a replugged device is
+    /// found within about this long).
+    pub reconnect_max: Duration,
+    /// A connected device silent for this long is taken as gone (closed and
+    /// reopened).
+    pub silence_timeout: Duration,
+    /// Record the raw transport bytes here (appended; crash-safe blocks).
+    pub record_raw: Option<std::path::PathBuf>,
+    /// Where the bytes come from, for the raw recording's session header.
+    pub source: String,
+    /// The protocol's settings as given (TOML text), for the raw
+    /// recording's session header.
+    pub settings_text: String,
+    /// The sensor's name, for the raw recording's session header.
+    pub sensor: String,
+}
+
+impl LiveConfig {
+    /// Defaults: reconnect after 0.1 s, at most every 1 s; 5 s of silence
+    /// ends a connection; no raw recording.
+    pub fn new(protocol: ProtocolSettings, source: String) -> Self {
+        Self {
+            protocol,
+            reconnect_initial: Duration::from_millis(100),
+            reconnect_max: Duration::from_secs(1),
+            silence_timeout: Duration::from_secs(5),
+            record_raw: None,
+            source,
+            settings_text: String::new(),
+            sensor: String::new(),
+        }
+    }
+}
+
+/// What a live transport has seen, for reports.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct LiveStats {
+    /// Successful connections (the first one included).
+    pub connects: u64,
+    /// Connections lost.
+    pub disconnects: u64,
+    /// Samples delivered.
+    pub samples: u64,
+    /// Samples the device counter says are missing (plus outages, counted
+    /// once each).
+    pub gaps: u64,
+    /// Decoded samples without acceleration (not published).
+    pub without_acceleration: u64,
+    /// Rejected frames of every connection, by reason.
+    pub rejections: Rejections,
+}
+
+/// Maps device time onto one continuous station timeline: the first
+/// connection keeps the device's own time; after a reconnection or a device
+/// restart (device time going back), the timeline continues from the last
+/// sample plus the host time that passed. A device without a clock gets
+/// host time since its first sample.
+#[derive(Debug, Clone, Default)]
+struct Timeline {
+    offset: f64,
+    last_t: Option<f64>,
+    last_host_s: Option<f64>,
+    reanchor: bool,
+    host_zero_s: Option<f64>,
+}
+
+impl Timeline {
+    fn map(&mut self, device_t: Option<f64>, host_s: f64) -> f64 {
+        let host_zero = *self.host_zero_s.get_or_insert(host_s);
+        let dev = match device_t {
+            Some(t) if t.is_finite() => t,
+            _ => host_s - host_zero,
+        };
+        if let (Some(last), Some(last_host)) = (self.last_t, self.last_host_s) {
+            let went_back = dev + self.offset < last - 1e-9;
+            if self.reanchor || went_back {
+                let elapsed = host_s - last_host;
+                self.offset = last + elapsed.max(1e-3) - dev;
+            }
+        }
+        self.reanchor = false;
+        let t = dev + self.offset;
+        self.last_t = Some(t);
+        self.last_host_s = Some(host_s);
+        t
+    }
+}
+
+/// Turns decoded device samples into acquisition samples: the timeline,
+/// and the gap flags (from the device counter, and for the first sample
+/// after a lost connection). Live acquisition and the replay of its raw
+/// recording share it, so both give the filter the same samples.
+#[derive(Debug, Clone, Default)]
+pub struct SampleMapper {
+    timeline: Timeline,
+    outage_pending: bool,
+    /// Samples delivered.
+    pub samples: u64,
+    /// Gaps flagged (counter jumps and outages).
+    pub gaps: u64,
+    /// Decoded samples without acceleration (dropped).
+    pub without_acceleration: u64,
+}
+
+impl SampleMapper {
+    /// A mapper for a new source.
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    /// The connection was lost: the next sample is flagged as after a gap
+    /// and the timeline re-anchored on host time.
+    pub fn connection_lost(&mut self) {
+        self.outage_pending = true;
+        self.timeline.reanchor = true;
+    }
+
+    /// The acquisition sample for `d`, whose bytes arrived at host time
+    /// `host_ns` (monotonic); `None` for a sample without acceleration.
+    pub fn convert(&mut self, d: &DeviceSample, host_ns: u64) -> Option<TransportSample> {
+        let Some(acc) = d.acc else {
+            self.without_acceleration += 1;
+            return None;
+        };
+        let t = self.timeline.map(d.device_time_s, host_ns as f64 * 1e-9);
+        let mut flags = 0;
+        if d.missing_before > 0 || self.outage_pending {
+            flags |= raw_flags::GAP_BEFORE;
+            self.gaps += 1;
+            self.outage_pending = false;
+        }
+        if d.corrupt_before {
+            flags |= raw_flags::CORRUPT_SKIPPED_BEFORE;
+        }
+        self.samples += 1;
+        Some(TransportSample {
+            sample: Sample { t, acc, gyr: d.gyr },
+            flags,
+            device_counter: d.counter,
+            temperature_c: d.temperature_c,
+            host_recv_ns: host_ns,
+        })
+    }
+}
+
+/// A device reached through a [`Link`] and decoded by its protocol, as an
+/// acquisition [`Transport`].
+pub struct LiveTransport<L: Link> {
+    link: L,
+    cfg: LiveConfig,
+    protocol: Option<Box<dyn Protocol>>,
+    connected: bool,
+    backoff: Duration,
+    next_attempt: Instant,
+    open_error_reported: bool,
+    last_data: Instant,
+    queue: VecDeque<(DeviceSample, u64)>,
+    decoded: Vec<DeviceSample>,
+    to_device: Vec<u8>,
+    buf: Vec<u8>,
+    mapper: SampleMapper,
+    stats: LiveStats,
+    session_rejections: Rejections,
+    sink: Option<RawSink>,
+    failed_reported: bool,
+    last_report: Instant,
+}
+
+impl<L: Link> LiveTransport<L> {
+    /// A transport over `link`; nothing is opened until the first sample is
+    /// asked for. The raw recording (if configured) is opened here: a path
+    /// that cannot be written is a configuration error.
+    pub fn new(link: L, cfg: LiveConfig) -> anyhow::Result<Self> {
+        cfg.protocol.validate().map_err(|e| {
+            crate::config_err(anyhow::anyhow!("{} settings: {e}", cfg.protocol.kind()))
+        })?;
+        let sink = match &cfg.record_raw {
+            Some(p) => Some(RawSink::open(p).map_err(crate::config_err)?),
+            None => None,
+        };
+        let now = Instant::now();
+        Ok(Self {
+            link,
+            backoff: cfg.reconnect_initial,
+            cfg,
+            protocol: None,
+            connected: false,
+            next_attempt: now,
+            open_error_reported: false,
+            last_data: now,
+            queue: VecDeque::new(),
+            decoded: Vec::new(),
+            to_device: Vec::new(),
+            buf: vec![0u8; 4096],
+            mapper: SampleMapper::new(),
+            stats: LiveStats::default(),
+            session_rejections: Rejections::default(),
+            sink,
+            failed_reported: false,
+            last_report: now,
+        })
+    }
+
+    /// What the transport has seen so far.
+    pub fn stats(&self) -> LiveStats {
+        let mut s = self.stats.clone();
+        s.samples = self.mapper.samples;
+        s.gaps = self.mapper.gaps;
+        s.without_acceleration = self.mapper.without_acceleration;
+        if let Some(p) = &self.protocol {
+            s.rejections.merge(p.rejections());
+        }
+        s
+    }
+
+    /// The link (for tests and reports).
+    pub fn link(&self) -> &L {
+        &self.link
+    }
+
+    fn log(&self, msg: &str) {
+        eprintln!("incline-acquire {}: {msg}", self.link.describe());
+    }
+
+    fn record(&mut self, kind: BlockKind, data: &[u8]) {
+        self.record_at(kind, monotonic_ns(), data);
+    }
+
+    fn record_at(&mut self, kind: BlockKind, host_ns: u64, data: &[u8]) {
+        if let Some(sink) = &mut self.sink {
+            if let Err(e) = sink.block(kind, host_ns, data) {
+                eprintln!(
+                    "incline-acquire {}: raw recording stopped: {e:#}",
+                    self.link.describe()
+                );
+                self.sink = None;
+            }
+        }
+    }
+
+    fn send_pending(&mut self) -> bool {
+        if self.to_device.is_empty() {
+            return true;
+        }
+        let data = std::mem::take(&mut self.to_device);
+        self.record(BlockKind::ToDevice, &data);
+        match self.link.write(&data) {
+            Ok(()) => true,
+            Err(e) => {
+                self.disconnect(&format!("write failed: {e}"));
+                false
+            }
+        }
+    }
+
+    fn try_connect(&mut self) {
+        match self.link.open() {
+            Ok(()) => {
+                let desc = self.link.hid_descriptor();
+                let protocol = match self.cfg.protocol.host(desc.as_deref()) {
+                    Ok(p) => p,
+                    Err(e) => {
+                        self.log(&format!("cannot decode this device: {e}"));
+                        self.link.close();
+                        self.schedule_retry();
+                        return;
+                    }
+                };
+                self.connected = true;
+                self.stats.connects += 1;
+                self.backoff = self.cfg.reconnect_initial;
+                self.open_error_reported = false;
+                self.failed_reported = false;
+                self.last_data = Instant::now();
+                if self.stats.connects > 1 {
+                    self.log(&format!("reconnected (connection {})", self.stats.connects));
+                } else {
+                    self.log("connected");
+                }
+                if let Some(sink) = &mut self.sink {
+                    if let Err(e) = sink.session(
+                        self.cfg.protocol.kind().name(),
+                        &self.cfg.settings_text,
+                        &self.cfg.sensor,
+                        &self.cfg.source,
+                        desc.as_deref(),
+                    ) {
+                        self.log(&format!("raw recording stopped: {e:#}"));
+                        self.sink = None;
+                    }
+                }
+                self.record(BlockKind::Connected, &[]);
+                let mut p = protocol;
+                p.on_connect(&mut self.to_device);
+                self.protocol = Some(p);
+                self.session_rejections = Rejections::default();
+                self.send_pending();
+            }
+            Err(e) => {
+                if !self.open_error_reported {
+                    self.log(&format!(
+                        "not available ({e:#}); retrying every ≤ {:?}",
+                        self.cfg.reconnect_max
+                    ));
+                    self.open_error_reported = true;
+                }
+                self.schedule_retry();
+            }
+        }
+    }
+
+    fn schedule_retry(&mut self) {
+        self.next_attempt = Instant::now() + self.backoff;
+        self.backoff = (self.backoff * 2).min(self.cfg.reconnect_max);
+    }
+
+    fn disconnect(&mut self, why: &str) {
+        if !self.connected {
+            return;
+        }
+        self.log(&format!("connection lost: {why}"));
+        self.record(BlockKind::Disconnected, why.as_bytes());
+        if let Some(sink) = &mut self.sink {
+            let _ = sink.sync();
+        }
+        self.link.close();
+        self.connected = false;
+        self.stats.disconnects += 1;
+        if let Some(p) = self.protocol.take() {
+            self.stats.rejections.merge(p.rejections());
+        }
+        self.mapper.connection_lost();
+        self.backoff = self.cfg.reconnect_initial;
+        self.schedule_retry();
+    }
+
+    /// Reads once (or waits for a reconnection attempt); decoded samples go
+    /// to the queue.
+    fn pump(&mut self) {
+        if !self.connected {
+            let now = Instant::now();
+            if now < self.next_attempt {
+                std::thread::sleep((self.next_attempt - now).min(Duration::from_millis(50)));
+                return;
+            }
+            self.try_connect();
+            return;
+        }
+        let mut buf = std::mem::take(&mut self.buf);
+        let outcome = self.link.read(&mut buf);
+        match outcome {
+            ReadOutcome::Data(n) => {
+                let recv_ns = monotonic_ns();
+                let data = buf.get(..n).unwrap_or(&[]);
+                self.record_at(BlockKind::FromDevice, recv_ns, data);
+                self.last_data = Instant::now();
+                if let Some(p) = &mut self.protocol {
+                    p.push(data, &mut self.decoded, &mut self.to_device);
+                }
+                for s in self.decoded.drain(..) {
+                    self.queue.push_back((s, recv_ns));
+                }
+                self.buf = buf;
+                self.send_pending();
+            }
+            ReadOutcome::Idle => {
+                self.buf = buf;
+                let idle = self.last_data.elapsed();
+                if let Some(p) = &mut self.protocol {
+                    p.on_idle(idle.as_secs_f64(), &mut self.to_device);
+                }
+                self.send_pending();
+                if idle >= self.cfg.silence_timeout {
+                    self.disconnect(&format!("silent for {:.1} s", idle.as_secs_f64()));
+                }
+            }
+            ReadOutcome::Closed(why) => {
+                self.buf = buf;
+                self.disconnect(&why);
+            }
+        }
+        if let Some(p) = &self.protocol {
+            if let LinkState::Failed(msg) = p.state() {
+                if !self.failed_reported {
+                    self.log(&format!("device not working: {msg}"));
+                    self.failed_reported = true;
+                }
+                self.disconnect("protocol failed");
+            }
+        }
+        self.report_periodically();
+    }
+
+    fn report_periodically(&mut self) {
+        if self.last_report.elapsed() < Duration::from_secs(60) {
+            return;
+        }
+        self.last_report = Instant::now();
+        if let Some(p) = &self.protocol {
+            if p.rejections() != &self.session_rejections {
+                self.session_rejections = p.rejections().clone();
+                self.log(&format!(
+                    "rejected frames this connection: {}",
+                    p.rejections()
+                ));
+            }
+            if let Some(a) = p.advice() {
+                self.log(&a);
+            }
+        }
+        if let Some(sink) = &mut self.sink {
+            let _ = sink.sync();
+        }
+    }
+
+    fn convert(&mut self, d: DeviceSample, recv_ns: u64) -> Option<TransportSample> {
+        let s = self.mapper.convert(&d, recv_ns);
+        if s.is_none() && self.mapper.without_acceleration == 1 {
+            let advice = self
+                .protocol
+                .as_ref()
+                .and_then(|p| p.advice())
+                .unwrap_or_else(|| "configure the device to send acceleration".into());
+            self.log(&format!("a sample without acceleration: {advice}"));
+        }
+        s
+    }
+}
+
+impl<L: Link> Transport for LiveTransport<L> {
+    fn describe(&self) -> String {
+        self.link.describe()
+    }
+
+    fn is_live(&self) -> bool {
+        true
+    }
+
+    fn summary(&self) -> Option<String> {
+        let s = self.stats();
+        Some(format!(
+            "{} connections, {} lost, {} samples, {} gaps, {} without acceleration; rejected frames: {}",
+            s.connects, s.disconnects, s.samples, s.gaps, s.without_acceleration, s.rejections
+        ))
+    }
+
+    fn next_sample(&mut self) -> anyhow::Result<Option<TransportSample>> {
+        loop {
+            while let Some((d, recv)) = self.queue.pop_front() {
+                if let Some(s) = self.convert(d, recv) {
+                    return Ok(Some(s));
+                }
+            }
+            if termination_requested() {
+                if let Some(sink) = &mut self.sink {
+                    let _ = sink.sync();
+                }
+                return Ok(None);
+            }
+            self.pump();
+        }
+    }
+}
+
+impl<L: Link> Drop for LiveTransport<L> {
+    fn drop(&mut self) {
+        if let Some(sink) = &mut self.sink {
+            let _ = sink.sync();
+        }
+        self.link.close();
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn timeline_keeps_device_time_then_continues_after_a_restart() {
+        let mut tl = Timeline::default();
+        assert_eq!(tl.map(Some(10.0), 100.0), 10.0);
+        assert_eq!(tl.map(Some(10.01), 100.01), 10.01);
+        // The device restarted: its clock is back at 0, 2 s of host time later.
+        let t = tl.map(Some(0.0), 102.01);
+        assert!((t - 12.01).abs() < 1e-9, "{t}");
+        let t2 = tl.map(Some(0.01), 102.02);
+        assert!((t2 - 12.02).abs() < 1e-9, "{t2}");
+        // A reconnection re-anchors even when the clock kept running.
+        tl.reanchor = true;
+        let t3 = tl.map(Some(5.0), 103.02);
+        assert!((t3 - 13.02).abs() < 1e-9, "{t3}");
+        // Without a device clock: host time from the first sample.
+        let mut h = Timeline::default();
+        assert_eq!(h.map(None, 50.0), 0.0);
+        assert!((h.map(None, 50.5) - 0.5).abs() < 1e-12);
+    }
+}
