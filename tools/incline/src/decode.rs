@@ -5,13 +5,13 @@
 //! Why: a capture of a misbehaving device, or a recorded day, must be
 //! inspectable with the very code that read it live, without a station.
 
-use std::io::Write;
+use std::io::{Read, Write};
 use std::path::{Path, PathBuf};
 
 use anyhow::{bail, Context};
 use incline_devices::hid_sensor::{ReportDescriptor, ReportKind};
 use incline_devices::protocols::{ProtocolKind, ProtocolSettings};
-use incline_devices::rawrec::{self, BlockKind, RawReport, Session, SessionHeader};
+use incline_devices::rawrec::{self, Block, BlockKind, RawReader, RawReport, SessionHeader};
 use incline_devices::shimmer::{ShimmerDecoder, ShimmerSettings};
 use incline_devices::stream::{DeviceSample, LinkState, Protocol, Rejections};
 use incline_devices::xbus::{XbusDecoder, XbusSettings};
@@ -117,14 +117,6 @@ pub struct DecodeArgs {
     /// chunking).
     #[arg(long, value_name = "BYTES", default_value_t = 1024)]
     pub chunk: usize,
-}
-
-/// One decoded sample and where it came from.
-struct Row {
-    sample: DeviceSample,
-    host_unix_ns: Option<i64>,
-    session: usize,
-    rate_hz: Option<f64>,
 }
 
 /// The passive host side, with `finish` where the decoder has one.
@@ -303,116 +295,254 @@ fn read_descriptor(path: &Path) -> anyhow::Result<Vec<u8>> {
     Ok(bytes)
 }
 
-/// Input reports of a HID capture, back to back.
-fn split_reports<'a>(
-    bytes: &'a [u8],
-    descriptor: &[u8],
-    report_len: Option<usize>,
-) -> anyhow::Result<Vec<&'a [u8]>> {
-    if let Some(n) = report_len {
-        if n == 0 {
-            bail!("--report-len must be at least 1");
-        }
-        return Ok(bytes.chunks(n).collect());
-    }
-    let d = ReportDescriptor::parse(descriptor)
-        .map_err(|e| anyhow::anyhow!("HID report descriptor: {e}"))?;
-    let mut out = Vec::new();
-    if !d.uses_report_ids {
-        let Some(n) = d.report_len(ReportKind::Input, 0).filter(|n| *n > 0) else {
-            bail!("the HID report descriptor declares no input report; give --report-len N");
-        };
-        return Ok(bytes.chunks(n).collect());
-    }
-    let mut rest = bytes;
-    while let Some(&id) = rest.first() {
-        // An ID the descriptor does not declare: one byte, rejected by the
-        // decoder, and the next byte is tried as a report start.
-        let n = d
-            .report_len(ReportKind::Input, id)
-            .filter(|n| *n > 0)
-            .unwrap_or(1)
-            .min(rest.len());
-        let (report, tail) = rest.split_at(n);
-        out.push(report);
-        rest = tail;
-    }
-    Ok(out)
+/// One decoded sample and where it came from.
+struct Row {
+    sample: DeviceSample,
+    host_unix_ns: Option<i64>,
+    session: usize,
+    rate_hz: Option<f64>,
 }
 
+/// Receives the rows of a pass as they are decoded.
+type Sink<'a> = &'a mut dyn FnMut(&Row) -> std::io::Result<()>;
+
+/// What a pass over the input found.
 #[derive(Default)]
-struct Outcome {
-    rows: Vec<Row>,
+struct Stats {
+    bytes: u64,
+    n: u64,
+    with_acc: u64,
+    with_gyr: u64,
+    with_temp: u64,
+    gaps: u64,
+    missing: u64,
     rejections: Rejections,
     advice: Vec<String>,
     notes: Vec<String>,
+    sessions: usize,
+    bad_headers: u64,
+    raw: Option<RawReport>,
 }
 
-impl Outcome {
-    fn take(&mut self, session: usize, host: Option<i64>, rate: Option<f64>, s: Vec<DeviceSample>) {
-        self.rows.extend(s.into_iter().map(|sample| Row {
-            sample,
-            host_unix_ns: host,
-            session,
-            rate_hz: rate,
-        }));
+struct Pass<'a> {
+    stats: Stats,
+    sink: Sink<'a>,
+}
+
+impl Pass<'_> {
+    fn take(
+        &mut self,
+        session: usize,
+        host: Option<i64>,
+        rate_hz: Option<f64>,
+        samples: &mut Vec<DeviceSample>,
+    ) -> anyhow::Result<()> {
+        for sample in samples.drain(..) {
+            let st = &mut self.stats;
+            st.n += 1;
+            st.with_acc += u64::from(sample.acc.is_some());
+            st.with_gyr += u64::from(sample.gyr.is_some());
+            st.with_temp += u64::from(sample.temperature_c.is_some());
+            st.gaps += u64::from(sample.missing_before > 0);
+            st.missing += sample.missing_before;
+            let row = Row {
+                sample,
+                host_unix_ns: host,
+                session,
+                rate_hz,
+            };
+            (self.sink)(&row).context("writing the output")?;
+        }
+        Ok(())
     }
 
     fn end(&mut self, d: &Decoder) {
-        self.rejections.merge(d.protocol().rejections());
+        self.stats.rejections.merge(d.protocol().rejections());
         if let Some(a) = d.protocol().advice() {
-            if !self.advice.contains(&a) {
-                self.advice.push(a);
+            if !self.stats.advice.contains(&a) {
+                self.stats.advice.push(a);
             }
         }
     }
 }
 
-fn decode_capture(
-    args: &DecodeArgs,
-    bytes: &[u8],
-    src: &SettingsSource,
-) -> anyhow::Result<Outcome> {
-    let settings = src.resolve(args.protocol, None)?;
-    let descriptor = args
-        .descriptor
-        .as_deref()
-        .map(read_descriptor)
-        .transpose()?;
-    let mut d = Decoder::new(&settings, descriptor.as_deref())?;
-    let mut o = Outcome::default();
-    let mut out = Vec::new();
-    d.connect();
-    if let (ProtocolKind::HidSensor, Some(desc)) = (args.protocol, descriptor.as_deref()) {
-        for report in split_reports(bytes, desc, args.report_len)? {
-            d.push(report, &mut out);
-        }
-    } else {
-        for c in bytes.chunks(args.chunk.max(1)) {
-            d.push(c, &mut out);
-        }
+/// Feeds the input file to `f` in reads of at most `chunk` bytes, up to
+/// `limit` bytes; returns the bytes read.
+fn read_chunks(
+    path: &Path,
+    chunk: usize,
+    limit: Option<u64>,
+    mut f: impl FnMut(&[u8]) -> anyhow::Result<()>,
+) -> anyhow::Result<u64> {
+    let file = std::fs::File::open(path).with_context(|| format!("reading {}", path.display()))?;
+    let mut file: Box<dyn Read> = match limit {
+        Some(l) => Box::new(file.take(l)),
+        None => Box::new(file),
+    };
+    let mut buf = vec![0u8; chunk.clamp(1, 1 << 20)];
+    let mut total = 0u64;
+    loop {
+        let n = match file.read(&mut buf) {
+            Ok(0) => break,
+            Ok(n) => n,
+            Err(e) if e.kind() == std::io::ErrorKind::Interrupted => continue,
+            Err(e) => return Err(e).with_context(|| format!("reading {}", path.display())),
+        };
+        total += n as u64;
+        f(buf.get(..n).unwrap_or(&[]))?;
     }
-    d.finish(&mut out, bytes.last() == Some(&b'\n'));
-    let rate = d.protocol().rate_hz();
-    o.take(0, None, rate, out);
-    o.end(&d);
-    Ok(o)
+    Ok(total)
 }
 
-fn decode_recording(
+/// Whether the file is a raw recording (its start is enough to tell).
+fn sniff(path: &Path) -> anyhow::Result<bool> {
+    let file = std::fs::File::open(path).with_context(|| format!("reading {}", path.display()))?;
+    let mut head = Vec::new();
+    file.take((rawrec::SNIFF_LEN + rawrec::HEADER_LEN) as u64)
+        .read_to_end(&mut head)
+        .with_context(|| format!("reading {}", path.display()))?;
+    Ok(rawrec::looks_like_raw_recording(&head))
+}
+
+/// Splits a HID capture into input reports (back to back).
+struct ReportSplitter {
+    fixed: Option<usize>,
+    by_id: Option<ReportDescriptor>,
+    carry: Vec<u8>,
+}
+
+impl ReportSplitter {
+    fn new(descriptor: &[u8], report_len: Option<usize>) -> anyhow::Result<Self> {
+        if let Some(n) = report_len {
+            if n == 0 {
+                bail!("--report-len must be at least 1");
+            }
+            return Ok(Self {
+                fixed: Some(n),
+                by_id: None,
+                carry: Vec::new(),
+            });
+        }
+        let d = ReportDescriptor::parse(descriptor)
+            .map_err(|e| anyhow::anyhow!("HID report descriptor: {e}"))?;
+        if d.uses_report_ids {
+            return Ok(Self {
+                fixed: None,
+                by_id: Some(d),
+                carry: Vec::new(),
+            });
+        }
+        let Some(n) = d.report_len(ReportKind::Input, 0).filter(|n| *n > 0) else {
+            bail!("the HID report descriptor declares no input report; give --report-len N");
+        };
+        Ok(Self {
+            fixed: Some(n),
+            by_id: None,
+            carry: Vec::new(),
+        })
+    }
+
+    /// The length of the report starting with `first`: an ID the
+    /// descriptor does not declare is one byte, rejected by the decoder,
+    /// and the next byte is tried as a report start.
+    fn len_at(&self, first: u8) -> usize {
+        match (&self.fixed, &self.by_id) {
+            (Some(n), _) => *n,
+            (None, Some(d)) => d
+                .report_len(ReportKind::Input, first)
+                .filter(|n| *n > 0)
+                .unwrap_or(1),
+            (None, None) => 1,
+        }
+    }
+
+    fn feed(&mut self, bytes: &[u8], mut f: impl FnMut(&[u8])) {
+        self.carry.extend_from_slice(bytes);
+        let mut pos = 0;
+        while let Some(&first) = self.carry.get(pos) {
+            let n = self.len_at(first);
+            let Some(report) = self.carry.get(pos..pos + n) else {
+                break;
+            };
+            f(report);
+            pos += n;
+        }
+        self.carry.drain(..pos);
+    }
+
+    /// A partial report at the end (the decoder rejects it).
+    fn finish(&mut self, mut f: impl FnMut(&[u8])) {
+        if !self.carry.is_empty() {
+            f(&self.carry);
+            self.carry.clear();
+        }
+    }
+}
+
+fn capture_pass(
     args: &DecodeArgs,
-    sessions: &[Session],
     src: &SettingsSource,
-) -> anyhow::Result<Outcome> {
-    let cli_descriptor = args
-        .descriptor
-        .as_deref()
-        .map(read_descriptor)
-        .transpose()?;
-    let mut o = Outcome::default();
-    for (i, s) in sessions.iter().enumerate() {
-        let header: Option<&SessionHeader> = s.header.as_ref();
-        if let Some(h) = header {
+    descriptor: Option<&[u8]>,
+    limit: Option<u64>,
+    pass: &mut Pass<'_>,
+) -> anyhow::Result<()> {
+    let settings = src.resolve(args.protocol, None)?;
+    let mut d = Decoder::new(&settings, descriptor)?;
+    let mut splitter = match (args.protocol, descriptor) {
+        (ProtocolKind::HidSensor, Some(desc)) => Some(ReportSplitter::new(desc, args.report_len)?),
+        _ => None,
+    };
+    d.connect();
+    let mut out = Vec::new();
+    let mut last = None;
+    let total = read_chunks(&args.input, args.chunk, limit, |bytes| {
+        last = bytes.last().copied().or(last);
+        match splitter.as_mut() {
+            Some(sp) => sp.feed(bytes, |r| d.push(r, &mut out)),
+            None => d.push(bytes, &mut out),
+        }
+        pass.take(0, None, d.protocol().rate_hz(), &mut out)
+    })?;
+    if let Some(sp) = splitter.as_mut() {
+        sp.finish(|r| d.push(r, &mut out));
+    }
+    d.finish(&mut out, last.is_none_or(|b| b == b'\n'));
+    pass.take(0, None, d.protocol().rate_hz(), &mut out)?;
+    pass.end(&d);
+    pass.stats.bytes = total;
+    Ok(())
+}
+
+/// The session being replayed.
+struct Current {
+    index: usize,
+    d: Decoder,
+    last_host: Option<i64>,
+    ends_with_newline: bool,
+    to_device: u64,
+}
+
+/// Replays a raw recording's blocks, session by session.
+struct Replay<'a> {
+    args: &'a DecodeArgs,
+    src: &'a SettingsSource,
+    cli_descriptor: Option<&'a [u8]>,
+    sessions: usize,
+    cur: Option<Current>,
+}
+
+impl Replay<'_> {
+    fn start(
+        &mut self,
+        header: Option<SessionHeader>,
+        unix_ns: Option<i64>,
+        pass: &mut Pass<'_>,
+    ) -> anyhow::Result<()> {
+        self.end(pass)?;
+        let i = self.sessions;
+        self.sessions += 1;
+        let args = self.args;
+        if let Some(h) = &header {
             let recorded: ProtocolKind = h
                 .protocol
                 .parse()
@@ -424,7 +554,7 @@ fn decode_recording(
                 );
             }
         } else {
-            o.notes.push(format!(
+            pass.stats.notes.push(format!(
                 "session {i} has no readable header: decoded with {}",
                 if args.settings.is_some() || !args.set.is_empty() {
                     "the given settings"
@@ -433,52 +563,149 @@ fn decode_recording(
                 }
             ));
         }
-        let settings = src
-            .resolve(args.protocol, header.map(|h| h.settings_toml.as_str()))
+        let settings = self
+            .src
+            .resolve(
+                args.protocol,
+                header.as_ref().map(|h| h.settings_toml.as_str()),
+            )
             .with_context(|| format!("session {i} of the recording"))?;
-        let descriptor = cli_descriptor
-            .as_deref()
-            .or_else(|| header.and_then(|h| h.hid_descriptor.as_deref()));
+        let descriptor = self
+            .cli_descriptor
+            .or_else(|| header.as_ref().and_then(|h| h.hid_descriptor.as_deref()));
         let mut d = Decoder::new(&settings, descriptor)
             .with_context(|| format!("session {i} of the recording"))?;
         d.connect();
-        let mut out = Vec::new();
-        let mut last_host = s.unix_ns;
-        let mut ends_with_newline = true;
-        let mut to_device = 0u64;
-        for b in &s.blocks {
-            match b.kind {
-                BlockKind::FromDevice => {
-                    d.push(&b.data, &mut out);
-                    if let Some(&last) = b.data.last() {
-                        ends_with_newline = last == b'\n';
-                    }
-                    last_host = Some(b.unix_ns);
-                    let rate = d.protocol().rate_hz();
-                    o.take(i, last_host, rate, std::mem::take(&mut out));
+        self.cur = Some(Current {
+            index: i,
+            d,
+            last_host: unix_ns,
+            ends_with_newline: true,
+            to_device: 0,
+        });
+        Ok(())
+    }
+
+    fn block(&mut self, b: Block, pass: &mut Pass<'_>) -> anyhow::Result<()> {
+        if b.kind == BlockKind::Session {
+            let header = match SessionHeader::from_json(&b.data) {
+                Ok(h) => Some(h),
+                Err(e) => {
+                    pass.stats.bad_headers += 1;
+                    pass.stats
+                        .notes
+                        .push(format!("session {}: {e}", self.sessions));
+                    None
                 }
-                BlockKind::Connected => d.connect(),
-                BlockKind::Disconnected => {
-                    d.finish(&mut out, ends_with_newline);
-                    ends_with_newline = true;
-                    let rate = d.protocol().rate_hz();
-                    o.take(i, last_host, rate, std::mem::take(&mut out));
-                }
-                BlockKind::ToDevice => to_device += 1,
-                BlockKind::Session | BlockKind::Note | BlockKind::Unknown(_) => {}
-            }
+            };
+            return self.start(header, Some(b.unix_ns), pass);
         }
-        d.finish(&mut out, ends_with_newline);
-        let rate = d.protocol().rate_hz();
-        o.take(i, last_host, rate, out);
-        o.end(&d);
-        if to_device > 0 {
-            o.notes.push(format!(
-                "session {i}: {to_device} blocks of bytes sent to the device ignored"
+        if self.cur.is_none() {
+            self.start(None, None, pass)?;
+        }
+        let Some(c) = self.cur.as_mut() else {
+            return Ok(());
+        };
+        let mut out = Vec::new();
+        match b.kind {
+            BlockKind::FromDevice => {
+                c.d.push(&b.data, &mut out);
+                if let Some(&last) = b.data.last() {
+                    c.ends_with_newline = last == b'\n';
+                }
+                c.last_host = Some(b.unix_ns);
+            }
+            BlockKind::Connected => c.d.connect(),
+            BlockKind::Disconnected => {
+                c.d.finish(&mut out, c.ends_with_newline);
+                c.ends_with_newline = true;
+            }
+            BlockKind::ToDevice => c.to_device += 1,
+            BlockKind::Session | BlockKind::Note | BlockKind::Unknown(_) => {}
+        }
+        pass.take(c.index, c.last_host, c.d.protocol().rate_hz(), &mut out)
+    }
+
+    fn end(&mut self, pass: &mut Pass<'_>) -> anyhow::Result<()> {
+        let Some(mut c) = self.cur.take() else {
+            return Ok(());
+        };
+        let mut out = Vec::new();
+        c.d.finish(&mut out, c.ends_with_newline);
+        pass.take(c.index, c.last_host, c.d.protocol().rate_hz(), &mut out)?;
+        pass.end(&c.d);
+        if c.to_device > 0 {
+            pass.stats.notes.push(format!(
+                "session {}: {} blocks of bytes sent to the device ignored",
+                c.index, c.to_device
             ));
         }
+        Ok(())
     }
-    Ok(o)
+}
+
+fn recording_pass(
+    args: &DecodeArgs,
+    src: &SettingsSource,
+    cli_descriptor: Option<&[u8]>,
+    limit: Option<u64>,
+    pass: &mut Pass<'_>,
+) -> anyhow::Result<()> {
+    let mut replay = Replay {
+        args,
+        src,
+        cli_descriptor,
+        sessions: 0,
+        cur: None,
+    };
+    let mut reader = RawReader::new();
+    let total = read_chunks(&args.input, 1 << 16, limit, |bytes| {
+        reader.push(bytes);
+        while let Some(b) = reader.next_block() {
+            replay.block(b, pass)?;
+        }
+        Ok(())
+    })?;
+    reader.finish();
+    while let Some(b) = reader.next_block() {
+        replay.block(b, pass)?;
+    }
+    replay.end(pass)?;
+    let mut report = *reader.report();
+    report.bad_headers = pass.stats.bad_headers;
+    pass.stats.raw = Some(report);
+    pass.stats.sessions = replay.sessions;
+    pass.stats.bytes = total;
+    Ok(())
+}
+
+/// One pass over the input, rows to `sink`.
+fn decode_pass(
+    args: &DecodeArgs,
+    src: &SettingsSource,
+    recording: bool,
+    descriptor: Option<&[u8]>,
+    limit: Option<u64>,
+    sink: Sink<'_>,
+) -> anyhow::Result<Stats> {
+    let mut pass = Pass {
+        stats: Stats::default(),
+        sink,
+    };
+    if recording {
+        recording_pass(args, src, descriptor, limit, &mut pass)?;
+    } else {
+        capture_pass(args, src, descriptor, limit, &mut pass)?;
+    }
+    Ok(pass.stats)
+}
+
+/// The output file: columns chosen from what the first pass found.
+struct CsvOut {
+    w: std::io::BufWriter<std::fs::File>,
+    gyr: bool,
+    temp: bool,
+    recording: bool,
 }
 
 fn opt(w: &mut impl Write, v: Option<f64>) -> std::io::Result<()> {
@@ -488,123 +715,129 @@ fn opt(w: &mut impl Write, v: Option<f64>) -> std::io::Result<()> {
     }
 }
 
-fn write_csv(path: &Path, rows: &[Row], recording: bool) -> anyhow::Result<()> {
-    let gyr = rows.iter().any(|r| r.sample.gyr.is_some());
-    let temp = rows.iter().any(|r| r.sample.temperature_c.is_some());
-    let f = std::fs::File::create(path).with_context(|| format!("creating {}", path.display()))?;
-    let mut w = std::io::BufWriter::new(f);
-    let write = |w: &mut std::io::BufWriter<std::fs::File>| -> std::io::Result<()> {
+impl CsvOut {
+    fn create(path: &Path, gyr: bool, temp: bool, recording: bool) -> anyhow::Result<Self> {
+        let f =
+            std::fs::File::create(path).with_context(|| format!("creating {}", path.display()))?;
+        let mut o = Self {
+            w: std::io::BufWriter::new(f),
+            gyr,
+            temp,
+            recording,
+        };
+        o.header()
+            .with_context(|| format!("writing {}", path.display()))?;
+        Ok(o)
+    }
+
+    fn header(&mut self) -> std::io::Result<()> {
+        let w = &mut self.w;
         w.write_all(b"t,packet_counter,ax,ay,az")?;
-        if gyr {
+        if self.gyr {
             w.write_all(b",wx,wy,wz")?;
         }
-        if temp {
+        if self.temp {
             w.write_all(b",temp_c")?;
         }
         w.write_all(b",missing_before,corrupt_before")?;
-        if recording {
+        if self.recording {
             w.write_all(b",host_s,session")?;
         }
-        w.write_all(b"\n")?;
-        for r in rows {
-            let s = &r.sample;
-            let host_s = r.host_unix_ns.map(|ns| ns as f64 * 1e-9);
-            let t = s
-                .device_time_s
-                .or(host_s)
-                .or_else(|| r.rate_hz.filter(|h| *h > 0.0).map(|h| s.counter as f64 / h));
-            if let Some(t) = t {
-                write!(w, "{t}")?;
-            }
-            write!(w, ",{}", s.counter)?;
-            for k in 0..3 {
-                opt(w, s.acc.map(|a| a[k]))?;
-            }
-            if gyr {
-                for k in 0..3 {
-                    opt(w, s.gyr.map(|g| g[k]))?;
-                }
-            }
-            if temp {
-                opt(w, s.temperature_c)?;
-            }
-            write!(w, ",{},{}", s.missing_before, u8::from(s.corrupt_before))?;
-            if recording {
-                opt(w, host_s)?;
-                write!(w, ",{}", r.session)?;
-            }
-            w.write_all(b"\n")?;
+        w.write_all(b"\n")
+    }
+
+    fn row(&mut self, r: &Row) -> std::io::Result<()> {
+        let w = &mut self.w;
+        let s = &r.sample;
+        let host_s = r.host_unix_ns.map(|ns| ns as f64 * 1e-9);
+        let t = s
+            .device_time_s
+            .or(host_s)
+            .or_else(|| r.rate_hz.filter(|h| *h > 0.0).map(|h| s.counter as f64 / h));
+        if let Some(t) = t {
+            write!(w, "{t}")?;
         }
-        w.flush()
-    };
-    write(&mut w).with_context(|| format!("writing {}", path.display()))
+        write!(w, ",{}", s.counter)?;
+        for k in 0..3 {
+            opt(w, s.acc.map(|a| a[k]))?;
+        }
+        if self.gyr {
+            for k in 0..3 {
+                opt(w, s.gyr.map(|g| g[k]))?;
+            }
+        }
+        if self.temp {
+            opt(w, s.temperature_c)?;
+        }
+        write!(w, ",{},{}", s.missing_before, u8::from(s.corrupt_before))?;
+        if self.recording {
+            opt(w, host_s)?;
+            write!(w, ",{}", r.session)?;
+        }
+        w.write_all(b"\n")
+    }
 }
 
-/// Runs `incline decode`.
+/// Runs `incline decode`: a first pass counts and checks (nothing is
+/// written when it fails), a second writes the rows (so that a recorded
+/// day is never held in memory).
 pub fn run(args: &DecodeArgs) -> anyhow::Result<()> {
-    let bytes =
-        std::fs::read(&args.input).with_context(|| format!("reading {}", args.input.display()))?;
     let src = SettingsSource::from_args(args)?;
-    let recording = rawrec::looks_like_raw_recording(&bytes);
-    let mut raw_report: Option<(usize, RawReport)> = None;
-    let o = if recording {
-        let (sessions, report) = rawrec::read_all(&bytes);
-        raw_report = Some((sessions.len(), report));
-        decode_recording(args, &sessions, &src)?
-    } else {
-        decode_capture(args, &bytes, &src)?
-    };
+    let recording = sniff(&args.input)?;
+    let descriptor = args
+        .descriptor
+        .as_deref()
+        .map(read_descriptor)
+        .transpose()?;
+    let mut count_only = |_: &Row| Ok(());
+    let st = decode_pass(
+        args,
+        &src,
+        recording,
+        descriptor.as_deref(),
+        None,
+        &mut count_only,
+    )?;
 
-    let n = o.rows.len();
-    let with_acc = o.rows.iter().filter(|r| r.sample.acc.is_some()).count();
-    let with_gyr = o.rows.iter().filter(|r| r.sample.gyr.is_some()).count();
-    let gaps = o
-        .rows
-        .iter()
-        .filter(|r| r.sample.missing_before > 0)
-        .count();
-    let missing: u64 = o.rows.iter().map(|r| r.sample.missing_before).sum();
     let what = if recording {
         "raw recording"
     } else {
         "capture"
     };
     eprintln!(
-        "{}: {} {what}, {} bytes: {n} samples ({with_acc} with acceleration, {with_gyr} with rate of turn)",
+        "{}: {} {what}, {} bytes: {} samples ({} with acceleration, {} with rate of turn)",
         args.input.display(),
         args.protocol,
-        bytes.len()
+        st.bytes,
+        st.n,
+        st.with_acc,
+        st.with_gyr
     );
-    eprintln!("  gaps: {gaps} ({missing} samples missing)");
-    eprintln!("  rejected: {}", o.rejections);
-    if let Some((sessions, r)) = raw_report {
-        eprintln!("  recording: {sessions} sessions, {r}");
+    eprintln!("  gaps: {} ({} samples missing)", st.gaps, st.missing);
+    eprintln!("  rejected: {}", st.rejections);
+    if let Some(r) = &st.raw {
+        eprintln!("  recording: {} sessions, {r}", st.sessions);
     }
-    for note in &o.notes {
+    for note in &st.notes {
         eprintln!("  note: {note}");
     }
-    let fails = n == 0 || with_acc == 0;
-    if !fails {
-        for a in &o.advice {
-            eprintln!("  advice: {a}");
-        }
-    }
-    let advice = if o.advice.is_empty() {
+    let advice = if st.advice.is_empty() {
         String::new()
     } else {
-        format!(": {}", o.advice.join("; "))
+        format!(": {}", st.advice.join("; "))
     };
-    if n == 0 {
+    if st.n == 0 {
         bail!(
             "no sample decoded from {} as {} (rejected: {}){advice}",
             args.input.display(),
             args.protocol,
-            o.rejections
+            st.rejections
         );
     }
-    if with_acc == 0 {
+    if st.with_acc == 0 {
         bail!(
-            "{n} samples decoded from {} but none carries acceleration; nothing written{}",
+            "{} samples decoded from {} but none carries acceleration; nothing written{}",
+            st.n,
             args.input.display(),
             if advice.is_empty() {
                 ": check the device's output configuration".to_string()
@@ -613,13 +846,40 @@ pub fn run(args: &DecodeArgs) -> anyhow::Result<()> {
             }
         );
     }
-    if with_acc < n {
+    for a in &st.advice {
+        eprintln!("  advice: {a}");
+    }
+    if st.with_acc < st.n {
         eprintln!(
             "  note: {} samples carry no acceleration (empty ax,ay,az)",
-            n - with_acc
+            st.n - st.with_acc
         );
     }
-    write_csv(&args.output, &o.rows, recording)?;
-    eprintln!("  wrote {} rows to {}", n, args.output.display());
+
+    let mut out = CsvOut::create(&args.output, st.with_gyr > 0, st.with_temp > 0, recording)?;
+    let mut write_row = |r: &Row| out.row(r);
+    // The same bytes again (a recording may be growing meanwhile).
+    let second = decode_pass(
+        args,
+        &src,
+        recording,
+        descriptor.as_deref(),
+        Some(st.bytes),
+        &mut write_row,
+    )
+    .with_context(|| format!("writing {}", args.output.display()))?;
+    out.w
+        .flush()
+        .with_context(|| format!("writing {}", args.output.display()))?;
+    if second.n != st.n {
+        bail!(
+            "{} changed while being decoded ({} then {} samples); {} is incomplete",
+            args.input.display(),
+            st.n,
+            second.n,
+            args.output.display()
+        );
+    }
+    eprintln!("  wrote {} rows to {}", st.n, args.output.display());
     Ok(())
 }
