@@ -396,7 +396,10 @@ pub fn run(
         .next_sample()
         .with_context(|| format!("reading {}", transport.describe()))?
     {
-        if termination_requested() {
+        // A live transport ends its stream itself on SIGTERM, after the
+        // samples it has already read (and recorded raw): those are
+        // published too, so the raw recording and the estimates agree.
+        if termination_requested() && !live {
             report.elapsed_s = start.elapsed().as_secs_f64();
             return Ok(report);
         }

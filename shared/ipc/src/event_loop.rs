@@ -71,7 +71,8 @@ pub enum LoopExit {
     Stopped,
     /// [`StopHandle::request_stop`] was called.
     StopRequested,
-    /// The process received SIGINT or SIGTERM (iceoryx2's signal handling).
+    /// The process received SIGINT or SIGTERM (iceoryx2's signal handling);
+    /// every watched stream was drained once more before returning.
     TerminationRequested,
 }
 
@@ -412,9 +413,23 @@ impl<'a, S> EventLoop<'a, S> {
         let ticks = &mut self.ticks;
         let after_wake = &mut self.after_wake;
         let stop = self.stop;
+        let handles_signals = self.signal_handling == SignalHandlingMode::HandleTerminationRequests;
         loop {
             if stop.is_some_and(StopSignal::is_requested) {
                 return Ok(LoopExit::StopRequested);
+            }
+            // A request seen (and consumed) elsewhere in this process ends
+            // the loop too, after one last drain.
+            if handles_signals && termination_requested() {
+                for e in entries.iter_mut() {
+                    if e.watch.wake(state, false)? == Flow::Stop {
+                        break;
+                    }
+                }
+                if let Some(after) = after_wake.as_mut() {
+                    let _ = after(state);
+                }
+                return Ok(LoopExit::TerminationRequested);
             }
             let mut exit: Option<LoopExit> = None;
             let mut failure: Option<DrainError> = None;
@@ -470,7 +485,21 @@ impl<'a, S> EventLoop<'a, S> {
                 return Ok(exit);
             }
             match result {
-                WaitSetRunResult::TerminationRequest => return Ok(LoopExit::TerminationRequested),
+                WaitSetRunResult::TerminationRequest => {
+                    note_termination();
+                    // What arrived before SIGINT/SIGTERM is handled, not
+                    // dropped: the station stops in data-flow order, so a
+                    // stage's last samples are already in its buffer.
+                    for e in entries.iter_mut() {
+                        if e.watch.wake(state, false)? == Flow::Stop {
+                            break;
+                        }
+                    }
+                    if let Some(after) = after_wake.as_mut() {
+                        let _ = after(state);
+                    }
+                    return Ok(LoopExit::TerminationRequested);
+                }
                 // EINTR: iceoryx2 checks for SIGINT/SIGTERM at the start of
                 // the next wait and then returns TerminationRequest.
                 WaitSetRunResult::Interrupt
@@ -491,9 +520,25 @@ pub fn install_termination_handler() {
     let _ = iceoryx2_bb_posix::signal::SignalHandler::termination_requested();
 }
 
-/// True if SIGINT or SIGTERM arrived since the last check (consumes the
-/// request, like iceoryx2's WaitSet does). For loops that are not an
-/// [`EventLoop`], e.g. an acquisition read loop.
+static TERMINATION: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
+
+/// True once SIGINT or SIGTERM arrived, and from then on (sticky: iceoryx2's
+/// own flag is consumed by whoever reads it first, which once let an
+/// acquisition miss its SIGTERM and be killed). For loops that are not an
+/// [`EventLoop`], e.g. an acquisition read loop; an `EventLoop` that
+/// handles signals sees the same flag.
 pub fn termination_requested() -> bool {
-    iceoryx2_bb_posix::signal::SignalHandler::termination_requested()
+    use std::sync::atomic::Ordering;
+    if TERMINATION.load(Ordering::Relaxed) {
+        return true;
+    }
+    if iceoryx2_bb_posix::signal::SignalHandler::termination_requested() {
+        TERMINATION.store(true, Ordering::Relaxed);
+        return true;
+    }
+    false
+}
+
+fn note_termination() {
+    TERMINATION.store(true, std::sync::atomic::Ordering::Relaxed);
 }

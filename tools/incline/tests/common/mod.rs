@@ -1,0 +1,207 @@
+//! The harness of the tests that run `incline` as a user would: temporary
+//! folders, free ports, signals, a supervised `incline run` with a watchdog
+//! that kills what it started, /metrics scraping, recordings read back.
+#![allow(clippy::unwrap_used, dead_code)]
+
+use std::io::{Read, Write};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+pub fn bin() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_incline"))
+}
+
+pub fn tmp(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("incline-station-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(d.join("input")).unwrap();
+    d
+}
+
+pub fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}
+
+pub fn simulate(dir: &Path, seg: incline_sim::Segment, name: &str, dur: f64, offset: [f64; 3]) {
+    let c = incline_sim::SimConfig {
+        scenario: incline_sim::Scenario::Adl,
+        seg,
+        dur,
+        seed: 9,
+        offset,
+        ..Default::default()
+    };
+    incline_sim::write_trial(&c, &dir.join("input"), name).unwrap();
+}
+
+pub fn signal(pid: u32, sig: &str) {
+    let _ = Command::new("kill")
+        .arg(format!("-{sig}"))
+        .arg(pid.to_string())
+        .status();
+}
+
+pub fn alive(pid: u32) -> bool {
+    Path::new(&format!("/proc/{pid}")).exists()
+        && !std::fs::read_to_string(format!("/proc/{pid}/stat"))
+            .map(|s| s.contains(") Z "))
+            .unwrap_or(true)
+}
+
+/// A running `incline run`, stopped (and its children killed) on drop.
+pub struct Running {
+    child: Option<Child>,
+    state: PathBuf,
+    deadline: Instant,
+}
+
+impl Running {
+    pub fn start(station: &Path, state: &Path, limit: Duration) -> Self {
+        let child = bin()
+            .arg("run")
+            .arg(station)
+            .stdin(Stdio::null())
+            .stdout(Stdio::null())
+            .stderr(Stdio::inherit())
+            .spawn()
+            .unwrap();
+        Self {
+            child: Some(child),
+            state: state.to_path_buf(),
+            deadline: Instant::now() + limit,
+        }
+    }
+
+    pub fn status(&self) -> serde_json::Value {
+        std::fs::read_to_string(self.state.join("status.json"))
+            .ok()
+            .and_then(|t| serde_json::from_str(&t).ok())
+            .unwrap_or(serde_json::Value::Null)
+    }
+
+    pub fn pid(&self, process: &str) -> Option<u32> {
+        self.status()["pids"][process].as_u64().map(|p| p as u32)
+    }
+
+    /// Wait for `cond`, failing the test at the watchdog's deadline.
+    pub fn wait_for(&mut self, what: &str, mut cond: impl FnMut(&Self) -> bool) {
+        loop {
+            if cond(self) {
+                return;
+            }
+            if let Some(c) = self.child.as_mut() {
+                if let Ok(Some(s)) = c.try_wait() {
+                    panic!("incline run exited ({s}) while waiting for {what}");
+                }
+            }
+            assert!(
+                Instant::now() < self.deadline,
+                "watchdog: gave up waiting for {what}"
+            );
+            std::thread::sleep(Duration::from_millis(50));
+        }
+    }
+
+    /// SIGTERM and wait: the exit status.
+    pub fn stop(&mut self) -> std::process::ExitStatus {
+        let mut c = self.child.take().unwrap();
+        signal(c.id(), "TERM");
+        loop {
+            if let Some(s) = c.try_wait().unwrap() {
+                return s;
+            }
+            if Instant::now() > self.deadline + Duration::from_secs(30) {
+                let _ = c.kill();
+                panic!("watchdog: incline run ignored SIGTERM");
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    }
+}
+
+impl Drop for Running {
+    fn drop(&mut self) {
+        if let Some(mut c) = self.child.take() {
+            let pids: Vec<u32> = self.status()["pids"]
+                .as_object()
+                .map(|m| {
+                    m.values()
+                        .filter_map(|v| v.as_u64())
+                        .map(|v| v as u32)
+                        .collect()
+                })
+                .unwrap_or_default();
+            signal(c.id(), "TERM");
+            std::thread::sleep(Duration::from_secs(2));
+            let _ = c.kill();
+            let _ = c.wait();
+            for p in pids {
+                signal(p, "KILL");
+            }
+        }
+    }
+}
+
+pub fn scrape(port: u16) -> String {
+    let mut s = std::net::TcpStream::connect(("127.0.0.1", port)).unwrap();
+    s.write_all(b"GET /metrics HTTP/1.0\r\nHost: localhost\r\n\r\n")
+        .unwrap();
+    let mut body = String::new();
+    s.read_to_string(&mut body).unwrap();
+    body
+}
+
+pub fn metric(text: &str, prefix: &str) -> f64 {
+    text.lines()
+        .find(|l| l.starts_with(prefix))
+        .and_then(|l| l.rsplit(' ').next())
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(0.0)
+}
+
+pub fn rows(path: &Path) -> Vec<Vec<f64>> {
+    let text = std::fs::read_to_string(path).unwrap_or_default();
+    let mut lines = text.lines();
+    if let Some(h) = lines.next() {
+        assert!(
+            h.starts_with("t,incl_deg,upx,upy,upz,bx,by,bz,sbx,sby,sbz"),
+            "header {h}"
+        );
+    }
+    lines
+        .map(|l| {
+            let f: Vec<f64> = l.split(',').map(|v| v.parse().unwrap()).collect();
+            assert_eq!(f.len(), 17, "torn or malformed line: {l:?}");
+            f
+        })
+        .collect()
+}
+
+pub fn write_station(
+    dir: &Path,
+    name: &str,
+    port: u16,
+    sensors: &[(&str, &str)],
+    speed: &str,
+) -> PathBuf {
+    let mut t = format!(
+        "[station]\nname = \"{name}\"\nstate_dir = \"state\"\nmetrics = \"127.0.0.1:{port}\"\n\n[restart]\npolicy = \"on-failure\"\nbackoff_initial_s = 0.1\n\n"
+    );
+    for (seg, file) in sensors {
+        t.push_str(&format!(
+            "[[sensor]]\nname = \"{seg}-dev\"\nkind = \"file\"\npath = \"input/{file}.csv\"\nspeed = \"{speed}\"\n\n[[segment]]\nname = \"{seg}\"\nsensor = \"{seg}-dev\"\n\n"
+        ));
+    }
+    let p = dir.join("station.toml");
+    std::fs::write(&p, t).unwrap();
+    p
+}
+
+pub fn unique(tag: &str) -> String {
+    format!("t{}-{tag}", std::process::id())
+}

@@ -1,0 +1,243 @@
+//! Live devices end to end, over real pseudo-terminals and real shared
+//! memory: `incline emulate` plays the device on a pty, `incline run`
+//! acquires it through the serial code path (configuration exchange
+//! included), filters and records it; the station's recording must equal
+//! `incline estimate` run afterwards on the raw recording of the same bytes.
+//! Unplugs and line noise are the emulator's. Every wait has a watchdog;
+//! no test asserts a run time.
+#![allow(clippy::unwrap_used)]
+
+use std::io::{BufRead, BufReader};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Stdio};
+use std::time::{Duration, Instant};
+
+mod common;
+use common::*;
+
+/// An `incline emulate ... --pty` process, killed on drop.
+struct Emulator {
+    child: Child,
+    /// Later stdout lines ("replugged /dev/pts/N").
+    _lines: std::sync::mpsc::Receiver<String>,
+}
+
+impl Emulator {
+    fn start(protocol: &str, link: &Path, extra: &[&str]) -> Self {
+        let mut child = bin()
+            .args(["emulate", protocol, "--pty", "--scenario", "adl", "--link"])
+            .arg(link)
+            .args(extra)
+            .stdin(Stdio::null())
+            .stdout(Stdio::piped())
+            .stderr(Stdio::inherit())
+            .spawn()
+            .unwrap();
+        let out = child.stdout.take().unwrap();
+        let (tx, rx) = std::sync::mpsc::channel();
+        std::thread::spawn(move || {
+            for l in BufReader::new(out).lines().map_while(Result::ok) {
+                if tx.send(l).is_err() {
+                    break;
+                }
+            }
+        });
+        let first = rx.recv_timeout(Duration::from_secs(30)).unwrap();
+        assert!(first.starts_with("/dev/pts/"), "first line: {first:?}");
+        assert!(link.exists(), "the emulator's link {}", link.display());
+        Self { child, _lines: rx }
+    }
+}
+
+impl Drop for Emulator {
+    fn drop(&mut self) {
+        signal(self.child.id(), "TERM");
+        let t = Instant::now();
+        while t.elapsed() < Duration::from_secs(5) {
+            if let Ok(Some(_)) = self.child.try_wait() {
+                return;
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+fn serial_station(dir: &Path, name: &str, port: u16, protocol: &str, extra: &str) -> PathBuf {
+    let t = format!(
+        "[station]\nname = \"{name}\"\nstate_dir = \"state\"\nmetrics = \"127.0.0.1:{port}\"\n\n\
+         [[sensor]]\nname = \"dev\"\nkind = \"serial\"\nport = \"{}\"\nprotocol = \"{protocol}\"\n{extra}\n\n\
+         [[segment]]\nname = \"trunk\"\nsensor = \"dev\"\n",
+        dir.join("dev").display()
+    );
+    let p = dir.join("station.toml");
+    std::fs::write(&p, t).unwrap();
+    p
+}
+
+fn recorded_rows(dir: &Path) -> usize {
+    std::fs::read_to_string(dir.join("state/recordings/trunk.csv"))
+        .map(|t| t.lines().count().saturating_sub(1))
+        .unwrap_or(0)
+}
+
+/// `incline estimate` on the station's raw recording, at the station's rate:
+/// must give the station's own recording, byte for byte.
+fn assert_offline_equals_station(dir: &Path, rate: f64) {
+    let raw = dir.join("state/raw/dev.raw");
+    let off = dir.join("offline.csv");
+    let o = bin()
+        .arg("estimate")
+        .arg(&raw)
+        .arg("-o")
+        .arg(&off)
+        .args(["--rate", &rate.to_string()])
+        .output()
+        .unwrap();
+    assert!(
+        o.status.success(),
+        "estimate on the raw recording: {}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    let live = std::fs::read(dir.join("state/recordings/trunk.csv")).unwrap();
+    let offline = std::fs::read(&off).unwrap();
+    let n = live.iter().filter(|&&b| b == b'\n').count();
+    assert!(n > 50, "only {n} lines recorded");
+    assert!(
+        live == offline,
+        "the station's estimates differ from the offline estimate of the same bytes ({} vs {} bytes)",
+        live.len(),
+        offline.len()
+    );
+}
+
+fn run_protocol(protocol: &str, station_extra: &str, emu_extra: &[&str], rate: f64) {
+    let d = tmp(&format!("dev-{protocol}"));
+    let emu = Emulator::start(protocol, &d.join("dev"), emu_extra);
+    let port = free_port();
+    let st = serial_station(&d, &unique(protocol), port, protocol, station_extra);
+    let mut run = Running::start(&st, &d.join("state"), Duration::from_secs(120));
+    run.wait_for("300 estimates recorded", |_| recorded_rows(&d) >= 300);
+    let status = run.stop();
+    assert!(status.success(), "incline run: {status}");
+    drop(emu);
+    assert_offline_equals_station(&d, rate);
+    let _ = std::fs::remove_dir_all(&d);
+}
+
+#[test]
+fn xbus_device_over_a_pty_equals_the_offline_estimate() {
+    // The station configures the device (GoToConfig, SetOutputConfiguration,
+    // GoToMeasurement) and reads MTData2 at 100 Hz.
+    run_protocol("xbus", "", &[], 100.0);
+}
+
+#[test]
+fn shimmer_device_over_a_pty_equals_the_offline_estimate() {
+    // Stop, inquiry, calibration read-out, start; 51.2 Hz, calibrated.
+    run_protocol("shimmer", "rate_hz = 51.2", &["--rate", "51.2"], 51.2);
+}
+
+#[test]
+fn line_device_over_a_pty_equals_the_offline_estimate() {
+    run_protocol(
+        "line",
+        "rate_hz = 100.0\n[sensor.settings]\ncolumns = [\"t\", \"ax\", \"ay\", \"az\"]\nrate_hz = 100.0",
+        &["--rate", "100"],
+        100.0,
+    );
+}
+
+#[test]
+fn unplug_and_replug_reconnects_within_two_seconds_and_counts_the_gap() {
+    let d = tmp("dev-unplug");
+    let _emu = Emulator::start(
+        "xbus",
+        &d.join("dev"),
+        &["--unplug-at", "4", "--unplug-for", "1"],
+    );
+    let port = free_port();
+    let st = serial_station(&d, &unique("unplug"), port, "xbus", "");
+    let mut run = Running::start(&st, &d.join("state"), Duration::from_secs(120));
+    // Rows from before the unplug and at least 2 s after it.
+    run.wait_for("estimates after the replug", |_| recorded_rows(&d) >= 700);
+    let gaps = metric(&scrape(port), "incline_gaps_total{sensor=\"dev\"}");
+    assert!(gaps >= 1.0, "incline_gaps_total = {gaps}");
+    let status = run.stop();
+    assert!(status.success(), "incline run: {status}");
+    let rows = rows(&d.join("state/recordings/trunk.csv"));
+    // The outage: one jump in the (continuous) station time, flagged.
+    let (i, dt) = rows
+        .windows(2)
+        .enumerate()
+        .map(|(i, w)| (i + 1, w[1][0] - w[0][0]))
+        .max_by(|a, b| a.1.total_cmp(&b.1))
+        .unwrap();
+    let flags = rows[i][16] as u32;
+    assert!(
+        flags & 4 != 0,
+        "the first row after the outage is flagged as after a gap ({flags})"
+    );
+    // 1 s unplugged; the rest is the station noticing and reconnecting.
+    assert!(
+        dt > 1.0 && dt - 1.0 < 2.0,
+        "outage in the recording {dt:.3} s for a 1 s unplug: reconnection took {:.3} s",
+        dt - 1.0
+    );
+    eprintln!(
+        "unplug 1 s: outage {dt:.3} s, reconnected {:.3} s after the replug",
+        dt - 1.0
+    );
+    // Still the same estimates as offline, across the reconnection.
+    assert_offline_equals_station(&d, 100.0);
+    let _ = std::fs::remove_dir_all(&d);
+}
+
+#[test]
+fn one_percent_line_noise_is_counted_and_the_rest_decoded() {
+    let d = tmp("dev-noise");
+    let emu = Emulator::start("xbus", &d.join("dev"), &["--corrupt", "0.01"]);
+    let port = free_port();
+    let st = serial_station(&d, &unique("noise"), port, "xbus", "");
+    let mut run = Running::start(&st, &d.join("state"), Duration::from_secs(120));
+    run.wait_for("300 estimates recorded", |_| recorded_rows(&d) >= 300);
+    let status = run.stop();
+    assert!(status.success(), "incline run: {status}");
+    drop(emu);
+    // The recorded bytes decoded again: corrupt frames counted by reason.
+    let o = bin()
+        .args(["decode", "--protocol", "xbus"])
+        .arg(d.join("state/raw/dev.raw"))
+        .arg("-o")
+        .arg(d.join("decoded.csv"))
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        err.contains("checksum"),
+        "decode reports rejected frames: {err}"
+    );
+    assert_offline_equals_station(&d, 100.0);
+    let _ = std::fs::remove_dir_all(&d);
+}
+
+#[test]
+fn fake_hid_sensor_through_the_station_equals_the_offline_estimate() {
+    let d = tmp("dev-hid");
+    let port = free_port();
+    let t = format!(
+        "[station]\nname = \"{}\"\nstate_dir = \"state\"\nmetrics = \"127.0.0.1:{port}\"\n\n\
+         [[sensor]]\nname = \"dev\"\nkind = \"hid\"\nhid = \"fake\"\nrate_hz = 100.0\n\n\
+         [[segment]]\nname = \"trunk\"\nsensor = \"dev\"\n",
+        unique("hid")
+    );
+    let st = d.join("station.toml");
+    std::fs::write(&st, t).unwrap();
+    let mut run = Running::start(&st, &d.join("state"), Duration::from_secs(120));
+    run.wait_for("300 estimates recorded", |_| recorded_rows(&d) >= 300);
+    let status = run.stop();
+    assert!(status.success(), "incline run: {status}");
+    assert_offline_equals_station(&d, 100.0);
+    let _ = std::fs::remove_dir_all(&d);
+}
