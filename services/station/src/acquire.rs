@@ -342,9 +342,16 @@ pub fn run(
         if termination_requested() {
             return Ok(report);
         }
-        anyhow::bail!(
-            "no {} subscriber(s) on {:?} after {SUBSCRIBER_TIMEOUT:?}",
-            cfg.wait_subscribers,
+        if !transport.is_live() {
+            anyhow::bail!(
+                "no {} subscriber(s) on {:?} after {SUBSCRIBER_TIMEOUT:?}",
+                cfg.wait_subscribers,
+                cfg.sensor
+            );
+        }
+        // A device is read (and recorded raw) even without its worker.
+        eprintln!(
+            "incline-acquire {}: no worker after {SUBSCRIBER_TIMEOUT:?}; reading the device anyway",
             cfg.sensor
         );
     }

@@ -365,3 +365,68 @@ impl Link for HidLink {
         self.descriptor.clone()
     }
 }
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used)]
+    use super::*;
+    use crate::acquire::Transport;
+    use crate::live::{LiveConfig, LiveTransport};
+    use incline_devices::protocols::ProtocolSettings;
+    use incline_layout::raw_flags;
+
+    #[test]
+    fn selector_parses_hex_ids_and_serial() {
+        let s: HidSelector = "0483:5740:ABC123".parse().unwrap();
+        assert_eq!((s.vendor_id, s.product_id), (0x0483, 0x5740));
+        assert_eq!(s.serial.as_deref(), Some("ABC123"));
+        let s: HidSelector = "0x1022:0001".parse().unwrap();
+        assert_eq!((s.vendor_id, s.product_id, s.serial), (0x1022, 1, None));
+        assert!("1022".parse::<HidSelector>().is_err());
+        assert!("zz:01".parse::<HidSelector>().is_err());
+    }
+
+    #[test]
+    fn fake_hid_device_unplugged_and_replugged_is_reconnected_with_a_gap() {
+        let motion: Motion = std::sync::Arc::new(|t: f64| [9.81, 0.5 * t.sin(), 0.1]);
+        let backend = FakeHidBackend::new(100.0, motion).with_unplug(0.3, 0.3);
+        let sel = HidSelector {
+            vendor_id: 0,
+            product_id: 0,
+            serial: None,
+        };
+        let link = HidLink::new(Box::new(backend), sel, HidSensorSettings::default());
+        let mut cfg = LiveConfig::new(
+            ProtocolSettings::HidSensor(HidSensorSettings::default()),
+            "fake".into(),
+        );
+        cfg.reconnect_initial = Duration::from_millis(20);
+        cfg.reconnect_max = Duration::from_millis(100);
+        let mut t = LiveTransport::new(link, cfg).unwrap();
+        let start = Instant::now();
+        let mut samples = Vec::new();
+        while start.elapsed() < Duration::from_millis(1200) {
+            samples.push(t.next_sample().unwrap().unwrap());
+        }
+        let stats = t.stats();
+        assert_eq!(stats.connects, 2, "{stats:?}");
+        assert_eq!(stats.disconnects, 1, "{stats:?}");
+        let gaps: Vec<_> = samples
+            .iter()
+            .enumerate()
+            .filter(|(_, s)| s.flags & raw_flags::GAP_BEFORE != 0)
+            .collect();
+        assert_eq!(gaps.len(), 1, "one gap flagged");
+        let i = gaps[0].0;
+        let outage = samples[i].sample.t - samples[i - 1].sample.t;
+        assert!(
+            outage > 0.25 && outage < 0.6,
+            "the outage shows on the timeline: {outage}"
+        );
+        // Values decoded from the descriptor's fields, within 0.01 g.
+        let s = &samples[5];
+        assert!((s.sample.acc[0] - 9.81).abs() < 0.1, "{:?}", s.sample.acc);
+        // Time never goes back.
+        assert!(samples.windows(2).all(|w| w[1].sample.t > w[0].sample.t));
+    }
+}

@@ -225,10 +225,11 @@ fn publisher_serves_metrics_that_promtool_accepts() {
         let v = value(&text, &format!("{m}{{sensor=\"s1\"}}")).unwrap_or(0.0);
         assert_eq!(v, 0.0, "{m}\n{text}");
     }
-    // The segment without a worker has no samples, under its own name.
+    // The segment without a worker has no samples, under its own name: its
+    // series exist from the start at 0 (so rates and alerts see them).
     assert_eq!(
         value(&text, "incline_samples_total{sensor=\"spare\"}"),
-        None,
+        Some(0.0),
         "{text}"
     );
 

@@ -146,6 +146,11 @@ enum Command {
         /// Minutes of simulated daily life.
         #[arg(long, default_value_t = 30.0)]
         minutes: f64,
+        /// Run the wearables as emulated serial devices on pseudo-terminals
+        /// (an Xsens MTi, a Shimmer3 and a line-protocol wearable), read
+        /// through the station's serial code path.
+        #[arg(long)]
+        emulated: bool,
     },
     /// (station process) acquisition of one sensor; started by the supervisor.
     #[command(hide = true)]
@@ -248,6 +253,7 @@ fn main() -> ExitCode {
             seconds,
             metrics,
             minutes,
+            emulated,
         } => {
             let m = if metrics == "off" {
                 Ok(None)
@@ -257,7 +263,7 @@ fn main() -> ExitCode {
                     .map(Some)
                     .map_err(|e| anyhow::anyhow!("--metrics {metrics:?}: {e}"))
             };
-            m.and_then(|m| station::commands::demo(seconds, m, minutes))
+            m.and_then(|m| station::commands::demo(seconds, m, minutes, emulated))
         }
     };
     match result {

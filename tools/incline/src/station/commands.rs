@@ -264,13 +264,151 @@ fn print_table(subs: &[EstimateSubscriber], stop: &StopSignal, names: Vec<String
     Ok(())
 }
 
+/// An `incline emulate` child of the demo, stopped on drop.
+struct EmulatorChild(std::process::Child);
+
+impl Drop for EmulatorChild {
+    fn drop(&mut self) {
+        let _ = std::process::Command::new("kill")
+            .arg("-TERM")
+            .arg(self.0.id().to_string())
+            .status();
+        let _ = self.0.wait();
+    }
+}
+
+/// Starts `incline emulate <protocol> --pty --link <link> <args>` and waits
+/// for its pty.
+fn start_emulator(protocol: &str, link: &Path, args: &[&str]) -> Result<EmulatorChild> {
+    use std::io::BufRead;
+    let exe = std::env::current_exe().context("finding the incline binary")?;
+    let mut child = std::process::Command::new(exe)
+        .args(["emulate", protocol, "--pty", "--link"])
+        .arg(link)
+        .args(args)
+        .stdin(std::process::Stdio::null())
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .with_context(|| format!("starting the {protocol} emulator"))?;
+    let Some(out) = child.stdout.take() else {
+        bail!("the {protocol} emulator has no stdout");
+    };
+    let child = EmulatorChild(child);
+    let mut line = String::new();
+    std::io::BufReader::new(out)
+        .read_line(&mut line)
+        .with_context(|| format!("reading the {protocol} emulator's pty"))?;
+    if !line.starts_with("/dev/") {
+        bail!("the {protocol} emulator did not start (said {line:?})");
+    }
+    Ok(child)
+}
+
+/// `incline demo --emulated`: the station on three emulated serial devices
+/// of one subject in daily life, over pseudo-terminals: an Xsens MTi (Xbus)
+/// on the trunk, a Shimmer3 on the pelvis, a DIY line-protocol wearable on
+/// the thigh; every device is configured by the station as a real one.
+fn demo_emulated(seconds: Option<f64>, metrics: Option<std::net::SocketAddr>) -> Result<()> {
+    let dir = temp_dir("demo")?;
+    let devices = [
+        ("trunk", "xbus", vec!["--segment", "trunk"], ""),
+        (
+            "pelvis",
+            "shimmer",
+            vec!["--segment", "pelvis", "--rate", "51.2"],
+            "rate_hz = 51.2\n",
+        ),
+        (
+            "thigh",
+            "line",
+            vec!["--segment", "thigh", "--rate", "100"],
+            "rate_hz = 100.0\n",
+        ),
+    ];
+    let mut children = Vec::new();
+    let mut toml = format!(
+        "[station]\nname = \"demo-{}\"\nstate_dir = \"state\"\nmetrics = \"{}\"\n\n",
+        std::process::id(),
+        metrics
+            .map(|m| m.to_string())
+            .unwrap_or_else(|| "off".into())
+    );
+    for (seg, protocol, args, extra) in &devices {
+        let link = dir.join(format!("{seg}-{protocol}"));
+        let mut a: Vec<&str> = args.clone();
+        a.extend(["--scenario", "adl", "--seed", "2004"]);
+        children.push(start_emulator(protocol, &link, &a)?);
+        toml.push_str(&format!(
+            "[[sensor]]\nname = \"{seg}-{protocol}\"\nkind = \"serial\"\nport = \"{}\"\nprotocol = \"{protocol}\"\n{extra}\n[[segment]]\nname = \"{seg}\"\nsensor = \"{seg}-{protocol}\"\n\n",
+            link.display()
+        ));
+    }
+    let station_file = dir.join("station.toml");
+    std::fs::write(&station_file, toml)
+        .with_context(|| format!("writing {}", station_file.display()))?;
+    let cfg = config::load(&station_file)?;
+    eprintln!(
+        "incline demo: 3 emulated serial devices (trunk: Xsens MTi, pelvis: Shimmer3, thigh: line protocol) on ptys in {}; /metrics on {}; recordings in {}; Ctrl-C stops",
+        dir.display(),
+        metrics.map(|m| format!("http://{m}/metrics")).unwrap_or_else(|| "off".into()),
+        cfg.record_dir.display()
+    );
+    let r = run_with_table(&cfg, seconds, false)?;
+    drop(children);
+    print_report(&r);
+    eprintln!(
+        "incline demo: recordings and raw device bytes kept in {}",
+        cfg.state_dir.display()
+    );
+    Ok(())
+}
+
+/// Runs `cfg` with the live table, until `seconds` pass, Ctrl-C, or (with
+/// `until_complete`) every recording ends.
+fn run_with_table(
+    cfg: &StationConfig,
+    seconds: Option<f64>,
+    until_complete: bool,
+) -> Result<supervisor::RunReport> {
+    let stop = Arc::new(AtomicBool::new(false));
+    if let Some(s) = seconds {
+        let st = stop.clone();
+        std::thread::spawn(move || {
+            std::thread::sleep(Duration::from_secs_f64(s));
+            st.store(true, Ordering::Release);
+        });
+    }
+    let table = Observer::default();
+    let names: Vec<String> = cfg.segments.iter().map(|g| g.name.clone()).collect();
+    let (t1, t2) = (table.clone(), table);
+    let opts = RunOptions {
+        until_complete,
+        stop: Some(stop),
+        quiet_children: false,
+        on_started: Some(Arc::new(move |station: &incline_ipc::Station| {
+            let names = names.clone();
+            t1.start(station, "demo/table", names.clone(), move |subs, stop| {
+                print_table(subs, stop, names)
+            });
+        })),
+        before_shutdown: Some(Arc::new(move || t2.stop())),
+    };
+    supervisor::run(cfg, &opts)
+}
+
 /// `incline demo`: three simulated wearables (trunk, pelvis, thigh) of one
-/// subject in daily life, replayed in real time through the whole station.
+/// subject in daily life, replayed in real time through the whole station
+/// (`emulated`: as emulated serial devices on pseudo-terminals).
 pub fn demo(
     seconds: Option<f64>,
     metrics: Option<std::net::SocketAddr>,
     minutes: f64,
+    emulated: bool,
 ) -> Result<()> {
+    if emulated {
+        return demo_emulated(seconds, metrics);
+    }
     let dir = temp_dir("demo")?;
     let mut files = Vec::new();
     for seg in ["trunk", "pelvis", "thigh"] {
@@ -302,30 +440,7 @@ pub fn demo(
         metrics.map(|m| format!("http://{m}/metrics")).unwrap_or_else(|| "off".into()),
         cfg.record_dir.display()
     );
-    let stop = Arc::new(AtomicBool::new(false));
-    if let Some(s) = seconds {
-        let st = stop.clone();
-        std::thread::spawn(move || {
-            std::thread::sleep(Duration::from_secs_f64(s));
-            st.store(true, Ordering::Release);
-        });
-    }
-    let table = Observer::default();
-    let names: Vec<String> = cfg.segments.iter().map(|g| g.name.clone()).collect();
-    let (t1, t2) = (table.clone(), table);
-    let opts = RunOptions {
-        until_complete: true,
-        stop: Some(stop),
-        quiet_children: false,
-        on_started: Some(Arc::new(move |station: &incline_ipc::Station| {
-            let names = names.clone();
-            t1.start(station, "demo/table", names.clone(), move |subs, stop| {
-                print_table(subs, stop, names)
-            });
-        })),
-        before_shutdown: Some(Arc::new(move || t2.stop())),
-    };
-    let r = supervisor::run(&cfg, &opts)?;
+    let r = run_with_table(&cfg, seconds, true)?;
     print_report(&r);
     eprintln!(
         "incline demo: recordings kept in {}",

@@ -522,7 +522,10 @@ fn resolve_live(
             stop_bits: s.stop_bits.unwrap_or(1),
             flow_control: s.flow_control.clone().unwrap_or_else(|| "none".into()),
         };
-        ss.framing().map_err(|e| anyhow!("`sensor[{i}].{e}"))?;
+        ss.framing().map_err(|e| match e.split_once(" = ") {
+            Some((key, rest)) => anyhow!("`sensor[{i}].{key}` = {rest}"),
+            None => anyhow!("`sensor[{i}]`: {e}"),
+        })?;
         for (k, v) in [
             ("--serial", port.display().to_string()),
             ("--baud", ss.baud.to_string()),
@@ -587,4 +590,98 @@ pub fn load(path: &Path) -> Result<StationConfig> {
         .and_then(|f| f.resolve(base))
         .with_context(|| format!("in {}", path.display()))
         .map_err(incline_station::config_err)
+}
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used)]
+    use super::*;
+
+    /// The live-device examples commented out in the repository's
+    /// station.toml, uncommented, with a station around them.
+    fn example_live_sensors() -> String {
+        let text =
+            std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/../../station.toml"))
+                .unwrap();
+        let start = text.find("# [[sensor]]").unwrap();
+        let end = text.find("# One [[segment]]").unwrap();
+        text[start..end]
+            .lines()
+            .map(|l| {
+                if l == "#" {
+                    ""
+                } else {
+                    l.strip_prefix("# ").unwrap_or(l)
+                }
+            })
+            .collect::<Vec<_>>()
+            .join("\n")
+    }
+
+    #[test]
+    fn the_documented_live_sensors_resolve() {
+        let dir = std::env::temp_dir().join(format!("incline-cfg-{}", std::process::id()));
+        let toml = format!(
+            "[station]\nname = \"doc\"\nstate_dir = \"{}\"\nmetrics = \"off\"\n\n{}\n\n\
+             [[segment]]\nname = \"trunk\"\nsensor = \"trunk-mti\"\n\
+             [[segment]]\nname = \"pelvis\"\nsensor = \"pelvis-shimmer\"\n\
+             [[segment]]\nname = \"thigh\"\nsensor = \"thigh-diy\"\n\
+             [[segment]]\nname = \"wrist\"\nsensor = \"wrist-hid\"\n",
+            dir.display(),
+            example_live_sensors()
+        );
+        let cfg = StationFile::parse(&toml)
+            .and_then(|f| f.resolve(Path::new("/")))
+            .unwrap();
+        assert_eq!(cfg.sensors.len(), 4);
+        let rates: Vec<f64> = cfg.sensors.iter().map(|s| s.rate_hz).collect();
+        assert_eq!(rates, [100.0, 51.2, 100.0, 100.0]);
+        let SensorSource::Live { args } = &cfg.sensors[0].source else {
+            panic!("a serial sensor is live");
+        };
+        let args: Vec<String> = args
+            .iter()
+            .map(|a| a.to_string_lossy().into_owned())
+            .collect();
+        assert!(args.contains(&"--serial".to_string()), "{args:?}");
+        assert!(args.contains(&"xbus".to_string()), "{args:?}");
+        assert!(args.contains(&"--record-raw".to_string()), "{args:?}");
+    }
+
+    #[test]
+    fn live_sensor_errors_name_the_key() {
+        let base = "[station]\nname = \"e\"\nstate_dir = \"/tmp/x\"\nmetrics = \"off\"\n\
+                    [[segment]]\nname = \"s\"\nsensor = \"d\"\n[[sensor]]\nname = \"d\"\n";
+        let cases = [
+            ("kind = \"serial\"\nprotocol = \"xbus\"\n", "sensor[0].port"),
+            ("kind = \"serial\"\nport = \"/dev/x\"\n", "sensor[0].protocol"),
+            (
+                "kind = \"serial\"\nport = \"/dev/x\"\nprotocol = \"hid-sensor\"\n",
+                "sensor[0].protocol",
+            ),
+            (
+                "kind = \"serial\"\nport = \"/dev/x\"\nprotocol = \"xbus\"\nparity = \"mark\"\n",
+                "sensor[0].parity",
+            ),
+            (
+                "kind = \"serial\"\nport = \"/dev/x\"\nprotocol = \"xbus\"\n[sensor.settings]\nrate = 5\n",
+                "sensor[0].settings",
+            ),
+            (
+                "kind = \"serial\"\nport = \"/dev/x\"\nprotocol = \"line\"\n",
+                "sensor[0].rate_hz",
+            ),
+            ("kind = \"hid\"\nhid = \"zz:01\"\nrate_hz = 100.0\n", "sensor[0].hid"),
+            ("kind = \"hid\"\nhid = \"fake\"\nbaud = 9600\nrate_hz = 100.0\n", "sensor[0].baud"),
+            ("kind = \"usb\"\n", "sensor[0].kind"),
+        ];
+        for (sensor, key) in cases {
+            let err = StationFile::parse(&format!("{base}{sensor}"))
+                .and_then(|f| f.resolve(Path::new("/")))
+                .err()
+                .unwrap_or_else(|| panic!("{sensor:?} should be refused"));
+            let msg = format!("{err:#}");
+            assert!(msg.contains(key), "{sensor:?}: {msg} (should name {key})");
+        }
+    }
 }

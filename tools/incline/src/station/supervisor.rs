@@ -187,11 +187,12 @@ fn processes(cfg: &StationConfig) -> Vec<Proc> {
                 "--wait-subscribers".into(),
                 "1".into(),
             ]),
-            // A live device is read whether or not the worker is up yet
-            // (its samples are recorded raw either way).
+            // A live device is opened once its worker listens (so the
+            // estimates start with the raw recording's first sample); if
+            // the worker does not come, it is read anyway (recorded raw).
             SensorSource::Live { args } => {
                 a.extend(args.iter().cloned());
-                a.extend(["--wait-subscribers".into(), "0".into()]);
+                a.extend(["--wait-subscribers".into(), "1".into()]);
             }
         }
         v.push(mk(format!("acquire/{}", s.name), Role::Acquire, a));
