@@ -318,11 +318,18 @@ pub fn run(
     let publisher = RawPublisher::open(&node, &cfg.sensor).map_err(|e| {
         anyhow::Error::new(e).context(format!("raw publisher for {:?}", cfg.sensor))
     })?;
-    let ack = match &cfg.ack_segment {
-        Some(seg) => Some(EstimateSubscriber::open(&node, seg).map_err(|e| {
+    let open_ack = |seg: &String| {
+        EstimateSubscriber::open(&node, seg).map_err(|e| {
             anyhow::Error::new(e).context(format!("acknowledgement subscriber for {seg:?}"))
-        })?),
-        None => None,
+        })
+    };
+    // Paced, the acknowledgements matter only at the end (the estimate of
+    // the end-of-stream marker): subscribing then (the stream's history
+    // holds the latest estimate) spares the worker a notification and this
+    // process a wake-up per sample. At full speed they pace the replay.
+    let ack = match &cfg.ack_segment {
+        Some(seg) if cfg.speed == Speed::Max && !transport.is_live() => Some(open_ack(seg)?),
+        _ => None,
     };
     if cfg.speed == Speed::Max && ack.is_none() {
         eprintln!(
@@ -481,6 +488,11 @@ pub fn run(
     acks.sent = seq + 1;
     report.ended = true;
     report.elapsed_s = start.elapsed().as_secs_f64();
+    let ack = match (ack, &cfg.ack_segment) {
+        (Some(a), _) => Some(a),
+        (None, Some(seg)) if !transport.is_live() => Some(open_ack(seg)?),
+        (None, _) => None,
+    };
     if let Some(sub) = &ack {
         if !wait_for_ack(sub, &mut acks, seq)? && !termination_requested() {
             eprintln!(
