@@ -421,15 +421,7 @@ impl<'a, S> EventLoop<'a, S> {
             // A request seen (and consumed) elsewhere in this process ends
             // the loop too, after one last drain.
             if handles_signals && termination_requested() {
-                for e in entries.iter_mut() {
-                    if e.watch.wake(state, false)? == Flow::Stop {
-                        break;
-                    }
-                }
-                if let Some(after) = after_wake.as_mut() {
-                    let _ = after(state);
-                }
-                return Ok(LoopExit::TerminationRequested);
+                return last_drain(entries, after_wake, state);
             }
             let mut exit: Option<LoopExit> = None;
             let mut failure: Option<DrainError> = None;
@@ -490,15 +482,7 @@ impl<'a, S> EventLoop<'a, S> {
                     // What arrived before SIGINT/SIGTERM is handled, not
                     // dropped: the station stops in data-flow order, so a
                     // stage's last samples are already in its buffer.
-                    for e in entries.iter_mut() {
-                        if e.watch.wake(state, false)? == Flow::Stop {
-                            break;
-                        }
-                    }
-                    if let Some(after) = after_wake.as_mut() {
-                        let _ = after(state);
-                    }
-                    return Ok(LoopExit::TerminationRequested);
+                    return last_drain(entries, after_wake, state);
                 }
                 // EINTR: iceoryx2 checks for SIGINT/SIGTERM at the start of
                 // the next wait and then returns TerminationRequest.
@@ -518,6 +502,25 @@ pub fn install_termination_handler() {
     // The handler is registered on first use of iceoryx2's signal handler;
     // reading the flag is that first use. Nothing can be pending yet.
     let _ = iceoryx2_bb_posix::signal::SignalHandler::termination_requested();
+}
+
+/// On SIGINT/SIGTERM: every watched stream drained once more (what arrived
+/// before the signal is handled, not dropped), then the after-wake
+/// callback (what that sent is announced).
+fn last_drain<S>(
+    entries: &mut [Entry<'_, S>],
+    after_wake: &mut Option<TickFn<'_, S>>,
+    state: &mut S,
+) -> Result<LoopExit, LoopError> {
+    for e in entries.iter_mut() {
+        if e.watch.wake(state, false)? == Flow::Stop {
+            break;
+        }
+    }
+    if let Some(after) = after_wake.as_mut() {
+        let _ = after(state);
+    }
+    Ok(LoopExit::TerminationRequested)
 }
 
 static TERMINATION: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
