@@ -186,7 +186,6 @@ pub struct FakeHidBackend {
     /// backend was created.
     unplugs: Vec<(f64, f64)>,
     born: Instant,
-    plugged_generation: u64,
 }
 
 impl FakeHidBackend {
@@ -198,7 +197,6 @@ impl FakeHidBackend {
             motion,
             unplugs: Vec::new(),
             born: Instant::now(),
-            plugged_generation: 0,
         }
     }
 
@@ -230,7 +228,6 @@ impl HidBackend for FakeHidBackend {
         if !Self::plugged_at(&self.unplugs, self.born, Instant::now()) {
             return Err("no such device (unplugged)".into());
         }
-        self.plugged_generation += 1;
         let model = HidSensorDevice::new(self.rate_hz);
         let descriptor = model.descriptor().to_vec();
         let period = Duration::from_secs_f64(1.0 / self.rate_hz.max(1.0));

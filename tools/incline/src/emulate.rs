@@ -85,23 +85,6 @@ pub fn load_settings(kind: ProtocolKind, path: Option<&Path>) -> Result<Protocol
     Ok(s)
 }
 
-/// A tiny deterministic generator for the line noise.
-struct XorShift(u64);
-
-impl XorShift {
-    fn next(&mut self) -> u64 {
-        let mut x = self.0;
-        x ^= x << 13;
-        x ^= x >> 7;
-        x ^= x << 17;
-        self.0 = x;
-        x
-    }
-    fn unit(&mut self) -> f64 {
-        (self.next() >> 11) as f64 / (1u64 << 53) as f64
-    }
-}
-
 struct Pty {
     master: TTYPort,
     // Held open so that the master never reads EIO while no host is
@@ -189,7 +172,7 @@ pub fn run(args: &EmulateArgs) -> Result<()> {
     let mut sim = simulation(args, rate, 0.0)?;
     let mut sent_t = 0.0f64;
     let mut next_tick = start;
-    let mut noise = XorShift(args.seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1);
+    let mut noise = incline_sim::rng::Rng::stream(args.seed, "emulate/line-noise");
     let mut unplugs: Vec<f64> = args.unplug_at.clone();
     unplugs.sort_by(f64::total_cmp);
     let mut unplugs = unplugs.into_iter().peekable();
@@ -277,7 +260,7 @@ fn write_out(
     master: &mut TTYPort,
     data: &[u8],
     corrupt: f64,
-    noise: &mut XorShift,
+    noise: &mut incline_sim::rng::Rng,
     stats: &mut (u64, u64, u64),
 ) {
     if data.is_empty() {
@@ -286,10 +269,10 @@ fn write_out(
     let mut bytes = data.to_vec();
     if corrupt > 0.0 {
         for b in bytes.iter_mut() {
-            if noise.unit() < corrupt {
+            if noise.chance(corrupt) {
                 // Never the same byte: a corruption that changes nothing
                 // is not one.
-                *b ^= (noise.next() % 255 + 1) as u8;
+                *b ^= (noise.below(255) + 1) as u8;
                 stats.1 += 1;
             }
         }
