@@ -227,6 +227,7 @@ struct SegmentLabels {
 struct RecorderState {
     files: Vec<SegmentFile>,
     labels: Vec<SegmentLabels>,
+    latency: StageLatency,
     error: Option<anyhow::Error>,
 }
 
@@ -234,6 +235,9 @@ impl RecorderState {
     fn on_estimate(&mut self, i: usize, e: &Estimate) -> anyhow::Result<()> {
         let recv_ns = monotonic_ns();
         let row = self.files[i].push(e)?;
+        if row {
+            self.latency.record(e, recv_ns);
+        }
         let l = &mut self.labels[i];
         if let Some(m) = &l.metrics {
             let (gap, dropped) = l.seq.next(e);
@@ -273,8 +277,105 @@ pub struct SegmentReport {
     pub latency_ns: Histogram<u64>,
 }
 
-/// What a recorder run did, per segment (in the order of the config).
-pub type RecorderReport = Vec<SegmentReport>;
+/// Latency of every recorded row of every segment, per stage, ns: the
+/// figures of `incline_latency_seconds` at full resolution (HDR, 3
+/// significant digits), for the end-of-run report
+/// ([`StageLatency::to_json`], the file `--latency-report` writes).
+#[derive(Debug, Clone)]
+pub struct StageLatency {
+    /// Device read (acquisition's `host_recv_ns`) -> the worker's receive.
+    pub device_to_worker: Histogram<u64>,
+    /// The worker's send -> the publisher's receive.
+    pub worker_to_publisher: Histogram<u64>,
+    /// Device read -> the publisher's receive.
+    pub end_to_end: Histogram<u64>,
+}
+
+impl Default for StageLatency {
+    fn default() -> Self {
+        Self {
+            device_to_worker: latency_histogram(),
+            worker_to_publisher: latency_histogram(),
+            end_to_end: latency_histogram(),
+        }
+    }
+}
+
+impl StageLatency {
+    /// The stage names, in the order of [`StageLatency::stages`].
+    pub const NAMES: [&'static str; 3] = ["device_to_worker", "worker_to_publisher", "end_to_end"];
+
+    /// The three histograms, in the order of [`StageLatency::NAMES`].
+    pub fn stages(&self) -> [&Histogram<u64>; 3] {
+        [
+            &self.device_to_worker,
+            &self.worker_to_publisher,
+            &self.end_to_end,
+        ]
+    }
+
+    /// Records one row received at `recv_ns` (the same differences
+    /// `SegmentMetrics::observe` exports). A row without a device read time
+    /// (`host_recv_ns == 0`) counts for the worker -> publisher stage only.
+    pub fn record(&mut self, e: &Estimate, recv_ns: u64) {
+        let d = |a: u64, b: u64| b.saturating_sub(a).clamp(1, LATENCY_MAX_NS);
+        if e.host_recv_ns > 0 {
+            self.device_to_worker
+                .saturating_record(d(e.host_recv_ns, e.worker_recv_ns));
+            self.end_to_end
+                .saturating_record(d(e.host_recv_ns, recv_ns));
+        }
+        self.worker_to_publisher
+            .saturating_record(d(e.worker_send_ns, recv_ns));
+    }
+
+    /// `{"<stage>": {"samples", "p50_us", "p99_us", "p999_us", "max_us"},
+    /// ...}`; quantiles of an empty stage are 0.
+    pub fn to_json(&self) -> serde_json::Value {
+        let mut m = serde_json::Map::new();
+        for (name, h) in Self::NAMES.iter().zip(self.stages()) {
+            let us = |v: u64| if h.is_empty() { 0.0 } else { v as f64 / 1e3 };
+            m.insert(
+                (*name).to_string(),
+                serde_json::json!({
+                    "samples": h.len(),
+                    "p50_us": us(h.value_at_quantile(0.5)),
+                    "p99_us": us(h.value_at_quantile(0.99)),
+                    "p999_us": us(h.value_at_quantile(0.999)),
+                    "max_us": us(h.max()),
+                }),
+            );
+        }
+        serde_json::Value::Object(m)
+    }
+}
+
+/// What a recorder run did.
+#[derive(Debug, Clone)]
+pub struct RecorderReport {
+    /// Per segment, in the order of the config.
+    pub segments: Vec<SegmentReport>,
+    /// Latency per stage over every segment's rows.
+    pub latency: StageLatency,
+}
+
+impl RecorderReport {
+    /// The report as JSON: `{"segments": {"<segment>": {"rows", "ended"}},
+    /// "stages": StageLatency::to_json}` (what `--latency-report` writes).
+    pub fn to_json(&self) -> serde_json::Value {
+        let mut segs = serde_json::Map::new();
+        for s in &self.segments {
+            segs.insert(
+                s.segment.clone(),
+                serde_json::json!({"rows": s.rows, "ended": s.ended}),
+            );
+        }
+        serde_json::json!({
+            "segments": segs,
+            "stages": self.latency.to_json(),
+        })
+    }
+}
 
 /// Records until every segment ended or SIGINT/SIGTERM arrives; with
 /// `metrics`, observes every estimate into them (served by the caller on a
@@ -301,6 +402,7 @@ pub fn run(
                 metrics: metrics.map(|m| m.segment(&cfg.sensor(seg), seg)),
             })
             .collect(),
+        latency: StageLatency::default(),
         error: None,
     };
     for seg in &cfg.segments {
@@ -358,17 +460,20 @@ pub fn run(
     }
     let elapsed_s = (monotonic_ns().saturating_sub(started)) as f64 * 1e-9;
     tracing::info!(elapsed_s, "recorder finished");
-    Ok(cfg
-        .segments
-        .iter()
-        .zip(st.files)
-        .map(|(s, f)| SegmentReport {
-            segment: s.clone(),
-            rows: f.rows,
-            ended: f.ended,
-            latency_ns: f.latency_ns,
-        })
-        .collect())
+    Ok(RecorderReport {
+        segments: cfg
+            .segments
+            .iter()
+            .zip(st.files)
+            .map(|(s, f)| SegmentReport {
+                segment: s.clone(),
+                rows: f.rows,
+                ended: f.ended,
+                latency_ns: f.latency_ns,
+            })
+            .collect(),
+        latency: st.latency,
+    })
 }
 
 #[cfg(test)]
@@ -382,6 +487,42 @@ mod tests {
             flags,
             ..Estimate::default()
         }
+    }
+
+    #[test]
+    fn stage_latency_times_each_stage_and_reports_in_microseconds() {
+        let mut l = StageLatency::default();
+        let e = Estimate {
+            host_recv_ns: 1_000,
+            worker_recv_ns: 3_000,
+            worker_send_ns: 5_000,
+            ..Estimate::default()
+        };
+        l.record(&e, 9_000);
+        // No device read time: only the worker -> publisher stage.
+        l.record(
+            &Estimate {
+                host_recv_ns: 0,
+                ..e
+            },
+            6_000,
+        );
+        let j = l.to_json();
+        assert_eq!(j["device_to_worker"]["samples"], 1);
+        assert_eq!(j["end_to_end"]["samples"], 1);
+        assert_eq!(j["worker_to_publisher"]["samples"], 2);
+        let close = |v: &serde_json::Value, want: f64| {
+            let got = v.as_f64().expect("number");
+            assert!((got - want).abs() <= want * 1e-3, "{got} vs {want}");
+        };
+        close(&j["device_to_worker"]["p50_us"], 2.0);
+        close(&j["end_to_end"]["max_us"], 8.0);
+        close(&j["worker_to_publisher"]["max_us"], 4.0);
+        close(&j["worker_to_publisher"]["p50_us"], 1.0);
+        // An empty stage reports zeros, not a panic.
+        let empty = StageLatency::default().to_json();
+        assert_eq!(empty["end_to_end"]["samples"], 0);
+        assert_eq!(empty["end_to_end"]["p99_us"], 0.0);
     }
 
     #[test]

@@ -1,7 +1,7 @@
 //! `incline bench`: throughput figures as JSON lines, measured here and now
 //! (one core, wall clock, best of several repetitions), never asserted.
 
-use anyhow::Result;
+use anyhow::{Context, Result};
 use clap::Subcommand;
 use incline_filter::{Kalman, Method, Params, Sample};
 use std::time::Instant;
@@ -35,7 +35,29 @@ pub enum BenchWhat {
         /// Seconds of data per sensor.
         #[arg(long, default_value_t = 30.0)]
         seconds: f64,
+        /// Seconds of the machine-floor run beside it (paced rates only; 0:
+        /// none). Default: as long as the station's.
+        #[arg(long)]
+        floor_seconds: Option<f64>,
     },
+    /// This machine's floor for a paced station: the same processes and
+    /// wake-ups (a paced source, a relay, one sink per station) with
+    /// nothing in them; one JSON line `{"stage":"machine_floor",..}` in
+    /// the format of `pipeline`'s stages.
+    Floor {
+        /// Sources (one relay each).
+        #[arg(long, default_value_t = 8)]
+        sensors: usize,
+        /// Samples per second per source.
+        #[arg(long, default_value_t = 100.0)]
+        rate: f64,
+        /// Seconds.
+        #[arg(long, default_value_t = 30.0)]
+        seconds: f64,
+    },
+    /// (one process of `floor`; started by it)
+    #[command(hide = true)]
+    FloorNode(crate::floor::NodeArgs),
 }
 
 fn simulated(n: usize, gyro: bool) -> Result<Vec<Sample>> {
@@ -107,36 +129,56 @@ pub fn run(what: BenchWhat) -> Result<()> {
             sensors,
             rate,
             seconds,
-        } => pipeline(sensors, &rate, seconds),
+            floor_seconds,
+        } => pipeline(sensors, &rate, seconds, floor_seconds.unwrap_or(seconds)),
+        BenchWhat::Floor {
+            sensors,
+            rate,
+            seconds,
+        } => {
+            check_sensors(sensors)?;
+            let f = crate::floor::measure(sensors, rate, seconds)?;
+            println!("{}", f.to_json(sensors, &rate.to_string()));
+            Ok(())
+        }
+        BenchWhat::FloorNode(a) => crate::floor::node(&a),
     }
 }
 
-/// Per-stage latency histograms of `incline bench pipeline`.
-struct PipeStats {
-    stages: [hdrhistogram::Histogram<u64>; 3],
-    received: Vec<u64>,
-    ended: Vec<bool>,
-    first_ns: u64,
-    last_ns: u64,
-}
-
-/// `incline bench pipeline`: the whole multi-process station on simulated
-/// sensors; this process subscribes to every estimate stream beside the
-/// publisher and measures each stage from the time stamps the samples carry.
-pub fn pipeline(sensors: usize, rate: &str, seconds: f64) -> Result<()> {
-    use crate::station::{commands, supervisor};
-    use std::sync::atomic::{AtomicBool, Ordering};
-    use std::sync::{Arc, Mutex};
-    use std::time::Duration;
+fn check_sensors(sensors: usize) -> Result<()> {
     if sensors == 0 || sensors > 32 {
         anyhow::bail!("--sensors {sensors}: give 1 to 32");
     }
+    Ok(())
+}
+
+/// Rows in a recording (lines after the header).
+fn recorded_rows(path: &std::path::Path) -> Result<u64> {
+    let text = std::fs::read(path)?;
+    Ok(text
+        .iter()
+        .filter(|&&c| c == b'\n')
+        .count()
+        .saturating_sub(1) as u64)
+}
+
+/// `incline bench pipeline`: the whole multi-process station on simulated
+/// sensors. Paced, the latencies are the publisher's own (every recorded
+/// row, from the time stamps each estimate carries: the figures behind
+/// `incline_latency_seconds`, from the report it leaves at exit), and the
+/// machine's floor is measured in the same run ([`crate::floor`]) so the
+/// station can be read as a ratio to it.
+pub fn pipeline(sensors: usize, rate: &str, seconds: f64, floor_seconds: f64) -> Result<()> {
+    use crate::station::{commands, supervisor};
+    check_sensors(sensors)?;
     let (fs, speed) = if rate == "max" {
         (100.0, "max".to_string())
     } else {
         let r: f64 = rate
             .parse()
-            .map_err(|_| anyhow::anyhow!("--rate {rate:?}: give a rate in Hz or max"))?;
+            .ok()
+            .filter(|r: &f64| r.is_finite() && *r > 0.0)
+            .ok_or_else(|| anyhow::anyhow!("--rate {rate:?}: give a rate in Hz or max"))?;
         (r, "1".to_string())
     };
     let dir = commands::temp_dir("bench")?;
@@ -168,73 +210,52 @@ pub fn pipeline(sensors: usize, rate: &str, seconds: f64) -> Result<()> {
         let _ = std::fs::remove_dir_all(&dir);
         return r;
     }
-    let names: Vec<String> = cfg.segments.iter().map(|g| g.name.clone()).collect();
-    let result: Arc<Mutex<Option<PipeStats>>> = Arc::new(Mutex::new(None));
-    let all_ended = Arc::new(AtomicBool::new(false));
-    let probe = commands::Observer::default();
-    let (p1, p2, res, ended1, ended2) = (
-        probe.clone(),
-        probe,
-        result.clone(),
-        all_ended.clone(),
-        all_ended.clone(),
-    );
+    let floor = if floor_seconds > 0.0 {
+        Some(crate::floor::measure(sensors, fs, floor_seconds)?)
+    } else {
+        None
+    };
     let opts = supervisor::RunOptions {
         until_complete: true,
         quiet_children: true,
-        on_started: Some(Arc::new(move |station: &incline_ipc::Station| {
-            let (res, ended, n) = (res.clone(), ended1.clone(), names.len());
-            p1.start(station, "bench/probe", names.clone(), move |subs, stop| {
-                let st = probe_streams(subs, stop, n, &ended)?;
-                if let Ok(mut g) = res.lock() {
-                    *g = Some(st);
-                }
-                Ok(())
-            });
-        })),
-        before_shutdown: Some(Arc::new(move || {
-            // Let the probe see the last estimates before it stops.
-            let t = std::time::Instant::now();
-            while !ended2.load(Ordering::Acquire) && t.elapsed() < Duration::from_secs(10) {
-                std::thread::sleep(Duration::from_millis(10));
-            }
-            p2.stop();
-        })),
         ..Default::default()
     };
-    let report = supervisor::run(&cfg, &opts)?;
+    let result = paced_report(&cfg, &opts);
     let _ = std::fs::remove_dir_all(&dir);
-    let stats = result
-        .lock()
-        .ok()
-        .and_then(|mut g| g.take())
-        .ok_or_else(|| anyhow::anyhow!("the probe measured nothing"))?;
+    let (report, stages, received) = result?;
     let total_cpu: f64 = report.cpu_s.values().sum();
     let cpu_percent = 100.0 * total_cpu / report.wall_s.max(1e-9);
-    let received: u64 = stats.received.iter().sum();
     let expected_total: u64 = expected.iter().sum();
     let lost = expected_total.saturating_sub(received);
-    for (k, name) in ["device_to_worker", "worker_to_publisher", "end_to_end"]
-        .iter()
-        .enumerate()
-    {
-        let h = &stats.stages[k];
-        let us = |q: f64| h.value_at_quantile(q) as f64 / 1e3;
-        println!(
-            "{}",
-            serde_json::json!({
-                "stage": name,
-                "sensors": sensors,
-                "rate": rate,
-                "samples": h.len(),
-                "lost": lost,
-                "p50_us": us(0.5),
-                "p99_us": us(0.99),
-                "p999_us": us(0.999),
-                "max_us": h.max() as f64 / 1e3,
-                "cpu_percent": (cpu_percent * 100.0).round() / 100.0,
-            })
-        );
+    let round2 = |x: f64| (x * 100.0).round() / 100.0;
+    for name in incline_station::recorder::StageLatency::NAMES {
+        let st = stages
+            .get(name)
+            .ok_or_else(|| anyhow::anyhow!("the publisher's report has no stage {name}"))?;
+        let g = |k: &str| st.get(k).and_then(|v| v.as_f64()).unwrap_or(0.0);
+        let mut line = serde_json::json!({
+            "stage": name,
+            "sensors": sensors,
+            "rate": rate,
+            "samples": g("samples") as u64,
+            "lost": lost,
+            "p50_us": g("p50_us"),
+            "p99_us": g("p99_us"),
+            "p999_us": g("p999_us"),
+            "max_us": g("max_us"),
+            "cpu_percent": round2(cpu_percent),
+        });
+        if let (Some(f), "end_to_end") = (&floor, name) {
+            line["floor_p50_us"] = f.p50_us.into();
+            line["floor_p99_us"] = f.p99_us.into();
+            line["floor_cpu_percent"] = round2(f.cpu_percent).into();
+            line["p99_vs_floor"] = round2(g("p99_us") / f.p99_us.max(1e-9)).into();
+            line["cpu_vs_floor"] = round2(cpu_percent / f.cpu_percent.max(1e-9)).into();
+        }
+        println!("{line}");
+    }
+    if let Some(f) = &floor {
+        println!("{}", f.to_json(sensors, rate));
     }
     for (p, c) in &report.cpu_s {
         println!(
@@ -245,54 +266,36 @@ pub fn pipeline(sensors: usize, rate: &str, seconds: f64) -> Result<()> {
     Ok(())
 }
 
-/// The probe's event loop: latency per stage from the time stamps each
-/// estimate carries, until every stream has ended (or it is stopped).
-fn probe_streams(
-    subs: &[incline_ipc::EstimateSubscriber],
-    stop: &incline_ipc::StopSignal,
-    n: usize,
-    ended: &std::sync::atomic::AtomicBool,
-) -> Result<PipeStats> {
-    use incline_ipc::{EventLoop, Flow, StreamEvent};
-    use incline_layout::raw_flags;
-    use std::sync::atomic::Ordering;
-    let mk = || hdrhistogram::Histogram::<u64>::new_with_bounds(1, 60_000_000_000, 3);
-    let mut st = PipeStats {
-        stages: [mk()?, mk()?, mk()?],
-        received: vec![0; n],
-        ended: vec![false; n],
-        first_ns: 0,
-        last_ns: 0,
-    };
-    let mut lp = EventLoop::new();
-    lp.stop_on(stop);
-    for (i, s) in subs.iter().enumerate() {
-        lp.watch(s, None, move |st: &mut PipeStats, ev| {
-            if let StreamEvent::Sample(e) = ev {
-                let now = incline_ipc::monotonic_ns();
-                if e.flags & raw_flags::NO_DATA == 0 {
-                    st.received[i] += 1;
-                    if st.first_ns == 0 {
-                        st.first_ns = now;
-                    }
-                    st.last_ns = now;
-                    let d = |a: u64, b: u64| b.saturating_sub(a).max(1);
-                    let _ = st.stages[0].record(d(e.host_recv_ns, e.worker_recv_ns));
-                    let _ = st.stages[1].record(d(e.worker_send_ns, now));
-                    let _ = st.stages[2].record(d(e.host_recv_ns, now));
-                }
-                if e.flags & raw_flags::END_OF_STREAM != 0 {
-                    st.ended[i] = true;
-                    if st.ended.iter().all(|&x| x) {
-                        ended.store(true, Ordering::Release);
-                    }
-                }
-            }
-            Flow::Continue
-        });
+/// Runs a paced station to its end; its report, the publisher's latency
+/// per stage (the `stages` of its `--latency-report`) and the rows recorded.
+fn paced_report(
+    cfg: &crate::station::config::StationConfig,
+    opts: &crate::station::supervisor::RunOptions,
+) -> Result<(
+    crate::station::supervisor::RunReport,
+    serde_json::Map<String, serde_json::Value>,
+    u64,
+)> {
+    use crate::station::supervisor;
+    let report = supervisor::run(cfg, opts)?;
+    if !report.completed {
+        anyhow::bail!("the station did not complete: failed {:?}", report.failed);
     }
-    lp.run(&mut st)?;
-    Ok(st)
+    let path = supervisor::latency_report_path(cfg);
+    let text = std::fs::read_to_string(&path)
+        .with_context(|| format!("reading the publisher's report {}", path.display()))?;
+    let v: serde_json::Value =
+        serde_json::from_str(&text).with_context(|| format!("parsing {}", path.display()))?;
+    let stages = v
+        .get("stages")
+        .and_then(|s| s.as_object())
+        .cloned()
+        .ok_or_else(|| anyhow::anyhow!("{} has no stages", path.display()))?;
+    let mut received = 0;
+    for g in &cfg.segments {
+        received += recorded_rows(&cfg.record_dir.join(format!("{}.csv", g.name)))?;
+    }
+    Ok((report, stages, received))
 }
 
 /// `--rate max`: no probe (it would take CPU from the station it measures):
@@ -332,13 +335,7 @@ fn pipeline_max(cfg: &crate::station::config::StationConfig, expected: &[u64]) -
     };
     let mut rows = 0u64;
     for g in &cfg.segments {
-        let p = cfg.record_dir.join(format!("{}.csv", g.name));
-        let text = std::fs::read(&p)?;
-        rows += text
-            .iter()
-            .filter(|&&c| c == b'\n')
-            .count()
-            .saturating_sub(1) as u64;
+        rows += recorded_rows(&cfg.record_dir.join(format!("{}.csv", g.name)))?;
     }
     let expected_total: u64 = expected.iter().sum();
     let secs = end.duration_since(start).as_secs_f64();

@@ -11,6 +11,7 @@ mod devices;
 mod emulate;
 mod estimate;
 mod evaluate;
+mod floor;
 mod input;
 mod simulate;
 mod station;

@@ -269,3 +269,103 @@ fn bench_filter_prints_one_json_line_per_method() {
         assert!(methods.iter().any(|x| x == m), "{m} missing: {text}");
     }
 }
+
+fn json_lines(o: &std::process::Output) -> Vec<serde_json::Value> {
+    String::from_utf8_lossy(&o.stdout)
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect()
+}
+
+fn ordered_quantiles(j: &serde_json::Value) {
+    let q = |k: &str| j[k].as_f64().unwrap();
+    assert!(q("p50_us") > 0.0, "{j}");
+    assert!(q("p50_us") <= q("p99_us"), "{j}");
+    assert!(q("p99_us") <= q("p999_us"), "{j}");
+    assert!(q("p999_us") <= q("max_us"), "{j}");
+}
+
+#[test]
+fn bench_floor_measures_every_sample() {
+    let o = run_ok(bin().args([
+        "bench",
+        "floor",
+        "--sensors",
+        "2",
+        "--rate",
+        "200",
+        "--seconds",
+        "1",
+    ]));
+    let lines = json_lines(&o);
+    assert_eq!(lines.len(), 1, "{lines:?}");
+    let j = &lines[0];
+    assert_eq!(j["stage"], "machine_floor");
+    assert_eq!(j["samples"].as_u64(), Some(400), "{j}");
+    assert_eq!(j["lost"].as_u64(), Some(0), "{j}");
+    assert!(j["cpu_percent"].as_f64().unwrap() > 0.0, "{j}");
+    ordered_quantiles(j);
+}
+
+#[test]
+fn bench_pipeline_paced_reports_stages_floor_and_processes() {
+    let o = run_ok(bin().args([
+        "bench",
+        "pipeline",
+        "--sensors",
+        "2",
+        "--rate",
+        "100",
+        "--seconds",
+        "2",
+        "--floor-seconds",
+        "1",
+    ]));
+    let lines = json_lines(&o);
+    let stage = |name: &str| {
+        lines
+            .iter()
+            .find(|j| j["stage"] == name)
+            .unwrap_or_else(|| panic!("no {name} line: {lines:?}"))
+    };
+    for name in ["device_to_worker", "worker_to_publisher", "end_to_end"] {
+        let j = stage(name);
+        assert_eq!(j["samples"].as_u64(), Some(400), "{j}");
+        assert_eq!(j["lost"].as_u64(), Some(0), "{j}");
+        assert!(j["cpu_percent"].as_f64().unwrap() > 0.0, "{j}");
+        ordered_quantiles(j);
+    }
+    let e = stage("end_to_end");
+    for k in ["floor_p99_us", "p99_vs_floor", "cpu_vs_floor"] {
+        assert!(e[k].as_f64().unwrap() > 0.0, "{k}: {e}");
+    }
+    assert_eq!(stage("machine_floor")["samples"].as_u64(), Some(200));
+    for p in ["publisher", "worker/s0", "worker/s1", "acquire/s0-src"] {
+        assert!(
+            lines.iter().any(|j| j["process"] == p),
+            "no process line {p}: {lines:?}"
+        );
+    }
+}
+
+#[test]
+fn bench_pipeline_at_full_speed_counts_every_row() {
+    let o = run_ok(bin().args([
+        "bench",
+        "pipeline",
+        "--sensors",
+        "2",
+        "--rate",
+        "max",
+        "--seconds",
+        "20",
+    ]));
+    let lines = json_lines(&o);
+    let t = lines
+        .iter()
+        .find(|j| j.get("throughput_samples_per_s").is_some())
+        .unwrap_or_else(|| panic!("no throughput line: {lines:?}"));
+    assert_eq!(t["samples"].as_u64(), Some(4000), "{t}");
+    assert_eq!(t["lost"].as_u64(), Some(0), "{t}");
+    assert!(t["throughput_samples_per_s"].as_f64().unwrap() > 0.0, "{t}");
+}

@@ -70,12 +70,32 @@ fn example_station_file_runs_and_sigterm_leaves_nothing_behind() {
         incline_ipc::station_files(&station).unwrap(),
         Vec::<PathBuf>::new()
     );
+    // The publisher's report of its run: every row it recorded, timed.
+    let report: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(d.join("incline-state/latency.json")).unwrap(),
+    )
+    .unwrap();
+    let mut total = 0;
     for s in ["trunk", "pelvis", "thigh"] {
         let rws = rows(&rec.join(format!("{s}.csv")));
         assert!(
             rws.windows(2).all(|w| w[1][0] > w[0][0]),
             "{s}: time not increasing"
         );
+        assert_eq!(
+            report["segments"][s]["rows"].as_u64(),
+            Some(rws.len() as u64),
+            "{report}"
+        );
+        total += rws.len() as u64;
+    }
+    for stage in ["device_to_worker", "worker_to_publisher", "end_to_end"] {
+        let st = &report["stages"][stage];
+        assert_eq!(st["samples"].as_u64(), Some(total), "{report}");
+        let q = |k: &str| st[k].as_f64().unwrap();
+        assert!(q("p50_us") > 0.0, "{report}");
+        assert!(q("p50_us") <= q("p99_us") && q("p99_us") <= q("p999_us"));
+        assert!(q("p999_us") <= q("max_us"), "{report}");
     }
 }
 

@@ -75,7 +75,7 @@ pub struct RunReport {
     pub files_left: Vec<PathBuf>,
     /// Whether the run ended because every recording was consumed (replay).
     pub completed: bool,
-    /// CPU time per process (user + system, s), read before it was stopped.
+    /// CPU time per process (s; see `cpu_seconds`), read before it was stopped.
     pub cpu_s: BTreeMap<String, f64>,
     /// Wall time from the first start to the stop, s.
     pub wall_s: f64,
@@ -116,6 +116,12 @@ fn signal(pid: u32, sig: &str) {
         .status();
 }
 
+/// Where the publisher leaves the figures of its run when it exits (rows
+/// per segment, latency per stage): `<state_dir>/latency.json`.
+pub fn latency_report_path(cfg: &StationConfig) -> PathBuf {
+    cfg.state_dir.join("latency.json")
+}
+
 /// The process table of a station.
 fn processes(cfg: &StationConfig) -> Vec<Proc> {
     let mut v = Vec::new();
@@ -144,6 +150,8 @@ fn processes(cfg: &StationConfig) -> Vec<Proc> {
     }
     pa.push("--status-file".into());
     pa.push(cfg.state_dir.join("status.json").into());
+    pa.push("--latency-report".into());
+    pa.push(latency_report_path(cfg).into());
     v.push(mk("publisher".into(), Role::Publisher, pa));
     for g in &cfg.segments {
         let s = &cfg.sensors[g.sensor];
@@ -444,7 +452,37 @@ pub fn run(cfg: &StationConfig, opts: &RunOptions) -> Result<RunReport> {
 }
 
 /// User + system CPU time of a running process, s (from /proc).
-fn cpu_seconds(pid: u32) -> Option<f64> {
+/// CPU time of a running process, s: the sum of its threads' scheduler
+/// run time (`/proc/PID/task/*/schedstat`, ns), or where that is missing
+/// the user + system ticks of `/proc/PID/stat`. Ticks are sampled at 100 Hz
+/// and so biased for processes that wake on a 10 ms grid (the paced
+/// replays): the run time is exact. A thread that has exited no longer
+/// counts (the station's threads live as long as their process).
+pub(crate) fn cpu_seconds(pid: u32) -> Option<f64> {
+    schedstat_seconds(pid).or_else(|| tick_seconds(pid))
+}
+
+fn schedstat_seconds(pid: u32) -> Option<f64> {
+    let mut ns: u64 = 0;
+    let mut any = false;
+    for entry in std::fs::read_dir(format!("/proc/{pid}/task")).ok()? {
+        let Ok(entry) = entry else { continue };
+        let Ok(text) = std::fs::read_to_string(entry.path().join("schedstat")) else {
+            continue;
+        };
+        if let Some(run) = text
+            .split_whitespace()
+            .next()
+            .and_then(|f| f.parse::<u64>().ok())
+        {
+            ns = ns.saturating_add(run);
+            any = true;
+        }
+    }
+    any.then_some(ns as f64 * 1e-9)
+}
+
+fn tick_seconds(pid: u32) -> Option<f64> {
     let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
     // Fields after the command name (which may contain spaces) in parentheses.
     let rest = &stat[stat.rfind(')')? + 2..];
@@ -491,5 +529,26 @@ fn shutdown(procs: &mut [Proc], cfg: &StationConfig) {
                 p.state = ProcState::Done;
             }
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn cpu_time_of_this_process_grows_with_work() {
+        let me = std::process::id();
+        let before = schedstat_seconds(me).expect("schedstat");
+        let t = Instant::now();
+        let mut x = 0u64;
+        while t.elapsed() < Duration::from_millis(60) {
+            x = std::hint::black_box(x.wrapping_mul(6_364_136_223_846_793_005).wrapping_add(1));
+        }
+        let after = cpu_seconds(me).expect("cpu time");
+        // 60 ms of wall time spinning is some time on a CPU, even on a
+        // loaded machine.
+        assert!(after > before, "{before} -> {after}");
+        assert!(tick_seconds(me).is_some());
     }
 }
