@@ -289,6 +289,14 @@ pub struct StageLatency {
     pub worker_to_publisher: Histogram<u64>,
     /// Device read -> the publisher's receive.
     pub end_to_end: Histogram<u64>,
+    /// Finer, for diagnosis: device read -> acquisition's send (decoding,
+    /// conversion, loaning the shared-memory sample).
+    pub in_acquisition: Histogram<u64>,
+    /// Acquisition's send -> the worker's receive (the notification and
+    /// the worker's wake-up).
+    pub acquisition_to_worker: Histogram<u64>,
+    /// The worker's receive -> its send (the filter and loaning).
+    pub in_worker: Histogram<u64>,
 }
 
 impl Default for StageLatency {
@@ -297,26 +305,40 @@ impl Default for StageLatency {
             device_to_worker: latency_histogram(),
             worker_to_publisher: latency_histogram(),
             end_to_end: latency_histogram(),
+            in_acquisition: latency_histogram(),
+            acquisition_to_worker: latency_histogram(),
+            in_worker: latency_histogram(),
         }
     }
 }
 
 impl StageLatency {
-    /// The stage names, in the order of [`StageLatency::stages`].
-    pub const NAMES: [&'static str; 3] = ["device_to_worker", "worker_to_publisher", "end_to_end"];
+    /// The stage names, in the order of [`StageLatency::stages`]: the
+    /// three of `incline_latency_seconds`, then the finer ones.
+    pub const NAMES: [&'static str; 6] = [
+        "device_to_worker",
+        "worker_to_publisher",
+        "end_to_end",
+        "in_acquisition",
+        "acquisition_to_worker",
+        "in_worker",
+    ];
 
-    /// The three histograms, in the order of [`StageLatency::NAMES`].
-    pub fn stages(&self) -> [&Histogram<u64>; 3] {
+    /// The histograms, in the order of [`StageLatency::NAMES`].
+    pub fn stages(&self) -> [&Histogram<u64>; 6] {
         [
             &self.device_to_worker,
             &self.worker_to_publisher,
             &self.end_to_end,
+            &self.in_acquisition,
+            &self.acquisition_to_worker,
+            &self.in_worker,
         ]
     }
 
     /// Records one row received at `recv_ns` (the same differences
     /// `SegmentMetrics::observe` exports). A row without a device read time
-    /// (`host_recv_ns == 0`) counts for the worker -> publisher stage only.
+    /// (`host_recv_ns == 0`) counts for the worker's stages only.
     pub fn record(&mut self, e: &Estimate, recv_ns: u64) {
         let d = |a: u64, b: u64| b.saturating_sub(a).clamp(1, LATENCY_MAX_NS);
         if e.host_recv_ns > 0 {
@@ -324,7 +346,15 @@ impl StageLatency {
                 .saturating_record(d(e.host_recv_ns, e.worker_recv_ns));
             self.end_to_end
                 .saturating_record(d(e.host_recv_ns, recv_ns));
+            if e.acq_send_ns > 0 {
+                self.in_acquisition
+                    .saturating_record(d(e.host_recv_ns, e.acq_send_ns));
+                self.acquisition_to_worker
+                    .saturating_record(d(e.acq_send_ns, e.worker_recv_ns));
+            }
         }
+        self.in_worker
+            .saturating_record(d(e.worker_recv_ns, e.worker_send_ns));
         self.worker_to_publisher
             .saturating_record(d(e.worker_send_ns, recv_ns));
     }
@@ -494,6 +524,7 @@ mod tests {
         let mut l = StageLatency::default();
         let e = Estimate {
             host_recv_ns: 1_000,
+            acq_send_ns: 1_500,
             worker_recv_ns: 3_000,
             worker_send_ns: 5_000,
             ..Estimate::default()
@@ -519,6 +550,10 @@ mod tests {
         close(&j["end_to_end"]["max_us"], 8.0);
         close(&j["worker_to_publisher"]["max_us"], 4.0);
         close(&j["worker_to_publisher"]["p50_us"], 1.0);
+        close(&j["in_acquisition"]["max_us"], 0.5);
+        close(&j["acquisition_to_worker"]["max_us"], 1.5);
+        close(&j["in_worker"]["max_us"], 2.0);
+        assert_eq!(j["in_worker"]["samples"], 2);
         // An empty stage reports zeros, not a panic.
         let empty = StageLatency::default().to_json();
         assert_eq!(empty["end_to_end"]["samples"], 0);

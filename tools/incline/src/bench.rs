@@ -246,6 +246,7 @@ pub fn pipeline(sensors: usize, rate: &str, seconds: f64, floor_seconds: f64) ->
             "cpu_percent": round2(cpu_percent),
         });
         if let (Some(f), "end_to_end") = (&floor, name) {
+            // The station against the machine, from the same run.
             line["floor_p50_us"] = f.p50_us.into();
             line["floor_p99_us"] = f.p99_us.into();
             line["floor_cpu_percent"] = round2(f.cpu_percent).into();

@@ -82,6 +82,8 @@ pub struct Floor {
     pub max_us: f64,
     /// CPU of every node over the wall time of the run, % of one core.
     pub cpu_percent: f64,
+    /// The same per role (source, relay, sink), summed over the nodes.
+    pub cpu_percent_by_role: serde_json::Map<String, serde_json::Value>,
 }
 
 impl Floor {
@@ -98,6 +100,7 @@ impl Floor {
             "p999_us": self.p999_us,
             "max_us": self.max_us,
             "cpu_percent": (self.cpu_percent * 100.0).round() / 100.0,
+            "cpu_percent_by_role": self.cpu_percent_by_role,
         })
     }
 }
@@ -307,6 +310,16 @@ pub fn measure(sensors: usize, rate_hz: f64, seconds: f64) -> Result<Floor> {
     let _ = std::fs::remove_dir_all(&dir);
     let f = |v: &serde_json::Value, k: &str| v.get(k).and_then(|x| x.as_f64()).unwrap_or(0.0);
     let cpu: f64 = reports.iter().map(|r| f(r, "cpu_s")).sum();
+    let mut by_role = serde_json::Map::new();
+    for role in ["source", "relay", "sink"] {
+        let c: f64 = reports
+            .iter()
+            .filter(|r| r.get("role").and_then(|x| x.as_str()) == Some(role))
+            .map(|r| f(r, "cpu_s"))
+            .sum();
+        let pct = (10_000.0 * c / wall.max(1e-9)).round() / 100.0;
+        by_role.insert(role.to_string(), pct.into());
+    }
     let sent: f64 = reports.iter().map(|r| f(r, "sent")).sum();
     let sink = reports
         .iter()
@@ -320,5 +333,6 @@ pub fn measure(sensors: usize, rate_hz: f64, seconds: f64) -> Result<Floor> {
         p999_us: f(sink, "p999_us"),
         max_us: f(sink, "max_us"),
         cpu_percent: 100.0 * cpu / wall.max(1e-9),
+        cpu_percent_by_role: by_role,
     })
 }

@@ -12,10 +12,21 @@
 //! metric name, the `&[...]` array that follows it its labels, and a name
 //! passed to `HistogramOpts::new` is a histogram (exposed as `_bucket`,
 //! `_sum` and `_count`).
+//!
+//! With `prometheus` on PATH (the same Debian package), a real Prometheus
+//! server scrapes a running station through `deploy/prometheus.yml`, loads
+//! `deploy/incline-alerts.yml`, and answers every dashboard query with
+//! data.
+#![allow(clippy::unwrap_used)]
 
 use serde_json::Value;
 use std::collections::{BTreeMap, BTreeSet};
+use std::io::{Read, Write};
 use std::path::PathBuf;
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+mod common;
 
 fn repo() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../..")
@@ -374,4 +385,178 @@ fn every_expression_is_promql() {
         String::from_utf8_lossy(&out.stdout),
         String::from_utf8_lossy(&out.stderr)
     );
+}
+
+/// `GET path` on 127.0.0.1:`port`: the body, or `None` while nothing
+/// answers.
+fn http_get(port: u16, path: &str) -> Option<String> {
+    let mut s = std::net::TcpStream::connect(("127.0.0.1", port)).ok()?;
+    s.set_read_timeout(Some(Duration::from_secs(10))).ok()?;
+    write!(s, "GET {path} HTTP/1.0\r\nHost: 127.0.0.1\r\n\r\n").ok()?;
+    let mut text = String::new();
+    s.read_to_string(&mut text).ok()?;
+    text.split_once("\r\n\r\n").map(|(_, b)| b.to_string())
+}
+
+fn url_encode(s: &str) -> String {
+    s.bytes()
+        .map(|b| match b {
+            b'A'..=b'Z' | b'a'..=b'z' | b'0'..=b'9' | b'-' | b'_' | b'.' | b'~' => {
+                (b as char).to_string()
+            }
+            _ => format!("%{b:02X}"),
+        })
+        .collect()
+}
+
+/// Prometheus's HTTP API: the `data` of a successful answer.
+fn prom_api(port: u16, path: &str) -> Result<Value, String> {
+    let body = http_get(port, path).ok_or_else(|| format!("no answer to {path}"))?;
+    let v: Value = serde_json::from_str(&body).map_err(|e| format!("{path}: {e}: {body}"))?;
+    if v["status"] != "success" {
+        return Err(format!("{path}: {v}"));
+    }
+    Ok(v["data"].clone())
+}
+
+fn query(port: u16, expr: &str) -> Result<Vec<Value>, String> {
+    let data = prom_api(port, &format!("/api/v1/query?query={}", url_encode(expr)))?;
+    Ok(data["result"].as_array().cloned().unwrap_or_default())
+}
+
+/// Kills the Prometheus server however the test ends.
+struct Server(Child);
+
+impl Drop for Server {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+fn wait_until<T>(what: &str, limit: Duration, mut f: impl FnMut() -> Option<T>) -> T {
+    let t = Instant::now();
+    loop {
+        if let Some(v) = f() {
+            return v;
+        }
+        assert!(t.elapsed() < limit, "timed out waiting for {what}");
+        std::thread::sleep(Duration::from_millis(250));
+    }
+}
+
+#[test]
+fn a_real_prometheus_scrapes_the_station_and_answers_every_dashboard_query() {
+    if Command::new("prometheus")
+        .arg("--version")
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .status()
+        .is_err()
+    {
+        println!("skipping: prometheus not found (Debian package prometheus)");
+        return;
+    }
+    let d = common::tmp("prometheus");
+    common::simulate(
+        &d,
+        incline_sim::Segment::Trunk,
+        "trunk",
+        300.0,
+        [0.2, 0.0, 0.0],
+    );
+    let metrics_port = common::free_port();
+    let name = common::unique("prom");
+    let station = common::write_station(&d, &name, metrics_port, &[("trunk", "trunk")], "1");
+    let mut run = common::Running::start(&station, &d.join("state"), Duration::from_secs(180));
+
+    // The shipped scrape configuration, pointed at this station, faster.
+    let shipped = std::fs::read_to_string(repo().join("deploy/prometheus.yml")).unwrap();
+    let config = shipped
+        .replace("127.0.0.1:9464", &format!("127.0.0.1:{metrics_port}"))
+        .replace("station: lab-1", &format!("station: {name}"))
+        .replace("scrape_interval: 5s", "scrape_interval: 1s")
+        .replace("evaluation_interval: 15s", "evaluation_interval: 1s");
+    assert_ne!(config, shipped);
+    std::fs::write(d.join("prometheus.yml"), config).unwrap();
+    std::fs::copy(
+        repo().join("deploy/incline-alerts.yml"),
+        d.join("incline-alerts.yml"),
+    )
+    .unwrap();
+    let port = common::free_port();
+    let _server = Server(
+        Command::new("prometheus")
+            .arg(format!(
+                "--config.file={}",
+                d.join("prometheus.yml").display()
+            ))
+            .arg(format!("--storage.tsdb.path={}", d.join("tsdb").display()))
+            .arg(format!("--web.listen-address=127.0.0.1:{port}"))
+            .arg("--log.level=warn")
+            .stdout(Stdio::null())
+            .stderr(Stdio::inherit())
+            .spawn()
+            .unwrap(),
+    );
+
+    // Scraped: the target is up, samples are counting.
+    let limit = Duration::from_secs(90);
+    wait_until("the station's target to be up", limit, || {
+        let r = query(port, &format!("up{{job=\"incline\",station=\"{name}\"}}")).ok()?;
+        (r.first()?["value"][1] == "1").then_some(())
+    });
+    wait_until("incline_samples_total to grow", limit, || {
+        let r = query(
+            port,
+            "rate(incline_samples_total{sensor=\"trunk-dev\"}[5s])",
+        )
+        .ok()?;
+        let v: f64 = r.first()?["value"][1].as_str()?.parse().ok()?;
+        (v > 50.0).then_some(())
+    });
+    // A few more scrapes, so every rate() has two points in its window.
+    std::thread::sleep(Duration::from_secs(6));
+
+    // Every dashboard query, as Grafana sends it for this segment and
+    // sensor: valid PromQL, and with data.
+    let mut answered = 0;
+    for (at, expr) in all_queries() {
+        let e = expr
+            .replace("$segment", "trunk")
+            .replace("$sensor", "trunk-dev");
+        let e = if e.starts_with("label_values(") {
+            // A variable query: the series it lists values from.
+            let inner = &e["label_values(".len()..];
+            inner.split(',').next().unwrap().trim().to_string()
+        } else {
+            e
+        };
+        let r = query(port, &e).unwrap_or_else(|err| panic!("{at}: `{e}`: {err}"));
+        assert!(!r.is_empty(), "{at}: `{e}` returned no series");
+        answered += 1;
+    }
+    assert!(answered >= 10, "{answered} queries");
+
+    // The alert rules load and evaluate without error.
+    let rules = wait_until("the alert rules to be evaluated", limit, || {
+        let data = prom_api(port, "/api/v1/rules").ok()?;
+        let rules: Vec<Value> = data["groups"]
+            .as_array()?
+            .iter()
+            .flat_map(|g| g["rules"].as_array().cloned().unwrap_or_default())
+            .collect();
+        (!rules.is_empty()
+            && rules.iter().all(|r| {
+                r["lastEvaluation"]
+                    .as_str()
+                    .is_some_and(|t| !t.starts_with("0001"))
+            }))
+        .then_some(rules)
+    });
+    for r in &rules {
+        assert_eq!(r["health"], "ok", "rule {}: {r}", r["name"]);
+    }
+    let status = run.stop();
+    assert!(status.success(), "incline run exited {status}");
 }
