@@ -525,12 +525,10 @@ fn a_real_prometheus_scrapes_the_station_and_answers_every_dashboard_query() {
         let e = expr
             .replace("$segment", "trunk")
             .replace("$sensor", "trunk-dev");
-        let e = if e.starts_with("label_values(") {
+        let e = match e.strip_prefix("label_values(") {
             // A variable query: the series it lists values from.
-            let inner = &e["label_values(".len()..];
-            inner.split(',').next().unwrap().trim().to_string()
-        } else {
-            e
+            Some(inner) => inner.split(',').next().unwrap().trim().to_string(),
+            None => e,
         };
         let r = query(port, &e).unwrap_or_else(|err| panic!("{at}: `{e}`: {err}"));
         assert!(!r.is_empty(), "{at}: `{e}` returned no series");
