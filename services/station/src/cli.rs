@@ -413,7 +413,11 @@ fn publisher_main(args: PublisherArgs) -> anyhow::Result<()> {
     // The endpoint lives until the recording is complete.
     drop(metrics);
     if let Some(path) = &args.latency_report {
-        write_report(path, &report.to_json())?;
+        // The recordings are complete and synced: a report that cannot be
+        // written is worth a warning, not a failed (and restarted) publisher.
+        if let Err(e) = write_report(path, &report.to_json()) {
+            eprintln!("incline-publisher: latency report not written: {e:#}");
+        }
     }
     for r in &report.segments {
         let h = &r.latency_ns;
