@@ -153,11 +153,11 @@ pub struct PublisherArgs {
     /// per segment; default: the segment name).
     #[arg(long = "sensor-of", value_name = "SEGMENT=SENSOR", value_parser = parse_sensor_of)]
     pub sensor_of: Vec<(String, String)>,
-    /// At exit, write the run's figures here as JSON: rows per segment and
-    /// the latency per stage over every row since this process started
-    /// (`{"segments": {..}, "stages": {"end_to_end": {"samples", "p50_us",
-    /// "p99_us", "p999_us", "max_us"}, ..}}`), written to a temporary file
-    /// and renamed into place.
+    /// Write the run's figures here as JSON, every minute and when the
+    /// recording ends: rows per segment and the latency per stage over every
+    /// row since this process started (`{"segments": {..}, "stages":
+    /// {"end_to_end": {"samples", "p50_us", "p99_us", "p999_us", "max_us"},
+    /// ..}}`), through a temporary file renamed into place.
     #[arg(long, value_name = "PATH")]
     pub latency_report: Option<PathBuf>,
 }
@@ -364,22 +364,13 @@ pub fn sync_restarts(metrics: &incline_telemetry::StationMetrics, path: &Path) {
     }
 }
 
-/// Writes `value` to `path` through a temporary file beside it, so a reader
-/// never sees half a report.
-fn write_report(path: &std::path::Path, value: &serde_json::Value) -> anyhow::Result<()> {
-    let tmp = path.with_extension("json.tmp");
-    let text = serde_json::to_vec_pretty(value).context("formatting the latency report")?;
-    std::fs::write(&tmp, text).with_context(|| format!("writing {}", tmp.display()))?;
-    std::fs::rename(&tmp, path).with_context(|| format!("renaming to {}", path.display()))?;
-    Ok(())
-}
-
 fn publisher_main(args: PublisherArgs) -> anyhow::Result<()> {
     let station = crate::station_from_env()?;
     let cfg = RecorderConfig {
         dir: args.dir,
         segments: args.segments,
         sensor_of: args.sensor_of.into_iter().collect(),
+        report: args.latency_report,
     };
     for seg in cfg.sensor_of.keys() {
         if !cfg.segments.contains(seg) {
@@ -412,13 +403,6 @@ fn publisher_main(args: PublisherArgs) -> anyhow::Result<()> {
     let report = recorder::run(&station, &cfg, metrics.as_ref().map(|(m, _)| m))?;
     // The endpoint lives until the recording is complete.
     drop(metrics);
-    if let Some(path) = &args.latency_report {
-        // The recordings are complete and synced: a report that cannot be
-        // written is worth a warning, not a failed (and restarted) publisher.
-        if let Err(e) = write_report(path, &report.to_json()) {
-            eprintln!("incline-publisher: latency report not written: {e:#}");
-        }
-    }
     for r in &report.segments {
         let h = &r.latency_ns;
         let us = |q: f64| {

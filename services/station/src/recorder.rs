@@ -38,6 +38,10 @@ use crate::convert;
 /// Longest time a recorded row waits in memory.
 pub const FLUSH_INTERVAL: Duration = Duration::from_secs(1);
 
+/// How often a running recorder rewrites its report
+/// ([`RecorderConfig::report`]).
+pub const REPORT_INTERVAL: Duration = Duration::from_secs(60);
+
 /// Rows are also written out whenever this many bytes are buffered.
 const FLUSH_BYTES: usize = 1 << 16;
 
@@ -51,6 +55,10 @@ pub struct RecorderConfig {
     /// The sensor label of a segment's metrics; a segment missing here is
     /// labelled with its own name.
     pub sensor_of: BTreeMap<String, String>,
+    /// Where the run's figures ([`RecorderReport::to_json`]) are written,
+    /// every [`REPORT_INTERVAL`] while recording and once more at the end
+    /// (through a temporary file renamed into place).
+    pub report: Option<PathBuf>,
 }
 
 impl RecorderConfig {
@@ -228,6 +236,7 @@ struct RecorderState {
     files: Vec<SegmentFile>,
     labels: Vec<SegmentLabels>,
     latency: StageLatency,
+    report_failing: bool,
     error: Option<anyhow::Error>,
 }
 
@@ -393,17 +402,64 @@ impl RecorderReport {
     /// The report as JSON: `{"segments": {"<segment>": {"rows", "ended"}},
     /// "stages": StageLatency::to_json}` (what `--latency-report` writes).
     pub fn to_json(&self) -> serde_json::Value {
-        let mut segs = serde_json::Map::new();
-        for s in &self.segments {
-            segs.insert(
-                s.segment.clone(),
-                serde_json::json!({"rows": s.rows, "ended": s.ended}),
-            );
+        report_json(
+            self.segments
+                .iter()
+                .map(|s| (s.segment.as_str(), s.rows, s.ended)),
+            &self.latency,
+        )
+    }
+}
+
+fn report_json<'a>(
+    segments: impl Iterator<Item = (&'a str, u64, bool)>,
+    latency: &StageLatency,
+) -> serde_json::Value {
+    let mut segs = serde_json::Map::new();
+    for (name, rows, ended) in segments {
+        segs.insert(
+            name.to_string(),
+            serde_json::json!({"rows": rows, "ended": ended}),
+        );
+    }
+    serde_json::json!({
+        "segments": segs,
+        "stages": latency.to_json(),
+    })
+}
+
+/// Writes `value` to `path` through a temporary file beside it, so a reader
+/// never sees half a report.
+pub fn write_report(path: &Path, value: &serde_json::Value) -> anyhow::Result<()> {
+    let tmp = path.with_extension("json.tmp");
+    let text = serde_json::to_vec_pretty(value).context("formatting the report")?;
+    std::fs::write(&tmp, text).with_context(|| format!("writing {}", tmp.display()))?;
+    std::fs::rename(&tmp, path).with_context(|| format!("renaming to {}", path.display()))?;
+    Ok(())
+}
+
+impl RecorderState {
+    /// Rewrites the report, if one is configured. A report that cannot be
+    /// written is a warning (once per run of failures), never a reason to
+    /// stop recording.
+    fn write_report(&mut self, cfg: &RecorderConfig) {
+        let Some(path) = &cfg.report else { return };
+        let v = report_json(
+            cfg.segments
+                .iter()
+                .zip(&self.files)
+                .map(|(s, f)| (s.as_str(), f.rows, f.ended)),
+            &self.latency,
+        );
+        match write_report(path, &v) {
+            Ok(()) => self.report_failing = false,
+            Err(e) => {
+                if !self.report_failing {
+                    eprintln!("incline-publisher: report not written: {e:#}");
+                }
+                self.report_failing = true;
+            }
         }
-        serde_json::json!({
-            "segments": segs,
-            "stages": self.latency.to_json(),
-        })
     }
 }
 
@@ -433,6 +489,7 @@ pub fn run(
             })
             .collect(),
         latency: StageLatency::default(),
+        report_failing: false,
         error: None,
     };
     for seg in &cfg.segments {
@@ -467,6 +524,12 @@ pub fn run(
                 Flow::Continue
             });
         }
+        if cfg.report.is_some() {
+            lp.every(REPORT_INTERVAL, |st: &mut RecorderState| {
+                st.write_report(cfg);
+                Flow::Continue
+            });
+        }
         lp.every(FLUSH_INTERVAL, |st: &mut RecorderState| {
             match st.flush_all() {
                 Ok(()) => Flow::Continue,
@@ -488,6 +551,7 @@ pub fn run(
             .sync_all()
             .with_context(|| format!("syncing {}", f.path.display()))?;
     }
+    st.write_report(cfg);
     let elapsed_s = (monotonic_ns().saturating_sub(started)) as f64 * 1e-9;
     tracing::info!(elapsed_s, "recorder finished");
     Ok(RecorderReport {
@@ -558,6 +622,39 @@ mod tests {
         let empty = StageLatency::default().to_json();
         assert_eq!(empty["end_to_end"]["samples"], 0);
         assert_eq!(empty["end_to_end"]["p99_us"], 0.0);
+    }
+
+    #[test]
+    fn report_is_replaced_whole_and_leaves_no_temporary_file() {
+        let dir = std::env::temp_dir().join(format!("incline-report-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).expect("dir");
+        let path = dir.join("latency.json");
+        let mut l = StageLatency::default();
+        l.record(
+            &Estimate {
+                host_recv_ns: 10,
+                worker_recv_ns: 20,
+                worker_send_ns: 30,
+                ..Estimate::default()
+            },
+            40,
+        );
+        for rows in [1u64, 2] {
+            let v = report_json([("trunk", rows, rows == 2)].into_iter(), &l);
+            write_report(&path, &v).expect("write");
+            let back: serde_json::Value =
+                serde_json::from_str(&std::fs::read_to_string(&path).expect("read")).expect("json");
+            assert_eq!(back["segments"]["trunk"]["rows"], rows);
+            assert_eq!(back["stages"]["end_to_end"]["samples"], 1);
+        }
+        let names: Vec<_> = std::fs::read_dir(&dir)
+            .expect("list")
+            .map(|e| e.expect("entry").file_name())
+            .collect();
+        assert_eq!(names, vec![std::ffi::OsString::from("latency.json")]);
+        // Unwritable place: an error, not a panic.
+        assert!(write_report(&dir.join("missing/x.json"), &serde_json::json!({})).is_err());
+        std::fs::remove_dir_all(&dir).expect("clean");
     }
 
     #[test]
