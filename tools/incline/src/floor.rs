@@ -295,7 +295,8 @@ pub fn measure(sensors: usize, rate_hz: f64, seconds: f64) -> Result<Floor> {
         ])?);
     }
     let mut reports = Vec::new();
-    for c in kids.0.drain(..) {
+    // Taken one by one: on an error the rest stay in `kids` and are killed.
+    while let Some(c) = kids.0.pop() {
         let out = c.wait_with_output().context("waiting for a floor node")?;
         if !out.status.success() {
             bail!("a floor node failed: {}", out.status);
