@@ -240,6 +240,12 @@ fn wait_for_socket(path: &Path, child: &mut Child) -> Result<()> {
 /// through its own relay to one sink, with phases spread at random over
 /// one sample period (independent device clocks).
 pub fn measure(sensors: usize, rate_hz: f64, seconds: f64) -> Result<Floor> {
+    if !(rate_hz.is_finite() && rate_hz > 0.0) {
+        bail!("--rate {rate_hz}: give a positive rate in Hz");
+    }
+    if !(seconds.is_finite() && seconds > 0.0) {
+        bail!("--seconds {seconds}: give a positive duration");
+    }
     let exe = std::env::current_exe().context("finding the incline binary")?;
     let dir = crate::station::commands::temp_dir("floor")?;
     let sink_path = dir.join("sink");

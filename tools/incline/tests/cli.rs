@@ -308,6 +308,28 @@ fn bench_floor_measures_every_sample() {
 }
 
 #[test]
+fn bench_floor_refuses_a_rate_it_cannot_pace() {
+    for rate in ["0", "-5", "inf"] {
+        let o = bin()
+            .args([
+                "bench",
+                "floor",
+                &format!("--rate={rate}"),
+                "--seconds",
+                "1",
+            ])
+            .output()
+            .unwrap();
+        assert!(!o.status.success(), "--rate {rate} accepted");
+        assert!(
+            String::from_utf8_lossy(&o.stderr).contains("--rate"),
+            "{}",
+            String::from_utf8_lossy(&o.stderr)
+        );
+    }
+}
+
+#[test]
 fn bench_pipeline_paced_reports_stages_floor_and_processes() {
     let o = run_ok(bin().args([
         "bench",
