@@ -116,8 +116,9 @@ fn signal(pid: u32, sig: &str) {
         .status();
 }
 
-/// Where the publisher leaves the figures of its run when it exits (rows
-/// per segment, latency per stage): `<state_dir>/latency.json`.
+/// Where the publisher keeps the figures of its run, rewritten every minute
+/// and when it stops (rows per segment, latency per stage):
+/// `<state_dir>/latency.json`.
 pub fn latency_report_path(cfg: &StationConfig) -> PathBuf {
     cfg.state_dir.join("latency.json")
 }
@@ -451,7 +452,6 @@ pub fn run(cfg: &StationConfig, opts: &RunOptions) -> Result<RunReport> {
     Ok(report)
 }
 
-/// User + system CPU time of a running process, s (from /proc).
 /// CPU time of a running process, s: the sum of its threads' scheduler
 /// run time (`/proc/PID/task/*/schedstat`, ns), or where that is missing
 /// the user + system ticks of `/proc/PID/stat`. Ticks are sampled at 100 Hz
@@ -539,7 +539,12 @@ mod tests {
     #[test]
     fn cpu_time_of_this_process_grows_with_work() {
         let me = std::process::id();
-        let before = schedstat_seconds(me).expect("schedstat");
+        let Some(before) = schedstat_seconds(me) else {
+            // A kernel without scheduler statistics: ticks only.
+            assert!(tick_seconds(me).is_some());
+            println!("skipping: no /proc/PID/task/*/schedstat here");
+            return;
+        };
         let t = Instant::now();
         let mut x = 0u64;
         while t.elapsed() < Duration::from_millis(60) {
