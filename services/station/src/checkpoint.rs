@@ -8,8 +8,7 @@
 //! checkpoint, never a torn one.
 
 use std::fs;
-use std::io::Write;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use anyhow::Context;
 use serde::{Deserialize, Serialize};
@@ -31,29 +30,10 @@ pub struct Checkpoint {
     pub state: incline_filter::State,
 }
 
-fn tmp_path(path: &Path) -> PathBuf {
-    let mut name = path
-        .file_name()
-        .map(|n| n.to_os_string())
-        .unwrap_or_default();
-    name.push(".tmp");
-    path.with_file_name(name)
-}
-
 /// Writes `cp` to `path` atomically (temporary file, fsync, rename).
 pub fn save(path: &Path, cp: &Checkpoint) -> anyhow::Result<()> {
-    let tmp = tmp_path(path);
     let json = serde_json::to_vec(cp).context("serialising the checkpoint")?;
-    {
-        let mut f =
-            fs::File::create(&tmp).with_context(|| format!("creating {}", tmp.display()))?;
-        f.write_all(&json)
-            .and_then(|()| f.sync_all())
-            .with_context(|| format!("writing {}", tmp.display()))?;
-    }
-    fs::rename(&tmp, path)
-        .with_context(|| format!("renaming {} to {}", tmp.display(), path.display()))?;
-    Ok(())
+    crate::replace_file(path, &json, true)
 }
 
 /// Reads the checkpoint at `path`; `Ok(None)` when there is none.
@@ -104,7 +84,7 @@ mod tests {
             state: k.state().clone(),
         };
         save(&path, &cp).expect("save");
-        assert!(!tmp_path(&path).exists());
+        assert!(!crate::tmp_path(&path).exists());
         let back = load(&path).expect("load").expect("some");
         assert_eq!(back.sensor, "s1");
         let mut k2 = Kalman::new(&p, 100.0).expect("filter");

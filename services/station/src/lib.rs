@@ -34,6 +34,37 @@ pub mod recorder;
 pub mod serial;
 pub mod worker;
 
+/// The temporary file [`replace_file`] writes beside `path`: its name with
+/// `.tmp` appended.
+pub(crate) fn tmp_path(path: &std::path::Path) -> std::path::PathBuf {
+    let mut name = path
+        .file_name()
+        .map(|n| n.to_os_string())
+        .unwrap_or_default();
+    name.push(".tmp");
+    path.with_file_name(name)
+}
+
+/// Replaces the file at `path` with `bytes` so that a reader (or a crash)
+/// sees the old content or the new, never half of it: writes a temporary
+/// file beside it, with `sync` flushes that to disk, and renames it over
+/// `path`.
+pub fn replace_file(path: &std::path::Path, bytes: &[u8], sync: bool) -> anyhow::Result<()> {
+    use anyhow::Context;
+    use std::io::Write;
+    let tmp = tmp_path(path);
+    {
+        let mut f =
+            std::fs::File::create(&tmp).with_context(|| format!("creating {}", tmp.display()))?;
+        f.write_all(bytes)
+            .and_then(|()| if sync { f.sync_all() } else { Ok(()) })
+            .with_context(|| format!("writing {}", tmp.display()))?;
+    }
+    std::fs::rename(&tmp, path)
+        .with_context(|| format!("renaming {} to {}", tmp.display(), path.display()))?;
+    Ok(())
+}
+
 /// Exit code: the process finished cleanly (end of stream, SIGTERM).
 pub const EXIT_OK: i32 = 0;
 /// Exit code: the configuration (arguments, station environment, params

@@ -431,11 +431,9 @@ fn report_json<'a>(
 /// Writes `value` to `path` through a temporary file beside it, so a reader
 /// never sees half a report.
 pub fn write_report(path: &Path, value: &serde_json::Value) -> anyhow::Result<()> {
-    let tmp = path.with_extension("json.tmp");
     let text = serde_json::to_vec_pretty(value).context("formatting the report")?;
-    std::fs::write(&tmp, text).with_context(|| format!("writing {}", tmp.display()))?;
-    std::fs::rename(&tmp, path).with_context(|| format!("renaming to {}", path.display()))?;
-    Ok(())
+    // Not synced: it is rewritten every minute from the event loop.
+    crate::replace_file(path, &text, false)
 }
 
 impl RecorderState {

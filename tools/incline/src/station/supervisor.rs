@@ -225,11 +225,7 @@ fn write_status(cfg: &StationConfig, procs: &[Proc]) {
     })
     .to_string();
     let path = cfg.state_dir.join("status.json");
-    let tmp = cfg.state_dir.join("status.json.tmp");
-    if std::fs::write(&tmp, body)
-        .and_then(|_| std::fs::rename(&tmp, &path))
-        .is_err()
-    {
+    if incline_station::replace_file(&path, body.as_bytes(), false).is_err() {
         eprintln!("incline: could not write {}", path.display());
     }
 }
