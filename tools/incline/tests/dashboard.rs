@@ -21,7 +21,6 @@
 
 use serde_json::Value;
 use std::collections::{BTreeMap, BTreeSet};
-use std::io::{Read, Write};
 use std::path::PathBuf;
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
@@ -387,17 +386,6 @@ fn every_expression_is_promql() {
     );
 }
 
-/// `GET path` on 127.0.0.1:`port`: the body, or `None` while nothing
-/// answers.
-fn http_get(port: u16, path: &str) -> Option<String> {
-    let mut s = std::net::TcpStream::connect(("127.0.0.1", port)).ok()?;
-    s.set_read_timeout(Some(Duration::from_secs(10))).ok()?;
-    write!(s, "GET {path} HTTP/1.0\r\nHost: 127.0.0.1\r\n\r\n").ok()?;
-    let mut text = String::new();
-    s.read_to_string(&mut text).ok()?;
-    text.split_once("\r\n\r\n").map(|(_, b)| b.to_string())
-}
-
 fn url_encode(s: &str) -> String {
     s.bytes()
         .map(|b| match b {
@@ -411,7 +399,7 @@ fn url_encode(s: &str) -> String {
 
 /// Prometheus's HTTP API: the `data` of a successful answer.
 fn prom_api(port: u16, path: &str) -> Result<Value, String> {
-    let body = http_get(port, path).ok_or_else(|| format!("no answer to {path}"))?;
+    let body = common::http_get(port, path).ok_or_else(|| format!("no answer to {path}"))?;
     let v: Value = serde_json::from_str(&body).map_err(|e| format!("{path}: {e}: {body}"))?;
     if v["status"] != "success" {
         return Err(format!("{path}: {v}"));
