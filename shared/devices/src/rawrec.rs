@@ -378,31 +378,34 @@ impl SessionHeader {
     /// Reads a header from a `Session` block's payload. Unknown keys are
     /// ignored; `format` must be [`FORMAT_NAME`] and `protocol` present.
     pub fn from_json(payload: &[u8]) -> Result<Self, HeaderError> {
+        use serde_json::Value;
         let text = std::str::from_utf8(payload).map_err(|_| HeaderError::new("not UTF-8"))?;
-        let value = JsonParser::new(text).parse_document()?;
-        let Json::Obj(fields) = value else {
+        let value: Value =
+            serde_json::from_str(text).map_err(|e| HeaderError::new(format!("JSON: {e}")))?;
+        if too_deep(&value, 0) {
+            return Err(HeaderError::new("JSON: nesting too deep"));
+        }
+        let Value::Object(fields) = value else {
             return Err(HeaderError::new("not a JSON object"));
         };
-        let get = |k: &str| fields.iter().find(|(key, _)| key == k).map(|(_, v)| v);
+        let get = |k: &str| fields.get(k);
         let text_of = |k: &'static str| -> Result<String, HeaderError> {
             match get(k) {
-                None | Some(Json::Null) => Ok(String::new()),
-                Some(Json::Str(s)) => Ok(s.clone()),
+                None | Some(Value::Null) => Ok(String::new()),
+                Some(Value::String(s)) => Ok(s.clone()),
                 Some(_) => Err(HeaderError::new(format!("`{k}` is not a string"))),
             }
         };
         match get("format") {
-            Some(Json::Str(f)) if f == FORMAT_NAME => {}
+            Some(Value::String(f)) if f == FORMAT_NAME => {}
             _ => {
                 return Err(HeaderError::new(format!(
                     "`format` is not \"{FORMAT_NAME}\""
                 )))
             }
         }
-        let format_version = match get("format_version") {
-            Some(Json::Num(v)) if *v >= 0.0 && *v <= f64::from(u32::MAX) && v.fract() == 0.0 => {
-                *v as u32
-            }
+        let format_version = match get("format_version").and_then(Value::as_f64) {
+            Some(v) if (0.0..=f64::from(u32::MAX)).contains(&v) && v.fract() == 0.0 => v as u32,
             _ => return Err(HeaderError::new("`format_version` is not a whole number")),
         };
         let protocol = text_of("protocol")?;
@@ -410,8 +413,8 @@ impl SessionHeader {
             return Err(HeaderError::new("`protocol` is missing"));
         }
         let hid_descriptor = match get("hid_descriptor_hex") {
-            None | Some(Json::Null) => None,
-            Some(Json::Str(h)) => Some(
+            None | Some(Value::Null) => None,
+            Some(Value::String(h)) => Some(
                 from_hex(h)
                     .ok_or_else(|| HeaderError::new("`hid_descriptor_hex` is not hex bytes"))?,
             ),
@@ -427,6 +430,21 @@ impl SessionHeader {
             software: text_of("software")?,
         })
     }
+}
+
+/// Deepest nesting a session header may have: the top value is at depth 0,
+/// the values inside a container one deeper than it. (Newer headers with
+/// nested values stay readable; serde_json itself stops at 128.)
+const MAX_JSON_DEPTH: usize = 32;
+
+fn too_deep(v: &serde_json::Value, depth: usize) -> bool {
+    use serde_json::Value;
+    depth > MAX_JSON_DEPTH
+        || match v {
+            Value::Array(a) => a.iter().any(|x| too_deep(x, depth + 1)),
+            Value::Object(m) => m.values().any(|x| too_deep(x, depth + 1)),
+            _ => false,
+        }
 }
 
 /// A `Session` block whose payload is not a readable [`SessionHeader`].
@@ -494,224 +512,6 @@ pub fn from_hex(text: &str) -> Option<Vec<u8>> {
         return None;
     }
     Some(pairs.map(|p| (p[0] << 4) | p[1]).collect())
-}
-
-/// A JSON value (only what a session header needs to be read, but any JSON
-/// is parsed so that newer headers with nested values stay readable).
-#[derive(Debug, Clone, PartialEq)]
-enum Json {
-    Null,
-    Bool(#[allow(dead_code)] bool),
-    Num(f64),
-    Str(String),
-    Arr(#[allow(dead_code)] Vec<Json>),
-    Obj(Vec<(String, Json)>),
-}
-
-const MAX_JSON_DEPTH: usize = 32;
-
-struct JsonParser<'a> {
-    s: &'a [u8],
-    i: usize,
-}
-
-impl<'a> JsonParser<'a> {
-    fn new(text: &'a str) -> Self {
-        Self {
-            s: text.as_bytes(),
-            i: 0,
-        }
-    }
-
-    fn err(&self, what: &str) -> HeaderError {
-        HeaderError::new(format!("JSON: {what} at byte {}", self.i))
-    }
-
-    fn peek(&self) -> Option<u8> {
-        self.s.get(self.i).copied()
-    }
-
-    fn ws(&mut self) {
-        while matches!(self.peek(), Some(b' ' | b'\t' | b'\n' | b'\r')) {
-            self.i += 1;
-        }
-    }
-
-    fn parse_document(mut self) -> Result<Json, HeaderError> {
-        let v = self.value(0)?;
-        self.ws();
-        if self.i != self.s.len() {
-            return Err(self.err("trailing characters"));
-        }
-        Ok(v)
-    }
-
-    fn literal(&mut self, word: &[u8], v: Json) -> Result<Json, HeaderError> {
-        if self.s.get(self.i..self.i + word.len()) == Some(word) {
-            self.i += word.len();
-            Ok(v)
-        } else {
-            Err(self.err("unexpected character"))
-        }
-    }
-
-    fn value(&mut self, depth: usize) -> Result<Json, HeaderError> {
-        if depth > MAX_JSON_DEPTH {
-            return Err(self.err("nesting too deep"));
-        }
-        self.ws();
-        match self.peek() {
-            None => Err(self.err("unexpected end")),
-            Some(b'n') => self.literal(b"null", Json::Null),
-            Some(b't') => self.literal(b"true", Json::Bool(true)),
-            Some(b'f') => self.literal(b"false", Json::Bool(false)),
-            Some(b'"') => self.string().map(Json::Str),
-            Some(b'[') => {
-                self.i += 1;
-                let mut items = Vec::new();
-                self.ws();
-                if self.peek() == Some(b']') {
-                    self.i += 1;
-                    return Ok(Json::Arr(items));
-                }
-                loop {
-                    items.push(self.value(depth + 1)?);
-                    self.ws();
-                    match self.peek() {
-                        Some(b',') => self.i += 1,
-                        Some(b']') => {
-                            self.i += 1;
-                            return Ok(Json::Arr(items));
-                        }
-                        _ => return Err(self.err("expected , or ]")),
-                    }
-                }
-            }
-            Some(b'{') => {
-                self.i += 1;
-                let mut fields = Vec::new();
-                self.ws();
-                if self.peek() == Some(b'}') {
-                    self.i += 1;
-                    return Ok(Json::Obj(fields));
-                }
-                loop {
-                    self.ws();
-                    if self.peek() != Some(b'"') {
-                        return Err(self.err("expected a key"));
-                    }
-                    let k = self.string()?;
-                    self.ws();
-                    if self.peek() != Some(b':') {
-                        return Err(self.err("expected :"));
-                    }
-                    self.i += 1;
-                    let v = self.value(depth + 1)?;
-                    fields.push((k, v));
-                    self.ws();
-                    match self.peek() {
-                        Some(b',') => self.i += 1,
-                        Some(b'}') => {
-                            self.i += 1;
-                            return Ok(Json::Obj(fields));
-                        }
-                        _ => return Err(self.err("expected , or }")),
-                    }
-                }
-            }
-            Some(b'-' | b'0'..=b'9') => {
-                let start = self.i;
-                while matches!(
-                    self.peek(),
-                    Some(b'-' | b'+' | b'.' | b'e' | b'E' | b'0'..=b'9')
-                ) {
-                    self.i += 1;
-                }
-                let t = std::str::from_utf8(self.s.get(start..self.i).unwrap_or(&[]))
-                    .map_err(|_| self.err("bad number"))?;
-                t.parse::<f64>()
-                    .ok()
-                    .filter(|v| v.is_finite())
-                    .map(Json::Num)
-                    .ok_or_else(|| self.err("bad number"))
-            }
-            Some(_) => Err(self.err("unexpected character")),
-        }
-    }
-
-    fn hex4(&mut self) -> Result<u32, HeaderError> {
-        let h = self
-            .s
-            .get(self.i..self.i + 4)
-            .and_then(|h| std::str::from_utf8(h).ok())
-            .and_then(|h| u32::from_str_radix(h, 16).ok())
-            .ok_or_else(|| self.err("bad \\u escape"))?;
-        self.i += 4;
-        Ok(h)
-    }
-
-    /// A string; `self.i` at its opening quote.
-    fn string(&mut self) -> Result<String, HeaderError> {
-        self.i += 1;
-        let mut out = String::new();
-        loop {
-            let start = self.i;
-            while !matches!(self.peek(), None | Some(b'"' | b'\\')) {
-                self.i += 1;
-            }
-            // The input is a &str and we stopped at ASCII: a char boundary.
-            let run = std::str::from_utf8(self.s.get(start..self.i).unwrap_or(&[]))
-                .map_err(|_| self.err("bad UTF-8"))?;
-            if run.chars().any(|c| u32::from(c) < 0x20) {
-                return Err(self.err("control character in string"));
-            }
-            out.push_str(run);
-            match self.peek() {
-                None => return Err(self.err("unterminated string")),
-                Some(b'"') => {
-                    self.i += 1;
-                    return Ok(out);
-                }
-                _ => {
-                    self.i += 1;
-                    let Some(e) = self.peek() else {
-                        return Err(self.err("unterminated string"));
-                    };
-                    self.i += 1;
-                    match e {
-                        b'"' => out.push('"'),
-                        b'\\' => out.push('\\'),
-                        b'/' => out.push('/'),
-                        b'b' => out.push('\u{8}'),
-                        b'f' => out.push('\u{c}'),
-                        b'n' => out.push('\n'),
-                        b'r' => out.push('\r'),
-                        b't' => out.push('\t'),
-                        b'u' => {
-                            let hi = self.hex4()?;
-                            let code = if (0xD800..0xDC00).contains(&hi) {
-                                if self.s.get(self.i..self.i + 2) != Some(b"\\u") {
-                                    return Err(self.err("lone surrogate"));
-                                }
-                                self.i += 2;
-                                let lo = self.hex4()?;
-                                if !(0xDC00..0xE000).contains(&lo) {
-                                    return Err(self.err("lone surrogate"));
-                                }
-                                0x10000 + ((hi - 0xD800) << 10) + (lo - 0xDC00)
-                            } else {
-                                hi
-                            };
-                            out.push(
-                                char::from_u32(code).ok_or_else(|| self.err("lone surrogate"))?,
-                            );
-                        }
-                        _ => return Err(self.err("bad escape")),
-                    }
-                }
-            }
-        }
-    }
 }
 
 // ---------------------------------------------------------------------------
@@ -1222,5 +1022,15 @@ mod tests {
         }
         let deep = "[".repeat(1000);
         assert!(SessionHeader::from_json(deep.as_bytes()).is_err());
+        // Unknown nested values are read up to 32 levels below the header.
+        let nested = |k: usize| {
+            format!(
+                "{{\"format\":\"incline-raw-recording\",\"format_version\":1,\"protocol\":\"x\",\"new\":{}{}}}",
+                "[".repeat(k),
+                "]".repeat(k)
+            )
+        };
+        assert!(SessionHeader::from_json(nested(32).as_bytes()).is_ok());
+        assert!(SessionHeader::from_json(nested(33).as_bytes()).is_err());
     }
 }
