@@ -36,3 +36,25 @@ groups:
           severity: page
         annotations:
           summary: "{{ $labels.process }} restarted more than 3 times in 15 minutes"
+      - alert: InclineDiskFillsWithin24h
+        # Free bytes on the recordings' (or state's) volume, extrapolated
+        # over the last 6 hours: out of space within a day at this rate.
+        expr: predict_linear(incline_disk_free_bytes[6h], 24 * 3600) < 0
+        for: 15m
+        labels:
+          severity: page
+        annotations:
+          summary: "the {{ $labels.volume }} volume will be full within 24 h at the current rate ({{ $value | humanize1024 }}B predicted)"
+      - alert: InclineRecordingRowsLost
+        expr: increase(incline_rows_lost_total[10m]) > 0
+        labels:
+          severity: warn
+        annotations:
+          summary: "segment {{ $labels.segment }}: rows missing from the recording ({{ $labels.cause }}); see its gaps.csv"
+      - alert: InclineRecordingWriteFailing
+        expr: incline_recording_write_failing == 1
+        for: 1m
+        labels:
+          severity: page
+        annotations:
+          summary: "segment {{ $labels.segment }}: the recording cannot be written (disk full or I/O error); rows are counted as lost"

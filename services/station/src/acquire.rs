@@ -21,8 +21,8 @@ use std::time::{Duration, Instant};
 use anyhow::Context;
 use incline_filter::Sample;
 use incline_ipc::{
-    monotonic_ns, termination_requested, EstimateSubscriber, EventLoop, Flow, LoopExit,
-    RawPublisher, Station, StreamEvent,
+    monotonic_ns, termination_requested, EventLoop, Flow, LoopExit, RawPublisher,
+    RecordedSubscriber, Station, StreamEvent,
 };
 use incline_layout::{raw_flags, RawSample};
 
@@ -256,7 +256,7 @@ struct Acks {
 
 /// Waits until an estimate with `seq >= target` was seen. Returns false when
 /// the acknowledgements stopped for [`ACK_PATIENCE`] or on SIGINT/SIGTERM.
-fn wait_for_ack(sub: &EstimateSubscriber, acks: &mut Acks, target: u64) -> anyhow::Result<bool> {
+fn wait_for_ack(sub: &RecordedSubscriber, acks: &mut Acks, target: u64) -> anyhow::Result<bool> {
     if acks.acked.is_some_and(|a| a >= target) {
         return Ok(true);
     }
@@ -266,7 +266,7 @@ fn wait_for_ack(sub: &EstimateSubscriber, acks: &mut Acks, target: u64) -> anyho
     let mut lp = EventLoop::new();
     lp.watch(sub, Some(tick), |a: &mut Acks, ev| match ev {
         StreamEvent::Sample(e) => {
-            // An estimate from before this run (history) cannot be ours.
+            // Progress from before this run (history) cannot be ours.
             if e.seq <= a.sent {
                 a.acked = Some(a.acked.map_or(e.seq, |x| x.max(e.seq)));
                 a.silent_for = Duration::ZERO;
@@ -294,7 +294,7 @@ fn wait_for_ack(sub: &EstimateSubscriber, acks: &mut Acks, target: u64) -> anyho
 /// Takes the acknowledgements that have arrived, without waiting: a paced
 /// acquisition must keep its estimate subscription drained, or its full
 /// buffer would hold the worker back (the estimate stream has backpressure).
-fn drain_acks(sub: &EstimateSubscriber, acks: &mut Acks) -> anyhow::Result<()> {
+fn drain_acks(sub: &RecordedSubscriber, acks: &mut Acks) -> anyhow::Result<()> {
     sub.drain(|e| {
         if e.seq <= acks.sent {
             acks.acked = Some(acks.acked.map_or(e.seq, |x| x.max(e.seq)));
@@ -319,14 +319,14 @@ pub fn run(
         anyhow::Error::new(e).context(format!("raw publisher for {:?}", cfg.sensor))
     })?;
     let open_ack = |seg: &String| {
-        EstimateSubscriber::open(&node, seg).map_err(|e| {
+        RecordedSubscriber::open(&node, seg).map_err(|e| {
             anyhow::Error::new(e).context(format!("acknowledgement subscriber for {seg:?}"))
         })
     };
-    // Paced, the acknowledgements matter only at the end (the estimate of
+    // Paced, the acknowledgements matter only at the end (the recording of
     // the end-of-stream marker): subscribing then (the stream's history
-    // holds the latest estimate) spares the worker a notification and this
-    // process a wake-up per sample. At full speed they pace the replay.
+    // holds the latest progress) spares the publisher a notification and
+    // this process a wake-up per sample. At full speed they pace the replay.
     let ack = match &cfg.ack_segment {
         Some(seg) if cfg.speed == Speed::Max && !transport.is_live() => Some(open_ack(seg)?),
         _ => None,

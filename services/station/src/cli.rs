@@ -160,6 +160,46 @@ pub struct PublisherArgs {
     /// ..}}`), through a temporary file renamed into place.
     #[arg(long, value_name = "PATH")]
     pub latency_report: Option<PathBuf>,
+    /// Split each segment's recording into a file per UTC `day` or `hour`
+    /// (`DIR/<segment>/<date>.csv`), or keep one file (`never`:
+    /// `DIR/<segment>.csv`).
+    #[arg(long, default_value = "never")]
+    pub rotate: crate::recording::Rotation,
+    /// `zstd` (`.csv.zst`, one independent frame per write) or `none`.
+    #[arg(long, default_value = "none")]
+    pub compression: crate::recording::Compression,
+    /// zstd level (1..=19).
+    #[arg(long, default_value_t = 3, value_parser = clap::value_parser!(i32).range(1..=19))]
+    pub zstd_level: i32,
+    /// Remove rotated periods older than this many days.
+    #[arg(long)]
+    pub keep_days: Option<u32>,
+    /// The clock that places rows in periods: `host` (the stream anchored to
+    /// UTC at its first row) or `device` (the rows' time is UTC).
+    #[arg(long, default_value = "host")]
+    pub period_clock: crate::recording::PeriodClock,
+    /// Station-wide number of a segment, `SEGMENT=ID` (repeat per segment;
+    /// default: its position).
+    #[arg(long = "segment-id", value_name = "SEGMENT=ID", value_parser = parse_segment_id)]
+    pub segment_ids: Vec<(String, u32)>,
+    /// Exit once every segment's stream has ended (a replay). Without it
+    /// the publisher records and serves /metrics until SIGINT/SIGTERM.
+    #[arg(long)]
+    pub exit_at_end: bool,
+    /// Start new recordings: existing ones are moved aside
+    /// (`<name>.before-<unix time>`), not continued.
+    #[arg(long)]
+    pub fresh: bool,
+}
+
+fn parse_segment_id(s: &str) -> Result<(String, u32), String> {
+    match s.split_once('=') {
+        Some((seg, id)) if !seg.is_empty() => id
+            .parse()
+            .map(|id| (seg.to_string(), id))
+            .map_err(|_| format!("expected SEGMENT=ID with a number, got {s:?}")),
+        _ => Err(format!("expected SEGMENT=ID, got {s:?}")),
+    }
 }
 
 fn parse_sensor_of(s: &str) -> Result<(String, String), String> {
@@ -364,6 +404,22 @@ pub fn sync_restarts(metrics: &incline_telemetry::StationMetrics, path: &Path) {
     }
 }
 
+/// Sets the disk gauges (free and total bytes of the volumes of the
+/// recordings and of the state) at scrape time.
+pub fn sync_disk(metrics: &incline_telemetry::StationMetrics, record: &Path, state: Option<&Path>) {
+    let r = &metrics.recording;
+    for (volume, path) in [("record", Some(record)), ("state", state)] {
+        if let Some((free, size)) = path.and_then(crate::recording::disk_space) {
+            r.disk_free_bytes
+                .with_label_values(&[volume])
+                .set(free as f64);
+            r.disk_size_bytes
+                .with_label_values(&[volume])
+                .set(size as f64);
+        }
+    }
+}
+
 fn publisher_main(args: PublisherArgs) -> anyhow::Result<()> {
     let station = crate::station_from_env()?;
     let cfg = RecorderConfig {
@@ -371,7 +427,24 @@ fn publisher_main(args: PublisherArgs) -> anyhow::Result<()> {
         segments: args.segments,
         sensor_of: args.sensor_of.into_iter().collect(),
         report: args.latency_report,
+        options: crate::recording::RecordingOptions {
+            rotation: args.rotate,
+            compression: args.compression,
+            zstd_level: args.zstd_level,
+            parquet: false,
+            keep_days: args.keep_days,
+            clock: args.period_clock,
+        },
+        segment_ids: args.segment_ids.into_iter().collect(),
+        exit_at_end: args.exit_at_end,
+        fresh: args.fresh,
     };
+    if cfg.options.keep_days.is_some() && cfg.options.rotation == crate::recording::Rotation::Never
+    {
+        return Err(config_err(anyhow::anyhow!(
+            "--keep-days needs --rotate day or hour (a recording that is never rotated has no old periods)"
+        )));
+    }
     for seg in cfg.sensor_of.keys() {
         if !cfg.segments.contains(seg) {
             return Err(config_err(anyhow::anyhow!(
@@ -385,10 +458,15 @@ fn publisher_main(args: PublisherArgs) -> anyhow::Result<()> {
             let m = incline_telemetry::StationMetrics::new()?;
             let served = m.clone();
             let status = args.status_file.clone();
+            let record_dir = cfg.dir.clone();
+            let state_dir = status
+                .as_ref()
+                .and_then(|p| p.parent().map(Path::to_path_buf));
             let server = incline_telemetry::serve(addr, move || {
                 if let Some(p) = &status {
                     sync_restarts(&served, p);
                 }
+                sync_disk(&served, &record_dir, state_dir.as_deref());
                 served.render()
             })
             // A runtime error: the port may be free again on a restart.

@@ -11,8 +11,11 @@
 //! * [`worker`]: one segment's Kalman filter between the raw and the
 //!   estimate stream, with calibration checkpoints.
 //! * [`recorder`]: the publisher's recording: every segment's estimates into
-//!   `DIR/<segment>.csv`, byte-identical to `incline estimate`, and the
-//!   station's Prometheus metrics.
+//!   its recording, byte-identical to `incline estimate`, nothing lost
+//!   without a gap record and a count, and the station's Prometheus metrics.
+//! * [`recording`]: the recording's files (rotation per UTC day or hour,
+//!   zstd frames, retention), the cursor that makes restarts exact, and the
+//!   writer thread.
 //! * [`convert`]: the exact conversions between the layout payloads and the
 //!   filter's types.
 //! * [`checkpoint`]: the worker's atomic, serde_json calibration checkpoint.
@@ -31,6 +34,7 @@ pub mod live;
 pub mod rawreplay;
 pub mod rawsink;
 pub mod recorder;
+pub mod recording;
 pub mod serial;
 pub mod worker;
 

@@ -1,49 +1,59 @@
-//! The publisher's recording: every segment's estimates into
-//! `DIR/<segment>.csv`, in the format `incline estimate` writes (the shared
+//! The publisher's recording: every segment's estimates into its
+//! recording (see [`crate::recording`] for the files: one per UTC day or
+//! hour or one for ever, plain or zstd CSV, gap records, the cursor), in
+//! the format `incline estimate` writes (the shared
 //! `incline_devices::estimate_csv` formatter, after converting each layout
 //! `Estimate` back to the filter's exact values), so the two are
 //! byte-identical for the same samples.
 //!
-//! Why it survives crashes: rows are flushed at least every
-//! [`FLUSH_INTERVAL`]; a restarted recorder appends to the existing file
-//! without a second header, first cutting a torn last line (a file that does
-//! not end in `\n`), and skips the one estimate the stream's history hands it
-//! again when that row is already the file's last line.
+//! Nothing is lost silently. The event loop decides what each estimate is
+//! ([`SegmentPosition::admit`]): a new row, the repeat of a recorded row (the
+//! estimate stream's history hands a restarted publisher the last 1024
+//! sends, which it uses to get back what its dead predecessor had not
+//! written), or a row whose time is not after the last one (refused). Rows
+//! missing before a row (a `seq` jump) are a gap record with their span and
+//! cause, the row after them carries `GAP_BEFORE`, and every count lives in
+//! the segment's cursor, so the counters continue after a restart. Rows go
+//! to the writer thread ([`crate::recording::writer`]) through a bounded
+//! queue; it acknowledges what is written on `incline/v3/recorded/<segment>`,
+//! which full-speed replays pace on, so a dead publisher holds them back
+//! instead of losing their rows.
 //!
 //! Estimates that carry no measurement (`raw_flags::NO_DATA`, e.g. the
-//! end-of-stream marker) are not rows. The recorder returns once every
-//! segment has seen `raw_flags::END_OF_STREAM`, or on SIGINT/SIGTERM.
+//! end-of-stream marker) are not rows. With `exit_at_end` the recorder
+//! returns once every segment has seen `raw_flags::END_OF_STREAM`;
+//! otherwise (a station, whose /metrics must stay up) on SIGINT/SIGTERM.
 //!
 //! Metrics (when given a `StationMetrics`): every recorded row is observed
 //! (samples, latency per stage, the segment's gauges) under the segment's
-//! sensor label; [`SeqTracker`] counts gaps and dropped samples. Latency
-//! for the end-of-run report is kept in a bounded HDR histogram per segment
-//! (a week-long run must not grow memory).
+//! sensor label, plus the recording's own (rows and bytes written, rows
+//! lost by cause, refused, write failures). Latency for the end-of-run
+//! report is kept in a bounded HDR histogram per segment (a week-long run
+//! must not grow memory).
 
 use std::collections::BTreeMap;
-use std::fs::{File, OpenOptions};
-use std::io::{Read, Seek, SeekFrom, Write};
 use std::path::{Path, PathBuf};
+use std::sync::atomic::Ordering;
+use std::sync::Arc;
 use std::time::Duration;
 
 use anyhow::Context;
 use hdrhistogram::Histogram;
-use incline_devices::estimate_csv;
 use incline_ipc::{monotonic_ns, EstimateSubscriber, EventLoop, Flow, Station, StreamEvent};
 use incline_layout::{filter_flags, raw_flags, Estimate};
 use incline_telemetry::{SegmentMetrics, StationMetrics};
 
 use crate::convert;
+use crate::recording::writer::{self, LoopCounters, Row, SegmentShared, ToWriter, WriterMetrics};
+use crate::recording::{
+    Compression, GapRecord, LossCause, RecordingOptions, Rotation, SegmentPaths,
+};
 
-/// Longest time a recorded row waits in memory.
-pub const FLUSH_INTERVAL: Duration = Duration::from_secs(1);
+pub use crate::recording::writer::FLUSH_INTERVAL;
 
 /// How often a running recorder rewrites its report
 /// ([`RecorderConfig::report`]).
 pub const REPORT_INTERVAL: Duration = Duration::from_secs(60);
-
-/// Rows are also written out whenever this many bytes are buffered.
-const FLUSH_BYTES: usize = 1 << 16;
 
 /// Everything the recorder needs, resolved.
 #[derive(Debug, Clone)]
@@ -59,6 +69,16 @@ pub struct RecorderConfig {
     /// every [`REPORT_INTERVAL`] while recording and once more at the end
     /// (through a temporary file renamed into place).
     pub report: Option<PathBuf>,
+    /// How the recordings are kept (rotation, compression, retention).
+    pub options: RecordingOptions,
+    /// Station-wide segment numbers (for the acknowledgements; default:
+    /// the segment's position).
+    pub segment_ids: BTreeMap<String, u32>,
+    /// Return once every segment's stream has ended (a replay); otherwise
+    /// keep recording and serving until SIGINT/SIGTERM.
+    pub exit_at_end: bool,
+    /// Start new recordings: an existing one is moved aside, not continued.
+    pub fresh: bool,
 }
 
 impl RecorderConfig {
@@ -81,196 +101,104 @@ pub fn latency_histogram() -> Histogram<u64> {
     Histogram::new_with_bounds(1, LATENCY_MAX_NS, 3).expect("valid histogram bounds")
 }
 
-/// Gaps and dropped samples of one segment's estimate stream, from its
-/// sequence numbers and flags.
-///
-/// Every estimate carries its raw sample's `seq`, which acquisition
-/// increments by one per sample. An estimate is a gap when its raw flags
-/// carry `raw_flags::GAP_BEFORE` (the device's own counter jumped), when
-/// the worker flags it `filter_flags::RESUMED_FROM_CHECKPOINT` (its first
-/// estimate after a (re)start from a checkpoint), or when `seq` is not the
-/// previous one plus 1. A forward jump by k also means k - 1 samples were
-/// lost (e.g. published while the worker was down); a backward jump (a
-/// restarted acquisition) is a gap without drops. The first estimate seen
-/// has nothing to compare its `seq` with. One estimate counts one gap at
-/// most.
-#[derive(Debug, Default, Clone)]
-pub struct SeqTracker {
-    last_seq: Option<u64>,
+/// What the event loop does with one estimate of a segment.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Admission {
+    /// A new row; with the rows missing before it, if any, and why.
+    Row {
+        /// Whether the row follows a gap (flagged in the recording).
+        gap: bool,
+        /// Rows missing before it and their cause.
+        lost: Option<(u64, LossCause)>,
+    },
+    /// The repeat of a recorded row (e.g. the stream's history handed to a
+    /// restarted publisher).
+    Duplicate,
+    /// A new estimate whose time is not after the last row's: no recording
+    /// ever gets a row whose `t` is not after the previous one.
+    TimeNotIncreasing,
 }
 
-impl SeqTracker {
-    /// Looks at the next estimate: (is it a gap, samples dropped before it).
-    pub fn next(&mut self, e: &Estimate) -> (bool, u64) {
-        let mut gap = e.flags & raw_flags::GAP_BEFORE != 0
-            || e.filter_flags & filter_flags::RESUMED_FROM_CHECKPOINT != 0;
-        let mut dropped = 0;
-        if let Some(last) = self.last_seq {
-            let want = last.wrapping_add(1);
-            if e.seq != want {
+/// One segment's position in its recording, as the event loop sees it:
+/// decides what each estimate is ([`Admission`]).
+///
+/// Every estimate carries its raw sample's `seq`, which acquisition
+/// increments by one per sample and continues across its restarts. A row
+/// whose `seq` is more than one after the last row's means rows are
+/// missing: lost while a dead publisher was away (beyond what the estimate
+/// stream's history gave back), lost by a dying worker (its next estimate
+/// says it resumed), or lost upstream (a raw stream overflow). A `seq`
+/// below the last one with a later time is a stream that started over
+/// (counted as a gap, with no count of rows lost).
+#[derive(Debug, Default, Clone)]
+pub struct SegmentPosition {
+    /// `seq` of the last row, when known.
+    pub last_seq: Option<u64>,
+    /// Time of the last row.
+    pub last_t: Option<f64>,
+    /// Whether this process has recorded a row yet.
+    pub started: bool,
+}
+
+impl SegmentPosition {
+    /// Decides what `e` is and, for a row, moves the position to it.
+    pub fn admit(&mut self, e: &Estimate) -> Admission {
+        let t = e.device_time_s;
+        let later = self.last_t.is_none_or(|l| t > l);
+        if let Some(ls) = self.last_seq {
+            if e.seq <= ls && !later {
+                return Admission::Duplicate;
+            }
+        }
+        if !later {
+            // Accounted as refused, not as lost: the next row follows it.
+            if self.last_seq.is_some_and(|ls| e.seq > ls) {
+                self.last_seq = Some(e.seq);
+            }
+            return Admission::TimeNotIncreasing;
+        }
+        let resumed = e.filter_flags & filter_flags::RESUMED_FROM_CHECKPOINT != 0;
+        let mut gap = e.flags & raw_flags::GAP_BEFORE != 0 || resumed;
+        let mut lost = None;
+        if let Some(ls) = self.last_seq {
+            let want = ls.wrapping_add(1);
+            if e.seq > want {
+                let cause = if resumed {
+                    LossCause::WorkerRestart
+                } else if !self.started {
+                    LossCause::PublisherRestart
+                } else {
+                    LossCause::Upstream
+                };
+                lost = Some((e.seq - want, cause));
                 gap = true;
-                if e.seq > want {
-                    dropped = e.seq - want;
-                }
+            } else if e.seq < want {
+                gap = true;
             }
         }
         self.last_seq = Some(e.seq);
-        (gap, dropped)
+        self.last_t = Some(t);
+        self.started = true;
+        Admission::Row { gap, lost }
     }
 }
 
-/// One segment's recording file.
-#[derive(Debug)]
-pub struct SegmentFile {
-    path: PathBuf,
-    file: File,
-    buf: Vec<u8>,
-    row: Vec<u8>,
-    /// The file's last complete line (with `\n`) when the recorder resumed
-    /// an existing file, until the first estimate was seen.
-    resume_last_line: Option<Vec<u8>>,
-    /// Rows appended by this process.
-    pub rows: u64,
-    /// Whether the end-of-stream marker arrived.
-    pub ended: bool,
-    /// worker_send - host_recv per row, ns (for the report).
-    pub latency_ns: Histogram<u64>,
-}
-
-impl SegmentFile {
-    /// Opens `path` for appending: a new or empty file gets the header; an
-    /// existing one loses a torn last line and is continued.
-    pub fn open(path: &Path) -> anyhow::Result<Self> {
-        let mut file = OpenOptions::new()
-            .read(true)
-            .write(true)
-            .create(true)
-            .truncate(false)
-            .open(path)
-            .with_context(|| format!("opening {}", path.display()))?;
-        let mut existing = Vec::new();
-        file.read_to_end(&mut existing)
-            .with_context(|| format!("reading {}", path.display()))?;
-        let keep = match existing.iter().rposition(|&b| b == b'\n') {
-            Some(i) => i + 1,
-            None => 0,
-        };
-        if keep != existing.len() {
-            file.set_len(keep as u64)
-                .with_context(|| format!("cutting the torn last line of {}", path.display()))?;
-        }
-        file.seek(SeekFrom::Start(keep as u64))
-            .with_context(|| format!("seeking in {}", path.display()))?;
-        let mut buf = Vec::with_capacity(FLUSH_BYTES * 2);
-        let resume_last_line = if keep == 0 {
-            buf.extend_from_slice(estimate_csv::HEADER.as_bytes());
-            buf.push(b'\n');
-            None
-        } else {
-            let body = &existing[..keep - 1];
-            let start = body.iter().rposition(|&b| b == b'\n').map_or(0, |i| i + 1);
-            Some(existing[start..keep].to_vec())
-        };
-        Ok(Self {
-            path: path.to_path_buf(),
-            file,
-            buf,
-            row: Vec::with_capacity(256),
-            resume_last_line,
-            rows: 0,
-            ended: false,
-            latency_ns: latency_histogram(),
-        })
-    }
-
-    /// Records one estimate (buffered); returns whether it became a new row
-    /// (not a marker without data, not the repeat of the file's last row).
-    pub fn push(&mut self, e: &Estimate) -> anyhow::Result<bool> {
-        if e.flags & raw_flags::END_OF_STREAM != 0 {
-            self.ended = true;
-        }
-        if e.flags & raw_flags::NO_DATA != 0 {
-            return Ok(false);
-        }
-        if let Some(last) = self.resume_last_line.take() {
-            self.row.clear();
-            estimate_csv::push_row(&mut self.row, &convert::filter_estimate(e));
-            if last == self.row {
-                return Ok(false);
-            }
-            self.buf.extend_from_slice(&self.row);
-        } else {
-            estimate_csv::push_row(&mut self.buf, &convert::filter_estimate(e));
-        }
-        self.rows += 1;
-        self.latency_ns.saturating_record(
-            e.worker_send_ns
-                .saturating_sub(e.host_recv_ns)
-                .clamp(1, LATENCY_MAX_NS),
-        );
-        if self.buf.len() >= FLUSH_BYTES {
-            self.flush()?;
-        }
-        Ok(true)
-    }
-
-    /// Writes the buffered rows to the file.
-    pub fn flush(&mut self) -> anyhow::Result<()> {
-        if !self.buf.is_empty() {
-            self.file
-                .write_all(&self.buf)
-                .with_context(|| format!("writing {}", self.path.display()))?;
-            self.buf.clear();
-        }
-        Ok(())
-    }
-}
-
-/// One segment's sequence tracking and its resolved metrics.
-struct SegmentLabels {
-    seq: SeqTracker,
+/// One segment in the event loop.
+struct SegmentState {
+    name: String,
+    position: SegmentPosition,
+    shared: Arc<SegmentShared>,
     metrics: Option<SegmentMetrics>,
-}
-
-struct RecorderState {
-    files: Vec<SegmentFile>,
-    labels: Vec<SegmentLabels>,
-    latency: StageLatency,
-    report_failing: bool,
-    error: Option<anyhow::Error>,
-}
-
-impl RecorderState {
-    fn on_estimate(&mut self, i: usize, e: &Estimate) -> anyhow::Result<()> {
-        let recv_ns = monotonic_ns();
-        let row = self.files[i].push(e)?;
-        if row {
-            self.latency.record(e, recv_ns);
-        }
-        let l = &mut self.labels[i];
-        if let Some(m) = &l.metrics {
-            let (gap, dropped) = l.seq.next(e);
-            if gap {
-                m.gaps_total.inc();
-            }
-            if dropped > 0 {
-                m.dropped_total.inc_by(dropped);
-            }
-            if row {
-                m.observe(e, recv_ns);
-            }
-        }
-        Ok(())
-    }
-}
-
-impl RecorderState {
-    fn flush_all(&mut self) -> anyhow::Result<()> {
-        for f in &mut self.files {
-            f.flush()?;
-        }
-        Ok(())
-    }
+    lost_metrics: Option<[incline_telemetry::prometheus::IntCounter; 5]>,
+    refused_metrics: Option<[incline_telemetry::prometheus::IntCounter; 2]>,
+    outbox: Vec<Row>,
+    /// Time of the last row (where a gap before the next one starts).
+    gap_from: Option<f64>,
+    /// Rows the queue had no room for since the last accepted batch.
+    backlog: Option<GapRecord>,
+    rows: u64,
+    ended: bool,
+    latency_ns: Histogram<u64>,
 }
 
 /// What a recorder run did for one segment.
@@ -443,17 +371,14 @@ impl RecorderState {
     fn write_report(&mut self, cfg: &RecorderConfig) {
         let Some(path) = &cfg.report else { return };
         let v = report_json(
-            cfg.segments
-                .iter()
-                .zip(&self.files)
-                .map(|(s, f)| (s.as_str(), f.rows, f.ended)),
+            self.segs.iter().map(|s| (s.name.as_str(), s.rows, s.ended)),
             &self.latency,
         );
         match write_report(path, &v) {
             Ok(()) => self.report_failing = false,
             Err(e) => {
                 if !self.report_failing {
-                    eprintln!("incline-publisher: report not written: {e:#}");
+                    tracing::warn!(path = %path.display(), error = format!("{e:#}"), "latency report not written");
                 }
                 self.report_failing = true;
             }
@@ -461,9 +386,186 @@ impl RecorderState {
     }
 }
 
-/// Records until every segment ended or SIGINT/SIGTERM arrives; with
-/// `metrics`, observes every estimate into them (served by the caller on a
-/// thread of its own while this runs).
+/// Rows a segment collects before they are queued for the writer.
+const OUTBOX_ROWS: usize = 256;
+
+/// Room in the writer's queue, in batches of at most [`OUTBOX_ROWS`] rows:
+/// more than every segment's full-speed acknowledgement window, so a replay
+/// never overflows it; about 35 MB at most if a stalled disk fills it.
+const QUEUE_BATCHES: usize = 1024;
+
+struct RecorderState {
+    segs: Vec<SegmentState>,
+    tx: Option<crossbeam_channel::Sender<ToWriter>>,
+    latency: StageLatency,
+    report_failing: bool,
+    exit_at_end: bool,
+}
+
+impl RecorderState {
+    fn send(&mut self, i: usize, msg: ToWriter) -> bool {
+        let Some(tx) = &self.tx else { return false };
+        match tx.try_send(msg) {
+            Ok(()) => true,
+            Err(crossbeam_channel::TrySendError::Full(_)) => false,
+            Err(crossbeam_channel::TrySendError::Disconnected(_)) => {
+                tracing::error!(segment = %self.segs[i].name, "the recorder's writer is gone");
+                false
+            }
+        }
+    }
+
+    /// Queues segment `i`'s collected rows; with no room, counts them lost
+    /// (`writer_backlog`) and keeps the gap for the next row that fits.
+    fn ship(&mut self, i: usize) {
+        if self.segs[i].outbox.is_empty() {
+            return;
+        }
+        let mut rows = std::mem::take(&mut self.segs[i].outbox);
+        if let Some(mut g) = self.segs[i].backlog {
+            // The first row after the rows that found no room is flagged.
+            g.t_to = Some(rows[0].e.t);
+            rows[0].e.flags |= incline_filter::flags::GAP_BEFORE;
+            let n = rows.len() as u64;
+            self.segs[i]
+                .shared
+                .queued_rows
+                .fetch_add(n, Ordering::Relaxed);
+            if self.send(i, ToWriter::Rows { seg: i, rows }) {
+                self.segs[i].backlog = None;
+                self.send(i, ToWriter::Gap { seg: i, gap: g });
+            } else {
+                self.segs[i]
+                    .shared
+                    .queued_rows
+                    .fetch_sub(n, Ordering::Relaxed);
+                self.count_backlog(i, n, None);
+            }
+            self.segs[i].outbox = Vec::with_capacity(OUTBOX_ROWS);
+            return;
+        }
+        let n = rows.len() as u64;
+        let first_t = rows[0].e.t;
+        self.segs[i]
+            .shared
+            .queued_rows
+            .fetch_add(n, Ordering::Relaxed);
+        if !self.send(i, ToWriter::Rows { seg: i, rows }) {
+            self.segs[i]
+                .shared
+                .queued_rows
+                .fetch_sub(n, Ordering::Relaxed);
+            let before = self.segs[i].position.last_t;
+            self.count_backlog(i, n, Some((before, first_t)));
+        }
+        self.segs[i].outbox = Vec::with_capacity(OUTBOX_ROWS);
+    }
+
+    fn count_backlog(&mut self, i: usize, n: u64, span: Option<(Option<f64>, f64)>) {
+        let s = &mut self.segs[i];
+        let k = LoopCounters::index(LossCause::WriterBacklog);
+        s.shared.counters.lost[k].fetch_add(n, Ordering::Relaxed);
+        if let Some(m) = &s.lost_metrics {
+            m[k].inc_by(n);
+        }
+        let g = s.backlog.get_or_insert(GapRecord {
+            t_from: span.and_then(|(b, _)| b),
+            t_to: None,
+            rows: 0,
+            cause: LossCause::WriterBacklog,
+        });
+        if g.rows == 0 {
+            tracing::error!(segment = %s.name, "the recorder's queue is full (disk too slow): rows are dropped, counted and marked as a gap");
+        }
+        g.rows += n;
+    }
+
+    fn ship_all(&mut self) {
+        for i in 0..self.segs.len() {
+            self.ship(i);
+        }
+    }
+
+    fn on_estimate(&mut self, i: usize, e: &Estimate) {
+        let recv_ns = monotonic_ns();
+        if e.flags & raw_flags::END_OF_STREAM != 0 {
+            self.segs[i].ended = true;
+        }
+        if e.flags & raw_flags::NO_DATA != 0 {
+            if e.flags & raw_flags::END_OF_STREAM != 0 {
+                self.ship(i);
+                self.send(i, ToWriter::End { seg: i, seq: e.seq });
+            }
+            return;
+        }
+        let s = &mut self.segs[i];
+        s.shared.counters.samples.fetch_add(1, Ordering::Relaxed);
+        let verdict = s.position.admit(e);
+        let (gap, lost) = match verdict {
+            Admission::Duplicate | Admission::TimeNotIncreasing => {
+                let (k, a) = if verdict == Admission::Duplicate {
+                    (0, &s.shared.counters.duplicates)
+                } else {
+                    (1, &s.shared.counters.time_not_increasing)
+                };
+                a.fetch_add(1, Ordering::Relaxed);
+                if let Some(m) = &s.refused_metrics {
+                    m[k].inc();
+                }
+                return;
+            }
+            Admission::Row { gap, lost } => (gap, lost),
+        };
+        let mut fe = convert::filter_estimate(e);
+        if gap {
+            s.shared.counters.gaps.fetch_add(1, Ordering::Relaxed);
+            if let Some(m) = &s.metrics {
+                m.gaps_total.inc();
+            }
+        }
+        if let Some((n, cause)) = lost {
+            fe.flags |= incline_filter::flags::GAP_BEFORE;
+            s.shared.counters.dropped.fetch_add(n, Ordering::Relaxed);
+            let k = LoopCounters::index(cause);
+            s.shared.counters.lost[k].fetch_add(n, Ordering::Relaxed);
+            if let Some(m) = &s.metrics {
+                m.dropped_total.inc_by(n);
+            }
+            if let Some(m) = &s.lost_metrics {
+                m[k].inc_by(n);
+            }
+            tracing::warn!(segment = %s.name, rows = n, cause = cause.name(), t = e.device_time_s, "rows missing before this one: marked as a gap");
+            let g = GapRecord {
+                t_from: s.gap_from,
+                t_to: Some(e.device_time_s),
+                rows: n,
+                cause,
+            };
+            self.ship(i);
+            self.send(i, ToWriter::Gap { seg: i, gap: g });
+        }
+        let s = &mut self.segs[i];
+        s.gap_from = Some(e.device_time_s);
+        s.rows += 1;
+        s.latency_ns.saturating_record(
+            e.worker_send_ns
+                .saturating_sub(e.host_recv_ns)
+                .clamp(1, LATENCY_MAX_NS),
+        );
+        if let Some(m) = &s.metrics {
+            m.observe(e, recv_ns);
+        }
+        s.outbox.push(Row { seq: e.seq, e: fe });
+        self.latency.record(e, recv_ns);
+        if self.segs[i].outbox.len() >= OUTBOX_ROWS {
+            self.ship(i);
+        }
+    }
+}
+
+/// Records until every segment ended (when `exit_at_end`) or
+/// SIGINT/SIGTERM arrives; with `metrics`, observes every estimate into
+/// them (served by the caller on a thread of its own while this runs).
 pub fn run(
     station: &Station,
     cfg: &RecorderConfig,
@@ -476,26 +578,114 @@ pub fn run(
     std::fs::create_dir_all(&cfg.dir)
         .with_context(|| format!("creating {}", cfg.dir.display()))
         .map_err(crate::config_err)?;
-    let mut st = RecorderState {
-        files: Vec::new(),
-        labels: cfg
-            .segments
-            .iter()
-            .map(|seg| SegmentLabels {
-                seq: SeqTracker::default(),
-                metrics: metrics.map(|m| m.segment(&cfg.sensor(seg), seg)),
-            })
-            .collect(),
-        latency: StageLatency::default(),
-        report_failing: false,
-        error: None,
-    };
-    for seg in &cfg.segments {
+    probe_writable(&cfg.dir).map_err(crate::config_err)?;
+    let opts = &cfg.options;
+    let mut starts = Vec::new();
+    let mut segs = Vec::new();
+    for (i, seg) in cfg.segments.iter().enumerate() {
         incline_layout::services::validate_key(incline_layout::services::Stream::Estimate, seg)
             .map_err(crate::config_err)?;
-        st.files
-            .push(SegmentFile::open(&cfg.dir.join(format!("{seg}.csv")))?);
+        let paths = SegmentPaths {
+            dir: cfg.dir.clone(),
+            segment: seg.clone(),
+            rotation: opts.rotation,
+            compression: opts.compression,
+        };
+        if cfg.fresh {
+            set_aside(&paths)?;
+        }
+        let (cursor, journal, resume) = writer::restore(&paths, opts)?;
+        if resume.t.is_some() {
+            tracing::info!(segment = %seg, last_t = resume.t, last_seq = resume.seq, rows = cursor.counters.rows, "continuing the recording");
+        }
+        let shared = Arc::new(SegmentShared {
+            counters: LoopCounters::from_cursor(&cursor),
+            ..Default::default()
+        });
+        let seg_metrics = metrics.map(|m| m.segment(&cfg.sensor(seg), seg));
+        // Counters continue where the last publisher left them.
+        if let Some(m) = &seg_metrics {
+            m.samples_total.inc_by(cursor.counters.samples);
+            m.gaps_total.inc_by(cursor.counters.gaps);
+            m.dropped_total.inc_by(cursor.counters.dropped);
+        }
+        let lost_metrics = metrics.map(|m| {
+            LossCause::ALL.map(|c| {
+                let k = m
+                    .recording
+                    .rows_lost_total
+                    .with_label_values(&[seg.as_str(), c.name()]);
+                k.inc_by(cursor.counters.lost.get(c.name()).copied().unwrap_or(0));
+                k
+            })
+        });
+        let refused_metrics = metrics.map(|m| {
+            ["duplicate", "time_not_increasing"].map(|r| {
+                let k = m
+                    .recording
+                    .rows_refused_total
+                    .with_label_values(&[seg.as_str(), r]);
+                k.inc_by(cursor.counters.refused.get(r).copied().unwrap_or(0));
+                k
+            })
+        });
+        let writer_metrics = metrics.map(|m| {
+            let r = &m.recording;
+            let w = WriterMetrics {
+                rows: r.rows_total.with_label_values(&[seg.as_str()]),
+                bytes: r.bytes_total.with_label_values(&[seg.as_str()]),
+                unwritten: r
+                    .rows_lost_total
+                    .with_label_values(&[seg.as_str(), LossCause::Unwritten.name()]),
+                failing: r.write_failing.with_label_values(&[seg.as_str()]),
+                parquet: r.parquet_files_total.with_label_values(&[seg.as_str()]),
+            };
+            w.rows.inc_by(cursor.counters.rows);
+            w.bytes.inc_by(cursor.counters.bytes);
+            w.parquet.inc_by(cursor.counters.parquet_files);
+            w
+        });
+        segs.push(SegmentState {
+            name: seg.clone(),
+            position: SegmentPosition {
+                last_seq: resume.seq,
+                last_t: resume.t,
+                started: false,
+            },
+            gap_from: resume.t,
+            shared: shared.clone(),
+            metrics: seg_metrics,
+            lost_metrics,
+            refused_metrics,
+            outbox: Vec::with_capacity(OUTBOX_ROWS),
+            backlog: None,
+            rows: 0,
+            ended: false,
+            latency_ns: latency_histogram(),
+        });
+        starts.push(writer::SegmentStart {
+            paths,
+            segment_id: cfg.segment_ids.get(seg).copied().unwrap_or(i as u32),
+            cursor,
+            journal,
+            shared,
+            metrics: writer_metrics,
+        });
     }
+    let (tx, rx) = crossbeam_channel::bounded(QUEUE_BATCHES);
+    let writer_station = Some(station.clone());
+    let writer_opts = opts.clone();
+    let writer = std::thread::Builder::new()
+        .name("recorder-writer".into())
+        .spawn(move || writer::run(writer_station, writer_opts, starts, rx))
+        .context("starting the recorder's writer thread")?;
+    let mut st = RecorderState {
+        segs,
+        tx: Some(tx),
+        latency: StageLatency::default(),
+        report_failing: false,
+        exit_at_end: cfg.exit_at_end,
+    };
     let node = station
         .create_node("publisher/recorder")
         .context("creating the recorder's node")?;
@@ -506,66 +696,98 @@ pub fn run(
         })?);
     }
     let started = monotonic_ns();
-    {
+    let result = {
         let mut lp = EventLoop::new();
         for (i, sub) in subs.iter().enumerate() {
             lp.watch(sub, None, move |st: &mut RecorderState, ev| {
                 if let StreamEvent::Sample(e) = ev {
-                    if let Err(err) = st.on_estimate(i, e) {
-                        st.error = Some(err);
-                        return Flow::Stop;
-                    }
-                    if st.files.iter().all(|f| f.ended) {
+                    st.on_estimate(i, e);
+                    if st.exit_at_end && st.segs.iter().all(|s| s.ended) {
                         return Flow::Stop;
                     }
                 }
                 Flow::Continue
             });
         }
+        lp.after_each_wake(|st: &mut RecorderState| {
+            st.ship_all();
+            Flow::Continue
+        });
         if cfg.report.is_some() {
             lp.every(REPORT_INTERVAL, |st: &mut RecorderState| {
                 st.write_report(cfg);
                 Flow::Continue
             });
         }
-        lp.every(FLUSH_INTERVAL, |st: &mut RecorderState| {
-            match st.flush_all() {
-                Ok(()) => Flow::Continue,
-                Err(e) => {
-                    st.error = Some(e);
-                    Flow::Stop
-                }
-            }
-        });
-        lp.run(&mut st).context("recorder event loop")?;
+        lp.run(&mut st).context("recorder event loop")
+    };
+    st.ship_all();
+    // Closing the queue lets the writer write what is left and sync.
+    st.tx = None;
+    if writer.join().is_err() {
+        anyhow::bail!("the recorder's writer thread panicked");
     }
-    if let Some(e) = st.error.take() {
-        let _ = st.flush_all();
-        return Err(e);
-    }
-    st.flush_all()?;
-    for f in &st.files {
-        f.file
-            .sync_all()
-            .with_context(|| format!("syncing {}", f.path.display()))?;
-    }
+    result?;
     st.write_report(cfg);
     let elapsed_s = (monotonic_ns().saturating_sub(started)) as f64 * 1e-9;
     tracing::info!(elapsed_s, "recorder finished");
     Ok(RecorderReport {
-        segments: cfg
-            .segments
-            .iter()
-            .zip(st.files)
-            .map(|(s, f)| SegmentReport {
-                segment: s.clone(),
-                rows: f.rows,
-                ended: f.ended,
-                latency_ns: f.latency_ns,
+        segments: st
+            .segs
+            .into_iter()
+            .map(|s| SegmentReport {
+                segment: s.name,
+                rows: s.rows,
+                ended: s.ended,
+                latency_ns: s.latency_ns,
             })
             .collect(),
         latency: st.latency,
     })
+}
+
+/// A record dir the publisher cannot write to is a configuration error,
+/// said at once (not after the first row).
+fn probe_writable(dir: &Path) -> anyhow::Result<()> {
+    let probe = dir.join(format!(".incline-probe-{}", std::process::id()));
+    std::fs::write(&probe, b"")
+        .with_context(|| format!("record dir {} is not writable", dir.display()))?;
+    let _ = std::fs::remove_file(&probe);
+    Ok(())
+}
+
+/// Moves a segment's existing recording aside (`--fresh`): nothing is
+/// deleted; `<name>` becomes `<name>.before-<unix time>`.
+fn set_aside(paths: &SegmentPaths) -> anyhow::Result<()> {
+    let stamp = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_secs())
+        .unwrap_or(0);
+    let mut victims = vec![paths.cursor(), paths.gaps()];
+    match paths.rotation {
+        Rotation::Never => {
+            for c in [Compression::None, Compression::Zstd] {
+                victims.push(
+                    paths
+                        .dir
+                        .join(format!("{}.{}", paths.segment, c.extension())),
+                );
+            }
+        }
+        _ => victims.push(paths.folder()),
+    }
+    for v in victims {
+        if v.exists() {
+            let name = v
+                .file_name()
+                .map(|n| n.to_string_lossy().into_owned())
+                .unwrap_or_default();
+            let to = v.with_file_name(format!("{name}.before-{stamp}"));
+            std::fs::rename(&v, &to).with_context(|| format!("moving {} aside", v.display()))?;
+            tracing::info!(from = %v.display(), to = %to.display(), "fresh start: the earlier recording is kept aside");
+        }
+    }
+    Ok(())
 }
 
 #[cfg(test)]
@@ -656,100 +878,56 @@ mod tests {
     }
 
     #[test]
-    fn restart_appends_without_second_header_and_cuts_a_torn_line() {
-        let dir = std::env::temp_dir().join(format!("incline-rec-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).expect("dir");
-        let path = dir.join("seg.csv");
-        let _ = std::fs::remove_file(&path);
-        {
-            let mut f = SegmentFile::open(&path).expect("open");
-            f.push(&est(0.01, 0)).expect("push");
-            f.push(&est(0.02, 0)).expect("push");
-            f.flush().expect("flush");
-        }
-        // A crash in the middle of a row.
-        let mut bytes = std::fs::read(&path).expect("read");
-        let good = bytes.clone();
-        bytes.extend_from_slice(b"0.030000,1.2");
-        std::fs::write(&path, &bytes).expect("write");
-        {
-            let mut f = SegmentFile::open(&path).expect("reopen");
-            // The history sample repeats the last recorded row: skipped.
-            f.push(&est(0.02, 0)).expect("push");
-            f.push(&est(0.03, 0)).expect("push");
-            f.push(&est(0.0, raw_flags::END_OF_STREAM | raw_flags::NO_DATA))
-                .expect("push");
-            assert!(f.ended);
-            assert_eq!(f.rows, 1);
-            f.flush().expect("flush");
-        }
-        let text = String::from_utf8(std::fs::read(&path).expect("read")).expect("utf8");
-        assert!(text.starts_with(&String::from_utf8_lossy(&good).into_owned()));
-        assert_eq!(text.matches("t,incl_deg").count(), 1);
-        let lines: Vec<&str> = text.lines().collect();
-        assert_eq!(lines.len(), 4, "{text}");
-        assert!(lines[3].starts_with("0.030000,"));
-        assert!(text.ends_with('\n'));
-        // A file torn inside the header starts over.
-        std::fs::write(&path, b"t,incl").expect("write");
-        let mut f = SegmentFile::open(&path).expect("open");
-        f.flush().expect("flush");
-        let text = std::fs::read_to_string(&path).expect("read");
-        assert_eq!(text, format!("{}\n", estimate_csv::HEADER));
-        std::fs::remove_dir_all(&dir).expect("clean");
-    }
-
-    #[test]
-    fn latency_histogram_is_bounded_and_keeps_the_report_figures() {
-        let dir = std::env::temp_dir().join(format!("incline-rec-h-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).expect("dir");
-        let mut f = SegmentFile::open(&dir.join("seg.csv")).expect("open");
-        for k in 1..=1000u64 {
-            let e = Estimate {
-                host_recv_ns: 1_000,
-                worker_send_ns: 1_000 + k * 1_000,
-                ..est(k as f64 * 0.01, 0)
-            };
-            assert!(f.push(&e).expect("push"));
-        }
-        // A latency beyond the bounds is clamped, not an error.
-        let e = Estimate {
-            worker_send_ns: u64::MAX,
-            ..est(10.01, 0)
-        };
-        f.push(&e).expect("push");
-        let h = &f.latency_ns;
-        assert_eq!(h.len(), 1001);
-        let p50 = h.value_at_quantile(0.5);
-        // 3 significant digits: within 0.1% of the 501st value.
-        assert!((500_000..=501_600).contains(&p50), "{p50}");
-        assert!(h.max() >= LATENCY_MAX_NS - LATENCY_MAX_NS / 1000);
-        drop(f);
-        std::fs::remove_dir_all(&dir).expect("clean");
-    }
-
-    #[test]
-    fn seq_jumps_count_gaps_and_dropped_samples() {
-        let mut t = SeqTracker::default();
-        let e = |seq: u64, flags: u32, ff: u32| Estimate {
+    fn admission_finds_gaps_losses_and_repeats() {
+        let mut p = SegmentPosition::default();
+        let e = |seq: u64, t: f64, flags: u32, ff: u32| Estimate {
             seq,
+            device_time_s: t,
             flags,
             filter_flags: ff,
             ..Estimate::default()
         };
-        // The first estimate has nothing to compare its seq with.
-        assert_eq!(t.next(&e(5, 0, 0)), (false, 0));
-        assert_eq!(t.next(&e(6, 0, 0)), (false, 0));
-        // A jump of 4: three lost, one gap.
-        assert_eq!(t.next(&e(10, 0, 0)), (true, 3));
-        assert_eq!(t.next(&e(11, raw_flags::GAP_BEFORE, 0)), (true, 0));
-        // A worker restarted from its checkpoint after losing 2 samples:
-        // one gap, two dropped.
+        let row = |gap, lost| Admission::Row { gap, lost };
+        // The first estimate has nothing to compare with.
+        assert_eq!(p.admit(&e(5, 0.05, 0, 0)), row(false, None));
+        assert_eq!(p.admit(&e(6, 0.06, 0, 0)), row(false, None));
+        // A jump of 4: three rows lost upstream.
+        assert_eq!(
+            p.admit(&e(10, 0.10, 0, 0)),
+            row(true, Some((3, LossCause::Upstream)))
+        );
+        // A device gap: flagged, nothing lost between acquisition and here.
+        assert_eq!(
+            p.admit(&e(11, 0.2, raw_flags::GAP_BEFORE, 0)),
+            row(true, None)
+        );
+        // A worker that resumed after losing 2 samples.
         let resumed = filter_flags::RESUMED_FROM_CHECKPOINT;
-        assert_eq!(t.next(&e(14, 0, resumed)), (true, 2));
-        assert_eq!(t.next(&e(15, 0, resumed)), (true, 0));
-        // Acquisition restarted: seq back to 0, a gap without drops.
-        assert_eq!(t.next(&e(0, 0, 0)), (true, 0));
-        assert_eq!(t.next(&e(1, 0, 0)), (false, 0));
+        assert_eq!(
+            p.admit(&e(14, 0.23, 0, resumed)),
+            row(true, Some((2, LossCause::WorkerRestart)))
+        );
+        // The history's repeats of recorded rows.
+        assert_eq!(p.admit(&e(14, 0.23, 0, 0)), Admission::Duplicate);
+        assert_eq!(p.admit(&e(12, 0.21, 0, 0)), Admission::Duplicate);
+        // A new sample whose time is not after the last row's.
+        assert_eq!(p.admit(&e(15, 0.23, 0, 0)), Admission::TimeNotIncreasing);
+        // The refused sample is accounted as refused, not also as lost.
+        assert_eq!(p.admit(&e(16, 0.25, 0, 0)), row(false, None));
+        // A stream that started over (seq back, time on): a gap, no count.
+        assert_eq!(p.admit(&e(0, 0.30, 0, 0)), row(true, None));
+        assert_eq!(p.admit(&e(1, 0.31, 0, 0)), row(false, None));
+        // A restarted publisher: the first row it records after a jump
+        // blames the restart.
+        let mut q = SegmentPosition {
+            last_seq: Some(100),
+            last_t: Some(1.0),
+            started: false,
+        };
+        assert_eq!(q.admit(&e(100, 1.0, 0, 0)), Admission::Duplicate);
+        assert_eq!(
+            q.admit(&e(105, 1.05, 0, 0)),
+            row(true, Some((4, LossCause::PublisherRestart)))
+        );
     }
 }

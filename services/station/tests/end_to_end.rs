@@ -81,6 +81,7 @@ fn replay_and_compare(dur: f64, speed: &str) {
                 out_dir.to_str().expect("utf8"),
                 "--segment",
                 "trunk",
+                "--exit-at-end",
             ],
         );
         // Estimates have a history of one only: the recorder subscribes

@@ -26,7 +26,7 @@ use iceoryx2::service::builder::publish_subscribe::PublishSubscribeOpenOrCreateE
 use iceoryx2::service::port_factory::{event, publish_subscribe};
 use iceoryx2::service::service_name::ServiceNameError;
 use incline_layout::services::{event_ids, service_names, NameError, ServiceNames, Stream};
-use incline_layout::{Estimate, RawSample};
+use incline_layout::{Estimate, RawSample, Recorded};
 
 /// A payload type that travels on one of incline's streams.
 pub trait StreamPayload: Debug + Copy + ZeroCopySend + 'static {
@@ -42,6 +42,10 @@ impl StreamPayload for Estimate {
     const STREAM: Stream = Stream::Estimate;
 }
 
+impl StreamPayload for Recorded {
+    const STREAM: Stream = Stream::Recorded;
+}
+
 /// Publishes [`RawSample`]s of one sensor (acquisition).
 pub type RawPublisher = StreamPublisher<RawSample>;
 /// Receives [`RawSample`]s of one sensor (worker, recorder).
@@ -50,6 +54,10 @@ pub type RawSubscriber = StreamSubscriber<RawSample>;
 pub type EstimatePublisher = StreamPublisher<Estimate>;
 /// Receives [`Estimate`]s of one segment (publisher, recorder).
 pub type EstimateSubscriber = StreamSubscriber<Estimate>;
+/// Publishes [`Recorded`] progress of one segment (publisher).
+pub type RecordedPublisher = StreamPublisher<Recorded>;
+/// Receives [`Recorded`] progress of one segment (acquisition at full speed).
+pub type RecordedSubscriber = StreamSubscriber<Recorded>;
 
 /// Why the services of a stream could not be opened or created.
 #[derive(Debug, thiserror::Error)]

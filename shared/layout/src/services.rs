@@ -16,8 +16,8 @@
 //! * Inside a station, service names are
 //!   `incline/v<SERVICE_VERSION>/<stream>/<key>` for the data (publish-
 //!   subscribe) service and the same name plus `/event` for its event
-//!   service: `incline/v2/raw/thigh-left`, `incline/v2/raw/thigh-left/event`,
-//!   `incline/v2/estimate/thigh`, `incline/v2/estimate/thigh/event`.
+//!   service: `incline/v3/raw/thigh-left`, `incline/v3/raw/thigh-left/event`,
+//!   `incline/v3/estimate/thigh`, `incline/v3/estimate/thigh/event`.
 //! * A change of any payload layout changes its `type_name` (`/v2`); a change
 //!   of any limit here bumps [`SERVICE_VERSION`], so old and new processes
 //!   never open each other's services with mismatched limits.
@@ -26,13 +26,14 @@ use core::time::Duration;
 
 use crate::estimate::ESTIMATE_SIZE;
 use crate::raw::RAW_SAMPLE_SIZE;
+use crate::recorded::RECORDED_SIZE;
 
 /// First path element of every incline service name.
 pub const NAMESPACE: &str = "incline";
 
 /// Version of the service definitions (names and limits) in this module.
 /// Bump it whenever a limit below changes.
-pub const SERVICE_VERSION: u32 = 2;
+pub const SERVICE_VERSION: u32 = 3;
 
 /// Suffix of the event service name that belongs to a data service.
 pub const EVENT_SUFFIX: &str = "/event";
@@ -86,17 +87,21 @@ pub enum Stream {
     /// Filter estimates, one service per body segment, published by the
     /// segment's worker.
     Estimate,
+    /// How far each segment's recording has got, one service per body
+    /// segment, published by the publisher; full-speed replays pace on it.
+    Recorded,
 }
 
 impl Stream {
     /// All streams.
-    pub const ALL: [Stream; 2] = [Stream::Raw, Stream::Estimate];
+    pub const ALL: [Stream; 3] = [Stream::Raw, Stream::Estimate, Stream::Recorded];
 
     /// The service definition of this stream.
     pub const fn spec(self) -> &'static ServiceSpec {
         match self {
             Stream::Raw => &RAW,
             Stream::Estimate => &ESTIMATE,
+            Stream::Recorded => &RECORDED,
         }
     }
 
@@ -105,6 +110,7 @@ impl Stream {
         match self {
             Stream::Raw => "raw",
             Stream::Estimate => "estimate",
+            Stream::Recorded => "recorded",
         }
     }
 
@@ -112,7 +118,7 @@ impl Stream {
     pub const fn key_kind(self) -> &'static str {
         match self {
             Stream::Raw => "sensor",
-            Stream::Estimate => "segment",
+            Stream::Estimate | Stream::Recorded => "segment",
         }
     }
 }
@@ -177,7 +183,7 @@ pub struct ServiceSpec {
     pub event: EventLimits,
 }
 
-/// Raw samples: `incline/v2/raw/<sensor>`, payload slices of
+/// Raw samples: `incline/v3/raw/<sensor>`, payload slices of
 /// [`crate::RawSample`].
 ///
 /// 4096 batches of subscriber buffer: a live device's samples travel one per
@@ -212,7 +218,7 @@ pub const RAW: ServiceSpec = ServiceSpec {
     },
 };
 
-/// Estimates: `incline/v2/estimate/<segment>`, payload slices of
+/// Estimates: `incline/v3/estimate/<segment>`, payload slices of
 /// [`crate::Estimate`]. 1024 batches of buffer (with backpressure, the
 /// buffer only sets how far a worker may run ahead of a slow subscriber);
 /// about 14 MB of shared memory per segment.
@@ -223,9 +229,13 @@ pub const ESTIMATE: ServiceSpec = ServiceSpec {
     data: PubSubLimits {
         subscriber_max_buffer_size: 1024,
         max_slice_len: BATCH_LEN,
-        // A late dashboard or publisher gets the segment's latest state at
-        // once.
-        history_size: 1,
+        // A restarted publisher gets back what its dead predecessor may not
+        // have recorded: the worker keeps its last 1024 sends (up to 16,384
+        // estimates at full speed, where acquisition runs at most
+        // `ACK_WINDOW` = 8192 samples ahead of the recording; 10 s of a
+        // 100 Hz live stream, which travels one estimate per send). A late
+        // dashboard gets the segment's latest state at once.
+        history_size: ESTIMATE_HISTORY,
         max_publishers: 2,
         max_subscribers: 4,
         max_nodes: 8,
@@ -242,6 +252,39 @@ pub const ESTIMATE: ServiceSpec = ServiceSpec {
         max_notifiers: 4,
         max_listeners: 8,
         max_nodes: 8,
+        event_id_max_value: event_ids::MAX,
+    },
+};
+
+/// Sends an estimate publisher keeps for a subscriber that connects later
+/// ([`ESTIMATE`]'s history).
+pub const ESTIMATE_HISTORY: usize = 1024;
+
+/// Recording progress: `incline/v3/recorded/<segment>`, payload
+/// [`crate::Recorded`], published by the publisher after every write. Only
+/// the newest matters: a small buffer that overflows (an acquisition that
+/// stops reading never holds the publisher back) and a history of one, so
+/// an acquisition that subscribes late learns where the recording is.
+pub const RECORDED: ServiceSpec = ServiceSpec {
+    stream: Stream::Recorded,
+    type_name: "incline::Recorded/v1",
+    payload_size: RECORDED_SIZE,
+    data: PubSubLimits {
+        subscriber_max_buffer_size: 64,
+        max_slice_len: 1,
+        history_size: 1,
+        max_publishers: 2,
+        // Every sensor of the segment (acquisitions pace on it), tools.
+        max_subscribers: 8,
+        max_nodes: 12,
+        publisher_max_loaned_samples: 2,
+        subscriber_max_borrowed_samples: 4,
+        enable_safe_overflow: true,
+    },
+    event: EventLimits {
+        max_notifiers: 4,
+        max_listeners: 12,
+        max_nodes: 12,
         event_id_max_value: event_ids::MAX,
     },
 };
@@ -271,6 +314,7 @@ pub const fn spec_is_consistent(s: &ServiceSpec) -> bool {
 
 const _: () = assert!(spec_is_consistent(&RAW));
 const _: () = assert!(spec_is_consistent(&ESTIMATE));
+const _: () = assert!(spec_is_consistent(&RECORDED));
 // 40 s of raw samples at 100 Hz, even unbatched.
 const _: () = assert!(RAW.data.subscriber_max_buffer_size >= 4000);
 
@@ -411,7 +455,7 @@ pub struct ServiceNames {
 }
 
 /// The names of the data and event services of `stream` for `key`, e.g.
-/// `incline/v2/raw/thigh-left` and `incline/v2/raw/thigh-left/event`.
+/// `incline/v3/raw/thigh-left` and `incline/v3/raw/thigh-left/event`.
 pub fn service_names(stream: Stream, key: &str) -> Result<ServiceNames, NameError> {
     validate_key(stream, key)?;
     let data = format!(
@@ -460,6 +504,15 @@ mod tests {
         assert_eq!(ESTIMATE.payload_size, core::mem::size_of::<Estimate>());
         assert_eq!(Stream::Raw.spec(), &RAW);
         assert_eq!(Stream::Estimate.spec(), &ESTIMATE);
+        // SAFETY: as above.
+        #[allow(unsafe_code)]
+        let rec = unsafe { <crate::Recorded as ZeroCopySend>::type_name() };
+        assert_eq!(RECORDED.type_name, rec);
+        assert_eq!(
+            RECORDED.payload_size,
+            core::mem::size_of::<crate::Recorded>()
+        );
+        assert_eq!(Stream::Recorded.spec(), &RECORDED);
     }
 
     #[test]
@@ -482,10 +535,10 @@ mod tests {
     #[test]
     fn service_names_follow_the_scheme() {
         let n = service_names(Stream::Raw, "thigh-left").expect("valid key");
-        assert_eq!(n.data, "incline/v2/raw/thigh-left");
-        assert_eq!(n.event, "incline/v2/raw/thigh-left/event");
+        assert_eq!(n.data, "incline/v3/raw/thigh-left");
+        assert_eq!(n.event, "incline/v3/raw/thigh-left/event");
         let n = service_names(Stream::Estimate, "Trunk_1").expect("valid key");
-        assert_eq!(n.data, "incline/v2/estimate/Trunk_1");
+        assert_eq!(n.data, "incline/v3/estimate/Trunk_1");
         assert_eq!(
             parse_data_service_name(&n.data),
             Some((Stream::Estimate, "Trunk_1"))

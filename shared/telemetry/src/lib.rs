@@ -13,6 +13,8 @@
 #![warn(missing_docs)]
 
 use incline_layout::Estimate;
+/// The Prometheus client the metrics are made of (for handles held by other crates).
+pub use prometheus;
 use prometheus::{
     Encoder, GaugeVec, HistogramOpts, HistogramVec, IntCounterVec, IntGaugeVec, Opts, Registry,
     TextEncoder,
@@ -70,6 +72,32 @@ pub struct StationMetrics {
     pub restarts_total: IntCounterVec,
     /// Last estimate's sequence number per segment (to spot stalls).
     pub last_seq: IntGaugeVec,
+    /// The recording: rows and bytes written, rows lost and refused, disk.
+    pub recording: RecordingMetrics,
+}
+
+/// The recording's metrics: what was written, what could not be and why,
+/// and the disks it lives on.
+#[derive(Clone)]
+pub struct RecordingMetrics {
+    /// Rows written to a segment's recording, over every publisher run.
+    pub rows_total: IntCounterVec,
+    /// Bytes written to a segment's recording files (compressed size).
+    pub bytes_total: IntCounterVec,
+    /// Rows missing from a recording, per segment and cause; each is also a
+    /// gap record in the segment's `gaps.csv` and a flagged row after it.
+    pub rows_lost_total: IntCounterVec,
+    /// Estimates not recorded because they were no rows (a repeat of a
+    /// recorded row, time not after the last row), per segment and reason.
+    pub rows_refused_total: IntCounterVec,
+    /// 1 while writing a segment's recording fails (disk full, I/O error).
+    pub write_failing: IntGaugeVec,
+    /// Free bytes for the station's files per volume (`record`, `state`).
+    pub disk_free_bytes: GaugeVec,
+    /// Size in bytes of each volume (`record`, `state`).
+    pub disk_size_bytes: GaugeVec,
+    /// Closed recording periods converted to Parquet, per segment.
+    pub parquet_files_total: IntCounterVec,
 }
 
 impl StationMetrics {
@@ -149,6 +177,54 @@ impl StationMetrics {
             &["segment"],
         )?;
         registry.register(Box::new(last_seq.clone()))?;
+        let int_gauge =
+            |name: &str, help: &str, labels: &[&str]| -> Result<IntGaugeVec, TelemetryError> {
+                let g = IntGaugeVec::new(Opts::new(name, help), labels)?;
+                registry.register(Box::new(g.clone()))?;
+                Ok(g)
+            };
+        let recording = RecordingMetrics {
+            rows_total: counter(
+                "incline_recorded_rows_total",
+                "Rows written to the segment's recording (over every publisher run).",
+                &["segment"],
+            )?,
+            bytes_total: counter(
+                "incline_recorded_bytes_total",
+                "Bytes written to the segment's recording files, as stored (compressed).",
+                &["segment"],
+            )?,
+            rows_lost_total: counter(
+                "incline_rows_lost_total",
+                "Rows missing from the segment's recording, by cause; each loss is a gap record (gaps.csv) and the row after it is flagged.",
+                &["segment", "cause"],
+            )?,
+            rows_refused_total: counter(
+                "incline_rows_refused_total",
+                "Estimates that were not recorded as rows: a repeat of a recorded row, or time not after the last row.",
+                &["segment", "reason"],
+            )?,
+            write_failing: int_gauge(
+                "incline_recording_write_failing",
+                "1 while writing the segment's recording fails (disk full, I/O error).",
+                &["segment"],
+            )?,
+            disk_free_bytes: gauge(
+                "incline_disk_free_bytes",
+                "Bytes available to the station on the volume of its recordings (record) and of its state (state).",
+                &["volume"],
+            )?,
+            disk_size_bytes: gauge(
+                "incline_disk_size_bytes",
+                "Size of the volume of the station's recordings (record) and of its state (state).",
+                &["volume"],
+            )?,
+            parquet_files_total: counter(
+                "incline_parquet_files_total",
+                "Closed recording periods converted to Parquet (verified, journal removed).",
+                &["segment"],
+            )?,
+        };
         Ok(Self {
             registry,
             samples_total,
@@ -162,6 +238,7 @@ impl StationMetrics {
             quasi_static_fraction,
             restarts_total,
             last_seq,
+            recording,
         })
     }
 

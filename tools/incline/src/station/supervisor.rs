@@ -124,7 +124,7 @@ pub fn latency_report_path(cfg: &StationConfig) -> PathBuf {
 }
 
 /// The process table of a station.
-fn processes(cfg: &StationConfig) -> Vec<Proc> {
+fn processes(cfg: &StationConfig, until_complete: bool) -> Vec<Proc> {
     let mut v = Vec::new();
     let mk = |name: String, role: Role, args: Vec<OsString>| Proc {
         name,
@@ -153,6 +153,15 @@ fn processes(cfg: &StationConfig) -> Vec<Proc> {
     pa.push(cfg.state_dir.join("status.json").into());
     pa.push("--latency-report".into());
     pa.push(latency_report_path(cfg).into());
+    for g in &cfg.segments {
+        pa.push("--segment-id".into());
+        pa.push(format!("{}={}", g.name, g.id).into());
+    }
+    // A replay ends when its recordings do; a station's publisher stays (and
+    // /metrics with it) until the station is stopped.
+    if until_complete {
+        pa.push("--exit-at-end".into());
+    }
     v.push(mk("publisher".into(), Role::Publisher, pa));
     for g in &cfg.segments {
         let s = &cfg.sensors[g.sensor];
@@ -243,7 +252,7 @@ pub fn run(cfg: &StationConfig, opts: &RunOptions) -> Result<RunReport> {
     std::fs::create_dir_all(&cfg.record_dir)
         .with_context(|| format!("creating {}", cfg.record_dir.display()))?;
     let exe = exe()?;
-    let mut procs = processes(cfg);
+    let mut procs = processes(cfg, opts.until_complete);
     write_status(cfg, &procs);
     let node = station
         .create_node("supervisor")

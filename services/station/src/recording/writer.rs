@@ -1,0 +1,716 @@
+//! The recorder's writer thread: formats, compresses and writes every
+//! segment's rows, rotates and retires files, keeps each segment's cursor,
+//! and tells acquisition how far the recording has got
+//! (`incline/v3/recorded/<segment>`).
+//!
+//! Why a thread of its own behind a bounded queue: the publisher's event
+//! loop must keep draining the estimate streams and answering /metrics
+//! whatever the disk does. A full disk makes writes fail fast: the rows are
+//! counted as unwritten, marked as a gap, and writing resumes when space
+//! returns. A disk too slow for the stream fills the queue: the event loop
+//! then drops rows (counted as `writer_backlog`) instead of waiting.
+
+use std::fs::{File, OpenOptions};
+use std::os::unix::fs::FileExt;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use crossbeam_channel::{Receiver, RecvTimeoutError};
+use incline_devices::estimate_csv;
+use incline_filter::{flags, Estimate};
+use incline_ipc::{RecordedPublisher, Station};
+use incline_layout::{recorded_flags, Recorded};
+
+use super::journal::Journal;
+use super::{
+    Cursor, GapRecord, LossCause, Mark, PeriodClock, RecordingOptions, SegmentPaths, GAPS_HEADER,
+};
+
+/// Rows a segment buffers before they are written (about 300 kB of CSV):
+/// well below the full-speed acknowledgement window, so a replay never
+/// waits for a write that waits for more rows.
+pub const FLUSH_ROWS: usize = 2048;
+
+/// Longest time a row waits in memory.
+pub const FLUSH_INTERVAL: Duration = Duration::from_secs(1);
+
+/// One row for the writer: the estimate as the filter made it and its `seq`.
+#[derive(Debug, Clone, Copy)]
+pub struct Row {
+    /// `seq` of the raw sample.
+    pub seq: u64,
+    /// The estimate (flags already include a gap the event loop found).
+    pub e: Estimate,
+}
+
+/// What the event loop sends the writer.
+#[derive(Debug)]
+pub enum ToWriter {
+    /// Rows of a segment, in order.
+    Rows {
+        /// Segment index.
+        seg: usize,
+        /// The rows.
+        rows: Vec<Row>,
+    },
+    /// A gap the event loop found (written to the gap records once the row
+    /// after it is written).
+    Gap {
+        /// Segment index.
+        seg: usize,
+        /// The gap.
+        gap: GapRecord,
+    },
+    /// The segment's end-of-stream marker, `seq`.
+    End {
+        /// Segment index.
+        seg: usize,
+        /// The marker's `seq`.
+        seq: u64,
+    },
+}
+
+/// Counters the event loop keeps and the writer persists in the cursor.
+#[derive(Debug, Default)]
+pub struct LoopCounters {
+    /// Estimates received.
+    pub samples: AtomicU64,
+    /// Gaps seen.
+    pub gaps: AtomicU64,
+    /// Samples lost upstream of the publisher (`seq` jumps).
+    pub dropped: AtomicU64,
+    /// Rows lost per cause (index: position in [`LossCause::ALL`]).
+    pub lost: [AtomicU64; 5],
+    /// Estimates refused as repeats of recorded rows.
+    pub duplicates: AtomicU64,
+    /// Estimates refused because their time was not after the last row's.
+    pub time_not_increasing: AtomicU64,
+}
+
+impl LoopCounters {
+    /// Counters restored from a cursor.
+    pub fn from_cursor(c: &Cursor) -> Self {
+        let l = Self::default();
+        l.samples.store(c.counters.samples, Ordering::Relaxed);
+        l.gaps.store(c.counters.gaps, Ordering::Relaxed);
+        l.dropped.store(c.counters.dropped, Ordering::Relaxed);
+        for (i, cause) in LossCause::ALL.iter().enumerate() {
+            if *cause != LossCause::Unwritten {
+                let v = c.counters.lost.get(cause.name()).copied().unwrap_or(0);
+                l.lost[i].store(v, Ordering::Relaxed);
+            }
+        }
+        let refused = |k: &str| c.counters.refused.get(k).copied().unwrap_or(0);
+        l.duplicates.store(refused("duplicate"), Ordering::Relaxed);
+        l.time_not_increasing
+            .store(refused("time_not_increasing"), Ordering::Relaxed);
+        l
+    }
+
+    /// Index of `cause` in [`LoopCounters::lost`].
+    pub fn index(cause: LossCause) -> usize {
+        LossCause::ALL
+            .iter()
+            .position(|c| *c == cause)
+            .unwrap_or_default()
+    }
+}
+
+/// What the writer shares with the event loop about one segment.
+#[derive(Debug, Default)]
+pub struct SegmentShared {
+    /// Counters of the event loop.
+    pub counters: LoopCounters,
+    /// Rows queued for the writer and not yet taken.
+    pub queued_rows: AtomicU64,
+    /// True while writes fail.
+    pub failing: AtomicBool,
+}
+
+/// The writer's metrics of one segment.
+#[derive(Clone)]
+pub struct WriterMetrics {
+    /// `incline_recorded_rows_total{segment}`.
+    pub rows: incline_telemetry::prometheus::IntCounter,
+    /// `incline_recorded_bytes_total{segment}`.
+    pub bytes: incline_telemetry::prometheus::IntCounter,
+    /// `incline_rows_lost_total{segment,cause="unwritten"}`.
+    pub unwritten: incline_telemetry::prometheus::IntCounter,
+    /// `incline_recording_write_failing{segment}`.
+    pub failing: incline_telemetry::prometheus::IntGauge,
+    /// `incline_parquet_files_total{segment}`.
+    pub parquet: incline_telemetry::prometheus::IntCounter,
+}
+
+/// One segment as the writer starts it (restored by [`restore`]).
+pub struct SegmentStart {
+    /// Its paths.
+    pub paths: SegmentPaths,
+    /// Station-wide segment number (for the acknowledgements).
+    pub segment_id: u32,
+    /// The cursor (restored, or new).
+    pub cursor: Cursor,
+    /// The journal being continued, if any.
+    pub journal: Option<Journal>,
+    /// Shared with the event loop.
+    pub shared: Arc<SegmentShared>,
+    /// Metrics, when served.
+    pub metrics: Option<WriterMetrics>,
+}
+
+impl std::fmt::Debug for SegmentStart {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("SegmentStart")
+            .field("paths", &self.paths)
+            .field("cursor", &self.cursor)
+            .finish_non_exhaustive()
+    }
+}
+
+/// Where a segment's recording ends, as a restarted publisher finds it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Resume {
+    /// The last recorded row's `seq`, when known.
+    pub seq: Option<u64>,
+    /// The last recorded row's time.
+    pub t: Option<f64>,
+}
+
+fn rel(dir: &Path, p: &Path) -> String {
+    p.strip_prefix(dir)
+        .unwrap_or(p)
+        .to_string_lossy()
+        .into_owned()
+}
+
+/// Finds where a segment's recording ends: from its cursor when there is
+/// one (cutting a write that did not land), else from the newest journal's
+/// last row. Opens that journal for appending.
+pub fn restore(
+    paths: &SegmentPaths,
+    opts: &RecordingOptions,
+) -> anyhow::Result<(Cursor, Option<Journal>, Resume)> {
+    use anyhow::Context;
+    let level = opts.zstd_level;
+    if let Some(mut c) = Cursor::load(&paths.cursor()) {
+        if !c.file.is_empty() {
+            let path = paths.dir.join(&c.file);
+            let size = std::fs::metadata(&path).map(|m| m.len()).ok();
+            let durable = match size {
+                Some(s) if s >= c.after.len => Some(c.after),
+                Some(s) if s >= c.before.len => Some(c.before),
+                // The file is shorter than the cursor says (lost on a power
+                // cut, or edited): trust the file.
+                _ => None,
+            };
+            // The cursor's compression names the file; a changed setting
+            // starts a new file (below) but continues this one's counters.
+            let same_kind = c
+                .file
+                .ends_with(&format!(".{}", paths.compression.extension()));
+            if same_kind && size.is_some() {
+                let (j, last) =
+                    Journal::open(&path, paths.compression, level, durable.map(|m| m.len))
+                        .with_context(|| format!("continuing {}", path.display()))?;
+                let mark = match durable {
+                    Some(m) => m,
+                    None => Mark {
+                        len: j.len(),
+                        seq: None,
+                        t: last.as_deref().and_then(row_time),
+                    },
+                };
+                c.before = mark;
+                c.after = mark;
+                let r = Resume {
+                    seq: mark.seq,
+                    t: mark.t,
+                };
+                return Ok((c, Some(j), r));
+            }
+            let r = Resume {
+                seq: c.after.seq,
+                t: c.after.t,
+            };
+            c.file.clear();
+            c.before = Mark { len: 0, ..c.after };
+            c.after = c.before;
+            return Ok((c, None, r));
+        }
+        let r = Resume {
+            seq: c.after.seq,
+            t: c.after.t,
+        };
+        return Ok((c, None, r));
+    }
+    // No cursor: a recording from before cursors, or none.
+    let newest = match opts.rotation {
+        super::Rotation::Never => {
+            let p = paths.journal(None);
+            p.exists().then_some((None, p))
+        }
+        _ => paths
+            .periods_on_disk()
+            .into_iter()
+            .rev()
+            .find_map(|(k, files)| {
+                let j = paths.journal(Some(k));
+                files.contains(&j).then_some((Some(k), j))
+            }),
+    };
+    let mut c = Cursor {
+        version: 1,
+        ..Cursor::default()
+    };
+    let Some((period, path)) = newest else {
+        return Ok((c, None, Resume { seq: None, t: None }));
+    };
+    let (j, last) = Journal::open(&path, paths.compression, level, None)
+        .with_context(|| format!("continuing {}", path.display()))?;
+    let t = last.as_deref().and_then(row_time);
+    c.file = rel(&paths.dir, &path);
+    c.period = period;
+    c.before = Mark {
+        len: j.len(),
+        seq: None,
+        t,
+    };
+    c.after = c.before;
+    Ok((c, Some(j), Resume { seq: None, t }))
+}
+
+/// The time of a CSV row (`None` for the header or a malformed line).
+pub fn row_time(line: &[u8]) -> Option<f64> {
+    let end = line.iter().position(|&b| b == b',')?;
+    std::str::from_utf8(&line[..end]).ok()?.parse().ok()
+}
+
+struct SegmentWriter {
+    paths: SegmentPaths,
+    segment_id: u32,
+    cursor: Cursor,
+    cursor_file: Option<File>,
+    journal: Option<Journal>,
+    pending: Vec<Row>,
+    gaps: Vec<GapRecord>,
+    /// Rows that did not reach the disk since the last successful write.
+    unwritten: Option<GapRecord>,
+    shared: Arc<SegmentShared>,
+    metrics: Option<WriterMetrics>,
+    publisher: Option<RecordedPublisher>,
+    ended: Option<u64>,
+    last_error_logged: Option<Instant>,
+    csv: Vec<u8>,
+    dirty: bool,
+}
+
+/// Runs the writer until the queue is closed; then writes what is left and
+/// syncs every file.
+pub fn run(
+    station: Option<Station>,
+    opts: RecordingOptions,
+    segments: Vec<SegmentStart>,
+    rx: Receiver<ToWriter>,
+) {
+    let node = station.as_ref().and_then(|s| match s.create_node("publisher/writer") {
+        Ok(n) => Some(n),
+        Err(e) => {
+            tracing::error!(error = %e, "recorder writer: no node; acquisition cannot pace on the recording");
+            None
+        }
+    });
+    let mut segs: Vec<SegmentWriter> = segments
+        .into_iter()
+        .map(|s| {
+            let publisher = node.as_ref().and_then(|n| {
+                match RecordedPublisher::open(n, &s.paths.segment) {
+                    Ok(p) => Some(p),
+                    Err(e) => {
+                        tracing::error!(segment = %s.paths.segment, error = %e, "recorded publisher");
+                        None
+                    }
+                }
+            });
+            let cursor_path = s.paths.cursor();
+            let cursor_file = open_cursor(&cursor_path);
+            SegmentWriter {
+                paths: s.paths,
+                segment_id: s.segment_id,
+                cursor: s.cursor,
+                cursor_file,
+                journal: s.journal,
+                pending: Vec::with_capacity(FLUSH_ROWS * 2),
+                gaps: Vec::new(),
+                unwritten: None,
+                shared: s.shared,
+                metrics: s.metrics,
+                publisher,
+                ended: None,
+                last_error_logged: None,
+                csv: Vec::with_capacity(FLUSH_ROWS * 180),
+                dirty: false,
+            }
+        })
+        .collect();
+    for s in &mut segs {
+        s.write_cursor();
+        s.acknowledge();
+    }
+    let mut next_flush = Instant::now() + FLUSH_INTERVAL;
+    loop {
+        let wait = next_flush.saturating_duration_since(Instant::now());
+        match rx.recv_timeout(wait) {
+            Ok(ToWriter::Rows { seg, rows }) => {
+                if let Some(s) = segs.get_mut(seg) {
+                    s.shared
+                        .queued_rows
+                        .fetch_sub(rows.len() as u64, Ordering::Relaxed);
+                    s.pending.extend(rows);
+                    if s.pending.len() >= FLUSH_ROWS {
+                        s.flush(&opts);
+                    }
+                }
+            }
+            Ok(ToWriter::Gap { seg, gap }) => {
+                if let Some(s) = segs.get_mut(seg) {
+                    s.gaps.push(gap);
+                }
+            }
+            Ok(ToWriter::End { seg, seq }) => {
+                if let Some(s) = segs.get_mut(seg) {
+                    s.flush(&opts);
+                    s.ended = Some(seq);
+                    s.acknowledge();
+                }
+            }
+            Err(RecvTimeoutError::Timeout) => {
+                for s in &mut segs {
+                    s.flush(&opts);
+                    s.sync();
+                }
+                next_flush = Instant::now() + FLUSH_INTERVAL;
+            }
+            Err(RecvTimeoutError::Disconnected) => break,
+        }
+    }
+    for s in &mut segs {
+        s.flush(&opts);
+        s.sync();
+        s.write_cursor();
+    }
+}
+
+fn open_cursor(path: &Path) -> Option<File> {
+    if let Some(parent) = path.parent() {
+        let _ = std::fs::create_dir_all(parent);
+    }
+    match OpenOptions::new()
+        .write(true)
+        .create(true)
+        .truncate(false)
+        .open(path)
+    {
+        Ok(f) => Some(f),
+        Err(e) => {
+            tracing::warn!(path = %path.display(), error = %e, "cursor cannot be written: a restart will scan the recording instead");
+            None
+        }
+    }
+}
+
+fn realtime_s() -> f64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_secs_f64())
+        .unwrap_or(0.0)
+}
+
+impl SegmentWriter {
+    fn write_cursor(&mut self) {
+        let c = &mut self.cursor;
+        c.version = 1;
+        let l = &self.shared.counters;
+        let ld = |a: &AtomicU64| a.load(Ordering::Relaxed);
+        c.counters.samples = ld(&l.samples);
+        c.counters.gaps = ld(&l.gaps);
+        c.counters.dropped = ld(&l.dropped);
+        for (i, cause) in LossCause::ALL.iter().enumerate() {
+            if *cause != LossCause::Unwritten {
+                let v = ld(&l.lost[i]);
+                if v > 0 {
+                    c.counters.lost.insert(cause.name().into(), v);
+                }
+            }
+        }
+        for (k, a) in [
+            ("duplicate", &l.duplicates),
+            ("time_not_increasing", &l.time_not_increasing),
+        ] {
+            let v = ld(a);
+            if v > 0 {
+                c.counters.refused.insert(k.into(), v);
+            }
+        }
+        if let Some(f) = &self.cursor_file {
+            let bytes = c.to_bytes();
+            if let Err(e) = f.write_all_at(&bytes, 0) {
+                tracing::warn!(segment = %self.paths.segment, error = %e, "cursor not updated");
+            }
+        }
+    }
+
+    fn acknowledge(&self) {
+        let Some(p) = &self.publisher else { return };
+        let mut flags = 0;
+        let seq = match self.ended {
+            Some(s) => {
+                flags |= recorded_flags::END_OF_STREAM;
+                s
+            }
+            None => self.cursor.after.seq.unwrap_or(0),
+        };
+        if self.shared.failing.load(Ordering::Relaxed) {
+            flags |= recorded_flags::WRITE_FAILING;
+        }
+        let r = Recorded {
+            segment_id: self.segment_id,
+            flags,
+            seq,
+            device_time_s: self.cursor.after.t.unwrap_or(f64::NAN),
+            rows_total: self.cursor.counters.rows,
+        };
+        if let Err(e) = p.publish(r) {
+            tracing::debug!(segment = %self.paths.segment, error = %e, "acknowledgement not sent");
+        }
+    }
+
+    fn sync(&mut self) {
+        if self.dirty {
+            if let Some(j) = &self.journal {
+                if let Err(e) = j.sync() {
+                    tracing::warn!(path = %j.path().display(), error = %e, "fsync failed");
+                }
+            }
+            self.dirty = false;
+        }
+    }
+
+    /// The period of a row, anchoring the stream to the host clock at its
+    /// first row.
+    fn period(&mut self, opts: &RecordingOptions, t: f64) -> Option<i64> {
+        opts.rotation.period_s()?;
+        let base = match opts.clock {
+            PeriodClock::Device => 0.0,
+            PeriodClock::Host => *self.cursor.utc_base_s.get_or_insert(realtime_s() - t),
+        };
+        super::period_of(t + base, opts.rotation)
+    }
+
+    fn flush(&mut self, opts: &RecordingOptions) {
+        if self.pending.is_empty() {
+            return;
+        }
+        let rows = std::mem::take(&mut self.pending);
+        let mut start = 0;
+        while start < rows.len() {
+            let p = self.period(opts, rows[start].e.t);
+            let mut end = start + 1;
+            while end < rows.len() && self.period(opts, rows[end].e.t) == p {
+                end += 1;
+            }
+            self.write_run(opts, p, &rows[start..end]);
+            start = end;
+        }
+        self.pending = rows;
+        self.pending.clear();
+        self.acknowledge();
+    }
+
+    /// Opens the journal of period `p` if it is not the open one (closing
+    /// and retiring the old one).
+    fn switch_to(&mut self, opts: &RecordingOptions, p: Option<i64>) -> std::io::Result<()> {
+        if self.journal.is_some() && self.cursor.period == p {
+            return Ok(());
+        }
+        if let Some(old) = self.journal.take() {
+            if let Err(e) = old.sync() {
+                tracing::warn!(path = %old.path().display(), error = %e, "fsync failed");
+            }
+            tracing::info!(segment = %self.paths.segment, closed = %old.path().display(), "recording rotated");
+        }
+        let path = self.paths.journal(p);
+        let (j, _) = Journal::open(&path, self.paths.compression, opts.zstd_level, None)?;
+        self.cursor.file = rel(&self.paths.dir, &path);
+        self.cursor.period = p;
+        let m = Mark {
+            len: j.len(),
+            ..self.cursor.after
+        };
+        self.cursor.before = m;
+        self.cursor.after = m;
+        self.journal = Some(j);
+        if let (Some(keep), Some(now)) = (opts.keep_days, p) {
+            self.retire(opts, now, keep);
+        }
+        Ok(())
+    }
+
+    /// Removes periods older than `keep_days` before period `now`.
+    fn retire(&self, opts: &RecordingOptions, now: i64, keep_days: u32) {
+        let per_day = match opts.rotation {
+            super::Rotation::Hour => 24,
+            _ => 1,
+        };
+        let oldest = now - i64::from(keep_days) * per_day;
+        for (k, files) in self.paths.periods_on_disk() {
+            if k >= oldest {
+                break;
+            }
+            for f in files {
+                match std::fs::remove_file(&f) {
+                    Ok(()) => {
+                        tracing::info!(segment = %self.paths.segment, removed = %f.display(), keep_days, "retention")
+                    }
+                    Err(e) => {
+                        tracing::warn!(path = %f.display(), error = %e, "retention: not removed")
+                    }
+                }
+            }
+        }
+    }
+
+    fn write_run(&mut self, opts: &RecordingOptions, p: Option<i64>, rows: &[Row]) {
+        let n = rows.len() as u64;
+        let Some(last) = rows.last() else { return };
+        let first_t = rows[0].e.t;
+        let result = self.switch_to(opts, p).and_then(|()| {
+            let Some(j) = &self.journal else {
+                return Err(std::io::Error::other("no journal"));
+            };
+            self.csv.clear();
+            if j.is_empty() {
+                self.csv.extend_from_slice(estimate_csv::HEADER.as_bytes());
+                self.csv.push(b'\n');
+            }
+            for (i, r) in rows.iter().enumerate() {
+                if i == 0 && self.unwritten.is_some() {
+                    let mut e = r.e;
+                    e.flags |= flags::GAP_BEFORE;
+                    estimate_csv::push_row(&mut self.csv, &e);
+                } else {
+                    estimate_csv::push_row(&mut self.csv, &r.e);
+                }
+            }
+            j.encode(&self.csv)
+        });
+        let result = result.and_then(|encoded| {
+            self.cursor.before = self.cursor.after;
+            self.cursor.after = Mark {
+                len: self.cursor.before.len + encoded.len() as u64,
+                seq: Some(last.seq),
+                t: Some(last.e.t),
+            };
+            self.write_cursor();
+            let Some(j) = &mut self.journal else {
+                return Err(std::io::Error::other("no journal"));
+            };
+            j.append(&encoded)
+        });
+        match result {
+            Ok(bytes) => {
+                self.dirty = true;
+                self.cursor.counters.rows += n;
+                self.cursor.counters.bytes += bytes;
+                if let Some(m) = &self.metrics {
+                    m.rows.inc_by(n);
+                    m.bytes.inc_by(bytes);
+                    m.failing.set(0);
+                }
+                if self.shared.failing.swap(false, Ordering::Relaxed) {
+                    tracing::info!(segment = %self.paths.segment, "recording resumed");
+                }
+                if let Some(mut g) = self.unwritten.take() {
+                    g.t_to = Some(first_t);
+                    self.gaps.push(g);
+                }
+                self.write_gaps();
+                self.write_cursor();
+            }
+            Err(e) => {
+                // Nothing of this run is in the file: back to before it.
+                self.cursor.after = Mark {
+                    seq: Some(last.seq),
+                    t: self.cursor.before.t,
+                    ..self.cursor.before
+                };
+                self.cursor.before = self.cursor.after;
+                *self
+                    .cursor
+                    .counters
+                    .lost
+                    .entry(LossCause::Unwritten.name().into())
+                    .or_default() += n;
+                let g = self.unwritten.get_or_insert(GapRecord {
+                    t_from: self.cursor.after.t,
+                    t_to: None,
+                    rows: 0,
+                    cause: LossCause::Unwritten,
+                });
+                g.rows += n;
+                if let Some(m) = &self.metrics {
+                    m.unwritten.inc_by(n);
+                    m.failing.set(1);
+                }
+                let first = !self.shared.failing.swap(true, Ordering::Relaxed);
+                let due = self
+                    .last_error_logged
+                    .is_none_or(|t| t.elapsed() >= Duration::from_secs(60));
+                if first || due {
+                    tracing::error!(segment = %self.paths.segment, rows = n, unwritten_so_far = g.rows, error = %e, "recording: rows not written (counted, marked as a gap; writing resumes when the disk takes them)");
+                    self.last_error_logged = Some(Instant::now());
+                }
+                self.write_cursor();
+            }
+        }
+    }
+
+    fn write_gaps(&mut self) {
+        if self.gaps.is_empty() {
+            return;
+        }
+        let path = self.paths.gaps();
+        let mut text = String::new();
+        let new = std::fs::metadata(&path)
+            .map(|m| m.len() == 0)
+            .unwrap_or(true);
+        if new {
+            text.push_str(GAPS_HEADER);
+            text.push('\n');
+        }
+        for g in &self.gaps {
+            text.push_str(&g.csv_line());
+        }
+        match append_all(&path, text.as_bytes()) {
+            Ok(()) => self.gaps.clear(),
+            Err(e) => {
+                tracing::warn!(path = %path.display(), error = %e, "gap records kept for the next write")
+            }
+        }
+    }
+}
+
+fn append_all(path: &PathBuf, bytes: &[u8]) -> std::io::Result<()> {
+    use std::io::Write;
+    if let Some(parent) = path.parent() {
+        std::fs::create_dir_all(parent)?;
+    }
+    let mut f = OpenOptions::new().create(true).append(true).open(path)?;
+    let len = f.metadata()?.len();
+    if let Err(e) = f.write_all(bytes) {
+        let _ = f.set_len(len);
+        return Err(e);
+    }
+    Ok(())
+}
