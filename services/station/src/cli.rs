@@ -186,10 +186,6 @@ pub struct PublisherArgs {
     /// the publisher records and serves /metrics until SIGINT/SIGTERM.
     #[arg(long)]
     pub exit_at_end: bool,
-    /// Start new recordings: existing ones are moved aside
-    /// (`<name>.before-<unix time>`), not continued.
-    #[arg(long)]
-    pub fresh: bool,
 }
 
 fn parse_segment_id(s: &str) -> Result<(String, u32), String> {
@@ -437,7 +433,6 @@ fn publisher_main(args: PublisherArgs) -> anyhow::Result<()> {
         },
         segment_ids: args.segment_ids.into_iter().collect(),
         exit_at_end: args.exit_at_end,
-        fresh: args.fresh,
     };
     if cfg.options.keep_days.is_some() && cfg.options.rotation == crate::recording::Rotation::Never
     {

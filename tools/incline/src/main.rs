@@ -133,6 +133,13 @@ enum Command {
         /// Also serve /metrics here (e.g. 127.0.0.1:9464).
         #[arg(long)]
         metrics: Option<std::net::SocketAddr>,
+        /// Split each recording per UTC `day` or `hour` of the replayed
+        /// time (DIR/<segment>/<date>.csv), or `never` (DIR/<segment>.csv).
+        #[arg(long, default_value = "never")]
+        rotate: incline_station::recording::Rotation,
+        /// `zstd` (.csv.zst) or `none` (plain CSV).
+        #[arg(long, default_value = "none")]
+        compression: incline_station::recording::Compression,
     },
     /// The whole station on three simulated wearables (trunk, pelvis,
     /// thigh) in real time: a live table, and /metrics for Prometheus.
@@ -249,7 +256,21 @@ fn main() -> ExitCode {
             speed,
             out,
             metrics,
-        } => station::commands::replay(&files, &segment, &speed, &out, metrics),
+            rotate,
+            compression,
+        } => station::commands::replay(
+            &files,
+            &segment,
+            &speed,
+            &out,
+            metrics,
+            incline_station::recording::RecordingOptions {
+                rotation: rotate,
+                compression,
+                zstd_level: 3,
+                ..Default::default()
+            },
+        ),
         Command::Demo {
             seconds,
             metrics,

@@ -67,6 +67,7 @@ impl Drop for Emulator {
 fn serial_station(dir: &Path, name: &str, port: u16, protocol: &str, extra: &str) -> PathBuf {
     let t = format!(
         "[station]\nname = \"{name}\"\nstate_dir = \"state\"\nmetrics = \"127.0.0.1:{port}\"\n\n\
+         [recording]\nrotate = \"never\"\ncompression = \"none\"\n\n\
          [[sensor]]\nname = \"dev\"\nkind = \"serial\"\nport = \"{}\"\nprotocol = \"{protocol}\"\n{extra}\n\n\
          [[segment]]\nname = \"trunk\"\nsensor = \"dev\"\n",
         dir.join("dev").display()
@@ -228,6 +229,7 @@ fn fake_hid_sensor_through_the_station_equals_the_offline_estimate() {
     let port = free_port();
     let t = format!(
         "[station]\nname = \"{}\"\nstate_dir = \"state\"\nmetrics = \"127.0.0.1:{port}\"\n\n\
+         [recording]\nrotate = \"never\"\ncompression = \"none\"\n\n\
          [[sensor]]\nname = \"dev\"\nkind = \"hid\"\nhid = \"fake\"\nrate_hz = 100.0\n\n\
          [[segment]]\nname = \"trunk\"\nsensor = \"dev\"\n",
         unique("hid")

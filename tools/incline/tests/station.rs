@@ -43,7 +43,7 @@ fn example_station_file_runs_and_sigterm_leaves_nothing_behind() {
     r.wait_for("rows in every recording", |_| {
         ["trunk", "pelvis", "thigh"]
             .iter()
-            .all(|s| rows(&rec.join(format!("{s}.csv"))).len() > 100)
+            .all(|s| daily_rows(&rec, s).len() > 100)
     });
     let m = scrape(port);
     assert!(

@@ -238,3 +238,51 @@ impl<R: Read> FrameWalker<R> {
         }
     }
 }
+
+/// The CSV text of a journal (plain, or zstd frames up to the first torn or
+/// damaged one), whole: for tests and tools on closed files of bounded size.
+pub fn read_all(path: &Path) -> std::io::Result<Vec<u8>> {
+    let bytes = std::fs::read(path)?;
+    let zstd_magic = [0x28, 0xb5, 0x2f, 0xfd];
+    if !bytes.starts_with(&zstd_magic) {
+        return Ok(bytes);
+    }
+    let mut out = Vec::new();
+    let mut frames = FrameWalker::new(&bytes[..]);
+    while let Some(f) = frames.next_frame()? {
+        match zstd::stream::decode_all(f) {
+            Ok(d) => out.extend_from_slice(&d),
+            Err(_) => break,
+        }
+    }
+    Ok(out)
+}
+
+/// A segment's rows over every journal of its recording, in time order
+/// (the days of a rotated recording concatenated, each day's header
+/// dropped but the first): what `incline estimate` would have written.
+pub fn read_segment(paths: &super::SegmentPaths) -> std::io::Result<Vec<u8>> {
+    let files: Vec<PathBuf> = match paths.rotation {
+        super::Rotation::Never => vec![paths.journal(None)],
+        _ => paths
+            .periods_on_disk()
+            .into_keys()
+            .map(|k| paths.journal(Some(k)))
+            .filter(|p| p.exists())
+            .collect(),
+    };
+    let mut out = Vec::new();
+    for (i, f) in files.iter().enumerate() {
+        let text = read_all(f)?;
+        let body = if i == 0 {
+            &text[..]
+        } else {
+            match text.iter().position(|&b| b == b'\n') {
+                Some(n) => &text[n + 1..],
+                None => &[][..],
+            }
+        };
+        out.extend_from_slice(body);
+    }
+    Ok(out)
+}

@@ -418,6 +418,11 @@ pub struct Cursor {
     pub after: Mark,
     /// `utc = t + utc_base_s` for the periods ([`PeriodClock::Host`]).
     pub utc_base_s: Option<f64>,
+    /// Rows that did not reach the disk and whose gap record is not written
+    /// yet (it is, with the next row that is): (time of the last row
+    /// before them, rows).
+    #[serde(default)]
+    pub unwritten: Option<(Option<f64>, u64)>,
     /// Counters.
     pub counters: Counters,
 }
@@ -456,6 +461,186 @@ pub fn disk_space(path: &Path) -> Option<(u64, u64)> {
     let s = rustix::fs::statvfs(path).ok()?;
     let frsize = s.f_frsize.max(1);
     Some((s.f_bavail * frsize, s.f_blocks * frsize))
+}
+
+/// Moves a segment's existing recording aside (a fresh start: `incline
+/// replay`, `incline run --fresh`): nothing is deleted; each file or folder
+/// `<name>` of it becomes `<name>.before-<unix time>`. Returns what moved.
+pub fn set_aside(paths: &SegmentPaths) -> anyhow::Result<Vec<(PathBuf, PathBuf)>> {
+    use anyhow::Context;
+    let stamp = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_secs())
+        .unwrap_or(0);
+    let mut victims = vec![paths.cursor(), paths.gaps()];
+    match paths.rotation {
+        Rotation::Never => {
+            for c in [Compression::None, Compression::Zstd] {
+                victims.push(
+                    paths
+                        .dir
+                        .join(format!("{}.{}", paths.segment, c.extension())),
+                );
+            }
+        }
+        _ => victims.push(paths.folder()),
+    }
+    let mut moved = Vec::new();
+    for v in victims {
+        if v.exists() {
+            let name = v
+                .file_name()
+                .map(|n| n.to_string_lossy().into_owned())
+                .unwrap_or_default();
+            let to = v.with_file_name(format!("{name}.before-{stamp}"));
+            std::fs::rename(&v, &to).with_context(|| format!("moving {} aside", v.display()))?;
+            tracing::info!(from = %v.display(), to = %to.display(), "fresh start: the earlier recording is kept aside");
+            moved.push((v, to));
+        }
+    }
+    Ok(moved)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn est(t: f64, flags: u32) -> Estimate {
+        Estimate {
+            device_time_s: t,
+            up: [1.0, 0.0, 0.0],
+            flags,
+            ..Estimate::default()
+        }
+    }
+
+    #[test]
+    fn stage_latency_times_each_stage_and_reports_in_microseconds() {
+        let mut l = StageLatency::default();
+        let e = Estimate {
+            host_recv_ns: 1_000,
+            acq_send_ns: 1_500,
+            worker_recv_ns: 3_000,
+            worker_send_ns: 5_000,
+            ..Estimate::default()
+        };
+        l.record(&e, 9_000);
+        // No device read time: only the worker -> publisher stage.
+        l.record(
+            &Estimate {
+                host_recv_ns: 0,
+                ..e
+            },
+            6_000,
+        );
+        let j = l.to_json();
+        assert_eq!(j["device_to_worker"]["samples"], 1);
+        assert_eq!(j["end_to_end"]["samples"], 1);
+        assert_eq!(j["worker_to_publisher"]["samples"], 2);
+        let close = |v: &serde_json::Value, want: f64| {
+            let got = v.as_f64().expect("number");
+            assert!((got - want).abs() <= want * 1e-3, "{got} vs {want}");
+        };
+        close(&j["device_to_worker"]["p50_us"], 2.0);
+        close(&j["end_to_end"]["max_us"], 8.0);
+        close(&j["worker_to_publisher"]["max_us"], 4.0);
+        close(&j["worker_to_publisher"]["p50_us"], 1.0);
+        close(&j["in_acquisition"]["max_us"], 0.5);
+        close(&j["acquisition_to_worker"]["max_us"], 1.5);
+        close(&j["in_worker"]["max_us"], 2.0);
+        assert_eq!(j["in_worker"]["samples"], 2);
+        // An empty stage reports zeros, not a panic.
+        let empty = StageLatency::default().to_json();
+        assert_eq!(empty["end_to_end"]["samples"], 0);
+        assert_eq!(empty["end_to_end"]["p99_us"], 0.0);
+    }
+
+    #[test]
+    fn report_is_replaced_whole_and_leaves_no_temporary_file() {
+        let dir = std::env::temp_dir().join(format!("incline-report-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).expect("dir");
+        let path = dir.join("latency.json");
+        let mut l = StageLatency::default();
+        l.record(
+            &Estimate {
+                host_recv_ns: 10,
+                worker_recv_ns: 20,
+                worker_send_ns: 30,
+                ..Estimate::default()
+            },
+            40,
+        );
+        for rows in [1u64, 2] {
+            let v = report_json([("trunk", rows, rows == 2)].into_iter(), &l);
+            write_report(&path, &v).expect("write");
+            let back: serde_json::Value =
+                serde_json::from_str(&std::fs::read_to_string(&path).expect("read")).expect("json");
+            assert_eq!(back["segments"]["trunk"]["rows"], rows);
+            assert_eq!(back["stages"]["end_to_end"]["samples"], 1);
+        }
+        let names: Vec<_> = std::fs::read_dir(&dir)
+            .expect("list")
+            .map(|e| e.expect("entry").file_name())
+            .collect();
+        assert_eq!(names, vec![std::ffi::OsString::from("latency.json")]);
+        // Unwritable place: an error, not a panic.
+        assert!(write_report(&dir.join("missing/x.json"), &serde_json::json!({})).is_err());
+        std::fs::remove_dir_all(&dir).expect("clean");
+    }
+
+    #[test]
+    fn admission_finds_gaps_losses_and_repeats() {
+        let mut p = SegmentPosition::default();
+        let e = |seq: u64, t: f64, flags: u32, ff: u32| Estimate {
+            seq,
+            device_time_s: t,
+            flags,
+            filter_flags: ff,
+            ..Estimate::default()
+        };
+        let row = |gap, lost| Admission::Row { gap, lost };
+        // The first estimate has nothing to compare with.
+        assert_eq!(p.admit(&e(5, 0.05, 0, 0)), row(false, None));
+        assert_eq!(p.admit(&e(6, 0.06, 0, 0)), row(false, None));
+        // A jump of 4: three rows lost upstream.
+        assert_eq!(
+            p.admit(&e(10, 0.10, 0, 0)),
+            row(true, Some((3, LossCause::Upstream)))
+        );
+        // A device gap: flagged, nothing lost between acquisition and here.
+        assert_eq!(
+            p.admit(&e(11, 0.2, raw_flags::GAP_BEFORE, 0)),
+            row(true, None)
+        );
+        // A worker that resumed after losing 2 samples.
+        let resumed = filter_flags::RESUMED_FROM_CHECKPOINT;
+        assert_eq!(
+            p.admit(&e(14, 0.23, 0, resumed)),
+            row(true, Some((2, LossCause::WorkerRestart)))
+        );
+        // The history's repeats of recorded rows.
+        assert_eq!(p.admit(&e(14, 0.23, 0, 0)), Admission::Duplicate);
+        assert_eq!(p.admit(&e(12, 0.21, 0, 0)), Admission::Duplicate);
+        // A new sample whose time is not after the last row's.
+        assert_eq!(p.admit(&e(15, 0.23, 0, 0)), Admission::TimeNotIncreasing);
+        // The refused sample is accounted as refused, not also as lost.
+        assert_eq!(p.admit(&e(16, 0.25, 0, 0)), row(false, None));
+        // A stream that started over (seq back, time on): a gap, no count.
+        assert_eq!(p.admit(&e(0, 0.30, 0, 0)), row(true, None));
+        assert_eq!(p.admit(&e(1, 0.31, 0, 0)), row(false, None));
+        // A restarted publisher: the first row it records after a jump
+        // blames the restart.
+        let mut q = SegmentPosition {
+            last_seq: Some(100),
+            last_t: Some(1.0),
+            started: false,
+        };
+        assert_eq!(q.admit(&e(100, 1.0, 0, 0)), Admission::Duplicate);
+        assert_eq!(
+            q.admit(&e(105, 1.05, 0, 0)),
+            row(true, Some((4, LossCause::PublisherRestart)))
+        );
+    }
 }
 
 #[cfg(test)]
@@ -506,6 +691,7 @@ mod tests {
                 t: Some(0.1),
             },
             utc_base_s: Some(1.7e9),
+            unwritten: Some((Some(0.04), 7)),
             counters: Counters::default(),
         };
         c.counters.lost.insert("unwritten".into(), 3);

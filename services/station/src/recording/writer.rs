@@ -335,15 +335,21 @@ pub fn run(
             });
             let cursor_path = s.paths.cursor();
             let cursor_file = open_cursor(&cursor_path);
+            let unwritten = s.cursor.unwritten.map(|(t_from, rows)| GapRecord {
+                t_from,
+                t_to: None,
+                rows,
+                cause: LossCause::Unwritten,
+            });
             SegmentWriter {
                 paths: s.paths,
                 segment_id: s.segment_id,
+                unwritten,
                 cursor: s.cursor,
                 cursor_file,
                 journal: s.journal,
                 pending: Vec::with_capacity(FLUSH_ROWS * 2),
                 gaps: Vec::new(),
-                unwritten: None,
                 shared: s.shared,
                 metrics: s.metrics,
                 publisher,
@@ -431,6 +437,7 @@ impl SegmentWriter {
     fn write_cursor(&mut self) {
         let c = &mut self.cursor;
         c.version = 1;
+        c.unwritten = self.unwritten.map(|g| (g.t_from, g.rows));
         let l = &self.shared.counters;
         let ld = |a: &AtomicU64| a.load(Ordering::Relaxed);
         c.counters.samples = ld(&l.samples);
@@ -557,13 +564,15 @@ impl SegmentWriter {
         Ok(())
     }
 
-    /// Removes periods older than `keep_days` before period `now`.
+    /// Keeps the last `keep_days` days (the current one included) and
+    /// removes the periods before them.
     fn retire(&self, opts: &RecordingOptions, now: i64, keep_days: u32) {
         let per_day = match opts.rotation {
             super::Rotation::Hour => 24,
             _ => 1,
         };
-        let oldest = now - i64::from(keep_days) * per_day;
+        let day_start = now.div_euclid(per_day) * per_day;
+        let oldest = day_start - (i64::from(keep_days.max(1)) - 1) * per_day;
         for (k, files) in self.paths.periods_on_disk() {
             if k >= oldest {
                 break;

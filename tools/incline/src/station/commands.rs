@@ -67,6 +67,8 @@ pub(crate) fn file_station(
         restart: restart_default(),
         sensors,
         segments,
+        // `incline replay --out DIR` writes DIR/<segment>.csv, plain.
+        recording: incline_station::recording::RecordingOptions::default(),
     })
 }
 
@@ -108,6 +110,7 @@ pub fn replay(
     speed: &str,
     out: &Path,
     metrics: Option<std::net::SocketAddr>,
+    recording: incline_station::recording::RecordingOptions,
 ) -> Result<()> {
     if files.len() != segments.len() {
         bail!(
@@ -132,6 +135,25 @@ pub fn replay(
         out.to_path_buf(),
         metrics,
     )?;
+    let mut cfg = cfg;
+    cfg.recording = recording;
+    // A replay makes new recordings: one already in DIR is kept aside, not
+    // continued (its cursor belongs to another run).
+    for g in &cfg.segments {
+        let paths = incline_station::recording::SegmentPaths {
+            dir: cfg.record_dir.clone(),
+            segment: g.name.clone(),
+            rotation: cfg.recording.rotation,
+            compression: cfg.recording.compression,
+        };
+        for (from, to) in incline_station::recording::set_aside(&paths)? {
+            eprintln!(
+                "incline: {} existed: kept as {}",
+                from.display(),
+                to.display()
+            );
+        }
+    }
     let opts = RunOptions {
         until_complete: true,
         ..Default::default()
@@ -144,7 +166,17 @@ pub fn replay(
         bail!("the replay did not complete");
     }
     for g in &cfg.segments {
-        eprintln!("incline: {}", out.join(format!("{}.csv", g.name)).display());
+        let paths = incline_station::recording::SegmentPaths {
+            dir: out.to_path_buf(),
+            segment: g.name.clone(),
+            rotation: cfg.recording.rotation,
+            compression: cfg.recording.compression,
+        };
+        let shown = match cfg.recording.rotation {
+            incline_station::recording::Rotation::Never => paths.journal(None),
+            _ => paths.folder(),
+        };
+        eprintln!("incline: {}", shown.display());
     }
     Ok(())
 }

@@ -3,6 +3,7 @@
 //! why. Relative paths are relative to the station file's folder.
 
 use anyhow::{anyhow, bail, Context, Result};
+use incline_station::recording::{RecordingOptions, Rotation};
 use serde::Deserialize;
 use std::collections::BTreeSet;
 use std::net::SocketAddr;
@@ -141,6 +142,76 @@ pub struct StationFile {
     /// `[[segment]]`.
     #[serde(default)]
     pub segment: Vec<SegmentSection>,
+    /// `[recording]`.
+    #[serde(default)]
+    pub recording: RecordingSection,
+}
+
+/// `[recording]`: how the estimate recordings are kept (defaults that a
+/// station running for weeks survives: a zstd file per UTC day).
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RecordingSection {
+    /// "day", "hour" or "never".
+    pub rotate: String,
+    /// "zstd" or "none".
+    pub compression: String,
+    /// zstd level, 1..=19.
+    pub zstd_level: i32,
+    /// Remove periods older than this many days (absent: keep everything).
+    pub keep_days: Option<u32>,
+    /// "host" or "device".
+    pub clock: String,
+}
+
+impl Default for RecordingSection {
+    fn default() -> Self {
+        Self {
+            rotate: "day".into(),
+            compression: "zstd".into(),
+            zstd_level: 3,
+            keep_days: None,
+            clock: "host".into(),
+        }
+    }
+}
+
+impl RecordingSection {
+    /// Validated options; errors name the key.
+    pub fn resolve(&self) -> Result<RecordingOptions> {
+        let rotation = self
+            .rotate
+            .parse()
+            .map_err(|e| anyhow!("`recording.rotate` = {e}"))?;
+        let compression = self
+            .compression
+            .parse()
+            .map_err(|e| anyhow!("`recording.compression` = {e}"))?;
+        let clock = self
+            .clock
+            .parse()
+            .map_err(|e| anyhow!("`recording.clock` = {e}"))?;
+        if !(1..=19).contains(&self.zstd_level) {
+            bail!(
+                "`recording.zstd_level` = {}: must be 1..=19",
+                self.zstd_level
+            );
+        }
+        if self.keep_days == Some(0) {
+            bail!("`recording.keep_days` = 0: keep at least one day (or leave it out to keep everything)");
+        }
+        if self.keep_days.is_some() && rotation == Rotation::Never {
+            bail!("`recording.keep_days` needs `recording.rotate` = \"day\" or \"hour\"");
+        }
+        Ok(RecordingOptions {
+            rotation,
+            compression,
+            zstd_level: self.zstd_level,
+            parquet: false,
+            keep_days: self.keep_days,
+            clock,
+        })
+    }
 }
 
 /// Restart policy.
@@ -232,6 +303,8 @@ pub struct StationConfig {
     pub sensors: Vec<Sensor>,
     /// Segments.
     pub segments: Vec<Segment>,
+    /// How the recordings are kept.
+    pub recording: RecordingOptions,
 }
 
 fn key_name(key: &str, v: &str) -> Result<()> {
@@ -374,6 +447,7 @@ impl StationFile {
             restart,
             sensors,
             segments,
+            recording: self.recording.resolve()?,
         })
     }
 }

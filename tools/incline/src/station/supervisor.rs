@@ -157,6 +157,33 @@ fn processes(cfg: &StationConfig, until_complete: bool) -> Vec<Proc> {
         pa.push("--segment-id".into());
         pa.push(format!("{}={}", g.name, g.id).into());
     }
+    let rec = &cfg.recording;
+    let rotate = match rec.rotation {
+        incline_station::recording::Rotation::Never => "never",
+        incline_station::recording::Rotation::Day => "day",
+        incline_station::recording::Rotation::Hour => "hour",
+    };
+    let compression = match rec.compression {
+        incline_station::recording::Compression::None => "none",
+        incline_station::recording::Compression::Zstd => "zstd",
+    };
+    let clock = match rec.clock {
+        incline_station::recording::PeriodClock::Host => "host",
+        incline_station::recording::PeriodClock::Device => "device",
+    };
+    for (k, v) in [
+        ("--rotate", rotate.to_string()),
+        ("--compression", compression.to_string()),
+        ("--zstd-level", rec.zstd_level.max(1).to_string()),
+        ("--period-clock", clock.to_string()),
+    ] {
+        pa.push(k.into());
+        pa.push(v.into());
+    }
+    if let Some(k) = rec.keep_days {
+        pa.push("--keep-days".into());
+        pa.push(k.to_string().into());
+    }
     // A replay ends when its recordings do; a station's publisher stays (and
     // /metrics with it) until the station is stopped.
     if until_complete {

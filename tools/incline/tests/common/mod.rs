@@ -171,8 +171,25 @@ pub fn metric(text: &str, prefix: &str) -> f64 {
         .unwrap_or(0.0)
 }
 
+/// The rows of a station's recording of `segment` under `dir` kept as the
+/// station file's default `[recording]` (a zstd file per UTC day).
+pub fn daily_rows(dir: &Path, segment: &str) -> Vec<Vec<f64>> {
+    let paths = incline_station::recording::SegmentPaths {
+        dir: dir.to_path_buf(),
+        segment: segment.to_string(),
+        rotation: incline_station::recording::Rotation::Day,
+        compression: incline_station::recording::Compression::Zstd,
+    };
+    let text = incline_station::recording::journal::read_segment(&paths).unwrap_or_default();
+    rows_of(&String::from_utf8_lossy(&text))
+}
+
 pub fn rows(path: &Path) -> Vec<Vec<f64>> {
     let text = std::fs::read_to_string(path).unwrap_or_default();
+    rows_of(&text)
+}
+
+pub fn rows_of(text: &str) -> Vec<Vec<f64>> {
     let mut lines = text.lines();
     if let Some(h) = lines.next() {
         assert!(
@@ -197,7 +214,7 @@ pub fn write_station(
     speed: &str,
 ) -> PathBuf {
     let mut t = format!(
-        "[station]\nname = \"{name}\"\nstate_dir = \"state\"\nmetrics = \"127.0.0.1:{port}\"\n\n[restart]\npolicy = \"on-failure\"\nbackoff_initial_s = 0.1\n\n"
+        "[station]\nname = \"{name}\"\nstate_dir = \"state\"\nmetrics = \"127.0.0.1:{port}\"\n\n[restart]\npolicy = \"on-failure\"\nbackoff_initial_s = 0.1\n\n[recording]\nrotate = \"never\"\ncompression = \"none\"\n\n"
     );
     for (seg, file) in sensors {
         t.push_str(&format!(
