@@ -1,0 +1,550 @@
+//! Parquet estimate files, through the parquet crate's low-level column
+//! writer (no Arrow: the arrow feature roughly doubles what a 2-core build
+//! compiles, and 17 fixed columns need none of it).
+//!
+//! Columns as in the CSV: 16 `double` columns holding the CSV text's values
+//! ([`crate::row`]) and `flags` as `int32 (INTEGER(32, false))`, i.e. uint32.
+//! Pages are zstd compressed; the value columns are BYTE_STREAM_SPLIT
+//! encoded (the 8 bytes of each double stored as 8 byte planes), which
+//! makes the slowly varying sign/exponent/high-mantissa planes compress to
+//! almost nothing; `flags` is dictionary/RLE encoded. A row group holds at
+//! most [`crate::SinkOptions::row_group_rows`] rows (memory: ~136 bytes per
+//! row buffered), so a week is written in bounded memory.
+
+use crate::row::{Row, COLUMNS, DECIMALS, VALUE_COLUMNS};
+use crate::{EstimateSink, FinishReport, FlushStats, Format, SinkOptions, StoreError};
+use incline_filter::Estimate;
+use parquet::basic::{Compression, Encoding, ZstdLevel};
+use parquet::column::reader::ColumnReader;
+use parquet::data_type::{DoubleType, Int32Type};
+use parquet::file::metadata::KeyValue;
+use parquet::file::properties::{EnabledStatistics, WriterProperties};
+use parquet::file::reader::FileReader;
+use parquet::file::serialized_reader::SerializedFileReader;
+use parquet::file::writer::SerializedFileWriter;
+use parquet::schema::types::ColumnPath;
+use std::fs::File;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+/// The Parquet schema of an estimate file.
+fn schema() -> Arc<parquet::schema::types::Type> {
+    let mut s = String::from("message estimate {\n");
+    for name in &COLUMNS[..VALUE_COLUMNS] {
+        s.push_str(&format!("  required double {name};\n"));
+    }
+    s.push_str("  required int32 flags (INTEGER(32, false));\n}\n");
+    // The text above is fixed; parsing it cannot fail.
+    #[allow(clippy::expect_used)]
+    Arc::new(parquet::schema::parser::parse_message_type(&s).expect("the fixed schema parses"))
+}
+
+fn properties(opts: &SinkOptions) -> Result<WriterProperties, parquet::errors::ParquetError> {
+    let mut b = WriterProperties::builder()
+        .set_compression(Compression::ZSTD(ZstdLevel::try_new(
+            opts.parquet_zstd_level,
+        )?))
+        .set_dictionary_enabled(false)
+        .set_encoding(Encoding::BYTE_STREAM_SPLIT)
+        .set_statistics_enabled(EnabledStatistics::Chunk)
+        .set_created_by(format!("incline-store {}", env!("CARGO_PKG_VERSION")))
+        .set_key_value_metadata(Some(vec![
+            KeyValue::new(
+                "incline.format".to_string(),
+                "estimate/v1: the values of incline_devices::estimate_csv rows".to_string(),
+            ),
+            KeyValue::new(
+                "incline.decimals".to_string(),
+                COLUMNS[..VALUE_COLUMNS]
+                    .iter()
+                    .zip(DECIMALS)
+                    .map(|(c, d)| format!("{c}={d}"))
+                    .collect::<Vec<_>>()
+                    .join(","),
+            ),
+        ]));
+    let flags = ColumnPath::from("flags");
+    b = b
+        .set_column_encoding(flags.clone(), Encoding::PLAIN)
+        .set_column_dictionary_enabled(flags, true);
+    Ok(b.build())
+}
+
+/// A Parquet estimate file being written; it appears under its name only
+/// when `finish()` has written, synced and renamed it.
+pub struct ParquetSink {
+    /// The name errors use: the target, or the file itself when unplaced.
+    path: PathBuf,
+    tmp: PathBuf,
+    /// Rename `tmp` to `path` in `finish()`.
+    place: bool,
+    writer: Option<SerializedFileWriter<File>>,
+    cols: Vec<Vec<f64>>,
+    flags: Vec<i32>,
+    row_group_rows: usize,
+    rows: u64,
+    written_rows: u64,
+    finished: bool,
+}
+
+impl std::fmt::Debug for ParquetSink {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("ParquetSink")
+            .field("path", &self.path)
+            .field("rows", &self.rows)
+            .finish_non_exhaustive()
+    }
+}
+
+/// The temporary name beside `path` a file is written under.
+pub(crate) fn temp_path(path: &Path) -> PathBuf {
+    let name = path
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    path.with_file_name(format!(".{name}.{}.tmp", std::process::id()))
+}
+
+impl ParquetSink {
+    /// Starts `path` (written as a temporary file beside it until `finish`).
+    pub fn create(path: &Path, opts: SinkOptions) -> Result<Self, StoreError> {
+        Self::start(path, temp_path(path), true, opts)
+    }
+
+    /// Writes `path` itself, without a rename (the conversion renames after
+    /// verifying); removed if dropped unfinished.
+    pub(crate) fn create_unplaced(path: &Path, opts: SinkOptions) -> Result<Self, StoreError> {
+        Self::start(path, path.to_path_buf(), false, opts)
+    }
+
+    fn start(
+        path: &Path,
+        tmp: PathBuf,
+        place: bool,
+        opts: SinkOptions,
+    ) -> Result<Self, StoreError> {
+        let file = File::create(&tmp).map_err(|e| StoreError::io(&tmp, "creating", e))?;
+        let props = properties(&opts).map_err(|e| StoreError::parquet(path, e))?;
+        let writer = SerializedFileWriter::new(file, schema(), Arc::new(props))
+            .map_err(|e| StoreError::parquet(path, e))?;
+        let n = opts.row_group_rows.max(1);
+        Ok(Self {
+            path: path.to_path_buf(),
+            tmp,
+            place,
+            writer: Some(writer),
+            cols: (0..VALUE_COLUMNS).map(|_| Vec::with_capacity(n)).collect(),
+            flags: Vec::with_capacity(n),
+            row_group_rows: n,
+            rows: 0,
+            written_rows: 0,
+            finished: false,
+        })
+    }
+
+    #[inline]
+    pub(crate) fn push_row(&mut self, r: &Row) -> Result<(), StoreError> {
+        for (c, v) in self.cols.iter_mut().zip(r.values.iter()) {
+            c.push(*v);
+        }
+        self.flags.push(r.flags as i32);
+        self.rows += 1;
+        if self.flags.len() >= self.row_group_rows {
+            self.write_row_group()?;
+        }
+        Ok(())
+    }
+
+    fn broken(&self, rows_lost: u64) -> StoreError {
+        StoreError::Broken {
+            path: self.path.clone(),
+            rows_lost,
+        }
+    }
+
+    fn write_row_group(&mut self) -> Result<(), StoreError> {
+        let n = self.flags.len();
+        if n == 0 {
+            return Ok(());
+        }
+        let Some(w) = self.writer.as_mut() else {
+            return Err(self.broken(n as u64));
+        };
+        let res = (|| -> Result<(), parquet::errors::ParquetError> {
+            let mut rg = w.next_row_group()?;
+            for col in &self.cols {
+                let mut c = rg.next_column()?.ok_or_else(|| {
+                    parquet::errors::ParquetError::General("schema has fewer columns".into())
+                })?;
+                c.typed::<DoubleType>().write_batch(col, None, None)?;
+                c.close()?;
+            }
+            let mut c = rg.next_column()?.ok_or_else(|| {
+                parquet::errors::ParquetError::General("schema has no flags column".into())
+            })?;
+            c.typed::<Int32Type>()
+                .write_batch(&self.flags, None, None)?;
+            c.close()?;
+            rg.close()?;
+            Ok(())
+        })();
+        for c in &mut self.cols {
+            c.clear();
+        }
+        self.flags.clear();
+        match res {
+            Ok(()) => {
+                self.written_rows += n as u64;
+                Ok(())
+            }
+            Err(e) => {
+                // The writer's state is unknown after a failed row group.
+                self.writer = None;
+                let source = match e {
+                    parquet::errors::ParquetError::External(inner) => {
+                        match inner.downcast::<std::io::Error>() {
+                            Ok(io) => *io,
+                            Err(other) => std::io::Error::other(other),
+                        }
+                    }
+                    other => std::io::Error::other(other),
+                };
+                Err(StoreError::Write {
+                    path: self.path.clone(),
+                    rows_lost: n as u64,
+                    source,
+                })
+            }
+        }
+    }
+
+    fn bytes(&self) -> u64 {
+        self.writer.as_ref().map_or(0, |w| w.bytes_written() as u64)
+    }
+}
+
+impl Drop for ParquetSink {
+    fn drop(&mut self) {
+        if !self.finished {
+            let _ = std::fs::remove_file(&self.tmp);
+        }
+    }
+}
+
+impl EstimateSink for ParquetSink {
+    fn format(&self) -> Format {
+        Format::Parquet
+    }
+
+    fn push(&mut self, e: &Estimate) -> Result<(), StoreError> {
+        self.push_row(&Row::from_estimate(e))
+    }
+
+    fn push_csv_rows(&mut self, rows: &[u8]) -> Result<(), StoreError> {
+        crate::csv::check_rows(rows, &self.path)?;
+        for (i, line) in rows.split_inclusive(|&b| b == b'\n').enumerate() {
+            let r = Row::parse_csv(line).ok_or_else(|| StoreError::BadRow {
+                path: self.path.clone(),
+                line: i as u64 + 1,
+                reason: format!(
+                    "{:?}",
+                    String::from_utf8_lossy(&line[..line.len().min(200)])
+                ),
+            })?;
+            self.push_row(&r)?;
+        }
+        Ok(())
+    }
+
+    /// Parquet writes whole row groups: rows wait in memory until theirs is
+    /// full (`pending_rows`) or `finish()`.
+    fn flush(&mut self) -> Result<FlushStats, StoreError> {
+        Ok(FlushStats {
+            rows: 0,
+            bytes: 0,
+            pending_rows: self.flags.len() as u64,
+        })
+    }
+
+    fn sync(&mut self) -> Result<FlushStats, StoreError> {
+        self.flush()
+    }
+
+    fn rows(&self) -> u64 {
+        self.rows
+    }
+
+    fn bytes_written(&self) -> u64 {
+        self.bytes()
+    }
+
+    fn finish(mut self: Box<Self>) -> Result<FinishReport, StoreError> {
+        self.write_row_group()?;
+        let Some(w) = self.writer.take() else {
+            return Err(self.broken(0));
+        };
+        // Writes the footer and hands the file back.
+        let file = w
+            .into_inner()
+            .map_err(|e| StoreError::parquet(&self.path, e))?;
+        file.sync_all()
+            .map_err(|e| StoreError::io(&self.tmp, "syncing", e))?;
+        let bytes = file
+            .metadata()
+            .map_err(|e| StoreError::io(&self.tmp, "reading the length", e))?
+            .len();
+        drop(file);
+        if self.place {
+            std::fs::rename(&self.tmp, &self.path)
+                .map_err(|e| StoreError::io(&self.path, "renaming into place", e))?;
+            self.finished = true;
+            sync_dir(&self.path)?;
+        }
+        self.finished = true;
+        Ok(FinishReport {
+            rows: self.written_rows,
+            bytes,
+        })
+    }
+}
+
+/// Syncs the directory holding `path` (so a rename survives a crash).
+pub(crate) fn sync_dir(path: &Path) -> Result<(), StoreError> {
+    let dir = match path.parent() {
+        Some(d) if !d.as_os_str().is_empty() => d,
+        _ => Path::new("."),
+    };
+    File::open(dir)
+        .and_then(|d| d.sync_all())
+        .map_err(|e| StoreError::io(dir, "syncing the directory", e))
+}
+
+/// Reads a Parquet estimate file back, one row group in memory at a time.
+pub struct ParquetRows {
+    path: PathBuf,
+    reader: SerializedFileReader<File>,
+    next_group: usize,
+    cols: Vec<Vec<f64>>,
+    flags: Vec<i32>,
+    pos: usize,
+}
+
+impl std::fmt::Debug for ParquetRows {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("ParquetRows")
+            .field("path", &self.path)
+            .finish_non_exhaustive()
+    }
+}
+
+impl ParquetRows {
+    /// Opens `path` and checks that its columns are the estimate columns.
+    pub fn open(path: &Path) -> Result<Self, StoreError> {
+        let file = File::open(path).map_err(|e| StoreError::io(path, "opening", e))?;
+        let reader = SerializedFileReader::new(file).map_err(|e| StoreError::parquet(path, e))?;
+        let want = schema();
+        let got = reader.metadata().file_metadata().schema();
+        if got.get_fields().len() != want.get_fields().len()
+            || got
+                .get_fields()
+                .iter()
+                .zip(want.get_fields())
+                .any(|(a, b)| {
+                    a.name() != b.name() || a.get_physical_type() != b.get_physical_type()
+                })
+        {
+            return Err(StoreError::Mismatch {
+                path: path.to_path_buf(),
+                what: "the columns are not those of an estimate file".into(),
+            });
+        }
+        Ok(Self {
+            path: path.to_path_buf(),
+            reader,
+            next_group: 0,
+            cols: vec![Vec::new(); VALUE_COLUMNS],
+            flags: Vec::new(),
+            pos: 0,
+        })
+    }
+
+    /// Rows in the file (from its footer).
+    pub fn num_rows(&self) -> u64 {
+        self.reader.metadata().file_metadata().num_rows().max(0) as u64
+    }
+
+    /// Row groups in the file.
+    pub fn num_row_groups(&self) -> usize {
+        self.reader.num_row_groups()
+    }
+
+    fn load_group(&mut self, i: usize) -> Result<(), StoreError> {
+        let path = self.path.clone();
+        let perr = |e| StoreError::parquet(&path, e);
+        let mismatch = |what: String| StoreError::Mismatch {
+            path: path.clone(),
+            what,
+        };
+        let rg = self.reader.get_row_group(i).map_err(perr)?;
+        let n = rg.metadata().num_rows().max(0) as usize;
+        for (c, col) in self.cols.iter_mut().enumerate() {
+            col.clear();
+            match rg.get_column_reader(c).map_err(perr)? {
+                ColumnReader::DoubleColumnReader(mut r) => {
+                    while col.len() < n {
+                        let (records, _, _) = r
+                            .read_records(n - col.len(), None, None, col)
+                            .map_err(perr)?;
+                        if records == 0 {
+                            break;
+                        }
+                    }
+                }
+                _ => return Err(mismatch(format!("column {} is not double", COLUMNS[c]))),
+            }
+            if col.len() != n {
+                return Err(mismatch(format!(
+                    "row group {i}: column {} has {} of {n} values",
+                    COLUMNS[c],
+                    col.len()
+                )));
+            }
+        }
+        self.flags.clear();
+        match rg.get_column_reader(VALUE_COLUMNS).map_err(perr)? {
+            ColumnReader::Int32ColumnReader(mut r) => {
+                while self.flags.len() < n {
+                    let want = n - self.flags.len();
+                    let (records, _, _) = r
+                        .read_records(want, None, None, &mut self.flags)
+                        .map_err(perr)?;
+                    if records == 0 {
+                        break;
+                    }
+                }
+            }
+            _ => return Err(mismatch("column flags is not int32".into())),
+        }
+        if self.flags.len() != n {
+            return Err(mismatch(format!(
+                "row group {i}: flags has {} of {n} values",
+                self.flags.len()
+            )));
+        }
+        self.pos = 0;
+        Ok(())
+    }
+
+    fn row_at(&self, i: usize) -> Row {
+        let mut values = [0.0; VALUE_COLUMNS];
+        for (v, c) in values.iter_mut().zip(&self.cols) {
+            *v = c[i];
+        }
+        Row {
+            values,
+            flags: self.flags[i] as u32,
+        }
+    }
+
+    /// The next row, or `None` after the last.
+    pub fn next_row(&mut self) -> Result<Option<Row>, StoreError> {
+        while self.pos >= self.flags.len() {
+            if self.next_group >= self.reader.num_row_groups() {
+                return Ok(None);
+            }
+            let g = self.next_group;
+            self.next_group += 1;
+            self.load_group(g)?;
+        }
+        let r = self.row_at(self.pos);
+        self.pos += 1;
+        Ok(Some(r))
+    }
+
+    /// The file's last row (reads only the last non-empty row group); the
+    /// reader is positioned after it.
+    pub fn last_row(&mut self) -> Result<Option<Row>, StoreError> {
+        for g in (0..self.reader.num_row_groups()).rev() {
+            self.load_group(g)?;
+            if let Some(i) = self.flags.len().checked_sub(1) {
+                self.next_group = self.reader.num_row_groups();
+                self.pos = self.flags.len();
+                return Ok(Some(self.row_at(i)));
+            }
+        }
+        Ok(None)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::testutil::{estimates, TempDir};
+    use incline_devices::estimate_csv;
+
+    #[test]
+    fn rows_come_back_as_the_csv_values() {
+        let d = TempDir::new("pq");
+        let p = d.path("a.parquet");
+        let es = estimates(25_000, 11);
+        let opts = SinkOptions {
+            row_group_rows: 4096,
+            ..Default::default()
+        };
+        let mut s: Box<dyn EstimateSink> = Box::new(ParquetSink::create(&p, opts).unwrap());
+        s.push_batch(&es[..10_000]).unwrap();
+        assert!(!p.exists(), "not in place before finish");
+        assert_eq!(s.flush().unwrap().pending_rows, 10_000 % 4096);
+        let mut text = Vec::new();
+        for e in &es[10_000..] {
+            estimate_csv::push_row(&mut text, e);
+        }
+        s.push_csv_rows(&text).unwrap();
+        let r = s.finish().unwrap();
+        assert_eq!(r.rows, 25_000);
+        assert_eq!(r.bytes, std::fs::metadata(&p).unwrap().len());
+        let mut rd = ParquetRows::open(&p).unwrap();
+        assert_eq!(rd.num_rows(), 25_000);
+        assert_eq!(rd.num_row_groups(), 25_000usize.div_ceil(4096));
+        let mut csv = Vec::new();
+        let mut n = 0;
+        while let Some(row) = rd.next_row().unwrap() {
+            assert!(row.same(&Row::from_estimate(&es[n])), "row {n}");
+            row.push_csv(&mut csv);
+            n += 1;
+        }
+        assert_eq!(n, 25_000);
+        let mut want = Vec::new();
+        for e in &es {
+            estimate_csv::push_row(&mut want, e);
+        }
+        assert_eq!(csv, want, "Parquet back to CSV gives the same bytes");
+        let mut rd = ParquetRows::open(&p).unwrap();
+        assert!(rd
+            .last_row()
+            .unwrap()
+            .unwrap()
+            .same(&Row::from_estimate(&es[24_999])));
+        assert!(rd.next_row().unwrap().is_none());
+    }
+
+    #[test]
+    fn a_dropped_sink_leaves_no_file() {
+        let d = TempDir::new("pq-drop");
+        let p = d.path("a.parquet");
+        let mut s = ParquetSink::create(&p, SinkOptions::default()).unwrap();
+        s.push(&estimates(1, 1)[0]).unwrap();
+        drop(s);
+        assert_eq!(std::fs::read_dir(&d.0).unwrap().count(), 0);
+    }
+
+    #[test]
+    fn bad_csv_rows_are_refused() {
+        let d = TempDir::new("pq-bad");
+        let p = d.path("a.parquet");
+        let mut s = ParquetSink::create(&p, SinkOptions::default()).unwrap();
+        let err = s.push_csv_rows(b"1,2,3\n").unwrap_err();
+        assert!(matches!(err, StoreError::BadRow { line: 1, .. }), "{err}");
+        assert!(s.push_csv_rows(estimate_csv::HEADER.as_bytes()).is_err());
+    }
+}
