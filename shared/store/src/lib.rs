@@ -114,6 +114,22 @@ pub struct SinkOptions {
     pub row_group_rows: usize,
     /// zstd level of Parquet pages.
     pub parquet_zstd_level: i32,
+    /// Parquet value columns BYTE_STREAM_SPLIT encoded instead of PLAIN:
+    /// faster to write, larger files (see the crate README for figures).
+    pub parquet_byte_stream_split: bool,
+}
+
+impl SinkOptions {
+    /// For writing as fast as possible (`incline estimate -o x.parquet`):
+    /// the defaults with BYTE_STREAM_SPLIT Parquet columns and zstd level 1
+    /// journal frames.
+    pub fn fast() -> Self {
+        Self {
+            zstd_level: 1,
+            parquet_byte_stream_split: true,
+            ..Self::default()
+        }
+    }
 }
 
 impl Default for SinkOptions {
@@ -123,6 +139,7 @@ impl Default for SinkOptions {
             frame_bytes: 1 << 20,
             row_group_rows: 1 << 17,
             parquet_zstd_level: 1,
+            parquet_byte_stream_split: false,
         }
     }
 }

@@ -4,10 +4,11 @@
 //!
 //! Columns as in the CSV: 16 `double` columns holding the CSV text's values
 //! ([`crate::row`]) and `flags` as `int32 (INTEGER(32, false))`, i.e. uint32.
-//! Pages are zstd compressed; the value columns are BYTE_STREAM_SPLIT
-//! encoded (the 8 bytes of each double stored as 8 byte planes), which
-//! makes the slowly varying sign/exponent/high-mantissa planes compress to
-//! almost nothing; `flags` is dictionary/RLE encoded. A row group holds at
+//! Pages are zstd compressed; the value columns PLAIN encoded by default
+//! (smallest files on estimates), or BYTE_STREAM_SPLIT (the 8 bytes of each
+//! double as 8 byte planes: less for zstd to chew, faster to write, larger
+//! files; [`crate::SinkOptions::parquet_byte_stream_split`]); `flags` is
+//! dictionary/RLE encoded. A row group holds at
 //! most [`crate::SinkOptions::row_group_rows`] rows (memory: ~136 bytes per
 //! row buffered), so a week is written in bounded memory.
 
@@ -45,7 +46,11 @@ fn properties(opts: &SinkOptions) -> Result<WriterProperties, parquet::errors::P
             opts.parquet_zstd_level,
         )?))
         .set_dictionary_enabled(false)
-        .set_encoding(Encoding::BYTE_STREAM_SPLIT)
+        .set_encoding(if opts.parquet_byte_stream_split {
+            Encoding::BYTE_STREAM_SPLIT
+        } else {
+            Encoding::PLAIN
+        })
         .set_statistics_enabled(EnabledStatistics::Chunk)
         .set_created_by(format!("incline-store {}", env!("CARGO_PKG_VERSION")))
         .set_key_value_metadata(Some(vec![
@@ -526,6 +531,34 @@ mod tests {
             .unwrap()
             .same(&Row::from_estimate(&es[24_999])));
         assert!(rd.next_row().unwrap().is_none());
+    }
+
+    #[test]
+    fn byte_stream_split_reads_back_the_same() {
+        let d = TempDir::new("pq-bss");
+        let es = estimates(5_000, 15);
+        let mut files = Vec::new();
+        for (name, opts) in [
+            ("plain", SinkOptions::default()),
+            ("bss", SinkOptions::fast()),
+        ] {
+            let p = d.path(&format!("{name}.parquet"));
+            let mut s = ParquetSink::create(&p, opts).unwrap();
+            s.push_batch(&es).unwrap();
+            Box::new(s).finish().unwrap();
+            files.push(p);
+        }
+        let (mut a, mut b) = (
+            ParquetRows::open(&files[0]).unwrap(),
+            ParquetRows::open(&files[1]).unwrap(),
+        );
+        let mut n = 0;
+        while let Some(x) = a.next_row().unwrap() {
+            assert!(x.same(&b.next_row().unwrap().unwrap()));
+            n += 1;
+        }
+        assert_eq!(n, 5_000);
+        assert!(b.next_row().unwrap().is_none());
     }
 
     #[test]

@@ -1,0 +1,83 @@
+//! Writes one estimate CSV (what `incline estimate` writes) in every format
+//! and converts the journals to Parquet, printing sizes and times as JSON
+//! lines: the figures of "bytes per segment per day".
+//!
+//!     cargo run --release -p incline-store --example convert -- EST.csv OUT_DIR
+//!
+//! OUT_DIR gets `NAME.csv.zst` (the journal, 1 MiB frames, as the station
+//! writes it), `NAME.parquet` (converted from the CSV) and
+//! `NAME.from-zst.parquet` (converted from the journal); the two Parquet
+//! files must be byte-identical, which this checks.
+
+use incline_store::{convert_journal_to_parquet, create_sink, JournalRows, SinkOptions};
+use std::path::PathBuf;
+use std::time::Instant;
+
+fn main() -> Result<(), Box<dyn std::error::Error>> {
+    let args: Vec<String> = std::env::args().skip(1).collect();
+    let [input, out] = &args[..] else {
+        return Err("usage: convert EST.csv OUT_DIR".into());
+    };
+    let input = PathBuf::from(input);
+    let out = PathBuf::from(out);
+    std::fs::create_dir_all(&out)?;
+    let stem = input
+        .file_name()
+        .and_then(|n| n.to_str())
+        .and_then(|n| n.strip_suffix(".csv"))
+        .ok_or("the input must be a .csv")?
+        .to_string();
+    let csv_bytes = std::fs::metadata(&input)?.len();
+
+    // The journal, as the station writes it: CSV rows in, one frame per MiB.
+    let zst = out.join(format!("{stem}.csv.zst"));
+    let t0 = Instant::now();
+    let mut rows = JournalRows::open(&input)?;
+    let mut sink = create_sink(&zst, SinkOptions::default())?;
+    let mut batch = Vec::with_capacity(1 << 16);
+    let mut n = 0u64;
+    while let Some(line) = rows.next_line()? {
+        batch.extend_from_slice(line);
+        n += 1;
+        if batch.len() >= 60_000 {
+            sink.push_csv_rows(&batch)?;
+            batch.clear();
+        }
+    }
+    sink.push_csv_rows(&batch)?;
+    let r = sink.finish()?;
+    let zst_s = t0.elapsed().as_secs_f64();
+    println!(
+        "{{\"file\":{:?},\"format\":\"csv.zst\",\"rows\":{n},\"bytes\":{},\"bytes_per_row\":{:.2},\"ratio_to_csv\":{:.4},\"seconds\":{zst_s:.2}}}",
+        zst.display().to_string(),
+        r.bytes,
+        r.bytes as f64 / n as f64,
+        r.bytes as f64 / csv_bytes as f64
+    );
+    for (src, name) in [
+        (&input, format!("{stem}.parquet")),
+        (&zst, format!("{stem}.from-zst.parquet")),
+    ] {
+        let target = out.join(name);
+        let t0 = Instant::now();
+        let rep = convert_journal_to_parquet(src, &target)?;
+        let s = t0.elapsed().as_secs_f64();
+        println!(
+            "{{\"file\":{:?},\"format\":\"parquet\",\"from\":{:?},\"rows\":{},\"bytes\":{},\"bytes_per_row\":{:.2},\"ratio_to_csv\":{:.4},\"torn_bytes\":{},\"seconds_incl_verify\":{s:.2}}}",
+            target.display().to_string(),
+            src.display().to_string(),
+            rep.rows,
+            rep.parquet_bytes,
+            rep.parquet_bytes as f64 / rep.rows.max(1) as f64,
+            rep.parquet_bytes as f64 / csv_bytes as f64,
+            rep.torn_bytes
+        );
+    }
+    let a = std::fs::read(out.join(format!("{stem}.parquet")))?;
+    let b = std::fs::read(out.join(format!("{stem}.from-zst.parquet")))?;
+    println!(
+        "{{\"parquet_from_csv_equals_parquet_from_journal\":{}}}",
+        a == b
+    );
+    Ok(())
+}
