@@ -174,6 +174,11 @@ pub struct PublisherArgs {
     /// Remove rotated periods older than this many days.
     #[arg(long)]
     pub keep_days: Option<u32>,
+    /// Convert each closed period to Parquet (`<date>.parquet`); the
+    /// journal is removed once the Parquet file is written, synced, read
+    /// back and verified.
+    #[arg(long)]
+    pub parquet: bool,
     /// The clock that places rows in periods: `host` (the stream anchored to
     /// UTC at its first row) or `device` (the rows' time is UTC).
     #[arg(long, default_value = "host")]
@@ -427,7 +432,7 @@ fn publisher_main(args: PublisherArgs) -> anyhow::Result<()> {
             rotation: args.rotate,
             compression: args.compression,
             zstd_level: args.zstd_level,
-            parquet: false,
+            parquet: args.parquet,
             keep_days: args.keep_days,
             clock: args.period_clock,
         },

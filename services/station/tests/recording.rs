@@ -302,3 +302,28 @@ fn a_full_disk_counts_rows_marks_the_gap_and_recording_resumes() {
         .sum();
     assert_eq!(total, unwritten, "{gaps}");
 }
+
+#[test]
+fn a_closed_day_becomes_parquet_and_its_journal_goes() {
+    let d = tmp("parquet");
+    let mut o = opts(Rotation::Day, Compression::Zstd);
+    o.parquet = true;
+    let rows: Vec<Estimate> = (0..12_000)
+        .map(|i| est(BEFORE_MIDNIGHT + i as f64 * 0.01))
+        .collect();
+    run_writer(&d.0, &o, &rows, 0);
+    let p = paths(&d.0, &o);
+    let names: Vec<String> = p
+        .periods_on_disk()
+        .values()
+        .flatten()
+        .map(|f| f.file_name().unwrap().to_string_lossy().into_owned())
+        .collect();
+    assert_eq!(names, vec!["2026-12-16.parquet", "2026-12-17.csv.zst"]);
+    let mut pq = incline_store::ParquetRows::open(&p.parquet(20_803)).unwrap();
+    assert_eq!(pq.num_rows(), 6_000);
+    let first = pq.next_row().unwrap().unwrap();
+    assert_eq!(first.values[0], BEFORE_MIDNIGHT);
+    let c = Cursor::load(&p.cursor()).unwrap();
+    assert_eq!(c.counters.parquet_files, 1);
+}

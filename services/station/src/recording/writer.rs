@@ -127,6 +127,46 @@ pub struct SegmentShared {
     pub queued_rows: AtomicU64,
     /// True while writes fail.
     pub failing: AtomicBool,
+    /// Closed periods converted to Parquet by this process.
+    pub parquet_files: AtomicU64,
+}
+
+/// A closed period's journal to convert.
+struct Conversion {
+    segment: String,
+    journal: PathBuf,
+    parquet: PathBuf,
+    shared: Arc<SegmentShared>,
+    metrics: Option<WriterMetrics>,
+}
+
+/// Converts closed periods to Parquet on a thread of its own (a day takes
+/// seconds; the writer must not wait for it). The journal is removed only
+/// after the Parquet file is written, synced, read back and verified.
+fn convert_closed(rx: Receiver<Conversion>) {
+    for c in rx {
+        if c.parquet.exists() {
+            tracing::warn!(segment = %c.segment, parquet = %c.parquet.display(), "a Parquet file of this period exists: the journal is kept");
+            continue;
+        }
+        match incline_store::convert_journal_to_parquet(&c.journal, &c.parquet) {
+            Ok(r) => match std::fs::remove_file(&c.journal) {
+                Ok(()) => {
+                    c.shared.parquet_files.fetch_add(1, Ordering::Relaxed);
+                    if let Some(m) = &c.metrics {
+                        m.parquet.inc();
+                    }
+                    tracing::info!(segment = %c.segment, parquet = %c.parquet.display(), rows = r.rows, journal_bytes = r.journal_bytes, parquet_bytes = r.parquet_bytes, torn_bytes = r.torn_bytes, "closed period converted to Parquet");
+                }
+                Err(e) => {
+                    tracing::warn!(journal = %c.journal.display(), error = %e, "converted, but the journal could not be removed")
+                }
+            },
+            Err(e) => {
+                tracing::error!(segment = %c.segment, journal = %c.journal.display(), error = %e, "Parquet conversion failed: the journal is kept")
+            }
+        }
+    }
 }
 
 /// The writer's metrics of one segment.
@@ -304,6 +344,9 @@ struct SegmentWriter {
     last_error_logged: Option<Instant>,
     csv: Vec<u8>,
     dirty: bool,
+    convert: Option<crossbeam_channel::Sender<Conversion>>,
+    /// Parquet files converted by earlier runs.
+    base_parquet: u64,
 }
 
 /// Runs the writer until the queue is closed; then writes what is left and
@@ -321,6 +364,21 @@ pub fn run(
             None
         }
     });
+    let (convert_tx, converter) = if opts.parquet {
+        let (tx, rx) = crossbeam_channel::unbounded();
+        match std::thread::Builder::new()
+            .name("recorder-parquet".into())
+            .spawn(move || convert_closed(rx))
+        {
+            Ok(h) => (Some(tx), Some(h)),
+            Err(e) => {
+                tracing::error!(error = %e, "no Parquet converter thread: closed periods stay journals");
+                (None, None)
+            }
+        }
+    } else {
+        (None, None)
+    };
     let mut segs: Vec<SegmentWriter> = segments
         .into_iter()
         .map(|s| {
@@ -335,6 +393,7 @@ pub fn run(
             });
             let cursor_path = s.paths.cursor();
             let cursor_file = open_cursor(&cursor_path);
+            let base_parquet = s.cursor.counters.parquet_files;
             let unwritten = s.cursor.unwritten.map(|(t_from, rows)| GapRecord {
                 t_from,
                 t_to: None,
@@ -357,12 +416,17 @@ pub fn run(
                 last_error_logged: None,
                 csv: Vec::with_capacity(FLUSH_ROWS * 180),
                 dirty: false,
+                convert: convert_tx.clone(),
+                base_parquet,
             }
         })
         .collect();
+    drop(convert_tx);
     for s in &mut segs {
         s.write_cursor();
         s.acknowledge();
+        // Closed periods a crash left as journals.
+        s.convert_closed_periods();
     }
     let mut next_flush = Instant::now() + FLUSH_INTERVAL;
     loop {
@@ -406,6 +470,16 @@ pub fn run(
         s.sync();
         s.write_cursor();
     }
+    for s in &mut segs {
+        s.convert = None;
+    }
+    if let Some(h) = converter {
+        // Conversions in progress finish: their count goes in the cursor.
+        let _ = h.join();
+        for s in &mut segs {
+            s.write_cursor();
+        }
+    }
 }
 
 fn open_cursor(path: &Path) -> Option<File> {
@@ -443,6 +517,7 @@ impl SegmentWriter {
         c.counters.samples = ld(&l.samples);
         c.counters.gaps = ld(&l.gaps);
         c.counters.dropped = ld(&l.dropped);
+        c.counters.parquet_files = self.base_parquet + ld(&self.shared.parquet_files);
         for (i, cause) in LossCause::ALL.iter().enumerate() {
             if *cause != LossCause::Unwritten {
                 let v = ld(&l.lost[i]);
@@ -464,6 +539,27 @@ impl SegmentWriter {
             let bytes = c.to_bytes();
             if let Err(e) = f.write_all_at(&bytes, 0) {
                 tracing::warn!(segment = %self.paths.segment, error = %e, "cursor not updated");
+            }
+        }
+    }
+
+    /// Queues every period before the open one that is still a journal.
+    fn convert_closed_periods(&mut self) {
+        let Some(tx) = &self.convert else { return };
+        let open = self.cursor.period;
+        for (k, files) in self.paths.periods_on_disk() {
+            if open.is_none_or(|o| k >= o) {
+                continue;
+            }
+            let j = self.paths.journal(Some(k));
+            if files.contains(&j) {
+                let _ = tx.send(Conversion {
+                    segment: self.paths.segment.clone(),
+                    journal: j,
+                    parquet: self.paths.parquet(k),
+                    shared: self.shared.clone(),
+                    metrics: self.metrics.clone(),
+                });
             }
         }
     }
@@ -546,6 +642,15 @@ impl SegmentWriter {
                 tracing::warn!(path = %old.path().display(), error = %e, "fsync failed");
             }
             tracing::info!(segment = %self.paths.segment, closed = %old.path().display(), "recording rotated");
+            if let (Some(tx), Some(k)) = (&self.convert, self.cursor.period) {
+                let _ = tx.send(Conversion {
+                    segment: self.paths.segment.clone(),
+                    journal: old.path().to_path_buf(),
+                    parquet: self.paths.parquet(k),
+                    shared: self.shared.clone(),
+                    metrics: self.metrics.clone(),
+                });
+            }
         }
         let path = self.paths.journal(p);
         let (j, _) = Journal::open(&path, self.paths.compression, opts.zstd_level, None)?;

@@ -160,6 +160,8 @@ pub struct RecordingSection {
     pub zstd_level: i32,
     /// Remove periods older than this many days (absent: keep everything).
     pub keep_days: Option<u32>,
+    /// Convert each closed period to Parquet.
+    pub parquet: bool,
     /// "host" or "device".
     pub clock: String,
 }
@@ -171,6 +173,7 @@ impl Default for RecordingSection {
             compression: "zstd".into(),
             zstd_level: 3,
             keep_days: None,
+            parquet: false,
             clock: "host".into(),
         }
     }
@@ -200,6 +203,9 @@ impl RecordingSection {
         if self.keep_days == Some(0) {
             bail!("`recording.keep_days` = 0: keep at least one day (or leave it out to keep everything)");
         }
+        if self.parquet && rotation == Rotation::Never {
+            bail!("`recording.parquet` needs `recording.rotate` = \"day\" or \"hour\" (closed periods are converted)");
+        }
         if self.keep_days.is_some() && rotation == Rotation::Never {
             bail!("`recording.keep_days` needs `recording.rotate` = \"day\" or \"hour\"");
         }
@@ -207,7 +213,7 @@ impl RecordingSection {
             rotation,
             compression,
             zstd_level: self.zstd_level,
-            parquet: false,
+            parquet: self.parquet,
             keep_days: self.keep_days,
             clock,
         })

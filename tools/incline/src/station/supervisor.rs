@@ -180,6 +180,9 @@ fn processes(cfg: &StationConfig, until_complete: bool) -> Vec<Proc> {
         pa.push(k.into());
         pa.push(v.into());
     }
+    if rec.parquet {
+        pa.push("--parquet".into());
+    }
     if let Some(k) = rec.keep_days {
         pa.push("--keep-days".into());
         pa.push(k.to_string().into());
