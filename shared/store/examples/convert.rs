@@ -15,8 +15,12 @@ use std::time::Instant;
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let args: Vec<String> = std::env::args().skip(1).collect();
-    let [input, out] = &args[..] else {
-        return Err("usage: convert EST.csv OUT_DIR".into());
+    let (only_append, args) = match args.first().map(String::as_str) {
+        Some("--open-append-only") => (true, &args[1..]),
+        _ => (false, &args[..]),
+    };
+    let [input, out] = args else {
+        return Err("usage: convert [--open-append-only] EST.csv OUT_DIR".into());
     };
     let input = PathBuf::from(input);
     let out = PathBuf::from(out);
@@ -31,6 +35,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
 
     // The journal, as the station writes it: CSV rows in, one frame per MiB.
     let zst = out.join(format!("{stem}.csv.zst"));
+    if only_append {
+        return open_append(&zst);
+    }
     let t0 = Instant::now();
     let mut rows = JournalRows::open(&input)?;
     let mut sink = create_sink(&zst, SinkOptions::default())?;
@@ -73,11 +80,27 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             rep.torn_bytes
         );
     }
+    open_append(&zst)?;
     let a = std::fs::read(out.join(format!("{stem}.parquet")))?;
     let b = std::fs::read(out.join(format!("{stem}.from-zst.parquet")))?;
     println!(
         "{{\"parquet_from_csv_equals_parquet_from_journal\":{}}}",
         a == b
+    );
+    Ok(())
+}
+
+/// Continuing the day after a restart: how long finding the last frame takes.
+fn open_append(zst: &std::path::Path) -> Result<(), Box<dyn std::error::Error>> {
+    let t0 = Instant::now();
+    let (j, resume) = incline_store::ZstdJournal::open_append(zst, SinkOptions::default())?;
+    let s = t0.elapsed().as_secs_f64();
+    drop(j);
+    println!(
+        "{{\"open_append\":{:?},\"seconds\":{s:.4},\"torn_bytes\":{},\"last_line_bytes\":{}}}",
+        zst.display().to_string(),
+        resume.torn_bytes,
+        resume.last_line.map_or(0, |l| l.len())
     );
     Ok(())
 }

@@ -8,8 +8,9 @@
 //! With an estimate CSV (what `incline estimate` writes) its first N rows
 //! are used (default 2,000,000); without one, synthetic estimates.
 //! `--dir DIR` writes there (e.g. /dev/shm, to leave the disk out);
-//! ENCODE_FAST=1 uses `SinkOptions::fast()`; ENCODE_FORMATS=csv,parquet
-//! picks formats.
+//! `csv.zst-level3` and `parquet-bss` are the defaults with zstd level 3
+//! and BYTE_STREAM_SPLIT, in the same run; ENCODE_FORMATS=csv,parquet
+//! picks some.
 
 use incline_devices::estimate_csv;
 use incline_filter::Estimate;
@@ -95,14 +96,14 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     );
     let only: Vec<String> = std::env::var("ENCODE_FORMATS")
         .map(|s| s.split(',').map(str::to_string).collect())
-        .unwrap_or_else(|_| vec!["csv".into(), "csv.zst".into(), "parquet".into()]);
+        .unwrap_or_else(|_| {
+            ["csv", "csv.zst", "csv.zst-level3", "parquet", "parquet-bss"]
+                .map(String::from)
+                .to_vec()
+        });
     let dir = base.join(format!("incline-store-encode-{}", std::process::id()));
     std::fs::create_dir_all(&dir)?;
-    let opts = if std::env::var("ENCODE_FAST").is_ok() {
-        SinkOptions::fast()
-    } else {
-        SinkOptions::default()
-    };
+    let opts = SinkOptions::default();
     println!(
         "{{\"rows\":{n},\"csv_bytes\":{},\"source\":{:?}}}",
         csv.len(),
@@ -110,10 +111,28 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             .as_deref()
             .map_or("synthetic".into(), |p| p.display().to_string())
     );
-    for ext in ["csv", "csv.zst", "parquet"] {
-        if !only.iter().any(|o| o == ext) {
+    for label in ["csv", "csv.zst", "csv.zst-level3", "parquet", "parquet-bss"] {
+        if !only.iter().any(|o| o == label) {
             continue;
         }
+        // The same format with one option changed, in the same run.
+        let (ext, opts) = match label.split_once('-') {
+            Some((ext, "level3")) => (
+                ext,
+                SinkOptions {
+                    zstd_level: 3,
+                    ..opts
+                },
+            ),
+            Some((ext, _)) => (
+                ext,
+                SinkOptions {
+                    parquet_byte_stream_split: true,
+                    ..opts
+                },
+            ),
+            None => (label, opts),
+        };
         let path = dir.join(format!("bench.{ext}"));
         for how in ["estimates", "csv_rows"] {
             let mut best = f64::INFINITY;
@@ -142,7 +161,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 bytes = r.bytes;
             }
             println!(
-                "{{\"format\":\"{ext}\",\"input\":\"{how}\",\"rows_per_s\":{:.0},\"seconds\":{best:.3},\"bytes\":{bytes},\"bytes_per_row\":{:.2}}}",
+                "{{\"format\":\"{label}\",\"input\":\"{how}\",\"rows_per_s\":{:.0},\"seconds\":{best:.3},\"bytes\":{bytes},\"bytes_per_row\":{:.2}}}",
                 n as f64 / best,
                 bytes as f64 / n as f64
             );

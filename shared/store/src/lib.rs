@@ -104,7 +104,8 @@ impl std::fmt::Display for Format {
 /// rows per second on one core and bound memory (see the crate README).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct SinkOptions {
-    /// zstd level of the CSV journal's frames.
+    /// zstd level of the CSV journal's frames. Level 1 is both faster and
+    /// (on estimate CSV in 1 MiB frames) slightly smaller than level 3.
     pub zstd_level: i32,
     /// CSV bytes after which a sink writes (and a journal closes a frame)
     /// without waiting for `flush()`; bounds memory and the loss on a crash
@@ -114,28 +115,16 @@ pub struct SinkOptions {
     pub row_group_rows: usize,
     /// zstd level of Parquet pages.
     pub parquet_zstd_level: i32,
-    /// Parquet value columns BYTE_STREAM_SPLIT encoded instead of PLAIN:
-    /// faster to write, larger files (see the crate README for figures).
+    /// Parquet value columns BYTE_STREAM_SPLIT encoded instead of PLAIN.
+    /// Off by default: on a day of estimates it made files 57 % larger and
+    /// was not measurably faster to write (crate README).
     pub parquet_byte_stream_split: bool,
-}
-
-impl SinkOptions {
-    /// For writing as fast as possible (`incline estimate -o x.parquet`):
-    /// the defaults with BYTE_STREAM_SPLIT Parquet columns and zstd level 1
-    /// journal frames.
-    pub fn fast() -> Self {
-        Self {
-            zstd_level: 1,
-            parquet_byte_stream_split: true,
-            ..Self::default()
-        }
-    }
 }
 
 impl Default for SinkOptions {
     fn default() -> Self {
         Self {
-            zstd_level: 3,
+            zstd_level: 1,
             frame_bytes: 1 << 20,
             row_group_rows: 1 << 17,
             parquet_zstd_level: 1,

@@ -4,11 +4,11 @@
 //!
 //! Columns as in the CSV: 16 `double` columns holding the CSV text's values
 //! ([`crate::row`]) and `flags` as `int32 (INTEGER(32, false))`, i.e. uint32.
-//! Pages are zstd compressed; the value columns PLAIN encoded by default
-//! (smallest files on estimates), or BYTE_STREAM_SPLIT (the 8 bytes of each
-//! double as 8 byte planes: less for zstd to chew, faster to write, larger
-//! files; [`crate::SinkOptions::parquet_byte_stream_split`]); `flags` is
-//! dictionary/RLE encoded. A row group holds at
+//! Pages are zstd compressed; the value columns PLAIN encoded (smallest
+//! files on estimates; BYTE_STREAM_SPLIT is an option,
+//! [`crate::SinkOptions::parquet_byte_stream_split`], measured larger and
+//! no faster); `flags` is dictionary/RLE encoded. Statistics per column
+//! chunk (min/max of t per row group lets readers skip by time). A row group holds at
 //! most [`crate::SinkOptions::row_group_rows`] rows (memory: ~136 bytes per
 //! row buffered), so a week is written in bounded memory.
 
@@ -540,7 +540,13 @@ mod tests {
         let mut files = Vec::new();
         for (name, opts) in [
             ("plain", SinkOptions::default()),
-            ("bss", SinkOptions::fast()),
+            (
+                "bss",
+                SinkOptions {
+                    parquet_byte_stream_split: true,
+                    ..Default::default()
+                },
+            ),
         ] {
             let p = d.path(&format!("{name}.parquet"));
             let mut s = ParquetSink::create(&p, opts).unwrap();
