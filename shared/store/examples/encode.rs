@@ -18,6 +18,24 @@ use incline_store::{create_sink, JournalReader, JournalRows, ParquetRows, Row, S
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
+/// CPU seconds (user + system) this process has used, from /proc (10 ms
+/// ticks): on a shared machine, rows per CPU second is the figure less
+/// disturbed by other processes than rows per wall second.
+fn cpu_seconds() -> f64 {
+    let Ok(stat) = std::fs::read_to_string("/proc/self/stat") else {
+        return f64::NAN;
+    };
+    // Fields after the ")" that closes the command name: utime is the 12th, stime the 13th.
+    let after = stat.rsplit_once(')').map_or("", |(_, r)| r);
+    let f: Vec<&str> = after.split_whitespace().collect();
+    let ticks = |i: usize| {
+        f.get(i)
+            .and_then(|v| v.parse::<f64>().ok())
+            .unwrap_or(f64::NAN)
+    };
+    (ticks(11) + ticks(12)) / 100.0
+}
+
 fn estimate_of(r: &Row) -> Estimate {
     let v = &r.values;
     Estimate {
@@ -82,17 +100,21 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     // The baseline: formatting the CSV rows alone, into memory.
     let mut csv = Vec::new();
     let mut best = f64::INFINITY;
+    let mut best_cpu = f64::INFINITY;
     for _ in 0..repeat {
         csv.clear();
         let t0 = Instant::now();
+        let c0 = cpu_seconds();
         for e in &es {
             estimate_csv::push_row(&mut csv, e);
         }
         best = best.min(t0.elapsed().as_secs_f64());
+        best_cpu = best_cpu.min(cpu_seconds() - c0);
     }
     println!(
-        "{{\"baseline\":\"estimate_csv::push_row into memory\",\"rows_per_s\":{:.0},\"seconds\":{best:.3}}}",
-        n as f64 / best
+        "{{\"baseline\":\"estimate_csv::push_row into memory\",\"rows_per_s\":{:.0},\"rows_per_cpu_s\":{:.0},\"seconds\":{best:.3}}}",
+        n as f64 / best,
+        n as f64 / best_cpu
     );
     let only: Vec<String> = std::env::var("ENCODE_FORMATS")
         .map(|s| s.split(',').map(str::to_string).collect())
@@ -136,9 +158,11 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         let path = dir.join(format!("bench.{ext}"));
         for how in ["estimates", "csv_rows"] {
             let mut best = f64::INFINITY;
+            let mut best_cpu = f64::INFINITY;
             let mut bytes = 0;
             for _ in 0..repeat {
                 let t0 = Instant::now();
+                let c0 = cpu_seconds();
                 let mut s = create_sink(&path, opts)?;
                 if how == "estimates" {
                     for chunk in es.chunks(4096) {
@@ -158,11 +182,13 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 }
                 let r = s.finish()?;
                 best = best.min(t0.elapsed().as_secs_f64());
+                best_cpu = best_cpu.min(cpu_seconds() - c0);
                 bytes = r.bytes;
             }
             println!(
-                "{{\"format\":\"{label}\",\"input\":\"{how}\",\"rows_per_s\":{:.0},\"seconds\":{best:.3},\"bytes\":{bytes},\"bytes_per_row\":{:.2}}}",
+                "{{\"format\":\"{label}\",\"input\":\"{how}\",\"rows_per_s\":{:.0},\"rows_per_cpu_s\":{:.0},\"seconds\":{best:.3},\"bytes\":{bytes},\"bytes_per_row\":{:.2}}}",
                 n as f64 / best,
+                n as f64 / best_cpu,
                 bytes as f64 / n as f64
             );
         }

@@ -116,8 +116,9 @@ pub struct SinkOptions {
     /// zstd level of Parquet pages.
     pub parquet_zstd_level: i32,
     /// Parquet value columns BYTE_STREAM_SPLIT encoded instead of PLAIN.
-    /// Off by default: on a day of estimates it made files 57 % larger and
-    /// was not measurably faster to write (crate README).
+    /// Off by default: on a day of estimates it made files 58 % larger; it
+    /// wrote 1.0-1.4 times as many rows per second (three runs on a shared
+    /// machine, crate README). Worth it where write speed beats size.
     pub parquet_byte_stream_split: bool,
 }
 

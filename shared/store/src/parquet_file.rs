@@ -6,8 +6,8 @@
 //! ([`crate::row`]) and `flags` as `int32 (INTEGER(32, false))`, i.e. uint32.
 //! Pages are zstd compressed; the value columns PLAIN encoded (smallest
 //! files on estimates; BYTE_STREAM_SPLIT is an option,
-//! [`crate::SinkOptions::parquet_byte_stream_split`], measured larger and
-//! no faster); `flags` is dictionary/RLE encoded. Statistics per column
+//! [`crate::SinkOptions::parquet_byte_stream_split`]: 58 % larger, up to
+//! 1.4 times faster to write); `flags` is dictionary/RLE encoded. Statistics per column
 //! chunk (min/max of t per row group lets readers skip by time). A row group holds at
 //! most [`crate::SinkOptions::row_group_rows`] rows (memory: ~136 bytes per
 //! row buffered), so a week is written in bounded memory.
