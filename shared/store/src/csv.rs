@@ -80,6 +80,15 @@ impl CsvSink {
     }
 }
 
+/// A sink dropped without `finish()` still writes what it buffered (best
+/// effort: an error here cannot be reported; call `flush` or `finish` to
+/// know).
+impl Drop for CsvSink {
+    fn drop(&mut self) {
+        let _ = self.write_buffer();
+    }
+}
+
 impl EstimateSink for CsvSink {
     fn format(&self) -> Format {
         Format::Csv

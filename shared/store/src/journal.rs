@@ -152,6 +152,15 @@ impl ZstdJournal {
     }
 }
 
+/// A sink dropped without `finish()` still writes what it buffered (best
+/// effort: an error here cannot be reported; call `flush` or `finish` to
+/// know).
+impl Drop for ZstdJournal {
+    fn drop(&mut self) {
+        let _ = self.close_frame();
+    }
+}
+
 impl EstimateSink for ZstdJournal {
     fn format(&self) -> Format {
         Format::CsvZstd

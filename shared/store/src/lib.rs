@@ -317,6 +317,42 @@ mod tests {
     use super::*;
     use std::path::PathBuf;
 
+    /// Every journal format holds the formatter's bytes; Parquet cannot be
+    /// continued; a dropped journal still writes what it buffered.
+    #[test]
+    fn sinks_by_extension() {
+        let d = testutil::TempDir::new("lib");
+        let es = testutil::estimates(2_000, 16);
+        let mut want = format!("{}\n", incline_devices::estimate_csv::HEADER).into_bytes();
+        for e in &es {
+            incline_devices::estimate_csv::push_row(&mut want, e);
+        }
+        for name in ["a.csv", "a.csv.zst"] {
+            let p = d.path(name);
+            let mut s = create_sink(&p, SinkOptions::default()).unwrap();
+            assert_eq!(s.format(), Format::from_path(&p).unwrap());
+            s.push_batch(&es[..1_000]).unwrap();
+            s.finish().unwrap();
+            let (mut s, r) = open_append_sink(&p, SinkOptions::default()).unwrap();
+            assert_eq!(r.torn_bytes, 0);
+            s.push_batch(&es[1_000..]).unwrap();
+            drop(s);
+            let bytes = std::fs::read(&p).unwrap();
+            let text = if name.ends_with(".zst") {
+                zstd::stream::decode_all(&bytes[..]).unwrap()
+            } else {
+                bytes
+            };
+            assert_eq!(text, want, "{name}");
+        }
+        let p = d.path("a.parquet");
+        assert!(matches!(
+            open_append_sink(&p, SinkOptions::default()),
+            Err(StoreError::NotAppendable { .. })
+        ));
+        assert!(create_sink(&d.path("a.txt"), SinkOptions::default()).is_err());
+    }
+
     #[test]
     fn format_from_path() {
         let f = |s: &str| Format::from_path(&PathBuf::from(s));
@@ -344,6 +380,7 @@ mod tests {
             assert_eq!(f(&format!("x.{}", fmt.extension())).unwrap(), fmt);
         }
         assert!(Format::Csv.is_journal() && Format::CsvZstd.is_journal());
+        assert_eq!(Format::CsvZstd.to_string(), "csv.zst");
         assert!(!Format::Parquet.is_journal());
     }
 }
