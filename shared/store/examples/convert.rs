@@ -81,13 +81,32 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         );
     }
     open_append(&zst)?;
-    let a = std::fs::read(out.join(format!("{stem}.parquet")))?;
-    let b = std::fs::read(out.join(format!("{stem}.from-zst.parquet")))?;
-    println!(
-        "{{\"parquet_from_csv_equals_parquet_from_journal\":{}}}",
-        a == b
-    );
+    let same = same_bytes(
+        &out.join(format!("{stem}.parquet")),
+        &out.join(format!("{stem}.from-zst.parquet")),
+    )?;
+    println!("{{\"parquet_from_csv_equals_parquet_from_journal\":{same}}}");
     Ok(())
+}
+
+/// Whether two files hold the same bytes (compared 1 MiB at a time).
+fn same_bytes(a: &std::path::Path, b: &std::path::Path) -> std::io::Result<bool> {
+    use std::io::Read;
+    if std::fs::metadata(a)?.len() != std::fs::metadata(b)?.len() {
+        return Ok(false);
+    }
+    let (mut fa, mut fb) = (std::fs::File::open(a)?, std::fs::File::open(b)?);
+    let (mut ba, mut bb) = (vec![0u8; 1 << 20], vec![0u8; 1 << 20]);
+    loop {
+        let n = fa.read(&mut ba)?;
+        if n == 0 {
+            return Ok(true);
+        }
+        fb.read_exact(&mut bb[..n])?;
+        if ba[..n] != bb[..n] {
+            return Ok(false);
+        }
+    }
 }
 
 /// Continuing the day after a restart: how long finding the last frame takes.

@@ -152,7 +152,11 @@ pub fn fixed_value(v: f64, decimals: u32) -> f64 {
     // 2^53 the truncation and the fraction are exact. Larger x saturate
     // and take the text path, as push_fixed does for scaled >= 9e15.
     let t = x as u64;
-    let n = if x - t as f64 >= 0.5 { t.saturating_add(1) } else { t };
+    let n = if x - t as f64 >= 0.5 {
+        t.saturating_add(1)
+    } else {
+        t
+    };
     if n as f64 >= 9.0e15 {
         // push_fixed prints these with std formatting; take that text's value.
         return format!("{v:.d$}").parse().unwrap_or(v);
