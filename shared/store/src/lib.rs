@@ -104,7 +104,8 @@ impl std::fmt::Display for Format {
 /// rows per second on one core and bound memory (see the crate README).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct SinkOptions {
-    /// zstd level of the CSV journal's frames.
+    /// zstd level of the CSV journal's frames. Level 1 is both faster and
+    /// (on estimate CSV in 1 MiB frames) slightly smaller than level 3.
     pub zstd_level: i32,
     /// CSV bytes after which a sink writes (and a journal closes a frame)
     /// without waiting for `flush()`; bounds memory and the loss on a crash
@@ -114,28 +115,17 @@ pub struct SinkOptions {
     pub row_group_rows: usize,
     /// zstd level of Parquet pages.
     pub parquet_zstd_level: i32,
-    /// Parquet value columns BYTE_STREAM_SPLIT encoded instead of PLAIN:
-    /// faster to write, larger files (see the crate README for figures).
+    /// Parquet value columns BYTE_STREAM_SPLIT encoded instead of PLAIN.
+    /// Off by default: on a day of estimates it made files 58 % larger; it
+    /// wrote 1.0-1.4 times as many rows per second (three runs on a shared
+    /// machine, crate README). Worth it where write speed beats size.
     pub parquet_byte_stream_split: bool,
-}
-
-impl SinkOptions {
-    /// For writing as fast as possible (`incline estimate -o x.parquet`):
-    /// the defaults with BYTE_STREAM_SPLIT Parquet columns and zstd level 1
-    /// journal frames.
-    pub fn fast() -> Self {
-        Self {
-            zstd_level: 1,
-            parquet_byte_stream_split: true,
-            ..Self::default()
-        }
-    }
 }
 
 impl Default for SinkOptions {
     fn default() -> Self {
         Self {
-            zstd_level: 3,
+            zstd_level: 1,
             frame_bytes: 1 << 20,
             row_group_rows: 1 << 17,
             parquet_zstd_level: 1,
@@ -327,6 +317,42 @@ mod tests {
     use super::*;
     use std::path::PathBuf;
 
+    /// Every journal format holds the formatter's bytes; Parquet cannot be
+    /// continued; a dropped journal still writes what it buffered.
+    #[test]
+    fn sinks_by_extension() {
+        let d = testutil::TempDir::new("lib");
+        let es = testutil::estimates(2_000, 16);
+        let mut want = format!("{}\n", incline_devices::estimate_csv::HEADER).into_bytes();
+        for e in &es {
+            incline_devices::estimate_csv::push_row(&mut want, e);
+        }
+        for name in ["a.csv", "a.csv.zst"] {
+            let p = d.path(name);
+            let mut s = create_sink(&p, SinkOptions::default()).unwrap();
+            assert_eq!(s.format(), Format::from_path(&p).unwrap());
+            s.push_batch(&es[..1_000]).unwrap();
+            s.finish().unwrap();
+            let (mut s, r) = open_append_sink(&p, SinkOptions::default()).unwrap();
+            assert_eq!(r.torn_bytes, 0);
+            s.push_batch(&es[1_000..]).unwrap();
+            drop(s);
+            let bytes = std::fs::read(&p).unwrap();
+            let text = if name.ends_with(".zst") {
+                zstd::stream::decode_all(&bytes[..]).unwrap()
+            } else {
+                bytes
+            };
+            assert_eq!(text, want, "{name}");
+        }
+        let p = d.path("a.parquet");
+        assert!(matches!(
+            open_append_sink(&p, SinkOptions::default()),
+            Err(StoreError::NotAppendable { .. })
+        ));
+        assert!(create_sink(&d.path("a.txt"), SinkOptions::default()).is_err());
+    }
+
     #[test]
     fn format_from_path() {
         let f = |s: &str| Format::from_path(&PathBuf::from(s));
@@ -354,6 +380,7 @@ mod tests {
             assert_eq!(f(&format!("x.{}", fmt.extension())).unwrap(), fmt);
         }
         assert!(Format::Csv.is_journal() && Format::CsvZstd.is_journal());
+        assert_eq!(Format::CsvZstd.to_string(), "csv.zst");
         assert!(!Format::Parquet.is_journal());
     }
 }
