@@ -283,6 +283,16 @@ pub fn run(station: &Station, cfg: WorkerConfig) -> anyhow::Result<()> {
                 }
                 StreamEvent::DeadlineMissed => {
                     tracing::warn!(segment = %segment, "sensor silent");
+                    // A restarted publisher subscribes while the stream may
+                    // be quiet (a full-speed replay waits for it): connect
+                    // it now, which hands it the history it needs.
+                    // The history arrives without a notification: wake
+                    // the subscribers to take it.
+                    if let Err(e) = out.update_connections() {
+                        tracing::warn!(segment = %segment, error = ?e, "estimate subscribers not updated");
+                    } else if let Err(e) = out.notify_subscribers() {
+                        tracing::warn!(segment = %segment, error = %e, "estimate subscribers not notified");
+                    }
                 }
                 StreamEvent::Publisher(p) => {
                     tracing::info!(segment = %segment, event = ?p, "raw publisher");

@@ -219,15 +219,19 @@ pub const RAW: ServiceSpec = ServiceSpec {
 };
 
 /// Estimates: `incline/v3/estimate/<segment>`, payload slices of
-/// [`crate::Estimate`]. 1024 batches of buffer (with backpressure, the
-/// buffer only sets how far a worker may run ahead of a slow subscriber);
-/// about 14 MB of shared memory per segment.
+/// [`crate::Estimate`]. 2048 batches of buffer (with backpressure, the
+/// buffer only sets how far a worker may run ahead of a slow subscriber)
+/// and a history of 1024; about 35 MB of shared memory per segment.
 pub const ESTIMATE: ServiceSpec = ServiceSpec {
     stream: Stream::Estimate,
     type_name: "incline::Estimate/v1",
     payload_size: ESTIMATE_SIZE,
     data: PubSubLimits {
-        subscriber_max_buffer_size: 1024,
+        // Twice the history: a subscriber that connects gets the history
+        // (without a notification) and still has room for as much again,
+        // so the worker's next sends never wait on a buffer the subscriber
+        // has not been told to drain.
+        subscriber_max_buffer_size: 2 * ESTIMATE_HISTORY,
         max_slice_len: BATCH_LEN,
         // A restarted publisher gets back what its dead predecessor may not
         // have recorded: the worker keeps its last 1024 sends (up to 16,384
