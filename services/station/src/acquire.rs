@@ -410,6 +410,10 @@ pub fn run(
         .next_sample()
         .with_context(|| format!("reading {}", transport.describe()))?
     {
+        // Liveness (cheap; a clock read per 64 samples).
+        if seq % 64 == 0 {
+            incline_ipc::heartbeat::beat();
+        }
         // A live transport ends its stream itself on SIGTERM, after the
         // samples it has already read (and recorded raw): those are
         // published too, so the raw recording and the estimates agree.
@@ -426,7 +430,9 @@ pub fn run(
                     .unwrap_or(Duration::ZERO);
                 let now = start.elapsed();
                 if due > now {
-                    std::thread::sleep(due - now);
+                    // In steps, beating: a long pause in a recording is
+                    // not a hang.
+                    incline_ipc::heartbeat::sleep_beating(due - now);
                 }
                 if let Some(sub) = &ack {
                     drain_acks(sub, &mut acks)?;

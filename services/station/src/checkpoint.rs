@@ -28,6 +28,14 @@ pub struct Checkpoint {
     pub rate_hz: f64,
     /// The filter state (`Kalman::state()`).
     pub state: incline_filter::State,
+    /// `seq` of the last raw sample the state includes (a restarted worker
+    /// drops a resent sample at or before it); absent in checkpoints of
+    /// earlier workers.
+    #[serde(default)]
+    pub last_seq: Option<u64>,
+    /// Device time of that sample, s.
+    #[serde(default)]
+    pub last_t: Option<f64>,
 }
 
 /// Writes `cp` to `path` atomically (temporary file, fsync, rename).
@@ -82,16 +90,40 @@ mod tests {
             sensor: "s1".into(),
             rate_hz: 100.0,
             state: k.state().clone(),
+            last_seq: Some(499),
+            last_t: Some(4.99),
         };
         save(&path, &cp).expect("save");
         assert!(!crate::tmp_path(&path).exists());
         let back = load(&path).expect("load").expect("some");
         assert_eq!(back.sensor, "s1");
+        assert_eq!((back.last_seq, back.last_t), (Some(499), Some(4.99)));
         let mut k2 = Kalman::new(&p, 100.0).expect("filter");
         k2.set_state(back.state);
         for i in 500..700 {
             assert_eq!(k.step(&sample(i)), k2.step(&sample(i)));
         }
+        fs::remove_dir_all(&dir).expect("clean");
+    }
+
+    #[test]
+    fn a_checkpoint_without_the_last_seq_still_loads() {
+        let dir = std::env::temp_dir().join(format!("incline-cp-old-{}", std::process::id()));
+        fs::create_dir_all(&dir).expect("dir");
+        let path = dir.join("old.json");
+        let k = Kalman::new(&Params::default(), 100.0).expect("filter");
+        let mut v = serde_json::json!({
+            "version": 1,
+            "sensor": "s1",
+            "rate_hz": 100.0,
+            "state": k.state(),
+        });
+        fs::write(&path, v.to_string()).expect("write");
+        let cp = load(&path).expect("load").expect("some");
+        assert_eq!((cp.last_seq, cp.last_t), (None, None));
+        v["surprise"] = serde_json::json!(1);
+        fs::write(&path, v.to_string()).expect("write");
+        assert!(load(&path).is_err(), "unknown keys are still refused");
         fs::remove_dir_all(&dir).expect("clean");
     }
 

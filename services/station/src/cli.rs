@@ -145,8 +145,9 @@ pub struct PublisherArgs {
     #[arg(long, value_name = "ADDR")]
     pub metrics: Option<SocketAddr>,
     /// The supervisor's status file (JSON `{"restarts": {"<process>":
-    /// <count>, ...}}`), read on every scrape into
-    /// `incline_process_restarts_total`; missing or unreadable: ignored.
+    /// <count>, ...}, "hangs": {..}}`), read on every scrape into
+    /// `incline_process_restarts_total` and `incline_hangs_total`; missing
+    /// or unreadable: ignored.
     #[arg(long, value_name = "PATH")]
     pub status_file: Option<PathBuf>,
     /// The sensor label of a segment's metrics, `SEGMENT=SENSOR` (repeat
@@ -171,19 +172,41 @@ fn parse_sensor_of(s: &str) -> Result<(String, String), String> {
     }
 }
 
+/// Environment variable naming the file a station process writes its fatal
+/// error to (one line, `{error:#}`) before it exits non-zero: set by the
+/// supervisor, which shows the child's own cause instead of a bare exit
+/// code.
+pub const FATAL_FILE_ENV: &str = "INCLINE_FATAL_FILE";
+
+/// The exit code of a `run_*`, after printing the error and, when the
+/// supervisor asked for it ([`FATAL_FILE_ENV`]), writing it to its file.
+fn finish(program: &'static str, result: anyhow::Result<()>) -> i32 {
+    let code = exit_code(program, &result);
+    if let Err(e) = &result {
+        if let Some(path) = std::env::var_os(FATAL_FILE_ENV).filter(|p| !p.is_empty()) {
+            // Best effort: the error is on stderr already.
+            let _ = std::fs::write(&path, format!("{e:#}\n"));
+        }
+    }
+    code
+}
+
 /// Runs `incline-acquire`; returns the exit code.
 pub fn run_acquire(args: AcquireArgs) -> i32 {
-    exit_code("incline-acquire", &acquire_main(args))
+    incline_ipc::log::init("incline-acquire");
+    finish("incline-acquire", acquire_main(args))
 }
 
 /// Runs `incline-worker`; returns the exit code.
 pub fn run_worker(args: WorkerArgs) -> i32 {
-    exit_code("incline-worker", &worker_main(args))
+    incline_ipc::log::init("incline-worker");
+    finish("incline-worker", worker_main(args))
 }
 
 /// Runs `incline-publisher`; returns the exit code.
 pub fn run_publisher(args: PublisherArgs) -> i32 {
-    exit_code("incline-publisher", &publisher_main(args))
+    incline_ipc::log::init("incline-publisher");
+    finish("incline-publisher", publisher_main(args))
 }
 
 /// The transport an acquisition's arguments name.
@@ -337,11 +360,13 @@ fn worker_main(args: WorkerArgs) -> anyhow::Result<()> {
 struct StatusFile {
     #[serde(default)]
     restarts: BTreeMap<String, u64>,
+    #[serde(default)]
+    hangs: BTreeMap<String, u64>,
 }
 
-/// Brings `restarts_total{process}` up to the counts in the status file at
-/// `path` (counters only go up: a count below the metric is ignored).
-/// A missing or corrupt file changes nothing.
+/// Brings `restarts_total{process}` and `hangs_total{process}` up to the
+/// counts in the status file at `path` (counters only go up: a count below
+/// the metric is ignored). A missing or corrupt file changes nothing.
 pub fn sync_restarts(metrics: &incline_telemetry::StationMetrics, path: &Path) {
     let Ok(text) = std::fs::read_to_string(path) else {
         return;
@@ -353,13 +378,16 @@ pub fn sync_restarts(metrics: &incline_telemetry::StationMetrics, path: &Path) {
             return;
         }
     };
-    for (process, count) in status.restarts {
-        let c = metrics
-            .restarts_total
-            .with_label_values(&[process.as_str()]);
-        let have = c.get();
-        if count > have {
-            c.inc_by(count - have);
+    for (counters, counts) in [
+        (&metrics.restarts_total, status.restarts),
+        (&metrics.hangs_total, status.hangs),
+    ] {
+        for (process, count) in counts {
+            let c = counters.with_label_values(&[process.as_str()]);
+            let have = c.get();
+            if count > have {
+                c.inc_by(count - have);
+            }
         }
     }
 }
@@ -454,10 +482,15 @@ mod tests {
         let p = dir.join("status.json");
         let get = |name: &str| m.restarts_total.with_label_values(&[name]).get();
         sync_restarts(&m, &p); // missing: nothing
-        std::fs::write(&p, r#"{"restarts": {"worker/trunk": 2, "acquire/s1": 0}}"#).expect("w");
+        std::fs::write(
+            &p,
+            r#"{"restarts": {"worker/trunk": 2, "acquire/s1": 0}, "hangs": {"worker/trunk": 1}}"#,
+        )
+        .expect("w");
         sync_restarts(&m, &p);
         sync_restarts(&m, &p);
         assert_eq!(get("worker/trunk"), 2);
+        assert_eq!(m.hangs_total.with_label_values(&["worker/trunk"]).get(), 1);
         assert_eq!(get("acquire/s1"), 0);
         std::fs::write(&p, r#"{"restarts": {"worker/trunk": 5}}"#).expect("w");
         sync_restarts(&m, &p);

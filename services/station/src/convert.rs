@@ -74,6 +74,16 @@ pub fn encode_filter_flags(kalman: u32) -> u32 {
     f
 }
 
+/// Marks `e` as the first estimate after a gap the filter did not see (a
+/// cold restart of the worker, [`filter_flags::COLD_RESTART`]): the
+/// filter's own gap-before bit (the recording's `flags` column shows
+/// `incline_filter::flags::GAP_BEFORE`, 4) and the v1 bits
+/// [`filter_flags::RESET`] and [`filter_flags::COLD_RESTART`].
+pub fn mark_cold_restart(e: &mut Estimate) {
+    e.filter_flags |=
+        (kf::GAP_BEFORE << KALMAN_FLAGS_SHIFT) | filter_flags::RESET | filter_flags::COLD_RESTART;
+}
+
 /// The filter's own flags carried in `filter_flags`.
 pub fn decode_filter_flags(filter_flags: u32) -> u32 {
     (filter_flags >> KALMAN_FLAGS_SHIFT) & KALMAN_FLAGS_MASK
@@ -139,6 +149,30 @@ mod tests {
         incline_devices::estimate_csv::push_row(&mut a, &e);
         incline_devices::estimate_csv::push_row(&mut b, &back);
         assert_eq!(a, b);
+    }
+
+    #[test]
+    fn a_cold_restart_shows_as_gap_before_in_the_recording() {
+        let e = incline_filter::Estimate {
+            t: 1.0,
+            incl_deg: 2.0,
+            up: [0.0, 0.0, 1.0],
+            offset: [0.0; 3],
+            offset_sd: [0.5; 3],
+            free_acc: [0.0; 3],
+            flags: kf::SETTLING,
+        };
+        let mut l = Estimate::default();
+        fill_estimate(&mut l, &e);
+        mark_cold_restart(&mut l);
+        let back = filter_estimate(&l);
+        assert_eq!(back.flags, kf::SETTLING | kf::GAP_BEFORE);
+        assert_eq!(kf::GAP_BEFORE, 4);
+        assert!(l.has_filter_flag(filter_flags::COLD_RESTART | filter_flags::RESET));
+        let mut row = Vec::new();
+        incline_devices::estimate_csv::push_row(&mut row, &back);
+        let row = String::from_utf8(row).expect("utf8");
+        assert!(row.trim_end().ends_with(",20"), "{row}");
     }
 
     #[test]

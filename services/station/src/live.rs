@@ -509,6 +509,8 @@ impl<L: Link> Transport for LiveTransport<L> {
 
     fn next_sample(&mut self) -> anyhow::Result<Option<TransportSample>> {
         loop {
+            // Liveness: every read waits at most its poll period.
+            incline_ipc::heartbeat::beat();
             while let Some((d, recv)) = self.queue.pop_front() {
                 if let Some(s) = self.convert(d, recv) {
                     return Ok(Some(s));

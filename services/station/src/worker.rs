@@ -11,6 +11,15 @@
 //! to the filter: the worker publishes an estimate that repeats the last
 //! state with `filter_flags::NO_UPDATE` and the marker's flags, so the stream
 //! end reaches the publisher, and keeps running until it is stopped.
+//!
+//! After a restart: from a checkpoint, the first estimate carries
+//! `filter_flags::RESUMED_FROM_CHECKPOINT`; without one (killed before its
+//! first checkpoint), the first estimate of a stream that had samples
+//! before it (`seq` > 0) is marked a cold restart
+//! (`filter_flags::COLD_RESTART`, and the filter's gap-before bit, so the
+//! recording shows the gap). A raw sample sent again (a restarted or
+//! resumed acquisition) is dropped and counted ([`is_resend`]); the last
+//! processed `seq` is kept in the checkpoint for that.
 
 use std::path::PathBuf;
 use std::time::Duration;
@@ -40,6 +49,34 @@ pub const CHECKPOINT_INTERVAL_S: f64 = 60.0;
 
 /// A silent sensor is reported after this long without a sample.
 pub const SILENCE_DEADLINE: Duration = Duration::from_secs(5);
+
+/// How far behind the last processed `seq` a raw sample may be and still be
+/// taken for a resend (see [`is_resend`]): more than acquisition ever has in
+/// flight ([`crate::acquire::ACK_WINDOW`]) or replays after a restart.
+pub const RESEND_WINDOW: u64 = 1 << 16;
+
+/// Whether raw sample `s` is a resend of what the worker has already
+/// filtered (last processed data sample: `last_seq`, device time
+/// `last_t`), to be dropped and counted rather than filtered twice.
+///
+/// The rule: a sample is a resend when its `seq` is not after the last one
+/// *and* its time is not after the last one *and* it is at most
+/// [`RESEND_WINDOW`] behind. So a restarted or resumed acquisition that
+/// sends a few samples again loses nothing and duplicates nothing; a fresh
+/// acquisition whose `seq` starts again at 0 on a continuous time line
+/// (time after the last) is new data; and a sequence far behind the last
+/// one (a fresh replay of a long recording) is a new sequence, never
+/// dropped wholesale. Markers without data (end of stream) are never
+/// resends: the end of a stream must get through.
+pub fn is_resend(s: &RawSample, last_seq: Option<u64>, last_t: Option<f64>) -> bool {
+    if s.has(raw_flags::NO_DATA) {
+        return false;
+    }
+    let (Some(seq), Some(t)) = (last_seq, last_t) else {
+        return false;
+    };
+    s.seq <= seq && seq - s.seq < RESEND_WINDOW && !(s.device_time_s > t)
+}
 
 /// Everything a worker needs, resolved.
 #[derive(Debug, Clone)]
@@ -80,8 +117,19 @@ struct WorkerState {
     kalman: Kalman,
     cfg: WorkerConfig,
     last_seq: Option<u64>,
+    /// `seq` and device time of the last data sample filtered (kept in the
+    /// checkpoint).
+    last_data_seq: Option<u64>,
+    last_data_t: Option<f64>,
+    /// Resent raw samples dropped since the start, and in the current run
+    /// of them (reported when it ends).
+    resent_dropped: u64,
+    resent_run: Option<(u64, u64, u64)>,
     gaps: u64,
     resumed_pending: bool,
+    /// Started without a checkpoint: the first data estimate is checked for
+    /// a cold restart ([`filter_flags::COLD_RESTART`]).
+    cold_pending: bool,
     last_checkpoint_t: Option<f64>,
     last: Estimate,
     published: u64,
@@ -102,14 +150,50 @@ impl WorkerState {
             sensor: self.cfg.sensor.clone(),
             rate_hz: self.cfg.rate_hz,
             state: self.kalman.state().clone(),
+            last_seq: self.last_data_seq,
+            last_t: self.last_data_t,
         };
         // A failed checkpoint must not stop the segment's estimates.
         if let Err(e) = checkpoint::save(path, &cp) {
-            eprintln!(
-                "incline-worker {}: checkpoint failed: {e:#}",
-                self.cfg.segment
+            tracing::warn!(segment = %self.cfg.segment, error = format!("{e:#}"), "checkpoint failed");
+        }
+    }
+
+    /// Whether to drop `s` as a resend ([`is_resend`]); counts and reports
+    /// runs of them.
+    fn drop_resend(&mut self, s: &RawSample) -> bool {
+        if is_resend(s, self.last_data_seq, self.last_data_t) {
+            self.resent_dropped += 1;
+            self.resent_run = Some(match self.resent_run {
+                None => (s.seq, s.seq, 1),
+                Some((a, b, n)) => (a.min(s.seq), b.max(s.seq), n + 1),
+            });
+            return true;
+        }
+        self.end_resend_run();
+        if !s.has(raw_flags::NO_DATA) && self.last_data_seq.is_some_and(|l| s.seq <= l) {
+            tracing::info!(
+                segment = %self.cfg.segment,
+                seq = s.seq,
+                last_seq = self.last_data_seq,
+                t = s.device_time_s,
+                last_t = self.last_data_t,
+                "raw sequence started again (new data, not a resend)"
             );
-            tracing::warn!(segment = %self.cfg.segment, error = %e, "checkpoint failed");
+        }
+        false
+    }
+
+    fn end_resend_run(&mut self) {
+        if let Some((first, last, n)) = self.resent_run.take() {
+            tracing::warn!(
+                segment = %self.cfg.segment,
+                dropped = n,
+                first_seq = first,
+                last_seq = last,
+                total = self.resent_dropped,
+                "dropped resent raw samples (already filtered)"
+            );
         }
     }
 
@@ -141,6 +225,20 @@ impl WorkerState {
         if self.resumed_pending {
             e.filter_flags |= filter_flags::RESUMED_FROM_CHECKPOINT;
             self.resumed_pending = false;
+        }
+        if self.cold_pending && !s.has(raw_flags::NO_DATA) {
+            // Samples came before this one that this worker never saw (a
+            // worker killed before its first checkpoint, restarted cold):
+            // the row after the gap says so.
+            if s.seq > 0 {
+                convert::mark_cold_restart(&mut e);
+                self.gaps += 1;
+            }
+            self.cold_pending = false;
+        }
+        if !s.has(raw_flags::NO_DATA) {
+            self.last_data_seq = Some(s.seq);
+            self.last_data_t = Some(s.device_time_s);
         }
         e.segment_id = self.cfg.segment_id;
         e.flags = s.flags;
@@ -213,22 +311,28 @@ pub fn run(station: &Station, cfg: WorkerConfig) -> anyhow::Result<()> {
     incline_ipc::install_termination_handler();
     let mut kalman = Kalman::new(&cfg.params, cfg.rate_hz).map_err(config_err)?;
     let mut resumed = false;
+    let mut last = (None, None);
     if let Some(path) = &cfg.checkpoint {
         match checkpoint::load(path) {
             Ok(Some(cp)) if cp.sensor == cfg.sensor => {
                 kalman.set_state(cp.state);
+                last = (cp.last_seq, cp.last_t.filter(|t| t.is_finite()));
                 resumed = true;
             }
-            Ok(Some(cp)) => eprintln!(
-                "incline-worker {}: checkpoint {} is of sensor {:?}, not {:?}; starting fresh",
-                cfg.segment,
-                path.display(),
-                cp.sensor,
-                cfg.sensor
+            Ok(Some(cp)) => tracing::warn!(
+                segment = %cfg.segment,
+                checkpoint = %path.display(),
+                of = %cp.sensor,
+                sensor = %cfg.sensor,
+                "the checkpoint is of another sensor; starting cold"
             ),
             Ok(None) => {}
             // A damaged checkpoint costs the calibration, not the segment.
-            Err(e) => eprintln!("incline-worker {}: {e:#}; starting fresh", cfg.segment),
+            Err(e) => tracing::warn!(
+                segment = %cfg.segment,
+                error = format!("{e:#}"),
+                "unusable checkpoint; starting cold"
+            ),
         }
     }
 
@@ -248,9 +352,14 @@ pub fn run(station: &Station, cfg: WorkerConfig) -> anyhow::Result<()> {
     let mut st = WorkerState {
         kalman,
         cfg,
-        last_seq: None,
+        last_seq: last.0,
+        last_data_seq: last.0,
+        last_data_t: last.1,
+        resent_dropped: 0,
+        resent_run: None,
         gaps: 0,
         resumed_pending: resumed,
+        cold_pending: !resumed,
         last_checkpoint_t: None,
         last: Estimate::default(),
         published: 0,
@@ -264,6 +373,9 @@ pub fn run(station: &Station, cfg: WorkerConfig) -> anyhow::Result<()> {
             match ev {
                 StreamEvent::Sample(s) => {
                     let recv = monotonic_ns();
+                    if st.drop_resend(s) {
+                        return Flow::Continue;
+                    }
                     let e = st.estimate(s, recv);
                     st.pending.push(e);
                     if st.pending.len() >= SEND_BATCH && !st.flush(&out) {
@@ -300,6 +412,7 @@ pub fn run(station: &Station, cfg: WorkerConfig) -> anyhow::Result<()> {
         });
         lp.run(&mut st).context("worker event loop")?
     };
+    st.end_resend_run();
     // Whatever the last wake-up left pending (a stop in mid-burst).
     if st.error.is_none() && st.flush(&out) {
         st.announce(&out);
@@ -311,5 +424,39 @@ pub fn run(station: &Station, cfg: WorkerConfig) -> anyhow::Result<()> {
     st.checkpoint();
     match exit {
         LoopExit::TerminationRequested | LoopExit::Stopped | LoopExit::StopRequested => Ok(()),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn raw(seq: u64, t: f64) -> RawSample {
+        RawSample {
+            seq,
+            device_time_s: t,
+            ..Default::default()
+        }
+    }
+
+    #[test]
+    fn resends_are_dropped_new_sequences_are_not() {
+        let (l, t) = (Some(1000), Some(10.0));
+        assert!(!is_resend(&raw(1001, 10.01), l, t), "the next sample");
+        assert!(is_resend(&raw(1000, 10.0), l, t), "the last one again");
+        assert!(is_resend(&raw(990, 9.9), l, t), "a few again");
+        // A fresh acquisition on a continuous time line: seq 0, time after.
+        assert!(!is_resend(&raw(0, 10.02), l, t));
+        // A NaN time is never "after": within the window it is a resend.
+        assert!(is_resend(&raw(999, f64::NAN), l, t));
+        // Far behind: a new sequence, not a resend.
+        let far = Some(RESEND_WINDOW + 5000);
+        assert!(!is_resend(&raw(0, 0.0), far, t));
+        assert!(is_resend(&raw(5001, 0.0), far, t));
+        // Nothing filtered yet; markers always pass.
+        assert!(!is_resend(&raw(0, 0.0), None, None));
+        let mut end = RawSample::end_of_stream(0, 10);
+        end.device_time_s = 0.0;
+        assert!(!is_resend(&end, l, t));
     }
 }

@@ -388,6 +388,19 @@ impl<'a, S> EventLoop<'a, S> {
                     .map_err(LoopError::Attach)?,
             );
         }
+        // With a heartbeat file (a supervised process), the loop wakes at
+        // least every BEAT_INTERVAL even when no stream has anything, so a
+        // healthy but idle process still beats (a stopped or stuck one
+        // does not).
+        let _beat_guard = if crate::heartbeat::enabled() {
+            Some(
+                waitset
+                    .attach_interval(crate::heartbeat::BEAT_INTERVAL)
+                    .map_err(LoopError::Attach)?,
+            )
+        } else {
+            None
+        };
         let stop_guard = match self.stop {
             Some(stop) => Some(
                 waitset
@@ -397,6 +410,7 @@ impl<'a, S> EventLoop<'a, S> {
             None => None,
         };
 
+        crate::heartbeat::beat();
         // Catch up on what arrived before the listeners were attached.
         for e in &mut self.entries {
             if e.watch.wake(state, false)? == Flow::Stop {
@@ -463,6 +477,7 @@ impl<'a, S> EventLoop<'a, S> {
             let result = waitset
                 .wait_and_process_once(on_wake)
                 .map_err(LoopError::Wait)?;
+            crate::heartbeat::beat();
             if let Some(after) = after_wake.as_mut() {
                 // Also on the way out: what a stopping callback sent is
                 // announced.

@@ -9,6 +9,9 @@
 //!   own the listener and drain events and samples together.
 //! * [`EventLoop`]: a WaitSet over the subscribers' listeners with deadlines,
 //!   a cross-thread [`StopSignal`] and SIGINT/SIGTERM handling; no polling.
+//! * [`heartbeat`]: the liveness report a process's loops give and its
+//!   supervisor reads; [`log`]: the `tracing` subscriber of the station's
+//!   processes (one line per event on stderr, with its fields).
 //! * [`cleanup_dead_nodes`], [`cleanup_station`], [`station_files`]: removing
 //!   what crashed processes and stopped stations leave behind.
 //!
@@ -19,6 +22,8 @@
 pub mod cleanup;
 pub mod clock;
 pub mod event_loop;
+pub mod heartbeat;
+pub mod log;
 pub mod station;
 pub mod stream;
 

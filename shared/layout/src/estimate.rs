@@ -32,6 +32,12 @@ pub mod filter_flags {
     /// The input sample carried no measurement (e.g. an end-of-stream
     /// marker); the estimate repeats the previous state.
     pub const NO_UPDATE: u32 = 1 << 6;
+    /// The worker started without a checkpoint (cold) and its stream had
+    /// samples before this one that it never filtered (`seq` > 0): the
+    /// first estimate after a cold restart, after a gap. The worker also
+    /// sets [`RESET`] and the filter's own gap-before bit on it (the
+    /// recording's `flags` column shows 4).
+    pub const COLD_RESTART: u32 = 1 << 7;
     /// All bits that `incline::Estimate/v1` defines.
     pub const ALL_V1: u32 = INITIALISING
         | QUASI_STATIC
@@ -39,7 +45,8 @@ pub mod filter_flags {
         | RESET
         | RESUMED_FROM_CHECKPOINT
         | NON_FINITE_REPAIRED
-        | NO_UPDATE;
+        | NO_UPDATE
+        | COLD_RESTART;
 }
 
 /// One output of a segment's filter (ALGORITHM.md), one per raw sample.
@@ -158,6 +165,7 @@ mod tests {
             filter_flags::RESUMED_FROM_CHECKPOINT,
             filter_flags::NON_FINITE_REPAIRED,
             filter_flags::NO_UPDATE,
+            filter_flags::COLD_RESTART,
         ];
         let mut seen = 0u32;
         for f in all {

@@ -68,6 +68,9 @@ pub struct StationMetrics {
     pub quasi_static_fraction: GaugeVec,
     /// Process restarts by the supervisor, per process.
     pub restarts_total: IntCounterVec,
+    /// Processes the supervisor killed as hung (no heartbeat for
+    /// `hang_timeout_s`), per process.
+    pub hangs_total: IntCounterVec,
     /// Last estimate's sequence number per segment (to spot stalls).
     pub last_seq: IntGaugeVec,
 }
@@ -141,6 +144,11 @@ impl StationMetrics {
             "Processes restarted by the supervisor.",
             &["process"],
         )?;
+        let hangs_total = counter(
+            "incline_hangs_total",
+            "Processes the supervisor killed as hung (no heartbeat for hang_timeout_s) and restarted.",
+            &["process"],
+        )?;
         let last_seq = IntGaugeVec::new(
             Opts::new(
                 "incline_last_sequence",
@@ -161,6 +169,7 @@ impl StationMetrics {
             offset_health_mg,
             quasi_static_fraction,
             restarts_total,
+            hangs_total,
             last_seq,
         })
     }

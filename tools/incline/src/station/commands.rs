@@ -26,6 +26,7 @@ fn restart_default() -> Restart {
         backoff_initial: Duration::from_millis(200),
         backoff_max: Duration::from_secs(5),
         stop_timeout: Duration::from_secs(5),
+        hang_timeout: Some(Duration::from_secs(5)),
     }
 }
 

@@ -40,6 +40,9 @@ pub struct RestartSection {
     pub backoff_max_s: f64,
     /// On stop, how long a process may take after SIGTERM before SIGKILL, s.
     pub stop_timeout_s: f64,
+    /// A process without a heartbeat for this long is hung: killed and
+    /// restarted, s (0: never).
+    pub hang_timeout_s: f64,
 }
 
 impl Default for RestartSection {
@@ -51,6 +54,7 @@ impl Default for RestartSection {
             backoff_initial_s: 0.2,
             backoff_max_s: 10.0,
             stop_timeout_s: 5.0,
+            hang_timeout_s: 5.0,
         }
     }
 }
@@ -169,6 +173,9 @@ pub struct Restart {
     pub backoff_max: std::time::Duration,
     /// SIGTERM to SIGKILL.
     pub stop_timeout: std::time::Duration,
+    /// Silence after which a process is hung (`None`: liveness not
+    /// watched).
+    pub hang_timeout: Option<std::time::Duration>,
 }
 
 /// A resolved sensor.
@@ -253,6 +260,24 @@ fn secs(key: &str, v: f64) -> Result<std::time::Duration> {
     Ok(std::time::Duration::from_secs_f64(v))
 }
 
+/// `restart.hang_timeout_s`: 0 turns liveness off; otherwise at least two
+/// heartbeat intervals, or a healthy idle process would be taken for hung.
+fn hang_timeout(v: f64) -> Result<Option<std::time::Duration>> {
+    let d = secs("restart.hang_timeout_s", v)?;
+    if d.is_zero() {
+        return Ok(None);
+    }
+    let min = 2 * incline_ipc::heartbeat::BEAT_INTERVAL;
+    if d < min {
+        bail!(
+            "`restart.hang_timeout_s` = {v}: must be 0 (liveness off) or at least {} s (a healthy process beats every {} s)",
+            min.as_secs_f64(),
+            incline_ipc::heartbeat::BEAT_INTERVAL.as_secs_f64()
+        );
+    }
+    Ok(Some(d))
+}
+
 impl StationFile {
     /// Parse a station file's text (errors name the key and line).
     pub fn parse(text: &str) -> Result<Self> {
@@ -297,6 +322,7 @@ impl StationFile {
             backoff_initial: secs("restart.backoff_initial_s", r.backoff_initial_s)?,
             backoff_max: secs("restart.backoff_max_s", r.backoff_max_s)?,
             stop_timeout: secs("restart.stop_timeout_s", r.stop_timeout_s)?,
+            hang_timeout: hang_timeout(r.hang_timeout_s)?,
         };
         if self.sensor.is_empty() {
             bail!("`sensor`: the station needs at least one [[sensor]]");

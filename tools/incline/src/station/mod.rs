@@ -2,4 +2,5 @@
 //! `incline bench pipeline`.
 pub mod commands;
 pub mod config;
+pub mod guard;
 pub mod supervisor;

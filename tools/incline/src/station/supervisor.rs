@@ -2,19 +2,40 @@
 //! starts every process of a station (publisher, one worker per segment,
 //! one acquisition per sensor; each the `incline` binary in that role, so
 //! one build carries the whole station), restarts one that dies per the
-//! restart policy with capped exponential backoff, and on SIGINT/SIGTERM
+//! restart policy with capped exponential backoff, kills and restarts one
+//! that hangs (no heartbeat for `hang_timeout_s`), and on SIGINT/SIGTERM
 //! stops them in data-flow order (acquisition, workers, publisher last, so
 //! it flushes everything) and removes the station's shared memory.
+//!
+//! One station per name and state folder ([`super::guard::StationLock`]);
+//! children die with it (parent-death signal); what an earlier, killed
+//! supervisor left is stopped and cleaned up first.
+//!
+//! Liveness: each child beats into `state_dir/run/<process>.heartbeat`
+//! (`incline_ipc::heartbeat`) from its loops, which wake at least every
+//! 0.5 s even when idle, so silence means stopped or stuck, not idle. A
+//! process blocked by the one it feeds (a worker whose estimates wait for a
+//! stopped publisher: the estimate stream has backpressure) is not blamed
+//! while that one is silent or restarting: the most downstream silent
+//! process is the hung one. A process that has not beaten yet is starting
+//! (reading its recording, opening its device) and not judged.
+//!
+//! Start-up: a child that cannot start writes its error to
+//! `state_dir/run/<process>.error`; a configuration error (exit 1) of a
+//! first start stops the station at once with that error as its last line
+//! (exit 1), as does a publisher that exits before it listens.
 //!
 //! It watches its children with `try_wait` every 50 ms: process supervision
 //! is not the data path (the data path is event-driven, in shared memory).
 
 use super::config::{Policy, SensorSource, StationConfig};
-use anyhow::{bail, Context, Result};
+use super::guard;
+use anyhow::{anyhow, Context, Result};
 use std::collections::{BTreeMap, VecDeque};
 use std::ffi::OsString;
+use std::os::unix::process::ExitStatusExt;
 use std::path::PathBuf;
-use std::process::{Child, Command, Stdio};
+use std::process::{Child, Command, ExitStatus, Stdio};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
@@ -48,6 +69,17 @@ enum ProcState {
     Failed,
 }
 
+impl ProcState {
+    fn label(self) -> &'static str {
+        match self {
+            ProcState::Running => "running",
+            ProcState::Waiting => "restarting",
+            ProcState::Done => "done",
+            ProcState::Failed => "failed",
+        }
+    }
+}
+
 struct Proc {
     name: String,
     role: Role,
@@ -61,6 +93,24 @@ struct Proc {
     cpu_s: f64,
     /// CPU time of the earlier incarnations, s.
     cpu_prev_s: f64,
+    /// Times it was killed as hung.
+    hangs: u64,
+    /// Its heartbeat file and the file it writes its fatal error to.
+    heartbeat: PathBuf,
+    fatal: PathBuf,
+    /// Last heartbeat of this incarnation (`CLOCK_MONOTONIC` ns); `None`
+    /// while it starts.
+    last_beat_ns: Option<u64>,
+    /// Silence before this moment does not count (it was blocked by a
+    /// silent process downstream).
+    excused_ns: u64,
+    /// The processes it feeds (indices), blamed first when both are silent.
+    downstream: Vec<usize>,
+    /// Start time of the running incarnation (`/proc/PID/stat`), recorded so
+    /// a later supervisor can tell it from a recycled pid.
+    start_ticks: Option<u64>,
+    /// Why it last ended, when not cleanly.
+    last_error: Option<String>,
 }
 
 /// What a run did.
@@ -68,6 +118,8 @@ struct Proc {
 pub struct RunReport {
     /// Restarts per process name.
     pub restarts: BTreeMap<String, u64>,
+    /// Times each process was killed as hung.
+    pub hangs: BTreeMap<String, u64>,
     /// Processes given up on (restart limit reached or configuration error).
     pub failed: Vec<String>,
     /// Shared-memory and iceoryx2 files of the station left after clean-up
@@ -123,20 +175,42 @@ pub fn latency_report_path(cfg: &StationConfig) -> PathBuf {
     cfg.state_dir.join("latency.json")
 }
 
+/// The supervisor's status file: `<state_dir>/status.json`.
+pub fn status_path(cfg: &StationConfig) -> PathBuf {
+    cfg.state_dir.join("status.json")
+}
+
+/// The folder of the children's heartbeat and error files.
+fn run_dir(cfg: &StationConfig) -> PathBuf {
+    cfg.state_dir.join("run")
+}
+
 /// The process table of a station.
 fn processes(cfg: &StationConfig) -> Vec<Proc> {
     let mut v = Vec::new();
-    let mk = |name: String, role: Role, args: Vec<OsString>| Proc {
-        name,
-        role,
-        args,
-        child: None,
-        state: ProcState::Waiting,
-        recent: VecDeque::new(),
-        restarts: 0,
-        next_start: Some(Instant::now()),
-        cpu_s: 0.0,
-        cpu_prev_s: 0.0,
+    let run = run_dir(cfg);
+    let mk = |name: String, role: Role, args: Vec<OsString>| {
+        let stem = name.replace('/', ".");
+        Proc {
+            heartbeat: run.join(format!("{stem}.heartbeat")),
+            fatal: run.join(format!("{stem}.error")),
+            name,
+            role,
+            args,
+            child: None,
+            state: ProcState::Waiting,
+            recent: VecDeque::new(),
+            restarts: 0,
+            next_start: Some(Instant::now()),
+            cpu_s: 0.0,
+            cpu_prev_s: 0.0,
+            hangs: 0,
+            last_beat_ns: None,
+            excused_ns: 0,
+            downstream: Vec::new(),
+            start_ticks: None,
+            last_error: None,
+        }
     };
     let mut pa: Vec<OsString> = vec!["--dir".into(), cfg.record_dir.clone().into()];
     for g in &cfg.segments {
@@ -150,7 +224,7 @@ fn processes(cfg: &StationConfig) -> Vec<Proc> {
         pa.push(m.to_string().into());
     }
     pa.push("--status-file".into());
-    pa.push(cfg.state_dir.join("status.json").into());
+    pa.push(status_path(cfg).into());
     pa.push("--latency-report".into());
     pa.push(latency_report_path(cfg).into());
     v.push(mk("publisher".into(), Role::Publisher, pa));
@@ -175,9 +249,12 @@ fn processes(cfg: &StationConfig) -> Vec<Proc> {
             a.push("--params".into());
             a.push(p.clone().into());
         }
-        v.push(mk(format!("worker/{}", g.name), Role::Worker, a));
+        let mut w = mk(format!("worker/{}", g.name), Role::Worker, a);
+        // Its estimates go to the publisher (index 0).
+        w.downstream = vec![0];
+        v.push(w);
     }
-    for g in &cfg.segments {
+    for (i, g) in cfg.segments.iter().enumerate() {
         let s = &cfg.sensors[g.sensor];
         let mut a: Vec<OsString> = vec![
             "--sensor".into(),
@@ -204,57 +281,276 @@ fn processes(cfg: &StationConfig) -> Vec<Proc> {
                 a.extend(["--wait-subscribers".into(), "1".into()]);
             }
         }
-        v.push(mk(format!("acquire/{}", s.name), Role::Acquire, a));
+        let mut q = mk(format!("acquire/{}", s.name), Role::Acquire, a);
+        // Its samples go to the segment's worker, and on to the publisher.
+        q.downstream = vec![1 + i, 0];
+        v.push(q);
     }
     v
 }
 
+/// `status.json`: per process its state, and a pid only while it runs.
 fn write_status(cfg: &StationConfig, procs: &[Proc]) {
     let restarts: BTreeMap<&str, u64> = procs
         .iter()
         .map(|p| (p.name.as_str(), p.restarts))
         .collect();
+    let hangs: BTreeMap<&str, u64> = procs.iter().map(|p| (p.name.as_str(), p.hangs)).collect();
     let pids: BTreeMap<&str, u32> = procs
         .iter()
         .filter_map(|p| p.child.as_ref().map(|c| (p.name.as_str(), c.id())))
         .collect();
+    let ticks: BTreeMap<&str, u64> = procs
+        .iter()
+        .filter(|p| p.child.is_some())
+        .filter_map(|p| p.start_ticks.map(|t| (p.name.as_str(), t)))
+        .collect();
+    let detail: serde_json::Map<String, serde_json::Value> = procs
+        .iter()
+        .map(|p| {
+            let mut o = serde_json::json!({
+                "role": p.role.subcommand(),
+                "state": p.state.label(),
+                "restarts": p.restarts,
+                "hangs": p.hangs,
+            });
+            if let Some(c) = &p.child {
+                o["pid"] = c.id().into();
+            }
+            if let Some(e) = &p.last_error {
+                o["last_error"] = e.clone().into();
+            }
+            (p.name.clone(), o)
+        })
+        .collect();
     let body = serde_json::json!({
         "restarts": restarts,
+        "hangs": hangs,
         "pids": pids,
+        "start_ticks": ticks,
+        "processes": detail,
         "supervisor_pid": std::process::id(),
     })
     .to_string();
-    let path = cfg.state_dir.join("status.json");
-    if incline_station::replace_file(&path, body.as_bytes(), false).is_err() {
-        eprintln!("incline: could not write {}", path.display());
+    let path = status_path(cfg);
+    if let Err(e) = incline_station::replace_file(&path, body.as_bytes(), false) {
+        tracing::warn!(path = %path.display(), error = format!("{e:#}"), "could not write the status file");
     }
+}
+
+/// Checks what the station needs before anything starts, each failure a
+/// configuration error naming its key: the folders exist (or are created)
+/// and take files, and the metrics address can be listened on.
+fn preflight(cfg: &StationConfig) -> Result<()> {
+    for (key, dir) in [
+        ("station.state_dir", &cfg.state_dir),
+        ("station.record_dir", &cfg.record_dir),
+    ] {
+        let check = || -> std::io::Result<()> {
+            std::fs::create_dir_all(dir)?;
+            let probe = dir.join(format!(".incline-write-test-{}", std::process::id()));
+            std::fs::write(&probe, b"")?;
+            std::fs::remove_file(&probe)
+        };
+        check().map_err(|e| {
+            incline_station::config_err(anyhow!(
+                "`{key}` = {}: cannot write there: {e}",
+                dir.display()
+            ))
+        })?;
+    }
+    if let Some(addr) = cfg.metrics.filter(|a| a.port() != 0) {
+        // Released at once; the publisher binds it next (a port taken in
+        // between still ends the start, with the publisher's error).
+        std::net::TcpListener::bind(addr).map_err(|e| {
+            incline_station::config_err(anyhow!(
+                "`station.metrics` = {addr}: cannot serve /metrics there: {e}"
+            ))
+        })?;
+    }
+    Ok(())
+}
+
+/// How a child ended, in words: its own error when it wrote one.
+fn describe_exit(p: &Proc, status: Option<ExitStatus>) -> String {
+    let how = match status {
+        Some(s) => match (s.code(), s.signal()) {
+            (Some(c), _) => format!("exited with code {c}"),
+            (None, Some(sig)) => format!("killed by signal {sig}"),
+            _ => "ended".to_string(),
+        },
+        None => "hung".to_string(),
+    };
+    match std::fs::read_to_string(&p.fatal) {
+        Ok(t) if !t.trim().is_empty() => format!("{how}: {}", t.trim()),
+        _ => how,
+    }
+}
+
+/// Stops everything started so far and removes the station's shared
+/// memory: for a start that failed.
+fn abort_start(procs: &mut [Proc], cfg: &StationConfig, station: &incline_ipc::Station) {
+    shutdown(procs, cfg);
+    let _ = incline_ipc::cleanup_station(station);
+    write_status(cfg, procs);
+}
+
+/// What to do about a process that ended (or was killed as hung).
+enum Ended {
+    /// Keep supervising.
+    Continue,
+    /// The replay is complete.
+    Complete,
+    /// Stop the station (a process given up on in a replay).
+    Stop,
+    /// The station cannot start: this error, as the last word.
+    StartFailed(anyhow::Error),
+}
+
+fn on_end(
+    p: &mut Proc,
+    status: Option<ExitStatus>,
+    cfg: &StationConfig,
+    opts: &RunOptions,
+    report: &mut RunReport,
+    now: Instant,
+) -> Ended {
+    let r = &cfg.restart;
+    let code = status.and_then(|s| s.code());
+    if code == Some(0) && (p.role != Role::Worker || r.policy != Policy::Always) {
+        p.state = ProcState::Done;
+        p.last_error = None;
+        tracing::info!(process = %p.name, role = p.role.subcommand(), "finished");
+        if p.role == Role::Publisher && opts.until_complete {
+            return Ended::Complete;
+        }
+        return Ended::Continue;
+    }
+    let why = describe_exit(p, status);
+    p.last_error = Some(why.clone());
+    let config_error = code == Some(incline_station::EXIT_CONFIG);
+    // A configuration error of a first start, before the process ever ran
+    // its loop: the station as configured cannot run.
+    if config_error && p.restarts == 0 && p.last_beat_ns.is_none() {
+        p.state = ProcState::Failed;
+        report.failed.push(p.name.clone());
+        return Ended::StartFailed(incline_station::config_err(anyhow!(
+            "{} could not start: {why}",
+            p.name
+        )));
+    }
+    let restart = match r.policy {
+        Policy::Never => false,
+        Policy::OnFailure => code != Some(0),
+        Policy::Always => true,
+    } && !config_error;
+    while p
+        .recent
+        .front()
+        .map(|t| now.duration_since(*t) > r.window)
+        .unwrap_or(false)
+    {
+        p.recent.pop_front();
+    }
+    if !restart || p.recent.len() as u32 >= r.max_restarts {
+        let verdict = if config_error {
+            "a configuration error: not restarted".to_string()
+        } else if restart {
+            format!(
+                "{} restarts within {:?}: giving up",
+                p.recent.len(),
+                r.window
+            )
+        } else {
+            "not restarted (policy)".to_string()
+        };
+        tracing::error!(process = %p.name, role = p.role.subcommand(), cause = %why, "{verdict}");
+        p.state = ProcState::Failed;
+        report.failed.push(p.name.clone());
+        if opts.until_complete {
+            return Ended::Stop;
+        }
+        return Ended::Continue;
+    }
+    let k = p.recent.len() as u32;
+    let delay = r
+        .backoff_initial
+        .saturating_mul(1u32 << k.min(16))
+        .min(r.backoff_max);
+    tracing::warn!(
+        process = %p.name,
+        role = p.role.subcommand(),
+        cause = %why,
+        delay_s = delay.as_secs_f64(),
+        "restarting"
+    );
+    p.recent.push_back(now);
+    p.restarts += 1;
+    p.next_start = Some(now + delay);
+    p.state = ProcState::Waiting;
+    Ended::Continue
 }
 
 /// Run a station until it is told to stop (or, with `until_complete`, until
 /// every recording has been consumed and written).
 pub fn run(cfg: &StationConfig, opts: &RunOptions) -> Result<RunReport> {
+    incline_ipc::log::init("incline");
     incline_ipc::install_termination_handler();
     let station = incline_ipc::Station::new(&cfg.name)
         .with_context(|| format!("station name {:?}", cfg.name))?;
-    // A previous run that crashed may have left dead nodes behind.
-    let _ = incline_ipc::cleanup_dead_nodes(&station);
+    std::fs::create_dir_all(&cfg.state_dir).map_err(|e| {
+        incline_station::config_err(anyhow!(
+            "`station.state_dir` = {}: cannot create it: {e}",
+            cfg.state_dir.display()
+        ))
+    })?;
+    // One station per name and state folder; held until this returns (or
+    // this process dies). First: a second station is told so, whatever
+    // else it would trip over (the metrics port of the first).
+    let lock = guard::StationLock::acquire(&station, &cfg.state_dir)?;
+    tracing::debug!(locks = ?lock.paths, "station locked");
+    preflight(cfg)?;
     std::fs::create_dir_all(cfg.state_dir.join("checkpoints"))
         .with_context(|| format!("creating {}", cfg.state_dir.display()))?;
-    std::fs::create_dir_all(&cfg.record_dir)
-        .with_context(|| format!("creating {}", cfg.record_dir.display()))?;
+    std::fs::create_dir_all(run_dir(cfg))
+        .with_context(|| format!("creating {}", run_dir(cfg).display()))?;
+    // What a killed supervisor left: its children, then the shared memory.
+    let reaped = guard::reap_stale(&station, &status_path(cfg), cfg.restart.stop_timeout);
+    let _ = incline_ipc::cleanup_dead_nodes(&station);
+    match incline_ipc::cleanup_station(&station) {
+        Ok(c) if c.dead_nodes_removed > 0 || !c.files_removed.is_empty() || !reaped.is_empty() => {
+            tracing::warn!(
+                station = %cfg.name,
+                stopped = reaped.len(),
+                dead_nodes = c.dead_nodes_removed,
+                files = c.files_removed.len(),
+                "cleaned up after an earlier run that did not stop cleanly"
+            );
+        }
+        Ok(_) => {}
+        // A node of this station that is not ours (an observer) is alive:
+        // its resources stay; only dead nodes were removed.
+        Err(e) => tracing::info!(error = %e, "station clean-up before the start"),
+    }
     let exe = exe()?;
     let mut procs = processes(cfg);
     write_status(cfg, &procs);
     let node = station
         .create_node("supervisor")
-        .context("creating the supervisor's node (is another station of this name running?)")?;
+        .context("creating the supervisor's node")?;
     let mut report = RunReport::default();
     let start = |p: &mut Proc| -> Result<()> {
+        incline_ipc::heartbeat::reset(&p.heartbeat)
+            .with_context(|| format!("creating {}", p.heartbeat.display()))?;
+        let _ = std::fs::remove_file(&p.fatal);
         let mut cmd = Command::new(&exe);
         cmd.arg(p.role.subcommand())
             .args(&p.args)
-            .stdin(Stdio::null());
+            .stdin(Stdio::null())
+            .env(incline_ipc::heartbeat::HEARTBEAT_ENV, &p.heartbeat)
+            .env(incline_station::cli::FATAL_FILE_ENV, &p.fatal);
         station.configure_command(&mut cmd);
+        guard::die_with_parent(&mut cmd);
         if opts.quiet_children {
             cmd.stderr(Stdio::null()).stdout(Stdio::null());
         } else {
@@ -263,10 +559,13 @@ pub fn run(cfg: &StationConfig, opts: &RunOptions) -> Result<RunReport> {
         let child = cmd
             .spawn()
             .with_context(|| format!("starting {} ({})", p.name, exe.display()))?;
+        p.start_ticks = guard::start_ticks(child.id());
         p.child = Some(child);
         p.cpu_prev_s = p.cpu_s;
         p.state = ProcState::Running;
         p.next_start = None;
+        p.last_beat_ns = None;
+        p.excused_ns = 0;
         Ok(())
     };
     // Start in data-flow order against the stream: the publisher first, so
@@ -281,34 +580,26 @@ pub fn run(cfg: &StationConfig, opts: &RunOptions) -> Result<RunReport> {
             }
         }
         for p in procs.iter_mut().filter(|p| p.role == role) {
-            start(p)?;
+            if let Err(e) = start(p) {
+                abort_start(&mut procs, cfg, &station);
+                return Err(e);
+            }
         }
         if role == Role::Publisher {
-            for g in &cfg.segments {
-                let ok = incline_station::wait_for_subscribers::<incline_layout::Estimate>(
-                    &node,
-                    &g.name,
-                    1,
-                    Duration::from_secs(20),
-                )?;
-                if !ok {
-                    shutdown(&mut procs, cfg);
-                    let _ = incline_ipc::cleanup_station(&station);
-                    bail!(
-                        "the publisher did not subscribe to segment {:?} within 20 s",
-                        g.name
-                    );
-                }
+            if let Err(e) = wait_for_publisher(&node, cfg, &mut procs) {
+                abort_start(&mut procs, cfg, &station);
+                return Err(e);
+            }
+            if incline_ipc::termination_requested() {
+                break;
             }
         }
     }
     write_status(cfg, &procs);
-    let r = &cfg.restart;
     let started_at = Instant::now();
-    let mut stop_reason = "stopped";
+    let mut failure: Option<anyhow::Error> = None;
     'main: loop {
         if incline_ipc::termination_requested() {
-            stop_reason = "termination requested";
             break;
         }
         if opts
@@ -320,97 +611,74 @@ pub fn run(cfg: &StationConfig, opts: &RunOptions) -> Result<RunReport> {
             break;
         }
         let now = Instant::now();
+        let now_ns = incline_ipc::monotonic_ns();
         let mut changed = false;
-        for p in procs.iter_mut() {
+        let healthy = liveness(&mut procs, cfg, now_ns);
+        for i in 0..procs.len() {
+            let downstream_ok = procs[i].downstream.iter().all(|&j| healthy[j]);
+            let p = &mut procs[i];
             match p.state {
                 ProcState::Running => {
                     let Some(child) = p.child.as_mut() else {
                         continue;
                     };
+                    let pid = child.id();
                     // The last reading before it exits is its CPU time.
-                    if let Some(c) = cpu_seconds(child.id()) {
+                    if let Some(c) = cpu_seconds(pid) {
                         p.cpu_s = p.cpu_prev_s + c;
                     }
                     let status = match child.try_wait() {
-                        Ok(Some(s)) => s,
-                        Ok(None) => continue,
+                        Ok(s) => s,
                         Err(e) => {
-                            eprintln!("incline: waiting for {}: {e}", p.name);
+                            tracing::warn!(process = %p.name, error = %e, "waiting for a child failed");
                             continue;
                         }
                     };
+                    let status = match status {
+                        Some(s) => Some(s),
+                        None => {
+                            let Some(silence) = hung(p, cfg, now_ns, downstream_ok) else {
+                                continue;
+                            };
+                            tracing::warn!(
+                                process = %p.name,
+                                role = p.role.subcommand(),
+                                pid,
+                                silence_s = silence.as_secs_f64(),
+                                hang_timeout_s = cfg.restart.hang_timeout.map(|d| d.as_secs_f64()),
+                                "no heartbeat: the process is hung; killing it (SIGKILL)"
+                            );
+                            if let Some(c) = p.child.as_mut() {
+                                let _ = c.kill();
+                                let _ = c.wait();
+                            }
+                            p.hangs += 1;
+                            let _ = std::fs::write(
+                                &p.fatal,
+                                format!("no heartbeat for {:.1} s", silence.as_secs_f64()),
+                            );
+                            None
+                        }
+                    };
                     p.child = None;
-                    let code = status.code();
-                    if code == Some(0) && (p.role != Role::Worker || r.policy != Policy::Always) {
-                        p.state = ProcState::Done;
-                        if p.role == Role::Publisher && opts.until_complete {
+                    changed = true;
+                    match on_end(p, status, cfg, opts, &mut report, now) {
+                        Ended::Continue => {}
+                        Ended::Complete => {
                             report.completed = true;
                             break 'main;
                         }
-                        continue;
-                    }
-                    let config_error = code == Some(incline_station::EXIT_CONFIG);
-                    let restart = match r.policy {
-                        Policy::Never => false,
-                        Policy::OnFailure => code != Some(0),
-                        Policy::Always => true,
-                    } && !config_error;
-                    while p
-                        .recent
-                        .front()
-                        .map(|t| now.duration_since(*t) > r.window)
-                        .unwrap_or(false)
-                    {
-                        p.recent.pop_front();
-                    }
-                    if !restart || p.recent.len() as u32 >= r.max_restarts {
-                        eprintln!(
-                            "incline: {} exited ({}); {}",
-                            p.name,
-                            code.map(|c| format!("code {c}"))
-                                .unwrap_or_else(|| "killed by a signal".into()),
-                            if config_error {
-                                "a configuration error: not restarted".to_string()
-                            } else if restart {
-                                format!(
-                                    "{} restarts within {:?}: giving up",
-                                    p.recent.len(),
-                                    r.window
-                                )
-                            } else {
-                                "not restarted (policy)".to_string()
-                            }
-                        );
-                        p.state = ProcState::Failed;
-                        report.failed.push(p.name.clone());
-                        if opts.until_complete {
-                            stop_reason = "a process failed";
+                        Ended::Stop => break 'main,
+                        Ended::StartFailed(e) => {
+                            failure = Some(e);
                             break 'main;
                         }
-                        continue;
                     }
-                    let k = p.recent.len() as u32;
-                    let delay = r
-                        .backoff_initial
-                        .saturating_mul(1u32 << k.min(16))
-                        .min(r.backoff_max);
-                    eprintln!(
-                        "incline: {} exited ({}); restarting in {:.1} s",
-                        p.name,
-                        code.map(|c| format!("code {c}"))
-                            .unwrap_or_else(|| "killed by a signal".into()),
-                        delay.as_secs_f64()
-                    );
-                    p.recent.push_back(now);
-                    p.restarts += 1;
-                    p.next_start = Some(now + delay);
-                    p.state = ProcState::Waiting;
-                    changed = true;
                 }
                 ProcState::Waiting => {
                     if p.next_start.map(|t| now >= t).unwrap_or(false) {
                         if let Err(e) = start(p) {
-                            eprintln!("incline: {e:#}");
+                            tracing::error!(process = %p.name, error = format!("{e:#}"), "cannot start");
                             p.state = ProcState::Failed;
                             report.failed.push(p.name.clone());
                         }
@@ -425,7 +693,6 @@ pub fn run(cfg: &StationConfig, opts: &RunOptions) -> Result<RunReport> {
         }
         std::thread::sleep(Duration::from_millis(50));
     }
-    let _ = stop_reason;
     if let Some(cb) = &opts.before_shutdown {
         cb();
     }
@@ -440,12 +707,112 @@ pub fn run(cfg: &StationConfig, opts: &RunOptions) -> Result<RunReport> {
     }
     shutdown(&mut procs, cfg);
     drop(node);
+    write_status(cfg, &procs);
     for p in &procs {
         report.restarts.insert(p.name.clone(), p.restarts);
+        report.hangs.insert(p.name.clone(), p.hangs);
     }
     let _ = incline_ipc::cleanup_station(&station);
     report.files_left = incline_ipc::station_files(&station).unwrap_or_default();
+    if let Some(e) = failure {
+        return Err(e);
+    }
     Ok(report)
+}
+
+/// Waits until the publisher listens on every segment's estimate stream; an
+/// error as soon as it exits (with its own cause), or after 20 s.
+fn wait_for_publisher(
+    node: &incline_ipc::IpcNode,
+    cfg: &StationConfig,
+    procs: &mut [Proc],
+) -> Result<()> {
+    let limit = Duration::from_secs(20);
+    let t0 = Instant::now();
+    let mut pending: Vec<&str> = cfg.segments.iter().map(|g| g.name.as_str()).collect();
+    loop {
+        let mut still = Vec::new();
+        for seg in pending {
+            if !incline_station::wait_for_subscribers::<incline_layout::Estimate>(
+                node,
+                seg,
+                1,
+                Duration::ZERO,
+            )? {
+                still.push(seg);
+            }
+        }
+        pending = still;
+        if pending.is_empty() || incline_ipc::termination_requested() {
+            return Ok(());
+        }
+        let Some(p) = procs.iter_mut().find(|p| p.role == Role::Publisher) else {
+            return Ok(());
+        };
+        if let Some(c) = p.child.as_mut() {
+            if let Ok(Some(status)) = c.try_wait() {
+                p.child = None;
+                p.state = ProcState::Failed;
+                let why = describe_exit(p, Some(status));
+                p.last_error = Some(why.clone());
+                let e = anyhow!("the publisher could not start: {why}");
+                return Err(if status.code() == Some(incline_station::EXIT_CONFIG) {
+                    incline_station::config_err(e)
+                } else {
+                    e
+                });
+            }
+        }
+        if t0.elapsed() >= limit {
+            return Err(anyhow!(
+                "the publisher did not subscribe to segment {:?} within {} s (it is still running; see its messages above)",
+                pending[0],
+                limit.as_secs()
+            ));
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
+}
+
+/// Reads every running process's heartbeat; returns, per process, whether
+/// it is healthy (running and beating within the hang timeout).
+fn liveness(procs: &mut [Proc], cfg: &StationConfig, now_ns: u64) -> Vec<bool> {
+    let limit = cfg.restart.hang_timeout;
+    procs
+        .iter_mut()
+        .map(|p| {
+            if p.state != ProcState::Running {
+                return false;
+            }
+            if let Ok(Some(t)) = incline_ipc::heartbeat::read(&p.heartbeat) {
+                p.last_beat_ns = Some(p.last_beat_ns.map_or(t, |l| l.max(t)));
+            }
+            match (p.last_beat_ns, limit) {
+                (None, _) => false,
+                (Some(_), None) => true,
+                (Some(t), Some(h)) => now_ns.saturating_sub(t) < h.as_nanos() as u64,
+            }
+        })
+        .collect()
+}
+
+/// The silence of a running process when it counts as hung: it has beaten
+/// before (it is past its start), has been silent for longer than the hang
+/// timeout, and what it feeds is healthy (otherwise it waits on that, and
+/// its silence from now on is what counts).
+fn hung(p: &mut Proc, cfg: &StationConfig, now_ns: u64, downstream_ok: bool) -> Option<Duration> {
+    let h = cfg.restart.hang_timeout?;
+    let beat = p.last_beat_ns?;
+    let since = beat.max(p.excused_ns);
+    let silence = Duration::from_nanos(now_ns.saturating_sub(since));
+    if silence <= h {
+        return None;
+    }
+    if !downstream_ok {
+        p.excused_ns = now_ns;
+        return None;
+    }
+    Some(Duration::from_nanos(now_ns.saturating_sub(beat)))
 }
 
 /// CPU time of a running process, s: the sum of its threads' scheduler
@@ -515,7 +882,7 @@ fn shutdown(procs: &mut [Proc], cfg: &StationConfig) {
                             std::thread::sleep(Duration::from_millis(10))
                         }
                         _ => {
-                            eprintln!("incline: {} ignored SIGTERM: killing it", p.name);
+                            tracing::warn!(process = %p.name, "ignored SIGTERM: killing it");
                             let _ = c.kill();
                             let _ = c.wait();
                             break;
