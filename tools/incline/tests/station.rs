@@ -104,7 +104,7 @@ fn bad_station_files_name_the_key() {
     let d = tmp("bad");
     simulate(&d, incline_sim::Segment::Trunk, "a", 5.0, [0.0; 3]);
     let good = "[station]\nname = \"ok\"\nstate_dir = \"s\"\nmetrics = \"off\"\n\n[[sensor]]\nname = \"dev\"\nkind = \"file\"\npath = \"input/a.csv\"\n\n[[segment]]\nname = \"trunk\"\nsensor = \"dev\"\n";
-    let cases: [(&str, &str, &str); 7] = [
+    let cases: [(&str, &str, &str); 8] = [
         ("name = \"ok\"", "name = \"Lab 1\"", "station.name"),
         ("kind = \"file\"", "kind = \"usb\"", "sensor[0].kind"),
         ("sensor = \"dev\"", "sensor = \"nope\"", "segment[0].sensor"),
@@ -127,6 +127,11 @@ fn bad_station_files_name_the_key() {
             "kind = \"file\"",
             "kind = \"file\"\nspeed = \"fast\"",
             "sensor[0].speed",
+        ),
+        (
+            "metrics = \"off\"\n",
+            "metrics = \"off\"\n[restart]\nhang_timeout_s = 0.2\n",
+            "restart.hang_timeout_s",
         ),
     ];
     for (from, to, key) in cases {
@@ -270,5 +275,360 @@ fn deploy_alert_rules_pass_promtool() {
         "{}{}",
         String::from_utf8_lossy(&o.stdout),
         String::from_utf8_lossy(&o.stderr)
+    );
+}
+
+/// Sets `[restart] hang_timeout_s` in a station file made by `write_station`.
+fn with_hang_timeout(st: &Path, secs: f64) {
+    let t = std::fs::read_to_string(st).unwrap();
+    let t = t.replace(
+        "backoff_initial_s = 0.1\n",
+        &format!("backoff_initial_s = 0.1\nhang_timeout_s = {secs}\n"),
+    );
+    assert!(t.contains("hang_timeout_s"));
+    std::fs::write(st, t).unwrap();
+}
+
+/// `incline run` to its end: (exit code, stderr), behind a watchdog.
+fn run_to_end(st: &Path, limit: Duration) -> (Option<i32>, String) {
+    let mut c = bin()
+        .arg("run")
+        .arg(st)
+        .stdin(std::process::Stdio::null())
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let t0 = std::time::Instant::now();
+    loop {
+        if let Some(s) = c.try_wait().unwrap() {
+            let mut err = String::new();
+            use std::io::Read;
+            c.stderr.take().unwrap().read_to_string(&mut err).unwrap();
+            return (s.code(), err);
+        }
+        if t0.elapsed() > limit {
+            let _ = c.kill();
+            panic!("watchdog: incline run did not end within {limit:?}");
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+fn last_line(s: &str) -> &str {
+    s.lines().rfind(|l| !l.trim().is_empty()).unwrap_or("")
+}
+
+#[test]
+fn a_second_station_of_the_same_name_or_state_dir_is_refused() {
+    let d = tmp("twice");
+    simulate(&d, incline_sim::Segment::Trunk, "t", 300.0, [0.0; 3]);
+    let name = unique("twice");
+    let st = write_station(&d, &name, free_port(), &[("trunk", "t")], "5");
+    let mut r = Running::start(&st, &d.join("state"), Duration::from_secs(120));
+    r.wait_for("the station's processes", |r| r.pids().len() == 3);
+    let first = r.pids();
+    let holder = r.supervisor_pid().to_string();
+    // Same name, another state folder and port: the shared memory is taken.
+    let other = d.join("other");
+    std::fs::create_dir_all(other.join("input")).unwrap();
+    std::fs::copy(d.join("input/t.csv"), other.join("input/t.csv")).unwrap();
+    let st2 = write_station(&other, &name, free_port(), &[("trunk", "t")], "5");
+    let (code, err) = run_to_end(&st2, Duration::from_secs(60));
+    assert_eq!(code, Some(1), "{err}");
+    let last = last_line(&err);
+    assert!(
+        last.contains("already in use by another station") && last.contains(&holder),
+        "{err}"
+    );
+    assert!(last.contains(&format!("{name:?}")), "{err}");
+    // Another name, the same state folder: refused too.
+    let t = std::fs::read_to_string(&st).unwrap().replace(
+        &format!("name = \"{name}\""),
+        &format!("name = \"{name}-b\""),
+    );
+    let st3 = d.join("same-state.toml");
+    std::fs::write(&st3, t).unwrap();
+    let (code, err) = run_to_end(&st3, Duration::from_secs(60));
+    assert_eq!(code, Some(1), "{err}");
+    assert!(
+        last_line(&err).contains("state_dir") && last_line(&err).contains(&holder),
+        "{err}"
+    );
+    // The first station did not notice.
+    assert_eq!(r.pids(), first);
+    assert!(!other.join("state/recordings/trunk.csv").exists());
+    let status = r.stop();
+    assert!(status.success());
+    let rec = rows(&d.join("state/recordings/trunk.csv"));
+    assert!(
+        rec.windows(2).all(|w| w[1][0] > w[0][0]),
+        "time not increasing"
+    );
+}
+
+#[test]
+fn a_killed_supervisor_takes_its_children_and_the_next_one_cleans_up() {
+    let d = tmp("orphans");
+    simulate(&d, incline_sim::Segment::Trunk, "t", 600.0, [0.0; 3]);
+    simulate(&d, incline_sim::Segment::Pelvis, "p", 600.0, [0.0; 3]);
+    let name = unique("orphans");
+    let st = write_station(
+        &d,
+        &name,
+        free_port(),
+        &[("trunk", "t"), ("pelvis", "p")],
+        "5",
+    );
+    let mut r = Running::start(&st, &d.join("state"), Duration::from_secs(120));
+    r.wait_for("the station's processes", |r| r.pids().len() == 5);
+    let rec = d.join("state/recordings/trunk.csv");
+    r.wait_for("rows", |_| rows(&rec).len() > 200);
+    let children = r.pids();
+    let killed = r.kill_supervisor();
+    assert!(!killed.success());
+    let t0 = std::time::Instant::now();
+    while children.iter().any(|&p| alive(p)) {
+        assert!(
+            t0.elapsed() < Duration::from_secs(10),
+            "watchdog: children of the killed supervisor still running: {:?}",
+            children.iter().filter(|&&p| alive(p)).collect::<Vec<_>>()
+        );
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    eprintln!(
+        "children gone {:.3} s after the supervisor's SIGKILL",
+        t0.elapsed().as_secs_f64()
+    );
+
+    // Again, with a worker stopped (SIGSTOP): its parent-death SIGTERM waits
+    // until it runs again, so it outlives the supervisor; the next one
+    // finds it (recorded in status.json, same start time) and kills it.
+    let mut r = Running::start(&st, &d.join("state"), Duration::from_secs(120));
+    r.wait_for("the station's processes again", |r| {
+        r.pids().len() == 5 && r.pids().iter().all(|p| !children.contains(p))
+    });
+    let before = rows(&rec).len();
+    r.wait_for("rows after the restart", |_| {
+        rows(&rec).len() > before + 100
+    });
+    let stuck = r.pid("worker/trunk").unwrap();
+    let children = r.pids();
+    signal(stuck, "STOP");
+    r.kill_supervisor();
+    let t0 = std::time::Instant::now();
+    while children.iter().any(|&p| p != stuck && alive(p)) {
+        assert!(
+            t0.elapsed() < Duration::from_secs(10),
+            "watchdog: children still running"
+        );
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    assert!(alive(stuck), "the stopped worker should still be there");
+    let station = incline_ipc::Station::new(&name).unwrap();
+    let mut r = Running::start(&st, &d.join("state"), Duration::from_secs(120));
+    r.wait_for("a new station", |r| {
+        r.pids().len() == 5 && !r.pids().contains(&stuck)
+    });
+    let t0 = std::time::Instant::now();
+    while alive(stuck) {
+        assert!(
+            t0.elapsed() < Duration::from_secs(20),
+            "watchdog: the stale worker was not stopped"
+        );
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    let before = rows(&rec).len();
+    r.wait_for("rows from the new station", |_| {
+        rows(&rec).len() > before + 100
+    });
+    let status = r.stop();
+    assert!(status.success(), "{status}");
+    assert_eq!(
+        incline_ipc::station_files(&station).unwrap(),
+        Vec::<PathBuf>::new()
+    );
+    let all = rows(&rec);
+    assert!(
+        all.windows(2).all(|w| w[1][0] > w[0][0]),
+        "time not increasing"
+    );
+}
+
+#[test]
+fn hung_worker_and_publisher_are_killed_and_restarted() {
+    let d = tmp("hang");
+    simulate(&d, incline_sim::Segment::Trunk, "t", 1200.0, [0.0; 3]);
+    let port = free_port();
+    let st = write_station(&d, &unique("hang"), port, &[("trunk", "t")], "5");
+    with_hang_timeout(&st, 2.0);
+    let log = d.join("run.log");
+    let mut r = Running::start_logged(&st, &d.join("state"), Duration::from_secs(180), &log);
+    let rec = d.join("state/recordings/trunk.csv");
+    r.wait_for("rows", |_| rows(&rec).len() > 100);
+    for process in ["worker/trunk", "publisher"] {
+        let pid = r.pid(process).unwrap();
+        signal(pid, "STOP");
+        let t0 = std::time::Instant::now();
+        r.wait_for("the hang's restart", |r| {
+            r.status()["hangs"][process].as_u64() == Some(1)
+                && r.pid(process).is_some_and(|p| p != pid)
+        });
+        eprintln!(
+            "{process}: SIGSTOP to a new process in {:.2} s (hang_timeout_s 2, backoff 0.1)",
+            t0.elapsed().as_secs_f64()
+        );
+        assert!(!alive(pid), "the hung {process} was not killed");
+        let before = rows(&rec).len();
+        r.wait_for("rows again", |_| rows(&rec).len() > before + 50);
+    }
+    // Nobody else was taken for hung: the worker waited on the stopped
+    // publisher (backpressure) and the acquisition paced itself.
+    let s = r.status();
+    assert_eq!(s["hangs"]["worker/trunk"].as_u64(), Some(1), "{s}");
+    assert_eq!(s["hangs"]["acquire/trunk-dev"].as_u64(), Some(0), "{s}");
+    assert_eq!(s["processes"]["publisher"]["state"], "running", "{s}");
+    let mut m = String::new();
+    r.wait_for("/metrics of the new publisher", |_| {
+        m = http_get(port, "/metrics").unwrap_or_default();
+        metric(&m, "incline_hangs_total{process=\"publisher\"}") == 1.0
+    });
+    assert_eq!(
+        metric(&m, "incline_hangs_total{process=\"worker/trunk\"}"),
+        1.0,
+        "{m}"
+    );
+    let status = r.stop();
+    assert!(status.success());
+    let text = std::fs::read_to_string(&log).unwrap();
+    let why = text
+        .lines()
+        .find(|l| l.contains("no heartbeat") && l.contains("process=worker/trunk"))
+        .unwrap_or_else(|| panic!("no log line for the hung worker:\n{text}"));
+    assert!(
+        why.contains("role=\"worker\"") && why.contains("silence_s=") && why.contains("pid="),
+        "{why}"
+    );
+    let all = rows(&rec);
+    assert!(
+        all.windows(2).all(|w| w[1][0] > w[0][0]),
+        "time not increasing"
+    );
+}
+
+#[test]
+fn a_worker_killed_before_its_first_checkpoint_flags_the_row_after_the_gap() {
+    let d = tmp("cold");
+    simulate(&d, incline_sim::Segment::Pelvis, "p", 120.0, [0.0; 3]);
+    let st = write_station(&d, &unique("cold"), free_port(), &[("pelvis", "p")], "5");
+    let mut r = Running::start(&st, &d.join("state"), Duration::from_secs(120));
+    let rec = d.join("state/recordings/pelvis.csv");
+    r.wait_for("10 s of data", |_| {
+        rows(&rec).last().is_some_and(|x| x[0] > 10.0)
+    });
+    // Checkpoints come every 60 s of data: none yet.
+    assert!(!d.join("state/checkpoints/pelvis.json").exists());
+    let pid = r.pid("worker/pelvis").unwrap();
+    signal(pid, "KILL");
+    r.wait_for("the worker's restart", |r| {
+        r.pid("worker/pelvis").is_some_and(|p| p != pid)
+    });
+    r.wait_for("the end of the recording", |_| {
+        rows(&rec).last().is_some_and(|x| x[0] > 119.0)
+    });
+    // The acquisition finished: it is listed as done, without a pid.
+    r.wait_for("the acquisition's end", |r| {
+        r.status()["processes"]["acquire/pelvis-dev"]["state"] == "done"
+    });
+    let s = r.status();
+    assert!(s["pids"].get("acquire/pelvis-dev").is_none(), "{s}");
+    assert!(
+        s["processes"]["acquire/pelvis-dev"].get("pid").is_none(),
+        "{s}"
+    );
+    let status = r.stop();
+    assert!(status.success());
+    let all = rows(&rec);
+    assert!(
+        all.windows(2).all(|w| w[1][0] > w[0][0]),
+        "time not increasing"
+    );
+    let after = all
+        .windows(2)
+        .position(|w| w[1][0] - w[0][0] > 0.05)
+        .map(|i| i + 1)
+        .expect("no gap in the recording");
+    let flags = all[after][16] as u32;
+    assert_eq!(
+        flags & 4,
+        4,
+        "the first row after the gap is not flagged: {:?}",
+        all[after]
+    );
+    // One flagged row for one gap: the filter's own flags elsewhere.
+    let flagged = all.iter().filter(|x| (x[16] as u32) & 4 != 0).count();
+    assert_eq!(flagged, 1, "rows flagged as after a gap");
+}
+
+/// A read-only tmpfs mounted for a test (root only), unmounted on drop.
+struct ReadOnlyMount(PathBuf);
+
+impl ReadOnlyMount {
+    fn new(at: &Path) -> Option<Self> {
+        std::fs::create_dir_all(at).unwrap();
+        let ok = Command::new("mount")
+            .args(["-t", "tmpfs", "-o", "ro,size=64k", "tmpfs"])
+            .arg(at)
+            .status()
+            .map(|s| s.success())
+            .unwrap_or(false);
+        ok.then(|| Self(at.to_path_buf()))
+    }
+}
+
+impl Drop for ReadOnlyMount {
+    fn drop(&mut self) {
+        let _ = Command::new("umount").arg(&self.0).status();
+    }
+}
+
+#[test]
+fn a_publisher_that_cannot_start_stops_the_station_with_its_cause() {
+    let d = tmp("nostart");
+    simulate(&d, incline_sim::Segment::Trunk, "t", 30.0, [0.0; 3]);
+    // The metrics port is taken.
+    let taken = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+    let port = taken.local_addr().unwrap().port();
+    let st = write_station(&d, &unique("nostart"), port, &[("trunk", "t")], "max");
+    let (code, err) = run_to_end(&st, Duration::from_secs(60));
+    assert_eq!(code, Some(1), "{err}");
+    assert!(
+        last_line(&err).contains("Address already in use")
+            && last_line(&err).contains("station.metrics"),
+        "{err}"
+    );
+    drop(taken);
+    // A read-only record_dir.
+    let ro = d.join("ro");
+    let Some(_mount) = ReadOnlyMount::new(&ro) else {
+        eprintln!("skipping the read-only part: cannot mount a read-only tmpfs here");
+        return;
+    };
+    let text = std::fs::read_to_string(&st)
+        .unwrap()
+        .replace(
+            &format!("127.0.0.1:{port}"),
+            &format!("127.0.0.1:{}", free_port()),
+        )
+        .replace(
+            "state_dir = \"state\"",
+            "state_dir = \"state\"\nrecord_dir = \"ro\"",
+        );
+    std::fs::write(&st, text).unwrap();
+    let (code, err) = run_to_end(&st, Duration::from_secs(60));
+    assert_eq!(code, Some(1), "{err}");
+    assert!(
+        last_line(&err).contains("Read-only") && last_line(&err).contains("station.record_dir"),
+        "{err}"
     );
 }

@@ -62,12 +62,23 @@ pub struct Running {
 
 impl Running {
     pub fn start(station: &Path, state: &Path, limit: Duration) -> Self {
+        Self::start_with(station, state, limit, Stdio::inherit())
+    }
+
+    /// As [`Running::start`], the supervisor's stderr (and its children's)
+    /// going to `log`.
+    pub fn start_logged(station: &Path, state: &Path, limit: Duration, log: &Path) -> Self {
+        let f = std::fs::File::create(log).unwrap();
+        Self::start_with(station, state, limit, Stdio::from(f))
+    }
+
+    fn start_with(station: &Path, state: &Path, limit: Duration, stderr: Stdio) -> Self {
         let child = bin()
             .arg("run")
             .arg(station)
             .stdin(Stdio::null())
             .stdout(Stdio::null())
-            .stderr(Stdio::inherit())
+            .stderr(stderr)
             .spawn()
             .unwrap();
         Self {
@@ -75,6 +86,32 @@ impl Running {
             state: state.to_path_buf(),
             deadline: Instant::now() + limit,
         }
+    }
+
+    /// The supervisor's pid.
+    pub fn supervisor_pid(&self) -> u32 {
+        self.child.as_ref().unwrap().id()
+    }
+
+    /// SIGKILL of the supervisor (its children are left to themselves);
+    /// the exit status.
+    pub fn kill_supervisor(&mut self) -> std::process::ExitStatus {
+        let mut c = self.child.take().unwrap();
+        signal(c.id(), "KILL");
+        c.wait().unwrap()
+    }
+
+    /// The pids of every live process in status.json.
+    pub fn pids(&self) -> Vec<u32> {
+        self.status()["pids"]
+            .as_object()
+            .map(|m| {
+                m.values()
+                    .filter_map(|v| v.as_u64())
+                    .map(|v| v as u32)
+                    .collect()
+            })
+            .unwrap_or_default()
     }
 
     pub fn status(&self) -> serde_json::Value {
