@@ -411,7 +411,7 @@ pub fn run(
         .with_context(|| format!("reading {}", transport.describe()))?
     {
         // Liveness (cheap; a clock read per 64 samples).
-        if seq % 64 == 0 {
+        if seq.is_multiple_of(64) {
             incline_ipc::heartbeat::beat();
         }
         // A live transport ends its stream itself on SIGTERM, after the

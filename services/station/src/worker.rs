@@ -75,7 +75,9 @@ pub fn is_resend(s: &RawSample, last_seq: Option<u64>, last_t: Option<f64>) -> b
     let (Some(seq), Some(t)) = (last_seq, last_t) else {
         return false;
     };
-    s.seq <= seq && seq - s.seq < RESEND_WINDOW && !(s.device_time_s > t)
+    // A NaN time is not after anything.
+    let after = s.device_time_s.partial_cmp(&t) == Some(std::cmp::Ordering::Greater);
+    s.seq <= seq && seq - s.seq < RESEND_WINDOW && !after
 }
 
 /// Everything a worker needs, resolved.

@@ -264,6 +264,9 @@ fn worker_resumes_from_its_checkpoint() {
             sensor: "s1".into(),
             rate_hz: 100.0,
             state: offline.state().clone(),
+            // As an earlier worker wrote it: no last seq.
+            last_seq: None,
+            last_t: None,
         },
     )
     .expect("save");
@@ -306,6 +309,16 @@ fn worker_resumes_from_its_checkpoint() {
                 ..r
             })
             .expect("publish");
+        }
+        // A restarted acquisition sends its last five again: dropped, not
+        // filtered twice.
+        for (seq, i) in (500..600).enumerate().skip(95) {
+            let r = incline_station::convert::raw_sample(1, i, &sample(i), 0);
+            raw.publish(RawSample {
+                seq: seq as u64,
+                ..r
+            })
+            .expect("publish again");
         }
         raw.publish(RawSample::end_of_stream(1, 100))
             .expect("publish end");
@@ -356,6 +369,8 @@ fn worker_resumes_from_its_checkpoint() {
     }
     let cp = checkpoint::load(&cp_path).expect("load").expect("written");
     assert_eq!(&cp.state, offline.state());
+    assert_eq!(cp.last_seq, Some(99));
+    assert_eq!(cp.last_t, Some(sample(599).t));
     drop(kids);
     assert_no_files(&station);
     drop(guard);

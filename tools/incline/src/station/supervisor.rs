@@ -614,9 +614,8 @@ pub fn run(cfg: &StationConfig, opts: &RunOptions) -> Result<RunReport> {
         let now_ns = incline_ipc::monotonic_ns();
         let mut changed = false;
         let healthy = liveness(&mut procs, cfg, now_ns);
-        for i in 0..procs.len() {
-            let downstream_ok = procs[i].downstream.iter().all(|&j| healthy[j]);
-            let p = &mut procs[i];
+        for p in procs.iter_mut() {
+            let downstream_ok = p.downstream.iter().all(|&j| healthy[j]);
             match p.state {
                 ProcState::Running => {
                     let Some(child) = p.child.as_mut() else {
