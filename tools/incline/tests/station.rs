@@ -608,6 +608,23 @@ fn a_publisher_that_cannot_start_stops_the_station_with_its_cause() {
         "{err}"
     );
     drop(taken);
+    // The publisher itself fails before it listens (its recording is a
+    // folder): its own error ends the start at once.
+    std::fs::create_dir_all(d.join("state/recordings/trunk.csv")).unwrap();
+    let text = std::fs::read_to_string(&st).unwrap().replace(
+        &format!("127.0.0.1:{port}"),
+        &format!("127.0.0.1:{}", free_port()),
+    );
+    std::fs::write(&st, &text).unwrap();
+    let (code, err) = run_to_end(&st, Duration::from_secs(60));
+    assert_eq!(code, Some(2), "{err}");
+    let last = last_line(&err);
+    assert!(
+        last.contains("publisher could not start") && last.contains("trunk.csv"),
+        "{err}"
+    );
+    assert!(!err.contains("did not subscribe"), "{err}");
+    std::fs::remove_dir(d.join("state/recordings/trunk.csv")).unwrap();
     // A read-only record_dir.
     let ro = d.join("ro");
     let Some(_mount) = ReadOnlyMount::new(&ro) else {

@@ -21,9 +21,10 @@
 //! (reading its recording, opening its device) and not judged.
 //!
 //! Start-up: a child that cannot start writes its error to
-//! `state_dir/run/<process>.error`; a configuration error (exit 1) of a
-//! first start stops the station at once with that error as its last line
-//! (exit 1), as does a publisher that exits before it listens.
+//! `state_dir/run/<process>.error`; a first start that fails before the
+//! process ran its loop (or a publisher that exits before it listens)
+//! stops the station at once with that error as its last line: exit 1 for
+//! a configuration error (the child's exit 1), 2 otherwise.
 //!
 //! It watches its children with `try_wait` every 50 ms: process supervision
 //! is not the data path (the data path is event-driven, in shared memory).
@@ -310,7 +311,11 @@ fn write_status(cfg: &StationConfig, procs: &[Proc]) {
         .map(|p| {
             let mut o = serde_json::json!({
                 "role": p.role.subcommand(),
-                "state": p.state.label(),
+                "state": if p.state == ProcState::Waiting && p.restarts == 0 {
+                    "starting"
+                } else {
+                    p.state.label()
+                },
                 "restarts": p.restarts,
                 "hangs": p.hangs,
             });
@@ -429,15 +434,18 @@ fn on_end(
     let why = describe_exit(p, status);
     p.last_error = Some(why.clone());
     let config_error = code == Some(incline_station::EXIT_CONFIG);
-    // A configuration error of a first start, before the process ever ran
-    // its loop: the station as configured cannot run.
-    if config_error && p.restarts == 0 && p.last_beat_ns.is_none() {
+    // A first start that failed before the process ever ran its loop (a
+    // hang needs a loop that ran): the station as configured cannot run.
+    // Its cause is the station's last word; a configuration error exits 1.
+    if status.is_some() && p.restarts == 0 && p.last_beat_ns.is_none() {
         p.state = ProcState::Failed;
         report.failed.push(p.name.clone());
-        return Ended::StartFailed(incline_station::config_err(anyhow!(
-            "{} could not start: {why}",
-            p.name
-        )));
+        let e = anyhow!("{} could not start: {why}", p.name);
+        return Ended::StartFailed(if config_error {
+            incline_station::config_err(e)
+        } else {
+            e
+        });
     }
     let restart = match r.policy {
         Policy::Never => false,
