@@ -36,3 +36,9 @@ groups:
           severity: page
         annotations:
           summary: "{{ $labels.process }} restarted more than 3 times in 15 minutes"
+      - alert: InclineProcessHung
+        expr: increase(incline_hangs_total[15m]) > 0
+        labels:
+          severity: warn
+        annotations:
+          summary: "{{ $labels.process }} stopped beating (hung) and was killed and restarted by the supervisor"

@@ -9,6 +9,11 @@
 //! callback registered for it. It returns when a callback says
 //! [`Flow::Stop`], a [`StopHandle`] is triggered from another thread, or the
 //! process receives SIGINT/SIGTERM.
+//!
+//! Liveness: every wake-up beats ([`crate::heartbeat::beat`]); in a
+//! process given a heartbeat file the loop also wakes every
+//! [`crate::heartbeat::BEAT_INTERVAL`] when nothing arrives, so an idle
+//! process still beats and a stopped or stuck one does not.
 
 use std::io::Write;
 use std::os::fd::AsRawFd;
