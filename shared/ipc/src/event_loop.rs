@@ -193,9 +193,14 @@ impl SynchronousMultiplexing for StopSignal {}
 
 trait Watch<S> {
     /// Drains the stream and calls the callback; `missed` when woken by the
-    /// deadline rather than an event.
-    fn wake(&mut self, state: &mut S, missed: bool) -> Result<Flow, DrainError>;
+    /// deadline rather than an event; with `beats`, beats every
+    /// [`BEAT_EVERY`] samples (a drain that a fast producer keeps fed can
+    /// last long).
+    fn wake(&mut self, state: &mut S, missed: bool, beats: bool) -> Result<Flow, DrainError>;
 }
+
+/// Samples handled between two beats within one drain.
+const BEAT_EVERY: u32 = 256;
 
 struct StreamWatch<'a, T: StreamPayload, S, F>
 where
@@ -210,8 +215,9 @@ impl<T: StreamPayload, S, F> Watch<S> for StreamWatch<'_, T, S, F>
 where
     F: FnMut(&mut S, StreamEvent<'_, T>) -> Flow,
 {
-    fn wake(&mut self, state: &mut S, missed: bool) -> Result<Flow, DrainError> {
+    fn wake(&mut self, state: &mut S, missed: bool, beats: bool) -> Result<Flow, DrainError> {
         let mut flow = Flow::Continue;
+        let mut n: u32 = 0;
         let mut merge = |f: Flow| {
             if f == Flow::Stop {
                 flow = Flow::Stop;
@@ -226,6 +232,10 @@ where
         // disconnected, died.
         let drained: Drained = self.subscriber.drain(|sample| {
             merge(callback(state, StreamEvent::Sample(sample)));
+            n = n.wrapping_add(1);
+            if beats && n.is_multiple_of(BEAT_EVERY) {
+                crate::heartbeat::beat();
+            }
         })?;
         for (n, ev) in [
             (drained.publishers_connected, PublisherEvent::Connected),
@@ -281,6 +291,7 @@ pub struct EventLoop<'a, S> {
     stop: Option<&'a StopSignal>,
     signal_handling: SignalHandlingMode,
     after_wake: Option<TickFn<'a, S>>,
+    beats: bool,
 }
 
 impl<S> Default for EventLoop<'_, S> {
@@ -298,6 +309,7 @@ impl<'a, S> EventLoop<'a, S> {
             stop: None,
             signal_handling: SignalHandlingMode::HandleTerminationRequests,
             after_wake: None,
+            beats: true,
         }
     }
 
@@ -317,6 +329,14 @@ impl<'a, S> EventLoop<'a, S> {
         } else {
             SignalHandlingMode::Disabled
         };
+        self
+    }
+
+    /// Whether this loop gives the process's heartbeat (default: yes). Turn
+    /// it off for a helper thread's loop (a converter, an observer): only
+    /// the process's main loop may vouch that the process works.
+    pub fn gives_heartbeat(&mut self, on: bool) -> &mut Self {
+        self.beats = on;
         self
     }
 
@@ -397,7 +417,8 @@ impl<'a, S> EventLoop<'a, S> {
         // least every BEAT_INTERVAL even when no stream has anything, so a
         // healthy but idle process still beats (a stopped or stuck one
         // does not).
-        let _beat_guard = if crate::heartbeat::enabled() {
+        let beats = self.beats && crate::heartbeat::enabled();
+        let _beat_guard = if beats {
             Some(
                 waitset
                     .attach_interval(crate::heartbeat::BEAT_INTERVAL)
@@ -415,10 +436,12 @@ impl<'a, S> EventLoop<'a, S> {
             None => None,
         };
 
-        crate::heartbeat::beat();
+        if beats {
+            crate::heartbeat::beat();
+        }
         // Catch up on what arrived before the listeners were attached.
         for e in &mut self.entries {
-            if e.watch.wake(state, false)? == Flow::Stop {
+            if e.watch.wake(state, false, beats)? == Flow::Stop {
                 return Ok(LoopExit::Stopped);
             }
         }
@@ -454,7 +477,7 @@ impl<'a, S> EventLoop<'a, S> {
                 for (e, g) in entries.iter_mut().zip(&stream_guards) {
                     let missed = id.has_missed_deadline(g);
                     if missed || id.has_event_from(g) {
-                        match e.watch.wake(state, missed) {
+                        match e.watch.wake(state, missed, beats) {
                             Ok(Flow::Continue) => {}
                             Ok(Flow::Stop) => {
                                 exit = Some(LoopExit::Stopped);
@@ -482,7 +505,9 @@ impl<'a, S> EventLoop<'a, S> {
             let result = waitset
                 .wait_and_process_once(on_wake)
                 .map_err(LoopError::Wait)?;
-            crate::heartbeat::beat();
+            if beats {
+                crate::heartbeat::beat();
+            }
             if let Some(after) = after_wake.as_mut() {
                 // Also on the way out: what a stopping callback sent is
                 // announced.
@@ -533,7 +558,8 @@ fn last_drain<S>(
     state: &mut S,
 ) -> Result<LoopExit, LoopError> {
     for e in entries.iter_mut() {
-        if e.watch.wake(state, false)? == Flow::Stop {
+        // Stopping: no heartbeat owed.
+        if e.watch.wake(state, false, false)? == Flow::Stop {
             break;
         }
     }

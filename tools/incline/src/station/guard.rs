@@ -96,7 +96,9 @@ impl StationLock {
 }
 
 /// Makes `cmd`'s child receive SIGTERM when this process dies (however it
-/// dies), and exit at once if it already has.
+/// dies), and exit at once if it already has. Linux sends the signal when
+/// the *thread* that forked the child ends: spawn from the thread that runs
+/// the supervisor for its whole life (as `supervisor::run` does).
 pub fn die_with_parent(cmd: &mut std::process::Command) {
     use std::os::unix::process::CommandExt;
     let parent = std::process::id() as libc::pid_t;
