@@ -649,3 +649,32 @@ fn a_publisher_that_cannot_start_stops_the_station_with_its_cause() {
         "{err}"
     );
 }
+
+#[test]
+fn a_busy_station_at_max_speed_is_not_taken_for_hung() {
+    let d = tmp("busy");
+    simulate(&d, incline_sim::Segment::Trunk, "t", 1500.0, [0.0; 3]);
+    simulate(&d, incline_sim::Segment::Pelvis, "p", 1500.0, [0.0; 3]);
+    let st = write_station(
+        &d,
+        &unique("busy"),
+        free_port(),
+        &[("trunk", "t"), ("pelvis", "p")],
+        "max",
+    );
+    // The shortest timeout allowed: long drains at full speed must beat.
+    with_hang_timeout(&st, 1.0);
+    let mut r = Running::start(&st, &d.join("state"), Duration::from_secs(240));
+    for seg in ["trunk", "pelvis"] {
+        let rec = d.join(format!("state/recordings/{seg}.csv"));
+        r.wait_for("the end of the recording", |_| {
+            rows(&rec).last().is_some_and(|x| x[0] > 1499.0)
+        });
+    }
+    let s = r.status();
+    for (p, n) in s["hangs"].as_object().unwrap() {
+        assert_eq!(n.as_u64(), Some(0), "{p} taken for hung: {s}");
+    }
+    let status = r.stop();
+    assert!(status.success());
+}
