@@ -58,3 +58,9 @@ groups:
           severity: page
         annotations:
           summary: "segment {{ $labels.segment }}: the recording cannot be written (disk full or I/O error); rows are counted as lost"
+      - alert: InclineProcessHung
+        expr: increase(incline_hangs_total[15m]) > 0
+        labels:
+          severity: warn
+        annotations:
+          summary: "{{ $labels.process }} stopped beating (hung) and was killed and restarted by the supervisor"

@@ -153,7 +153,9 @@ impl SegmentPosition {
             }
             return Admission::TimeNotIncreasing;
         }
-        let resumed = e.filter_flags & filter_flags::RESUMED_FROM_CHECKPOINT != 0;
+        let resumed = e.filter_flags
+            & (filter_flags::RESUMED_FROM_CHECKPOINT | filter_flags::COLD_RESTART)
+            != 0;
         let mut gap = e.flags & raw_flags::GAP_BEFORE != 0 || resumed;
         let mut lost = None;
         if let Some(ls) = self.last_seq {
