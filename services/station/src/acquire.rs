@@ -3,8 +3,8 @@
 //!
 //! Why: replay is acquisition with a file transport (DESIGN.md), so the same
 //! publishing path serves a recording and (later) a serial or HID device.
-//! [`FileTransport`] decodes a CSV or `.cwa` recording with
-//! `incline_devices`.
+//! [`FileTransport`] streams a CSV, `.cwa` or raw recording with
+//! `incline_devices::source` and can resume where it stopped.
 //!
 //! Pacing: [`Speed::Factor`] replays at N x real time by the samples' own
 //! times. [`Speed::Max`] goes as fast as the pipeline takes, losslessly:
@@ -15,10 +15,12 @@
 //! After the end-of-stream marker it waits for that marker's estimate, so
 //! its publisher stays until the worker has everything.
 
+use std::collections::VecDeque;
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
 use anyhow::Context;
+use incline_devices::source::{Position, Source};
 use incline_filter::Sample;
 use incline_ipc::{
     monotonic_ns, termination_requested, EstimateSubscriber, EventLoop, Flow, LoopExit,
@@ -26,6 +28,7 @@ use incline_ipc::{
 };
 use incline_layout::{raw_flags, RawSample};
 
+use crate::position::{FileIdentity, SourcePosition};
 use crate::{config_err, convert};
 
 /// At `--speed max`, samples sent per notification.
@@ -82,103 +85,136 @@ pub trait Transport {
     fn summary(&self) -> Option<String> {
         None
     }
+
+    /// The seq of the first sample this run publishes: the sample's index
+    /// in the sensor's stream (a resumed file source continues its
+    /// numbering; everything else starts at 0).
+    fn first_seq(&self) -> u64 {
+        0
+    }
+
+    /// Every sample before seq `next_seq` has been published (`flush`:
+    /// record it now, the run stops; `at_end`: the stream ended and all of
+    /// it is out). A resumable source records its position here (at most
+    /// every second unless flushed).
+    fn published(&mut self, next_seq: u64, flush: bool, at_end: bool) {
+        let _ = (next_seq, flush, at_end);
+    }
 }
 
-/// Replays a recording: CSV (`t,ax,ay,az[,wx,wy,wz]`), Axivity `.cwa`
-/// (decoded whole by `incline_devices`; the decoders are pure and fast) or
+/// Replays a recording: CSV (`t,ax,ay,az[,wx,wy,wz]`), Axivity `.cwa` or
 /// an incline raw recording of a live device (replayed through the same
-/// protocol code, [`crate::rawreplay`]).
+/// protocol code), recognised by content and streamed
+/// ([`incline_devices::source::Source`], the reader `incline estimate`
+/// uses): memory does not grow with the file.
+///
+/// With a position file ([`FileTransport::resumable`]) it continues where a
+/// previous run of the same sensor stopped ([`crate::position`]).
 #[derive(Debug)]
 pub struct FileTransport {
     path: PathBuf,
-    samples: Vec<TransportSample>,
-    pos: usize,
+    source: Source,
+    first_seq: u64,
+    done: bool,
+    resume: Option<Resume>,
+    /// Recent CSV row starts (every [`SNAP_EVERY`] samples), to seek to.
+    snaps: VecDeque<Position>,
 }
 
+#[derive(Debug)]
+struct Resume {
+    file: PathBuf,
+    pos: SourcePosition,
+    entry: usize,
+    last_write: Option<Instant>,
+}
+
+/// Samples between the CSV row starts a position may seek to.
+const SNAP_EVERY: u64 = 1024;
+
+/// How often the position is written at most.
+const POSITION_EVERY: Duration = Duration::from_secs(1);
+
 impl FileTransport {
-    /// Reads and decodes `path` (a raw recording or `.cwa` by content,
-    /// otherwise CSV). Unreadable or undecodable files are configuration
-    /// errors.
+    /// Opens `path` (a raw recording or `.cwa` by content, otherwise CSV)
+    /// from its start. Unreadable files and files that are no recording are
+    /// configuration errors.
     pub fn open(path: &Path) -> anyhow::Result<Self> {
-        let bytes = std::fs::read(path)
-            .with_context(|| format!("reading {}", path.display()))
-            .map_err(config_err)?;
-        let replayed = |s: Sample, i: usize| TransportSample {
-            sample: s,
-            flags: raw_flags::REPLAYED,
-            device_counter: i as u64,
-            temperature_c: None,
-            host_recv_ns: 0,
-        };
-        let samples = if incline_devices::rawrec::looks_like_raw_recording(&bytes) {
-            let r = crate::rawreplay::replay(&bytes)
-                .with_context(|| format!("replaying {}", path.display()))
-                .map_err(config_err)?;
-            eprintln!(
-                "incline-acquire: {}: raw recording, {} sessions, {} connections, {} samples, {} gaps; blocks: {}; rejected frames: {}",
-                path.display(),
-                r.sessions,
-                r.connections,
-                r.samples.len(),
-                r.gaps,
-                r.report,
-                r.rejections
-            );
-            for p in &r.problems {
-                eprintln!("incline-acquire: {}: {p}", path.display());
-            }
-            r.samples
-                .into_iter()
-                .map(|mut s| {
-                    s.flags |= raw_flags::REPLAYED;
-                    s.host_recv_ns = 0;
-                    s
-                })
-                .collect()
-        } else if path
-            .extension()
-            .is_some_and(|e| e.eq_ignore_ascii_case("cwa"))
-        {
-            incline_devices::cwa::decode(&bytes)
-                .with_context(|| format!("decoding {}", path.display()))
-                .map_err(config_err)?
-                .samples
-                .into_iter()
-                .enumerate()
-                .map(|(i, s)| replayed(s, i))
-                .collect()
-        } else {
-            let (samples, report) = incline_devices::csv::decode(&bytes)
-                .with_context(|| format!("decoding {}", path.display()))
-                .map_err(config_err)?;
-            if report.rows_skipped > 0 {
-                eprintln!(
-                    "incline-acquire: {}: skipped {} malformed rows",
-                    path.display(),
-                    report.rows_skipped
-                );
-            }
-            samples
-                .into_iter()
-                .enumerate()
-                .map(|(i, s)| replayed(s, i))
-                .collect()
-        };
+        let source = Source::open(path).map_err(config_err)?;
         Ok(Self {
             path: path.to_path_buf(),
-            samples,
-            pos: 0,
+            source,
+            first_seq: 0,
+            done: false,
+            resume: None,
+            snaps: VecDeque::new(),
         })
     }
 
-    /// Number of samples in the recording.
-    pub fn len(&self) -> usize {
-        self.samples.len()
+    /// Opens `path` and continues at the position recorded in
+    /// `position_file` for `sensor` (none: from the start; recorded at the
+    /// end: nothing left to replay; the file changed: from its start, with
+    /// a warning). The position is kept there as samples are published.
+    pub fn resumable(path: &Path, sensor: &str, position_file: &Path) -> anyhow::Result<Self> {
+        let mut t = Self::open(path)?;
+        let id = FileIdentity::of(path).map_err(config_err)?;
+        let mut pos = SourcePosition::load(position_file)
+            .map_err(config_err)?
+            .unwrap_or_else(|| SourcePosition::new(sensor));
+        let (entry, changed) = pos.plan(id);
+        if let Some(why) = changed {
+            tracing::warn!(sensor, file = %path.display(), "{why}");
+            eprintln!("incline-acquire {sensor}: {why}");
+        }
+        let f = pos.files[entry].clone();
+        t.first_seq = f.first_seq;
+        if f.complete {
+            tracing::info!(sensor, file = %path.display(), samples = f.next_index, "already replayed to its end (start over with --fresh)");
+            eprintln!(
+                "incline-acquire {sensor}: {}: already replayed to its end ({} samples; --fresh starts over)",
+                path.display(),
+                f.next_index
+            );
+            t.done = true;
+        } else if f.next_index > 0 {
+            if let Some([index, offset, line]) = f.seek {
+                if index <= f.next_index {
+                    t.source
+                        .skip_to(Position {
+                            index,
+                            csv_offset: offset,
+                            csv_line: line,
+                        })
+                        .map_err(config_err)?;
+                }
+            }
+            let skipped = t
+                .source
+                .skip_to(Position {
+                    index: f.next_index,
+                    ..Position::default()
+                })
+                .map_err(config_err)?;
+            let at = t.source.index();
+            tracing::info!(sensor, file = %path.display(), index = at, seq = f.first_seq + at, skipped, "resuming");
+            eprintln!(
+                "incline-acquire {sensor}: {}: resuming at sample {at} (seq {})",
+                path.display(),
+                f.first_seq + at
+            );
+        }
+        t.resume = Some(Resume {
+            file: position_file.to_path_buf(),
+            pos,
+            entry,
+            last_write: None,
+        });
+        Ok(t)
     }
 
-    /// True for a recording without samples.
-    pub fn is_empty(&self) -> bool {
-        self.samples.is_empty()
+    /// Samples handed out so far (with those skipped when resuming).
+    pub fn index(&self) -> u64 {
+        self.source.index()
     }
 }
 
@@ -188,11 +224,66 @@ impl Transport for FileTransport {
     }
 
     fn next_sample(&mut self) -> anyhow::Result<Option<TransportSample>> {
-        let Some(s) = self.samples.get(self.pos) else {
+        if self.done {
+            return Ok(None);
+        }
+        if self.source.index() % SNAP_EVERY == 0 {
+            let p = self.source.position();
+            if p.csv_offset > 0 {
+                if self.snaps.len() >= 8 {
+                    self.snaps.pop_front();
+                }
+                self.snaps.push_back(p);
+            }
+        }
+        let Some(m) = self.source.next_sample()? else {
+            self.done = true;
             return Ok(None);
         };
-        self.pos += 1;
-        Ok(Some(*s))
+        let mut t = crate::live::transport_sample(m);
+        t.flags |= raw_flags::REPLAYED;
+        t.host_recv_ns = 0;
+        Ok(Some(t))
+    }
+
+    fn first_seq(&self) -> u64 {
+        self.first_seq + self.source.index()
+    }
+
+    fn published(&mut self, next_seq: u64, flush: bool, at_end: bool) {
+        let Some(r) = &mut self.resume else {
+            return;
+        };
+        if !flush && r.last_write.is_some_and(|w| w.elapsed() < POSITION_EVERY) {
+            return;
+        }
+        let Some(f) = r.pos.files.get_mut(r.entry) else {
+            return;
+        };
+        let index = next_seq.saturating_sub(f.first_seq);
+        f.next_index = index;
+        f.complete = at_end && self.done && index == self.source.index();
+        f.seek = self
+            .snaps
+            .iter()
+            .rev()
+            .find(|p| p.index <= index)
+            .map(|p| [p.index, p.csv_offset, p.csv_line]);
+        r.pos.next_seq = next_seq;
+        r.last_write = Some(Instant::now());
+        if let Err(e) = r.pos.save(&r.file) {
+            tracing::warn!(file = %r.file.display(), error = %format!("{e:#}"), "source position not written");
+            eprintln!("incline-acquire: source position not written: {e:#}");
+        }
+    }
+
+    fn summary(&self) -> Option<String> {
+        let mut s = self.source.summary();
+        for p in self.source.problems() {
+            s.push_str("; ");
+            s.push_str(&p);
+        }
+        Some(s)
     }
 }
 
@@ -371,7 +462,11 @@ pub fn run(
     };
     let start = Instant::now();
     let mut t0: Option<f64> = None;
-    let mut seq: u64 = 0;
+    // seq is the sample's index in the sensor's stream: a resumed source
+    // continues its numbering.
+    let first_seq = transport.first_seq();
+    let mut seq: u64 = first_seq;
+    acks.sent = seq;
     let publish = |raw: RawSample| {
         publisher
             .publish_with(raw, |r| r.acq_send_ns = monotonic_ns())
@@ -415,6 +510,7 @@ pub fn run(
         // published too, so the raw recording and the estimates agree.
         if termination_requested() && !live {
             report.elapsed_s = start.elapsed().as_secs_f64();
+            transport.published(seq - batch.len() as u64, true, false);
             return Ok(report);
         }
         let speed = if live { Speed::Factor(1.0) } else { cfg.speed };
@@ -435,7 +531,7 @@ pub fn run(
             Speed::Factor(_) => {}
             Speed::Max => {
                 if let Some(sub) = &ack {
-                    if seq >= ACK_WINDOW {
+                    if seq - first_seq >= ACK_WINDOW {
                         let need = seq - ACK_WINDOW;
                         if acks.acked.is_none_or(|a| a < need) {
                             announce(&mut batch, &mut unannounced)?;
@@ -443,6 +539,7 @@ pub fn run(
                         if acks.acked.is_none_or(|a| a < need)
                             && !wait_for_ack(sub, &mut acks, seq - ACK_WINDOW / 2)?
                         {
+                            transport.published(seq, true, false);
                             if termination_requested() {
                                 return Ok(report);
                             }
@@ -480,11 +577,13 @@ pub fn run(
         seq += 1;
         acks.sent = seq;
         report.samples += 1;
+        transport.published(seq - batch.len() as u64, false, false);
     }
     announce(&mut batch, &mut unannounced)?;
     let mut end = RawSample::end_of_stream(cfg.sensor_id, seq);
     end.host_recv_ns = monotonic_ns();
     publish(end)?;
+    transport.published(seq, true, true);
     acks.sent = seq + 1;
     report.ended = true;
     report.elapsed_s = start.elapsed().as_secs_f64();

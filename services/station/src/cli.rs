@@ -47,9 +47,15 @@ pub struct AcquireArgs {
     /// Station-wide sensor number.
     #[arg(long, default_value_t = 0)]
     pub sensor_id: u32,
-    /// Source: a recording (CSV `t,ax,ay,az[,wx,wy,wz]` or Axivity `.cwa`).
+    /// Source: a recording (CSV `t,ax,ay,az[,wx,wy,wz]`, Axivity `.cwa` or
+    /// an incline raw recording, recognised by content).
     #[arg(long, group = "source", required_unless_present_any = ["serial", "hid"])]
     pub file: Option<PathBuf>,
+    /// With --file: keep the replay's position in this file (JSON, written
+    /// at most every second and at the end) and continue from it when
+    /// started again (`state_dir/sources/<sensor>.json` under a station).
+    #[arg(long, value_name = "PATH", requires = "file")]
+    pub position: Option<PathBuf>,
     /// Source: a serial port (prefer /dev/serial/by-id/... names), decoded
     /// with `--protocol`.
     #[arg(long, group = "source")]
@@ -206,7 +212,10 @@ pub fn transport_from_args(args: &AcquireArgs) -> anyhow::Result<Box<dyn acquire
         c
     };
     if let Some(file) = &args.file {
-        return Ok(Box::new(FileTransport::open(file)?));
+        return Ok(match &args.position {
+            Some(p) => Box::new(FileTransport::resumable(file, &args.sensor, p)?),
+            None => Box::new(FileTransport::open(file)?),
+        });
     }
     if let Some(port) = &args.serial {
         let kind = args.protocol.ok_or_else(|| {

@@ -28,7 +28,7 @@ pub mod cli;
 pub mod convert;
 pub mod hid;
 pub mod live;
-pub mod rawreplay;
+pub mod position;
 pub mod rawsink;
 pub mod recorder;
 pub mod serial;

@@ -17,7 +17,7 @@ use std::time::{Duration, Instant};
 
 use incline_devices::protocols::ProtocolSettings;
 use incline_devices::stream::{DeviceSample, LinkState, Protocol, Rejections};
-use incline_filter::Sample;
+use incline_devices::timeline::{MappedSample, SampleMapper};
 use incline_ipc::{monotonic_ns, termination_requested};
 use incline_layout::raw_flags;
 
@@ -113,99 +113,6 @@ pub struct LiveStats {
     pub rejections: Rejections,
 }
 
-/// Maps device time onto one continuous station timeline: the first
-/// connection keeps the device's own time; after a reconnection or a device
-/// restart (device time going back), the timeline continues from the last
-/// sample plus the host time that passed. A device without a clock gets
-/// host time since its first sample.
-#[derive(Debug, Clone, Default)]
-struct Timeline {
-    offset: f64,
-    last_t: Option<f64>,
-    last_host_s: Option<f64>,
-    reanchor: bool,
-    host_zero_s: Option<f64>,
-}
-
-impl Timeline {
-    fn map(&mut self, device_t: Option<f64>, host_s: f64) -> f64 {
-        let host_zero = *self.host_zero_s.get_or_insert(host_s);
-        let dev = match device_t {
-            Some(t) if t.is_finite() => t,
-            _ => host_s - host_zero,
-        };
-        if let (Some(last), Some(last_host)) = (self.last_t, self.last_host_s) {
-            let went_back = dev + self.offset < last - 1e-9;
-            if self.reanchor || went_back {
-                let elapsed = host_s - last_host;
-                self.offset = last + elapsed.max(1e-3) - dev;
-            }
-        }
-        self.reanchor = false;
-        let t = dev + self.offset;
-        self.last_t = Some(t);
-        self.last_host_s = Some(host_s);
-        t
-    }
-}
-
-/// Turns decoded device samples into acquisition samples: the timeline,
-/// and the gap flags (from the device counter, and for the first sample
-/// after a lost connection). Live acquisition and the replay of its raw
-/// recording share it, so both give the filter the same samples.
-#[derive(Debug, Clone, Default)]
-pub struct SampleMapper {
-    timeline: Timeline,
-    outage_pending: bool,
-    /// Samples delivered.
-    pub samples: u64,
-    /// Gaps flagged (counter jumps and outages).
-    pub gaps: u64,
-    /// Decoded samples without acceleration (dropped).
-    pub without_acceleration: u64,
-}
-
-impl SampleMapper {
-    /// A mapper for a new source.
-    pub fn new() -> Self {
-        Self::default()
-    }
-
-    /// The connection was lost: the next sample is flagged as after a gap
-    /// and the timeline re-anchored on host time.
-    pub fn connection_lost(&mut self) {
-        self.outage_pending = true;
-        self.timeline.reanchor = true;
-    }
-
-    /// The acquisition sample for `d`, whose bytes arrived at host time
-    /// `host_ns` (monotonic); `None` for a sample without acceleration.
-    pub fn convert(&mut self, d: &DeviceSample, host_ns: u64) -> Option<TransportSample> {
-        let Some(acc) = d.acc else {
-            self.without_acceleration += 1;
-            return None;
-        };
-        let t = self.timeline.map(d.device_time_s, host_ns as f64 * 1e-9);
-        let mut flags = 0;
-        if d.missing_before > 0 || self.outage_pending {
-            flags |= raw_flags::GAP_BEFORE;
-            self.gaps += 1;
-            self.outage_pending = false;
-        }
-        if d.corrupt_before {
-            flags |= raw_flags::CORRUPT_SKIPPED_BEFORE;
-        }
-        self.samples += 1;
-        Some(TransportSample {
-            sample: Sample { t, acc, gyr: d.gyr },
-            flags,
-            device_counter: d.counter,
-            temperature_c: d.temperature_c,
-            host_recv_ns: host_ns,
-        })
-    }
-}
-
 /// A device reached through a [`Link`] and decoded by its protocol, as an
 /// acquisition [`Transport`].
 pub struct LiveTransport<L: Link> {
@@ -218,6 +125,12 @@ pub struct LiveTransport<L: Link> {
     open_error_reported: bool,
     last_data: Instant,
     queue: VecDeque<(DeviceSample, u64)>,
+    /// Samples already mapped (those flushed at a disconnection).
+    ready: VecDeque<TransportSample>,
+    /// Host time of the last bytes read (for samples flushed later).
+    last_recv_ns: u64,
+    /// The decoder was flushed at the end of the stream.
+    flushed: bool,
     decoded: Vec<DeviceSample>,
     to_device: Vec<u8>,
     buf: Vec<u8>,
@@ -252,6 +165,9 @@ impl<L: Link> LiveTransport<L> {
             open_error_reported: false,
             last_data: now,
             queue: VecDeque::new(),
+            ready: VecDeque::new(),
+            last_recv_ns: 0,
+            flushed: false,
             decoded: Vec::new(),
             to_device: Vec::new(),
             buf: vec![0u8; 4096],
@@ -389,7 +305,25 @@ impl<L: Link> LiveTransport<L> {
         self.link.close();
         self.connected = false;
         self.stats.disconnects += 1;
-        if let Some(p) = self.protocol.take() {
+        if let Some(mut p) = self.protocol.take() {
+            // What the decoder still holds back (a last complete frame it
+            // would confirm with the next byte) is delivered, as a replay of
+            // the raw recording does at the `Disconnected` block.
+            // Mapped now, before the outage is noted (the next sample is
+            // the one after the gap).
+            p.finish(&mut self.decoded);
+            let flushed: Vec<DeviceSample> = self.decoded.drain(..).collect();
+            let recv = self.last_recv_ns;
+            while let Some((d, r)) = self.queue.pop_front() {
+                if let Some(t) = self.convert(d, r) {
+                    self.ready.push_back(t);
+                }
+            }
+            for d in flushed {
+                if let Some(t) = self.convert(d, recv) {
+                    self.ready.push_back(t);
+                }
+            }
             self.stats.rejections.merge(p.rejections());
         }
         self.mapper.connection_lost();
@@ -414,6 +348,7 @@ impl<L: Link> LiveTransport<L> {
         match outcome {
             ReadOutcome::Data(n) => {
                 let recv_ns = monotonic_ns();
+                self.last_recv_ns = recv_ns;
                 let data = buf.get(..n).unwrap_or(&[]);
                 self.record_at(BlockKind::FromDevice, recv_ns, data);
                 self.last_data = Instant::now();
@@ -477,7 +412,7 @@ impl<L: Link> LiveTransport<L> {
     }
 
     fn convert(&mut self, d: DeviceSample, recv_ns: u64) -> Option<TransportSample> {
-        let s = self.mapper.convert(&d, recv_ns);
+        let s = self.mapper.convert(&d, recv_ns).map(transport_sample);
         if s.is_none() && self.mapper.without_acceleration == 1 {
             let advice = self
                 .protocol
@@ -509,12 +444,27 @@ impl<L: Link> Transport for LiveTransport<L> {
 
     fn next_sample(&mut self) -> anyhow::Result<Option<TransportSample>> {
         loop {
+            if let Some(t) = self.ready.pop_front() {
+                return Ok(Some(t));
+            }
             while let Some((d, recv)) = self.queue.pop_front() {
                 if let Some(s) = self.convert(d, recv) {
                     return Ok(Some(s));
                 }
             }
             if termination_requested() {
+                // The end of the stream: what the decoder holds back is
+                // delivered first (as at the end of a replayed raw file).
+                if let Some(p) = &mut self.protocol {
+                    if !self.flushed {
+                        self.flushed = true;
+                        p.finish(&mut self.decoded);
+                        for s in self.decoded.drain(..) {
+                            self.queue.push_back((s, self.last_recv_ns));
+                        }
+                        continue;
+                    }
+                }
                 if let Some(sink) = &mut self.sink {
                     let _ = sink.sync();
                 }
@@ -534,27 +484,20 @@ impl<L: Link> Drop for LiveTransport<L> {
     }
 }
 
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn timeline_keeps_device_time_then_continues_after_a_restart() {
-        let mut tl = Timeline::default();
-        assert_eq!(tl.map(Some(10.0), 100.0), 10.0);
-        assert_eq!(tl.map(Some(10.01), 100.01), 10.01);
-        // The device restarted: its clock is back at 0, 2 s of host time later.
-        let t = tl.map(Some(0.0), 102.01);
-        assert!((t - 12.01).abs() < 1e-9, "{t}");
-        let t2 = tl.map(Some(0.01), 102.02);
-        assert!((t2 - 12.02).abs() < 1e-9, "{t2}");
-        // A reconnection re-anchors even when the clock kept running.
-        tl.reanchor = true;
-        let t3 = tl.map(Some(5.0), 103.02);
-        assert!((t3 - 13.02).abs() < 1e-9, "{t3}");
-        // Without a device clock: host time from the first sample.
-        let mut h = Timeline::default();
-        assert_eq!(h.map(None, 50.0), 0.0);
-        assert!((h.map(None, 50.5) - 0.5).abs() < 1e-12);
+/// The acquisition sample of a mapped device sample.
+pub fn transport_sample(m: MappedSample) -> TransportSample {
+    let mut flags = 0;
+    if m.gap_before {
+        flags |= raw_flags::GAP_BEFORE;
+    }
+    if m.corrupt_before {
+        flags |= raw_flags::CORRUPT_SKIPPED_BEFORE;
+    }
+    TransportSample {
+        sample: m.sample,
+        flags,
+        device_counter: m.device_counter,
+        temperature_c: m.temperature_c,
+        host_recv_ns: m.host_ns,
     }
 }

@@ -207,6 +207,8 @@ pub struct CsvReader<R> {
     slot_of_column: Vec<Option<u8>>,
     buf: Vec<u8>,
     line: u64,
+    /// Bytes consumed (the header and the rows read).
+    offset: u64,
     done: bool,
     report: CsvReport,
 }
@@ -218,12 +220,14 @@ impl<R: BufRead> CsvReader<R> {
         let mut buf = Vec::new();
         let mut line = 0u64;
         let mut blank_lines = 0u64;
+        let mut offset = 0u64;
         let columns = loop {
             buf.clear();
             if reader.read_until(b'\n', &mut buf)? == 0 {
                 return Err(CsvHeaderError::Empty);
             }
             line += 1;
+            offset += buf.len() as u64;
             let text =
                 std::str::from_utf8(trim_line_end(&buf)).map_err(|_| CsvHeaderError::NotUtf8)?;
             let text = match line {
@@ -256,6 +260,7 @@ impl<R: BufRead> CsvReader<R> {
             slot_of_column,
             buf,
             line,
+            offset,
             done: false,
             report: CsvReport {
                 columns,
@@ -275,6 +280,31 @@ impl<R: BufRead> CsvReader<R> {
     /// What has been read so far.
     pub fn report(&self) -> &CsvReport {
         &self.report
+    }
+
+    /// Bytes consumed so far: the offset of the next line.
+    pub fn offset(&self) -> u64 {
+        self.offset
+    }
+
+    /// Lines read so far (the header included).
+    pub fn line(&self) -> u64 {
+        self.line
+    }
+
+    /// Continues at byte `offset`, a line start that [`CsvReader::offset`]
+    /// gave for this file after `line` lines and `rows` rows (counted as
+    /// read).
+    pub fn seek_to(&mut self, offset: u64, line: u64, rows: u64) -> std::io::Result<()>
+    where
+        R: std::io::Seek,
+    {
+        self.reader.seek(std::io::SeekFrom::Start(offset))?;
+        self.offset = offset;
+        self.line = line;
+        self.report.rows_read = rows;
+        self.done = false;
+        Ok(())
     }
 
     /// The report, consuming the reader.
@@ -341,8 +371,9 @@ impl<R: BufRead> Iterator for CsvReader<R> {
             self.buf.clear();
             match self.reader.read_until(b'\n', &mut self.buf) {
                 Ok(0) => self.done = true,
-                Ok(_) => {
+                Ok(n) => {
                     self.line += 1;
+                    self.offset += n as u64;
                     match self.parse_row() {
                         Ok(Some(s)) => {
                             self.report.rows_read += 1;

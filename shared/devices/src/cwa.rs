@@ -678,6 +678,258 @@ pub fn read<R: Read>(mut reader: R) -> Result<CwaRecording, CwaReadError> {
     Ok(decode(&bytes)?)
 }
 
+/// Streaming `.cwa` decoder: sectors pushed in any chunks, samples out in
+/// file order with exactly the times [`decode`] gives, holding only the
+/// sectors whose sample times still depend on a later anchor (normally one
+/// or two) and the anchors of the current run from the sample being timed
+/// on. Memory does not grow with the file.
+#[derive(Debug)]
+pub struct CwaStream {
+    header: CwaHeader,
+    counts: SectorCounts,
+    problems: Vec<SectorProblem>,
+    /// Bytes of an incomplete sector.
+    part: Vec<u8>,
+    first: Option<DataSector>,
+    gyro_range_dps: Option<u32>,
+    base: i64,
+    /// The last data sector and its global start (sample index).
+    last: Option<(DataSector, f64)>,
+    /// Anchors of the current run, from `anchors_from` on: (index, time).
+    anchors: std::collections::VecDeque<(f64, f64)>,
+    /// Index (in the run) of the anchor segment in use.
+    m: usize,
+    nominal: f64,
+    /// Samples decoded, not yet timed; the first has global index `next_j`.
+    pending: std::collections::VecDeque<Sample>,
+    next_j: usize,
+    /// Samples decoded so far (the next sector's start).
+    decoded: usize,
+    discontinuities: usize,
+    time_backsteps: usize,
+    prev_t: Option<f64>,
+    t0: Option<f64>,
+    emitted: usize,
+    last_t: f64,
+    finished: bool,
+}
+
+impl CwaStream {
+    /// A decoder for the file whose 1024-byte header block is `header`
+    /// (bytes after the first 1024 are ignored: push them as data).
+    pub fn new(header: &[u8]) -> Result<Self, CwaError> {
+        let h = parse_header(header)?;
+        let mut s = Self {
+            header: h,
+            counts: SectorCounts::default(),
+            problems: Vec::new(),
+            part: Vec::with_capacity(SECTOR_LEN),
+            first: None,
+            gyro_range_dps: None,
+            base: 0,
+            last: None,
+            anchors: Default::default(),
+            m: 0,
+            nominal: 0.0,
+            pending: Default::default(),
+            next_j: 0,
+            decoded: 0,
+            discontinuities: 0,
+            time_backsteps: 0,
+            prev_t: None,
+            t0: None,
+            emitted: 0,
+            last_t: 0.0,
+            finished: false,
+        };
+        s.m = 0;
+        Ok(s)
+    }
+
+    /// The header block.
+    pub fn header(&self) -> &CwaHeader {
+        &self.header
+    }
+
+    /// Gyroscope range of the first data sector with a gyroscope so far.
+    pub fn gyro_range_dps(&self) -> Option<u32> {
+        self.gyro_range_dps
+    }
+
+    /// Samples timed and handed out so far.
+    pub fn samples(&self) -> usize {
+        self.emitted
+    }
+
+    /// Bytes after the header, part-way through this many sectors.
+    fn sector_index(&self) -> usize {
+        self.counts.sectors
+    }
+
+    /// Bytes that follow those pushed before; samples whose time is known
+    /// are appended to `out`.
+    pub fn push(&mut self, mut bytes: &[u8], out: &mut Vec<Sample>) {
+        if self.finished {
+            return;
+        }
+        if !self.part.is_empty() {
+            let need = SECTOR_LEN - self.part.len();
+            let take = need.min(bytes.len());
+            self.part.extend_from_slice(&bytes[..take]);
+            bytes = &bytes[take..];
+            if self.part.len() < SECTOR_LEN {
+                return;
+            }
+            let sector = std::mem::take(&mut self.part);
+            self.sector(&sector, out);
+            self.part = sector;
+            self.part.clear();
+        }
+        let mut chunks = bytes.chunks_exact(SECTOR_LEN);
+        for s in chunks.by_ref() {
+            self.sector(s, out);
+        }
+        self.part.extend_from_slice(chunks.remainder());
+    }
+
+    fn sector(&mut self, s: &[u8], out: &mut Vec<Sample>) {
+        let k = self.sector_index();
+        self.counts.sectors += 1;
+        match classify(s, HEADER_LEN + k * SECTOR_LEN, &self.header) {
+            Sector::Data(d) => self.data(s, d, out),
+            Sector::Other => self.counts.other += 1,
+            Sector::Bad(fault) => {
+                match fault {
+                    SectorFault::BadChecksum(_) => self.counts.bad_checksum += 1,
+                    SectorFault::BadSignature(_) => self.counts.bad_signature += 1,
+                    _ => self.counts.bad_field += 1,
+                }
+                self.note(k, fault);
+            }
+        }
+    }
+
+    fn note(&mut self, sector: usize, fault: SectorFault) {
+        if self.problems.len() < MAX_REPORTED_PROBLEMS {
+            self.problems.push(SectorProblem { sector, fault });
+        }
+    }
+
+    fn data(&mut self, s: &[u8], d: DataSector, out: &mut Vec<Sample>) {
+        self.counts.data_sectors += 1;
+        if self.first.is_none() {
+            self.first = Some(d);
+            self.base = d.whole;
+        }
+        if self.gyro_range_dps.is_none() {
+            self.gyro_range_dps = d.gyro_range_dps;
+        }
+        let start = self.decoded as f64;
+        if let Some((a, a_start)) = self.last {
+            if !joins(&a, &d, a_start, start, self.base) {
+                self.discontinuities += 1;
+                self.end_run(out);
+            }
+        }
+        if self.anchors.is_empty() {
+            self.nominal = 1.0 / d.rate;
+            self.m = 0;
+        }
+        self.anchors
+            .push_back((start + d.anchor, (d.whole - self.base) as f64 + d.frac));
+        let mut v = Vec::with_capacity(d.count);
+        decode_samples(s, &d, &mut v);
+        self.decoded += v.len();
+        self.pending.extend(v);
+        self.last = Some((d, start));
+        // A sample's time is final once a later anchor exists in its run
+        // (two anchors at least: with one the step is still the nominal).
+        if self.anchors.len() >= 2 {
+            let limit = self.anchors.back().map_or(0.0, |a| a.0);
+            self.emit(out, |j| j < limit);
+        }
+    }
+
+    fn end_run(&mut self, out: &mut Vec<Sample>) {
+        self.emit(out, |_| true);
+        self.anchors.clear();
+        self.m = 0;
+    }
+
+    fn emit(&mut self, out: &mut Vec<Sample>, ready: impl Fn(f64) -> bool) {
+        while let Some(&s) = self.pending.front() {
+            let jf = self.next_j as f64;
+            if !ready(jf) {
+                break;
+            }
+            self.pending.pop_front();
+            while self.m + 2 < self.anchors.len()
+                && self.anchors.get(self.m + 1).is_some_and(|a| jf >= a.0)
+            {
+                self.m += 1;
+            }
+            // Anchors before the segment in use are not needed again.
+            while self.m > 0 {
+                self.anchors.pop_front();
+                self.m -= 1;
+            }
+            let (i0, t0) = self.anchors.get(self.m).copied().unwrap_or((jf, 0.0));
+            let step = match self.anchors.get(self.m + 1) {
+                Some(&(i1, t1)) => (t1 - t0) / (i1 - i0),
+                None => self.nominal,
+            };
+            let t = t0 + (jf - i0) * step;
+            if let Some(p) = self.prev_t {
+                if t <= p || t.is_nan() {
+                    self.time_backsteps += 1;
+                }
+            }
+            self.prev_t = Some(t);
+            let first = *self.t0.get_or_insert(t);
+            let mut s = s;
+            s.t = t - first;
+            self.last_t = s.t;
+            self.emitted += 1;
+            self.next_j += 1;
+            out.push(s);
+        }
+    }
+
+    /// The input has ended: the last samples are timed and appended, a
+    /// partial sector counted as truncated.
+    pub fn finish(&mut self, out: &mut Vec<Sample>) {
+        if self.finished {
+            return;
+        }
+        self.end_run(out);
+        self.finished = true;
+        if !self.part.is_empty() {
+            self.counts.truncated_bytes = self.part.len();
+            self.note(self.counts.sectors, SectorFault::Truncated(self.part.len()));
+            self.part.clear();
+        }
+    }
+
+    /// Header, counts and timing of what was decoded so far (complete
+    /// after [`CwaStream::finish`]).
+    pub fn info(&self) -> CwaInfo {
+        CwaInfo {
+            header: self.header.clone(),
+            format: self.first.map(|d| d.format),
+            accel_counts_per_g: self.first.map(|d| d.accel_counts_per_g),
+            gyro_range_dps: self.gyro_range_dps,
+            start_unix_s: self.t0.map(|t| self.base as f64 + t),
+            samples: self.emitted,
+            measured_rate_hz: (self.emitted > 1 && self.last_t > 0.0)
+                .then(|| (self.emitted - 1) as f64 / self.last_t),
+            counts: self.counts,
+            discontinuities: self.discontinuities,
+            time_backsteps: self.time_backsteps,
+            problems: self.problems.clone(),
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -3,12 +3,14 @@
 //! turn in rad/s), so that the filter never sees a device format.
 //!
 //! Pure: every decoder takes bytes (`&[u8]`, `impl Read` or `impl BufRead`)
-//! and returns samples plus a report of what it skipped. Opening files is the
-//! caller's business. No decoder panics on any input: damaged input is skipped
+//! and returns samples plus a report of what it skipped. Opening files is
+//! [`source`]'s business alone. No decoder panics on any input: damaged input is skipped
 //! and counted, and only input that cannot be the format at all is an error.
 //!
 //! - [`csv`]: text `t,ax,ay,az[,wx,wy,wz]` with a header line.
 //! - [`cwa`]: Axivity AX3 / AX6 `.cwa` binary files.
+//! - [`source`]: one way to open any recording (CSV, `.cwa`, raw), by
+//!   content, streaming.
 //!
 //! Live devices (byte streams and reports, decoded incrementally through the
 //! [`stream::Protocol`] state machine; each also has a [`stream::DeviceModel`]
@@ -30,7 +32,9 @@ pub mod line;
 pub mod protocols;
 pub mod rawrec;
 pub mod shimmer;
+pub mod source;
 pub mod stream;
+pub mod timeline;
 pub mod xbus;
 
 pub use incline_filter::Sample;

@@ -666,6 +666,13 @@ impl Protocol for LineDecoder {
         "line"
     }
 
+    fn finish(&mut self, out: &mut Vec<DeviceSample>) {
+        // A last line without its line end.
+        if !self.buf.is_empty() || self.discarding {
+            self.push(b"\n", out, &mut Vec::new());
+        }
+    }
+
     /// A new session: the header is skipped again and the counter starts
     /// over (rejection counts are kept).
     fn on_connect(&mut self, _to_device: &mut Vec<u8>) {

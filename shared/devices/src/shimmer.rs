@@ -1614,6 +1614,10 @@ impl Protocol for ShimmerDecoder {
         "shimmer"
     }
 
+    fn finish(&mut self, out: &mut Vec<DeviceSample>) {
+        ShimmerDecoder::finish(self, out);
+    }
+
     fn on_connect(&mut self, to_device: &mut Vec<u8>) {
         self.buf.clear();
         self.clock = Clock::new();

@@ -122,6 +122,16 @@ pub trait Protocol: Send {
     /// is skipped and counted in [`Protocol::rejections`].
     fn push(&mut self, bytes: &[u8], out: &mut Vec<DeviceSample>, to_device: &mut Vec<u8>);
 
+    /// The input has ended (the link closed, the file ended): decode what
+    /// the decoder still holds back (a last complete frame it would confirm
+    /// with the byte after it, a text line without its line end). Every path
+    /// that reads a device calls it at the end of a connection, so live
+    /// acquisition, the replay of its raw recording and `incline decode`
+    /// give the same samples.
+    fn finish(&mut self, out: &mut Vec<DeviceSample>) {
+        let _ = out;
+    }
+
     /// Nothing arrived for `idle_s` seconds: resend a pending command, or
     /// give up into [`LinkState::Failed`].
     fn on_idle(&mut self, idle_s: f64, to_device: &mut Vec<u8>) {

@@ -1846,6 +1846,10 @@ impl Protocol for XbusDecoder {
         "xbus"
     }
 
+    fn finish(&mut self, out: &mut Vec<DeviceSample>) {
+        XbusDecoder::finish(self, out);
+    }
+
     fn on_connect(&mut self, to_device: &mut Vec<u8>) {
         self.framer.reset();
         self.counter.clear();

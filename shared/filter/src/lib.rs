@@ -19,6 +19,7 @@ mod math;
 pub mod offset;
 pub mod params;
 pub mod smoother;
+pub mod stream;
 
 pub use kalman::{Kalman, State};
 pub use params::{Method, Params, ParamsError};

@@ -28,24 +28,36 @@ pub fn run(
         p.saturation_mps2 = Some(s);
     }
     p.validate()?;
-    let rec = input::load(input_path)?;
-    eprintln!("{}", rec.summary);
-    for pr in &rec.problems {
-        eprintln!("  {pr}");
-    }
-    let n = rec.samples.len();
-    if n == 0 {
+    let mut src = input::open(input_path)?;
+    let head_rate = src.nominal_rate_hz()?;
+    if src.head_len() == 0 {
+        eprintln!("{}", src.summary());
+        for pr in src.problems() {
+            eprintln!("  {pr}");
+        }
         bail!("{}: no samples", input_path.display());
     }
-    let fs = match p.sample_rate_hz {
-        Some(f) => f,
-        None => incline_filter::nominal_rate_hz(&rec.samples).unwrap_or(100.0),
+    let fs = match (p.sample_rate_hz, head_rate) {
+        (Some(f), _) => f,
+        (None, Some(f)) => f,
+        // Today's rule: the causal filter falls back on 100 Hz, the
+        // offline methods need the rate (one sample: 100 Hz).
+        (None, None) if method == Method::Kalman || (src.head_len() < 2 && src.read_all()) => 100.0,
+        (None, None) => bail!(
+            "{}: cannot find the sample rate: fewer than two samples with increasing, finite time",
+            input_path.display()
+        ),
     };
-    let bar = (std::io::stderr().is_terminal() && n > 200_000).then(|| {
-        let b = indicatif::ProgressBar::new(n as u64);
+    let blocks = incline_filter::stream::Blocks::from_seconds(
+        incline_filter::stream::BLOCK_S,
+        incline_filter::stream::OVERLAP_S,
+        fs,
+    );
+    let bar = std::io::stderr().is_terminal().then(|| {
+        let b = indicatif::ProgressBar::new_spinner();
         b.set_style(
-            indicatif::ProgressStyle::with_template("{msg} [{bar:40}] {pos}/{len} samples ({eta})")
-                .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+            indicatif::ProgressStyle::with_template("{msg} {pos} samples ({per_sec})")
+                .unwrap_or_else(|_| indicatif::ProgressStyle::default_spinner()),
         );
         b.set_message(method.name());
         b
@@ -56,7 +68,52 @@ pub fn run(
     writeln!(w, "{}", incline_devices::estimate_csv::HEADER)?;
     let mut buf = Vec::with_capacity(1 << 16);
     let mut counts = [0u64; 4];
-    let mut tally = |e: &incline_filter::Estimate| {
+    let mut n = 0u64;
+    let mut last = None;
+    // The file is read and decoded on a second thread, a chunk of samples
+    // at a time through a bounded channel (memory stays bounded).
+    let (tx, rx) = std::sync::mpsc::sync_channel::<Result<Vec<incline_filter::Sample>>>(4);
+    let reader = std::thread::spawn(move || {
+        loop {
+            let mut chunk = Vec::with_capacity(CHUNK);
+            let mut failed = None;
+            while chunk.len() < CHUNK {
+                match src.next_sample() {
+                    Ok(Some(s)) => chunk.push(s.sample),
+                    Ok(None) => break,
+                    Err(e) => {
+                        failed = Some(e);
+                        break;
+                    }
+                }
+            }
+            let end = chunk.len() < CHUNK;
+            if !chunk.is_empty() && tx.send(Ok(chunk)).is_err() {
+                break;
+            }
+            if let Some(e) = failed {
+                let _ = tx.send(Err(e.into()));
+                break;
+            }
+            if end {
+                break;
+            }
+        }
+        src
+    });
+    let mut chunk: std::vec::IntoIter<incline_filter::Sample> = Vec::new().into_iter();
+    let mut next = || -> Result<Option<incline_filter::Sample>> {
+        loop {
+            if let Some(s) = chunk.next() {
+                return Ok(Some(s));
+            }
+            match rx.recv() {
+                Ok(c) => chunk = c?.into_iter(),
+                Err(_) => return Ok(None),
+            }
+        }
+    };
+    let mut emit = |e: &incline_filter::Estimate| -> Result<()> {
         if e.flags & flags::NONFINITE != 0 {
             counts[0] += 1;
         }
@@ -69,44 +126,33 @@ pub fn run(
         if e.flags & flags::TIME_NOT_INCREASING != 0 {
             counts[3] += 1;
         }
+        incline_devices::estimate_csv::push_row(&mut buf, e);
+        n += 1;
+        if buf.len() > 60_000 {
+            w.write_all(&buf)?;
+            buf.clear();
+            if let Some(b) = &bar {
+                b.set_position(n);
+            }
+        }
+        last = Some(*e);
+        Ok(())
     };
-    let mut last = None;
-    if method == Method::Kalman {
-        // Stream: the causal filter needs nothing from the future.
-        let mut k = incline_filter::Kalman::new(&p, fs)?;
-        for (i, s) in rec.samples.iter().enumerate() {
-            let e = k.step(s);
-            tally(&e);
-            incline_devices::estimate_csv::push_row(&mut buf, &e);
-            if buf.len() > 60_000 {
-                w.write_all(&buf)?;
-                buf.clear();
-                if let Some(b) = &bar {
-                    b.set_position(i as u64);
-                }
-            }
-            last = Some(e);
-        }
-    } else {
-        let est = incline_filter::estimate(&rec.samples, &p, method)?;
-        for (i, e) in est.iter().enumerate() {
-            tally(e);
-            incline_devices::estimate_csv::push_row(&mut buf, e);
-            if buf.len() > 60_000 {
-                w.write_all(&buf)?;
-                buf.clear();
-                if let Some(b) = &bar {
-                    b.set_position(i as u64);
-                }
-            }
-        }
-        last = est.last().copied();
-    }
+    incline_filter::stream::run(&mut next, &p, method, fs, blocks, &mut emit)?;
+    drop(emit);
+    drop(next);
+    let src = reader
+        .join()
+        .map_err(|_| anyhow::anyhow!("the reader thread panicked"))?;
     w.write_all(&buf)?;
     w.flush()
         .with_context(|| format!("writing {}", output.display()))?;
     if let Some(b) = bar {
         b.finish_and_clear();
+    }
+    eprintln!("{}", src.summary());
+    for pr in src.problems() {
+        eprintln!("  {pr}");
     }
     eprintln!(
         "{}: {} estimates ({}), {:.2} Hz; flagged: {} non-finite, {} saturated, {} gaps, {} time not increasing",
@@ -128,10 +174,16 @@ pub fn run(
     Ok(())
 }
 
+/// Samples per chunk from the reader thread.
+const CHUNK: usize = 8192;
+
 /// Run `incline identify`.
 pub fn identify(recording: &Path, truth: &Path, output: &Path) -> Result<()> {
     let rec = input::load(recording)?;
     eprintln!("{}", rec.summary);
+    for pr in &rec.problems {
+        eprintln!("  {pr}");
+    }
     let tr = crate::evaluate::read_truth(truth)?;
     if tr.len() != rec.samples.len() {
         bail!(

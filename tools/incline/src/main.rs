@@ -113,12 +113,17 @@ enum Command {
     Run {
         /// The station file (see station.toml in the repository).
         station: std::path::PathBuf,
+        /// Start every file source over from its first sample (removes the
+        /// recorded positions in state_dir/sources; by default a file
+        /// source continues where the station left it).
+        #[arg(long)]
+        fresh: bool,
     },
     /// Replay recordings through the whole multi-process station, writing
     /// DIR/<segment>.csv (the `incline estimate` format); exits 0 when every
     /// file is consumed and every estimate written.
     Replay {
-        /// Recordings (CSV or .cwa), one per segment.
+        /// Recordings (CSV, .cwa or raw recordings, by content), one per segment.
         #[arg(required = true)]
         files: Vec<PathBuf>,
         /// Segment names, one per file, comma-separated.
@@ -133,6 +138,11 @@ enum Command {
         /// Also serve /metrics here (e.g. 127.0.0.1:9464).
         #[arg(long)]
         metrics: Option<std::net::SocketAddr>,
+        /// Start every file over from its first sample (removes recorded
+        /// positions; a replay's state folder is new for every run, so this
+        /// matters only where a replay's state is kept).
+        #[arg(long)]
+        fresh: bool,
     },
     /// The whole station on three simulated wearables (trunk, pelvis,
     /// thigh) in real time: a live table, and /metrics for Prometheus.
@@ -242,14 +252,15 @@ fn main() -> ExitCode {
         Command::Decode(args) => decode::run(&args),
         Command::Emulate(args) => emulate::run(&args),
         Command::Devices => devices::run(),
-        Command::Run { station } => station::commands::run_station(&station),
+        Command::Run { station, fresh } => station::commands::run_station(&station, fresh),
         Command::Replay {
             files,
             segment,
             speed,
             out,
             metrics,
-        } => station::commands::replay(&files, &segment, &speed, &out, metrics),
+            fresh,
+        } => station::commands::replay(&files, &segment, &speed, &out, metrics, fresh),
         Command::Demo {
             seconds,
             metrics,

@@ -29,6 +29,22 @@ fn restart_default() -> Restart {
     }
 }
 
+/// `--fresh`: removes the recorded file-source positions of a state folder.
+fn forget_positions(state_dir: &Path) -> Result<()> {
+    let dir = state_dir.join("sources");
+    match std::fs::remove_dir_all(&dir) {
+        Ok(()) => {
+            eprintln!(
+                "incline: --fresh: removed the source positions in {}",
+                dir.display()
+            );
+            Ok(())
+        }
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(()),
+        Err(e) => Err(e).with_context(|| format!("--fresh: removing {}", dir.display())),
+    }
+}
+
 pub(crate) fn file_station(
     name: String,
     files: &[(String, PathBuf)],
@@ -40,9 +56,9 @@ pub(crate) fn file_station(
     let mut sensors = Vec::new();
     let mut segments = Vec::new();
     for (i, (seg, path)) in files.iter().enumerate() {
-        let rec = crate::input::load(path)?;
-        let rate_hz = incline_filter::nominal_rate_hz(&rec.samples)
-            .with_context(|| format!("{}", path.display()))?;
+        // From the head of the file (never reading it all); a file that is
+        // no recording is bad input (exit 1).
+        let rate_hz = crate::input::file_rate_hz(path).map_err(incline_station::config_err)?;
         sensors.push(Sensor {
             name: format!("{seg}-src"),
             id: i as u32,
@@ -84,8 +100,11 @@ fn print_report(r: &supervisor::RunReport) {
 }
 
 /// `incline run station.toml`.
-pub fn run_station(path: &Path) -> Result<()> {
+pub fn run_station(path: &Path, fresh: bool) -> Result<()> {
     let cfg = config::load(path)?;
+    if fresh {
+        forget_positions(&cfg.state_dir)?;
+    }
     eprintln!(
         "incline: station {:?}: {} sensors, {} segments, recordings in {}, /metrics on {}",
         cfg.name,
@@ -108,13 +127,14 @@ pub fn replay(
     speed: &str,
     out: &Path,
     metrics: Option<std::net::SocketAddr>,
+    fresh: bool,
 ) -> Result<()> {
     if files.len() != segments.len() {
-        bail!(
+        return Err(incline_station::config_err(anyhow::anyhow!(
             "{} files but {} segment names: give one --segment name per file (comma-separated)",
             files.len(),
             segments.len()
-        );
+        )));
     }
     let pairs: Vec<(String, PathBuf)> = segments
         .iter()
@@ -122,6 +142,9 @@ pub fn replay(
         .zip(files.iter().cloned())
         .collect();
     let state = temp_dir("replay")?;
+    if fresh {
+        forget_positions(&state)?;
+    }
     // A fresh state folder: no checkpoint to resume from, so the estimates
     // equal `incline estimate`'s.
     let cfg = file_station(

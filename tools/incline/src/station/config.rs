@@ -433,9 +433,10 @@ fn resolve_file(
     let rate_hz = match check_rate(i, s.rate_hz)? {
         Some(r) => r,
         None => {
-            let rec = crate::input::load(&path).with_context(|| format!("`sensor[{i}].path`"))?;
-            incline_filter::nominal_rate_hz(&rec.samples)
-                .map_err(|e| anyhow!("`sensor[{i}].rate_hz`: not given and {e}"))?
+            // From the head of the file: the supervisor never reads a
+            // recording whole.
+            crate::input::file_rate_hz(&path)
+                .map_err(|e| anyhow!("`sensor[{i}].rate_hz`: not given and {e:#}"))?
         }
     };
     Ok((SensorSource::File { path, speed }, rate_hz))

@@ -195,6 +195,9 @@ fn processes(cfg: &StationConfig) -> Vec<Proc> {
                 g.name.clone().into(),
                 "--wait-subscribers".into(),
                 "1".into(),
+                // Where the replay stands, so a restart continues there.
+                "--position".into(),
+                incline_station::position::path_in(&cfg.state_dir, &s.name).into(),
             ]),
             // A live device is opened once its worker listens (so the
             // estimates start with the raw recording's first sample); if
