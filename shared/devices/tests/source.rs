@@ -83,8 +83,7 @@ fn streaming_equals_the_whole_file_reader_on_every_shared_recording() {
         for e in rd.flatten() {
             let p = e.path();
             let name = p.file_name().and_then(|n| n.to_str()).unwrap_or("");
-            if (name.ends_with(".csv") && !name.ends_with(".truth.csv")) || name.ends_with(".cwa")
-            {
+            if (name.ends_with(".csv") && !name.ends_with(".truth.csv")) || name.ends_with(".cwa") {
                 files.push(p);
             }
         }
@@ -135,7 +134,7 @@ fn damaged(bytes: &[u8]) -> Vec<u8> {
     b[sector(3) + 100] ^= 0x55; // bad checksum
     b[sector(10)..sector(11)].fill(0xff); // erased
     b[sector(20)] = b'Z'; // bad signature
-    // A gap in the sequence: one sector removed.
+                          // A gap in the sequence: one sector removed.
     b.drain(sector(30)..sector(31));
     b.truncate(b.len() - 200); // torn tail
     b
@@ -164,7 +163,9 @@ fn cwa_stream_is_invariant_to_chunk_boundaries() {
             let mut cuts = Vec::new();
             let mut at = 0usize;
             while at < body {
-                x = x.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+                x = x
+                    .wrapping_mul(6364136223846793005)
+                    .wrapping_add(1442695040888963407);
                 at += 1 + (x >> 33) as usize % 3000;
                 cuts.push(at);
             }

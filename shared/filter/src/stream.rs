@@ -41,10 +41,24 @@ impl Blocks {
     }
 }
 
-/// Default block length of an offline run, s (6 h).
-pub const BLOCK_S: f64 = 6.0 * 3600.0;
+/// Default block length of an offline run, s (3 h) ...
+pub const BLOCK_S: f64 = 3.0 * 3600.0;
+/// ... and at most this many samples (the smoother holds about 370 bytes
+/// per sample: a block of 10^6 with its overlap stays under 512 MB).
+pub const MAX_BLOCK_SAMPLES: usize = 1_000_000;
 /// Default context on each side of a block, s (10 min).
 pub const OVERLAP_S: f64 = 600.0;
+
+impl Blocks {
+    /// The default layout at `fs` Hz: [`BLOCK_S`] (at most
+    /// [`MAX_BLOCK_SAMPLES`]) with [`OVERLAP_S`] on each side.
+    pub fn default_at(fs: f64) -> Self {
+        let mut b = Self::from_seconds(BLOCK_S, OVERLAP_S, fs);
+        b.block = b.block.min(MAX_BLOCK_SAMPLES);
+        b.overlap = b.overlap.min(b.block);
+        b
+    }
+}
 
 /// Leading samples held at most while lowpass-causal looks for the first
 /// usable sample (what it starts from).

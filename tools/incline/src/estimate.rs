@@ -48,11 +48,7 @@ pub fn run(
             input_path.display()
         ),
     };
-    let blocks = incline_filter::stream::Blocks::from_seconds(
-        incline_filter::stream::BLOCK_S,
-        incline_filter::stream::OVERLAP_S,
-        fs,
-    );
+    let blocks = incline_filter::stream::Blocks::default_at(fs);
     let bar = std::io::stderr().is_terminal().then(|| {
         let b = indicatif::ProgressBar::new_spinner();
         b.set_style(

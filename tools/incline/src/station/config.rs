@@ -418,9 +418,9 @@ fn resolve_file(
         .as_deref()
         .map(abs)
         .ok_or_else(|| anyhow!("`sensor[{i}].path`: required for kind = \"file\""))?;
-    if !path.is_file() {
-        bail!("`sensor[{i}].path` = {:?}: no such file", path.display());
-    }
+    // Opened (its head read) now: a directory, a missing file or one that
+    // is no recording is refused before anything starts, naming the cause.
+    crate::input::open(&path).map_err(|e| anyhow!("`sensor[{i}].path`: {e:#}"))?;
     let speed = s.speed.clone().unwrap_or_else(|| "1".into());
     if speed != "max"
         && !speed
