@@ -176,6 +176,9 @@ impl FileTransport {
                 f.next_index
             );
             t.done = true;
+            // Nothing to publish but the end marker, after the last seq.
+            t.first_seq = f.first_seq + f.next_index;
+            return Ok(t);
         } else if f.next_index > 0 {
             if let Some([index, offset, line]) = f.seek {
                 if index <= f.next_index {
