@@ -230,7 +230,7 @@ impl Transport for FileTransport {
         if self.done {
             return Ok(None);
         }
-        if self.source.index() % SNAP_EVERY == 0 {
+        if self.source.index().is_multiple_of(SNAP_EVERY) {
             let p = self.source.position();
             if p.csv_offset > 0 {
                 if self.snaps.len() >= 8 {

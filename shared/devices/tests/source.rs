@@ -205,7 +205,7 @@ fn corrupt_csv_rows_are_counted_not_fatal_and_seek_equals_reread() {
         match i % 701 {
             7 => text.push_str("garbage,,\n"),
             8 => text.push_str("1.0,2.0\n"),
-            9 => text.push_str("\n"),
+            9 => text.push('\n'),
             _ => text.push_str(&format!("{},{}.5,0.25,9.81\n", i as f64 * 0.01, i % 3)),
         }
     }
@@ -221,7 +221,7 @@ fn corrupt_csv_rows_are_counted_not_fatal_and_seek_equals_reread() {
     let mut marks = Vec::new();
     while let Some(s) = a.next_sample().expect("read") {
         let i = a.index();
-        if i % 997 == 0 {
+        if i.is_multiple_of(997) {
             marks.push((a.position(), s.sample));
         }
     }

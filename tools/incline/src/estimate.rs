@@ -135,8 +135,6 @@ pub fn run(
         Ok(())
     };
     incline_filter::stream::run(&mut next, &p, method, fs, blocks, &mut emit)?;
-    drop(emit);
-    drop(next);
     let src = reader
         .join()
         .map_err(|_| anyhow::anyhow!("the reader thread panicked"))?;

@@ -391,3 +391,105 @@ fn bench_pipeline_at_full_speed_counts_every_row() {
     assert_eq!(t["lost"].as_u64(), Some(0), "{t}");
     assert!(t["throughput_samples_per_s"].as_f64().unwrap() > 0.0, "{t}");
 }
+
+/// `incline estimate` streams: for every method, on a recording shorter
+/// than one block, its output is byte for byte what one whole-recording run
+/// of the filter gives (`incline_filter::estimate` and the shared row
+/// formatter), gyro or not.
+#[test]
+fn streamed_and_blocked_estimates_equal_a_whole_recording_run() {
+    let Some(data) = data() else { return };
+    let d = tmp("whole");
+    for file in ["sim/crate_trunk_p3.5_gyro.csv", "sim/crate_pelvis_p3.0.csv"] {
+        let input = data.join(file);
+        let bytes = std::fs::read(&input).unwrap();
+        let (samples, _) = incline_devices::csv::decode(&bytes).unwrap();
+        for method in ["kalman", "smoother", "lowpass", "lowpass-causal"] {
+            let out = d.join(format!("{method}.csv"));
+            run_ok(
+                bin()
+                    .arg("estimate")
+                    .arg(&input)
+                    .arg("-o")
+                    .arg(&out)
+                    .args(["--method", method]),
+            );
+            let m: incline_filter::Method = method.parse().unwrap();
+            let est = incline_filter::estimate(&samples, &Default::default(), m).unwrap();
+            let mut want = Vec::new();
+            want.extend_from_slice(incline_devices::estimate_csv::HEADER.as_bytes());
+            want.push(b'\n');
+            for e in &est {
+                incline_devices::estimate_csv::push_row(&mut want, e);
+            }
+            let got = std::fs::read(&out).unwrap();
+            assert!(got == want, "{file} {method}: differs from the whole run");
+        }
+    }
+}
+
+/// Issue 10 finding 8: a directory, a 1-byte `.cwa` and a `.cwa` with a
+/// header and no sample are bad input (exit 1) with the right words, for
+/// `incline estimate` and for `incline replay` (before any process starts).
+#[test]
+fn bad_input_files_are_named_and_exit_1() {
+    let d = tmp("badinput");
+    let dir = d.join("adir.csv");
+    std::fs::create_dir_all(&dir).unwrap();
+    let one = d.join("one.cwa");
+    std::fs::write(&one, b"M").unwrap();
+    let out = d.join("o.csv");
+    let check = |args: &[&std::ffi::OsStr], words: &[&str], not: &[&str]| {
+        let o = bin().args(args).output().unwrap();
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(1), "{args:?}: {err}");
+        for w in words {
+            assert!(err.contains(w), "{args:?}: {w:?} not in {err}");
+        }
+        for w in not {
+            assert!(!err.contains(w), "{args:?}: {w:?} in {err}");
+        }
+    };
+    let os = |s: &str| std::ffi::OsString::from(s);
+    for (file, words, not) in [
+        (&dir, vec!["is a directory"], vec!["no such file"]),
+        (&one, vec![".cwa"], vec!["CSV"]),
+    ] {
+        check(
+            &[
+                os("estimate").as_os_str(),
+                file.as_os_str(),
+                os("-o").as_os_str(),
+                out.as_os_str(),
+            ],
+            &words,
+            &not,
+        );
+        check(
+            &[
+                os("replay").as_os_str(),
+                file.as_os_str(),
+                os("--segment").as_os_str(),
+                os("trunk").as_os_str(),
+                os("--out").as_os_str(),
+                d.join("rec").as_os_str(),
+            ],
+            &words,
+            &not,
+        );
+    }
+    let Some(data) = data() else { return };
+    let ax3 = std::fs::read(data.join("cwa/ax3_testfile.cwa")).unwrap();
+    let head = d.join("head.cwa");
+    std::fs::write(&head, &ax3[..1024]).unwrap();
+    check(
+        &[
+            os("estimate").as_os_str(),
+            head.as_os_str(),
+            os("-o").as_os_str(),
+            out.as_os_str(),
+        ],
+        &["no samples"],
+        &["NaN"],
+    );
+}
