@@ -113,12 +113,17 @@ enum Command {
     Run {
         /// The station file (see station.toml in the repository).
         station: std::path::PathBuf,
+        /// Start every file source over from its first sample (removes the
+        /// recorded positions in state_dir/sources; by default a file
+        /// source continues where the station left it).
+        #[arg(long)]
+        fresh: bool,
     },
     /// Replay recordings through the whole multi-process station, writing
     /// DIR/<segment>.csv (the `incline estimate` format); exits 0 when every
     /// file is consumed and every estimate written.
     Replay {
-        /// Recordings (CSV or .cwa), one per segment.
+        /// Recordings (CSV, .cwa or raw recordings, by content), one per segment.
         #[arg(required = true)]
         files: Vec<PathBuf>,
         /// Segment names, one per file, comma-separated.
@@ -140,6 +145,11 @@ enum Command {
         /// `zstd` (.csv.zst) or `none` (plain CSV).
         #[arg(long, default_value = "none")]
         compression: incline_station::recording::Compression,
+        /// Start every file over from its first sample (removes recorded
+        /// positions; a replay's state folder is new for every run, so this
+        /// matters only where a replay's state is kept).
+        #[arg(long)]
+        fresh: bool,
     },
     /// The whole station on three simulated wearables (trunk, pelvis,
     /// thigh) in real time: a live table, and /metrics for Prometheus.
@@ -249,7 +259,7 @@ fn main() -> ExitCode {
         Command::Decode(args) => decode::run(&args),
         Command::Emulate(args) => emulate::run(&args),
         Command::Devices => devices::run(),
-        Command::Run { station } => station::commands::run_station(&station),
+        Command::Run { station, fresh } => station::commands::run_station(&station, fresh),
         Command::Replay {
             files,
             segment,
@@ -258,6 +268,7 @@ fn main() -> ExitCode {
             metrics,
             rotate,
             compression,
+            fresh,
         } => station::commands::replay(
             &files,
             &segment,
@@ -270,6 +281,7 @@ fn main() -> ExitCode {
                 zstd_level: 3,
                 ..Default::default()
             },
+            fresh,
         ),
         Command::Demo {
             seconds,

@@ -35,7 +35,10 @@ fn page(port: u16) -> String {
 }
 
 fn recorded(port: u16) -> f64 {
-    metric(&page(port), "incline_recorded_rows_total{segment=\"trunk\"}")
+    metric(
+        &page(port),
+        "incline_recorded_rows_total{segment=\"trunk\"}",
+    )
 }
 
 fn lost_total(port: u16) -> f64 {
@@ -74,7 +77,13 @@ fn gaps(path: &Path) -> Vec<Gap> {
 fn publisher_killed_at_full_speed_loses_no_row() {
     let d = tmp("rec-kill-max");
     // Three hours at 100 Hz: long enough to be killed twice mid-replay.
-    simulate(&d, incline_sim::Segment::Trunk, "t", 3.0 * 3600.0, [0.1, 0.0, 0.0]);
+    simulate(
+        &d,
+        incline_sim::Segment::Trunk,
+        "t",
+        3.0 * 3600.0,
+        [0.1, 0.0, 0.0],
+    );
     let input = d.join("input/t.csv");
     let expected = offline(&input, &d.join("offline.csv"));
     let n = expected.iter().filter(|&&b| b == b'\n').count() as f64 - 1.0;
@@ -98,7 +107,10 @@ fn publisher_killed_at_full_speed_loses_no_row() {
     assert_eq!(lost_total(port), 0.0);
     let status = r.stop();
     assert!(status.success(), "incline run: {status}");
-    assert!(killed >= 1, "the replay ended before the publisher could be killed");
+    assert!(
+        killed >= 1,
+        "the replay ended before the publisher could be killed"
+    );
     let rec = std::fs::read(d.join("state/recordings/trunk.csv")).unwrap();
     if rec != expected {
         let a = String::from_utf8_lossy(&rec);
@@ -146,7 +158,11 @@ fn publisher_killed_while_paced_accounts_for_every_row() {
     let gs = gaps(&d.join("state/recordings/trunk.gaps.csv"));
     let in_gaps: u64 = gs.iter().map(|g| g.rows).sum();
     assert_eq!(in_gaps as f64, counted_lost, "gap records vs the metric");
-    assert_eq!(got.len() as u64 + in_gaps, exp.len() as u64, "rows unaccounted for");
+    assert_eq!(
+        got.len() as u64 + in_gaps,
+        exp.len() as u64,
+        "rows unaccounted for"
+    );
     // Every recorded row is the offline row of its time (the row after a
     // gap differs only by its GAP_BEFORE flag); every gap spans exactly
     // the offline rows that are missing.
@@ -167,11 +183,16 @@ fn publisher_killed_while_paced_accounts_for_every_row() {
             let g = gs
                 .iter()
                 .find(|g| (g.t_to - tl).abs() < 1e-6)
-                .unwrap_or_else(|| panic!("{skipped} rows missing before {tl} without a gap record"));
+                .unwrap_or_else(|| {
+                    panic!("{skipped} rows missing before {tl} without a gap record")
+                });
             assert_eq!(g.rows, skipped);
             assert!(g.t_from < tl);
         }
-        let (a, b) = (l.rsplit_once(',').unwrap(), exp[j].rsplit_once(',').unwrap());
+        let (a, b) = (
+            l.rsplit_once(',').unwrap(),
+            exp[j].rsplit_once(',').unwrap(),
+        );
         assert_eq!(a.0, b.0, "row differs from the offline filter's");
         let fa: u32 = a.1.parse().unwrap();
         let fb: u32 = b.1.parse().unwrap();

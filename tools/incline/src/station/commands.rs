@@ -30,6 +30,57 @@ fn restart_default() -> Restart {
     }
 }
 
+/// `--fresh`: removes the recorded file-source positions of a state folder.
+fn forget_positions(state_dir: &Path) -> Result<()> {
+    let dir = state_dir.join("sources");
+    match std::fs::remove_dir_all(&dir) {
+        Ok(()) => {
+            eprintln!(
+                "incline: --fresh: removed the source positions in {}",
+                dir.display()
+            );
+            Ok(())
+        }
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(()),
+        Err(e) => Err(e).with_context(|| format!("--fresh: removing {}", dir.display())),
+    }
+}
+
+/// `incline run --fresh`: every source from its first sample, new
+/// checkpoints and new recordings. Nothing recorded is deleted: the
+/// recordings and checkpoints of the earlier run are kept aside
+/// (`<name>.before-<unix time>`).
+fn start_over(cfg: &StationConfig) -> Result<()> {
+    forget_positions(&cfg.state_dir)?;
+    let checkpoints = cfg.state_dir.join("checkpoints");
+    if checkpoints.exists() {
+        let stamp = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map(|d| d.as_secs())
+            .unwrap_or(0);
+        let to = cfg.state_dir.join(format!("checkpoints.before-{stamp}"));
+        std::fs::rename(&checkpoints, &to)
+            .with_context(|| format!("--fresh: moving {} aside", checkpoints.display()))?;
+        eprintln!("incline: --fresh: checkpoints kept as {}", to.display());
+    }
+    for g in &cfg.segments {
+        let paths = incline_station::recording::SegmentPaths {
+            dir: cfg.record_dir.clone(),
+            segment: g.name.clone(),
+            rotation: cfg.recording.rotation,
+            compression: cfg.recording.compression,
+        };
+        for (from, to) in incline_station::recording::set_aside(&paths)? {
+            eprintln!(
+                "incline: --fresh: {} kept as {}",
+                from.display(),
+                to.display()
+            );
+        }
+    }
+    Ok(())
+}
+
 pub(crate) fn file_station(
     name: String,
     files: &[(String, PathBuf)],
@@ -41,9 +92,9 @@ pub(crate) fn file_station(
     let mut sensors = Vec::new();
     let mut segments = Vec::new();
     for (i, (seg, path)) in files.iter().enumerate() {
-        let rec = crate::input::load(path)?;
-        let rate_hz = incline_filter::nominal_rate_hz(&rec.samples)
-            .with_context(|| format!("{}", path.display()))?;
+        // From the head of the file (never reading it all); a file that is
+        // no recording is bad input (exit 1).
+        let rate_hz = crate::input::file_rate_hz(path).map_err(incline_station::config_err)?;
         sensors.push(Sensor {
             name: format!("{seg}-src"),
             id: i as u32,
@@ -87,8 +138,11 @@ fn print_report(r: &supervisor::RunReport) {
 }
 
 /// `incline run station.toml`.
-pub fn run_station(path: &Path) -> Result<()> {
+pub fn run_station(path: &Path, fresh: bool) -> Result<()> {
     let cfg = config::load(path)?;
+    if fresh {
+        start_over(&cfg)?;
+    }
     eprintln!(
         "incline: station {:?}: {} sensors, {} segments, recordings in {}, /metrics on {}",
         cfg.name,
@@ -112,13 +166,14 @@ pub fn replay(
     out: &Path,
     metrics: Option<std::net::SocketAddr>,
     recording: incline_station::recording::RecordingOptions,
+    fresh: bool,
 ) -> Result<()> {
     if files.len() != segments.len() {
-        bail!(
+        return Err(incline_station::config_err(anyhow::anyhow!(
             "{} files but {} segment names: give one --segment name per file (comma-separated)",
             files.len(),
             segments.len()
-        );
+        )));
     }
     let pairs: Vec<(String, PathBuf)> = segments
         .iter()
@@ -126,6 +181,9 @@ pub fn replay(
         .zip(files.iter().cloned())
         .collect();
     let state = temp_dir("replay")?;
+    if fresh {
+        forget_positions(&state)?;
+    }
     // A fresh state folder: no checkpoint to resume from, so the estimates
     // equal `incline estimate`'s.
     let cfg = file_station(

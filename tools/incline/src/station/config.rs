@@ -524,9 +524,9 @@ fn resolve_file(
         .as_deref()
         .map(abs)
         .ok_or_else(|| anyhow!("`sensor[{i}].path`: required for kind = \"file\""))?;
-    if !path.is_file() {
-        bail!("`sensor[{i}].path` = {:?}: no such file", path.display());
-    }
+    // Opened (its head read) now: a directory, a missing file or one that
+    // is no recording is refused before anything starts, naming the cause.
+    crate::input::open(&path).map_err(|e| anyhow!("`sensor[{i}].path`: {e:#}"))?;
     let speed = s.speed.clone().unwrap_or_else(|| "1".into());
     if speed != "max"
         && !speed
@@ -539,9 +539,10 @@ fn resolve_file(
     let rate_hz = match check_rate(i, s.rate_hz)? {
         Some(r) => r,
         None => {
-            let rec = crate::input::load(&path).with_context(|| format!("`sensor[{i}].path`"))?;
-            incline_filter::nominal_rate_hz(&rec.samples)
-                .map_err(|e| anyhow!("`sensor[{i}].rate_hz`: not given and {e}"))?
+            // From the head of the file: the supervisor never reads a
+            // recording whole.
+            crate::input::file_rate_hz(&path)
+                .map_err(|e| anyhow!("`sensor[{i}].rate_hz`: not given and {e:#}"))?
         }
     };
     Ok((SensorSource::File { path, speed }, rate_hz))
