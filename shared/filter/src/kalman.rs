@@ -38,7 +38,8 @@
 use crate::gyro::{GyroCoefficients, GyroState};
 use crate::math::{cross, dot, incl_deg, is_finite3, is_plausible3, norm, scale, sub, V3};
 use crate::offset::OffsetState;
-use crate::params::{AccelerationModel, Params, ParamsError};
+use crate::params::{AccelerationModel, GyroMethod, Params, ParamsError};
+use crate::strapdown::{StrapdownCoefficients, StrapdownState};
 use crate::{flags, Estimate, Sample};
 use serde::{Deserialize, Serialize};
 
@@ -81,6 +82,7 @@ struct Coefficients {
     saturation: f64,
     gyro_enabled: bool,
     gyro: GyroCoefficients,
+    strapdown: Option<StrapdownCoefficients>,
 }
 
 /// AR(2) coefficients of the acceleration model at sample interval `dt`.
@@ -182,6 +184,34 @@ impl Coefficients {
             }
         }
         let window_n = (p.offset.window_s * fs).round().max(2.0) as u64;
+        let gm = &p.gyro;
+        let strapdown = (gm.method == GyroMethod::Strapdown).then(|| {
+            let rho_d = (-dt / gm.drift_tau_s).exp();
+            let var_d = (g0 * gm.drift_sd_radps).powi(2);
+            StrapdownCoefficients {
+                q_h: (g0 * gm.noise_sd_radps * dt).powi(2),
+                rho: rho_d,
+                q_d: var_d * (1.0 - rho_d * rho_d),
+                p_d: var_d,
+                c1,
+                c2,
+                m,
+                q_s_per_var: q_per_var,
+                p_s_per_var,
+                var_min: gm.acc_sd_min_mps2.powi(2),
+                var_max: a.sd_max_mps2.max(gm.acc_sd_min_mps2).powi(2),
+                gain: gm.activity_gain,
+                norm_gain: gm.norm_gain,
+                reject_sigma: gm.reject_sigma,
+                bias_k: (gm.bias_gain_per_s * dt).min(1.0),
+                rest_alpha: 1.0 - (-dt / gm.rest_tau_s).exp(),
+                rest_w: gm.rest_gyro_radps,
+                rest_a: gm.rest_acc_mps2,
+                rest_n: (gm.rest_time_s * fs).round().min(u32::MAX as f64) as u32,
+                rest_bias_k: 1.0 - (-dt / gm.rest_tau_s).exp(),
+                bias_max: gm.bias_max_radps,
+            }
+        });
         Ok(Self {
             dt,
             g0,
@@ -216,6 +246,7 @@ impl Coefficients {
                 gain: p.gyro.activity_gain,
                 norm_gain: p.gyro.norm_gain,
             },
+            strapdown,
         })
     }
 }
@@ -238,6 +269,10 @@ pub struct State {
     /// The gyro-aided path, once a sample with a rate of turn was used.
     #[serde(default)]
     pub gyro: Option<GyroState>,
+    /// The strapdown gyro path (`gyro.method = "strapdown"`), once a sample
+    /// with a rate of turn was used.
+    #[serde(default)]
+    pub strapdown: Option<StrapdownState>,
     /// Whether gravity has been initialised (false at start and after a gap).
     pub initialised: bool,
     /// Time of the last sample, s.
@@ -305,6 +340,7 @@ impl Kalman {
             rate_activity: 0.0,
             offset: OffsetState::new(&params.offset),
             gyro: None,
+            strapdown: None,
             initialised: false,
             t_last: None,
             since_init_s: 0.0,
@@ -331,6 +367,21 @@ impl Kalman {
         let ok = st.x.iter().flatten().all(|v| v.is_finite())
             && st.p.iter().flatten().all(|v| v.is_finite())
             && st.activity.is_finite();
+        if let Some(g) = &st.strapdown {
+            let gok =
+                g.q.iter()
+                    .chain(g.bias.iter())
+                    .chain(g.w_mean.iter())
+                    .chain(g.y_mean.iter())
+                    .all(|v| v.is_finite())
+                    && g.x.iter().flatten().all(|v| v.is_finite())
+                    && g.p.iter().flatten().all(|v| v.is_finite())
+                    && g.activity.is_finite();
+            if !gok {
+                st.strapdown = None;
+                st.initialised = false;
+            }
+        }
         if let Some(g) = &st.gyro {
             let gok = g.h.iter().chain(g.bias.iter()).all(|v| v.is_finite())
                 && g.p.iter().flatten().all(|v| v.is_finite())
@@ -457,7 +508,7 @@ impl Kalman {
         if !self.st.initialised {
             if usable {
                 self.init_gravity(y);
-                if w.is_some() || self.st.gyro.is_some() {
+                if w.is_some() || self.st.gyro.is_some() || self.st.strapdown.is_some() {
                     self.start_gyro();
                 }
             } else {
@@ -465,10 +516,12 @@ impl Kalman {
                 return self.output(s, y, fl | flags::SETTLING, false);
             }
         } else {
-            if w.is_some() && self.st.gyro.is_none() {
+            if w.is_some() && self.st.gyro.is_none() && self.st.strapdown.is_none() {
                 self.start_gyro();
             }
-            if self.st.gyro.is_some() {
+            if self.st.strapdown.is_some() {
+                self.step_strapdown(w, y, usable);
+            } else if self.st.gyro.is_some() {
                 self.step_gyro(w, y, usable);
             } else {
                 if self.c.m[2] == 0.0 {
@@ -503,8 +556,45 @@ impl Kalman {
     /// keeping a bias estimate it already had.
     fn start_gyro(&mut self) {
         let h = [self.st.x[0][0], self.st.x[1][0], self.st.x[2][0]];
+        if let Some(sc) = &self.c.strapdown {
+            let keep = self.st.strapdown.as_ref().map(|g| g.bias);
+            self.st.strapdown = Some(StrapdownState::start(
+                h,
+                keep,
+                self.st.activity,
+                sc,
+                self.c.g0,
+            ));
+            return;
+        }
         let keep = self.st.gyro.as_ref().map(GyroState::bias_with_var);
         self.st.gyro = Some(GyroState::start(h, keep, &self.c.gyro, self.c.g0));
+    }
+
+    fn step_strapdown(&mut self, w: Option<V3>, y: V3, usable: bool) {
+        let c = &self.c;
+        let (Some(g), Some(sc)) = (self.st.strapdown.as_mut(), c.strapdown.as_ref()) else {
+            return;
+        };
+        let b = self.st.offset.b;
+        if self.record_priors {
+            // The prediction without this sample's update (the smoother's
+            // backward pass fuses it).
+            let mut pr = g.clone();
+            pr.step(w, y, false, b, c.g0, c.dt, c.r_v, c.act_alpha, sc);
+            self.prior = (pr.h_sensor(), pr.gravity_var());
+        }
+        let ok = g.step(w, y, usable, b, c.g0, c.dt, c.r_v, c.act_alpha, sc);
+        self.joint_prior = None;
+        let h = g.h_sensor();
+        let rate = g.rate_sensor(w);
+        for k in 0..3 {
+            self.st.x[k][0] = h[k];
+            self.st.x[k][1] = rate[k];
+        }
+        if !ok {
+            self.st.initialised = false;
+        }
     }
 
     fn step_gyro(&mut self, w: Option<V3>, y: V3, usable: bool) {
@@ -703,7 +793,7 @@ impl Kalman {
     }
 
     fn joint(&self) -> Option<Joint> {
-        if self.st.gyro.is_some() {
+        if self.st.gyro.is_some() || self.st.strapdown.is_some() {
             return None;
         }
         let x = &self.st.x;
@@ -733,7 +823,9 @@ impl Kalman {
 
     /// Gravity (g0 * up) after the last update and its variance per axis.
     pub fn gravity_posterior(&self) -> (V3, f64) {
-        let v = if let (true, Some(g)) = (self.st.initialised, &self.st.gyro) {
+        let v = if let (true, Some(g)) = (self.st.initialised, &self.st.strapdown) {
+            g.gravity_var()
+        } else if let (true, Some(g)) = (self.st.initialised, &self.st.gyro) {
             g.gravity_var()
         } else if self.st.initialised {
             self.st.p[0][0]

@@ -19,9 +19,10 @@ mod math;
 pub mod offset;
 pub mod params;
 pub mod smoother;
+pub mod strapdown;
 
 pub use kalman::{Kalman, State};
-pub use params::{Method, Params, ParamsError};
+pub use params::{GyroMethod, Method, Params, ParamsError};
 
 use serde::{Deserialize, Serialize};
 

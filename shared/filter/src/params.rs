@@ -222,6 +222,42 @@ pub struct GyroModel {
     /// Extra measurement variance per (m/s^2)^2 of the deviation from the
     /// gravity norm, dimensionless.
     pub norm_gain: f64,
+    /// The gyro-aided filter: `strapdown` (gravity in a frame the gyro holds
+    /// still, [`crate::strapdown`]) or `ekf` (the error-state EKF in the
+    /// sensor frame, [`crate::gyro`]).
+    pub method: GyroMethod,
+    /// Strapdown: standard deviation of the remaining gyro bias error the
+    /// drift state allows, rad/s.
+    pub drift_sd_radps: f64,
+    /// Strapdown: correlation time of the drift of gravity in the strapdown
+    /// frame, s (the bias error turns with the sensor).
+    pub drift_tau_s: f64,
+    /// Strapdown: rate at which the observed drift moves into the bias
+    /// estimate, 1/s (0: no bias estimation in motion).
+    pub bias_gain_per_s: f64,
+    /// Strapdown: innovations beyond this many standard deviations count as
+    /// that size (a tap or a jolt moves gravity by a bounded step).
+    pub reject_sigma: f64,
+    /// Rest: largest deviation of the rate of turn from its running mean, rad/s.
+    pub rest_gyro_radps: f64,
+    /// Rest: largest deviation of the accelerometer from its running mean, m/s^2.
+    pub rest_acc_mps2: f64,
+    /// Rest: time within both bounds before the bias follows the rate, s.
+    pub rest_time_s: f64,
+    /// Rest: time constant of the running means and of the bias at rest, s.
+    pub rest_tau_s: f64,
+    /// Largest gyro bias magnitude accepted per axis, rad/s.
+    pub bias_max_radps: f64,
+}
+
+/// The gyro-aided filter ([`GyroModel::method`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum GyroMethod {
+    /// Gravity estimated in the frame the gyro holds still ([`crate::strapdown`]).
+    Strapdown,
+    /// The error-state EKF in the sensor frame ([`crate::gyro`]).
+    Ekf,
 }
 
 impl Default for GyroModel {
@@ -231,9 +267,19 @@ impl Default for GyroModel {
             noise_sd_radps: 0.01,
             bias_prior_sd_radps: 0.05,
             bias_rw_radps_per_sqrt_s: 1e-4,
-            acc_sd_min_mps2: 0.3,
+            acc_sd_min_mps2: 2.0,
             activity_gain: 5.0,
-            norm_gain: 0.3,
+            norm_gain: 0.0,
+            method: GyroMethod::Strapdown,
+            drift_sd_radps: 0.002,
+            drift_tau_s: 2.0,
+            bias_gain_per_s: 0.02,
+            reject_sigma: 3.0,
+            rest_gyro_radps: 0.035,
+            rest_acc_mps2: 0.5,
+            rest_time_s: 1.5,
+            rest_tau_s: 0.5,
+            bias_max_radps: 0.2,
         }
     }
 }
@@ -615,6 +661,15 @@ impl Params {
         positive("gyro.acc_sd_min_mps2", g.acc_sd_min_mps2)?;
         non_negative("gyro.activity_gain", g.activity_gain)?;
         non_negative("gyro.norm_gain", g.norm_gain)?;
+        positive("gyro.drift_sd_radps", g.drift_sd_radps)?;
+        positive("gyro.drift_tau_s", g.drift_tau_s)?;
+        non_negative("gyro.bias_gain_per_s", g.bias_gain_per_s)?;
+        positive("gyro.reject_sigma", g.reject_sigma)?;
+        positive("gyro.rest_gyro_radps", g.rest_gyro_radps)?;
+        positive("gyro.rest_acc_mps2", g.rest_acc_mps2)?;
+        non_negative("gyro.rest_time_s", g.rest_time_s)?;
+        positive("gyro.rest_tau_s", g.rest_tau_s)?;
+        positive("gyro.bias_max_radps", g.bias_max_radps)?;
         let sm = &self.smoother;
         for (key, v) in [
             ("smoother.rate_sd_radps", sm.rate_sd_radps),

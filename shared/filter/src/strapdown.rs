@@ -1,0 +1,360 @@
+//! The gyro-aided filter in a strapdown frame (the default gyro path,
+//! `gyro.method = "strapdown"`).
+//!
+//! The gyroscope carries the sensor's orientation forward from a frame `I`
+//! fixed at the start (quaternion `q`, sensor to I, integrated from the
+//! bias-corrected rate of turn). In I gravity is constant but for the slow
+//! drift the gyro bias error causes, so the accelerometer output turned into
+//! I, `f = R(q) (y - b)`, is gravity plus an acceleration that has no power
+//! at DC (a hand or a body segment does not fly off: its velocity stays
+//! bounded). Per axis of I the same model as the accelerometer-only filter
+//! separates the two (`[h, h', s_t, s_{t-1}]`: gravity, its drift rate and
+//! the acceleration process, ALGORITHM.md §1-§2 and §8.1), with one shared
+//! covariance for the three axes (one small Riccati step serves all three):
+//!
+//! ```text
+//! h_t   = h_{t-1} + dt h'_{t-1} + n_h     n_h: gyro white noise turned into gravity (angle random walk)
+//! h'_t  = rho h'_{t-1} + n_d              drift of h by the remaining bias error, e_I x h
+//! f_t   = h_t + m . s_t + v_t             acceleration a = m . s with zero power at DC
+//! ```
+//!
+//! What that adds to a fixed low-pass in the strapdown frame (VQF's idea):
+//!
+//! * the acceleration variance follows the measured activity (quiet periods
+//!   trust the accelerometer, vigorous ones the gyro) and grows with the
+//!   sample's deviation from the gravity norm;
+//! * an innovation larger than `gyro.reject_sigma` standard deviations (a
+//!   tap, a knock, a jolt) is down-weighted to that size (Huber), so a
+//!   short disturbance moves gravity by at most a bounded step;
+//! * the drift rate `h'` is the observed bias error: `e_I = h x h' / g0^2`
+//!   (the part across gravity), turned back into the sensor frame and moved
+//!   into the bias estimate at `gyro.bias_gain_per_s` (bias estimated in
+//!   motion);
+//! * at rest (gyro and accelerometer within `rest_gyro_radps` and
+//!   `rest_acc_mps2` of their running means for `rest_time_s`) the bias
+//!   follows the mean rate of turn (time constant `rest_bias_tau_s`);
+//! * the accelerometer offset estimate `b` (see [`crate::offset`]) is removed
+//!   before the rotation.
+//!
+//! Gravity in the sensor frame is `R(q)^T h`, its variance `P_hh` (the same
+//! per-axis variance the smoother fuses). Causal, one pass, no allocation.
+
+use crate::math::{cross, dot, norm, scale, sub, V3};
+use serde::{Deserialize, Serialize};
+
+/// Per-axis state length `[h, h', s_t, s_{t-1}, s_{t-2}]`.
+const NS: usize = 5;
+type MS = [[f64; NS]; NS];
+
+/// Coefficients of the strapdown path at one sample rate.
+#[derive(Debug, Clone)]
+pub(crate) struct StrapdownCoefficients {
+    /// Gravity random walk per step from the gyro noise, (m/s^2)^2.
+    pub q_h: f64,
+    /// Drift rate decay per step.
+    pub rho: f64,
+    /// Drift rate process noise per step, (m/s^3)^2.
+    pub q_d: f64,
+    /// Drift rate prior variance, (m/s^3)^2.
+    pub p_d: f64,
+    /// AR(2) of the acceleration process and its measurement row.
+    pub c1: f64,
+    pub c2: f64,
+    pub m: [f64; 3],
+    pub q_s_per_var: f64,
+    pub p_s_per_var: [[f64; 3]; 3],
+    pub var_min: f64,
+    pub var_max: f64,
+    pub gain: f64,
+    pub norm_gain: f64,
+    /// Huber threshold on the normalised innovation per axis.
+    pub reject_sigma: f64,
+    /// Fraction of the observed bias error moved into the bias per step.
+    pub bias_k: f64,
+    /// Rest detection.
+    pub rest_alpha: f64,
+    pub rest_w: f64,
+    pub rest_a: f64,
+    pub rest_n: u32,
+    pub rest_bias_k: f64,
+    /// Largest bias magnitude accepted, rad/s.
+    pub bias_max: f64,
+}
+
+/// The strapdown path's state (part of [`crate::State`]).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct StrapdownState {
+    /// Orientation, sensor to the strapdown frame I: `[w, x, y, z]`.
+    pub q: [f64; 4],
+    /// Per axis of I: `[h, h', s_t, s_{t-1}, s_{t-2}]`.
+    pub x: [[f64; NS]; 3],
+    /// Shared covariance of the per-axis state.
+    pub p: MS,
+    /// Gyroscope bias estimate, rad/s, sensor frame.
+    pub bias: V3,
+    /// Running acceleration variance (activity), (m/s^2)^2 per axis.
+    pub activity: f64,
+    /// Running mean of the rate of turn (rest detection), rad/s.
+    pub w_mean: V3,
+    /// Running mean of the accelerometer (rest detection), m/s^2.
+    pub y_mean: V3,
+    /// Consecutive samples at rest.
+    pub rest_n: u32,
+}
+
+#[inline(always)]
+fn qmul(a: [f64; 4], b: [f64; 4]) -> [f64; 4] {
+    [
+        a[0] * b[0] - a[1] * b[1] - a[2] * b[2] - a[3] * b[3],
+        a[0] * b[1] + a[1] * b[0] + a[2] * b[3] - a[3] * b[2],
+        a[0] * b[2] - a[1] * b[3] + a[2] * b[0] + a[3] * b[1],
+        a[0] * b[3] + a[1] * b[2] - a[2] * b[1] + a[3] * b[0],
+    ]
+}
+
+/// `R(q) v` (sensor to I).
+#[inline(always)]
+fn rot(q: [f64; 4], v: V3) -> V3 {
+    let u = [q[1], q[2], q[3]];
+    let t = scale(cross(u, v), 2.0);
+    let c = cross(u, t);
+    [
+        v[0] + q[0] * t[0] + c[0],
+        v[1] + q[0] * t[1] + c[1],
+        v[2] + q[0] * t[2] + c[2],
+    ]
+}
+
+/// `R(q)^T v` (I to sensor).
+#[inline(always)]
+fn rot_t(q: [f64; 4], v: V3) -> V3 {
+    rot([q[0], -q[1], -q[2], -q[3]], v)
+}
+
+impl StrapdownState {
+    /// Start with gravity `h` (sensor frame, length g0): I is the sensor
+    /// frame of this sample. `bias`: a bias kept across a gap.
+    pub(crate) fn start(
+        h: V3,
+        bias: Option<V3>,
+        var_a: f64,
+        c: &StrapdownCoefficients,
+        g0: f64,
+    ) -> Self {
+        let mut p = [[0.0; NS]; NS];
+        p[0][0] = (0.3 * g0).powi(2);
+        p[1][1] = c.p_d;
+        let va = var_a.clamp(c.var_min, c.var_max);
+        for i in 0..3 {
+            for j in 0..3 {
+                p[2 + i][2 + j] = c.p_s_per_var[i][j] * va;
+            }
+        }
+        let mut x = [[0.0; NS]; 3];
+        for k in 0..3 {
+            x[k][0] = h[k];
+        }
+        Self {
+            q: [1.0, 0.0, 0.0, 0.0],
+            x,
+            p,
+            bias: bias.unwrap_or([0.0; 3]),
+            activity: 0.0,
+            w_mean: [0.0; 3],
+            y_mean: h,
+            rest_n: 0,
+        }
+    }
+
+    /// Gravity in the sensor frame (length g0 after an update).
+    #[inline]
+    pub(crate) fn h_sensor(&self) -> V3 {
+        rot_t(self.q, [self.x[0][0], self.x[1][0], self.x[2][0]])
+    }
+
+    /// Gravity variance per axis, (m/s^2)^2.
+    #[inline]
+    pub(crate) fn gravity_var(&self) -> f64 {
+        self.p[0][0]
+    }
+
+    /// Rate of gravity in the sensor frame, m/s^3 (for the output state).
+    pub(crate) fn rate_sensor(&self, w: Option<V3>) -> V3 {
+        match w {
+            Some(w) => cross(self.h_sensor(), sub(w, self.bias)),
+            None => [0.0; 3],
+        }
+    }
+
+    /// Rest detection and the bias at rest.
+    #[inline]
+    fn rest(&mut self, w: V3, y: V3, c: &StrapdownCoefficients) {
+        let a = c.rest_alpha;
+        for k in 0..3 {
+            self.w_mean[k] += a * (w[k] - self.w_mean[k]);
+            self.y_mean[k] += a * (y[k] - self.y_mean[k]);
+        }
+        let dw = sub(w, self.w_mean);
+        let dy = sub(y, self.y_mean);
+        if dot(dw, dw) < c.rest_w * c.rest_w && dot(dy, dy) < c.rest_a * c.rest_a {
+            self.rest_n = self.rest_n.saturating_add(1);
+        } else {
+            self.rest_n = 0;
+        }
+        if self.rest_n >= c.rest_n {
+            for k in 0..3 {
+                self.bias[k] += c.rest_bias_k * (self.w_mean[k] - self.bias[k]);
+            }
+        }
+    }
+
+    /// One step: strapdown with the rate `w` (none: no rotation known, the
+    /// drift model alone carries gravity), then the update with the
+    /// accelerometer `y` less the offset `b` when `usable`. Returns false
+    /// when the state broke (re-initialise).
+    #[allow(clippy::too_many_arguments)]
+    pub(crate) fn step(
+        &mut self,
+        w: Option<V3>,
+        y: V3,
+        usable: bool,
+        b: V3,
+        g0: f64,
+        dt: f64,
+        r_v: f64,
+        act_alpha: f64,
+        c: &StrapdownCoefficients,
+    ) -> bool {
+        // Strapdown.
+        let mut q_extra = 0.0;
+        match w {
+            Some(w) => {
+                if usable {
+                    self.rest(w, y, c);
+                }
+                let wc = sub(w, self.bias);
+                let th = norm(wc) * dt;
+                let dq = if th > 1e-9 {
+                    let (s, co) = (0.5 * th).sin_cos();
+                    let k = s / norm(wc);
+                    [co, wc[0] * k, wc[1] * k, wc[2] * k]
+                } else {
+                    [1.0, 0.5 * wc[0] * dt, 0.5 * wc[1] * dt, 0.5 * wc[2] * dt]
+                };
+                let q = qmul(self.q, dq);
+                let n = (q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]).sqrt();
+                self.q = [q[0] / n, q[1] / n, q[2] / n, q[3] / n];
+            }
+            None => {
+                // No rate of turn: gravity may turn at the segment's rate.
+                q_extra = (g0 * c.bias_max).powi(2) * dt;
+            }
+        }
+        // Predict (per axis, shared covariance).
+        let var_a = (c.gain * self.activity).clamp(c.var_min, c.var_max);
+        for x in self.x.iter_mut() {
+            let s1 = c.c1 * x[2] + c.c2 * x[3];
+            *x = [x[0] + dt * x[1], c.rho * x[1], s1, x[2], x[3]];
+        }
+        let p = &self.p;
+        let mut a: MS = [[0.0; NS]; NS];
+        for j in 0..NS {
+            a[0][j] = p[0][j] + dt * p[1][j];
+            a[1][j] = c.rho * p[1][j];
+            a[2][j] = c.c1 * p[2][j] + c.c2 * p[3][j];
+            a[3][j] = p[2][j];
+            a[4][j] = p[3][j];
+        }
+        let mut np: MS = [[0.0; NS]; NS];
+        for i in 0..NS {
+            let ai = &a[i];
+            np[i][0] = ai[0] + dt * ai[1];
+            np[i][1] = c.rho * ai[1];
+            np[i][2] = c.c1 * ai[2] + c.c2 * ai[3];
+            np[i][3] = ai[2];
+            np[i][4] = ai[3];
+        }
+        np[0][0] += c.q_h + q_extra;
+        np[1][1] += c.q_d;
+        np[2][2] += c.q_s_per_var * var_a;
+        self.p = np;
+        if !usable {
+            return true;
+        }
+        // Update with f = R(q) (y - b).
+        let yb = sub(y, b);
+        let f = rot(self.q, yb);
+        let [m0, m1, m2] = c.m;
+        let p = &mut self.p;
+        let mut ph = [0.0; NS];
+        for i in 0..NS {
+            let row = &p[i];
+            ph[i] = row[0] + m0 * row[2] + m1 * row[3] + m2 * row[4];
+        }
+        let mut s = ph[0] + m0 * ph[2] + m1 * ph[3] + m2 * ph[4] + r_v;
+        if c.norm_gain > 0.0 {
+            let dn = norm(yb) - g0;
+            s += c.norm_gain * dn * dn;
+        }
+        let mut z = [0.0; 3];
+        let mut z2 = 0.0;
+        for ax in 0..3 {
+            let x = &self.x[ax];
+            z[ax] = f[ax] - (x[0] + m0 * x[2] + m1 * x[3] + m2 * x[4]);
+            z2 += z[ax] * z[ax];
+        }
+        // Huber: an innovation beyond reject_sigma sd counts as that size.
+        let lim2 = c.reject_sigma * c.reject_sigma * s * 3.0;
+        let wz = if z2 > lim2 { (lim2 / z2).sqrt() } else { 1.0 };
+        let inv_s = 1.0 / s;
+        let mut k = [0.0; NS];
+        for i in 0..NS {
+            k[i] = ph[i] * inv_s;
+        }
+        for (ax, x) in self.x.iter_mut().enumerate() {
+            let zi = z[ax] * wz;
+            for i in 0..NS {
+                x[i] += k[i] * zi;
+            }
+        }
+        for i in 0..NS {
+            for j in 0..=i {
+                let v = p[i][j] - k[i] * ph[j];
+                p[i][j] = v;
+                p[j][i] = v;
+            }
+            p[i][i] = p[i][i].max(1e-14);
+        }
+        // Activity: innovation power per axis less what the model explains
+        // without acceleration.
+        let expl = ph[0] + r_v;
+        self.activity += act_alpha * ((z2 / 3.0 - expl).max(0.0) - self.activity);
+        // Back on the sphere, drift tangent to it; the drift across gravity
+        // is the bias error: move it into the bias.
+        let h = [self.x[0][0], self.x[1][0], self.x[2][0]];
+        let n = norm(h);
+        if !(n > 1e-6 && n.is_finite()) {
+            return false;
+        }
+        let u = scale(h, 1.0 / n);
+        let hd = [self.x[0][1], self.x[1][1], self.x[2][1]];
+        let radial = dot(hd, u);
+        let hd = sub(hd, scale(u, radial));
+        for k in 0..3 {
+            self.x[k][0] = g0 * u[k];
+            self.x[k][1] = hd[k] * (1.0 - c.bias_k);
+        }
+        if c.bias_k > 0.0 && w.is_some() {
+            // hd = e_I x h  =>  e_I = h x hd / g0^2 (across gravity).
+            let e_i = scale(cross(u, hd), c.bias_k / g0);
+            let e_s = rot_t(self.q, e_i);
+            for k in 0..3 {
+                self.bias[k] = (self.bias[k] + e_s[k]).clamp(-c.bias_max, c.bias_max);
+            }
+        }
+        self.q.iter().all(|v| v.is_finite())
+            && self.x.iter().flatten().all(|v| v.is_finite())
+            && self.bias.iter().all(|v| v.is_finite())
+            && self.p.iter().flatten().all(|v| v.is_finite())
+    }
+}
