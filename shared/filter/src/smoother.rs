@@ -66,12 +66,19 @@ use crate::kalman::Joint;
 use crate::math::{dot, inv3, is_finite3, mat_vec, norm, scale, sub, M3, V3};
 use crate::{flags, Estimate, EstimateError, Kalman, Params, Sample};
 
-/// A sample seen backwards in time: t -> -t, rate of turn reversed.
-fn reversed(s: &Sample) -> Sample {
+/// Sample `i` seen backwards in time: t -> -t, and the rate of turn of
+/// the interval the backward step crosses, reversed. A gyro sample holds the
+/// rotation of the interval that ends at it (the causal filter turns by
+/// `w_i` from sample i-1 to i), so the backward step from i+1 to i turns by
+/// `-w_{i+1}`; the last sample keeps its own. (Taking `-w_i` put the
+/// backward pass one sample out: 1.4 deg at 400 deg/s on BROAD.)
+fn reversed(samples: &[Sample], i: usize) -> Sample {
+    let s = &samples[i];
+    let w = samples.get(i + 1).map_or(s.gyr, |n| n.gyr.or(s.gyr));
     Sample {
         t: -s.t,
         acc: s.acc,
-        gyr: s.gyr.map(|w| [-w[0], -w[1], -w[2]]),
+        gyr: s.gyr.and(w).map(|w| [-w[0], -w[1], -w[2]]),
     }
 }
 
@@ -83,7 +90,7 @@ fn offset_track(k: &mut Kalman, samples: &[Sample], backward: bool) -> OffsetTra
     let mut track = Vec::new();
     for j in 0..n {
         let (i, s) = if backward {
-            (n - 1 - j, reversed(&samples[n - 1 - j]))
+            (n - 1 - j, reversed(samples, n - 1 - j))
         } else {
             (j, samples[j])
         };
@@ -167,12 +174,24 @@ pub fn smooth(
     } else {
         samples
     };
+    // With the strapdown gyro path the gravity passes run the causal
+    // settings (the smoother's overrides are for the accelerometer-only
+    // model) and are not scheduled: the gyro, not a noise schedule,
+    // separates rotation from acceleration, and the two-sided fusion of
+    // the two strapdown passes is the smoothing.
+    let strapdown = !accel_only
+        && params.gyro.enabled
+        && params.gyro.method == crate::params::GyroMethod::Strapdown;
     // Passes 3-4: gravity with the fused offset held fixed (the pilot).
-    let mut fixed = sp.clone();
+    let mut fixed = if strapdown {
+        params.clone()
+    } else {
+        sp.clone()
+    };
     fixed.offset.estimate = false;
     let (mut up, fl) = gravity_passes(samples, &fixed, fs, &fused, None)?;
     // Passes 5-6: again, with the noise scheduled from the pilot, two-sided.
-    if sp.smoother.schedule && n > 2 {
+    if sp.smoother.schedule && n > 2 && !strapdown {
         let sched = schedule(samples, &sp, fs, &fused, &up);
         up = gravity_passes(samples, &fixed, fs, &fused, Some(&sched))?.0;
     }
@@ -576,7 +595,6 @@ fn gravity_passes(
     };
     for j in 0..n {
         let i = n - 1 - j;
-        let s = &samples[i];
         kb.set_offset(fused[i].0);
         if let Some(sc) = sched {
             // The backward step into sample i predicts across the interval
@@ -584,7 +602,7 @@ fn gravity_passes(
             let k = (i + 1).min(n - 1);
             kb.set_schedule(sc[k].0, sc[k].1);
         }
-        let eb = kb.step(&reversed(s));
+        let eb = kb.step(&reversed(samples, i));
         let (hb, vb) = kb.gravity_prior();
         let (hf, vf) = fwd_g[i];
         let fused_joint = if joint {
