@@ -103,6 +103,16 @@ fn main() {
             sums[mi][split] += r;
             all[mi].push(r);
             print!(" {:>8.3}", r);
+            if std::env::var("OFFSET").is_ok() {
+                let mid = &est[est.len() / 2];
+                let e = &est[est.len() - 1];
+                print!(
+                    " b_mid [{:+.3} {:+.3} {:+.3}] b_end [{:+.3} {:+.3} {:+.3}] sd [{:.3} {:.3} {:.3}]",
+                    mid.offset[0], mid.offset[1], mid.offset[2],
+                    e.offset[0], e.offset[1], e.offset[2],
+                    e.offset_sd[0], e.offset_sd[1], e.offset_sd[2]
+                );
+            }
         }
         if std::env::var("BIAS").is_ok() {
             let fs = incline_filter::nominal_rate_hz(&samples).unwrap();

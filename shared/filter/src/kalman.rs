@@ -83,6 +83,7 @@ struct Coefficients {
     gyro_enabled: bool,
     gyro: GyroCoefficients,
     strapdown: Option<StrapdownCoefficients>,
+    offset_sd_max: f64,
 }
 
 /// AR(2) coefficients of the acceleration model at sample interval `dt`.
@@ -247,6 +248,7 @@ impl Coefficients {
                 norm_gain: p.gyro.norm_gain,
             },
             strapdown,
+            offset_sd_max: p.gyro.offset_sd_max_mps2,
         })
     }
 }
@@ -305,6 +307,10 @@ pub struct Kalman {
     /// Keep the predictions (`gravity_prior`, `joint_prior`) of every step:
     /// only the smoother needs them, so the real-time path skips the copies.
     record_priors: bool,
+    /// Gyro bias to start the strapdown path with (see `seed_gyro_bias`).
+    seed_bias: Option<V3>,
+    /// The sd of an offset set from outside (`set_offset_with_sd`).
+    offset_sd: Option<V3>,
 }
 
 /// Gravity `h = g0 * up` and its rate `h'` with their shared per-axis
@@ -329,6 +335,8 @@ impl Kalman {
             schedule: None,
             joint_prior: None,
             record_priors: false,
+            seed_bias: None,
+            offset_sd: None,
         })
     }
 
@@ -557,7 +565,12 @@ impl Kalman {
     fn start_gyro(&mut self) {
         let h = [self.st.x[0][0], self.st.x[1][0], self.st.x[2][0]];
         if let Some(sc) = &self.c.strapdown {
-            let keep = self.st.strapdown.as_ref().map(|g| g.bias);
+            let keep = self
+                .st
+                .strapdown
+                .as_ref()
+                .map(|g| g.bias)
+                .or(self.seed_bias);
             self.st.strapdown = Some(StrapdownState::start(
                 h,
                 keep,
@@ -576,7 +589,21 @@ impl Kalman {
         let (Some(g), Some(sc)) = (self.st.strapdown.as_mut(), c.strapdown.as_ref()) else {
             return;
         };
-        let b = self.st.offset.b;
+        // The smoother's passes (an offset track given with its sd) remove
+        // only the components the windows revealed (sd at most
+        // `gyro.offset_sd_max_mps2`); the others stay at the configured
+        // start: an unrevealed component is a guess, and on hand-held motion
+        // (BROAD tuning half) the guess cost the smoother more than it
+        // gained (0.524 -> 0.497 deg), while the causal filter did better
+        // with its own full estimate (0.644 vs 0.650 deg), so it keeps it.
+        let mut b = self.st.offset.b;
+        if let Some(sd) = self.offset_sd {
+            for k in 0..3 {
+                if !(sd[k] <= c.offset_sd_max) {
+                    b[k] = self.params.offset.initial_mps2[k];
+                }
+            }
+        }
         if self.record_priors {
             // The prediction without this sample's update (the smoother's
             // backward pass fuses it).
@@ -833,6 +860,27 @@ impl Kalman {
             f64::INFINITY
         };
         ([self.st.x[0][0], self.st.x[1][0], self.st.x[2][0]], v)
+    }
+
+    /// The gyro bias estimate of the strapdown path, rad/s (`None` before
+    /// a sample with a rate of turn).
+    pub fn gyro_bias(&self) -> Option<V3> {
+        self.st.strapdown.as_ref().map(|g| g.bias)
+    }
+
+    /// Start the strapdown path (when it starts) with this gyro bias, rad/s
+    /// (the smoother's backward pass, from the forward pass's estimate).
+    pub(crate) fn seed_gyro_bias(&mut self, b: V3) {
+        if self.st.strapdown.is_none() {
+            self.seed_bias = Some(b);
+        }
+    }
+
+    /// Set the offset and its sd used from the next sample on (the
+    /// smoother's passes with the fused offset track).
+    pub(crate) fn set_offset_with_sd(&mut self, b: V3, sd: V3) {
+        self.st.offset.b = b;
+        self.offset_sd = Some(sd);
     }
 
     /// Set the offset used from the next sample on (the smoother's passes

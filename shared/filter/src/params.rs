@@ -248,6 +248,11 @@ pub struct GyroModel {
     pub rest_tau_s: f64,
     /// Largest gyro bias magnitude accepted per axis, rad/s.
     pub bias_max_radps: f64,
+    /// Strapdown, the smoother's gravity passes: a component of the fused
+    /// offset track is removed from the accelerometer only where its sd is
+    /// at most this, m/s^2 (the others stay at `offset.initial_mps2`); the
+    /// reported offset and sd are not changed.
+    pub offset_sd_max_mps2: f64,
 }
 
 /// The gyro-aided filter ([`GyroModel::method`]).
@@ -280,6 +285,7 @@ impl Default for GyroModel {
             rest_time_s: 1.5,
             rest_tau_s: 0.5,
             bias_max_radps: 0.2,
+            offset_sd_max_mps2: 0.1,
         }
     }
 }
@@ -670,6 +676,7 @@ impl Params {
         non_negative("gyro.rest_time_s", g.rest_time_s)?;
         positive("gyro.rest_tau_s", g.rest_tau_s)?;
         positive("gyro.bias_max_radps", g.bias_max_radps)?;
+        positive("gyro.offset_sd_max_mps2", g.offset_sd_max_mps2)?;
         let sm = &self.smoother;
         for (key, v) in [
             ("smoother.rate_sd_radps", sm.rate_sd_radps),

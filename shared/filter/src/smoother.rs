@@ -571,7 +571,7 @@ fn gravity_passes(
     let mut fwd_j: Vec<Option<Joint>> = Vec::with_capacity(if joint { n } else { 0 });
     let mut fl = Vec::with_capacity(n);
     for (i, s) in samples.iter().enumerate() {
-        kf.set_offset(fused[i].0);
+        kf.set_offset_with_sd(fused[i].0, fused[i].1);
         if let Some(sc) = sched {
             kf.set_schedule(sc[i].0, sc[i].1);
         }
@@ -585,6 +585,11 @@ fn gravity_passes(
     }
     let mut kb = Kalman::new(fixed, fs)?;
     kb.record_priors();
+    // The backward pass starts with the gyro bias the forward pass ended
+    // with (reversed time sees the rate, and so the bias, negated).
+    if let Some(b) = kf.gyro_bias() {
+        kb.seed_gyro_bias([-b[0], -b[1], -b[2]]);
+    }
     let g0 = fixed.gravity_mps2;
     let axis = fixed.reference_axis.index();
     let mut out = vec![[0.0; 3]; n];
@@ -595,7 +600,7 @@ fn gravity_passes(
     };
     for j in 0..n {
         let i = n - 1 - j;
-        kb.set_offset(fused[i].0);
+        kb.set_offset_with_sd(fused[i].0, fused[i].1);
         if let Some(sc) = sched {
             // The backward step into sample i predicts across the interval
             // (i, i+1]: use that interval's schedule.
