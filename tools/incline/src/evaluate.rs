@@ -136,15 +136,65 @@ struct Report {
     offset: Option<OffsetReport>,
 }
 
-/// Run `incline evaluate`.
-pub fn run(est_path: &Path, truth_path: &Path, plot: Option<&Path>, axis: Axis) -> Result<()> {
-    let est = read_estimates(est_path)?;
-    let truth = read_truth(truth_path)?;
-    // Pair rows: by position when the times agree, else by nearest time.
-    let pairs: Vec<(usize, usize)> = if est.len() == truth.len()
+/// One baseline's figures beside ours (`--baseline LABEL=FILE`).
+#[derive(Serialize)]
+struct BaselineReport {
+    label: String,
+    file: String,
+    samples: usize,
+    rms_incl_deg: f64,
+    rms_tilt_deg: f64,
+    mean_incl_error_deg: f64,
+    max_abs_incl_error_deg: f64,
+    p95_abs_incl_error_deg: f64,
+}
+
+#[derive(Serialize)]
+struct FullReport {
+    #[serde(flatten)]
+    ours: Report,
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    baselines: Vec<BaselineReport>,
+}
+
+/// A baseline to compare with: `LABEL=FILE` (or a bare FILE, labelled by
+/// its file name).
+#[derive(Debug, Clone)]
+pub struct Baseline {
+    /// The name in the table and the JSON.
+    pub label: String,
+    /// Its estimates (the `incline estimate` columns).
+    pub file: std::path::PathBuf,
+}
+
+impl std::str::FromStr for Baseline {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        let (label, file) = match s.split_once('=') {
+            Some((l, f)) if !l.is_empty() && !f.is_empty() => (l.to_string(), f.to_string()),
+            Some(_) => return Err(format!("`{s}`: expected LABEL=FILE")),
+            None => (
+                Path::new(s)
+                    .file_stem()
+                    .map(|x| x.to_string_lossy().into_owned())
+                    .unwrap_or_else(|| s.to_string()),
+                s.to_string(),
+            ),
+        };
+        Ok(Baseline {
+            label,
+            file: file.into(),
+        })
+    }
+}
+
+/// Pair estimate rows with reference rows: by position when the times
+/// agree, else by nearest time (within 0.5 s).
+fn pair_rows(est: &[EstRow], truth: &[TruthRow]) -> Vec<(usize, usize)> {
+    if est.len() == truth.len()
         && est
             .iter()
-            .zip(&truth)
+            .zip(truth)
             .all(|(e, t)| (e.t - t.t).abs() < 1e-3 || !(e.t.is_finite() && t.t.is_finite()))
     {
         (0..est.len()).map(|i| (i, i)).collect()
@@ -160,10 +210,107 @@ pub fn run(est_path: &Path, truth_path: &Path, plot: Option<&Path>, axis: Axis) 
             }
         }
         out
-    };
+    }
+}
+
+/// Tilt error (deg) of one estimate row against one reference row.
+fn tilt_err(e: &EstRow, tr: &TruthRow) -> f64 {
+    let nu = (tr.up[0].powi(2) + tr.up[1].powi(2) + tr.up[2].powi(2)).sqrt();
+    let ne = (e.up[0].powi(2) + e.up[1].powi(2) + e.up[2].powi(2)).sqrt();
+    ((e.up[0] * tr.up[0] + e.up[1] * tr.up[1] + e.up[2] * tr.up[2]) / (ne * nu))
+        .clamp(-1.0, 1.0)
+        .acos()
+        .to_degrees()
+}
+
+/// Run `incline evaluate`: JSON on stdout; with `table` (or baselines) a
+/// Markdown comparison table after it.
+pub fn run(
+    est_path: &Path,
+    truth_path: &Path,
+    plot: Option<&Path>,
+    axis: Axis,
+    baselines: &[Baseline],
+    table: bool,
+) -> Result<()> {
+    let est = read_estimates(est_path)?;
+    let truth = read_truth(truth_path)?;
+    let pairs = pair_rows(&est, &truth);
     if pairs.is_empty() {
         bail!("no estimate row matches a reference row in time");
     }
+    let report = score(&est, &truth, &pairs, axis);
+    let mut others = Vec::new();
+    let mut reports = Vec::new();
+    for b in baselines {
+        let e = read_estimates(&b.file).with_context(|| format!("baseline `{}`", b.label))?;
+        let p = pair_rows(&e, &truth);
+        if p.is_empty() {
+            bail!(
+                "baseline `{}` ({}): no row matches a reference row in time",
+                b.label,
+                b.file.display()
+            );
+        }
+        let r = score(&e, &truth, &p, axis);
+        reports.push(BaselineReport {
+            label: b.label.clone(),
+            file: b.file.display().to_string(),
+            samples: r.samples,
+            rms_incl_deg: r.rms_incl_deg,
+            rms_tilt_deg: r.rms_tilt_deg,
+            mean_incl_error_deg: r.mean_incl_error_deg,
+            max_abs_incl_error_deg: r.max_abs_incl_error_deg,
+            p95_abs_incl_error_deg: r.p95_abs_incl_error_deg,
+        });
+        others.push((b.label.clone(), e, p));
+    }
+    if let Some(p) = plot {
+        let svg = plot_svg(&est, &truth, &pairs, axis.index(), &others);
+        std::fs::write(p, svg).with_context(|| format!("writing {}", p.display()))?;
+    }
+    let full = FullReport {
+        ours: report,
+        baselines: reports,
+    };
+    println!("{}", serde_json::to_string(&full)?);
+    if table || !baselines.is_empty() {
+        let trial = truth_path
+            .file_name()
+            .map(|f| {
+                f.to_string_lossy()
+                    .trim_end_matches(".truth.csv")
+                    .to_string()
+            })
+            .unwrap_or_default();
+        print!("{}", comparison_table(&trial, &full));
+    }
+    Ok(())
+}
+
+/// The Markdown table: one row per estimate (ours first), RMS tilt and
+/// inclination error and their ratio to ours.
+fn comparison_table(trial: &str, r: &FullReport) -> String {
+    let mut s = format!(
+        "\n| trial | estimate | samples | rms tilt (deg) | rms incl (deg) | p95 abs incl (deg) | tilt / ours |\n|---|---|---|---|---|---|---|\n| {trial} | ours | {} | {:.3} | {:.3} | {:.3} | 1.000 |\n",
+        r.ours.samples, r.ours.rms_tilt_deg, r.ours.rms_incl_deg, r.ours.p95_abs_incl_error_deg
+    );
+    for b in &r.baselines {
+        let ratio = if r.ours.rms_tilt_deg > 0.0 {
+            format!("{:.3}", b.rms_tilt_deg / r.ours.rms_tilt_deg)
+        } else {
+            "-".into()
+        };
+        s.push_str(&format!(
+            "| {trial} | {} | {} | {:.3} | {:.3} | {:.3} | {ratio} |\n",
+            b.label, b.samples, b.rms_tilt_deg, b.rms_incl_deg, b.p95_abs_incl_error_deg
+        ));
+    }
+    s
+}
+
+/// The error figures of one estimate file against the reference.
+fn score(est: &[EstRow], truth: &[TruthRow], pairs: &[(usize, usize)], axis: Axis) -> Report {
     let k = axis.index();
     let mut se = 0.0;
     let mut st = 0.0;
@@ -183,10 +330,7 @@ pub fn run(est_path: &Path, truth_path: &Path, plot: Option<&Path>, axis: Axis) 
         se += d * d;
         sum += d;
         abs_errs.push(d.abs());
-        let ne = (e.up[0].powi(2) + e.up[1].powi(2) + e.up[2].powi(2)).sqrt();
-        let c = ((e.up[0] * tr.up[0] + e.up[1] * tr.up[1] + e.up[2] * tr.up[2]) / (ne * nu))
-            .clamp(-1.0, 1.0);
-        st += c.acos().to_degrees().powi(2);
+        st += tilt_err(e, tr).powi(2);
         match tr.offset {
             Some(b) => {
                 let err = [e.b[0] - b[0], e.b[1] - b[1], e.b[2] - b[2]];
@@ -219,7 +363,7 @@ pub fn run(est_path: &Path, truth_path: &Path, plot: Option<&Path>, axis: Axis) 
             error_over_time: series,
         }
     });
-    let report = Report {
+    Report {
         samples: pairs.len(),
         rms_incl_deg: (se / m).sqrt(),
         rms_tilt_deg: (st / m).sqrt(),
@@ -228,18 +372,22 @@ pub fn run(est_path: &Path, truth_path: &Path, plot: Option<&Path>, axis: Axis) 
         p95_abs_incl_error_deg: abs_errs
             [((abs_errs.len() as f64 * 0.95) as usize).min(abs_errs.len() - 1)],
         offset,
-    };
-    if let Some(p) = plot {
-        let svg = plot_svg(&est, &truth, &pairs, k);
-        std::fs::write(p, svg).with_context(|| format!("writing {}", p.display()))?;
     }
-    println!("{}", serde_json::to_string(&report)?);
-    Ok(())
 }
 
-/// A two-panel SVG: inclination estimate vs truth; offset error per axis
-/// with its +-3 sd band.
-fn plot_svg(est: &[EstRow], truth: &[TruthRow], pairs: &[(usize, usize)], k: usize) -> String {
+/// An estimate file beside ours in the plot: label, rows, pairs.
+type Other = (String, Vec<EstRow>, Vec<(usize, usize)>);
+
+/// A three-panel SVG: inclination estimate vs truth; tilt error over time,
+/// ours and every baseline; offset error per axis with its +-3 sd band
+/// (when the reference has the offset).
+fn plot_svg(
+    est: &[EstRow],
+    truth: &[TruthRow],
+    pairs: &[(usize, usize)],
+    k: usize,
+    others: &[Other],
+) -> String {
     let (w, h, pad) = (1000.0, 300.0, 50.0);
     let n = pairs.len();
     let stride = (n / 2000).max(1);
@@ -249,14 +397,15 @@ fn plot_svg(est: &[EstRow], truth: &[TruthRow], pairs: &[(usize, usize)], k: usi
     let x = |t: f64| pad + (t - t0) / (t1 - t0) * (w - 2.0 * pad);
     let mut s = format!(
         "<svg xmlns='http://www.w3.org/2000/svg' width='{w}' height='{}' font-family='sans-serif' font-size='12'>\n<rect width='100%' height='100%' fill='white'/>\n",
-        2.0 * h + 20.0
+        3.0 * h + 40.0
     );
     let panel = |s: &mut String,
                  y0: f64,
                  title: &str,
                  lines: &[(&str, Vec<(f64, f64)>)],
                  lo: f64,
-                 hi: f64| {
+                 hi: f64,
+                 bands: bool| {
         let hi = if hi > lo { hi } else { lo + 1.0 };
         let y = |v: f64| y0 + h - pad - (v - lo) / (hi - lo) * (h - 2.0 * pad);
         s.push_str(&format!(
@@ -288,7 +437,8 @@ fn plot_svg(est: &[EstRow], truth: &[TruthRow], pairs: &[(usize, usize)], k: usi
                     ));
                 }
             }
-            let dash = if li % 3 != 0 && lines.len() > 2 {
+            // The offset panel: every second and third line is a sd band.
+            let dash = if bands && li % 3 != 0 {
                 " stroke-dasharray='4,3'"
             } else {
                 ""
@@ -322,7 +472,36 @@ fn plot_svg(est: &[EstRow], truth: &[TruthRow], pairs: &[(usize, usize)], k: usi
         &[("#000", tru_l), ("#1f77b4", est_l)],
         lo.min(0.0),
         hi,
+        false,
     );
+    // Tilt error over time: ours and each baseline, on a common time axis
+    // (each file's rows paired with the reference on their own).
+    {
+        let colors = [
+            "#d62728", "#2ca02c", "#9467bd", "#ff7f0e", "#8c564b", "#e377c2",
+        ];
+        let series = |e: &[EstRow], p: &[(usize, usize)]| -> Vec<(f64, f64)> {
+            let stride = (p.len() / 2000).max(1);
+            p.iter()
+                .step_by(stride)
+                .map(|&(i, j)| (e[i].t, tilt_err(&e[i], &truth[j])))
+                .filter(|(t, _)| *t >= t0 && *t <= t1)
+                .collect()
+        };
+        let mut lines: Vec<(&str, Vec<(f64, f64)>)> = vec![("#1f77b4", series(est, pairs))];
+        let mut title = String::from("tilt error, deg: ours (blue)");
+        for (n, (label, e, p)) in others.iter().enumerate() {
+            let c = colors[n % colors.len()];
+            lines.push((c, series(e, p)));
+            title.push_str(&format!(", {label} ({c})"));
+        }
+        let hi = lines
+            .iter()
+            .flat_map(|(_, v)| v.iter().map(|(_, y)| *y))
+            .filter(|v| v.is_finite())
+            .fold(0.0f64, f64::max);
+        panel(&mut s, h + 20.0, &title, &lines, 0.0, hi, false);
+    }
     if truth.iter().all(|t| t.offset.is_some()) {
         let colors = ["#d62728", "#2ca02c", "#9467bd"];
         let mut lines: Vec<(&str, Vec<(f64, f64)>)> = Vec::new();
@@ -355,11 +534,12 @@ fn plot_svg(est: &[EstRow], truth: &[TruthRow], pairs: &[(usize, usize)], k: usi
         let lim = hi.max(-lo).min(3.0);
         panel(
             &mut s,
-            h + 20.0,
+            2.0 * h + 40.0,
             "offset error, m/s^2 (x red, y green, z purple) with +-3 sd (thin)",
             &lines,
             -lim,
             lim,
+            true,
         );
     }
     s.push_str("</svg>\n");

@@ -102,6 +102,16 @@ enum Command {
         /// Reference axis for the inclination.
         #[arg(long, default_value = "x")]
         axis: incline_filter::params::Axis,
+        /// Another estimate of the same recording to compare with,
+        /// `LABEL=FILE` (repeatable; e.g. `lowpass=lp.csv`, `vqf=vqf.csv`):
+        /// its figures go into the JSON (`baselines`), a table after it, and
+        /// its tilt error into the plot.
+        #[arg(long = "baseline", value_name = "LABEL=FILE")]
+        baselines: Vec<evaluate::Baseline>,
+        /// Print the comparison table (Markdown, after the JSON line) even
+        /// without baselines.
+        #[arg(long)]
+        table: bool,
     },
     /// Print the default parameters as TOML (every key, documented in the
     /// crate docs), a starting point for `--params`.
@@ -234,7 +244,9 @@ fn main() -> ExitCode {
             truth,
             plot,
             axis,
-        } => evaluate::run(&estimates, &truth, plot.as_deref(), axis),
+            baselines,
+            table,
+        } => evaluate::run(&estimates, &truth, plot.as_deref(), axis, &baselines, table),
         Command::Params => toml::to_string(&incline_filter::Params::default())
             .map(|s| print!("{s}"))
             .map_err(anyhow::Error::from),
