@@ -204,7 +204,14 @@ impl Coefficients {
                 gain: gm.activity_gain,
                 norm_gain: gm.norm_gain,
                 reject_sigma: gm.reject_sigma,
-                bias_k: (gm.bias_gain_per_s * dt).min(1.0),
+                bias_q: gm.bias_rw_radps_per_sqrt_s.powi(2) * dt,
+                bias_r: if gm.bias_obs_sd > 0.0 {
+                    gm.bias_obs_sd.powi(2) / dt
+                } else {
+                    0.0
+                },
+                bias_p0: gm.bias_prior_sd_radps.powi(2),
+                rest_var: (gm.rest_gyro_radps * 0.1).powi(2),
                 rest_alpha: 1.0 - (-dt / gm.rest_tau_s).exp(),
                 rest_w: gm.rest_gyro_radps,
                 rest_a: gm.rest_acc_mps2,

@@ -232,9 +232,12 @@ pub struct GyroModel {
     /// Strapdown: correlation time of the drift of gravity in the strapdown
     /// frame, s (the bias error turns with the sensor).
     pub drift_tau_s: f64,
-    /// Strapdown: rate at which the observed drift moves into the bias
-    /// estimate, 1/s (0: no bias estimation in motion).
-    pub bias_gain_per_s: f64,
+    /// Strapdown: noise of the bias error the drift reveals, rad/s per
+    /// sqrt(Hz) (the drift state read as a measurement of the bias error
+    /// across gravity, for a small Kalman filter on the bias with prior
+    /// `bias_prior_sd_radps` and random walk `bias_rw_radps_per_sqrt_s`;
+    /// 0: no bias estimation in motion).
+    pub bias_obs_sd: f64,
     /// Strapdown: innovations beyond this many standard deviations count as
     /// that size (a tap or a jolt moves gravity by a bounded step).
     pub reject_sigma: f64,
@@ -278,7 +281,7 @@ impl Default for GyroModel {
             method: GyroMethod::Strapdown,
             drift_sd_radps: 0.002,
             drift_tau_s: 2.0,
-            bias_gain_per_s: 0.02,
+            bias_obs_sd: 0.01,
             reject_sigma: 3.0,
             rest_gyro_radps: 0.035,
             rest_acc_mps2: 0.5,
@@ -669,7 +672,7 @@ impl Params {
         non_negative("gyro.norm_gain", g.norm_gain)?;
         positive("gyro.drift_sd_radps", g.drift_sd_radps)?;
         positive("gyro.drift_tau_s", g.drift_tau_s)?;
-        non_negative("gyro.bias_gain_per_s", g.bias_gain_per_s)?;
+        non_negative("gyro.bias_obs_sd", g.bias_obs_sd)?;
         positive("gyro.reject_sigma", g.reject_sigma)?;
         positive("gyro.rest_gyro_radps", g.rest_gyro_radps)?;
         positive("gyro.rest_acc_mps2", g.rest_acc_mps2)?;

@@ -27,12 +27,20 @@
 //!   tap, a knock, a jolt) is down-weighted to that size (Huber), so a
 //!   short disturbance moves gravity by at most a bounded step;
 //! * the drift rate `h'` is the observed bias error: `e_I = h x h' / g0^2`
-//!   (the part across gravity), turned back into the sensor frame and moved
-//!   into the bias estimate at `gyro.bias_gain_per_s` (bias estimated in
-//!   motion);
+//!   (the part across gravity), turned back into the sensor frame, is the
+//!   measurement (noise `gyro.bias_obs_sd`) of a small Kalman filter on the
+//!   bias (3 states, sensor frame, prior `bias_prior_sd_radps`, random walk
+//!   `bias_rw_radps_per_sqrt_s`): bias estimated in motion, fast while it is
+//!   uncertain, slowly once known; what it takes over leaves the drift
+//!   state (letting the drift state's noise follow the bias variance helped
+//!   a large unknown bias without rest, 1.85 -> 0.71 deg on the simulated
+//!   gyro trial with 0.02 rad/s added, but cost BROAD's tuning half 0.646
+//!   -> 0.664 deg: not taken; such a recording is the EKF's case,
+//!   `gyro.method = "ekf"`);
 //! * at rest (gyro and accelerometer within `rest_gyro_radps` and
 //!   `rest_acc_mps2` of their running means for `rest_time_s`) the bias
-//!   follows the mean rate of turn (time constant `rest_bias_tau_s`);
+//!   follows the mean rate of turn (time constant `rest_tau_s`) and its
+//!   variance shrinks to that of the mean;
 //! * the accelerometer offset estimate `b` (see [`crate::offset`]) is removed
 //!   before the rotation.
 //!
@@ -69,14 +77,19 @@ pub(crate) struct StrapdownCoefficients {
     pub norm_gain: f64,
     /// Huber threshold on the normalised innovation per axis.
     pub reject_sigma: f64,
-    /// Fraction of the observed bias error moved into the bias per step.
-    pub bias_k: f64,
+    /// Bias filter: random walk per step and the drift observation's
+    /// variance per step, (rad/s)^2; prior variance.
+    pub bias_q: f64,
+    pub bias_r: f64,
+    pub bias_p0: f64,
     /// Rest detection.
     pub rest_alpha: f64,
     pub rest_w: f64,
     pub rest_a: f64,
     pub rest_n: u32,
     pub rest_bias_k: f64,
+    /// Variance of the bias measured at rest, (rad/s)^2.
+    pub rest_var: f64,
     /// Largest bias magnitude accepted, rad/s.
     pub bias_max: f64,
 }
@@ -100,6 +113,9 @@ pub struct StrapdownState {
     pub y_mean: V3,
     /// Consecutive samples at rest.
     pub rest_n: u32,
+    /// Covariance of the gyro bias estimate, (rad/s)^2, sensor frame.
+    #[serde(default)]
+    pub pb: [[f64; 3]; 3],
 }
 
 #[inline(always)]
@@ -163,6 +179,11 @@ impl StrapdownState {
             w_mean: [0.0; 3],
             y_mean: h,
             rest_n: 0,
+            pb: [
+                [c.bias_p0, 0.0, 0.0],
+                [0.0, c.bias_p0, 0.0],
+                [0.0, 0.0, c.bias_p0],
+            ],
         }
     }
 
@@ -204,6 +225,15 @@ impl StrapdownState {
         if self.rest_n >= c.rest_n {
             for k in 0..3 {
                 self.bias[k] += c.rest_bias_k * (self.w_mean[k] - self.bias[k]);
+            }
+            // At rest the bias is measured directly: its variance follows
+            // that of the running mean of the rate.
+            let floor = c.rest_var;
+            for i in 0..3 {
+                for j in 0..3 {
+                    self.pb[i][j] *= 1.0 - c.rest_bias_k;
+                }
+                self.pb[i][i] += c.rest_bias_k * floor;
             }
         }
     }
@@ -275,6 +305,9 @@ impl StrapdownState {
             np[i][4] = ai[3];
         }
         np[0][0] += c.q_h + q_extra;
+        for k in 0..3 {
+            self.pb[k][k] += c.bias_q;
+        }
         np[1][1] += c.q_d;
         np[2][2] += c.q_s_per_var * var_a;
         self.p = np;
@@ -340,17 +373,71 @@ impl StrapdownState {
         let hd = [self.x[0][1], self.x[1][1], self.x[2][1]];
         let radial = dot(hd, u);
         let hd = sub(hd, scale(u, radial));
+        let mut hd = hd;
+        if c.bias_r > 0.0 && w.is_some() {
+            // hd = e_I x h  =>  e_I = h x hd / g0^2 (across gravity): the
+            // bias error seen by the drift, turned into the sensor frame, is
+            // the measurement of a small Kalman filter on the bias error
+            // (H projects across gravity: along it nothing is seen).
+            let z = rot_t(self.q, scale(cross(u, hd), 1.0 / g0));
+            let us = rot_t(self.q, u);
+            let mut hm = [[0.0; 3]; 3];
+            for i in 0..3 {
+                for j in 0..3 {
+                    hm[i][j] = if i == j { 1.0 } else { 0.0 } - us[i] * us[j];
+                }
+            }
+            let pb = self.pb;
+            // P H^T (H symmetric) and S = H P H + r I.
+            let mut pht = [[0.0; 3]; 3];
+            for i in 0..3 {
+                for j in 0..3 {
+                    pht[i][j] = (0..3).map(|m| pb[i][m] * hm[m][j]).sum();
+                }
+            }
+            let mut sm = [[0.0; 3]; 3];
+            for i in 0..3 {
+                for j in 0..3 {
+                    sm[i][j] = (0..3).map(|m| hm[i][m] * pht[m][j]).sum();
+                }
+                sm[i][i] += c.bias_r;
+            }
+            if let Some(si) = crate::math::inv3(&sm) {
+                let mut k = [[0.0; 3]; 3];
+                for i in 0..3 {
+                    for j in 0..3 {
+                        k[i][j] = (0..3).map(|m| pht[i][m] * si[m][j]).sum();
+                    }
+                }
+                let de = crate::math::mat_vec(&k, z);
+                let mut np = pb;
+                for i in 0..3 {
+                    for j in 0..3 {
+                        let khp: f64 = (0..3)
+                            .map(|m| k[i][m] * (0..3).map(|l| hm[m][l] * pb[l][j]).sum::<f64>())
+                            .sum();
+                        np[i][j] = pb[i][j] - khp;
+                    }
+                }
+                for i in 0..3 {
+                    for j in 0..i {
+                        let v = 0.5 * (np[i][j] + np[j][i]);
+                        np[i][j] = v;
+                        np[j][i] = v;
+                    }
+                    np[i][i] = np[i][i].max(1e-14);
+                }
+                self.pb = np;
+                for k in 0..3 {
+                    self.bias[k] = (self.bias[k] + de[k]).clamp(-c.bias_max, c.bias_max);
+                }
+                // The drift that correction explains leaves the drift state.
+                hd = sub(hd, scale(cross(rot(self.q, de), u), g0));
+            }
+        }
         for k in 0..3 {
             self.x[k][0] = g0 * u[k];
-            self.x[k][1] = hd[k] * (1.0 - c.bias_k);
-        }
-        if c.bias_k > 0.0 && w.is_some() {
-            // hd = e_I x h  =>  e_I = h x hd / g0^2 (across gravity).
-            let e_i = scale(cross(u, hd), c.bias_k / g0);
-            let e_s = rot_t(self.q, e_i);
-            for k in 0..3 {
-                self.bias[k] = (self.bias[k] + e_s[k]).clamp(-c.bias_max, c.bias_max);
-            }
+            self.x[k][1] = hd[k];
         }
         self.q.iter().all(|v| v.is_finite())
             && self.x.iter().flatten().all(|v| v.is_finite())

@@ -241,30 +241,204 @@ fn gyro_bias_is_estimated() {
     }
     let bias = [0.02, -0.02, 0.02];
     add_gyro(&mut s, &up, bias);
+    for method in [crate::GyroMethod::Strapdown, crate::GyroMethod::Ekf] {
+        let mut p = Params::default();
+        p.gyro.method = method;
+        // No rest in this recording: the strapdown path has the drift alone
+        // to find the bias by, and is the weaker one here (its bias comes
+        // best from rest, see strapdown_bias_at_rest_then_motion).
+        let (bar, bar_across) = match method {
+            crate::GyroMethod::Ekf => (1.0, 0.005),
+            // (it learns about a third of it in these 2 minutes: 0.020 left)
+            crate::GyroMethod::Strapdown => (3.0, 0.023),
+        };
+        let mut k = Kalman::new(&p, 100.0).expect("kalman");
+        let est = k.run(&s);
+        let err = rms_incl_err(&est, &up, 1000);
+        assert!(err < bar, "kalman with gyro ({method:?}) {err} deg");
+        let b = match method {
+            crate::GyroMethod::Ekf => k.state().gyro.as_ref().expect("ekf in use").bias,
+            crate::GyroMethod::Strapdown => k.gyro_bias().expect("strapdown in use"),
+        };
+        // The bias across gravity is observable; along gravity it is not.
+        let u = up[up.len() - 1];
+        let d = [b[0] - bias[0], b[1] - bias[1], b[2] - bias[2]];
+        let along = d[0] * u[0] + d[1] * u[1] + d[2] * u[2];
+        let across = (d.iter().map(|v| v * v).sum::<f64>() - along * along)
+            .max(0.0)
+            .sqrt();
+        // 0.028 rad/s across gravity without any estimate.
+        assert!(
+            across < bar_across,
+            "{method:?}: bias {b:?}, across {across}"
+        );
+        let sm = rms_incl_err(
+            &estimate(&s, &p, Method::Smoother).expect("smoother"),
+            &up,
+            1000,
+        );
+        assert!(sm < bar, "smoother with gyro ({method:?}) {sm} deg");
+    }
+}
+
+/// A sensor at rest for 20 s, then turning: the bias found at rest (all
+/// three axes, also the one along gravity) carries the motion.
+#[test]
+fn strapdown_bias_at_rest_then_motion() {
+    let f = |t: f64| {
+        let m = (t - 20.0).max(0.0);
+        up_of(0.2 + 0.8 * (0.7 * m).sin(), 0.4 * (0.45 * m).sin())
+    };
+    let (mut s, up) = synth(8000, f, [0.0; 3], 0.03, 21);
+    let bias = [0.015, -0.01, 0.02];
+    add_gyro(&mut s, &up, bias);
+    // Gyro white noise too.
+    let mut r = Rng(22);
+    for x in s.iter_mut() {
+        if let Some(w) = x.gyr.as_mut() {
+            for v in w.iter_mut() {
+                *v += 0.005 * r.normal();
+            }
+        }
+    }
     let p = Params::default();
     let mut k = Kalman::new(&p, 100.0).expect("kalman");
-    let est = k.run(&s);
-    let err = rms_incl_err(&est, &up, 1000);
-    assert!(err < 1.0, "kalman with gyro {err} deg");
-    let g = k.state().gyro.as_ref().expect("gyro path in use");
-    // The bias across gravity is observable; along gravity it is not.
-    let u = up[up.len() - 1];
-    let d = [
-        g.bias[0] - bias[0],
-        g.bias[1] - bias[1],
-        g.bias[2] - bias[2],
-    ];
-    let along = d[0] * u[0] + d[1] * u[1] + d[2] * u[2];
-    let across = (d.iter().map(|v| v * v).sum::<f64>() - along * along)
-        .max(0.0)
-        .sqrt();
-    assert!(across < 0.005, "bias {:?}", g.bias);
-    let sm = rms_incl_err(
-        &estimate(&s, &p, Method::Smoother).expect("smoother"),
-        &up,
-        1000,
+    k.run(&s[..2000]);
+    let b = k.gyro_bias().expect("strapdown in use");
+    for i in 0..3 {
+        assert!((b[i] - bias[i]).abs() < 0.002, "bias at rest {b:?}");
+    }
+    let est: Vec<Estimate> = s[2000..].iter().map(|x| k.step(x)).collect();
+    let err = rms_incl_err(&est, &up[2000..], 0);
+    assert!(err < 0.3, "in motion after rest: {err} deg");
+}
+
+/// Taps: 30 m/s^2 spikes of 20 ms every 2 s on a sensor held still at a
+/// tilt; the gyro sees nothing. Each tap moves gravity by a bounded step.
+#[test]
+fn strapdown_rejects_taps() {
+    let f = |_: f64| up_of(0.4, -0.3);
+    let (mut s, up) = synth(6000, f, [0.0; 3], 0.03, 23);
+    add_gyro(&mut s, &up, [0.0; 3]);
+    for (i, x) in s.iter_mut().enumerate() {
+        if i > 500 && i % 200 < 2 {
+            x.acc[1] += 30.0;
+            x.acc[2] -= 20.0;
+        }
+    }
+    let p = Params::default();
+    let est = Kalman::new(&p, 100.0).expect("kalman").run(&s);
+    let worst = est[500..]
+        .iter()
+        .zip(&up[500..])
+        .map(|(e, u)| {
+            let c = e.up[0] * u[0] + e.up[1] * u[1] + e.up[2] * u[2];
+            c.clamp(-1.0, 1.0).acos().to_degrees()
+        })
+        .fold(0.0, f64::max);
+    assert!(worst < 1.0, "worst tilt error with taps {worst} deg");
+    // Without the Huber limit the same taps move it further.
+    let mut q = p.clone();
+    q.gyro.reject_sigma = 1e6;
+    let est = Kalman::new(&q, 100.0).expect("kalman").run(&s);
+    let worst_raw = est[500..]
+        .iter()
+        .zip(&up[500..])
+        .map(|(e, u)| {
+            let c = e.up[0] * u[0] + e.up[1] * u[1] + e.up[2] * u[2];
+            c.clamp(-1.0, 1.0).acos().to_degrees()
+        })
+        .fold(0.0, f64::max);
+    assert!(
+        worst < 0.8 * worst_raw,
+        "{worst} vs {worst_raw} without rejection"
     );
-    assert!(sm < 1.0, "smoother with gyro {sm} deg");
+}
+
+/// The smoother's backward pass turns by the rate of the interval it
+/// crosses: a rotation about the sensor's z axis at a varying rate (no
+/// acceleration, no noise), each interval's rate stored at its end sample,
+/// as the causal filter reads it. Forward and backward then agree, so the
+/// smoother is as exact as the filter (with the backward pass one sample
+/// out, as it was, the error is several tenths of a degree).
+#[test]
+fn smoother_backward_rate_is_the_interval_rate() {
+    let n = 3000;
+    let angle = |t: f64| 0.5 - 1.5 * (1.3 * t).sin();
+    let mut s = Vec::with_capacity(n);
+    let mut up = Vec::with_capacity(n);
+    for i in 0..n {
+        let t = i as f64 * 0.01;
+        // Up turns by -a about z when the sensor turns by +a.
+        let a = angle(t);
+        let u = [0.6 * a.cos(), 0.6 * a.sin(), 0.8];
+        let w = if i == 0 {
+            0.0
+        } else {
+            -(a - angle(t - 0.01)) / 0.01
+        };
+        s.push(Sample {
+            t,
+            acc: [G0 * u[0], G0 * u[1], G0 * u[2]],
+            gyr: Some([0.0, 0.0, w]),
+        });
+        up.push(u);
+    }
+    let p = Params::default();
+    let k = rms_incl_err(&estimate(&s, &p, Method::Kalman).expect("k"), &up, 300);
+    let sm = rms_incl_err(&estimate(&s, &p, Method::Smoother).expect("s"), &up, 300);
+    assert!(k < 0.05, "kalman {k}");
+    assert!(sm < 0.05, "smoother {sm}");
+}
+
+/// BROAD (real hand-held motion, optical truth): two trials of the half no
+/// parameter was tuned on. Regression bars a little above what the
+/// defaults measured (kalman 0.385 / 0.638, smoother 0.320 / 0.403 deg).
+#[test]
+fn broad_held_out_trials() {
+    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../../shared/data/broad");
+    if !dir.is_dir() {
+        eprintln!("skipped: no BROAD data at {}", dir.display());
+        return;
+    }
+    let read = |p: std::path::PathBuf| -> Vec<Vec<f64>> {
+        std::fs::read_to_string(&p)
+            .expect("read")
+            .lines()
+            .skip(1)
+            .map(|l| l.split(',').map(|v| v.parse().expect("number")).collect())
+            .collect()
+    };
+    for (name, bar_k, bar_s) in [
+        ("25_disturbed_tapping_B", 0.42, 0.36),
+        ("32_disturbed_attached_magnet_1cm", 0.70, 0.45),
+    ] {
+        let rec = read(dir.join(format!("{name}.csv")));
+        let truth = read(dir.join(format!("{name}.truth.csv")));
+        let samples: Vec<Sample> = rec
+            .iter()
+            .map(|r| Sample {
+                t: r[0],
+                acc: [r[1], r[2], r[3]],
+                gyr: Some([r[4], r[5], r[6]]),
+            })
+            .collect();
+        for (m, bar) in [(Method::Kalman, bar_k), (Method::Smoother, bar_s)] {
+            let est = estimate(&samples, &Params::default(), m).expect("estimate");
+            let mut j = 0;
+            let mut se = 0.0;
+            for tr in &truth {
+                while j + 1 < rec.len() && rec[j][0] < tr[0] - 1e-4 {
+                    j += 1;
+                }
+                let u = est[j].up;
+                let c = (u[0] * tr[1] + u[1] * tr[2] + u[2] * tr[3]).clamp(-1.0, 1.0);
+                se += c.acos().to_degrees().powi(2);
+            }
+            let rms = (se / truth.len() as f64).sqrt();
+            assert!(rms < bar, "{name} {}: {rms:.3} deg (bar {bar})", m.name());
+        }
+    }
 }
 
 #[test]
