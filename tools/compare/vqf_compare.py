@@ -2,7 +2,7 @@
 """incline against VQF on the BROAD trials: tilt RMS per trial, and speed.
 
     pip install vqf numpy          # for this comparison only; never a runtime dependency
-    cargo build --release --bin incline -p incline-filter --example speed
+    cargo build --release --bin incline && cargo build --release -p incline-filter --example speed
     python3 tools/compare/vqf_compare.py [--data ../shared/data/broad] [--speed-repeats 5]
 
 Per trial (every file of the directory, default parameters everywhere):
@@ -73,7 +73,7 @@ def main():
         sys.exit(f"no BROAD data at {a.data} (see ../shared/data/broad/README.md)")
     for b in (a.incline, a.speed):
         if not os.path.exists(b):
-            sys.exit(f"{b} missing: cargo build --release --bin incline -p incline-filter --example speed")
+            sys.exit(f"{b} missing: cargo build --release --bin incline && cargo build --release -p incline-filter --example speed")
     names = sorted(f[:-4] for f in os.listdir(a.data) if f.endswith(".csv") and not f.endswith(".truth.csv"))
     cols = ["kalman", "smoother", "vqf", "vqf_offline", "acc_kalman", "acc_lp_causal", "acc_lowpass", "acc_smoother"]
     rows = []

@@ -189,7 +189,10 @@ impl std::str::FromStr for Baseline {
 }
 
 /// Pair estimate rows with reference rows: by position when the times
-/// agree, else by nearest time (within 0.5 s).
+/// agree, else one pair per reference row, with the estimate row nearest in
+/// time when it is within half the estimates' median step (a reference that
+/// covers only part of the recording, with gaps where it was not valid, is
+/// scored on its own rows only, as the BROAD score is defined).
 fn pair_rows(est: &[EstRow], truth: &[TruthRow]) -> Vec<(usize, usize)> {
     if est.len() == truth.len()
         && est
@@ -197,20 +200,34 @@ fn pair_rows(est: &[EstRow], truth: &[TruthRow]) -> Vec<(usize, usize)> {
             .zip(truth)
             .all(|(e, t)| (e.t - t.t).abs() < 1e-3 || !(e.t.is_finite() && t.t.is_finite()))
     {
-        (0..est.len()).map(|i| (i, i)).collect()
-    } else {
-        let mut j = 0usize;
-        let mut out = Vec::new();
-        for (i, e) in est.iter().enumerate() {
-            while j + 1 < truth.len() && (truth[j + 1].t - e.t).abs() <= (truth[j].t - e.t).abs() {
-                j += 1;
-            }
-            if !truth.is_empty() && (truth[j].t - e.t).abs() < 0.5 {
-                out.push((i, j));
-            }
-        }
-        out
+        return (0..est.len()).map(|i| (i, i)).collect();
     }
+    let mut steps: Vec<f64> = est
+        .windows(2)
+        .map(|w| w[1].t - w[0].t)
+        .filter(|d| d.is_finite() && *d > 0.0)
+        .collect();
+    let tol = if steps.is_empty() {
+        1e-3
+    } else {
+        let mid = steps.len() / 2;
+        let (_, m, _) = steps.select_nth_unstable_by(mid, f64::total_cmp);
+        (0.5 * *m).max(1e-6)
+    };
+    let mut i = 0usize;
+    let mut out = Vec::new();
+    for (j, tr) in truth.iter().enumerate() {
+        if !tr.t.is_finite() {
+            continue;
+        }
+        while i + 1 < est.len() && (est[i + 1].t - tr.t).abs() <= (est[i].t - tr.t).abs() {
+            i += 1;
+        }
+        if !est.is_empty() && (est[i].t - tr.t).abs() <= tol {
+            out.push((i, j));
+        }
+    }
+    out
 }
 
 /// Tilt error (deg) of one estimate row against one reference row.
