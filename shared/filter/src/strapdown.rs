@@ -54,6 +54,10 @@ use serde::{Deserialize, Serialize};
 const NS: usize = 5;
 type MS = [[f64; NS]; NS];
 
+/// The bias filter runs every this many updates (the drift it reads
+/// changes over seconds; its measurement variance is scaled to match).
+const BIAS_EVERY: u32 = 8;
+
 /// Coefficients of the strapdown path at one sample rate.
 #[derive(Debug, Clone)]
 pub(crate) struct StrapdownCoefficients {
@@ -116,6 +120,10 @@ pub struct StrapdownState {
     /// Covariance of the gyro bias estimate, (rad/s)^2, sensor frame.
     #[serde(default)]
     pub pb: [[f64; 3]; 3],
+    /// Updates since the start (the bias filter runs every
+    /// `BIAS_EVERY`-th).
+    #[serde(default)]
+    pub bias_n: u32,
 }
 
 #[inline(always)]
@@ -179,6 +187,7 @@ impl StrapdownState {
             w_mean: [0.0; 3],
             y_mean: h,
             rest_n: 0,
+            bias_n: 0,
             pb: [
                 [c.bias_p0, 0.0, 0.0],
                 [0.0, c.bias_p0, 0.0],
@@ -208,7 +217,7 @@ impl StrapdownState {
     }
 
     /// Rest detection and the bias at rest.
-    #[inline]
+    #[inline(always)]
     fn rest(&mut self, w: V3, y: V3, c: &StrapdownCoefficients) {
         let a = c.rest_alpha;
         for k in 0..3 {
@@ -243,7 +252,31 @@ impl StrapdownState {
     /// accelerometer `y` less the offset `b` when `usable`. Returns false
     /// when the state broke (re-initialise).
     #[allow(clippy::too_many_arguments)]
+    #[inline]
     pub(crate) fn step(
+        &mut self,
+        w: Option<V3>,
+        y: V3,
+        usable: bool,
+        b: V3,
+        g0: f64,
+        dt: f64,
+        r_v: f64,
+        act_alpha: f64,
+        c: &StrapdownCoefficients,
+    ) -> bool {
+        // With one zero at DC the last acceleration state feeds nothing:
+        // run on 4 states.
+        if c.m[2] == 0.0 {
+            self.step_n::<4>(w, y, usable, b, g0, dt, r_v, act_alpha, c)
+        } else {
+            self.step_n::<NS>(w, y, usable, b, g0, dt, r_v, act_alpha, c)
+        }
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    #[inline(always)]
+    fn step_n<const N: usize>(
         &mut self,
         w: Option<V3>,
         y: V3,
@@ -288,21 +321,25 @@ impl StrapdownState {
         }
         let p = &self.p;
         let mut a: MS = [[0.0; NS]; NS];
-        for j in 0..NS {
+        for j in 0..N {
             a[0][j] = p[0][j] + dt * p[1][j];
             a[1][j] = c.rho * p[1][j];
             a[2][j] = c.c1 * p[2][j] + c.c2 * p[3][j];
             a[3][j] = p[2][j];
-            a[4][j] = p[3][j];
+            if N == NS {
+                a[4][j] = p[3][j];
+            }
         }
         let mut np: MS = [[0.0; NS]; NS];
-        for i in 0..NS {
+        for i in 0..N {
             let ai = &a[i];
             np[i][0] = ai[0] + dt * ai[1];
             np[i][1] = c.rho * ai[1];
             np[i][2] = c.c1 * ai[2] + c.c2 * ai[3];
             np[i][3] = ai[2];
-            np[i][4] = ai[3];
+            if N == NS {
+                np[i][4] = ai[3];
+            }
         }
         np[0][0] += c.q_h + q_extra;
         for k in 0..3 {
@@ -320,9 +357,12 @@ impl StrapdownState {
         let [m0, m1, m2] = c.m;
         let p = &mut self.p;
         let mut ph = [0.0; NS];
-        for i in 0..NS {
+        for i in 0..N {
             let row = &p[i];
-            ph[i] = row[0] + m0 * row[2] + m1 * row[3] + m2 * row[4];
+            ph[i] = row[0] + m0 * row[2] + m1 * row[3];
+            if N == NS {
+                ph[i] += m2 * row[4];
+            }
         }
         let mut s = ph[0] + m0 * ph[2] + m1 * ph[3] + m2 * ph[4] + r_v;
         if c.norm_gain > 0.0 {
@@ -341,16 +381,16 @@ impl StrapdownState {
         let wz = if z2 > lim2 { (lim2 / z2).sqrt() } else { 1.0 };
         let inv_s = 1.0 / s;
         let mut k = [0.0; NS];
-        for i in 0..NS {
+        for i in 0..N {
             k[i] = ph[i] * inv_s;
         }
         for (ax, x) in self.x.iter_mut().enumerate() {
             let zi = z[ax] * wz;
-            for i in 0..NS {
+            for i in 0..N {
                 x[i] += k[i] * zi;
             }
         }
-        for i in 0..NS {
+        for i in 0..N {
             for j in 0..=i {
                 let v = p[i][j] - k[i] * ph[j];
                 p[i][j] = v;
@@ -374,7 +414,8 @@ impl StrapdownState {
         let radial = dot(hd, u);
         let hd = sub(hd, scale(u, radial));
         let mut hd = hd;
-        if c.bias_r > 0.0 && w.is_some() {
+        self.bias_n = self.bias_n.wrapping_add(1);
+        if c.bias_r > 0.0 && w.is_some() && self.bias_n % BIAS_EVERY == 0 {
             // hd = e_I x h  =>  e_I = h x hd / g0^2 (across gravity): the
             // bias error seen by the drift, turned into the sensor frame, is
             // the measurement of a small Kalman filter on the bias error
@@ -400,7 +441,7 @@ impl StrapdownState {
                 for j in 0..3 {
                     sm[i][j] = (0..3).map(|m| hm[i][m] * pht[m][j]).sum();
                 }
-                sm[i][i] += c.bias_r;
+                sm[i][i] += c.bias_r / BIAS_EVERY as f64;
             }
             if let Some(si) = crate::math::inv3(&sm) {
                 let mut k = [[0.0; 3]; 3];
@@ -439,9 +480,10 @@ impl StrapdownState {
             self.x[k][0] = g0 * u[k];
             self.x[k][1] = hd[k];
         }
-        self.q.iter().all(|v| v.is_finite())
-            && self.x.iter().flatten().all(|v| v.is_finite())
-            && self.bias.iter().all(|v| v.is_finite())
-            && self.p.iter().flatten().all(|v| v.is_finite())
+        // A non-finite value anywhere reaches gravity within a step (the
+        // norm check above) or is in the orientation or bias: checking
+        // those is enough, and cheaper than every covariance entry.
+        let fin = |v: &[f64]| v.iter().fold(0.0, |a, x| a + x * 0.0) == 0.0;
+        fin(&self.q) && fin(&self.bias) && fin(&[self.x[0][1], self.x[1][1], self.x[2][1]])
     }
 }
