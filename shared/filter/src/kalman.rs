@@ -606,7 +606,8 @@ impl Kalman {
         let mut b = self.st.offset.b;
         if let Some(sd) = self.offset_sd {
             for k in 0..3 {
-                if !(sd[k] <= c.offset_sd_max) {
+                // A NaN sd counts as not revealed.
+                if sd[k].is_nan() || sd[k] > c.offset_sd_max {
                     b[k] = self.params.offset.initial_mps2[k];
                 }
             }

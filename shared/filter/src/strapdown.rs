@@ -415,7 +415,7 @@ impl StrapdownState {
         let hd = sub(hd, scale(u, radial));
         let mut hd = hd;
         self.bias_n = self.bias_n.wrapping_add(1);
-        if c.bias_r > 0.0 && w.is_some() && self.bias_n % BIAS_EVERY == 0 {
+        if c.bias_r > 0.0 && w.is_some() && self.bias_n.is_multiple_of(BIAS_EVERY) {
             // hd = e_I x h  =>  e_I = h x hd / g0^2 (across gravity): the
             // bias error seen by the drift, turned into the sensor frame, is
             // the measurement of a small Kalman filter on the bias error
