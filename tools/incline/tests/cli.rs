@@ -391,3 +391,97 @@ fn bench_pipeline_at_full_speed_counts_every_row() {
     assert_eq!(t["lost"].as_u64(), Some(0), "{t}");
     assert!(t["throughput_samples_per_s"].as_f64().unwrap() > 0.0, "{t}");
 }
+
+#[test]
+fn evaluate_compares_baselines_in_json_table_and_plot() {
+    let d = tmp("baselines");
+    run_ok(
+        bin()
+            .args([
+                "simulate",
+                "--scenario",
+                "crate",
+                "--segment",
+                "pelvis",
+                "--duration",
+                "20",
+                "--seed",
+                "9",
+                "--name",
+                "a",
+                "--out",
+            ])
+            .arg(&d),
+    );
+    for m in ["kalman", "lowpass-causal"] {
+        run_ok(
+            bin()
+                .arg("estimate")
+                .arg(d.join("a.csv"))
+                .arg("-o")
+                .arg(d.join(format!("{m}.csv")))
+                .args(["--method", m]),
+        );
+    }
+    // A reference with a gap and only part of the recording: scored on its
+    // own rows.
+    let truth = std::fs::read_to_string(d.join("a.truth.csv")).unwrap();
+    let mut lines = truth.lines();
+    let mut part = format!("{}\n", lines.next().unwrap());
+    for (i, l) in lines.enumerate() {
+        if (200..600).contains(&i) || (900..1500).contains(&i) {
+            part.push_str(l);
+            part.push('\n');
+        }
+    }
+    std::fs::write(d.join("part.truth.csv"), part).unwrap();
+    let lp = format!("lp={}", d.join("lowpass-causal.csv").display());
+    let o = run_ok(
+        bin()
+            .arg("evaluate")
+            .arg(d.join("kalman.csv"))
+            .arg(d.join("part.truth.csv"))
+            .args(["--baseline", &lp])
+            .arg("--plot")
+            .arg(d.join("p.svg")),
+    );
+    let text = String::from_utf8(o.stdout).unwrap();
+    let mut it = text.lines();
+    let j: serde_json::Value = serde_json::from_str(it.next().unwrap()).unwrap();
+    assert_eq!(
+        j["samples"].as_u64(),
+        Some(1000),
+        "one pair per reference row"
+    );
+    let ours = j["rms_tilt_deg"].as_f64().unwrap();
+    let b = &j["baselines"][0];
+    assert_eq!(b["label"], "lp");
+    let theirs = b["rms_tilt_deg"].as_f64().unwrap();
+    assert!(ours.is_finite() && theirs.is_finite() && ours != theirs);
+    let table: Vec<&str> = it.filter(|l| l.starts_with("| part |")).collect();
+    assert_eq!(table.len(), 2, "table rows");
+    assert!(table[0].contains("| ours |") && table[1].contains("| lp |"));
+    let ratio = format!("{:.3}", theirs / ours);
+    assert!(table[1].ends_with(&format!("| {ratio} |")), "{}", table[1]);
+    let svg = std::fs::read_to_string(d.join("p.svg")).unwrap();
+    assert!(svg.contains("tilt error, deg: ours (blue), lp ("));
+    // Without baselines or --table the output stays one JSON document.
+    let o = run_ok(
+        bin()
+            .arg("evaluate")
+            .arg(d.join("kalman.csv"))
+            .arg(d.join("a.truth.csv")),
+    );
+    let j: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert!(j.get("baselines").is_none());
+    // A malformed --baseline is refused and names the flag.
+    let o = bin()
+        .arg("evaluate")
+        .arg(d.join("kalman.csv"))
+        .arg(d.join("a.truth.csv"))
+        .args(["--baseline", "x="])
+        .output()
+        .unwrap();
+    assert!(!o.status.success());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("--baseline"));
+}
