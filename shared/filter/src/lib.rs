@@ -19,10 +19,11 @@ mod math;
 pub mod offset;
 pub mod params;
 pub mod smoother;
+pub mod strapdown;
 pub mod stream;
 
 pub use kalman::{Kalman, State};
-pub use params::{Method, Params, ParamsError};
+pub use params::{GyroMethod, Method, Params, ParamsError};
 
 use serde::{Deserialize, Serialize};
 
