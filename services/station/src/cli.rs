@@ -176,7 +176,7 @@ pub struct PublisherArgs {
     #[arg(long, default_value = "none")]
     pub compression: crate::recording::Compression,
     /// zstd level (1..=19).
-    #[arg(long, default_value_t = 3, value_parser = clap::value_parser!(i32).range(1..=19))]
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(i32).range(1..=19))]
     pub zstd_level: i32,
     /// Remove rotated periods older than this many days.
     #[arg(long)]

@@ -4,7 +4,7 @@
 use crate::input;
 use anyhow::{bail, Context, Result};
 use incline_filter::{flags, params::Axis, Method};
-use std::io::{IsTerminal, Write};
+use std::io::IsTerminal;
 use std::path::Path;
 
 /// Run `incline estimate`.
@@ -58,11 +58,18 @@ pub fn run(
         b.set_message(method.name());
         b
     });
-    let file =
-        std::fs::File::create(output).with_context(|| format!("creating {}", output.display()))?;
-    let mut w = std::io::BufWriter::with_capacity(1 << 20, file);
-    writeln!(w, "{}", incline_devices::estimate_csv::HEADER)?;
-    let mut buf = Vec::with_capacity(1 << 16);
+    // The format by the output's extension: .csv (the interface, byte for
+    // byte what the station records), .csv.zst (zstd frames), .parquet; any
+    // other extension is plain CSV, as it always was.
+    let format = incline_store::Format::from_path(output).unwrap_or(incline_store::Format::Csv);
+    let mut sink: Box<dyn incline_store::EstimateSink> = match format {
+        incline_store::Format::Csv => Box::new(
+            incline_store::CsvSink::create(output, incline_store::SinkOptions::default())
+                .with_context(|| format!("creating {}", output.display()))?,
+        ),
+        _ => incline_store::create_sink(output, incline_store::SinkOptions::default())
+            .with_context(|| format!("creating {}", output.display()))?,
+    };
     let mut counts = [0u64; 4];
     let mut n = 0u64;
     let mut last = None;
@@ -122,11 +129,10 @@ pub fn run(
         if e.flags & flags::TIME_NOT_INCREASING != 0 {
             counts[3] += 1;
         }
-        incline_devices::estimate_csv::push_row(&mut buf, e);
+        sink.push(e)
+            .with_context(|| format!("writing {}", output.display()))?;
         n += 1;
-        if buf.len() > 60_000 {
-            w.write_all(&buf)?;
-            buf.clear();
+        if n % 65_536 == 0 {
             if let Some(b) = &bar {
                 b.set_position(n);
             }
@@ -138,8 +144,7 @@ pub fn run(
     let src = reader
         .join()
         .map_err(|_| anyhow::anyhow!("the reader thread panicked"))?;
-    w.write_all(&buf)?;
-    w.flush()
+    sink.finish()
         .with_context(|| format!("writing {}", output.display()))?;
     if let Some(b) = bar {
         b.finish_and_clear();

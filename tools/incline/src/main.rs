@@ -290,7 +290,7 @@ fn main() -> ExitCode {
             incline_station::recording::RecordingOptions {
                 rotation: rotate,
                 compression,
-                zstd_level: 3,
+                zstd_level: 1,
                 ..Default::default()
             },
             fresh,

@@ -492,6 +492,7 @@ fn bad_input_files_are_named_and_exit_1() {
         &["no samples"],
         &["NaN"],
     );
+}
 
 #[test]
 fn evaluate_compares_baselines_in_json_table_and_plot() {

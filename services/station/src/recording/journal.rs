@@ -73,7 +73,7 @@ impl Journal {
                 file,
                 len: keep,
                 compression,
-                level: if level == 0 { 3 } else { level },
+                level: if level == 0 { 1 } else { level },
             },
             last,
         ))

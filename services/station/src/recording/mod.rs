@@ -134,7 +134,7 @@ pub struct RecordingOptions {
     pub rotation: Rotation,
     /// Plain or zstd CSV.
     pub compression: Compression,
-    /// zstd level (1..=19; 3 when unset).
+    /// zstd level (1..=19; 1 when unset).
     pub zstd_level: i32,
     /// Convert each closed period to Parquet (the journal is removed only
     /// after the Parquet file is written, synced and read back).

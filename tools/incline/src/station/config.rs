@@ -175,7 +175,7 @@ impl Default for RecordingSection {
         Self {
             rotate: "day".into(),
             compression: "zstd".into(),
-            zstd_level: 3,
+            zstd_level: 1,
             keep_days: None,
             parquet: false,
             clock: "host".into(),
