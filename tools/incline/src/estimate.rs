@@ -132,7 +132,7 @@ pub fn run(
         sink.push(e)
             .with_context(|| format!("writing {}", output.display()))?;
         n += 1;
-        if n % 65_536 == 0 {
+        if n.is_multiple_of(65_536) {
             if let Some(b) = &bar {
                 b.set_position(n);
             }
