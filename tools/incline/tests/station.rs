@@ -77,7 +77,7 @@ fn example_station_file_runs_and_sigterm_leaves_nothing_behind() {
     .unwrap();
     let mut total = 0;
     for s in ["trunk", "pelvis", "thigh"] {
-        let rws = rows(&rec.join(format!("{s}.csv")));
+        let rws = daily_rows(&rec, s);
         assert!(
             rws.windows(2).all(|w| w[1][0] > w[0][0]),
             "{s}: time not increasing"

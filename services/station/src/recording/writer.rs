@@ -459,6 +459,11 @@ pub fn run(
                 for s in &mut segs {
                     s.flush(&opts);
                     s.sync();
+                    // Once a second even when nothing was written: an
+                    // acquisition that subscribed since (a paced replay
+                    // does at its end) gets the progress with this send,
+                    // history is only handed over when the publisher sends.
+                    s.acknowledge();
                 }
                 next_flush = Instant::now() + FLUSH_INTERVAL;
             }
