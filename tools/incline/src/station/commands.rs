@@ -63,6 +63,12 @@ fn start_over(cfg: &StationConfig) -> Result<()> {
             .with_context(|| format!("--fresh: moving {} aside", checkpoints.display()))?;
         eprintln!("incline: --fresh: checkpoints kept as {}", to.display());
     }
+    set_recordings_aside(cfg)
+}
+
+/// Moves every segment's existing recording aside (nothing is deleted),
+/// saying what moved.
+fn set_recordings_aside(cfg: &StationConfig) -> Result<()> {
     for g in &cfg.segments {
         let paths = incline_station::recording::SegmentPaths {
             dir: cfg.record_dir.clone(),
@@ -72,7 +78,7 @@ fn start_over(cfg: &StationConfig) -> Result<()> {
         };
         for (from, to) in incline_station::recording::set_aside(&paths)? {
             eprintln!(
-                "incline: --fresh: {} kept as {}",
+                "incline: {} existed: kept as {}",
                 from.display(),
                 to.display()
             );
@@ -198,21 +204,7 @@ pub fn replay(
     cfg.recording = recording;
     // A replay makes new recordings: one already in DIR is kept aside, not
     // continued (its cursor belongs to another run).
-    for g in &cfg.segments {
-        let paths = incline_station::recording::SegmentPaths {
-            dir: cfg.record_dir.clone(),
-            segment: g.name.clone(),
-            rotation: cfg.recording.rotation,
-            compression: cfg.recording.compression,
-        };
-        for (from, to) in incline_station::recording::set_aside(&paths)? {
-            eprintln!(
-                "incline: {} existed: kept as {}",
-                from.display(),
-                to.display()
-            );
-        }
-    }
+    set_recordings_aside(&cfg)?;
     let opts = RunOptions {
         until_complete: true,
         ..Default::default()
