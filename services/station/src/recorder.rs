@@ -497,7 +497,6 @@ impl RecorderState {
             return;
         }
         let s = &mut self.segs[i];
-        s.shared.counters.samples.fetch_add(1, Ordering::Relaxed);
         let verdict = s.position.admit(e);
         let (gap, lost) = match verdict {
             Admission::Duplicate | Admission::TimeNotIncreasing => {
@@ -514,6 +513,8 @@ impl RecorderState {
             }
             Admission::Row { gap, lost } => (gap, lost),
         };
+        // `incline_samples_total` counts rows: it continues from here.
+        s.shared.counters.samples.fetch_add(1, Ordering::Relaxed);
         let mut fe = convert::filter_estimate(e);
         if gap {
             s.shared.counters.gaps.fetch_add(1, Ordering::Relaxed);
