@@ -42,7 +42,8 @@ impl Journal {
     /// `durable_len` (the cursor's), the file is cut to it; without, a
     /// plain CSV loses a torn last line and a zstd one a torn last frame.
     /// Returns the journal and the last complete CSV line in it, if any
-    /// (with `\n`; the header when there is no row).
+    /// (with `\n`; the header when there is no row; not looked for in a
+    /// zstd journal cut at `durable_len`, whose last row the cursor knows).
     pub fn open(
         path: &Path,
         compression: Compression,
@@ -164,7 +165,13 @@ fn zstd_tail(
     size: u64,
     durable_len: Option<u64>,
 ) -> std::io::Result<(u64, Option<Vec<u8>>)> {
-    let end = durable_len.map_or(size, |l| l.min(size));
+    // The cursor's lengths are frame boundaries by construction: a
+    // restart cuts there without decoding the day's frames (the caller
+    // takes the last row from the cursor, not from the file).
+    if let Some(l) = durable_len {
+        return Ok((l.min(size), None));
+    }
+    let end = size;
     file.seek(SeekFrom::Start(0))?;
     let mut frames = FrameWalker::new(file.take(end));
     let mut keep = 0u64;
