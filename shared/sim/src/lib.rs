@@ -56,4 +56,4 @@ pub mod writer;
 pub use config::{Scenario, Segment, SimConfig, SimError};
 pub use plan::{Activity, Posture};
 pub use sim::{SimMeta, SimRow, SimStats, Simulation};
-pub use writer::{meta_json, push_fixed, run, write_meta, write_trial, SimWriter};
+pub use writer::{meta_json, push_fixed, run, write_meta, write_trial, RecordingReader, SimWriter};

@@ -263,10 +263,13 @@ impl Simulation {
     }
 }
 
-impl Iterator for Simulation {
-    type Item = SimRow;
-
-    fn next(&mut self) -> Option<SimRow> {
+impl Simulation {
+    /// Steps the nominal clock to the next recorded sample: the offset
+    /// random walk, dropouts and the movement plan advance. `None` at the
+    /// end. [`Iterator::next`] and [`Simulation::skip_rows`] both go
+    /// through here and [`Simulation::draw_noise`], so they draw the same
+    /// random numbers in the same order.
+    fn advance(&mut self) -> Option<f64> {
         loop {
             if self.k >= self.n {
                 return None;
@@ -287,68 +290,104 @@ impl Iterator for Simulation {
                 self.body.forget_before(t);
                 self.horizon = self.planner.plan(&mut self.body);
             }
-            let kin = self.body.kinematics(self.cfg.seg, &self.geo, t);
-            // Segment -> sensor: v_s = R_mis R_segᵀ v_world.
-            let to_sensor = |v| mul_v(&self.r_mis, mul_tv(&kin.seg.r, v));
-            let up = mul_v(&self.r_mis, kin.seg.r[2]);
-            let free = to_sensor(kin.acc);
-            let w = to_sensor(kin.seg.w);
-            let b = self.offset_at(t);
-            let c = &self.cfg;
-            let r = &mut self.noise_rng;
-            let mut y = add(add(free, scale(up, c.g0)), b);
-            if c.noise > 0.0 {
-                y = add(
-                    y,
-                    [
-                        c.noise * r.normal(),
-                        c.noise * r.normal(),
-                        c.noise * r.normal(),
-                    ],
-                );
-            }
-            let mut saturated = false;
-            if c.sat > 0.0 {
-                for v in &mut y {
-                    if v.abs() > c.sat {
-                        *v = v.clamp(-c.sat, c.sat);
-                        saturated = true;
-                    }
-                }
-            }
-            let gyr = if c.gyro {
-                let mut g = add(w, c.gyro_bias);
-                if c.gyro_noise > 0.0 {
-                    let s = c.gyro_noise;
-                    g = add(g, [s * r.normal(), s * r.normal(), s * r.normal()]);
-                }
-                Some(g)
-            } else {
-                None
-            };
-
-            // Statistics.
-            let a = &mut self.acc;
-            a.n += 1;
-            a.saturated += u64::from(saturated);
-            let f2 = norm2(free);
-            a.s_free += f2;
-            let horiz = sub(free, scale(up, dot(free, up)));
-            a.s_horiz += norm2(horiz);
-            a.s_w += norm2(w);
-            let incl = up[0].clamp(-1.0, 1.0).acos().to_degrees();
-            a.incl_min = a.incl_min.min(incl);
-            a.incl_max = a.incl_max.max(incl);
-
-            return Some(SimRow {
-                sample: Sample { t, acc: y, gyr },
-                up,
-                offset: b,
-                free_acc: free,
-                ang_vel: w,
-                saturated,
-            });
+            return Some(t);
         }
+    }
+
+    /// The white noise of one sample: accelerometer (when `noise` > 0) and
+    /// gyroscope (when simulated with `gyro_noise` > 0), in that order.
+    fn draw_noise(&mut self) -> (Option<[f64; 3]>, Option<[f64; 3]>) {
+        let c = &self.cfg;
+        let r = &mut self.noise_rng;
+        let acc = (c.noise > 0.0).then(|| {
+            let s = c.noise;
+            [s * r.normal(), s * r.normal(), s * r.normal()]
+        });
+        let gyr = (c.gyro && c.gyro_noise > 0.0).then(|| {
+            let s = c.gyro_noise;
+            [s * r.normal(), s * r.normal(), s * r.normal()]
+        });
+        (acc, gyr)
+    }
+
+    /// Skips `rows` recorded samples without computing them (no
+    /// kinematics: far faster than iterating), so that the next sample is
+    /// the one the iterator would have produced after `rows` calls; returns
+    /// how many were skipped (fewer at the end). A resumed simulated source
+    /// continues this way. The statistics ([`Simulation::stats`]) count
+    /// skipped samples but do not include their values.
+    pub fn skip_rows(&mut self, rows: u64) -> u64 {
+        let mut done = 0;
+        while done < rows {
+            if self.advance().is_none() {
+                break;
+            }
+            self.draw_noise();
+            self.acc.n += 1;
+            done += 1;
+        }
+        done
+    }
+}
+
+impl Iterator for Simulation {
+    type Item = SimRow;
+
+    fn next(&mut self) -> Option<SimRow> {
+        let t = self.advance()?;
+        let kin = self.body.kinematics(self.cfg.seg, &self.geo, t);
+        // Segment -> sensor: v_s = R_mis R_segᵀ v_world.
+        let to_sensor = |v| mul_v(&self.r_mis, mul_tv(&kin.seg.r, v));
+        let up = mul_v(&self.r_mis, kin.seg.r[2]);
+        let free = to_sensor(kin.acc);
+        let w = to_sensor(kin.seg.w);
+        let b = self.offset_at(t);
+        let (acc_noise, gyr_noise) = self.draw_noise();
+        let c = &self.cfg;
+        let mut y = add(add(free, scale(up, c.g0)), b);
+        if let Some(v) = acc_noise {
+            y = add(y, v);
+        }
+        let mut saturated = false;
+        if c.sat > 0.0 {
+            for v in &mut y {
+                if v.abs() > c.sat {
+                    *v = v.clamp(-c.sat, c.sat);
+                    saturated = true;
+                }
+            }
+        }
+        let gyr = if c.gyro {
+            let mut g = add(w, c.gyro_bias);
+            if let Some(v) = gyr_noise {
+                g = add(g, v);
+            }
+            Some(g)
+        } else {
+            None
+        };
+
+        // Statistics.
+        let a = &mut self.acc;
+        a.n += 1;
+        a.saturated += u64::from(saturated);
+        let f2 = norm2(free);
+        a.s_free += f2;
+        let horiz = sub(free, scale(up, dot(free, up)));
+        a.s_horiz += norm2(horiz);
+        a.s_w += norm2(w);
+        let incl = up[0].clamp(-1.0, 1.0).acos().to_degrees();
+        a.incl_min = a.incl_min.min(incl);
+        a.incl_max = a.incl_max.max(incl);
+
+        Some(SimRow {
+            sample: Sample { t, acc: y, gyr },
+            up,
+            offset: b,
+            free_acc: free,
+            ang_vel: w,
+            saturated,
+        })
     }
 
     fn size_hint(&self) -> (usize, Option<usize>) {

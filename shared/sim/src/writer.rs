@@ -98,6 +98,28 @@ impl<R: Write, T: Write> SimWriter<R, T> {
 
     /// Write one row to each file.
     pub fn write_row(&mut self, row: &SimRow) -> Result<(), SimError> {
+        self.format_recording(row);
+        self.rec.write_all(&self.buf)?;
+
+        let s = &row.sample;
+        let b = &mut self.buf;
+        b.clear();
+        push_fixed(b, s.t, self.t_dec);
+        for v in row.up {
+            b.push(b',');
+            push_fixed(b, v, self.up_dec);
+        }
+        for v in row.offset {
+            b.push(b',');
+            push_fixed(b, v, self.off_dec);
+        }
+        b.push(b'\n');
+        self.truth.write_all(b)?;
+        Ok(())
+    }
+
+    /// The recording's line of `row` (with its newline), in the buffer.
+    fn format_recording(&mut self, row: &SimRow) -> &[u8] {
         let s = &row.sample;
         let b = &mut self.buf;
         b.clear();
@@ -113,21 +135,7 @@ impl<R: Write, T: Write> SimWriter<R, T> {
             }
         }
         b.push(b'\n');
-        self.rec.write_all(b)?;
-
-        b.clear();
-        push_fixed(b, s.t, self.t_dec);
-        for v in row.up {
-            b.push(b',');
-            push_fixed(b, v, self.up_dec);
-        }
-        for v in row.offset {
-            b.push(b',');
-            push_fixed(b, v, self.off_dec);
-        }
-        b.push(b'\n');
-        self.truth.write_all(b)?;
-        Ok(())
+        &self.buf
     }
 
     /// Flush and hand back the two writers.
@@ -154,6 +162,64 @@ pub fn write_meta(meta: &SimMeta, mut w: impl Write) -> Result<(), SimError> {
     w.write_all(meta_json(meta)?.as_bytes())?;
     w.flush()?;
     Ok(())
+}
+
+/// The recording `incline simulate` writes (`NAME.csv`, header and rows),
+/// as a byte stream generated on demand: a simulated sensor streams it
+/// without writing it to disk, and whatever reads it (the CSV reader every
+/// recording goes through) sees exactly the file's bytes. Memory stays at
+/// one row.
+#[derive(Debug)]
+pub struct RecordingReader {
+    sim: Simulation,
+    writer: SimWriter<Vec<u8>, std::io::Sink>,
+    /// Bytes of the current line (first the header) not yet read.
+    line: Vec<u8>,
+    pos: usize,
+}
+
+impl RecordingReader {
+    /// The recording of `cfg` from its header, its first `skip` rows left
+    /// out ([`Simulation::skip_rows`]: a resumed source continues there).
+    pub fn new(cfg: &SimConfig, skip: u64) -> Result<Self, SimError> {
+        let mut sim = Simulation::new(cfg)?;
+        sim.skip_rows(skip);
+        let mut writer = SimWriter::new(cfg, Vec::with_capacity(64), std::io::sink())?;
+        let line = std::mem::take(&mut writer.rec);
+        Ok(Self {
+            sim,
+            writer,
+            line,
+            pos: 0,
+        })
+    }
+
+    /// The simulation behind the stream (settings, statistics so far).
+    pub fn simulation(&self) -> &Simulation {
+        &self.sim
+    }
+}
+
+impl std::io::Read for RecordingReader {
+    fn read(&mut self, out: &mut [u8]) -> std::io::Result<usize> {
+        let mut n = 0;
+        while n < out.len() {
+            if self.pos >= self.line.len() {
+                let Some(row) = self.sim.next() else {
+                    break;
+                };
+                self.line.clear();
+                self.line
+                    .extend_from_slice(self.writer.format_recording(&row));
+                self.pos = 0;
+            }
+            let k = (self.line.len() - self.pos).min(out.len() - n);
+            out[n..n + k].copy_from_slice(&self.line[self.pos..self.pos + k]);
+            self.pos += k;
+            n += k;
+        }
+        Ok(n)
+    }
 }
 
 /// Simulate a whole trial into three writers (recording, truth, meta);
@@ -197,6 +263,43 @@ mod tests {
         let mut b = Vec::new();
         push_fixed(&mut b, x, d);
         String::from_utf8(b).expect("utf8")
+    }
+
+    #[test]
+    fn recording_reader_is_the_file_and_resumes() {
+        use crate::config::{Scenario, Segment, SimConfig};
+        use std::io::Read;
+        let cfg = SimConfig {
+            scenario: Scenario::Adl,
+            seg: Segment::Thigh,
+            dur: 900.0,
+            seed: 11,
+            offset_rw: 1e-3,
+            ..SimConfig::default()
+        };
+        let mut file = Vec::new();
+        super::run(&cfg, &mut file, std::io::sink(), std::io::sink()).expect("run");
+        let mut streamed = Vec::new();
+        super::RecordingReader::new(&cfg, 0)
+            .expect("reader")
+            .read_to_end(&mut streamed)
+            .expect("read");
+        assert!(file == streamed, "the stream differs from the file");
+        let text = String::from_utf8(file).expect("utf8");
+        let lines: Vec<&str> = text.lines().collect();
+        for skip in [0u64, 1, 4_999, 50_000, 89_999, 90_000] {
+            let mut resumed = String::new();
+            super::RecordingReader::new(&cfg, skip)
+                .expect("reader")
+                .read_to_string(&mut resumed)
+                .expect("read");
+            let mut expect = lines[0].to_string() + "\n";
+            for l in &lines[1 + skip as usize..] {
+                expect.push_str(l);
+                expect.push('\n');
+            }
+            assert!(resumed == expect, "resumed after {skip} rows differs");
+        }
     }
 
     #[test]
