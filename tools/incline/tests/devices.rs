@@ -7,62 +7,11 @@
 //! no test asserts a run time.
 #![allow(clippy::unwrap_used)]
 
-use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
-use std::process::{Child, Stdio};
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 mod common;
 use common::*;
-
-/// An `incline emulate ... --pty` process, killed on drop.
-struct Emulator {
-    child: Child,
-    /// Later stdout lines ("replugged /dev/pts/N").
-    _lines: std::sync::mpsc::Receiver<String>,
-}
-
-impl Emulator {
-    fn start(protocol: &str, link: &Path, extra: &[&str]) -> Self {
-        let mut child = bin()
-            .args(["emulate", protocol, "--pty", "--scenario", "adl", "--link"])
-            .arg(link)
-            .args(extra)
-            .stdin(Stdio::null())
-            .stdout(Stdio::piped())
-            .stderr(Stdio::inherit())
-            .spawn()
-            .unwrap();
-        let out = child.stdout.take().unwrap();
-        let (tx, rx) = std::sync::mpsc::channel();
-        std::thread::spawn(move || {
-            for l in BufReader::new(out).lines().map_while(Result::ok) {
-                if tx.send(l).is_err() {
-                    break;
-                }
-            }
-        });
-        let first = rx.recv_timeout(Duration::from_secs(30)).unwrap();
-        assert!(first.starts_with("/dev/pts/"), "first line: {first:?}");
-        assert!(link.exists(), "the emulator's link {}", link.display());
-        Self { child, _lines: rx }
-    }
-}
-
-impl Drop for Emulator {
-    fn drop(&mut self) {
-        signal(self.child.id(), "TERM");
-        let t = Instant::now();
-        while t.elapsed() < Duration::from_secs(5) {
-            if let Ok(Some(_)) = self.child.try_wait() {
-                return;
-            }
-            std::thread::sleep(Duration::from_millis(20));
-        }
-        let _ = self.child.kill();
-        let _ = self.child.wait();
-    }
-}
 
 fn serial_station(dir: &Path, name: &str, port: u16, protocol: &str, extra: &str) -> PathBuf {
     let t = format!(

@@ -3,7 +3,7 @@
 //! that kills what it started, /metrics scraping, recordings read back.
 #![allow(clippy::unwrap_used, dead_code)]
 
-use std::io::{Read, Write};
+use std::io::{BufRead, BufReader, Read, Write};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
@@ -265,4 +265,53 @@ pub fn write_station(
 
 pub fn unique(tag: &str) -> String {
     format!("t{}-{tag}", std::process::id())
+}
+
+/// An `incline emulate ... --pty` process, killed on drop.
+pub struct Emulator {
+    child: Child,
+    /// Later stdout lines ("replugged /dev/pts/N").
+    _lines: std::sync::mpsc::Receiver<String>,
+}
+
+impl Emulator {
+    pub fn start(protocol: &str, link: &Path, extra: &[&str]) -> Self {
+        let mut child = bin()
+            .args(["emulate", protocol, "--pty", "--scenario", "adl", "--link"])
+            .arg(link)
+            .args(extra)
+            .stdin(Stdio::null())
+            .stdout(Stdio::piped())
+            .stderr(Stdio::inherit())
+            .spawn()
+            .unwrap();
+        let out = child.stdout.take().unwrap();
+        let (tx, rx) = std::sync::mpsc::channel();
+        std::thread::spawn(move || {
+            for l in BufReader::new(out).lines().map_while(Result::ok) {
+                if tx.send(l).is_err() {
+                    break;
+                }
+            }
+        });
+        let first = rx.recv_timeout(Duration::from_secs(30)).unwrap();
+        assert!(first.starts_with("/dev/pts/"), "first line: {first:?}");
+        assert!(link.exists(), "the emulator's link {}", link.display());
+        Self { child, _lines: rx }
+    }
+}
+
+impl Drop for Emulator {
+    fn drop(&mut self) {
+        signal(self.child.id(), "TERM");
+        let t = Instant::now();
+        while t.elapsed() < Duration::from_secs(5) {
+            if let Ok(Some(_)) = self.child.try_wait() {
+                return;
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
 }
