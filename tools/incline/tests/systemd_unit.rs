@@ -30,6 +30,7 @@
 #![allow(clippy::unwrap_used)]
 
 use std::collections::{BTreeMap, BTreeSet};
+use std::ffi::OsStr;
 use std::os::unix::fs::{MetadataExt, PermissionsExt};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
@@ -524,68 +525,97 @@ fn written_path(name: &str, args: &str, cwd: &Path) -> Option<PathBuf> {
     Some(base.join(path))
 }
 
-#[test]
-fn station_reads_a_serial_and_a_hid_sensor_under_the_units_restrictions() {
-    let root = Command::new("id")
-        .arg("-u")
-        .output()
-        .is_ok_and(|o| o.stdout.trim_ascii() == b"0");
-    if !root {
-        eprintln!("skipped: needs root (to become another user and bind a folder)");
-        return;
-    }
-    for (tool, arg) in [
-        ("setpriv", "--version"),
-        ("unshare", "--version"),
-        ("strace", "-V"),
-        ("systemd-analyze", "--version"),
-    ] {
-        if !have(tool, arg) {
-            return;
+/// What the unit does to the station that can be done without systemd, for
+/// a test: the user stand-in and its groups, a scratch folder of its own
+/// (for /var/lib/incline) and a fresh iceoryx2 folder of its own (for
+/// PrivateTmp=), and the unit's settings to check a trace against.
+struct Sandbox {
+    uid: u32,
+    gid: u32,
+    dialout: u32,
+    settings: Vec<(String, String)>,
+    allowed: BTreeSet<String>,
+    /// The station's folder, owned by the user.
+    dir: PathBuf,
+    /// Bound on /tmp/iceoryx2 for the station.
+    iox: PathBuf,
+}
+
+/// What the station's traced processes did, once checked.
+struct Checked {
+    processes: usize,
+    families: BTreeSet<String>,
+    writes: BTreeSet<PathBuf>,
+    calls: Vec<(u32, String, String)>,
+}
+
+impl Sandbox {
+    /// `None` (and why, printed) where the test cannot run: not root, or
+    /// setpriv, unshare, strace, systemd-analyze or the users missing.
+    fn new(tag: &str) -> Option<Self> {
+        let root = Command::new("id")
+            .arg("-u")
+            .output()
+            .is_ok_and(|o| o.stdout.trim_ascii() == b"0");
+        if !root {
+            eprintln!("skipped: needs root (to become another user and bind a folder)");
+            return None;
         }
-    }
-    let (Some(uid), Some(gid), Some(dialout)) = (
-        id_of("passwd", "nobody"),
-        id_of("group", "nogroup"),
-        id_of("group", "dialout"),
-    ) else {
-        eprintln!("skipped: no user nobody, group nogroup or group dialout here");
-        return;
-    };
-    let settings = service_settings();
-    let allowed = allowed_syscalls(&settings);
-    for call in ["clone3", "kill", "prctl", "flock", "execve", "ioctl"] {
-        assert!(allowed.contains(call), "{call} is not allowed");
-    }
-    for call in [
-        "setuid",
-        "mount",
-        "sched_setscheduler",
-        "setrlimit",
-        "reboot",
-    ] {
-        assert!(!allowed.contains(call), "{call} is allowed");
+        for (tool, arg) in [
+            ("setpriv", "--version"),
+            ("unshare", "--version"),
+            ("strace", "-V"),
+            ("systemd-analyze", "--version"),
+        ] {
+            if !have(tool, arg) {
+                return None;
+            }
+        }
+        let (Some(uid), Some(gid), Some(dialout)) = (
+            id_of("passwd", "nobody"),
+            id_of("group", "nogroup"),
+            id_of("group", "dialout"),
+        ) else {
+            eprintln!("skipped: no user nobody, group nogroup or group dialout here");
+            return None;
+        };
+        let settings = service_settings();
+        let allowed = allowed_syscalls(&settings);
+        for call in ["clone3", "kill", "prctl", "flock", "execve", "ioctl"] {
+            assert!(allowed.contains(call), "{call} is not allowed");
+        }
+        for call in [
+            "setuid",
+            "mount",
+            "sched_setscheduler",
+            "setrlimit",
+            "reboot",
+        ] {
+            assert!(!allowed.contains(call), "{call} is allowed");
+        }
+        let dir = tmp(tag);
+        std::os::unix::fs::chown(&dir, Some(uid), Some(gid)).unwrap();
+        let iox = dir.join("iceoryx2");
+        std::fs::create_dir(&iox).unwrap();
+        std::os::unix::fs::chown(&iox, Some(uid), Some(gid)).unwrap();
+        std::fs::set_permissions(&iox, std::fs::Permissions::from_mode(0o700)).unwrap();
+        Some(Self {
+            uid,
+            gid,
+            dialout,
+            settings,
+            allowed,
+            dir,
+            iox,
+        })
     }
 
-    let d = tmp("sysd-run");
-    // The unit's /var/lib/incline: the station's own (StateDirectory=).
-    std::os::unix::fs::chown(&d, Some(uid), Some(gid)).unwrap();
-    // Its /tmp/iceoryx2 (PrivateTmp=): fresh, its own.
-    let iox = d.join("iceoryx2");
-    std::fs::create_dir(&iox).unwrap();
-    std::os::unix::fs::chown(&iox, Some(uid), Some(gid)).unwrap();
-    std::fs::set_permissions(&iox, std::fs::Permissions::from_mode(0o700)).unwrap();
-
-    // The serial sensor, its port root:dialout 0660 as udev makes
-    // /dev/ttyUSB*.
-    let emu = Emulator::start("xbus", &d.join("dev"), &[]);
-    let pts = std::fs::read_link(d.join("dev")).unwrap();
-    std::os::unix::fs::chown(&pts, Some(0), Some(dialout)).unwrap();
-    std::fs::set_permissions(&pts, std::fs::Permissions::from_mode(0o660)).unwrap();
-    let as_user = |groups: &[&str]| {
+    /// setpriv to the user with `groups` as supplementary groups, no
+    /// capabilities, no new privileges; the program follows.
+    fn as_user(&self, groups: &[&str]) -> Command {
         let mut c = Command::new("setpriv");
-        c.arg(format!("--reuid={uid}"))
-            .arg(format!("--regid={gid}"));
+        c.arg(format!("--reuid={}", self.uid))
+            .arg(format!("--regid={}", self.gid));
         match groups {
             [] => c.arg("--clear-groups"),
             g => c.arg(format!("--groups={}", g.join(","))),
@@ -597,10 +627,127 @@ fn station_reads_a_serial_and_a_hid_sensor_under_the_units_restrictions() {
             "--",
         ]);
         c
+    }
+
+    /// `incline ARGS` as the unit runs it, in the station's folder, traced
+    /// into `trace`: a mount namespace with the iceoryx2 folder bound, the
+    /// user in dialout, umask 0077.
+    fn incline(&self, trace: &Path, args: &[&OsStr]) -> Command {
+        let mut cmd = Command::new("strace");
+        cmd.args(["-f", "-qq", "-y", "-s", "256", "-o"])
+            .arg(trace)
+            .args(["unshare", "--mount", "--propagation", "private", "--"])
+            .args([
+                "sh",
+                "-c",
+                "iox=$1; shift; mkdir -p /tmp/iceoryx2 && mount --bind \"$iox\" /tmp/iceoryx2 && exec \"$@\"",
+                "sh",
+            ])
+            .arg(&self.iox);
+        let inner = self.as_user(&["dialout"]);
+        cmd.arg(inner.get_program()).args(inner.get_args());
+        cmd.args(["sh", "-c", "umask 0077 && exec \"$@\"", "sh"])
+            .arg(env!("CARGO_BIN_EXE_incline"))
+            .args(args)
+            .current_dir(&self.dir)
+            .stdin(Stdio::null());
+        cmd
+    }
+
+    /// Checks the trace of what the station's processes did against the
+    /// unit: each system call in SystemCallFilter=, each socket of a
+    /// RestrictAddressFamilies= family, no mapping writable and executable
+    /// (MemoryDenyWriteExecute=), every file written, created or removed in
+    /// the state folder, /dev/shm, /tmp/iceoryx2 or /dev (ProtectSystem=
+    /// strict, StateDirectory=, PrivateTmp=).
+    fn check_trace(&self, trace: &Path, state: &Path) -> Checked {
+        let text = std::fs::read_to_string(trace).unwrap();
+        let calls = station_calls(&text, env!("CARGO_BIN_EXE_incline"));
+        let processes = calls.iter().map(|c| c.0).collect::<BTreeSet<u32>>().len();
+        let used: BTreeSet<&str> = calls.iter().map(|c| c.1.as_str()).collect();
+        let outside: Vec<&&str> = used
+            .iter()
+            .filter(|c| !self.allowed.contains(**c))
+            .collect();
+        eprintln!(
+            "{processes} station processes and threads, {} calls, {} distinct system calls",
+            calls.len(),
+            used.len()
+        );
+        assert!(
+            outside.is_empty(),
+            "system calls outside SystemCallFilter=: {outside:?}"
+        );
+        let allowed_families: Vec<&str> = one(&self.settings, "RestrictAddressFamilies")
+            .split_whitespace()
+            .collect();
+        let writable = [
+            state,
+            Path::new("/dev/shm"),
+            Path::new("/tmp/iceoryx2"),
+            Path::new("/dev"),
+        ];
+        let mut families = BTreeSet::new();
+        let mut writes = BTreeSet::new();
+        let mut maps = 0;
+        for (pid, name, args) in &calls {
+            if name == "socket" || name == "socketpair" {
+                let family = args.split(',').next().unwrap().trim();
+                assert!(allowed_families.contains(&family), "{pid} {name}({args}");
+                families.insert(family.to_string());
+            }
+            if matches!(name.as_str(), "mmap" | "mprotect" | "pkey_mprotect") {
+                assert!(
+                    !(args.contains("PROT_WRITE") && args.contains("PROT_EXEC")),
+                    "writable and executable: {pid} {name}({args}"
+                );
+                maps += 1;
+            }
+            if let Some(p) = written_path(name, args, &self.dir) {
+                // strace shows the bound folder by its real place.
+                let p = p
+                    .strip_prefix(&self.iox)
+                    .map_or(p.clone(), |r| Path::new("/tmp/iceoryx2").join(r));
+                assert!(
+                    writable.iter().any(|w| p.starts_with(w)),
+                    "writes {} outside its paths: {pid} {name}({args}",
+                    p.display()
+                );
+                writes.insert(p);
+            }
+        }
+        eprintln!(
+            "socket families {families:?}; {maps} mmap/mprotect; {} paths written",
+            writes.len()
+        );
+        assert!(maps > 0, "no mapping traced");
+        Checked {
+            processes,
+            families,
+            writes,
+            calls,
+        }
+    }
+}
+
+#[test]
+fn station_reads_a_serial_and_a_hid_sensor_under_the_units_restrictions() {
+    let Some(sb) = Sandbox::new("sysd-run") else {
+        return;
     };
+    let d = sb.dir.clone();
+    let uid = sb.uid;
+
+    // The serial sensor, its port root:dialout 0660 as udev makes
+    // /dev/ttyUSB*.
+    let emu = Emulator::start("xbus", &d.join("dev"), &[]);
+    let pts = std::fs::read_link(d.join("dev")).unwrap();
+    std::os::unix::fs::chown(&pts, Some(0), Some(sb.dialout)).unwrap();
+    std::fs::set_permissions(&pts, std::fs::Permissions::from_mode(0o660)).unwrap();
     // Without dialout the user cannot open the port: the group is what
     // grants it.
-    let denied = as_user(&[])
+    let denied = sb
+        .as_user(&[])
         .args(["sh", "-c", "exec 3<>\"$0\""])
         .arg(&pts)
         .stderr(Stdio::null())
@@ -624,26 +771,9 @@ fn station_reads_a_serial_and_a_hid_sensor_under_the_units_restrictions() {
     )
     .unwrap();
 
-    let exe = env!("CARGO_BIN_EXE_incline");
     let trace = d.join("trace");
-    let mut cmd = Command::new("strace");
-    cmd.args(["-f", "-qq", "-y", "-s", "256", "-o"])
-        .arg(&trace)
-        .args(["unshare", "--mount", "--propagation", "private", "--"])
-        .args([
-            "sh",
-            "-c",
-            "iox=$1; shift; mkdir -p /tmp/iceoryx2 && mount --bind \"$iox\" /tmp/iceoryx2 && exec \"$@\"",
-            "sh",
-        ])
-        .arg(&iox);
-    let inner = as_user(&["dialout"]);
-    cmd.arg(inner.get_program()).args(inner.get_args());
-    cmd.args(["sh", "-c", "umask 0077 && exec \"$@\"", "sh", exe, "run"])
-        .arg(&station)
-        .current_dir(&d)
-        .stdin(Stdio::null())
-        .stdout(Stdio::null());
+    let mut cmd = sb.incline(&trace, &[OsStr::new("run"), station.as_os_str()]);
+    cmd.stdout(Stdio::null());
     let mut run = Restricted {
         child: Some(cmd.spawn().unwrap()),
         state: d.join("state"),
@@ -706,72 +836,16 @@ fn station_reads_a_serial_and_a_hid_sensor_under_the_units_restrictions() {
     assert!(files > 3, "only {files} files in the state folder");
 
     // What it did, against what the unit allows.
-    let text = std::fs::read_to_string(&trace).unwrap();
-    let calls = station_calls(&text, exe);
-    let pids: BTreeSet<u32> = calls.iter().map(|c| c.0).collect();
+    let checked = sb.check_trace(&trace, &d.join("state"));
     assert!(
-        pids.len() >= 4,
+        checked.processes >= 4,
         "traced only {} station processes and threads",
-        pids.len()
+        checked.processes
     );
-    let used: BTreeSet<&str> = calls.iter().map(|c| c.1.as_str()).collect();
-    let outside: Vec<&&str> = used.iter().filter(|c| !allowed.contains(**c)).collect();
-    eprintln!(
-        "{} station processes and threads, {} calls, {} distinct system calls",
-        pids.len(),
-        calls.len(),
-        used.len()
-    );
-    assert!(
-        outside.is_empty(),
-        "system calls outside SystemCallFilter=: {outside:?}"
-    );
-    let families: Vec<&str> = one(&settings, "RestrictAddressFamilies")
-        .split_whitespace()
-        .collect();
-    let state = d.join("state");
-    let writable = [
-        state.as_path(),
-        Path::new("/dev/shm"),
-        Path::new("/tmp/iceoryx2"),
-        Path::new("/dev"),
-    ];
-    let mut seen_families = BTreeSet::new();
-    let (mut maps, mut writes) = (0, BTreeSet::new());
-    for (pid, name, args) in &calls {
-        if name == "socket" || name == "socketpair" {
-            let family = args.split(',').next().unwrap().trim();
-            assert!(families.contains(&family), "{pid} {name}({args}");
-            seen_families.insert(family.to_string());
-        }
-        if matches!(name.as_str(), "mmap" | "mprotect" | "pkey_mprotect") {
-            assert!(
-                !(args.contains("PROT_WRITE") && args.contains("PROT_EXEC")),
-                "writable and executable: {pid} {name}({args}"
-            );
-            maps += 1;
-        }
-        if let Some(p) = written_path(name, args, &d) {
-            // strace shows the bound folder by its real place.
-            let p = p
-                .strip_prefix(&iox)
-                .map_or(p.clone(), |r| Path::new("/tmp/iceoryx2").join(r));
-            assert!(
-                writable.iter().any(|w| p.starts_with(w)),
-                "writes {} outside its paths: {pid} {name}({args}",
-                p.display()
-            );
-            writes.insert(p);
-        }
-    }
     // The checks saw what they check: the metrics listener and the event
     // sockets, the mappings, the recordings, the port and the shared memory.
-    eprintln!(
-        "socket families {seen_families:?}; {maps} mmap/mprotect; {} paths written",
-        writes.len()
-    );
-    assert!(seen_families.contains("AF_INET") && seen_families.contains("AF_UNIX"));
-    assert!(maps > 0);
+    let families = &checked.families;
+    assert!(families.contains("AF_INET") && families.contains("AF_UNIX"));
     for place in [
         rec.as_path(),
         Path::new("/dev/shm"),
@@ -779,10 +853,58 @@ fn station_reads_a_serial_and_a_hid_sensor_under_the_units_restrictions() {
         &pts,
     ] {
         assert!(
-            writes.iter().any(|w| w.starts_with(place)),
+            checked.writes.iter().any(|w| w.starts_with(place)),
             "no write seen in {}",
             place.display()
         );
     }
     let _ = std::fs::remove_dir_all(&d);
+}
+
+#[test]
+fn device_listing_reads_sys_under_the_units_restrictions() {
+    // `incline devices` as the unit's user: the real serial and hidapi
+    // enumeration (what a station does before it opens a device), here on
+    // a machine with no serial adapter and no hidraw node.
+    let Some(sb) = Sandbox::new("sysd-devices") else {
+        return;
+    };
+    let trace = sb.dir.join("trace");
+    let mut child = sb
+        .incline(&trace, &[OsStr::new("devices")])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let t = Instant::now();
+    let status = loop {
+        if let Some(s) = child.try_wait().unwrap() {
+            break s;
+        }
+        if t.elapsed() > Duration::from_secs(60) {
+            let _ = child.kill();
+            panic!("watchdog: incline devices did not finish");
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    let o = child.wait_with_output().unwrap();
+    let out = String::from_utf8_lossy(&o.stdout);
+    assert!(status.success(), "incline devices: {status} {out}");
+    assert!(out.contains("Serial ports"), "{out}");
+    assert!(
+        out.contains("HID devices that may be accelerometers"),
+        "hidapi enumerated: {out}"
+    );
+    let checked = sb.check_trace(&trace, &sb.dir);
+    // hidapi's native backend walked /sys (basic-udev), with no netlink
+    // socket: the families check above would have refused AF_NETLINK.
+    assert!(
+        checked
+            .calls
+            .iter()
+            .any(|(_, _, args)| args.contains("/sys/class/hidraw")),
+        "hidapi did not look at /sys/class/hidraw"
+    );
+    eprintln!("incline devices as the unit's user:\n{out}");
+    let _ = std::fs::remove_dir_all(&sb.dir);
 }
