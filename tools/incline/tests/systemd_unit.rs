@@ -15,18 +15,25 @@
 //!   0077, and a private iceoryx2 folder in place of PrivateTmp= (a mount
 //!   namespace binding a fresh folder owned by that user on /tmp/iceoryx2);
 //!   the serial sensor is `incline emulate` on a pty given to root:dialout
-//!   0660, as udev gives /dev/ttyUSB*; the HID sensor is the fake one;
+//!   0660, as udev gives /dev/ttyUSB* (and the user without dialout cannot
+//!   open it); the HID sensor is the fake one; `incline devices` runs the
+//!   real serial and hidapi enumeration (through /sys) the same way;
 //! * checked on the trace of every station process: each system call is in
 //!   the unit's SystemCallFilter= (as `systemd-analyze syscall-filter`
 //!   expands it), each socket is of a RestrictAddressFamilies= family, no
 //!   mapping is writable and executable (MemoryDenyWriteExecute=), and
 //!   every file written, created or removed is in the state folder,
 //!   /dev/shm, the iceoryx2 folder or /dev (ProtectSystem=strict with
-//!   StateDirectory=, PrivateTmp=);
+//!   StateDirectory=, PrivateTmp=); and every file the station left is its
+//!   user's, mode 0600 or 0700 (shared memory too, but for iceoryx2's
+//!   domain segment, which it makes 0666 on purpose);
 //! * not shown: the seccomp filter, device cgroup, read-only mounts and IP
 //!   address filter actually enforced by systemd, nor a real hidraw node
-//!   (no USB and no /dev/uhid here: the HID sensor is in-process) and so
-//!   not the udev rule.
+//!   opened (no USB and no /dev/uhid here: the HID sensor is in-process)
+//!   and so not the udev rule.
+//!
+//! Each test says why and passes where its tools are missing
+//! (systemd-analyze, systemd-sysusers; root, setpriv, unshare, strace).
 #![allow(clippy::unwrap_used)]
 
 use std::collections::{BTreeMap, BTreeSet};
@@ -571,6 +578,26 @@ impl Sandbox {
                 return None;
             }
         }
+        // A container may refuse a mount namespace or ptrace: then there
+        // is nothing to show here.
+        for (what, probe) in [
+            (
+                "a mount namespace",
+                &["unshare", "--mount", "--propagation", "private", "true"][..],
+            ),
+            ("strace", &["strace", "-o", "/dev/null", "true"][..]),
+        ] {
+            let ok = Command::new(probe[0])
+                .args(&probe[1..])
+                .stdout(Stdio::null())
+                .stderr(Stdio::null())
+                .status()
+                .is_ok_and(|s| s.success());
+            if !ok {
+                eprintln!("skipped: {what} is refused here");
+                return None;
+            }
+        }
         let (Some(uid), Some(gid), Some(dialout)) = (
             id_of("passwd", "nobody"),
             id_of("group", "nogroup"),
@@ -678,6 +705,7 @@ impl Sandbox {
             outside.is_empty(),
             "system calls outside SystemCallFilter=: {outside:?}"
         );
+        eprintln!("system calls: {used:?}");
         let allowed_families: Vec<&str> = one(&self.settings, "RestrictAddressFamilies")
             .split_whitespace()
             .collect();
