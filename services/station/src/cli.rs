@@ -49,12 +49,18 @@ pub struct AcquireArgs {
     pub sensor_id: u32,
     /// Source: a recording (CSV `t,ax,ay,az[,wx,wy,wz]`, Axivity `.cwa` or
     /// an incline raw recording, recognised by content).
-    #[arg(long, group = "source", required_unless_present_any = ["serial", "hid"])]
+    #[arg(long, group = "source", required_unless_present_any = ["serial", "hid", "simulate"])]
     pub file: Option<PathBuf>,
-    /// With --file: keep the replay's position in this file (JSON, written
-    /// at most every second and at the end) and continue from it when
-    /// started again (`state_dir/sources/<sensor>.json` under a station).
-    #[arg(long, value_name = "PATH", requires = "file")]
+    /// Source: a simulated sensor, the recording `incline simulate` writes
+    /// for these settings (JSON, the fields of a simulation's meta file),
+    /// generated as it is published.
+    #[arg(long, group = "source", value_name = "JSON")]
+    pub simulate: Option<String>,
+    /// With --file or --simulate: keep the replay's position in this file
+    /// (JSON, written at most every second and at the end) and continue
+    /// from it when started again (`state_dir/sources/<sensor>.json` under
+    /// a station).
+    #[arg(long, value_name = "PATH")]
     pub position: Option<PathBuf>,
     /// Source: a serial port (prefer /dev/serial/by-id/... names), decoded
     /// with `--protocol`.
@@ -281,6 +287,23 @@ pub fn transport_from_args(args: &AcquireArgs) -> anyhow::Result<Box<dyn acquire
             None => Box::new(FileTransport::open(file)?),
         });
     }
+    if let Some(json) = &args.simulate {
+        let cfg: incline_sim::SimConfig = serde_json::from_str(json)
+            .map_err(|e| config_err(anyhow::anyhow!("--simulate: {e}")))?;
+        return Ok(match &args.position {
+            Some(p) => Box::new(crate::simulated::SimTransport::resumable(
+                &cfg,
+                &args.sensor,
+                p,
+            )?),
+            None => Box::new(crate::simulated::SimTransport::open(&cfg)?),
+        });
+    }
+    if args.position.is_some() && args.file.is_none() {
+        return Err(config_err(anyhow::anyhow!(
+            "--position is for a recording (--file) or a simulation (--simulate)"
+        )));
+    }
     if let Some(port) = &args.serial {
         let kind = args.protocol.ok_or_else(|| {
             config_err(anyhow::anyhow!(
@@ -345,7 +368,7 @@ pub fn transport_from_args(args: &AcquireArgs) -> anyhow::Result<Box<dyn acquire
         )?));
     }
     Err(config_err(anyhow::anyhow!(
-        "no source: give --file, --serial or --hid"
+        "no source: give --file, --simulate, --serial or --hid"
     )))
 }
 

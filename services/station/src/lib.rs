@@ -36,6 +36,7 @@ pub mod rawsink;
 pub mod recorder;
 pub mod recording;
 pub mod serial;
+pub mod simulated;
 pub mod worker;
 
 /// The temporary file [`replace_file`] writes beside `path`: its name with

@@ -391,6 +391,7 @@ impl<'a, S> EventLoop<'a, S> {
         if self.entries.is_empty() && self.ticks.is_empty() && self.stop.is_none() {
             return Err(LoopError::NothingToWaitFor);
         }
+        install_termination_handler();
         let waitset = WaitSetBuilder::new()
             .signal_handling_mode(self.signal_handling)
             .create::<ipc::Service>()
@@ -530,23 +531,86 @@ impl<'a, S> EventLoop<'a, S> {
                     return last_drain(entries, after_wake, state);
                 }
                 // EINTR: iceoryx2 checks for SIGINT/SIGTERM at the start of
-                // the next wait and then returns TerminationRequest.
+                // the next wait and then returns TerminationRequest, unless
+                // a later signal (SIGCONT) took its slot: our flag has it.
                 WaitSetRunResult::Interrupt
                 | WaitSetRunResult::AllEventsHandled
-                | WaitSetRunResult::StopRequest => {}
+                | WaitSetRunResult::StopRequest => {
+                    if handles_signals && TERMINATION.load(std::sync::atomic::Ordering::Relaxed) {
+                        return last_drain(entries, after_wake, state);
+                    }
+                }
             }
         }
     }
 }
 
-/// Installs iceoryx2's SIGINT/SIGTERM handler now rather than at the first
+/// Installs the SIGINT/SIGTERM handlers now rather than at the first
 /// wait, so a termination request that arrives while a process is still
 /// setting up is not fatal but ends its first [`EventLoop::run`] (or shows
-/// in [`termination_requested`]).
+/// in [`termination_requested`]). Idempotent.
+///
+/// iceoryx2 keeps only the *last* signal it caught, in one slot, and its
+/// handler also catches SIGCONT. `systemctl stop` (and `timeout`) send
+/// SIGTERM and then SIGCONT at once, so the SIGCONT overwrote the SIGTERM
+/// before anyone read it and the request was lost: the station sat until
+/// it was killed. A handler of ours in front of iceoryx2's records the
+/// request in a flag of its own (sticky), then calls iceoryx2's handler.
 pub fn install_termination_handler() {
-    // The handler is registered on first use of iceoryx2's signal handler;
-    // reading the flag is that first use. Nothing can be pending yet.
-    let _ = iceoryx2_bb_posix::signal::SignalHandler::termination_requested();
+    static ONCE: std::sync::Once = std::sync::Once::new();
+    ONCE.call_once(|| {
+        // iceoryx2 registers its handlers on first use; this is that use,
+        // and nothing can be pending yet.
+        let _ = iceoryx2_bb_posix::signal::SignalHandler::termination_requested();
+        for (sig, prev) in [(libc::SIGINT, &PREV_SIGINT), (libc::SIGTERM, &PREV_SIGTERM)] {
+            chain_termination_handler(sig, prev);
+        }
+    });
+}
+
+static PREV_SIGINT: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(0);
+static PREV_SIGTERM: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(0);
+
+/// Puts [`on_termination_signal`] in front of the handler `sig` has.
+#[allow(unsafe_code)]
+fn chain_termination_handler(sig: libc::c_int, prev: &std::sync::atomic::AtomicUsize) {
+    // SAFETY: sigaction with a zeroed, then filled, sigaction struct is the
+    // documented way to read and set a handler; the new handler only does
+    // async-signal-safe work (atomic stores, the previous handler, which is
+    // iceoryx2's own atomic store). iceoryx2 registers its handlers once,
+    // before this, so it does not replace ours afterwards.
+    unsafe {
+        let mut old: libc::sigaction = std::mem::zeroed();
+        if libc::sigaction(sig, std::ptr::null(), &mut old) != 0 {
+            return;
+        }
+        let ours = on_termination_signal as *const () as libc::sighandler_t;
+        if old.sa_sigaction == ours || old.sa_flags & libc::SA_SIGINFO != 0 {
+            return;
+        }
+        prev.store(old.sa_sigaction, std::sync::atomic::Ordering::SeqCst);
+        let mut new: libc::sigaction = std::mem::zeroed();
+        new.sa_sigaction = ours;
+        new.sa_flags = old.sa_flags;
+        new.sa_mask = old.sa_mask;
+        libc::sigaction(sig, &new, std::ptr::null_mut());
+    }
+}
+
+#[allow(unsafe_code)]
+extern "C" fn on_termination_signal(sig: libc::c_int) {
+    use std::sync::atomic::Ordering;
+    TERMINATION.store(true, Ordering::SeqCst);
+    let prev = match sig {
+        libc::SIGINT => PREV_SIGINT.load(Ordering::SeqCst),
+        _ => PREV_SIGTERM.load(Ordering::SeqCst),
+    };
+    if prev != libc::SIG_DFL && prev != libc::SIG_IGN && prev != libc::SIG_ERR {
+        // SAFETY: `prev` is the handler sigaction reported for this signal
+        // (a plain `fn(c_int)`, SA_SIGINFO is excluded above).
+        let f: extern "C" fn(libc::c_int) = unsafe { std::mem::transmute(prev) };
+        f(sig);
+    }
 }
 
 /// On SIGINT/SIGTERM: every watched stream drained once more (what arrived
@@ -578,6 +642,7 @@ static TERMINATION: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBoo
 /// handles signals sees the same flag.
 pub fn termination_requested() -> bool {
     use std::sync::atomic::Ordering;
+    install_termination_handler();
     if TERMINATION.load(Ordering::Relaxed) {
         return true;
     }

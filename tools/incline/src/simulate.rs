@@ -107,8 +107,8 @@ pub struct SimulateArgs {
     gyro_bias: Option<[f64; 3]>,
 }
 
-/// Run `incline simulate`.
-pub fn run(a: &SimulateArgs) -> Result<()> {
+/// The settings `a` names (its `--config` file, then its flags), validated.
+pub fn config(a: &SimulateArgs) -> Result<SimConfig> {
     let mut c: SimConfig = match &a.config {
         Some(p) => {
             let text =
@@ -146,6 +146,45 @@ pub fn run(a: &SimulateArgs) -> Result<()> {
         c.gyro = true;
     }
     c.validate()?;
+    Ok(c)
+}
+
+/// `incline simulate`'s flags as one string (a station file's
+/// `simulate = "--scenario adl --segment trunk --seed 3 --duration 86400"`).
+#[derive(clap::Parser)]
+#[command(name = "simulate", no_binary_name = true)]
+struct SimulateLine {
+    #[command(flatten)]
+    args: SimulateArgs,
+}
+
+/// The settings `incline simulate ARGS` would use; `--out` and `--name`
+/// are refused (nothing is written).
+pub fn config_from_args(line: &str) -> Result<SimConfig> {
+    use clap::Parser;
+    let words: Vec<&str> = line.split_whitespace().collect();
+    if let Some(w) = words
+        .iter()
+        .find(|w| ["--out", "--name"].contains(&w.split('=').next().unwrap_or(w)))
+    {
+        anyhow::bail!("{w}: a simulated sensor writes no files");
+    }
+    let a = SimulateLine::try_parse_from(words).map_err(|e| {
+        let text = e.to_string();
+        anyhow::anyhow!(
+            "{}",
+            text.lines()
+                .next()
+                .unwrap_or("not arguments of incline simulate")
+                .trim_start_matches("error: ")
+        )
+    })?;
+    config(&a.args)
+}
+
+/// Run `incline simulate`.
+pub fn run(a: &SimulateArgs) -> Result<()> {
+    let c = config(a)?;
     let meta = incline_sim::write_trial(&c, &a.out, &a.name)
         .with_context(|| format!("writing {} in {}", a.name, a.out.display()))?;
     eprintln!(

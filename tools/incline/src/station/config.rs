@@ -67,13 +67,19 @@ pub struct SensorSection {
     /// Sensor name (stream key): `[a-z0-9-]`.
     pub name: String,
     /// Transport: `file` (a CSV, .cwa or raw recording replayed),
+    /// `simulate` (a simulated recording, generated as it is published),
     /// `serial` (a serial port: USB-serial, Bluetooth SPP) or `hid` (a
     /// USB-HID sensor).
     pub kind: String,
     /// `file`: the recording.
     #[serde(default)]
     pub path: Option<PathBuf>,
-    /// `file`: replay speed, `"max"` or a factor of real time (default "1").
+    /// `simulate`: the arguments of `incline simulate` whose recording
+    /// the sensor streams (generated as it is published, nothing written),
+    /// e.g. `"--scenario adl --segment trunk --seed 3 --duration 86400"`.
+    #[serde(default)]
+    pub simulate: Option<String>,
+    /// `file`/`simulate`: replay speed, `"max"` or a factor of real time (default "1").
     #[serde(default)]
     pub speed: Option<String>,
     /// Sample rate, Hz (default: from the file's time stamps, or the
@@ -278,6 +284,15 @@ pub enum SensorSource {
         /// `max` or a factor.
         speed: String,
     },
+    /// A simulated recording.
+    Simulated {
+        /// The settings (what `incline simulate` with `args` uses).
+        config: Box<incline_sim::SimConfig>,
+        /// The `incline simulate` arguments that reproduce it.
+        args: String,
+        /// `max` or a factor.
+        speed: String,
+    },
     /// A live device: the acquisition arguments that name it (after
     /// `--sensor`/`--sensor-id`).
     Live {
@@ -421,9 +436,10 @@ impl StationFile {
             }
             let (source, rate_hz) = match s.kind.as_str() {
                 "file" => resolve_file(i, s, &abs)?,
+                "simulate" => resolve_simulated(i, s)?,
                 "serial" | "hid" => resolve_live(i, s, &abs, &state_dir)?,
                 other => bail!(
-                    "`sensor[{i}].kind` = {other:?}: use \"file\" (a recording replayed), \"serial\" or \"hid\""
+                    "`sensor[{i}].kind` = {other:?}: use \"file\" (a recording replayed), \"simulate\", \"serial\" or \"hid\""
                 ),
             };
             sensors.push(Sensor {
@@ -502,6 +518,55 @@ fn refuse_keys(i: usize, kind: &str, keys: &[(&str, bool)]) -> Result<()> {
     Ok(())
 }
 
+/// `sensor[i].speed` of a replayed or simulated sensor (default "1").
+fn replay_speed(i: usize, s: &SensorSection) -> Result<String> {
+    let speed = s.speed.clone().unwrap_or_else(|| "1".into());
+    if speed != "max"
+        && !speed
+            .parse::<f64>()
+            .map(|v| v > 0.0 && v.is_finite())
+            .unwrap_or(false)
+    {
+        bail!("`sensor[{i}].speed` = {speed:?}: use \"max\" or a factor > 0, e.g. \"1\"");
+    }
+    Ok(speed)
+}
+
+fn resolve_simulated(i: usize, s: &SensorSection) -> Result<(SensorSource, f64)> {
+    refuse_keys(
+        i,
+        "simulate",
+        &[
+            ("path", s.path.is_some()),
+            ("protocol", s.protocol.is_some()),
+            ("settings", s.settings.is_some()),
+            ("port", s.port.is_some()),
+            ("baud", s.baud.is_some()),
+            ("hid", s.hid.is_some()),
+            ("record_raw", s.record_raw.is_some()),
+            ("rate_hz", s.rate_hz.is_some()),
+        ],
+    )?;
+    let args = s
+        .simulate
+        .clone()
+        .ok_or_else(|| anyhow!("`sensor[{i}].simulate`: required for kind = \"simulate\" (the arguments of `incline simulate`)"))?;
+    let config = crate::simulate::config_from_args(&args)
+        .map_err(|e| anyhow!("`sensor[{i}].simulate` = {args:?}: {e:#}"))?;
+    let speed = replay_speed(i, s)?;
+    // As `incline estimate` finds it in the simulated file's head.
+    let rate = incline_station::simulated::nominal_rate_hz(&config)
+        .map_err(|e| anyhow!("`sensor[{i}].simulate`: {e:#}"))?;
+    Ok((
+        SensorSource::Simulated {
+            config: Box::new(config),
+            args,
+            speed,
+        },
+        rate,
+    ))
+}
+
 fn resolve_file(
     i: usize,
     s: &SensorSection,
@@ -511,6 +576,7 @@ fn resolve_file(
         i,
         "file",
         &[
+            ("simulate", s.simulate.is_some()),
             ("protocol", s.protocol.is_some()),
             ("settings", s.settings.is_some()),
             ("port", s.port.is_some()),
@@ -527,15 +593,7 @@ fn resolve_file(
     // Opened (its head read) now: a directory, a missing file or one that
     // is no recording is refused before anything starts, naming the cause.
     crate::input::open(&path).map_err(|e| anyhow!("`sensor[{i}].path`: {e:#}"))?;
-    let speed = s.speed.clone().unwrap_or_else(|| "1".into());
-    if speed != "max"
-        && !speed
-            .parse::<f64>()
-            .map(|v| v > 0.0 && v.is_finite())
-            .unwrap_or(false)
-    {
-        bail!("`sensor[{i}].speed` = {speed:?}: use \"max\" or a factor > 0, e.g. \"1\"");
-    }
+    let speed = replay_speed(i, s)?;
     let rate_hz = match check_rate(i, s.rate_hz)? {
         Some(r) => r,
         None => {
@@ -558,7 +616,11 @@ fn resolve_live(
     refuse_keys(
         i,
         &s.kind,
-        &[("path", s.path.is_some()), ("speed", s.speed.is_some())],
+        &[
+            ("path", s.path.is_some()),
+            ("speed", s.speed.is_some()),
+            ("simulate", s.simulate.is_some()),
+        ],
     )?;
     let serial = s.kind == "serial";
     let kind: ProtocolKind = match (&s.protocol, serial) {

@@ -316,6 +316,20 @@ fn processes(cfg: &StationConfig, until_complete: bool) -> Vec<Proc> {
                 "--position".into(),
                 incline_station::position::path_in(&cfg.state_dir, &s.name).into(),
             ]),
+            SensorSource::Simulated { config, speed, .. } => a.extend([
+                "--simulate".into(),
+                serde_json::to_string(config.as_ref())
+                    .unwrap_or_default()
+                    .into(),
+                "--speed".into(),
+                speed.clone().into(),
+                "--ack-segment".into(),
+                g.name.clone().into(),
+                "--wait-subscribers".into(),
+                "1".into(),
+                "--position".into(),
+                incline_station::position::path_in(&cfg.state_dir, &s.name).into(),
+            ]),
             // A live device is opened once its worker listens (so the
             // estimates start with the raw recording's first sample); if
             // the worker does not come, it is read anyway (recorded raw).
