@@ -345,25 +345,61 @@ struct Acks {
     acked: Option<u64>,
     target: u64,
     sent: u64,
+    /// Time since the acknowledgements last advanced.
     silent_for: Duration,
+    /// Samples let go without acknowledgement since they last advanced.
+    released: u64,
+    /// This wait: time without progress, and whether it ended on a stall.
+    stalled_for: Duration,
+    stalled: bool,
 }
 
-/// Waits until an estimate with `seq >= target` was seen. Returns false when
-/// the acknowledgements stopped for [`ACK_PATIENCE`] or on SIGINT/SIGTERM.
-fn wait_for_ack(sub: &RecordedSubscriber, acks: &mut Acks, target: u64) -> anyhow::Result<bool> {
+/// How a wait for acknowledgements ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum AckWait {
+    /// An estimate with `seq >= target` was seen.
+    Acked,
+    /// No progress for [`STALL_RELEASE`]: let a few samples go (a worker
+    /// that restarted needs samples before it can acknowledge anything).
+    Stalled,
+    /// No progress for [`ACK_PATIENCE`], or SIGINT/SIGTERM.
+    GaveUp,
+}
+
+/// At full speed, how long acknowledgements may stand still before
+/// acquisition lets [`STALL_BURST`] samples go. Why: a worker replaced
+/// after a crash or a hang resumes from its checkpoint and subscribes
+/// anew; it acknowledges nothing until it gets samples, and acquisition
+/// sends nothing until it is acknowledged. (The recorder re-acknowledges
+/// its last row every second, so a stream of equal acknowledgements is no
+/// progress.)
+pub const STALL_RELEASE: Duration = Duration::from_millis(1000);
+
+/// Samples let go per stall.
+const STALL_BURST: u64 = 1024;
+
+/// At most this many samples go without progress: with [`ACK_WINDOW`]
+/// they stay within the raw subscriber buffer (16384), so a worker that is
+/// only slow loses nothing.
+const STALL_MAX: u64 = 7 * 1024;
+
+/// Waits until an estimate with `seq >= target` was seen.
+fn wait_for_ack(sub: &RecordedSubscriber, acks: &mut Acks, target: u64) -> anyhow::Result<AckWait> {
     if acks.acked.is_some_and(|a| a >= target) {
-        return Ok(true);
+        return Ok(AckWait::Acked);
     }
     acks.target = target;
-    acks.silent_for = Duration::ZERO;
-    let tick = Duration::from_millis(500);
+    let tick = Duration::from_millis(100);
+    acks.stalled_for = Duration::ZERO;
+    acks.stalled = false;
     let mut lp = EventLoop::new();
     lp.watch(sub, Some(tick), |a: &mut Acks, ev| match ev {
         StreamEvent::Sample(e) => {
             // Progress from before this run (history) cannot be ours.
-            if e.seq <= a.sent {
-                a.acked = Some(a.acked.map_or(e.seq, |x| x.max(e.seq)));
+            if e.seq <= a.sent && a.acked.is_none_or(|x| e.seq > x) {
+                a.acked = Some(e.seq);
                 a.silent_for = Duration::ZERO;
+                a.released = 0;
             }
             if a.acked.is_some_and(|x| x >= a.target) {
                 Flow::Stop
@@ -373,7 +409,11 @@ fn wait_for_ack(sub: &RecordedSubscriber, acks: &mut Acks, target: u64) -> anyho
         }
         StreamEvent::DeadlineMissed => {
             a.silent_for += tick;
+            a.stalled_for += tick;
             if a.silent_for >= ACK_PATIENCE {
+                Flow::Stop
+            } else if a.stalled_for >= STALL_RELEASE && a.released < STALL_MAX {
+                a.stalled = true;
                 Flow::Stop
             } else {
                 Flow::Continue
@@ -382,7 +422,14 @@ fn wait_for_ack(sub: &RecordedSubscriber, acks: &mut Acks, target: u64) -> anyho
         StreamEvent::Publisher(_) => Flow::Continue,
     });
     let exit = lp.run(acks).context("waiting for acknowledgements")?;
-    Ok(exit == LoopExit::Stopped && acks.acked.is_some_and(|a| a >= target))
+    if exit == LoopExit::Stopped && acks.acked.is_some_and(|a| a >= target) {
+        return Ok(AckWait::Acked);
+    }
+    if exit == LoopExit::Stopped && acks.stalled {
+        acks.released += STALL_BURST;
+        return Ok(AckWait::Stalled);
+    }
+    Ok(AckWait::GaveUp)
 }
 
 /// Takes the acknowledgements that have arrived, without waiting: a paced
@@ -390,8 +437,10 @@ fn wait_for_ack(sub: &RecordedSubscriber, acks: &mut Acks, target: u64) -> anyho
 /// buffer would hold the worker back (the estimate stream has backpressure).
 fn drain_acks(sub: &RecordedSubscriber, acks: &mut Acks) -> anyhow::Result<()> {
     sub.drain(|e| {
-        if e.seq <= acks.sent {
-            acks.acked = Some(acks.acked.map_or(e.seq, |x| x.max(e.seq)));
+        if e.seq <= acks.sent && acks.acked.is_none_or(|x| e.seq > x) {
+            acks.acked = Some(e.seq);
+            acks.silent_for = Duration::ZERO;
+            acks.released = 0;
         }
     })
     .context("reading acknowledgements")?;
@@ -462,7 +511,12 @@ pub fn run(
         target: 0,
         sent: 0,
         silent_for: Duration::ZERO,
+        released: 0,
+        stalled_for: Duration::ZERO,
+        stalled: false,
     };
+    // Where the samples let go on a stall have brought the window.
+    let mut let_go_to: u64 = 0;
     let start = Instant::now();
     let mut t0: Option<f64> = None;
     // seq is the sample's index in the sensor's stream: a resumed source
@@ -540,22 +594,32 @@ pub fn run(
             Speed::Factor(_) => {}
             Speed::Max => {
                 if let Some(sub) = &ack {
-                    if seq - first_seq >= ACK_WINDOW {
+                    if seq - first_seq >= ACK_WINDOW && seq >= let_go_to {
                         let need = seq - ACK_WINDOW;
                         if acks.acked.is_none_or(|a| a < need) {
                             announce(&mut batch, &mut unannounced)?;
-                        }
-                        if acks.acked.is_none_or(|a| a < need)
-                            && !wait_for_ack(sub, &mut acks, seq - ACK_WINDOW / 2)?
-                        {
-                            transport.published(seq, true, false);
-                            if termination_requested() {
-                                return Ok(report);
+                            match wait_for_ack(sub, &mut acks, seq - ACK_WINDOW / 2)? {
+                                AckWait::Acked => {}
+                                AckWait::Stalled => {
+                                    let_go_to = seq + STALL_BURST;
+                                    tracing::debug!(
+                                        sensor = %cfg.sensor,
+                                        seq,
+                                        released = acks.released,
+                                        "no acknowledgement for a second: letting samples go"
+                                    );
+                                }
+                                AckWait::GaveUp => {
+                                    transport.published(seq, true, false);
+                                    if termination_requested() {
+                                        return Ok(report);
+                                    }
+                                    anyhow::bail!(
+                                        "no estimates from {:?} for {ACK_PATIENCE:?}: is the worker running?",
+                                        cfg.ack_segment
+                                    );
+                                }
                             }
-                            anyhow::bail!(
-                                "no estimates from {:?} for {ACK_PATIENCE:?}: is the worker running?",
-                                cfg.ack_segment
-                            );
                         }
                     }
                 }
@@ -602,7 +666,11 @@ pub fn run(
         (None, _) => None,
     };
     if let Some(sub) = &ack {
-        if !wait_for_ack(sub, &mut acks, seq)? && !termination_requested() {
+        let mut end = wait_for_ack(sub, &mut acks, seq)?;
+        while end == AckWait::Stalled {
+            end = wait_for_ack(sub, &mut acks, seq)?;
+        }
+        if end != AckWait::Acked && !termination_requested() {
             eprintln!(
                 "incline-acquire {}: end of stream not acknowledged within {ACK_PATIENCE:?}",
                 cfg.sensor

@@ -14,6 +14,7 @@ mod evaluate;
 mod floor;
 mod input;
 mod simulate;
+mod soak;
 mod station;
 
 use clap::{Parser, Subcommand};
@@ -203,6 +204,11 @@ enum Command {
     /// List serial ports (with USB ids where the system knows them) and HID
     /// devices that look like accelerometers.
     Devices,
+    /// Soak test: the real station (every process) for simulated days with
+    /// faults injected by PID (kills, hangs, a full disk, the supervisor
+    /// killed and restarted), every recorded row checked against the
+    /// offline filter; DIR/soak.json and plots. Exit 0 only when all held.
+    Soak(Box<soak::SoakArgs>),
     /// Benchmarks that print JSON lines.
     Bench {
         #[command(subcommand)]
@@ -268,6 +274,20 @@ fn main() -> ExitCode {
             .map(|s| print!("{s}"))
             .map_err(anyhow::Error::from),
         Command::Bench { what } => bench::run(what),
+        Command::Soak(args) => {
+            incline_ipc::log::init("incline-soak");
+            return match soak::run(&args) {
+                Ok(true) => ExitCode::SUCCESS,
+                Ok(false) => {
+                    tracing::error!("the soak failed: see failures in soak.json");
+                    ExitCode::from(3)
+                }
+                Err(e) => {
+                    tracing::error!(error = format!("{e:#}"), "the soak could not run");
+                    ExitCode::from(1)
+                }
+            };
+        }
         Command::Decode(args) => decode::run(&args),
         Command::Emulate(args) => emulate::run(&args),
         Command::Devices => devices::run(),

@@ -286,10 +286,9 @@ pub enum SensorSource {
     },
     /// A simulated recording.
     Simulated {
-        /// The settings (what `incline simulate` with `args` uses).
+        /// The settings (what `incline simulate` with the station file's
+        /// `simulate` arguments uses).
         config: Box<incline_sim::SimConfig>,
-        /// The `incline simulate` arguments that reproduce it.
-        args: String,
         /// `max` or a factor.
         speed: String,
     },
@@ -560,7 +559,6 @@ fn resolve_simulated(i: usize, s: &SensorSection) -> Result<(SensorSource, f64)>
     Ok((
         SensorSource::Simulated {
             config: Box::new(config),
-            args,
             speed,
         },
         rate,

@@ -1,0 +1,848 @@
+//! `incline soak`: the real station (`incline run`, every real process)
+//! for simulated days, with faults injected by PID on a schedule drawn from
+//! a seed, and a verification of every recorded row against the offline
+//! filter run on the same simulated stream.
+//!
+//! Inputs: sensor `i` streams the recording of `incline simulate --scenario
+//! adl --segment SEG --seed S+i --duration D*86400` (segments rotate
+//! trunk, pelvis, thigh), generated inside its acquisition
+//! (`kind = "simulate"`), so nothing of the input is on disk.
+//!
+//! Recordings rotate per simulated hour (zstd); each closed hour is checked
+//! as soon as it closes ([`verify`]) and then removed unless
+//! `--keep-recordings`: a week of eight segments would be ~15 GB.
+//!
+//! Faults, one at a time, each waited out (the station whole again) before
+//! the next. Their times are simulated (the recordings' progress); their
+//! durations wall-clock (a hang is detected on the wall clock).
+
+mod faults;
+mod plot;
+mod verify;
+
+use std::collections::BTreeMap;
+use std::io::{Read, Write};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use anyhow::{bail, Context, Result};
+use serde::{Deserialize, Serialize};
+
+pub use faults::FaultKind;
+
+/// `incline soak` options (also the keys of `--config FILE.toml`).
+#[derive(Debug, Clone, clap::Args)]
+pub struct SoakArgs {
+    /// Settings from a TOML file (keys as the long flags, with `_`); flags
+    /// given on the command line override it.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Simulated sensors (one segment each).
+    #[arg(long)]
+    pub sensors: Option<usize>,
+    /// Simulated days (fractions allowed: 0.0833 is two hours).
+    #[arg(long)]
+    pub days: Option<f64>,
+    /// `max` (as fast as the station goes, lossless) or a factor of real time.
+    #[arg(long)]
+    pub speed: Option<String>,
+    /// Fault kinds, comma-separated, or `all` (default) or `none`:
+    /// kill-acquire, kill-worker, kill-publisher, hang-worker,
+    /// hang-publisher, disk-full, kill-supervisor.
+    #[arg(long)]
+    pub faults: Option<String>,
+    /// Faults per simulated hour on average (default 1).
+    #[arg(long)]
+    pub faults_per_hour: Option<f64>,
+    /// Seed of the inputs and of the fault schedule.
+    #[arg(long)]
+    pub seed: Option<u64>,
+    /// Output folder: soak.json, the plots, the station's state.
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// The station's `restart.hang_timeout_s` (default 2).
+    #[arg(long)]
+    pub hang_timeout_s: Option<f64>,
+    /// Keep the recordings (by default each closed hour is removed once
+    /// verified).
+    #[arg(long)]
+    pub keep_recordings: bool,
+}
+
+#[derive(Debug, Clone, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct SoakFile {
+    sensors: Option<usize>,
+    days: Option<f64>,
+    speed: Option<String>,
+    faults: Option<String>,
+    faults_per_hour: Option<f64>,
+    seed: Option<u64>,
+    out: Option<PathBuf>,
+    hang_timeout_s: Option<f64>,
+    keep_recordings: Option<bool>,
+}
+
+/// Resolved settings.
+#[derive(Debug, Clone, Serialize)]
+pub struct Settings {
+    /// Sensors.
+    pub sensors: usize,
+    /// Simulated days.
+    pub days: f64,
+    /// Station speed.
+    pub speed: String,
+    /// Fault kinds on.
+    pub kinds: Vec<FaultKind>,
+    /// Mean faults per simulated hour.
+    pub faults_per_hour: f64,
+    /// Seed.
+    pub seed: u64,
+    /// Output folder.
+    pub out: PathBuf,
+    /// `restart.hang_timeout_s`.
+    pub hang_timeout_s: f64,
+    /// `restart.backoff_initial_s`.
+    pub backoff_s: f64,
+    /// Keep recordings.
+    pub keep_recordings: bool,
+}
+
+impl Settings {
+    fn resolve(a: &SoakArgs) -> Result<Self> {
+        let f: SoakFile = match &a.config {
+            Some(p) => {
+                let text = std::fs::read_to_string(p)
+                    .with_context(|| format!("reading {}", p.display()))?;
+                toml::from_str(&text).with_context(|| format!("in {}", p.display()))?
+            }
+            None => SoakFile::default(),
+        };
+        let sensors = a.sensors.or(f.sensors).unwrap_or(2);
+        if !(1..=32).contains(&sensors) {
+            bail!("sensors = {sensors}: give 1 to 32");
+        }
+        let days = a.days.or(f.days).unwrap_or(1.0);
+        if !(days.is_finite() && days > 0.0 && days <= 366.0) {
+            bail!("days = {days}: give a number of days > 0 (at most 366)");
+        }
+        let speed = a
+            .speed
+            .clone()
+            .or(f.speed)
+            .unwrap_or_else(|| "max".into());
+        speed
+            .parse::<incline_station::acquire::Speed>()
+            .map_err(|e| anyhow::anyhow!("speed = {speed:?}: {e}"))?;
+        let kinds = FaultKind::parse_list(a.faults.as_deref().or(f.faults.as_deref()).unwrap_or("all"))?;
+        let faults_per_hour = a.faults_per_hour.or(f.faults_per_hour).unwrap_or(1.0);
+        if !(faults_per_hour.is_finite() && (0.0..=60.0).contains(&faults_per_hour)) {
+            bail!("faults_per_hour = {faults_per_hour}: give 0 to 60");
+        }
+        let hang_timeout_s = a.hang_timeout_s.or(f.hang_timeout_s).unwrap_or(2.0);
+        if !(hang_timeout_s.is_finite() && (1.0..=60.0).contains(&hang_timeout_s)) {
+            bail!("hang_timeout_s = {hang_timeout_s}: give 1 to 60");
+        }
+        let out = a
+            .out
+            .clone()
+            .or(f.out)
+            .ok_or_else(|| anyhow::anyhow!("--out: the soak's output folder is required"))?;
+        Ok(Self {
+            sensors,
+            days,
+            speed,
+            kinds,
+            faults_per_hour,
+            seed: a.seed.or(f.seed).unwrap_or(1),
+            out,
+            hang_timeout_s,
+            backoff_s: 0.2,
+            keep_recordings: a.keep_recordings || f.keep_recordings.unwrap_or(false),
+        })
+    }
+
+    /// Segment, sensor and `incline simulate` arguments of sensor `i`.
+    fn sensor(&self, i: usize) -> (String, String, String) {
+        let body = ["trunk", "pelvis", "thigh"][i % 3];
+        let seg = format!("{body}{}", i + 1);
+        let args = format!(
+            "--scenario adl --segment {body} --seed {} --duration {}",
+            self.seed + i as u64,
+            fmt_num((self.days * 86_400.0).round())
+        );
+        (seg, format!("s{}", i + 1), args)
+    }
+}
+
+fn fmt_num(v: f64) -> String {
+    if v.fract() == 0.0 {
+        format!("{v:.0}")
+    } else {
+        format!("{v}")
+    }
+}
+
+/// One resource reading of one process.
+#[derive(Debug, Clone, Serialize)]
+pub struct ResourceSample {
+    /// Simulated hours.
+    pub sim_h: f64,
+    /// Process name (`worker/trunk1`, `supervisor`).
+    pub process: String,
+    /// Role: acquire, worker, publisher, supervisor.
+    pub role: String,
+    /// Resident set, MB.
+    pub rss_mb: f64,
+    /// Anonymous resident memory, MB.
+    pub anon_mb: f64,
+    /// Open file descriptors.
+    pub fds: u64,
+    /// Threads.
+    pub threads: u64,
+}
+
+fn read_resources(pid: u32) -> Option<(f64, f64, u64, u64)> {
+    let status = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
+    let kb = |key: &str| -> f64 {
+        status
+            .lines()
+            .find(|l| l.starts_with(key))
+            .and_then(|l| l.split_whitespace().nth(1))
+            .and_then(|v| v.parse::<f64>().ok())
+            .unwrap_or(0.0)
+    };
+    let fds = std::fs::read_dir(format!("/proc/{pid}/fd")).ok()?.count() as u64;
+    Some((
+        kb("VmRSS:") / 1024.0,
+        kb("RssAnon:") / 1024.0,
+        fds,
+        kb("Threads:") as u64,
+    ))
+}
+
+/// The station's `status.json`, as much as the soak reads.
+#[derive(Debug, Clone, Default, Deserialize)]
+struct Status {
+    #[serde(default)]
+    pids: BTreeMap<String, u32>,
+    #[serde(default)]
+    restarts: BTreeMap<String, u64>,
+    #[serde(default)]
+    hangs: BTreeMap<String, u64>,
+    #[serde(default)]
+    processes: BTreeMap<String, ProcStatus>,
+}
+
+#[derive(Debug, Clone, Default, Deserialize)]
+struct ProcStatus {
+    #[serde(default)]
+    state: String,
+}
+
+fn read_status(state_dir: &Path) -> Status {
+    std::fs::read_to_string(state_dir.join("status.json"))
+        .ok()
+        .and_then(|t| serde_json::from_str(&t).ok())
+        .unwrap_or_default()
+}
+
+/// A p99 of the end-to-end latency over one simulated hour.
+#[derive(Debug, Clone, Serialize)]
+pub struct LatencyPoint {
+    /// Simulated hours at the end of the interval.
+    pub sim_h: f64,
+    /// p99, ms (from the histogram's buckets: an upper bound).
+    pub p99_ms: f64,
+    /// Rows in the interval.
+    pub rows: u64,
+}
+
+/// Cumulative end-to-end histogram from /metrics: (upper bound s, count).
+fn scrape_latency(addr: std::net::SocketAddr) -> Option<Vec<(f64, f64)>> {
+    let mut s = std::net::TcpStream::connect_timeout(&addr, Duration::from_secs(2)).ok()?;
+    s.set_read_timeout(Some(Duration::from_secs(5))).ok()?;
+    s.write_all(b"GET /metrics HTTP/1.0\r\nHost: soak\r\n\r\n").ok()?;
+    let mut body = String::new();
+    s.read_to_string(&mut body).ok()?;
+    let mut by_le: BTreeMap<u64, (f64, f64)> = BTreeMap::new();
+    for line in body.lines() {
+        if !line.starts_with("incline_latency_seconds_bucket{") || !line.contains("stage=\"end_to_end\"") {
+            continue;
+        }
+        let le = line.split("le=\"").nth(1)?.split('"').next()?;
+        let le: f64 = if le == "+Inf" { f64::INFINITY } else { le.parse().ok()? };
+        let v: f64 = line.rsplit(' ').next()?.parse().ok()?;
+        let e = by_le.entry(le.to_bits()).or_insert((le, 0.0));
+        e.1 += v;
+    }
+    let mut v: Vec<(f64, f64)> = by_le.into_values().collect();
+    v.sort_by(|a, b| a.0.total_cmp(&b.0));
+    (!v.is_empty()).then_some(v)
+}
+
+fn p99_between(prev: &[(f64, f64)], now: &[(f64, f64)]) -> Option<(f64, u64)> {
+    if prev.len() != now.len() {
+        return None;
+    }
+    let d: Vec<(f64, f64)> = now
+        .iter()
+        .zip(prev)
+        .map(|(n, p)| (n.0, (n.1 - p.1).max(0.0)))
+        .collect();
+    let total = d.last()?.1;
+    if total <= 0.0 {
+        return None;
+    }
+    let want = 0.99 * total;
+    let le = d.iter().find(|(_, c)| *c >= want).map(|x| x.0)?;
+    Some((le, total as u64))
+}
+
+/// A running station (`incline run`), its stderr in a log file.
+struct StationProc {
+    child: Child,
+}
+
+fn start_station(station_file: &Path, log: &Path) -> Result<StationProc> {
+    let exe = std::env::current_exe().context("finding the incline binary")?;
+    let log = std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(log)
+        .with_context(|| format!("opening {}", log.display()))?;
+    let child = Command::new(exe)
+        .arg("run")
+        .arg(station_file)
+        .stdin(Stdio::null())
+        .stdout(log.try_clone().context("log")?)
+        .stderr(log)
+        .spawn()
+        .context("starting incline run")?;
+    Ok(StationProc { child })
+}
+
+/// Processes whose command line names `needle` (the station file), other
+/// than this one.
+fn processes_naming(needle: &str) -> Vec<u32> {
+    let me = std::process::id();
+    let mut v = Vec::new();
+    let Ok(rd) = std::fs::read_dir("/proc") else {
+        return v;
+    };
+    for e in rd.flatten() {
+        let Some(pid) = e.file_name().to_str().and_then(|s| s.parse::<u32>().ok()) else {
+            continue;
+        };
+        if pid == me {
+            continue;
+        }
+        let Ok(cmd) = std::fs::read(format!("/proc/{pid}/cmdline")) else {
+            continue;
+        };
+        let text = String::from_utf8_lossy(&cmd);
+        // A zombie has an empty command line and holds nothing.
+        if text.contains(needle) {
+            v.push(pid);
+        }
+    }
+    v
+}
+
+fn signal(pid: u32, sig: rustix::process::Signal) -> bool {
+    rustix::process::Pid::from_raw(pid as i32)
+        .map(|p| rustix::process::kill_process(p, sig).is_ok())
+        .unwrap_or(false)
+}
+
+/// The report (`DIR/soak.json`).
+#[derive(Debug, Clone, Serialize)]
+pub struct Report {
+    /// Sensors.
+    pub sensors: usize,
+    /// Simulated days.
+    pub days: f64,
+    /// Speed.
+    pub speed: String,
+    /// Seed.
+    pub seed: u64,
+    /// Per sensor: segment and the `incline simulate` arguments that
+    /// reproduce its input.
+    pub inputs: Vec<BTreeMap<String, String>>,
+    /// Faults injected, per kind.
+    pub faults: BTreeMap<String, u64>,
+    /// Kinds asked for but skipped, and why.
+    pub faults_skipped: BTreeMap<String, String>,
+    /// Every fault: kind, target, simulated time, wall duration, outcome.
+    pub fault_log: Vec<faults::FaultRecord>,
+    /// Rows the offline filter gives for the inputs.
+    pub rows_expected: u64,
+    /// Rows recorded (all segments).
+    pub rows_recorded: u64,
+    /// Expected rows not recorded.
+    pub rows_lost: u64,
+    /// Of those, rows no gap record accounts for.
+    pub rows_lost_unaccounted: u64,
+    /// Lost rows by the gap records' cause.
+    pub rows_lost_by_cause: BTreeMap<String, u64>,
+    /// Lost rows by the fault kind before them.
+    pub rows_lost_by_fault: BTreeMap<String, u64>,
+    /// Rows recorded twice (or with a time not after the previous row).
+    pub duplicates: u64,
+    /// Recorded rows that are no row of the offline filter's output.
+    pub rows_unexpected: u64,
+    /// Torn or partial lines (and bytes of torn zstd tails).
+    pub torn_lines: u64,
+    /// Rows with a NaN or infinite value.
+    pub nan_rows: u64,
+    /// Gaps whose first row after is not flagged GAP_BEFORE.
+    pub gaps_unflagged: u64,
+    /// Rows identical to the offline filter's, byte for byte.
+    pub rows_identical: u64,
+    /// The recovery window: after a gap, estimates may differ from the
+    /// offline filter's until they are within tolerance, for at most this
+    /// long (simulated s).
+    pub recovery_window_s: f64,
+    /// Longest recovery seen, simulated s.
+    pub recovery_max_s: f64,
+    /// When it began, simulated hours.
+    pub recovery_max_at_h: Option<f64>,
+    /// Rows outside tolerance outside a recovery window.
+    pub rows_diverged: u64,
+    /// Worker restarts checked: offset resumed within its sd.
+    pub offset_resumes_checked: u64,
+    /// Worst |offset after - offset before| / sd over them.
+    pub offset_resume_worst_sd: f64,
+    /// RSS growth after the first simulated day (or quarter of the run),
+    /// max per role, MB.
+    pub rss_growth_mb: BTreeMap<String, f64>,
+    /// Open-descriptor growth after the same point, max over processes.
+    pub fd_growth: i64,
+    /// Thread growth after the same point, max over processes.
+    pub thread_growth: i64,
+    /// RSS growth relative to the baseline, max per role, percent.
+    pub rss_growth_percent: BTreeMap<String, f64>,
+    /// p99 end-to-end latency, first and last simulated day, ms, and the
+    /// drift between them, percent.
+    pub p99_first_ms: Option<f64>,
+    /// See `p99_first_ms`.
+    pub p99_last_ms: Option<f64>,
+    /// See `p99_first_ms`.
+    pub p99_drift_percent: Option<f64>,
+    /// Station files left in /dev/shm and iceoryx2's folders after the stop.
+    pub shm_left: Vec<String>,
+    /// Station processes left after the stop.
+    pub processes_left: u64,
+    /// Hangs the station detected (status.json and the supervisor's log).
+    pub hangs_detected: u64,
+    /// Hangs injected and detected within hang_timeout_s + backoff (+ one
+    /// supervision interval and heartbeat).
+    pub hangs_in_time: u64,
+    /// Longest time from SIGSTOP to the hung process replaced, s.
+    pub hang_detect_max_s: Option<f64>,
+    /// Process restarts the station made.
+    pub restarts: u64,
+    /// Simulated hours covered.
+    pub sim_hours: f64,
+    /// Wall time, s.
+    pub wall_s: f64,
+    /// Recorded rows per wall second (all segments).
+    pub samples_per_s: f64,
+    /// Problems that make the run fail.
+    pub failures: Vec<String>,
+    /// Everything held.
+    pub ok: bool,
+}
+
+/// Run `incline soak`; the exit code is 0 only when the report is ok.
+pub fn run(a: &SoakArgs) -> Result<bool> {
+    let s = Settings::resolve(a)?;
+    std::fs::create_dir_all(&s.out).with_context(|| format!("creating {}", s.out.display()))?;
+    let out = s
+        .out
+        .canonicalize()
+        .with_context(|| format!("resolving {}", s.out.display()))?;
+    let state_dir = out.join("state");
+    let record_dir = out.join("recordings");
+    for d in [&state_dir, &record_dir] {
+        if d.exists() {
+            bail!(
+                "{}: a soak output folder is used once (remove it or give another --out)",
+                d.display()
+            );
+        }
+        std::fs::create_dir_all(d).with_context(|| format!("creating {}", d.display()))?;
+    }
+    let t0 = Instant::now();
+    let mut skipped = BTreeMap::new();
+    // The recording disk: a tmpfs of its own when we may mount one (the
+    // disk-full fault fills it for a while).
+    let tmpfs = if s.kinds.contains(&FaultKind::DiskFull) && s.keep_recordings {
+        skipped.insert(
+            FaultKind::DiskFull.name().to_string(),
+            "--keep-recordings keeps them on the disk; the disk-full fault needs a tmpfs of its own".into(),
+        );
+        false
+    } else if s.kinds.contains(&FaultKind::DiskFull) {
+        match faults::mount_tmpfs(&record_dir) {
+            Ok(()) => true,
+            Err(why) => {
+                tracing::warn!(%why, "the disk-full fault is skipped");
+                skipped.insert(FaultKind::DiskFull.name().to_string(), why);
+                false
+            }
+        }
+    } else {
+        false
+    };
+    let result = soak(&s, &out, &state_dir, &record_dir, skipped, t0);
+    if tmpfs {
+        faults::unmount_tmpfs(&record_dir);
+    }
+    let report = result?;
+    let text = serde_json::to_string_pretty(&report).context("encoding the report")?;
+    std::fs::write(out.join("soak.json"), format!("{text}\n"))
+        .with_context(|| format!("writing {}", out.join("soak.json").display()))?;
+    println!("{text}");
+    Ok(report.ok)
+}
+
+fn free_port() -> Result<std::net::SocketAddr> {
+    let l = std::net::TcpListener::bind("127.0.0.1:0").context("finding a free port")?;
+    l.local_addr().context("finding a free port")
+}
+
+fn soak(
+    s: &Settings,
+    out: &Path,
+    state_dir: &Path,
+    record_dir: &Path,
+    mut skipped: BTreeMap<String, String>,
+    t0: Instant,
+) -> Result<Report> {
+    let name = format!("soak{}", std::process::id() % 100_000);
+    let metrics = free_port()?;
+    let mut station = format!(
+        "# Written by incline soak.\n[station]\nname = \"{name}\"\nstate_dir = \"{}\"\nrecord_dir = \"{}\"\nmetrics = \"{metrics}\"\n\n[restart]\npolicy = \"always\"\nmax_restarts = 1000\nwindow_s = 60\nbackoff_initial_s = {}\nbackoff_max_s = 2\nhang_timeout_s = {}\n\n[recording]\nrotate = \"hour\"\ncompression = \"zstd\"\n",
+        state_dir.display(),
+        record_dir.display(),
+        s.backoff_s,
+        s.hang_timeout_s
+    );
+    let mut inputs = Vec::new();
+    let mut checks = Vec::new();
+    for i in 0..s.sensors {
+        let (seg, sensor, args) = s.sensor(i);
+        station.push_str(&format!(
+            "\n[[sensor]]\nname = \"{sensor}\"\nkind = \"simulate\"\nsimulate = \"{args}\"\nspeed = \"{}\"\n\n[[segment]]\nname = \"{seg}\"\nsensor = \"{sensor}\"\n",
+            s.speed
+        ));
+        let cfg = crate::simulate::config_from_args(&args)?;
+        inputs.push(BTreeMap::from([
+            ("segment".to_string(), seg.clone()),
+            ("sensor".to_string(), sensor.clone()),
+            ("simulate".to_string(), format!("incline simulate {args}")),
+        ]));
+        checks.push(verify::SegmentCheck::start(&seg, &cfg, record_dir, !s.keep_recordings)?);
+    }
+    let station_file = out.join("station.toml");
+    std::fs::write(&station_file, &station)
+        .with_context(|| format!("writing {}", station_file.display()))?;
+    let log = out.join("station.log");
+    let needle = station_file.to_string_lossy().to_string();
+    let end_t: f64 = checks.iter().map(|c| c.last_t()).fold(0.0, f64::max);
+    let total_h = s.days * 24.0;
+    let mut schedule = faults::schedule(s, &skipped, total_h);
+    tracing::info!(faults = schedule.len(), sensors = s.sensors, days = s.days, "soak starting");
+
+    let mut proc = start_station(&station_file, &log)?;
+    let mut samples: Vec<ResourceSample> = Vec::new();
+    let mut latency: Vec<LatencyPoint> = Vec::new();
+    let mut fault_log: Vec<faults::FaultRecord> = Vec::new();
+    let mut last_scrape: Option<Vec<(f64, f64)>> = None;
+    let mut next_hour = 1.0f64;
+    let mut failures: Vec<String> = Vec::new();
+    let mut hang_detect: Vec<f64> = Vec::new();
+    let mut hangs_in_time = 0u64;
+    let mut extra_restarts = 0u64;
+    let mut extra_hangs = 0u64;
+    let mut last_progress = (0.0f64, Instant::now());
+    loop {
+        std::thread::sleep(Duration::from_millis(100));
+        if let Ok(Some(st)) = proc.child.try_wait() {
+            failures.push(format!("the station exited by itself ({st})"));
+            break;
+        }
+        for c in checks.iter_mut() {
+            c.poll()?;
+        }
+        let progress = checks.iter().map(|c| c.progress_t()).fold(f64::INFINITY, f64::min);
+        let sim_h = progress / 3600.0;
+        if progress > last_progress.0 {
+            last_progress = (progress, Instant::now());
+        } else if last_progress.1.elapsed() > Duration::from_secs(120) {
+            failures.push(format!(
+                "no progress for 120 s at simulated hour {sim_h:.2}: the station is stuck"
+            ));
+            break;
+        }
+        while sim_h >= next_hour || (progress >= end_t && next_hour <= total_h + 1.0) {
+            let st = read_status(state_dir);
+            let mut procs: Vec<(String, u32)> = st.pids.clone().into_iter().collect();
+            procs.push(("supervisor".into(), proc.child.id()));
+            for (pname, pid) in procs {
+                if let Some((rss, anon, fds, threads)) = read_resources(pid) {
+                    samples.push(ResourceSample {
+                        sim_h: next_hour,
+                        role: pname.split('/').next().unwrap_or("?").to_string(),
+                        process: pname,
+                        rss_mb: rss,
+                        anon_mb: anon,
+                        fds,
+                        threads,
+                    });
+                }
+            }
+            if let Some(now) = scrape_latency(metrics) {
+                if let Some(prev) = &last_scrape {
+                    if let Some((le, rows)) = p99_between(prev, &now) {
+                        latency.push(LatencyPoint {
+                            sim_h: next_hour,
+                            p99_ms: le * 1e3,
+                            rows,
+                        });
+                    }
+                }
+                last_scrape = Some(now);
+            }
+            next_hour += 1.0;
+            if progress >= end_t {
+                break;
+            }
+        }
+        if progress >= end_t {
+            break;
+        }
+        if let Some(f) = schedule.first() {
+            if sim_h >= f.at_h {
+                let f = schedule.remove(0);
+                let before = read_status(state_dir);
+                let rec = faults::inject(
+                    &f,
+                    s,
+                    state_dir,
+                    record_dir,
+                    &station_file,
+                    &log,
+                    &mut proc,
+                    sim_h,
+                )?;
+                if f.kind == FaultKind::KillSupervisor {
+                    // The new supervisor's counters start at zero.
+                    extra_restarts += before.restarts.values().sum::<u64>();
+                    extra_hangs += before.hangs.values().sum::<u64>();
+                }
+                if let Some(d) = rec.detect_s {
+                    hang_detect.push(d);
+                    if rec.in_time {
+                        hangs_in_time += 1;
+                    }
+                }
+                if let Some(p) = &rec.problem {
+                    failures.push(format!("{} at simulated hour {:.2}: {p}", f.kind.name(), sim_h));
+                }
+                fault_log.push(rec);
+            }
+        }
+    }
+    // Stop as systemd does: SIGTERM, then SIGCONT.
+    let pid = proc.child.id();
+    let final_status = read_status(state_dir);
+    signal(pid, rustix::process::Signal::TERM);
+    signal(pid, rustix::process::Signal::CONT);
+    let stop_t = Instant::now();
+    let mut stopped = false;
+    while stop_t.elapsed() < Duration::from_secs(30) {
+        if let Ok(Some(_)) = proc.child.try_wait() {
+            stopped = true;
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    if !stopped {
+        failures.push("the station did not stop within 30 s of SIGTERM".into());
+        signal(pid, rustix::process::Signal::KILL);
+        let _ = proc.child.wait();
+    }
+    let wall_s = t0.elapsed().as_secs_f64();
+    std::thread::sleep(Duration::from_millis(300));
+    let left = processes_naming(&needle);
+    let station_ipc = incline_ipc::Station::new(&name).context("the station's shared-memory name")?;
+    let shm_left: Vec<String> = incline_ipc::station_files(&station_ipc)
+        .unwrap_or_default()
+        .iter()
+        .map(|p| p.display().to_string())
+        .collect();
+    for pid in &left {
+        signal(*pid, rustix::process::Signal::KILL);
+    }
+
+    // Verification of what is left (the last hours, the open files).
+    let mut totals = verify::Totals::default();
+    let mut episodes = Vec::new();
+    for c in checks.into_iter() {
+        let r = c.finish()?;
+        totals.add(&r.totals);
+        episodes.extend(r.episodes);
+    }
+    let mut lost_by_fault: BTreeMap<String, u64> = BTreeMap::new();
+    for (t, rows) in &totals.lost_spans {
+        let kind = fault_log
+            .iter()
+            .rev()
+            .find(|f| f.sim_h * 3600.0 <= *t + 1.0)
+            .map(|f| f.kind.clone())
+            .unwrap_or_else(|| "none".into());
+        *lost_by_fault.entry(kind).or_default() += rows;
+    }
+
+    let mut faults_count: BTreeMap<String, u64> = BTreeMap::new();
+    for f in &fault_log {
+        *faults_count.entry(f.kind.clone()).or_default() += 1;
+    }
+    for k in &s.kinds {
+        if !faults_count.contains_key(k.name()) && !skipped.contains_key(k.name()) {
+            skipped.insert(k.name().into(), "not reached (the run was shorter than its schedule)".into());
+        }
+    }
+    // Resources: growth after the baseline hour.
+    let base_h = if total_h > 48.0 { 24.0 } else { (total_h / 4.0).ceil().max(1.0) };
+    let (rss_growth, rss_growth_pct, fd_growth, thread_growth) = growth(&samples, base_h);
+    let day = |from: f64, to: f64| -> Option<f64> {
+        let v: Vec<f64> = latency
+            .iter()
+            .filter(|p| p.sim_h > from && p.sim_h <= to)
+            .map(|p| p.p99_ms)
+            .collect();
+        (!v.is_empty()).then(|| median(v))
+    };
+    let span = total_h.min(24.0);
+    let p99_first = day(0.0, span);
+    let p99_last = day(total_h - span, total_h + 1.0);
+    let p99_drift = match (p99_first, p99_last) {
+        (Some(a), Some(b)) if a > 0.0 => Some((b - a) / a * 100.0),
+        _ => None,
+    };
+    let hangs_detected = extra_hangs + final_status.hangs.values().sum::<u64>();
+    let restarts = extra_restarts + final_status.restarts.values().sum::<u64>();
+    let recovery_window_s = verify::RECOVERY_WINDOW_S;
+    let longest = episodes
+        .iter()
+        .max_by(|a, b| a.duration_s.total_cmp(&b.duration_s));
+    let recovery_max_s = longest.map_or(0.0, |e| e.duration_s);
+    let recovery_max_at_h = longest.map(|e| e.start_t / 3600.0);
+
+    let mut check = |cond: bool, what: String| {
+        if !cond {
+            failures.push(what);
+        }
+    };
+    check(totals.lost_unaccounted == 0, format!("{} lost rows no gap record accounts for", totals.lost_unaccounted));
+    check(totals.duplicates == 0, format!("{} duplicated rows", totals.duplicates));
+    check(totals.unexpected == 0, format!("{} recorded rows that the offline filter does not give", totals.unexpected));
+    check(totals.torn == 0, format!("{} torn or partial lines", totals.torn));
+    check(totals.nan == 0, format!("{} rows with NaN", totals.nan));
+    check(totals.gaps_unflagged == 0, format!("{} gaps not flagged in the row after them", totals.gaps_unflagged));
+    check(totals.diverged == 0, format!("{} rows differ from the offline filter outside a recovery window", totals.diverged));
+    check(totals.offset_resume_worst <= 1.0, format!("an offset resumed {:.2} sd away from its value before the restart", totals.offset_resume_worst));
+    check(left.is_empty(), format!("{} station processes left after the stop", left.len()));
+    check(shm_left.is_empty(), format!("{} station files left in shared memory", shm_left.len()));
+    check(fd_growth <= 0, format!("open descriptors grew by {fd_growth}"));
+    for (role, g) in &rss_growth {
+        check(*g <= 5.0, format!("RSS of {role} grew by {g:.1} MB after the baseline"));
+    }
+    let report = Report {
+        sensors: s.sensors,
+        days: s.days,
+        speed: s.speed.clone(),
+        seed: s.seed,
+        inputs,
+        faults: faults_count,
+        faults_skipped: skipped,
+        fault_log: fault_log.clone(),
+        rows_expected: totals.expected,
+        rows_recorded: totals.recorded,
+        rows_lost: totals.lost,
+        rows_lost_unaccounted: totals.lost_unaccounted,
+        rows_lost_by_cause: totals.lost_by_cause.clone(),
+        rows_lost_by_fault: lost_by_fault,
+        duplicates: totals.duplicates,
+        rows_unexpected: totals.unexpected,
+        torn_lines: totals.torn,
+        nan_rows: totals.nan,
+        gaps_unflagged: totals.gaps_unflagged,
+        rows_identical: totals.identical,
+        recovery_window_s,
+        recovery_max_s,
+        recovery_max_at_h,
+        rows_diverged: totals.diverged,
+        offset_resumes_checked: totals.offset_resumes,
+        offset_resume_worst_sd: totals.offset_resume_worst,
+        rss_growth_mb: rss_growth,
+        fd_growth,
+        thread_growth,
+        rss_growth_percent: rss_growth_pct,
+        p99_first_ms: p99_first,
+        p99_last_ms: p99_last,
+        p99_drift_percent: p99_drift,
+        shm_left,
+        processes_left: left.len() as u64,
+        hangs_detected,
+        hangs_in_time,
+        hang_detect_max_s: hang_detect.iter().copied().reduce(f64::max),
+        restarts,
+        sim_hours: total_h,
+        wall_s,
+        samples_per_s: totals.recorded as f64 / wall_s.max(1e-9),
+        ok: failures.is_empty(),
+        failures,
+    };
+    plot::write_plots(out, &samples, &latency, &fault_log)?;
+    Ok(report)
+}
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v[v.len() / 2]
+}
+
+type Growth = (BTreeMap<String, f64>, BTreeMap<String, f64>, i64, i64);
+
+/// Per process: the reading at the baseline hour, and the largest after it.
+fn growth(samples: &[ResourceSample], base_h: f64) -> Growth {
+    let mut by_proc: BTreeMap<&str, Vec<&ResourceSample>> = BTreeMap::new();
+    for r in samples {
+        by_proc.entry(r.process.as_str()).or_default().push(r);
+    }
+    let mut rss: BTreeMap<String, f64> = BTreeMap::new();
+    let mut pct: BTreeMap<String, f64> = BTreeMap::new();
+    let (mut fds, mut threads) = (0i64, 0i64);
+    for v in by_proc.values() {
+        let Some(base) = v.iter().find(|r| r.sim_h >= base_h) else {
+            continue;
+        };
+        let after = v.iter().filter(|r| r.sim_h > base.sim_h);
+        let mut g = 0.0f64;
+        for r in after {
+            g = g.max(r.rss_mb - base.rss_mb);
+            fds = fds.max(r.fds as i64 - base.fds as i64);
+            threads = threads.max(r.threads as i64 - base.threads as i64);
+        }
+        let e = rss.entry(base.role.clone()).or_insert(0.0);
+        *e = e.max(g);
+        let p = pct.entry(base.role.clone()).or_insert(0.0);
+        *p = p.max(g / base.rss_mb.max(1e-9) * 100.0);
+    }
+    (rss, pct, fds, threads)
+}

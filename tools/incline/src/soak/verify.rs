@@ -1,0 +1,537 @@
+//! Every recorded row of one segment against the offline filter run on the
+//! same simulated stream, as the hours close.
+//!
+//! Two threads per segment: one runs the simulation through the offline
+//! filter (`incline estimate`'s path) and hands formatted rows over a
+//! bounded channel; the other walks the segment's closed hourly journals
+//! in order and matches each recorded row with the expected row of the same
+//! time. Expected rows skipped are lost rows; each must lie in a gap record
+//! (`gaps.csv`), and the row after them must carry GAP_BEFORE. A recorded
+//! row with no expected row of its time is unexpected; one whose time is
+//! not after the previous row's, a duplicate.
+//!
+//! After a gap the filter's state is no longer the offline filter's (the
+//! worker resumed from a checkpoint, or cold): estimates may differ until
+//! they are within tolerance again ([`TOL_INCL_DEG`], [`TOL_OFFSET`]); that
+//! recovery may take at most [`RECOVERY_WINDOW_S`].
+
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::mpsc::{sync_channel, Receiver};
+use std::sync::Arc;
+use std::thread::JoinHandle;
+use std::time::Duration;
+
+use anyhow::{Context, Result};
+use incline_filter::Method;
+use incline_sim::SimConfig;
+use incline_store::Row;
+
+/// Longest a recovery after a gap may take, simulated s. The inclination
+/// settles within seconds of a restart (the filter's gain); what takes
+/// longer is the offset, which resumes from the checkpoint (within its sd)
+/// and then rejoins the offline filter's estimate at the pace of its own
+/// random-walk model. Five minutes holds that with margin; longer means
+/// the restart did not resume the state.
+pub const RECOVERY_WINDOW_S: f64 = 300.0;
+
+/// Inclination tolerance outside a recovery, degrees.
+pub const TOL_INCL_DEG: f64 = 0.05;
+
+/// Offset tolerance outside a recovery, m/s^2 (0.5 mg).
+pub const TOL_OFFSET: f64 = 0.005;
+
+/// Rows per batch from the expected-row thread.
+const BATCH: usize = 8192;
+
+struct Batch {
+    text: Vec<u8>,
+    ends: Vec<usize>,
+}
+
+/// Counts over one segment (or, added up, all of them).
+#[derive(Debug, Clone, Default)]
+pub struct Totals {
+    pub expected: u64,
+    pub recorded: u64,
+    pub lost: u64,
+    pub lost_unaccounted: u64,
+    pub lost_by_cause: std::collections::BTreeMap<String, u64>,
+    /// (time of the first lost row, rows) per run of lost rows.
+    pub lost_spans: Vec<(f64, u64)>,
+    pub duplicates: u64,
+    pub unexpected: u64,
+    pub torn: u64,
+    pub nan: u64,
+    pub gaps_unflagged: u64,
+    pub identical: u64,
+    pub diverged: u64,
+    pub offset_resumes: u64,
+    pub offset_resume_worst: f64,
+}
+
+impl Totals {
+    pub fn add(&mut self, o: &Totals) {
+        self.expected += o.expected;
+        self.recorded += o.recorded;
+        self.lost += o.lost;
+        self.lost_unaccounted += o.lost_unaccounted;
+        for (k, v) in &o.lost_by_cause {
+            *self.lost_by_cause.entry(k.clone()).or_default() += v;
+        }
+        self.lost_spans.extend(o.lost_spans.iter().copied());
+        self.duplicates += o.duplicates;
+        self.unexpected += o.unexpected;
+        self.torn += o.torn;
+        self.nan += o.nan;
+        self.gaps_unflagged += o.gaps_unflagged;
+        self.identical += o.identical;
+        self.diverged += o.diverged;
+        self.offset_resumes += o.offset_resumes;
+        self.offset_resume_worst = self.offset_resume_worst.max(o.offset_resume_worst);
+    }
+}
+
+/// A recovery after a gap: when it began and how long it took.
+#[derive(Debug, Clone)]
+pub struct Episode {
+    pub start_t: f64,
+    pub duration_s: f64,
+}
+
+/// What a segment's verification found.
+pub struct SegmentResult {
+    pub totals: Totals,
+    pub episodes: Vec<Episode>,
+}
+
+/// A segment being verified.
+pub struct SegmentCheck {
+    progress: Arc<AtomicU64>,
+    stop: Arc<AtomicBool>,
+    last_t: f64,
+    handle: JoinHandle<Result<SegmentResult>>,
+}
+
+impl SegmentCheck {
+    /// Starts the expected rows of `cfg` and the verification of segment
+    /// `seg`'s recordings in `record_dir` (closed hours removed once
+    /// verified when `remove`).
+    pub fn start(seg: &str, cfg: &SimConfig, record_dir: &Path, remove: bool) -> Result<Self> {
+        let fs = incline_station::simulated::nominal_rate_hz(cfg)?;
+        let n = cfg.nominal_samples();
+        let last_t = (n.saturating_sub(1)) as f64 / cfg.fs;
+        let (tx, rx) = sync_channel::<Batch>(16);
+        let cfg2 = cfg.clone();
+        std::thread::Builder::new()
+            .name(format!("expect-{seg}"))
+            .spawn(move || {
+                if let Err(e) = expected_rows(&cfg2, fs, tx) {
+                    tracing::error!(error = format!("{e:#}"), "the offline filter stopped");
+                }
+            })
+            .context("starting the offline filter")?;
+        let progress = Arc::new(AtomicU64::new(0f64.to_bits()));
+        let stop = Arc::new(AtomicBool::new(false));
+        let mut v = Verifier {
+            seg: seg.to_string(),
+            record_dir: record_dir.to_path_buf(),
+            remove,
+            rx,
+            batch: None,
+            pos: 0,
+            totals: Totals::default(),
+            episodes: Vec::new(),
+            last: None,
+            missing: Vec::new(),
+            recovering: None,
+            gaps: Vec::new(),
+            done_files: Vec::new(),
+        };
+        let (p, st) = (progress.clone(), stop.clone());
+        let handle = std::thread::Builder::new()
+            .name(format!("verify-{seg}"))
+            .spawn(move || v.run(&p, &st))
+            .context("starting the verification")?;
+        Ok(Self {
+            progress,
+            stop,
+            last_t,
+            handle,
+        })
+    }
+
+    /// Time of the last sample of the input.
+    pub fn last_t(&self) -> f64 {
+        self.last_t
+    }
+
+    /// Time of the last recorded row (the cursor's).
+    pub fn progress_t(&self) -> f64 {
+        f64::from_bits(self.progress.load(Ordering::Relaxed))
+    }
+
+    /// Nothing to do: the verification thread polls by itself.
+    pub fn poll(&mut self) -> Result<()> {
+        if self.handle.is_finished() {
+            anyhow::bail!("a verification thread ended early");
+        }
+        Ok(())
+    }
+
+    /// After the station stopped: verify what is left, the open file too.
+    pub fn finish(self) -> Result<SegmentResult> {
+        self.stop.store(true, Ordering::Release);
+        self.handle
+            .join()
+            .map_err(|_| anyhow::anyhow!("a verification thread panicked"))?
+    }
+}
+
+fn expected_rows(cfg: &SimConfig, fs: f64, tx: std::sync::mpsc::SyncSender<Batch>) -> Result<()> {
+    use std::io::BufReader;
+    let rec = incline_sim::RecordingReader::new(cfg, 0)?;
+    let mut reader = incline_devices::csv::CsvReader::new(BufReader::with_capacity(1 << 16, rec))
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    let params = incline_filter::Params::default();
+    let mut next = || -> Result<Option<incline_filter::Sample>> {
+        match reader.next() {
+            None => Ok(None),
+            Some(Ok(s)) => Ok(Some(s)),
+            Some(Err(e)) => Err(anyhow::anyhow!("{e}")),
+        }
+    };
+    let mut b = Batch {
+        text: Vec::with_capacity(BATCH * 130),
+        ends: Vec::with_capacity(BATCH),
+    };
+    let mut emit = |e: &incline_filter::Estimate| -> Result<()> {
+        incline_devices::estimate_csv::push_row(&mut b.text, e);
+        b.ends.push(b.text.len());
+        if b.ends.len() >= BATCH {
+            let full = std::mem::replace(
+                &mut b,
+                Batch {
+                    text: Vec::with_capacity(BATCH * 130),
+                    ends: Vec::with_capacity(BATCH),
+                },
+            );
+            tx.send(full).map_err(|_| anyhow::anyhow!("verification gone"))?;
+        }
+        Ok(())
+    };
+    incline_filter::stream::run(
+        &mut next,
+        &params,
+        Method::Kalman,
+        fs,
+        incline_filter::stream::Blocks::default_at(fs),
+        &mut emit,
+    )?;
+    if !b.ends.is_empty() {
+        let _ = tx.send(b);
+    }
+    Ok(())
+}
+
+/// A gap record: `rows` missing after the row at `t_from` and before the
+/// row at `t_to` (either open).
+struct Gap {
+    t_from: Option<f64>,
+    t_to: Option<f64>,
+    rows: u64,
+    cause: String,
+}
+
+impl Gap {
+    fn spans(&self, t: f64) -> bool {
+        self.t_from.is_none_or(|a| t > a + 1e-7) && self.t_to.is_none_or(|b| t < b - 1e-7)
+    }
+}
+
+struct Verifier {
+    seg: String,
+    record_dir: PathBuf,
+    remove: bool,
+    rx: Receiver<Batch>,
+    batch: Option<Batch>,
+    pos: usize,
+    totals: Totals,
+    episodes: Vec<Episode>,
+    last: Option<Row>,
+    /// Times of the expected rows skipped since the last recorded row.
+    missing: Vec<f64>,
+    recovering: Option<f64>,
+    gaps: Vec<Gap>,
+    done_files: Vec<String>,
+}
+
+fn t_of(line: &[u8]) -> Option<f64> {
+    let end = line.iter().position(|&b| b == b',').unwrap_or(line.len());
+    incline_store::row::parse_decimal(&line[..end])
+}
+
+impl Verifier {
+    fn run(&mut self, progress: &AtomicU64, stop: &AtomicBool) -> Result<SegmentResult> {
+        loop {
+            let finishing = stop.load(Ordering::Acquire);
+            let cursor = self.cursor();
+            if let Some(t) = cursor.as_ref().and_then(|c| c.after.t) {
+                progress.store(t.to_bits(), Ordering::Relaxed);
+            }
+            let current = cursor.map(|c| c.file).unwrap_or_default();
+            for f in self.files()? {
+                let rel = format!("{}/{}", self.seg, f);
+                if self.done_files.contains(&f) {
+                    continue;
+                }
+                if !finishing && (current.is_empty() || rel.as_str() >= current.as_str()) {
+                    break;
+                }
+                self.check_file(&f)?;
+                self.done_files.push(f.clone());
+                if self.remove && !finishing {
+                    let _ = std::fs::remove_file(self.record_dir.join(&self.seg).join(&f));
+                }
+            }
+            if finishing {
+                break;
+            }
+            std::thread::sleep(Duration::from_millis(200));
+        }
+        // Expected rows never recorded at the end.
+        while let Some(line) = self.next_expected() {
+            if let Some(t) = t_of(&line) {
+                self.missing.push(t);
+            }
+            self.totals.expected += 1;
+        }
+        self.close_missing(None);
+        if let Some(start) = self.recovering.take() {
+            let end = self.last.map_or(start, |r| r.values[0]);
+            self.episodes.push(Episode {
+                start_t: start,
+                duration_s: end - start,
+            });
+        }
+        Ok(SegmentResult {
+            totals: std::mem::take(&mut self.totals),
+            episodes: std::mem::take(&mut self.episodes),
+        })
+    }
+
+    fn cursor(&self) -> Option<incline_station::recording::Cursor> {
+        let p = self
+            .record_dir
+            .join(".incline")
+            .join(format!("{}.cursor", self.seg));
+        let text = std::fs::read_to_string(p).ok()?;
+        serde_json::from_str(text.trim_end()).ok()
+    }
+
+    /// The segment's journals, oldest first.
+    fn files(&self) -> Result<Vec<String>> {
+        let dir = self.record_dir.join(&self.seg);
+        let mut v = Vec::new();
+        let rd = match std::fs::read_dir(&dir) {
+            Ok(rd) => rd,
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(v),
+            Err(e) => return Err(e).with_context(|| format!("listing {}", dir.display())),
+        };
+        for e in rd.flatten() {
+            let name = e.file_name().to_string_lossy().to_string();
+            if name.ends_with(".csv.zst") || (name.ends_with(".csv") && name != "gaps.csv") {
+                v.push(name);
+            }
+        }
+        v.sort();
+        Ok(v)
+    }
+
+    fn load_gaps(&mut self) {
+        let p = self.record_dir.join(&self.seg).join("gaps.csv");
+        let Ok(text) = std::fs::read_to_string(p) else {
+            return;
+        };
+        self.gaps = text
+            .lines()
+            .skip(1)
+            .filter_map(|l| {
+                let f: Vec<&str> = l.split(',').collect();
+                let t = |s: &str| -> Option<Option<f64>> {
+                    if s.is_empty() {
+                        Some(None)
+                    } else {
+                        s.parse().ok().map(Some)
+                    }
+                };
+                Some(Gap {
+                    t_from: t(f.first()?)?,
+                    t_to: t(f.get(1)?)?,
+                    rows: f.get(2)?.parse().ok()?,
+                    cause: f.get(3)?.trim().to_string(),
+                })
+            })
+            .collect();
+    }
+
+    fn next_expected(&mut self) -> Option<Vec<u8>> {
+        let line = self.peek_expected()?.to_vec();
+        self.pos += 1;
+        Some(line)
+    }
+
+    fn peek_expected(&mut self) -> Option<&[u8]> {
+        loop {
+            if let Some(b) = &self.batch {
+                if self.pos < b.ends.len() {
+                    break;
+                }
+            }
+            self.batch = Some(self.rx.recv().ok()?);
+            self.pos = 0;
+        }
+        let b = self.batch.as_ref()?;
+        let start = if self.pos == 0 { 0 } else { b.ends[self.pos - 1] };
+        Some(&b.text[start..b.ends[self.pos]])
+    }
+
+    fn check_file(&mut self, name: &str) -> Result<()> {
+        let path = self.record_dir.join(&self.seg).join(name);
+        let mut rows = incline_store::JournalRows::open(&path)
+            .with_context(|| format!("opening {}", path.display()))?;
+        loop {
+            let line = match rows.next_line() {
+                Ok(Some(l)) => l.to_vec(),
+                Ok(None) => break,
+                Err(e) => {
+                    tracing::warn!(file = %path.display(), error = %e, "unreadable rest of a journal");
+                    self.totals.torn += 1;
+                    break;
+                }
+            };
+            self.check_line(&line);
+        }
+        if rows.torn_bytes() > 0 {
+            self.totals.torn += 1;
+        }
+        Ok(())
+    }
+
+    fn check_line(&mut self, line: &[u8]) {
+        let Some(rec) = Row::parse_csv(line) else {
+            self.totals.torn += 1;
+            return;
+        };
+        self.totals.recorded += 1;
+        if rec.values.iter().any(|v| !v.is_finite()) {
+            self.totals.nan += 1;
+        }
+        let t = rec.values[0];
+        if self.last.is_some_and(|l| t <= l.values[0]) {
+            self.totals.duplicates += 1;
+            return;
+        }
+        // Find the expected row of this time.
+        let expected = loop {
+            let Some(e) = self.peek_expected() else {
+                break None;
+            };
+            let Some(te) = t_of(e) else {
+                break None;
+            };
+            if te < t - 1e-7 {
+                self.pos += 1;
+                self.totals.expected += 1;
+                self.missing.push(te);
+                continue;
+            }
+            if te > t + 1e-7 {
+                break None;
+            }
+            let e = e.to_vec();
+            self.pos += 1;
+            self.totals.expected += 1;
+            break Some(e);
+        };
+        let Some(exp) = expected else {
+            self.totals.unexpected += 1;
+            return;
+        };
+        if !self.missing.is_empty() {
+            if rec.flags & incline_filter::flags::GAP_BEFORE == 0 {
+                self.totals.gaps_unflagged += 1;
+            }
+            if let Some(prev) = self.last {
+                // The offset resumes from the checkpoint: within its sd.
+                let mut worst = 0.0f64;
+                for i in 0..3 {
+                    let d = (rec.values[5 + i] - prev.values[5 + i]).abs();
+                    let sd = prev.values[8 + i].max(1e-5);
+                    worst = worst.max(d / sd);
+                }
+                self.totals.offset_resumes += 1;
+                self.totals.offset_resume_worst = self.totals.offset_resume_worst.max(worst);
+            }
+            self.close_missing(Some(t));
+            if self.recovering.is_none() {
+                self.recovering = Some(t);
+            }
+        }
+        if exp.as_slice() == line {
+            self.totals.identical += 1;
+        }
+        let within = match Row::parse_csv(&exp) {
+            Some(e) => {
+                (e.values[1] - rec.values[1]).abs() <= TOL_INCL_DEG
+                    && (0..3).all(|i| (e.values[5 + i] - rec.values[5 + i]).abs() <= TOL_OFFSET)
+            }
+            None => false,
+        };
+        match self.recovering {
+            Some(start) if within => {
+                self.episodes.push(Episode {
+                    start_t: start,
+                    duration_s: t - start,
+                });
+                self.recovering = None;
+            }
+            Some(start) => {
+                if t - start > RECOVERY_WINDOW_S {
+                    self.totals.diverged += 1;
+                }
+            }
+            None if !within => {
+                self.totals.diverged += 1;
+            }
+            None => {}
+        }
+        self.last = Some(rec);
+    }
+
+    /// Accounts the run of missing rows that ends before `until` (None: at
+    /// the end of the input).
+    fn close_missing(&mut self, until: Option<f64>) {
+        if self.missing.is_empty() {
+            return;
+        }
+        let _ = until;
+        self.load_gaps();
+        let n = self.missing.len() as u64;
+        self.totals.lost += n;
+        self.totals.lost_spans.push((self.missing[0], n));
+        // Each record accounts for at most its own count of the missing
+        // rows in its span.
+        let mut covered = 0u64;
+        for g in &self.gaps {
+            let inside = self.missing.iter().filter(|&&t| g.spans(t)).count() as u64;
+            let c = inside.min(g.rows);
+            if c > 0 {
+                covered += c;
+                *self.totals.lost_by_cause.entry(g.cause.clone()).or_default() += c;
+            }
+        }
+        self.totals.lost_unaccounted += n.saturating_sub(covered);
+        self.missing.clear();
+    }
+}
