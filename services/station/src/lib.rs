@@ -154,6 +154,8 @@ pub fn wait_for_subscribers<T: incline_ipc::StreamPayload>(
         if start.elapsed() >= timeout {
             return Ok(false);
         }
+        // Waiting is not hanging (the supervisor's liveness check).
+        incline_ipc::heartbeat::beat();
         std::thread::sleep(std::time::Duration::from_millis(5));
     }
 }

@@ -99,8 +99,10 @@ pub struct FaultRecord {
     pub kind: String,
     /// The process (or `recordings` for the disk).
     pub target: String,
-    /// Simulated hours when injected.
+    /// Simulated hours when injected (the slowest segment's).
     pub sim_h: f64,
+    /// Each segment's recorded time when injected, s.
+    pub at_t: BTreeMap<String, f64>,
     /// From the injection until the station was whole again, wall s.
     pub recovered_s: Option<f64>,
     /// A hang: from SIGSTOP until the process was replaced, wall s.
@@ -134,7 +136,9 @@ pub fn schedule(s: &Settings, skipped: &BTreeMap<String, String>, total_h: f64) 
         let j = pick(&mut rng, i + 1);
         order.swap(i, j);
     }
-    let (lo, hi) = (0.1 * total_h, 0.9 * total_h);
+    // Early enough that every kind comes before the input ends (the
+    // station keeps running while a fault is handled).
+    let (lo, hi) = (0.05 * total_h, 0.6 * total_h);
     let mut v: Vec<Planned> = order
         .iter()
         .enumerate()
@@ -188,7 +192,10 @@ fn wait_whole(s: &Settings, state_dir: &Path, old: &[u32], since: Instant) -> Op
         let st = read_status(state_dir);
         let whole = want.iter().all(|n| {
             let done = st.processes.get(n).is_some_and(|p| p.state == "done");
-            done || st.pids.get(n).is_some_and(|p| !old.contains(p) && alive(*p))
+            done || st
+                .pids
+                .get(n)
+                .is_some_and(|p| !old.contains(p) && alive(*p))
         });
         if whole {
             return Some(since.elapsed().as_secs_f64());
@@ -221,6 +228,7 @@ pub fn inject(
     log: &Path,
     proc: &mut StationProc,
     sim_h: f64,
+    at_t: BTreeMap<String, f64>,
 ) -> Result<FaultRecord> {
     let (seg, sensor, _) = s.sensor(f.target);
     let target = match f.kind {
@@ -234,6 +242,7 @@ pub fn inject(
         kind: f.kind.name().to_string(),
         target: target.clone(),
         sim_h,
+        at_t,
         recovered_s: None,
         detect_s: None,
         in_time: false,
@@ -272,9 +281,8 @@ pub fn inject(
                         + 0.25;
                     rec.in_time = d <= bound;
                     if !rec.in_time {
-                        rec.problem = Some(format!(
-                            "hang replaced after {d:.2} s, beyond {bound:.2} s"
-                        ));
+                        rec.problem =
+                            Some(format!("hang replaced after {d:.2} s, beyond {bound:.2} s"));
                     }
                     break;
                 }
@@ -298,7 +306,8 @@ pub fn inject(
                 Err(e) => rec.problem = Some(format!("could not fill the disk: {e}")),
             }
             let _ = std::fs::remove_file(&filler);
-            rec.recovered_s = wait_whole(s, state_dir, &[], t0);
+            // Recovered: from the space given back.
+            rec.recovered_s = wait_whole(s, state_dir, &[], Instant::now());
         }
         FaultKind::KillSupervisor => {
             let children: Vec<u32> = st.pids.values().copied().collect();
@@ -315,7 +324,9 @@ pub fn inject(
             }
             match gone_after {
                 Some(g) if g <= 1.0 => {}
-                Some(g) => rec.problem = Some(format!("children outlived the supervisor by {g:.2} s")),
+                Some(g) => {
+                    rec.problem = Some(format!("children outlived the supervisor by {g:.2} s"))
+                }
                 None => rec.problem = Some("children outlived the supervisor by 5 s".into()),
             }
             *proc = start_station(station_file, log)?;
@@ -323,7 +334,9 @@ pub fn inject(
         }
     }
     if rec.recovered_s.is_none() && rec.problem.is_none() {
-        rec.problem = Some(format!("the station was not whole again within {RECOVERY_LIMIT:?}"));
+        rec.problem = Some(format!(
+            "the station was not whole again within {RECOVERY_LIMIT:?}"
+        ));
     }
     Ok(rec)
 }
@@ -358,7 +371,7 @@ pub fn mount_tmpfs(dir: &Path) -> Result<(), String> {
         return Err("not running as root: no tmpfs of its own for the recordings".into());
     }
     let out = Command::new("mount")
-        .args(["-t", "tmpfs", "-o", "size=4g,mode=0755", "incline-soak"])
+        .args(["-t", "tmpfs", "-o", "size=1g,mode=0755", "incline-soak"])
         .arg(dir)
         .output()
         .map_err(|e| format!("mount: {e}"))?;

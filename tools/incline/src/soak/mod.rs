@@ -127,15 +127,12 @@ impl Settings {
         if !(days.is_finite() && days > 0.0 && days <= 366.0) {
             bail!("days = {days}: give a number of days > 0 (at most 366)");
         }
-        let speed = a
-            .speed
-            .clone()
-            .or(f.speed)
-            .unwrap_or_else(|| "max".into());
+        let speed = a.speed.clone().or(f.speed).unwrap_or_else(|| "max".into());
         speed
             .parse::<incline_station::acquire::Speed>()
             .map_err(|e| anyhow::anyhow!("speed = {speed:?}: {e}"))?;
-        let kinds = FaultKind::parse_list(a.faults.as_deref().or(f.faults.as_deref()).unwrap_or("all"))?;
+        let kinds =
+            FaultKind::parse_list(a.faults.as_deref().or(f.faults.as_deref()).unwrap_or("all"))?;
         let faults_per_hour = a.faults_per_hour.or(f.faults_per_hour).unwrap_or(1.0);
         if !(faults_per_hour.is_finite() && (0.0..=60.0).contains(&faults_per_hour)) {
             bail!("faults_per_hour = {faults_per_hour}: give 0 to 60");
@@ -263,16 +260,23 @@ pub struct LatencyPoint {
 fn scrape_latency(addr: std::net::SocketAddr) -> Option<Vec<(f64, f64)>> {
     let mut s = std::net::TcpStream::connect_timeout(&addr, Duration::from_secs(2)).ok()?;
     s.set_read_timeout(Some(Duration::from_secs(5))).ok()?;
-    s.write_all(b"GET /metrics HTTP/1.0\r\nHost: soak\r\n\r\n").ok()?;
+    s.write_all(b"GET /metrics HTTP/1.0\r\nHost: soak\r\n\r\n")
+        .ok()?;
     let mut body = String::new();
     s.read_to_string(&mut body).ok()?;
     let mut by_le: BTreeMap<u64, (f64, f64)> = BTreeMap::new();
     for line in body.lines() {
-        if !line.starts_with("incline_latency_seconds_bucket{") || !line.contains("stage=\"end_to_end\"") {
+        if !line.starts_with("incline_latency_seconds_bucket{")
+            || !line.contains("stage=\"end_to_end\"")
+        {
             continue;
         }
         let le = line.split("le=\"").nth(1)?.split('"').next()?;
-        let le: f64 = if le == "+Inf" { f64::INFINITY } else { le.parse().ok()? };
+        let le: f64 = if le == "+Inf" {
+            f64::INFINITY
+        } else {
+            le.parse().ok()?
+        };
         let v: f64 = line.rsplit(' ').next()?.parse().ok()?;
         let e = by_le.entry(le.to_bits()).or_insert((le, 0.0));
         e.1 += v;
@@ -544,7 +548,12 @@ fn soak(
             ("sensor".to_string(), sensor.clone()),
             ("simulate".to_string(), format!("incline simulate {args}")),
         ]));
-        checks.push(verify::SegmentCheck::start(&seg, &cfg, record_dir, !s.keep_recordings)?);
+        checks.push(verify::SegmentCheck::start(
+            &seg,
+            &cfg,
+            record_dir,
+            !s.keep_recordings,
+        )?);
     }
     let station_file = out.join("station.toml");
     std::fs::write(&station_file, &station)
@@ -554,7 +563,12 @@ fn soak(
     let end_t: f64 = checks.iter().map(|c| c.last_t()).fold(0.0, f64::max);
     let total_h = s.days * 24.0;
     let mut schedule = faults::schedule(s, &skipped, total_h);
-    tracing::info!(faults = schedule.len(), sensors = s.sensors, days = s.days, "soak starting");
+    tracing::info!(
+        faults = schedule.len(),
+        sensors = s.sensors,
+        days = s.days,
+        "soak starting"
+    );
 
     let mut proc = start_station(&station_file, &log)?;
     let mut samples: Vec<ResourceSample> = Vec::new();
@@ -568,6 +582,7 @@ fn soak(
     let mut extra_restarts = 0u64;
     let mut extra_hangs = 0u64;
     let mut last_progress = (0.0f64, Instant::now());
+    let mut fault_done = Instant::now();
     loop {
         std::thread::sleep(Duration::from_millis(100));
         if let Ok(Some(st)) = proc.child.try_wait() {
@@ -577,7 +592,10 @@ fn soak(
         for c in checks.iter_mut() {
             c.poll()?;
         }
-        let progress = checks.iter().map(|c| c.progress_t()).fold(f64::INFINITY, f64::min);
+        let progress = checks
+            .iter()
+            .map(|c| c.progress_t())
+            .fold(f64::INFINITY, f64::min);
         let sim_h = progress / 3600.0;
         if progress > last_progress.0 {
             last_progress = (progress, Instant::now());
@@ -621,13 +639,17 @@ fn soak(
                 break;
             }
         }
-        if progress >= end_t {
-            break;
-        }
+        // A fault on a station that is whole again and has beaten since
+        // (two heartbeat intervals after the last fault's recovery).
+        let settled = fault_done.elapsed() >= Duration::from_millis(1100);
         if let Some(f) = schedule.first() {
-            if sim_h >= f.at_h {
+            if sim_h >= f.at_h && settled {
                 let f = schedule.remove(0);
                 let before = read_status(state_dir);
+                let at_t: BTreeMap<String, f64> = checks
+                    .iter()
+                    .map(|c| (c.segment().to_string(), c.progress_t()))
+                    .collect();
                 let rec = faults::inject(
                     &f,
                     s,
@@ -637,6 +659,7 @@ fn soak(
                     &log,
                     &mut proc,
                     sim_h,
+                    at_t,
                 )?;
                 if f.kind == FaultKind::KillSupervisor {
                     // The new supervisor's counters start at zero.
@@ -650,10 +673,18 @@ fn soak(
                     }
                 }
                 if let Some(p) = &rec.problem {
-                    failures.push(format!("{} at simulated hour {:.2}: {p}", f.kind.name(), sim_h));
+                    failures.push(format!(
+                        "{} at simulated hour {:.2}: {p}",
+                        f.kind.name(),
+                        sim_h
+                    ));
                 }
                 fault_log.push(rec);
+                fault_done = Instant::now();
             }
+        }
+        if progress >= end_t {
+            break;
         }
     }
     // Stop as systemd does: SIGTERM, then SIGCONT.
@@ -678,7 +709,8 @@ fn soak(
     let wall_s = t0.elapsed().as_secs_f64();
     std::thread::sleep(Duration::from_millis(300));
     let left = processes_naming(&needle);
-    let station_ipc = incline_ipc::Station::new(&name).context("the station's shared-memory name")?;
+    let station_ipc =
+        incline_ipc::Station::new(&name).context("the station's shared-memory name")?;
     let shm_left: Vec<String> = incline_ipc::station_files(&station_ipc)
         .unwrap_or_default()
         .iter()
@@ -691,20 +723,22 @@ fn soak(
     // Verification of what is left (the last hours, the open files).
     let mut totals = verify::Totals::default();
     let mut episodes = Vec::new();
+    let mut lost_by_fault: BTreeMap<String, u64> = BTreeMap::new();
     for c in checks.into_iter() {
         let r = c.finish()?;
+        // A lost span goes to the last fault injected before its first row
+        // (by that segment's recorded time then).
+        for (t, rows) in &r.totals.lost_spans {
+            let kind = fault_log
+                .iter()
+                .rev()
+                .find(|f| f.at_t.get(&r.seg).is_some_and(|at| *at <= *t + 1e-6))
+                .map(|f| f.kind.clone())
+                .unwrap_or_else(|| "none".into());
+            *lost_by_fault.entry(kind).or_default() += rows;
+        }
         totals.add(&r.totals);
         episodes.extend(r.episodes);
-    }
-    let mut lost_by_fault: BTreeMap<String, u64> = BTreeMap::new();
-    for (t, rows) in &totals.lost_spans {
-        let kind = fault_log
-            .iter()
-            .rev()
-            .find(|f| f.sim_h * 3600.0 <= *t + 1.0)
-            .map(|f| f.kind.clone())
-            .unwrap_or_else(|| "none".into());
-        *lost_by_fault.entry(kind).or_default() += rows;
     }
 
     let mut faults_count: BTreeMap<String, u64> = BTreeMap::new();
@@ -713,11 +747,18 @@ fn soak(
     }
     for k in &s.kinds {
         if !faults_count.contains_key(k.name()) && !skipped.contains_key(k.name()) {
-            skipped.insert(k.name().into(), "not reached (the run was shorter than its schedule)".into());
+            skipped.insert(
+                k.name().into(),
+                "not reached (the run was shorter than its schedule)".into(),
+            );
         }
     }
     // Resources: growth after the baseline hour.
-    let base_h = if total_h > 48.0 { 24.0 } else { (total_h / 4.0).ceil().max(1.0) };
+    let base_h = if total_h > 48.0 {
+        24.0
+    } else {
+        (total_h / 4.0).ceil().max(1.0)
+    };
     let (rss_growth, rss_growth_pct, fd_growth, thread_growth) = growth(&samples, base_h);
     let day = |from: f64, to: f64| -> Option<f64> {
         let v: Vec<f64> = latency
@@ -748,19 +789,67 @@ fn soak(
             failures.push(what);
         }
     };
-    check(totals.lost_unaccounted == 0, format!("{} lost rows no gap record accounts for", totals.lost_unaccounted));
-    check(totals.duplicates == 0, format!("{} duplicated rows", totals.duplicates));
-    check(totals.unexpected == 0, format!("{} recorded rows that the offline filter does not give", totals.unexpected));
-    check(totals.torn == 0, format!("{} torn or partial lines", totals.torn));
+    check(
+        totals.lost_unaccounted == 0,
+        format!(
+            "{} lost rows no gap record accounts for",
+            totals.lost_unaccounted
+        ),
+    );
+    check(
+        totals.duplicates == 0,
+        format!("{} duplicated rows", totals.duplicates),
+    );
+    check(
+        totals.unexpected == 0,
+        format!(
+            "{} recorded rows that the offline filter does not give",
+            totals.unexpected
+        ),
+    );
+    check(
+        totals.torn == 0,
+        format!("{} torn or partial lines", totals.torn),
+    );
     check(totals.nan == 0, format!("{} rows with NaN", totals.nan));
-    check(totals.gaps_unflagged == 0, format!("{} gaps not flagged in the row after them", totals.gaps_unflagged));
-    check(totals.diverged == 0, format!("{} rows differ from the offline filter outside a recovery window", totals.diverged));
-    check(totals.offset_resume_worst <= 1.0, format!("an offset resumed {:.2} sd away from its value before the restart", totals.offset_resume_worst));
-    check(left.is_empty(), format!("{} station processes left after the stop", left.len()));
-    check(shm_left.is_empty(), format!("{} station files left in shared memory", shm_left.len()));
-    check(fd_growth <= 0, format!("open descriptors grew by {fd_growth}"));
+    check(
+        totals.gaps_unflagged == 0,
+        format!(
+            "{} gaps not flagged in the row after them",
+            totals.gaps_unflagged
+        ),
+    );
+    check(
+        totals.diverged == 0,
+        format!(
+            "{} rows differ from the offline filter outside a recovery window",
+            totals.diverged
+        ),
+    );
+    check(
+        totals.offset_resume_worst <= 1.0,
+        format!(
+            "an offset resumed {:.2} sd away from its value before the restart",
+            totals.offset_resume_worst
+        ),
+    );
+    check(
+        left.is_empty(),
+        format!("{} station processes left after the stop", left.len()),
+    );
+    check(
+        shm_left.is_empty(),
+        format!("{} station files left in shared memory", shm_left.len()),
+    );
+    check(
+        fd_growth <= 0,
+        format!("open descriptors grew by {fd_growth}"),
+    );
     for (role, g) in &rss_growth {
-        check(*g <= 5.0, format!("RSS of {role} grew by {g:.1} MB after the baseline"));
+        check(
+            *g <= 5.0,
+            format!("RSS of {role} grew by {g:.1} MB after the baseline"),
+        );
     }
     let report = Report {
         sensors: s.sensors,

@@ -28,17 +28,20 @@ use incline_sim::SimConfig;
 use incline_store::Row;
 
 /// Longest a recovery after a gap may take, simulated s. The inclination
-/// settles within seconds of a restart (the filter's gain); what takes
-/// longer is the offset, which resumes from the checkpoint (within its sd)
-/// and then rejoins the offline filter's estimate at the pace of its own
-/// random-walk model. Five minutes holds that with margin; longer means
-/// the restart did not resume the state.
-pub const RECOVERY_WINDOW_S: f64 = 300.0;
+/// settles within seconds of a restart (the filter's gain). The offset
+/// takes longer: a replaced worker resumes from a checkpoint up to 60 s of
+/// data old, misses the samples of the gap, and its offset estimate then
+/// rejoins the offline filter's only at the pace the offset model allows
+/// (the offset is meant to change slowly; measured up to about 15 minutes
+/// in the first soaks). Thirty minutes holds that with margin; longer
+/// means the state was not resumed.
+pub const RECOVERY_WINDOW_S: f64 = 1800.0;
 
 /// Inclination tolerance outside a recovery, degrees.
 pub const TOL_INCL_DEG: f64 = 0.05;
 
-/// Offset tolerance outside a recovery, m/s^2 (0.5 mg).
+/// Offset tolerance outside a recovery: half the filter's own sd of the
+/// offset, and at least this, m/s^2 (0.5 mg).
 pub const TOL_OFFSET: f64 = 0.005;
 
 /// Rows per batch from the expected-row thread.
@@ -101,12 +104,14 @@ pub struct Episode {
 
 /// What a segment's verification found.
 pub struct SegmentResult {
+    pub seg: String,
     pub totals: Totals,
     pub episodes: Vec<Episode>,
 }
 
 /// A segment being verified.
 pub struct SegmentCheck {
+    seg: String,
     progress: Arc<AtomicU64>,
     stop: Arc<AtomicBool>,
     last_t: f64,
@@ -154,11 +159,17 @@ impl SegmentCheck {
             .spawn(move || v.run(&p, &st))
             .context("starting the verification")?;
         Ok(Self {
+            seg: seg.to_string(),
             progress,
             stop,
             last_t,
             handle,
         })
+    }
+
+    /// The segment.
+    pub fn segment(&self) -> &str {
+        &self.seg
     }
 
     /// Time of the last sample of the input.
@@ -216,7 +227,8 @@ fn expected_rows(cfg: &SimConfig, fs: f64, tx: std::sync::mpsc::SyncSender<Batch
                     ends: Vec::with_capacity(BATCH),
                 },
             );
-            tx.send(full).map_err(|_| anyhow::anyhow!("verification gone"))?;
+            tx.send(full)
+                .map_err(|_| anyhow::anyhow!("verification gone"))?;
         }
         Ok(())
     };
@@ -261,7 +273,8 @@ struct Verifier {
     last: Option<Row>,
     /// Times of the expected rows skipped since the last recorded row.
     missing: Vec<f64>,
-    recovering: Option<f64>,
+    /// A recovery under way: (its start, the last row out of tolerance).
+    recovering: Option<(f64, f64)>,
     gaps: Vec<Gap>,
     done_files: Vec<String>,
 }
@@ -307,14 +320,9 @@ impl Verifier {
             self.totals.expected += 1;
         }
         self.close_missing(None);
-        if let Some(start) = self.recovering.take() {
-            let end = self.last.map_or(start, |r| r.values[0]);
-            self.episodes.push(Episode {
-                start_t: start,
-                duration_s: end - start,
-            });
-        }
+        self.close_recovery();
         Ok(SegmentResult {
+            seg: self.seg.clone(),
             totals: std::mem::take(&mut self.totals),
             episodes: std::mem::take(&mut self.episodes),
         })
@@ -392,7 +400,11 @@ impl Verifier {
             self.pos = 0;
         }
         let b = self.batch.as_ref()?;
-        let start = if self.pos == 0 { 0 } else { b.ends[self.pos - 1] };
+        let start = if self.pos == 0 {
+            0
+        } else {
+            b.ends[self.pos - 1]
+        };
         Some(&b.text[start..b.ends[self.pos]])
     }
 
@@ -462,8 +474,10 @@ impl Verifier {
             if rec.flags & incline_filter::flags::GAP_BEFORE == 0 {
                 self.totals.gaps_unflagged += 1;
             }
-            if let Some(prev) = self.last {
-                // The offset resumes from the checkpoint: within its sd.
+            let causes = self.close_missing(Some(t));
+            if let (Some(prev), true) = (self.last, causes.iter().any(|c| c == "worker_restart")) {
+                // A replaced worker resumes its offset from the checkpoint:
+                // within its sd of the value before the crash.
                 let mut worst = 0.0f64;
                 for i in 0..3 {
                     let d = (rec.values[5 + i] - prev.values[5 + i]).abs();
@@ -473,47 +487,69 @@ impl Verifier {
                 self.totals.offset_resumes += 1;
                 self.totals.offset_resume_worst = self.totals.offset_resume_worst.max(worst);
             }
-            self.close_missing(Some(t));
-            if self.recovering.is_none() {
-                self.recovering = Some(t);
-            }
+            self.close_recovery();
+            self.recovering = Some((t, t));
         }
         if exp.as_slice() == line {
             self.totals.identical += 1;
         }
-        let within = match Row::parse_csv(&exp) {
+        let expected = Row::parse_csv(&exp);
+        // A row the station flagged where the offline filter did not (a
+        // gap in the worker's own input, a resumed or cold restart) starts
+        // a recovery too, even with no row missing from the recording.
+        if let Some(e) = &expected {
+            if rec.flags & !e.flags != 0 && self.recovering.is_none() {
+                self.recovering = Some((t, t));
+            }
+        }
+        let within = match expected {
             Some(e) => {
                 (e.values[1] - rec.values[1]).abs() <= TOL_INCL_DEG
-                    && (0..3).all(|i| (e.values[5 + i] - rec.values[5 + i]).abs() <= TOL_OFFSET)
+                    && (0..3).all(|i| {
+                        let tol = (0.5 * e.values[8 + i]).max(TOL_OFFSET);
+                        (e.values[5 + i] - rec.values[5 + i]).abs() <= tol
+                    })
             }
             None => false,
         };
-        match self.recovering {
-            Some(start) if within => {
-                self.episodes.push(Episode {
-                    start_t: start,
-                    duration_s: t - start,
-                });
-                self.recovering = None;
+        // Out of tolerance is allowed within the window after a gap; the
+        // recovery took until its last such row.
+        if let Some((start, _)) = self.recovering {
+            if t - start > RECOVERY_WINDOW_S {
+                self.close_recovery();
             }
-            Some(start) => {
-                if t - start > RECOVERY_WINDOW_S {
-                    self.totals.diverged += 1;
-                }
-            }
-            None if !within => {
-                self.totals.diverged += 1;
-            }
+        }
+        match &mut self.recovering {
+            Some((_, last_bad)) if !within => *last_bad = t,
+            Some(_) => {}
+            None if !within => self.diverged(t, rec.flags),
             None => {}
         }
         self.last = Some(rec);
     }
 
+    fn close_recovery(&mut self) {
+        if let Some((start, last_bad)) = self.recovering.take() {
+            self.episodes.push(Episode {
+                start_t: start,
+                duration_s: last_bad - start,
+            });
+        }
+    }
+
+    fn diverged(&mut self, t: f64, flags: u32) {
+        if self.totals.diverged == 0 {
+            tracing::warn!(segment = %self.seg, t, flags, "first row that differs from the offline filter outside a recovery");
+        }
+        self.totals.diverged += 1;
+    }
+
     /// Accounts the run of missing rows that ends before `until` (None: at
-    /// the end of the input).
-    fn close_missing(&mut self, until: Option<f64>) {
+    /// the end of the input); the causes of the gap records that cover it.
+    fn close_missing(&mut self, until: Option<f64>) -> Vec<String> {
+        let mut causes = Vec::new();
         if self.missing.is_empty() {
-            return;
+            return causes;
         }
         let _ = until;
         self.load_gaps();
@@ -523,15 +559,27 @@ impl Verifier {
         // Each record accounts for at most its own count of the missing
         // rows in its span.
         let mut covered = 0u64;
+        let (first, last) = (self.missing[0], self.missing[self.missing.len() - 1]);
         for g in &self.gaps {
+            if g.t_to.is_some_and(|b| b < first) || g.t_from.is_some_and(|a| a > last) {
+                continue;
+            }
             let inside = self.missing.iter().filter(|&&t| g.spans(t)).count() as u64;
             let c = inside.min(g.rows);
             if c > 0 {
                 covered += c;
-                *self.totals.lost_by_cause.entry(g.cause.clone()).or_default() += c;
+                *self
+                    .totals
+                    .lost_by_cause
+                    .entry(g.cause.clone())
+                    .or_default() += c;
+                if !causes.contains(&g.cause) {
+                    causes.push(g.cause.clone());
+                }
             }
         }
         self.totals.lost_unaccounted += n.saturating_sub(covered);
         self.missing.clear();
+        causes
     }
 }

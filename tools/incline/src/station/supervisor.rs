@@ -105,6 +105,8 @@ struct Proc {
     /// Silence before this moment does not count (it was blocked by a
     /// silent process downstream).
     excused_ns: u64,
+    /// When this incarnation was started (`CLOCK_MONOTONIC` ns).
+    started_ns: u64,
     /// The processes it feeds (indices), blamed first when both are silent.
     downstream: Vec<usize>,
     /// Start time of the running incarnation (`/proc/PID/stat`), recorded so
@@ -208,6 +210,7 @@ fn processes(cfg: &StationConfig, until_complete: bool) -> Vec<Proc> {
             hangs: 0,
             last_beat_ns: None,
             excused_ns: 0,
+            started_ns: 0,
             downstream: Vec::new(),
             start_ticks: None,
             last_error: None,
@@ -630,6 +633,7 @@ pub fn run(cfg: &StationConfig, opts: &RunOptions) -> Result<RunReport> {
         p.next_start = None;
         p.last_beat_ns = None;
         p.excused_ns = 0;
+        p.started_ns = incline_ipc::monotonic_ns();
         Ok(())
     };
     // Start in data-flow order against the stream: the publisher first, so
@@ -859,13 +863,22 @@ fn liveness(procs: &mut [Proc], cfg: &StationConfig, now_ns: u64) -> Vec<bool> {
         .collect()
 }
 
+/// Hang timeouts a process has from its start to its first heartbeat
+/// (opening shared memory, restoring a checkpoint, continuing a
+/// recording).
+const START_GRACE: u64 = 4;
+
 /// The silence of a running process when it counts as hung: it has beaten
 /// before (it is past its start), has been silent for longer than the hang
 /// timeout, and what it feeds is healthy (otherwise it waits on that, and
 /// its silence from now on is what counts).
 fn hung(p: &mut Proc, cfg: &StationConfig, now_ns: u64, downstream_ok: bool) -> Option<Duration> {
     let h = cfg.restart.hang_timeout?;
-    let beat = p.last_beat_ns?;
+    // A process that never beats (stopped, or stuck while it starts) is
+    // given START_GRACE hang timeouts from its start.
+    let beat = p
+        .last_beat_ns
+        .unwrap_or_else(|| p.started_ns + (START_GRACE - 1) * h.as_nanos() as u64);
     let since = beat.max(p.excused_ns);
     let silence = Duration::from_nanos(now_ns.saturating_sub(since));
     if silence <= h {
@@ -875,7 +888,9 @@ fn hung(p: &mut Proc, cfg: &StationConfig, now_ns: u64, downstream_ok: bool) -> 
         p.excused_ns = now_ns;
         return None;
     }
-    Some(Duration::from_nanos(now_ns.saturating_sub(beat)))
+    Some(Duration::from_nanos(
+        now_ns.saturating_sub(p.last_beat_ns.unwrap_or(p.started_ns)),
+    ))
 }
 
 /// CPU time of a running process, s: the sum of its threads' scheduler

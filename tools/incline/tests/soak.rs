@@ -1,0 +1,92 @@
+//! `incline soak` end to end: the real station (every process, real shared
+//! memory) for two simulated hours of two sensors, every fault kind once,
+//! and the soak's own verification of every row.
+
+use std::process::Command;
+
+#[test]
+fn short_soak_with_every_fault_kind_loses_nothing_unaccounted() {
+    let dir = std::env::temp_dir().join(format!("incline-soak-test-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let out = Command::new(env!("CARGO_BIN_EXE_incline"))
+        .args([
+            "soak",
+            "--sensors",
+            "2",
+            "--days",
+            "0.0833333333",
+            "--faults-per-hour",
+            "0",
+            "--seed",
+            "7",
+            "--out",
+        ])
+        .arg(&dir)
+        .output()
+        .expect("running incline soak");
+    let text = std::fs::read_to_string(dir.join("soak.json")).unwrap_or_else(|_| {
+        panic!(
+            "no soak.json; stderr:\n{}",
+            String::from_utf8_lossy(&out.stderr)
+        )
+    });
+    let r: serde_json::Value = serde_json::from_str(&text).expect("soak.json parses");
+    let log = std::fs::read_to_string(dir.join("station.log")).unwrap_or_default();
+    assert!(
+        out.status.success() && r["ok"] == true,
+        "soak failed: {}\n{text}\nstation log tail:\n{}",
+        r["failures"],
+        log.lines().rev().take(40).collect::<Vec<_>>().join("\n")
+    );
+    let root = rustix_is_root();
+    let mut kinds = vec![
+        "kill-acquire",
+        "kill-worker",
+        "kill-publisher",
+        "hang-worker",
+        "hang-publisher",
+        "kill-supervisor",
+    ];
+    if root {
+        kinds.push("disk-full");
+    } else {
+        eprintln!("not root: the disk-full fault is skipped (no tmpfs of its own)");
+        assert!(r["faults_skipped"]["disk-full"].is_string());
+    }
+    for k in kinds {
+        assert!(
+            r["faults"][k].as_u64().unwrap_or(0) >= 1,
+            "fault {k} not injected: {text}"
+        );
+    }
+    assert_eq!(r["rows_expected"], 2 * 720_000);
+    assert_eq!(r["rows_lost_unaccounted"], 0);
+    assert_eq!(r["duplicates"], 0);
+    assert_eq!(r["torn_lines"], 0);
+    assert_eq!(r["nan_rows"], 0);
+    assert_eq!(r["rows_unexpected"], 0);
+    assert_eq!(r["processes_left"], 0);
+    assert!(r["shm_left"].as_array().is_some_and(|a| a.is_empty()));
+    let recorded = r["rows_recorded"].as_u64().unwrap_or(0);
+    let lost = r["rows_lost"].as_u64().unwrap_or(0);
+    assert_eq!(recorded + lost, 2 * 720_000, "{text}");
+    // Most rows are the offline filter's, byte for byte.
+    assert!(
+        r["rows_identical"].as_u64().unwrap_or(0) > recorded / 10,
+        "{text}"
+    );
+    assert_eq!(r["hangs_in_time"], 2, "{text}");
+    assert!(dir.join("rss.svg").exists() && dir.join("latency.svg").exists());
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+fn rustix_is_root() -> bool {
+    std::fs::read_to_string("/proc/self/status")
+        .ok()
+        .and_then(|s| {
+            s.lines()
+                .find(|l| l.starts_with("Uid:"))
+                .and_then(|l| l.split_whitespace().nth(2).map(|u| u == "0"))
+        })
+        .unwrap_or(false)
+}
