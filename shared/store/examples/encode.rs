@@ -8,8 +8,9 @@
 //! With an estimate CSV (what `incline estimate` writes) its first N rows
 //! are used (default 2,000,000); without one, synthetic estimates.
 //! `--dir DIR` writes there (e.g. /dev/shm, to leave the disk out);
-//! `csv.zst-level3` and `parquet-bss` are the defaults with zstd level 3
-//! and BYTE_STREAM_SPLIT, in the same run; ENCODE_FORMATS=csv,parquet
+//! `csv.zst-level3`, `parquet-plain`, `parquet-bss` and `parquet-thread`
+//! are the defaults with zstd level 3, all value columns PLAIN, all
+//! BYTE_STREAM_SPLIT, and the encoder thread, in the same run; ENCODE_FORMATS=csv,parquet
 //! picks some.
 
 use incline_devices::estimate_csv;
@@ -119,7 +120,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let only: Vec<String> = std::env::var("ENCODE_FORMATS")
         .map(|s| s.split(',').map(str::to_string).collect())
         .unwrap_or_else(|_| {
-            ["csv", "csv.zst", "csv.zst-level3", "parquet", "parquet-bss"]
+            ["csv", "csv.zst", "csv.zst-level3", "parquet", "parquet-plain", "parquet-bss", "parquet-thread"]
                 .map(String::from)
                 .to_vec()
         });
@@ -133,7 +134,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             .as_deref()
             .map_or("synthetic".into(), |p| p.display().to_string())
     );
-    for label in ["csv", "csv.zst", "csv.zst-level3", "parquet", "parquet-bss"] {
+    for label in ["csv", "csv.zst", "csv.zst-level3", "parquet", "parquet-plain", "parquet-bss", "parquet-thread"] {
         if !only.iter().any(|o| o == label) {
             continue;
         }
@@ -146,10 +147,24 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                     ..opts
                 },
             ),
+            Some((ext, "bss")) => (
+                ext,
+                SinkOptions {
+                    parquet_encoding: incline_store::ParquetEncoding::ByteStreamSplit,
+                    ..opts
+                },
+            ),
+            Some((ext, "plain")) => (
+                ext,
+                SinkOptions {
+                    parquet_encoding: incline_store::ParquetEncoding::Plain,
+                    ..opts
+                },
+            ),
             Some((ext, _)) => (
                 ext,
                 SinkOptions {
-                    parquet_byte_stream_split: true,
+                    parquet_encode_thread: true,
                     ..opts
                 },
             ),

@@ -4,13 +4,18 @@
 //!
 //! Columns as in the CSV: 16 `double` columns holding the CSV text's values
 //! ([`crate::row`]) and `flags` as `int32 (INTEGER(32, false))`, i.e. uint32.
-//! Pages are zstd compressed; the value columns PLAIN encoded (smallest
-//! files on estimates; BYTE_STREAM_SPLIT is an option,
-//! [`crate::SinkOptions::parquet_byte_stream_split`]: 58 % larger, up to
-//! 1.4 times faster to write); `flags` is dictionary/RLE encoded. Statistics per column
-//! chunk (min/max of t per row group lets readers skip by time). A row group holds at
-//! most [`crate::SinkOptions::row_group_rows`] rows (memory: ~136 bytes per
-//! row buffered), so a week is written in bounded memory.
+//! Pages are zstd compressed. The value columns are encoded per column
+//! ([`crate::ParquetEncoding::PerColumn`], the default): BYTE_STREAM_SPLIT
+//! for `t`, `incl_deg` and the up vector ([`BYTE_STREAM_SPLIT_COLUMNS`]),
+//! dictionary for pitch, roll and free acceleration
+//! ([`DICTIONARY_COLUMNS`]), PLAIN for the offset columns; `flags` is
+//! dictionary/RLE encoded. Every encoding is lossless: the values read back
+//! are the same whichever. Statistics per column chunk (min/max of t per
+//! row group lets readers skip by time). A row group holds at most
+//! [`crate::SinkOptions::row_group_rows`] rows (memory: ~136 bytes per row
+//! buffered; twice that with the encoder thread,
+//! [`crate::SinkOptions::parquet_encode_thread`]), so a week is written in
+//! bounded memory.
 
 use crate::row::{Row, COLUMNS, DECIMALS, VALUE_COLUMNS};
 use crate::{EstimateSink, FinishReport, FlushStats, Format, SinkOptions, StoreError};
@@ -40,16 +45,31 @@ fn schema() -> Arc<parquet::schema::types::Type> {
     Arc::new(parquet::schema::parser::parse_message_type(&s).expect("the fixed schema parses"))
 }
 
+/// Value columns BYTE_STREAM_SPLIT encoded by default
+/// ([`crate::ParquetEncoding::PerColumn`]). On estimates (a day of a real
+/// AX3's samples) these are as small or smaller that way and several times
+/// faster to compress than PLAIN, whose zstd pass over noisy doubles was
+/// the largest cost of writing a file.
+pub const BYTE_STREAM_SPLIT_COLUMNS: [&str; 5] = ["t", "incl_deg", "upx", "upy", "upz"];
+
+/// Value columns dictionary encoded by default (falling back on PLAIN
+/// within a column chunk when its dictionary outgrows the page limit):
+/// few distinct values at their decimals (pitch and roll in 0.001 deg,
+/// free acceleration in 0.0001 m/s^2), smaller than PLAIN and cheaper to
+/// compress. The offset columns stay PLAIN: long runs of one value, which
+/// zstd takes fastest.
+pub const DICTIONARY_COLUMNS: [&str; 5] = ["pitch_deg", "roll_deg", "fax", "fay", "faz"];
+
 fn properties(opts: &SinkOptions) -> Result<WriterProperties, parquet::errors::ParquetError> {
+    use crate::ParquetEncoding;
     let mut b = WriterProperties::builder()
         .set_compression(Compression::ZSTD(ZstdLevel::try_new(
             opts.parquet_zstd_level,
         )?))
         .set_dictionary_enabled(false)
-        .set_encoding(if opts.parquet_byte_stream_split {
-            Encoding::BYTE_STREAM_SPLIT
-        } else {
-            Encoding::PLAIN
+        .set_encoding(match opts.parquet_encoding {
+            ParquetEncoding::ByteStreamSplit => Encoding::BYTE_STREAM_SPLIT,
+            ParquetEncoding::Plain | ParquetEncoding::PerColumn => Encoding::PLAIN,
         })
         .set_statistics_enabled(EnabledStatistics::Chunk)
         .set_created_by(format!("incline-store {}", env!("CARGO_PKG_VERSION")))
@@ -68,11 +88,167 @@ fn properties(opts: &SinkOptions) -> Result<WriterProperties, parquet::errors::P
                     .join(","),
             ),
         ]));
+    if opts.parquet_encoding == ParquetEncoding::PerColumn {
+        for c in BYTE_STREAM_SPLIT_COLUMNS {
+            b = b.set_column_encoding(ColumnPath::from(c), Encoding::BYTE_STREAM_SPLIT);
+        }
+        for c in DICTIONARY_COLUMNS {
+            b = b.set_column_dictionary_enabled(ColumnPath::from(c), true);
+        }
+    }
     let flags = ColumnPath::from("flags");
     b = b
         .set_column_encoding(flags.clone(), Encoding::PLAIN)
         .set_column_dictionary_enabled(flags, true);
     Ok(b.build())
+}
+
+/// One row group's columns.
+#[derive(Debug, Default)]
+struct Group {
+    cols: Vec<Vec<f64>>,
+    flags: Vec<i32>,
+}
+
+impl Group {
+    fn with_capacity(n: usize) -> Self {
+        Self {
+            cols: (0..VALUE_COLUMNS).map(|_| Vec::with_capacity(n)).collect(),
+            flags: Vec::with_capacity(n),
+        }
+    }
+
+    fn clear(&mut self) {
+        for c in &mut self.cols {
+            c.clear();
+        }
+        self.flags.clear();
+    }
+}
+
+/// Writes `g` as the next row group of `w`.
+fn write_group(
+    w: &mut SerializedFileWriter<File>,
+    g: &Group,
+) -> Result<(), parquet::errors::ParquetError> {
+    let mut rg = w.next_row_group()?;
+    for col in &g.cols {
+        let mut c = rg.next_column()?.ok_or_else(|| {
+            parquet::errors::ParquetError::General("schema has fewer columns".into())
+        })?;
+        c.typed::<DoubleType>().write_batch(col, None, None)?;
+        c.close()?;
+    }
+    let mut c = rg.next_column()?.ok_or_else(|| {
+        parquet::errors::ParquetError::General("schema has no flags column".into())
+    })?;
+    c.typed::<Int32Type>().write_batch(&g.flags, None, None)?;
+    c.close()?;
+    rg.close()?;
+    Ok(())
+}
+
+/// The OS error inside a Parquet write error (or the error as one).
+fn io_error(e: parquet::errors::ParquetError) -> std::io::Error {
+    match e {
+        parquet::errors::ParquetError::External(inner) => {
+            match inner.downcast::<std::io::Error>() {
+                Ok(io) => *io,
+                Err(other) => std::io::Error::other(other),
+            }
+        }
+        other => std::io::Error::other(other),
+    }
+}
+
+/// A row group that could not be written: the error and its rows.
+struct Failed {
+    error: parquet::errors::ParquetError,
+    rows: u64,
+}
+
+/// The encoder thread of [`SinkOptions::parquet_encode_thread`]: it owns
+/// the file writer and writes the row groups it is handed, in order, with
+/// exactly the calls the inline path makes (so the file is the same
+/// bytes). One group is encoded while the next fills; the channel holds
+/// none (a rendezvous), so at most two groups exist.
+struct Encoder {
+    tx: Option<std::sync::mpsc::SyncSender<Group>>,
+    /// Groups written and cleared, for reuse.
+    back: std::sync::mpsc::Receiver<Group>,
+    /// The thread's writer at the end, or the failed group.
+    handle: Option<std::thread::JoinHandle<Result<SerializedFileWriter<File>, Failed>>>,
+    /// Rows and file bytes written so far by the thread.
+    written_rows: Arc<std::sync::atomic::AtomicU64>,
+    bytes: Arc<std::sync::atomic::AtomicU64>,
+}
+
+impl Encoder {
+    fn start(mut w: SerializedFileWriter<File>) -> std::io::Result<Self> {
+        use std::sync::atomic::{AtomicU64, Ordering};
+        let (tx, rx) = std::sync::mpsc::sync_channel::<Group>(0);
+        let (back_tx, back) = std::sync::mpsc::sync_channel::<Group>(2);
+        let written_rows = Arc::new(AtomicU64::new(0));
+        let bytes = Arc::new(AtomicU64::new(0));
+        let (wr, by) = (written_rows.clone(), bytes.clone());
+        let handle = std::thread::Builder::new()
+            .name("parquet-encode".into())
+            .spawn(move || {
+                for mut g in rx {
+                    let rows = g.flags.len() as u64;
+                    if let Err(error) = write_group(&mut w, &g) {
+                        return Err(Failed { error, rows });
+                    }
+                    wr.fetch_add(rows, Ordering::Release);
+                    by.store(w.bytes_written() as u64, Ordering::Release);
+                    g.clear();
+                    // The sink may be gone or have enough spares: drop it then.
+                    let _ = back_tx.try_send(g);
+                }
+                Ok(w)
+            })?;
+        Ok(Self {
+            tx: Some(tx),
+            back,
+            handle: Some(handle),
+            written_rows,
+            bytes,
+        })
+    }
+
+    /// An empty group to fill (a recycled one when there is one).
+    fn spare(&self, n: usize) -> Group {
+        self.back
+            .try_recv()
+            .unwrap_or_else(|_| Group::with_capacity(n))
+    }
+
+    /// The thread's end: its writer, or why it stopped.
+    fn join(&mut self) -> Result<SerializedFileWriter<File>, Failed> {
+        self.tx = None;
+        match self.handle.take().map(|h| h.join()) {
+            Some(Ok(r)) => r,
+            Some(Err(_)) => Err(Failed {
+                error: parquet::errors::ParquetError::General(
+                    "the Parquet encoder thread panicked".into(),
+                ),
+                rows: 0,
+            }),
+            None => Err(Failed {
+                error: parquet::errors::ParquetError::General(
+                    "the Parquet encoder already stopped".into(),
+                ),
+                rows: 0,
+            }),
+        }
+    }
+}
+
+enum Writer {
+    /// Row groups written on the caller's thread.
+    Inline(SerializedFileWriter<File>),
+    /// Row groups written by an encoder thread.
+    Thread(Encoder),
 }
 
 /// A Parquet estimate file being written; it appears under its name only
@@ -83,11 +259,12 @@ pub struct ParquetSink {
     tmp: PathBuf,
     /// Rename `tmp` to `path` in `finish()`.
     place: bool,
-    writer: Option<SerializedFileWriter<File>>,
-    cols: Vec<Vec<f64>>,
-    flags: Vec<i32>,
+    /// `None` once a write has failed (the writer's state is unknown).
+    writer: Option<Writer>,
+    group: Group,
     row_group_rows: usize,
     rows: u64,
+    /// Rows written by the inline writer.
     written_rows: u64,
     finished: bool,
 }
@@ -132,14 +309,24 @@ impl ParquetSink {
         let props = properties(&opts).map_err(|e| StoreError::parquet(path, e))?;
         let writer = SerializedFileWriter::new(file, schema(), Arc::new(props))
             .map_err(|e| StoreError::parquet(path, e))?;
+        let writer = if opts.parquet_encode_thread {
+            match Encoder::start(writer) {
+                Ok(e) => Writer::Thread(e),
+                Err(e) => {
+                    let _ = std::fs::remove_file(&tmp);
+                    return Err(StoreError::io(path, "starting the encoder thread", e));
+                }
+            }
+        } else {
+            Writer::Inline(writer)
+        };
         let n = opts.row_group_rows.max(1);
         Ok(Self {
             path: path.to_path_buf(),
             tmp,
             place,
             writer: Some(writer),
-            cols: (0..VALUE_COLUMNS).map(|_| Vec::with_capacity(n)).collect(),
-            flags: Vec::with_capacity(n),
+            group: Group::with_capacity(n),
             row_group_rows: n,
             rows: 0,
             written_rows: 0,
@@ -149,12 +336,12 @@ impl ParquetSink {
 
     #[inline]
     pub(crate) fn push_row(&mut self, r: &Row) -> Result<(), StoreError> {
-        for (c, v) in self.cols.iter_mut().zip(r.values.iter()) {
+        for (c, v) in self.group.cols.iter_mut().zip(r.values.iter()) {
             c.push(*v);
         }
-        self.flags.push(r.flags as i32);
+        self.group.flags.push(r.flags as i32);
         self.rows += 1;
-        if self.flags.len() >= self.row_group_rows {
+        if self.group.flags.len() >= self.row_group_rows {
             self.write_row_group()?;
         }
         Ok(())
@@ -167,69 +354,89 @@ impl ParquetSink {
         }
     }
 
+    fn failed(&self, f: Failed, more_lost: u64) -> StoreError {
+        StoreError::Write {
+            path: self.path.clone(),
+            rows_lost: f.rows + more_lost,
+            source: io_error(f.error),
+        }
+    }
+
+    /// Writes the buffered rows as a row group (hands them to the encoder
+    /// thread, which may report a failure of an earlier group here).
     fn write_row_group(&mut self) -> Result<(), StoreError> {
-        let n = self.flags.len();
+        let n = self.group.flags.len();
         if n == 0 {
             return Ok(());
         }
-        let Some(w) = self.writer.as_mut() else {
-            return Err(self.broken(n as u64));
-        };
-        let res = (|| -> Result<(), parquet::errors::ParquetError> {
-            let mut rg = w.next_row_group()?;
-            for col in &self.cols {
-                let mut c = rg.next_column()?.ok_or_else(|| {
-                    parquet::errors::ParquetError::General("schema has fewer columns".into())
-                })?;
-                c.typed::<DoubleType>().write_batch(col, None, None)?;
-                c.close()?;
+        match self.writer.as_mut() {
+            None => {
+                self.group.clear();
+                Err(self.broken(n as u64))
             }
-            let mut c = rg.next_column()?.ok_or_else(|| {
-                parquet::errors::ParquetError::General("schema has no flags column".into())
-            })?;
-            c.typed::<Int32Type>()
-                .write_batch(&self.flags, None, None)?;
-            c.close()?;
-            rg.close()?;
-            Ok(())
-        })();
-        for c in &mut self.cols {
-            c.clear();
-        }
-        self.flags.clear();
-        match res {
-            Ok(()) => {
-                self.written_rows += n as u64;
-                Ok(())
-            }
-            Err(e) => {
-                // The writer's state is unknown after a failed row group.
-                self.writer = None;
-                let source = match e {
-                    parquet::errors::ParquetError::External(inner) => {
-                        match inner.downcast::<std::io::Error>() {
-                            Ok(io) => *io,
-                            Err(other) => std::io::Error::other(other),
-                        }
+            Some(Writer::Inline(w)) => {
+                let res = write_group(w, &self.group);
+                self.group.clear();
+                match res {
+                    Ok(()) => {
+                        self.written_rows += n as u64;
+                        Ok(())
                     }
-                    other => std::io::Error::other(other),
+                    Err(error) => {
+                        // The writer's state is unknown after a failed row group.
+                        self.writer = None;
+                        Err(self.failed(
+                            Failed {
+                                error,
+                                rows: n as u64,
+                            },
+                            0,
+                        ))
+                    }
+                }
+            }
+            Some(Writer::Thread(enc)) => {
+                let spare = enc.spare(self.row_group_rows);
+                let g = std::mem::replace(&mut self.group, spare);
+                let sent = match &enc.tx {
+                    Some(tx) => tx.send(g).is_ok(),
+                    None => false,
                 };
-                Err(StoreError::Write {
-                    path: self.path.clone(),
-                    rows_lost: n as u64,
-                    source,
-                })
+                if sent {
+                    return Ok(());
+                }
+                // The thread stopped at a failed group: those rows and these.
+                let res = enc.join();
+                self.writer = None;
+                match res {
+                    Err(f) => Err(self.failed(f, n as u64)),
+                    Ok(_) => Err(self.broken(n as u64)),
+                }
             }
         }
     }
 
     fn bytes(&self) -> u64 {
-        self.writer.as_ref().map_or(0, |w| w.bytes_written() as u64)
+        match &self.writer {
+            Some(Writer::Inline(w)) => w.bytes_written() as u64,
+            Some(Writer::Thread(e)) => e.bytes.load(std::sync::atomic::Ordering::Acquire),
+            None => 0,
+        }
+    }
+
+    fn rows_written(&self) -> u64 {
+        match &self.writer {
+            Some(Writer::Thread(e)) => e.written_rows.load(std::sync::atomic::Ordering::Acquire),
+            _ => self.written_rows,
+        }
     }
 }
 
 impl Drop for ParquetSink {
     fn drop(&mut self) {
+        if let Some(Writer::Thread(enc)) = self.writer.as_mut() {
+            let _ = enc.join();
+        }
         if !self.finished {
             let _ = std::fs::remove_file(&self.tmp);
         }
@@ -262,12 +469,13 @@ impl EstimateSink for ParquetSink {
     }
 
     /// Parquet writes whole row groups: rows wait in memory until theirs is
-    /// full (`pending_rows`) or `finish()`.
+    /// full and written (`pending_rows`, those handed to the encoder thread
+    /// included) or `finish()`.
     fn flush(&mut self) -> Result<FlushStats, StoreError> {
         Ok(FlushStats {
             rows: 0,
             bytes: 0,
-            pending_rows: self.flags.len() as u64,
+            pending_rows: self.rows - self.rows_written(),
         })
     }
 
@@ -285,8 +493,16 @@ impl EstimateSink for ParquetSink {
 
     fn finish(mut self: Box<Self>) -> Result<FinishReport, StoreError> {
         self.write_row_group()?;
-        let Some(w) = self.writer.take() else {
-            return Err(self.broken(0));
+        let (w, written_rows) = match self.writer.take() {
+            None => return Err(self.broken(0)),
+            Some(Writer::Inline(w)) => (w, self.written_rows),
+            Some(Writer::Thread(mut enc)) => {
+                let rows = |e: &Encoder| e.written_rows.load(std::sync::atomic::Ordering::Acquire);
+                match enc.join() {
+                    Ok(w) => (w, rows(&enc)),
+                    Err(f) => return Err(self.failed(f, 0)),
+                }
+            }
         };
         // Writes the footer and hands the file back.
         let file = w
@@ -307,7 +523,7 @@ impl EstimateSink for ParquetSink {
         }
         self.finished = true;
         Ok(FinishReport {
-            rows: self.written_rows,
+            rows: written_rows,
             bytes,
         })
     }
@@ -543,7 +759,7 @@ mod tests {
             (
                 "bss",
                 SinkOptions {
-                    parquet_byte_stream_split: true,
+                    parquet_encoding: crate::ParquetEncoding::ByteStreamSplit,
                     ..Default::default()
                 },
             ),
@@ -565,6 +781,66 @@ mod tests {
         }
         assert_eq!(n, 5_000);
         assert!(b.next_row().unwrap().is_none());
+    }
+
+    /// The encoder thread writes the same file, byte for byte, as the
+    /// inline writer, over many row groups (and a short last one), from
+    /// estimates and from CSV rows; every encoding reads back the same rows.
+    #[test]
+    fn encoder_thread_writes_the_same_bytes() {
+        let d = TempDir::new("pq-thread");
+        let es = estimates(23_456, 21);
+        let mut text = Vec::new();
+        for e in &es[12_000..] {
+            estimate_csv::push_row(&mut text, e);
+        }
+        for enc in [
+            crate::ParquetEncoding::PerColumn,
+            crate::ParquetEncoding::Plain,
+            crate::ParquetEncoding::ByteStreamSplit,
+        ] {
+            let mut bytes = Vec::new();
+            for thread in [false, true] {
+                let p = d.path(&format!("{enc:?}-{thread}.parquet"));
+                let opts = SinkOptions {
+                    row_group_rows: 1_000,
+                    parquet_encoding: enc,
+                    parquet_encode_thread: thread,
+                    ..Default::default()
+                };
+                let mut s: Box<dyn EstimateSink> = Box::new(ParquetSink::create(&p, opts).unwrap());
+                s.push_batch(&es[..12_000]).unwrap();
+                assert!(s.flush().unwrap().pending_rows <= 2_000);
+                s.push_csv_rows(&text).unwrap();
+                let r = s.finish().unwrap();
+                assert_eq!(r.rows, 23_456);
+                let mut rd = ParquetRows::open(&p).unwrap();
+                assert_eq!(rd.num_row_groups(), 24);
+                let mut n = 0;
+                while let Some(row) = rd.next_row().unwrap() {
+                    assert!(row.same(&Row::from_estimate(&es[n])), "{enc:?} row {n}");
+                    n += 1;
+                }
+                assert_eq!(n, 23_456);
+                bytes.push(std::fs::read(&p).unwrap());
+            }
+            assert!(bytes[0] == bytes[1], "{enc:?}: threaded and inline files differ");
+        }
+    }
+
+    #[test]
+    fn a_dropped_threaded_sink_leaves_no_file() {
+        let d = TempDir::new("pq-drop-thread");
+        let p = d.path("a.parquet");
+        let opts = SinkOptions {
+            row_group_rows: 100,
+            parquet_encode_thread: true,
+            ..Default::default()
+        };
+        let mut s = ParquetSink::create(&p, opts).unwrap();
+        s.push_batch(&estimates(1_234, 1)).unwrap();
+        drop(s);
+        assert_eq!(std::fs::read_dir(&d.0).unwrap().count(), 0);
     }
 
     #[test]

@@ -77,12 +77,8 @@ impl Row {
             e.free_acc[1],
             e.free_acc[2],
         ];
-        let mut values = [0.0; VALUE_COLUMNS];
-        for (i, v) in raw.into_iter().enumerate() {
-            values[i] = fixed_value(v, DECIMALS[i]);
-        }
         Self {
-            values,
+            values: fixed_values(&raw),
             flags: e.flags,
         }
     }
@@ -139,18 +135,90 @@ impl Row {
     }
 }
 
+/// 10^d of each value column's decimals.
+const SCALES: [f64; VALUE_COLUMNS] = {
+    let mut s = [0.0; VALUE_COLUMNS];
+    let mut i = 0;
+    while i < VALUE_COLUMNS {
+        s[i] = POW10[DECIMALS[i] as usize];
+        i += 1;
+    }
+    s
+};
+
+/// [`fixed_value`] of every value column at once, the same bits: branch
+/// free for `|v| * 10^d < 2^52` (every realistic estimate), so the 16
+/// roundings and divisions overlap instead of waiting on mispredicted
+/// branches (the signs are as good as random); any other value sends the
+/// row through [`fixed_value`] one value at a time.
+///
+/// Below 2^52, `(x + 2^52) - 2^52` is `x` rounded to an integer (exact),
+/// one less when that is above `x` gives `floor(x)`, and `x - floor(x)` is
+/// exact: the same `n` as [`fixed_value`]'s integer path, then the same
+/// division.
+#[inline]
+pub fn fixed_values(raw: &[f64; VALUE_COLUMNS]) -> [f64; VALUE_COLUMNS] {
+    const TWO52: f64 = 4_503_599_627_370_496.0;
+    const SIGN: u64 = 1 << 63;
+    let mut out = [0.0; VALUE_COLUMNS];
+    let mut fast = true;
+    for i in 0..VALUE_COLUMNS {
+        let v = raw[i];
+        let p = SCALES[i];
+        let x = v.abs() * p;
+        // False for NaN and infinities too.
+        fast &= x < TWO52;
+        let r = (x + TWO52) - TWO52;
+        let t = if r > x { r - 1.0 } else { r };
+        let n = if x - t >= 0.5 { t + 1.0 } else { t };
+        let y = n / p;
+        let sign = v.to_bits() & if n != 0.0 { SIGN } else { 0 };
+        out[i] = f64::from_bits(y.to_bits() | sign);
+    }
+    if !fast {
+        for i in 0..VALUE_COLUMNS {
+            out[i] = fixed_value(raw[i], DECIMALS[i]);
+        }
+    }
+    out
+}
+
 /// The value of `estimate_csv::push_fixed(v, decimals)`'s text, computed
 /// without the text (same rounding: half away from zero on `|v| * 10^d`).
+///
+/// Fast path in signed 64-bit integers (one instruction each way on x86-64,
+/// where `u64` conversions are branchy sequences): below 2^53 the truncation
+/// and the fraction are exact, and `t + (fraction >= 0.5)` is the
+/// half-away-from-zero rounding without libm's `round` call. Non-finite
+/// values and scaled values from 9e15 on take the cold path (the same
+/// results as before).
 #[inline]
 pub fn fixed_value(v: f64, decimals: u32) -> f64 {
     let d = decimals.min(9) as usize;
+    let x = v.abs() * POW10[d];
+    // Also false for NaN and infinities.
+    if x < 9.0e15 {
+        let t = x as i64;
+        let n = t + i64::from(x - t as f64 >= 0.5);
+        // n <= 9e15 < 2^53: exact; the limit itself goes the text way.
+        if n < 9_000_000_000_000_000 {
+            let y = n as f64 / POW10[d];
+            // -y for a negative v unless it rounds to 0, without a branch
+            // (the sign is as good as random: a branch mispredicts).
+            let sign = v.to_bits() & (u64::from(n != 0) << 63);
+            return f64::from_bits(y.to_bits() | sign);
+        }
+    }
+    fixed_value_cold(v, d)
+}
+
+#[cold]
+#[inline(never)]
+fn fixed_value_cold(v: f64, d: usize) -> f64 {
     if !v.is_finite() {
         return if v.is_nan() { f64::NAN } else { v };
     }
     let x = v.abs() * POW10[d];
-    // `x.round()` (half away from zero) without libm's `round` call: below
-    // 2^53 the truncation and the fraction are exact. Larger x saturate
-    // and take the text path, as push_fixed does for scaled >= 9e15.
     let t = x as u64;
     let n = if x - t as f64 >= 0.5 {
         t.saturating_add(1)
@@ -292,6 +360,23 @@ mod tests {
 
     proptest! {
         #![proptest_config(ProptestConfig::with_cases(4000))]
+        #[test]
+        fn all_at_once_equals_one_at_a_time(vals in prop::array::uniform16(prop_oneof![
+            value(),
+            Just(f64::NAN),
+            Just(f64::INFINITY),
+            Just(-f64::INFINITY),
+            Just(4.5e15),
+            Just(-4.503_599_627_370_496e9),
+            Just(4.503_599_627_370_495_5e9),
+        ])) {
+            let all = fixed_values(&vals);
+            for i in 0..VALUE_COLUMNS {
+                let one = fixed_value(vals[i], DECIMALS[i]);
+                prop_assert_eq!(all[i].to_bits(), one.to_bits(), "column {} value {}", COLUMNS[i], vals[i]);
+            }
+        }
+
         #[test]
         fn values_equal_the_csv_text(vals in prop::array::uniform16(value()), flags in any::<u32>()) {
             let mut vals = vals;

@@ -55,6 +55,26 @@ pub enum BenchWhat {
         #[arg(long, default_value_t = 30.0)]
         seconds: f64,
     },
+    /// `incline estimate` (kalman) of a recording into each format, the
+    /// whole path (read, decode, filter, format/encode, write): one JSON
+    /// line per format, `{"stage":"estimate","format":..,"samples":N,
+    /// "seconds":..,"samples_per_s":X,"cpu_s":..,"bytes":..,"load_1m":..}`
+    /// (best of `--repeat` by wall time; `cpu_s` is that run's CPU time of
+    /// all threads). The outputs are removed.
+    Estimate {
+        /// The recording (.cwa, CSV or raw).
+        #[arg(long)]
+        input: std::path::PathBuf,
+        /// Formats, comma separated: parquet, csv, csv.zst.
+        #[arg(long, default_value = "parquet,csv")]
+        format: String,
+        /// Repetitions per format; the best is reported.
+        #[arg(long, default_value_t = 1)]
+        repeat: usize,
+        /// Where the outputs are written (default: the temp directory).
+        #[arg(long)]
+        dir: Option<std::path::PathBuf>,
+    },
     /// (one process of `floor`; started by it)
     #[command(hide = true)]
     FloorNode(crate::floor::NodeArgs),
@@ -142,7 +162,89 @@ pub fn run(what: BenchWhat) -> Result<()> {
             Ok(())
         }
         BenchWhat::FloorNode(a) => crate::floor::node(&a),
+        BenchWhat::Estimate {
+            input,
+            format,
+            repeat,
+            dir,
+        } => estimate(&input, &format, repeat, dir),
     }
+}
+
+/// CPU seconds (user + system, all threads) of this process so far.
+fn cpu_seconds() -> f64 {
+    let Ok(stat) = std::fs::read_to_string("/proc/self/stat") else {
+        return f64::NAN;
+    };
+    // utime and stime are the 12th and 13th fields after the command name.
+    let after = stat.rsplit_once(')').map_or("", |(_, r)| r);
+    let f: Vec<&str> = after.split_whitespace().collect();
+    let ticks = |i: usize| {
+        f.get(i)
+            .and_then(|v| v.parse::<f64>().ok())
+            .unwrap_or(f64::NAN)
+    };
+    (ticks(11) + ticks(12)) / 100.0
+}
+
+fn load_1m() -> f64 {
+    std::fs::read_to_string("/proc/loadavg")
+        .ok()
+        .and_then(|s| s.split_whitespace().next().and_then(|v| v.parse().ok()))
+        .unwrap_or(f64::NAN)
+}
+
+/// `incline bench estimate`.
+fn estimate(
+    input: &std::path::Path,
+    formats: &str,
+    repeat: usize,
+    dir: Option<std::path::PathBuf>,
+) -> Result<()> {
+    let dir = dir.unwrap_or_else(std::env::temp_dir);
+    for f in formats.split(',').map(str::trim).filter(|f| !f.is_empty()) {
+        let out = dir.join(format!("incline-bench-{}.{f}", std::process::id()));
+        let format = incline_store::Format::from_path(&out)
+            .with_context(|| format!("--format {f}: give parquet, csv or csv.zst"))?;
+        let mut best: Option<(f64, f64, u64, u64)> = None;
+        for _ in 0..repeat.max(1) {
+            let (t, c) = (Instant::now(), cpu_seconds());
+            let n = crate::estimate::run_counted(
+                input,
+                &out,
+                Method::Kalman,
+                None,
+                None,
+                None,
+                None,
+            );
+            let secs = t.elapsed().as_secs_f64();
+            let cpu = cpu_seconds() - c;
+            let bytes = std::fs::metadata(&out).map(|m| m.len()).unwrap_or(0);
+            let _ = std::fs::remove_file(&out);
+            let n = n?;
+            if best.is_none_or(|b| secs < b.0) {
+                best = Some((secs, cpu, n, bytes));
+            }
+        }
+        if let Some((secs, cpu, n, bytes)) = best {
+            println!(
+                "{}",
+                serde_json::json!({
+                    "stage": "estimate",
+                    "format": format.extension(),
+                    "input": input.display().to_string(),
+                    "samples": n,
+                    "seconds": secs,
+                    "samples_per_s": (n as f64 / secs.max(1e-9)).round(),
+                    "cpu_s": cpu,
+                    "bytes": bytes,
+                    "load_1m": load_1m(),
+                })
+            );
+        }
+    }
+    Ok(())
 }
 
 fn check_sensors(sensors: usize) -> Result<()> {

@@ -17,6 +17,19 @@ pub fn run(
     saturation: Option<f64>,
     rate: Option<f64>,
 ) -> Result<()> {
+    run_counted(input_path, output, method, params, axis, saturation, rate).map(|_| ())
+}
+
+/// [`run`], returning the number of estimates written.
+pub fn run_counted(
+    input_path: &Path,
+    output: &Path,
+    method: Method,
+    params: Option<&Path>,
+    axis: Option<Axis>,
+    saturation: Option<f64>,
+    rate: Option<f64>,
+) -> Result<u64> {
     let mut p = input::load_params(params)?;
     if let Some(r) = rate {
         p.sample_rate_hz = Some(r);
@@ -62,14 +75,43 @@ pub fn run(
     // byte what the station records), .csv.zst (zstd frames), .parquet; any
     // other extension is plain CSV, as it always was.
     let format = incline_store::Format::from_path(output).unwrap_or(incline_store::Format::Csv);
+    // Parquet row groups are encoded on a thread of their own (the same
+    // file, byte for byte).
+    let opts = incline_store::SinkOptions {
+        parquet_encode_thread: true,
+        ..Default::default()
+    };
     let mut sink: Box<dyn incline_store::EstimateSink> = match format {
         incline_store::Format::Csv => Box::new(
-            incline_store::CsvSink::create(output, incline_store::SinkOptions::default())
+            incline_store::CsvSink::create(output, opts)
                 .with_context(|| format!("creating {}", output.display()))?,
         ),
-        _ => incline_store::create_sink(output, incline_store::SinkOptions::default())
+        _ => incline_store::create_sink(output, opts)
             .with_context(|| format!("creating {}", output.display()))?,
     };
+    // The sink (formatting, encoding, writing) runs on a thread of its own,
+    // fed batches of estimates through a bounded channel; emptied batches
+    // come back for reuse. An empty batch ends the run: the sink finishes.
+    // Without it (the run failed) the sink is dropped unfinished, as before.
+    let (est_tx, est_rx) = std::sync::mpsc::sync_channel::<Vec<incline_filter::Estimate>>(2);
+    let (back_tx, back_rx) = std::sync::mpsc::sync_channel::<Vec<incline_filter::Estimate>>(4);
+    let writer = std::thread::Builder::new()
+        .name("estimate-sink".into())
+        .spawn(
+            move || -> Result<Option<incline_store::FinishReport>, incline_store::StoreError> {
+                for mut batch in est_rx {
+                    if batch.is_empty() {
+                        return sink.finish().map(Some);
+                    }
+                    sink.push_batch(&batch)?;
+                    batch.clear();
+                    let _ = back_tx.try_send(batch);
+                }
+                Ok(None)
+            },
+        )
+        .context("starting the writer thread")?;
+    let mut batch: Vec<incline_filter::Estimate> = Vec::with_capacity(BATCH);
     let mut counts = [0u64; 4];
     let mut n = 0u64;
     let mut last = None;
@@ -129,8 +171,15 @@ pub fn run(
         if e.flags & flags::TIME_NOT_INCREASING != 0 {
             counts[3] += 1;
         }
-        sink.push(e)
-            .with_context(|| format!("writing {}", output.display()))?;
+        batch.push(*e);
+        if batch.len() >= BATCH {
+            let next = back_rx
+                .try_recv()
+                .unwrap_or_else(|_| Vec::with_capacity(BATCH));
+            if est_tx.send(std::mem::replace(&mut batch, next)).is_err() {
+                bail!("the writer stopped");
+            }
+        }
         n += 1;
         if n.is_multiple_of(65_536) {
             if let Some(b) = &bar {
@@ -140,12 +189,29 @@ pub fn run(
         last = Some(*e);
         Ok(())
     };
-    incline_filter::stream::run(&mut next, &p, method, fs, blocks, &mut emit)?;
+    let ran = incline_filter::stream::run(&mut next, &p, method, fs, blocks, &mut emit);
+    let ran = ran.and_then(|()| {
+        if !batch.is_empty() && est_tx.send(std::mem::take(&mut batch)).is_err() {
+            bail!("the writer stopped");
+        }
+        if est_tx.send(Vec::new()).is_err() {
+            bail!("the writer stopped");
+        }
+        Ok(())
+    });
+    drop(est_tx);
+    // The writer's own error first: it is why the run stopped, if it did.
+    let written = writer
+        .join()
+        .map_err(|_| anyhow::anyhow!("the writer thread panicked"))?
+        .with_context(|| format!("writing {}", output.display()))?;
+    ran?;
+    if written.is_none() {
+        bail!("writing {}: the writer stopped before the end", output.display());
+    }
     let src = reader
         .join()
         .map_err(|_| anyhow::anyhow!("the reader thread panicked"))?;
-    sink.finish()
-        .with_context(|| format!("writing {}", output.display()))?;
     if let Some(b) = bar {
         b.finish_and_clear();
     }
@@ -170,11 +236,14 @@ pub fn run(
             e.offset[0], e.offset[1], e.offset[2], e.offset_sd[0], e.offset_sd[1], e.offset_sd[2]
         );
     }
-    Ok(())
+    Ok(n)
 }
 
 /// Samples per chunk from the reader thread.
 const CHUNK: usize = 8192;
+
+/// Estimates per batch to the writer thread.
+const BATCH: usize = 4096;
 
 /// Run `incline identify`.
 pub fn identify(recording: &Path, truth: &Path, output: &Path) -> Result<()> {
