@@ -27,12 +27,21 @@ pub fn push_fixed(out: &mut Vec<u8>, v: f64, decimals: u32) {
         });
         return;
     }
-    let scaled = (v.abs() * POW[d]).round();
-    if scaled >= 9.0e15 {
-        out.extend_from_slice(format!("{v:.d$}").as_bytes());
-        return;
-    }
-    let n = scaled as u64;
+    let x = v.abs() * POW[d];
+    let n = if x < 4_503_599_627_370_496.0 {
+        // Below 2^52 the truncation and the fraction are exact: the same
+        // integer as `x.round()` (half away from zero), without its libm
+        // call, in signed integers (one instruction on x86-64).
+        let t = x as i64;
+        (t + i64::from(x - t as f64 >= 0.5)) as u64
+    } else {
+        let scaled = x.round();
+        if scaled >= 9.0e15 {
+            out.extend_from_slice(format!("{v:.d$}").as_bytes());
+            return;
+        }
+        scaled as u64
+    };
     if v < 0.0 && n != 0 {
         out.push(b'-');
     }
@@ -157,6 +166,77 @@ mod tests {
         assert_eq!(f(-0.00001, 3), "0.000");
         assert_eq!(f(2.5, 0), "3");
         assert_eq!(f(f64::NAN, 3), "nan");
+    }
+
+    /// The rounding without libm's `round` writes the bytes the `round`
+    /// version wrote, on random values of every magnitude, exact halves of
+    /// the last decimal and the edges of the fast range.
+    #[test]
+    fn fixed_equals_the_round_version() {
+        fn reference(out: &mut Vec<u8>, v: f64, decimals: u32) {
+            const POW: [f64; 10] = [1.0, 1e1, 1e2, 1e3, 1e4, 1e5, 1e6, 1e7, 1e8, 1e9];
+            let d = decimals.min(9) as usize;
+            if !v.is_finite() {
+                push_fixed(out, v, decimals);
+                return;
+            }
+            let scaled = (v.abs() * POW[d]).round();
+            if scaled >= 9.0e15 {
+                out.extend_from_slice(format!("{v:.d$}").as_bytes());
+                return;
+            }
+            let n = scaled as u64;
+            if v < 0.0 && n != 0 {
+                out.push(b'-');
+            }
+            let mut buf = [b'0'; 24];
+            let len = write_digits(&mut buf, n).max(d + 1);
+            let digits = &buf[buf.len() - len..];
+            out.extend_from_slice(&digits[..len - d]);
+            if d > 0 {
+                out.push(b'.');
+                out.extend_from_slice(&digits[len - d..]);
+            }
+        }
+        let mut s = 0x9e37_79b9_7f4a_7c15u64;
+        let mut next = move || {
+            s ^= s << 13;
+            s ^= s >> 7;
+            s ^= s << 17;
+            s
+        };
+        let mut values = vec![
+            0.0,
+            -0.0,
+            0.5,
+            -0.5,
+            1.5,
+            2.5,
+            0.499_999_999_999_999_94,
+            4.503_599_627_370_495e15,
+            4.503_599_627_370_496e15,
+            4.503_599_627_370_497e15,
+            8.999_999_999_999_999e15,
+            9.0e15,
+            1e300,
+        ];
+        for _ in 0..200_000 {
+            let r = next();
+            let mag = 10f64.powi((r % 40) as i32 - 20);
+            let unit = (next() >> 11) as f64 / (1u64 << 53) as f64 * 2.0 - 1.0;
+            values.push(unit * mag);
+            // An exact half of the last decimal of some d.
+            let k = (next() % 2_000_000_000) as f64 - 1e9;
+            values.push((k + 0.5) / 10f64.powi((r % 7) as i32));
+        }
+        for v in values {
+            for d in 0..10 {
+                let (mut a, mut b) = (Vec::new(), Vec::new());
+                push_fixed(&mut a, v, d);
+                reference(&mut b, v, d);
+                assert_eq!(a, b, "{v:e} with {d} decimals");
+            }
+        }
     }
 
     #[test]
