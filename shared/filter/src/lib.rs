@@ -11,6 +11,7 @@
 #![allow(clippy::needless_range_loop)]
 
 pub mod butter;
+pub mod calibration;
 pub mod gyro;
 pub mod identify;
 pub mod kalman;

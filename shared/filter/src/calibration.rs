@@ -1,0 +1,1273 @@
+//! Online gain, offset and temperature calibration of a 3-D accelerometer
+//! (what GGIR's `g.calibrate` and actipy's `calibrate_gravity` do offline,
+//! here as the windows arrive).
+//!
+//! Model, per axis `k`, with `dT = T - T_ref` (temperature centred on a
+//! reference):
+//!
+//! ```text
+//! y_k = (s_k + d_k dT) a_k + o_k + c_k dT        (sensor output)
+//! a_k = (y_k - o_k - c_k dT) / (s_k + d_k dT)    (calibrated)
+//! ```
+//!
+//! `o` offset (m/s^2), `s` gain, `c` offset temperature coefficient
+//! (m/s^2 per degC), `d` gain temperature coefficient (per degC): twelve
+//! parameters `theta = [o, s, c, d]`. The offset `o` is the same quantity the
+//! inclination filter's offset estimator tracks (`y = a + h + b`): with
+//! calibration on, that estimator sees calibrated acceleration and tracks
+//! only what the calibration has not (yet) explained.
+//!
+//! Estimation: the samples are cut into windows (`window_s`, 10 s). A
+//! window is still when the sd of every axis is below `still_sd_g` (GGIR's
+//! 13 mg) and above zero (an idle device that repeats one value, sd exactly
+//! 0, is not at rest: it is asleep) and every axis mean is below
+//! `max_mean_g`. A still window's mean `m` and temperature are one point:
+//! at rest `|a(m)| = g0`. Points are pooled in bins (orientation cell x
+//! temperature degree), so a night asleep in one posture is one bin and does
+//! not outweigh the rest; a bin weighs its window count up to
+//! `bin_weight_cap`. After every still window the parameters are refitted:
+//! Gauss-Newton on `sum w_b (|a(m_b)| - g0)^2 / sigma^2 + prior`, with Huber
+//! weights (`robust_k`) and `sigma^2` the per-window residual variance
+//! pooled with a prior guess.
+//!
+//! Observability: a parameter is estimated only when the data excite its
+//! direction. Parameters are admitted in the order offsets, gains, offset
+//! temperature coefficients, gain temperature coefficients, each one kept
+//! only if with it every admitted parameter's posterior sd stays below
+//! `observed_sd_ratio` times its prior sd. A parameter not admitted keeps its
+//! prior value and prior sd, and says so ([`CalibrationSummary::observed`]).
+//! Without temperature the temperature terms are never admitted.
+//!
+//! Health (GGIR/actipy's "calibration error"): the mean over still windows
+//! of `| |m| - 1 g |` before and `| |a(m)| - 1 g |` after, in mg, over
+//! actipy's windows (10 s, sd below `health_sd_g` = 15 mg on every axis,
+//! every axis mean below 2 g), so the figures compare with actipy's.
+//!
+//! Pure: no I/O. Cost per sample: a few additions (window sums) and the
+//! calibration of the sample; the refit runs once per still window.
+
+use serde::{Deserialize, Serialize};
+
+use crate::math::V3;
+use crate::params::ParamsError;
+
+/// Number of calibration parameters: offset, gain, offset temperature
+/// coefficient and gain temperature coefficient, per axis.
+pub const NP: usize = 12;
+
+/// Calibration settings (units in the names; `g` is `g0`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct CalibrationModel {
+    /// Window length, s.
+    pub window_s: f64,
+    /// A window is still for the estimator when every axis sd is below this, g.
+    pub still_sd_g: f64,
+    /// A window is still for the health figures when every axis sd is below
+    /// this, g (actipy: 15 mg).
+    pub health_sd_g: f64,
+    /// Every axis mean of a still window is below this, g.
+    pub max_mean_g: f64,
+    /// Prior sd of the offset, g.
+    pub offset_prior_sd_g: f64,
+    /// Prior sd of the gain (around 1).
+    pub gain_prior_sd: f64,
+    /// Prior sd of the offset temperature coefficient, g per degC.
+    pub temp_offset_prior_sd_g_per_c: f64,
+    /// Prior sd of the gain temperature coefficient, per degC.
+    pub temp_gain_prior_sd_per_c: f64,
+    /// Estimate the gain temperature coefficients (else they stay 0).
+    pub temp_gain: bool,
+    /// Reference temperature, degC (default: the first still window's).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub temp_ref_c: Option<f64>,
+    /// A parameter is estimated only while its posterior sd is below this
+    /// fraction of its prior sd.
+    pub observed_sd_ratio: f64,
+    /// Largest weight of one bin, windows.
+    pub bin_weight_cap: f64,
+    /// Orientation cells per unit of each component of the up direction.
+    pub cells_per_unit: f64,
+    /// Temperature bin, degC.
+    pub temp_bin_c: f64,
+    /// Huber threshold of the robust weights, sds.
+    pub robust_k: f64,
+    /// Prior guess of the per-window residual sd, g (pooled with the data's).
+    pub residual_sd_prior_g: f64,
+    /// Weight of that guess, windows' worth of degrees of freedom.
+    pub residual_sd_prior_dof: f64,
+    /// Longest step between samples inside a window, s (a longer one drops
+    /// the window).
+    pub max_step_s: f64,
+    /// Health windows kept for the "after" figure (a reservoir beyond).
+    pub health_windows_max: usize,
+    /// Refit every this many still windows once the first minutes are
+    /// past (and at every new bin).
+    pub refit_every: u64,
+}
+
+impl Default for CalibrationModel {
+    fn default() -> Self {
+        Self {
+            window_s: 10.0,
+            still_sd_g: 0.013,
+            health_sd_g: 0.015,
+            max_mean_g: 2.0,
+            offset_prior_sd_g: 0.1,
+            gain_prior_sd: 0.05,
+            temp_offset_prior_sd_g_per_c: 0.005,
+            temp_gain_prior_sd_per_c: 0.0005,
+            temp_gain: true,
+            temp_ref_c: None,
+            observed_sd_ratio: 0.5,
+            bin_weight_cap: 30.0,
+            cells_per_unit: 4.0,
+            temp_bin_c: 1.0,
+            robust_k: 3.0,
+            residual_sd_prior_g: 0.002,
+            residual_sd_prior_dof: 3.0,
+            max_step_s: 1.0,
+            health_windows_max: 1 << 18,
+            refit_every: 30,
+        }
+    }
+}
+
+fn check(key: &'static str, v: f64, ok: bool, why: &'static str) -> Result<(), ParamsError> {
+    if v.is_finite() && ok {
+        Ok(())
+    } else {
+        Err(ParamsError {
+            key,
+            value: v.to_string(),
+            why,
+        })
+    }
+}
+
+impl CalibrationModel {
+    /// Check every setting; the error names the first bad key.
+    pub fn validate(&self) -> Result<(), ParamsError> {
+        let pos = "must be a finite number > 0";
+        for (k, v) in [
+            ("calibration.window_s", self.window_s),
+            ("calibration.still_sd_g", self.still_sd_g),
+            ("calibration.health_sd_g", self.health_sd_g),
+            ("calibration.max_mean_g", self.max_mean_g),
+            ("calibration.offset_prior_sd_g", self.offset_prior_sd_g),
+            ("calibration.gain_prior_sd", self.gain_prior_sd),
+            (
+                "calibration.temp_offset_prior_sd_g_per_c",
+                self.temp_offset_prior_sd_g_per_c,
+            ),
+            (
+                "calibration.temp_gain_prior_sd_per_c",
+                self.temp_gain_prior_sd_per_c,
+            ),
+            ("calibration.bin_weight_cap", self.bin_weight_cap),
+            ("calibration.cells_per_unit", self.cells_per_unit),
+            ("calibration.temp_bin_c", self.temp_bin_c),
+            ("calibration.robust_k", self.robust_k),
+            ("calibration.residual_sd_prior_g", self.residual_sd_prior_g),
+            ("calibration.max_step_s", self.max_step_s),
+        ] {
+            check(k, v, v > 0.0, pos)?;
+        }
+        check(
+            "calibration.observed_sd_ratio",
+            self.observed_sd_ratio,
+            self.observed_sd_ratio > 0.0 && self.observed_sd_ratio <= 1.0,
+            "must be in (0, 1]",
+        )?;
+        check(
+            "calibration.residual_sd_prior_dof",
+            self.residual_sd_prior_dof,
+            self.residual_sd_prior_dof >= 0.0,
+            "must be a finite number >= 0",
+        )?;
+        if let Some(t) = self.temp_ref_c {
+            check("calibration.temp_ref_c", t, true, "must be finite")?;
+        }
+        Ok(())
+    }
+}
+
+/// One bin of still-window means.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+struct Bin {
+    key: [i32; 4],
+    n: f64,
+    sum_m: V3,
+    /// Sum of the products of the means with the bin's first, xx yy zz xy xz yz.
+    sum_mm: [f64; 6],
+    first: V3,
+    sum_t: f64,
+}
+
+fn outer6(d: V3) -> [f64; 6] {
+    [
+        d[0] * d[0],
+        d[1] * d[1],
+        d[2] * d[2],
+        d[0] * d[1],
+        d[0] * d[2],
+        d[1] * d[2],
+    ]
+}
+
+/// A bin as a point of the fit.
+struct Point {
+    m: V3,
+    dt: f64,
+    w: f64,
+    cov: [f64; 6],
+}
+
+/// The running sums of the current window.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+struct Window {
+    n: u64,
+    t0: f64,
+    t_last: f64,
+    first: V3,
+    d: V3,
+    dd: V3,
+    temp_n: u64,
+    temp: f64,
+    broken: bool,
+}
+
+/// The calibration's state: serialisable, so it is the checkpoint of a
+/// physical sensor (except the health windows, which restart).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct CalibrationState {
+    /// Parameters `[o (m/s^2), s, c (m/s^2/degC), d (1/degC)]`, axis x, y, z each.
+    pub theta: [f64; NP],
+    /// Their sd (prior sd for a parameter not estimated).
+    pub sd: [f64; NP],
+    /// Whether each parameter is estimated (its direction excited).
+    pub observed: [bool; NP],
+    /// Reference temperature, degC (`None` before a window with one).
+    pub temp_ref_c: Option<f64>,
+    /// Windows closed.
+    pub windows: u64,
+    /// Still windows used by the estimator.
+    pub still_windows: u64,
+    /// Windows with an axis sd exactly 0 (idle sleep mode), not used.
+    pub zero_sd_windows: u64,
+    /// Windows that carried a temperature.
+    pub temp_windows: u64,
+    /// Smallest and largest still-window mean per axis, g.
+    pub coverage_g: [[f64; 2]; 3],
+    /// Smallest and largest still-window temperature, degC.
+    pub temp_range_c: Option<[f64; 2]>,
+    /// Per-window residual sd of the last fit, g.
+    pub residual_sd_g: f64,
+    /// Health windows (actipy's definition) seen.
+    pub health_windows: u64,
+    /// Sum over them of `| |m| - 1 g |`, mg.
+    pub health_before_sum_mg: f64,
+    bins: Vec<Bin>,
+    win: Window,
+    /// Health windows kept: mean and temperature (NaN: none).
+    #[serde(skip)]
+    kept: Vec<[f32; 4]>,
+}
+
+/// What a closed window was.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct WindowOutcome {
+    /// Used by the estimator (the parameters were refitted).
+    pub used: bool,
+    /// Counted for the health figures.
+    pub health: bool,
+}
+
+/// The calibration in the units people read (mg, mg/degC), with health.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct CalibrationSummary {
+    /// Calibration error before, mg (mean `| |m| - 1 g |` over health windows).
+    pub error_before_mg: Option<f64>,
+    /// Calibration error after, with the current parameters, mg.
+    pub error_after_mg: Option<f64>,
+    /// Still windows used by the estimator.
+    pub still_windows: u64,
+    /// Health windows (actipy's definition).
+    pub health_windows: u64,
+    /// Windows closed.
+    pub windows: u64,
+    /// Windows with sd exactly 0 on an axis (idle), not used.
+    pub zero_sd_windows: u64,
+    /// Offset per axis, mg.
+    pub offset_mg: V3,
+    /// Its sd, mg.
+    pub offset_mg_sd: V3,
+    /// Gain per axis.
+    pub gain: V3,
+    /// Its sd.
+    pub gain_sd: V3,
+    /// Offset temperature coefficient per axis, mg/degC.
+    pub temp_coeff_mg_per_c: V3,
+    /// Its sd.
+    pub temp_coeff_mg_per_c_sd: V3,
+    /// Gain temperature coefficient per axis, per degC.
+    pub gain_temp_per_c: V3,
+    /// Its sd.
+    pub gain_temp_per_c_sd: V3,
+    /// Whether each parameter is estimated, `[offset, gain, temp_coeff,
+    /// gain_temp]` per axis (false: the prior, not excited by the data).
+    pub observed: [[bool; 3]; 4],
+    /// Sphere coverage: smallest and largest still-window mean per axis, g.
+    pub coverage_g: [[f64; 2]; 3],
+    /// GGIR's condition: every axis seen below -0.3 g and above +0.3 g.
+    pub sphere_populated: bool,
+    /// Reference temperature, degC.
+    pub temp_ref_c: Option<f64>,
+    /// Temperature range of the still windows, degC.
+    pub temp_range_c: Option<[f64; 2]>,
+    /// Per-window residual sd of the fit, mg.
+    pub residual_sd_mg: f64,
+}
+
+/// The online calibration of one physical sensor.
+#[derive(Debug, Clone)]
+pub struct Calibrator {
+    m: CalibrationModel,
+    g0: f64,
+    prior: [f64; NP],
+    prior_sd: [f64; NP],
+    st: CalibrationState,
+    /// Applied coefficients at `cache_t`: offset and 1/gain per axis.
+    cache: (u64, V3, V3),
+    reservoir_seed: u64,
+}
+
+fn prior_of(m: &CalibrationModel, g0: f64) -> ([f64; NP], [f64; NP]) {
+    let mut p = [0.0; NP];
+    let mut sd = [0.0; NP];
+    for k in 0..3 {
+        p[3 + k] = 1.0;
+        sd[k] = m.offset_prior_sd_g * g0;
+        sd[3 + k] = m.gain_prior_sd;
+        sd[6 + k] = m.temp_offset_prior_sd_g_per_c * g0;
+        sd[9 + k] = m.temp_gain_prior_sd_per_c;
+    }
+    (p, sd)
+}
+
+impl Calibrator {
+    /// A calibration at its prior (offset 0, gain 1, no temperature drift),
+    /// `g0` the gravity the filter uses, m/s^2.
+    pub fn new(m: &CalibrationModel, g0: f64) -> Result<Self, ParamsError> {
+        m.validate()?;
+        check("gravity_mps2", g0, g0 > 0.0, "must be a finite number > 0")?;
+        let (prior, prior_sd) = prior_of(m, g0);
+        let st = CalibrationState {
+            theta: prior,
+            sd: prior_sd,
+            observed: [false; NP],
+            temp_ref_c: m.temp_ref_c,
+            windows: 0,
+            still_windows: 0,
+            zero_sd_windows: 0,
+            temp_windows: 0,
+            coverage_g: [[f64::INFINITY, f64::NEG_INFINITY]; 3],
+            temp_range_c: None,
+            residual_sd_g: m.residual_sd_prior_g,
+            health_windows: 0,
+            health_before_sum_mg: 0.0,
+            bins: Vec::new(),
+            win: Window::default(),
+            kept: Vec::new(),
+        };
+        let mut c = Self {
+            m: m.clone(),
+            g0,
+            prior,
+            prior_sd,
+            st,
+            cache: (u64::MAX, [0.0; 3], [1.0; 3]),
+            reservoir_seed: 0x9e37_79b9_7f4a_7c15,
+        };
+        c.cache.0 = u64::MAX - 1;
+        Ok(c)
+    }
+
+    /// The settings.
+    pub fn model(&self) -> &CalibrationModel {
+        &self.m
+    }
+
+    /// The state (checkpoint).
+    pub fn state(&self) -> &CalibrationState {
+        &self.st
+    }
+
+    /// Resume from a checkpoint (a new day, or the sensor on another
+    /// segment): the parameters and their evidence are kept, the window in
+    /// progress is dropped. A broken checkpoint (non-finite values, a gain
+    /// not near 1) is ignored.
+    pub fn set_state(&mut self, mut st: CalibrationState) {
+        let finite = st.theta.iter().chain(st.sd.iter()).all(|v| v.is_finite())
+            && st
+                .bins
+                .iter()
+                .all(|b| b.n.is_finite() && b.n > 0.0 && b.sum_m.iter().all(|v| v.is_finite()));
+        let gains_ok = (3..6).all(|k| (st.theta[k] - 1.0).abs() < 0.5);
+        if !(finite && gains_ok) {
+            return;
+        }
+        st.win = Window::default();
+        st.kept.clear();
+        self.st = st;
+        self.cache.0 = u64::MAX - 1;
+    }
+
+    /// The offset in effect at temperature `temp`, m/s^2 (`o + c dT`).
+    pub fn offset_at(&self, temp: Option<f64>) -> V3 {
+        let dt = self.dt(temp);
+        let th = &self.st.theta;
+        [th[0] + th[6] * dt, th[1] + th[7] * dt, th[2] + th[8] * dt]
+    }
+
+    /// The sd of the offset, m/s^2.
+    pub fn offset_sd(&self) -> V3 {
+        [self.st.sd[0], self.st.sd[1], self.st.sd[2]]
+    }
+
+    #[inline]
+    fn dt(&self, temp: Option<f64>) -> f64 {
+        match (temp, self.st.temp_ref_c) {
+            (Some(t), Some(r)) if t.is_finite() => t - r,
+            _ => 0.0,
+        }
+    }
+
+    /// Calibrated acceleration of one sensor output `y` at temperature
+    /// `temp`, m/s^2.
+    #[inline]
+    pub fn apply(&mut self, y: V3, temp: Option<f64>) -> V3 {
+        let key = match temp {
+            Some(t) if t.is_finite() => t.to_bits(),
+            _ => u64::MAX,
+        };
+        if key != self.cache.0 {
+            let dt = self.dt(temp);
+            let th = &self.st.theta;
+            let mut o = [0.0; 3];
+            let mut inv = [1.0; 3];
+            for k in 0..3 {
+                o[k] = th[k] + th[6 + k] * dt;
+                let g = th[3 + k] + th[9 + k] * dt;
+                inv[k] = if g.abs() > 0.1 { 1.0 / g } else { 1.0 };
+            }
+            self.cache = (key, o, inv);
+        }
+        let (_, o, inv) = &self.cache;
+        [
+            (y[0] - o[0]) * inv[0],
+            (y[1] - o[1]) * inv[1],
+            (y[2] - o[2]) * inv[2],
+        ]
+    }
+
+    /// Add one sample (time s, raw output m/s^2, temperature degC). When it
+    /// closes a window, says what the window was.
+    #[inline]
+    pub fn observe(&mut self, t: f64, y: V3, temp: Option<f64>) -> Option<WindowOutcome> {
+        if !(t.is_finite() && y.iter().all(|v| v.is_finite())) {
+            self.st.win.broken = true;
+            return None;
+        }
+        let mut out = None;
+        let w = &mut self.st.win;
+        if w.n > 0 {
+            let step = t - w.t_last;
+            if !(step > 0.0 && step <= self.m.max_step_s) {
+                // A gap or time going back: this window is not one interval.
+                *w = Window::default();
+            } else if t - w.t0 >= self.m.window_s {
+                let done = std::mem::take(w);
+                out = Some(self.close(done));
+            }
+        }
+        let w = &mut self.st.win;
+        if w.n == 0 {
+            w.t0 = t;
+            w.first = y;
+        }
+        w.n += 1;
+        w.t_last = t;
+        for k in 0..3 {
+            let d = y[k] - w.first[k];
+            w.d[k] += d;
+            w.dd[k] += d * d;
+        }
+        if let Some(tc) = temp.filter(|v| v.is_finite()) {
+            w.temp_n += 1;
+            w.temp += tc;
+        }
+        out
+    }
+
+    fn close(&mut self, w: Window) -> WindowOutcome {
+        self.st.windows += 1;
+        let none = WindowOutcome {
+            used: false,
+            health: false,
+        };
+        if w.broken || w.n < 10 {
+            return none;
+        }
+        let n = w.n as f64;
+        let g0 = self.g0;
+        let mut mean = [0.0; 3];
+        let mut sd = [0.0; 3];
+        for k in 0..3 {
+            let md = w.d[k] / n;
+            mean[k] = w.first[k] + md;
+            let var = (w.dd[k] - n * md * md).max(0.0) / (n - 1.0);
+            sd[k] = var.sqrt();
+        }
+        let temp = (w.temp_n * 2 >= w.n).then(|| w.temp / w.temp_n as f64);
+        let mean_ok = mean.iter().all(|v| v.abs() < self.m.max_mean_g * g0);
+        let health = mean_ok && sd.iter().all(|s| *s < self.m.health_sd_g * g0);
+        if health {
+            self.st.health_windows += 1;
+            let before = ((crate::math::norm(mean) - g0).abs() / g0 * 1000.0).min(1e6);
+            self.st.health_before_sum_mg += before;
+            self.keep(mean, temp);
+        }
+        let zero = sd.contains(&0.0);
+        if zero {
+            self.st.zero_sd_windows += 1;
+        }
+        let used = mean_ok && !zero && sd.iter().all(|s| *s < self.m.still_sd_g * g0);
+        if used {
+            let new_bin = self.add_point(mean, temp);
+            // Refit at every new bin, at every window of the first few
+            // minutes, then every `refit_every` still windows: a bin that
+            // gains one more window moves the fit by little.
+            let k = self.st.still_windows;
+            if new_bin || k <= 60 || k.is_multiple_of(self.m.refit_every.max(1)) {
+                self.refit();
+            }
+        }
+        WindowOutcome { used, health }
+    }
+
+    fn keep(&mut self, mean: V3, temp: Option<f64>) {
+        let v = [
+            mean[0] as f32,
+            mean[1] as f32,
+            mean[2] as f32,
+            temp.map_or(f32::NAN, |t| t as f32),
+        ];
+        let cap = self.m.health_windows_max.max(1);
+        if self.st.kept.len() < cap {
+            self.st.kept.push(v);
+        } else {
+            // Reservoir sampling with a fixed-seed generator: every health
+            // window has the same chance to be kept.
+            self.reservoir_seed ^= self.reservoir_seed << 13;
+            self.reservoir_seed ^= self.reservoir_seed >> 7;
+            self.reservoir_seed ^= self.reservoir_seed << 17;
+            let j = self.reservoir_seed % self.st.health_windows.max(1);
+            if let Some(slot) = self.st.kept.get_mut(j as usize) {
+                *slot = v;
+            }
+        }
+    }
+
+    fn add_point(&mut self, mean: V3, temp: Option<f64>) -> bool {
+        let g0 = self.g0;
+        let st = &mut self.st;
+        st.still_windows += 1;
+        for k in 0..3 {
+            let v = mean[k] / g0;
+            st.coverage_g[k][0] = st.coverage_g[k][0].min(v);
+            st.coverage_g[k][1] = st.coverage_g[k][1].max(v);
+        }
+        if let Some(t) = temp {
+            st.temp_windows += 1;
+            if st.temp_ref_c.is_none() {
+                st.temp_ref_c = Some((t * 10.0).round() / 10.0);
+                self.cache.0 = u64::MAX - 1;
+            }
+            st.temp_range_c = Some(match st.temp_range_c {
+                Some([a, b]) => [a.min(t), b.max(t)],
+                None => [t, t],
+            });
+        }
+        let nm = crate::math::norm(mean).max(1e-9);
+        let c = self.m.cells_per_unit;
+        let key = [
+            (mean[0] / nm * c).round() as i32,
+            (mean[1] / nm * c).round() as i32,
+            (mean[2] / nm * c).round() as i32,
+            match temp {
+                Some(t) => (t / self.m.temp_bin_c).round().clamp(-1e6, 1e6) as i32,
+                None => i32::MIN,
+            },
+        ];
+        let tv = temp.unwrap_or(0.0);
+        match st.bins.iter_mut().find(|b| b.key == key) {
+            Some(b) => {
+                b.n += 1.0;
+                let d = crate::math::sub(mean, b.first);
+                for k in 0..3 {
+                    b.sum_m[k] += d[k];
+                }
+                let o = outer6(d);
+                for k in 0..6 {
+                    b.sum_mm[k] += o[k];
+                }
+                b.sum_t += tv;
+                false
+            }
+            None => {
+                st.bins.push(Bin {
+                    key,
+                    n: 1.0,
+                    sum_m: [0.0; 3],
+                    sum_mm: [0.0; 6],
+                    first: mean,
+                    sum_t: tv,
+                });
+                true
+            }
+        }
+    }
+
+    /// Residual `|a(m)| - g0` and its gradient over the 12 parameters.
+    fn residual(&self, th: &[f64; NP], m: V3, dt: f64) -> (f64, [f64; NP]) {
+        self.residual_spread(th, m, dt, None)
+    }
+
+    /// The same for the mean `m` of a bin whose means scatter with
+    /// covariance `cov` (xx yy zz xy xz yz): the mean of `|a|` over the bin
+    /// is `|a(m)|` plus half the scatter across `a` over `|a|` (second
+    /// order), so a bin of nearby orientations is not biased inwards.
+    fn residual_spread(
+        &self,
+        th: &[f64; NP],
+        m: V3,
+        dt: f64,
+        cov: Option<&[f64; 6]>,
+    ) -> (f64, [f64; NP]) {
+        let mut a = [0.0; 3];
+        let mut inv = [0.0; 3];
+        for k in 0..3 {
+            let g = th[3 + k] + th[9 + k] * dt;
+            inv[k] = 1.0 / g;
+            a[k] = (m[k] - th[k] - th[6 + k] * dt) * inv[k];
+        }
+        let na = crate::math::norm(a).max(1e-9);
+        let mut j = [0.0; NP];
+        for k in 0..3 {
+            let u = a[k] / na;
+            j[k] = -u * inv[k];
+            j[3 + k] = -u * a[k] * inv[k];
+            j[6 + k] = j[k] * dt;
+            j[9 + k] = j[3 + k] * dt;
+        }
+        let mut spread = 0.0;
+        if let Some(c) = cov {
+            // Covariance of a: D^-1 C D^-1; its part across u.
+            let u = [a[0] / na, a[1] / na, a[2] / na];
+            let ca = |i: usize, j: usize| -> f64 {
+                let v = match (i.min(j), i.max(j)) {
+                    (0, 0) => c[0],
+                    (1, 1) => c[1],
+                    (2, 2) => c[2],
+                    (0, 1) => c[3],
+                    (0, 2) => c[4],
+                    _ => c[5],
+                };
+                v * inv[i] * inv[j]
+            };
+            let tr = ca(0, 0) + ca(1, 1) + ca(2, 2);
+            let mut uau = 0.0;
+            for i in 0..3 {
+                for jj in 0..3 {
+                    uau += u[i] * ca(i, jj) * u[jj];
+                }
+            }
+            spread = ((tr - uau) / (2.0 * na)).max(0.0);
+        }
+        (na + spread - self.g0, j)
+    }
+
+    fn bin_points(&self) -> Vec<Point> {
+        let has_t = self.st.temp_ref_c.is_some();
+        self.st
+            .bins
+            .iter()
+            .map(|b| {
+                let d = [b.sum_m[0] / b.n, b.sum_m[1] / b.n, b.sum_m[2] / b.n];
+                let m = crate::math::add(b.first, d);
+                let o = outer6(d);
+                let mut cov = [0.0; 6];
+                for k in 0..6 {
+                    cov[k] = (b.sum_mm[k] / b.n - o[k]).max(if k < 3 { 0.0 } else { f64::MIN });
+                }
+                let dt = if has_t && b.key[3] != i32::MIN {
+                    self.dt(Some(b.sum_t / b.n))
+                } else {
+                    0.0
+                };
+                Point {
+                    m,
+                    dt,
+                    w: b.n.min(self.m.bin_weight_cap),
+                    cov,
+                }
+            })
+            .collect()
+    }
+
+    /// Normal equations at `th` over `active`: information (with the prior)
+    /// and the gradient; also the weighted residual sum of squares and the
+    /// weight sum.
+    fn normal(
+        &self,
+        pts: &[Point],
+        th: &[f64; NP],
+        active: &[usize],
+        sigma2: f64,
+        robust: bool,
+    ) -> (Vec<f64>, Vec<f64>, f64) {
+        let p = active.len();
+        let mut h = vec![0.0; p * p];
+        let mut g = vec![0.0; p];
+        let mut rss = 0.0;
+        let sigma = sigma2.sqrt();
+        for pt in pts {
+            let w0 = pt.w;
+            let (r, j) = self.residual_spread(th, pt.m, pt.dt, Some(&pt.cov));
+            let mut w = w0;
+            if robust {
+                let z = (r * w0.sqrt() / sigma).abs();
+                if z > self.m.robust_k {
+                    w *= self.m.robust_k / z;
+                }
+            }
+            rss += w0 * r * r;
+            let w = w / sigma2;
+            for (a, &ia) in active.iter().enumerate() {
+                let ja = j[ia] * w;
+                g[a] += ja * r;
+                for (b, &ib) in active.iter().enumerate().take(a + 1) {
+                    h[a * p + b] += ja * j[ib];
+                }
+            }
+        }
+        for a in 0..p {
+            for b in 0..a {
+                h[b * p + a] = h[a * p + b];
+            }
+            let ia = active[a];
+            let ps = self.prior_sd[ia];
+            h[a * p + a] += 1.0 / (ps * ps);
+            g[a] += (th[ia] - self.prior[ia]) / (ps * ps);
+        }
+        (h, g, rss)
+    }
+
+    fn sigma2(&self, rss: f64, n_pts: usize, p: usize) -> f64 {
+        let s0 = self.m.residual_sd_prior_g * self.g0;
+        let dof0 = self.m.residual_sd_prior_dof;
+        let dof = n_pts.saturating_sub(p) as f64;
+        let v = (rss + dof0 * s0 * s0) / (dof + dof0).max(1e-9);
+        v.max(1e-12)
+    }
+
+    /// Refit all parameters from the bins (Gauss-Newton, robust weights,
+    /// observability-aware admission).
+    fn refit(&mut self) {
+        let pts = self.bin_points();
+        if pts.is_empty() {
+            return;
+        }
+        let temp_ok = self.st.temp_ref_c.is_some() && self.st.temp_windows > 0;
+        let mut candidates: Vec<usize> = (0..6).collect();
+        if temp_ok {
+            candidates.extend(6..9);
+            if self.m.temp_gain {
+                candidates.extend(9..12);
+            }
+        }
+        let mut th = self.st.theta;
+        let mut active: Vec<usize> = (0..NP).filter(|&i| self.st.observed[i]).collect();
+        active.retain(|i| candidates.contains(i));
+        if active.is_empty() {
+            active = vec![0, 1, 2];
+        }
+        let mut sigma2 = {
+            let s = self.st.residual_sd_g * self.g0;
+            (s * s).max(1e-12)
+        };
+        for round in 0..2 {
+            for _ in 0..4 {
+                let (h, g, rss) = self.normal(&pts, &th, &active, sigma2, true);
+                let Some(step) = solve(&h, &g, active.len()) else {
+                    break;
+                };
+                let mut big = 0.0f64;
+                for (a, &i) in active.iter().enumerate() {
+                    let s = step[a].clamp(-self.prior_sd[i], self.prior_sd[i]);
+                    th[i] -= s;
+                    big = big.max((s / self.prior_sd[i]).abs());
+                }
+                let _ = rss;
+                let (_, _, rss) = self.normal(&pts, &th, &active, sigma2, false);
+                sigma2 = self.sigma2(rss, pts.len(), active.len());
+                if big < 1e-6 {
+                    break;
+                }
+            }
+            if round == 1 {
+                break;
+            }
+            // Admission, in priority order, at this linearisation.
+            let mut adm: Vec<usize> = Vec::new();
+            for &c in &candidates {
+                let mut cand = adm.clone();
+                cand.push(c);
+                let (h, _, _) = self.normal(&pts, &th, &cand, sigma2, false);
+                let Some(var) = diag_inverse(&h, cand.len()) else {
+                    continue;
+                };
+                let ok = cand
+                    .iter()
+                    .enumerate()
+                    .all(|(a, &i)| var[a].sqrt() < self.m.observed_sd_ratio * self.prior_sd[i]);
+                if ok {
+                    adm = cand;
+                }
+            }
+            let changed = adm != active;
+            for i in 0..NP {
+                if !adm.contains(&i) {
+                    th[i] = self.prior[i];
+                }
+            }
+            active = adm;
+            if active.is_empty() || !changed {
+                break;
+            }
+        }
+        let mut sd = self.prior_sd;
+        let mut observed = [false; NP];
+        if !active.is_empty() {
+            let (h, _, rss) = self.normal(&pts, &th, &active, sigma2, false);
+            sigma2 = self.sigma2(rss, pts.len(), active.len());
+            let (h2, _, _) = self.normal(&pts, &th, &active, sigma2, false);
+            let _ = h;
+            if let Some(var) = diag_inverse(&h2, active.len()) {
+                for (a, &i) in active.iter().enumerate() {
+                    sd[i] = var[a].max(0.0).sqrt();
+                    observed[i] = true;
+                }
+            }
+        }
+        if th.iter().all(|v| v.is_finite()) && (3..6).all(|k| (th[k] - 1.0).abs() < 0.5) {
+            self.st.theta = th;
+            self.st.sd = sd;
+            self.st.observed = observed;
+            self.st.residual_sd_g = sigma2.sqrt() / self.g0;
+            self.cache.0 = u64::MAX - 1;
+        }
+    }
+
+    /// Calibration error after, mg, over the kept health windows with the
+    /// current parameters (`None` before one).
+    pub fn error_after_mg(&self) -> Option<f64> {
+        if self.st.kept.is_empty() {
+            return None;
+        }
+        let th = &self.st.theta;
+        let mut s = 0.0;
+        for v in &self.st.kept {
+            let m = [f64::from(v[0]), f64::from(v[1]), f64::from(v[2])];
+            let temp = (!v[3].is_nan()).then(|| f64::from(v[3]));
+            let (r, _) = self.residual(th, m, self.dt(temp));
+            s += (r.abs() / self.g0 * 1000.0).min(1e6);
+        }
+        Some(s / self.st.kept.len() as f64)
+    }
+
+    /// Calibration error before, mg (`None` before a health window).
+    pub fn error_before_mg(&self) -> Option<f64> {
+        (self.st.health_windows > 0)
+            .then(|| self.st.health_before_sum_mg / self.st.health_windows as f64)
+    }
+
+    /// Parameters, sds, health and coverage in mg and g.
+    pub fn summary(&self) -> CalibrationSummary {
+        let g0 = self.g0;
+        let th = &self.st.theta;
+        let sd = &self.st.sd;
+        let pick = |base: usize, f: f64| [th[base] * f, th[base + 1] * f, th[base + 2] * f];
+        let pick_sd = |base: usize, f: f64| [sd[base] * f, sd[base + 1] * f, sd[base + 2] * f];
+        let mg = 1000.0 / g0;
+        let ob = &self.st.observed;
+        let obs = |b: usize| [ob[b], ob[b + 1], ob[b + 2]];
+        let cov = self.st.coverage_g.map(|[a, b]| {
+            if a.is_finite() && b.is_finite() {
+                [a, b]
+            } else {
+                [0.0, 0.0]
+            }
+        });
+        CalibrationSummary {
+            error_before_mg: self.error_before_mg(),
+            error_after_mg: self.error_after_mg(),
+            still_windows: self.st.still_windows,
+            health_windows: self.st.health_windows,
+            windows: self.st.windows,
+            zero_sd_windows: self.st.zero_sd_windows,
+            offset_mg: pick(0, mg),
+            offset_mg_sd: pick_sd(0, mg),
+            gain: pick(3, 1.0),
+            gain_sd: pick_sd(3, 1.0),
+            temp_coeff_mg_per_c: pick(6, mg),
+            temp_coeff_mg_per_c_sd: pick_sd(6, mg),
+            gain_temp_per_c: pick(9, 1.0),
+            gain_temp_per_c_sd: pick_sd(9, 1.0),
+            observed: [obs(0), obs(3), obs(6), obs(9)],
+            coverage_g: cov,
+            sphere_populated: cov.iter().all(|[a, b]| *a < -0.3 && *b > 0.3),
+            temp_ref_c: self.st.temp_ref_c,
+            temp_range_c: self.st.temp_range_c,
+            residual_sd_mg: self.st.residual_sd_g * 1000.0,
+        }
+    }
+}
+
+/// The inclination filter fed calibrated acceleration: the calibration
+/// learns from the raw output, the filter runs on `a = (y - o - c dT) /
+/// (s + d dT)`, and its own offset estimator tracks only what the
+/// calibration has not explained (a residual, small once the calibration
+/// is observed). The estimate's offset is the whole offset in the sensor's
+/// units, `o + c dT + (s + d dT) b_residual`, with the sd of both.
+#[derive(Debug, Clone)]
+pub struct CalibratedKalman {
+    /// The calibration.
+    pub cal: Calibrator,
+    /// The inclination filter.
+    pub kalman: crate::Kalman,
+    saturation: f64,
+}
+
+impl CalibratedKalman {
+    /// The filter of `params` at `fs` Hz with the calibration of `model`.
+    pub fn new(
+        params: &crate::Params,
+        fs: f64,
+        model: &CalibrationModel,
+    ) -> Result<Self, ParamsError> {
+        Ok(Self {
+            cal: Calibrator::new(model, params.gravity_mps2)?,
+            kalman: crate::Kalman::new(params, fs)?,
+            saturation: params.saturation_mps2.unwrap_or(f64::INFINITY),
+        })
+    }
+
+    /// One sample (with its temperature, degC, when the device gives one)
+    /// in, one estimate out.
+    #[inline]
+    pub fn step(&mut self, s: &crate::Sample, temp: Option<f64>) -> crate::Estimate {
+        self.cal.observe(s.t, s.acc, temp);
+        let y = s.acc;
+        // A saturated or broken sample goes in as it came: the filter flags it.
+        let raw = !crate::math::is_finite3(y)
+            || y[0].abs() >= self.saturation
+            || y[1].abs() >= self.saturation
+            || y[2].abs() >= self.saturation;
+        let acc = if raw { y } else { self.cal.apply(y, temp) };
+        let mut e = self.kalman.step(&crate::Sample { acc, ..*s });
+        let o = self.cal.offset_at(temp);
+        let osd = self.cal.offset_sd();
+        let th = &self.cal.state().theta;
+        let dt = self.cal.dt(temp);
+        for k in 0..3 {
+            let g = th[3 + k] + th[9 + k] * dt;
+            e.offset[k] = o[k] + g * e.offset[k];
+            let r = g * e.offset_sd[k];
+            e.offset_sd[k] = (osd[k] * osd[k] + r * r).sqrt();
+        }
+        e
+    }
+}
+
+/// Cholesky factor of the `p x p` symmetric positive definite `h`.
+fn cholesky(h: &[f64], p: usize) -> Option<Vec<f64>> {
+    let mut l = vec![0.0; p * p];
+    for i in 0..p {
+        for j in 0..=i {
+            let mut s = h[i * p + j];
+            for k in 0..j {
+                s -= l[i * p + k] * l[j * p + k];
+            }
+            if i == j {
+                if !(s > 0.0 && s.is_finite()) {
+                    return None;
+                }
+                l[i * p + i] = s.sqrt();
+            } else {
+                l[i * p + j] = s / l[j * p + j];
+            }
+        }
+    }
+    Some(l)
+}
+
+fn chol_solve(l: &[f64], b: &[f64], p: usize) -> Vec<f64> {
+    let mut y = b.to_vec();
+    for i in 0..p {
+        let mut s = y[i];
+        for k in 0..i {
+            s -= l[i * p + k] * y[k];
+        }
+        y[i] = s / l[i * p + i];
+    }
+    for i in (0..p).rev() {
+        let mut s = y[i];
+        for k in i + 1..p {
+            s -= l[k * p + i] * y[k];
+        }
+        y[i] = s / l[i * p + i];
+    }
+    y
+}
+
+fn solve(h: &[f64], g: &[f64], p: usize) -> Option<Vec<f64>> {
+    let l = cholesky(h, p)?;
+    Some(chol_solve(&l, g, p))
+}
+
+/// The diagonal of `h^-1`.
+fn diag_inverse(h: &[f64], p: usize) -> Option<Vec<f64>> {
+    let l = cholesky(h, p)?;
+    let mut d = vec![0.0; p];
+    let mut e = vec![0.0; p];
+    for i in 0..p {
+        e.iter_mut().for_each(|v| *v = 0.0);
+        e[i] = 1.0;
+        d[i] = chol_solve(&l, &e, p)[i];
+    }
+    Some(d)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A tiny deterministic generator for the tests.
+    struct Lcg(u64);
+    impl Lcg {
+        fn uniform(&mut self) -> f64 {
+            self.0 = self
+                .0
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            ((self.0 >> 11) as f64 + 0.5) / (1u64 << 53) as f64
+        }
+        fn normal(&mut self) -> f64 {
+            let u = self.uniform();
+            let v = self.uniform();
+            (-2.0 * u.ln()).sqrt() * (2.0 * std::f64::consts::PI * v).cos()
+        }
+    }
+
+    const G0: f64 = 9.81;
+
+    /// Still postures in random orientations, 60 s each, at `temps`:
+    /// the sensor with offset `o`, gain `s`, temperature terms `c`, `d`.
+    fn feed(
+        cal: &mut Calibrator,
+        rng: &mut Lcg,
+        truth: &[f64; NP],
+        postures: usize,
+        temp: &dyn Fn(usize) -> Option<f64>,
+        orient: &dyn Fn(&mut Lcg) -> V3,
+    ) {
+        let fs = 50.0;
+        let mut t = 0.0;
+        for p in 0..postures {
+            let up = orient(rng);
+            let tc = temp(p);
+            let dt = match (tc, truth_ref()) {
+                (Some(a), r) => a - r,
+                _ => 0.0,
+            };
+            for _ in 0..(60.0 * fs) as usize {
+                let mut y = [0.0; 3];
+                for k in 0..3 {
+                    let g = truth[3 + k] + truth[9 + k] * dt;
+                    y[k] = g * G0 * up[k] + truth[k] + truth[6 + k] * dt + 0.02 * rng.normal();
+                }
+                cal.observe(t, y, tc);
+                t += 1.0 / fs;
+            }
+            // Movement between postures: not still.
+            for i in 0..(5.0 * fs) as usize {
+                let y = [G0 + 3.0 * (i as f64).sin(), 2.0, 0.0];
+                cal.observe(t, y, tc);
+                t += 1.0 / fs;
+            }
+        }
+    }
+
+    fn truth_ref() -> f64 {
+        25.0
+    }
+
+    fn sphere(rng: &mut Lcg) -> V3 {
+        let v = [rng.normal(), rng.normal(), rng.normal()];
+        let n = crate::math::norm(v);
+        [v[0] / n, v[1] / n, v[2] / n]
+    }
+
+    fn truth() -> [f64; NP] {
+        [
+            0.3, -0.45, 0.2, 1.015, 0.985, 1.01, 0.004, -0.006, 0.003, 1e-4, -2e-4, 1.5e-4,
+        ]
+    }
+
+    #[test]
+    fn recovers_every_parameter_within_its_sd_on_the_sphere_with_temperature() {
+        let m = CalibrationModel {
+            temp_ref_c: Some(truth_ref()),
+            ..CalibrationModel::default()
+        };
+        let mut cal = Calibrator::new(&m, G0).expect("calibrator");
+        let mut rng = Lcg(7);
+        let tr = truth();
+        feed(
+            &mut cal,
+            &mut rng,
+            &tr,
+            400,
+            &|p| Some(20.0 + 10.0 * ((p as f64) * 0.05).sin()),
+            &sphere,
+        );
+        let st = cal.state();
+        for i in 0..NP {
+            assert!(st.observed[i], "parameter {i} not observed");
+            let z = (st.theta[i] - tr[i]) / st.sd[i];
+            assert!(
+                z.abs() < 3.5,
+                "parameter {i}: {} vs {} sd {}",
+                st.theta[i],
+                tr[i],
+                st.sd[i]
+            );
+        }
+        let s = cal.summary();
+        let after = s.error_after_mg.expect("after");
+        let before = s.error_before_mg.expect("before");
+        assert!(before > 10.0, "{before}");
+        assert!(after < 2.0, "{after}");
+        assert!(s.sphere_populated);
+    }
+
+    #[test]
+    fn without_temperature_the_temperature_terms_keep_their_prior() {
+        let mut cal = Calibrator::new(&CalibrationModel::default(), G0).expect("calibrator");
+        let mut rng = Lcg(3);
+        let mut tr = truth();
+        for k in 6..12 {
+            tr[k] = 0.0;
+        }
+        feed(&mut cal, &mut rng, &tr, 200, &|_| None, &sphere);
+        let st = cal.state();
+        for i in 0..6 {
+            assert!(st.observed[i], "{i}");
+            assert!(((st.theta[i] - tr[i]) / st.sd[i]).abs() < 3.5, "{i}");
+        }
+        for i in 6..12 {
+            assert!(!st.observed[i]);
+            assert_eq!(st.theta[i], 0.0);
+            assert_eq!(st.sd[i], cal.prior_sd[i]);
+        }
+    }
+
+    #[test]
+    fn a_sensor_that_never_turns_over_keeps_the_unexcited_gains_at_their_prior() {
+        // A thigh-like sensor: x always near +1 g (within 40 degrees).
+        let mut cal = Calibrator::new(&CalibrationModel::default(), G0).expect("calibrator");
+        let mut rng = Lcg(11);
+        let mut tr = truth();
+        for k in 6..12 {
+            tr[k] = 0.0;
+        }
+        let cone = |r: &mut Lcg| {
+            let a = 0.7 * r.uniform();
+            let b = 2.0 * std::f64::consts::PI * r.uniform();
+            [a.cos(), a.sin() * b.cos(), a.sin() * b.sin()]
+        };
+        feed(&mut cal, &mut rng, &tr, 200, &|_| None, &cone);
+        let s = cal.summary();
+        assert!(!s.sphere_populated);
+        // x's offset and gain are nearly confounded (x only near +1 g):
+        // what is estimated is within its sd, the rest keeps its prior.
+        let st = cal.state();
+        for i in 0..NP {
+            if st.observed[i] {
+                assert!(
+                    ((st.theta[i] - tr[i]) / st.sd[i]).abs() < 3.5,
+                    "{i}: {} vs {} sd {}",
+                    st.theta[i],
+                    tr[i],
+                    st.sd[i]
+                );
+            } else {
+                assert_eq!(st.theta[i], cal.prior[i]);
+            }
+        }
+        // The calibrated norm is right where the sensor goes.
+        assert!(s.error_after_mg.expect("after") < 3.0, "{s:?}");
+    }
+
+    #[test]
+    fn idle_windows_with_zero_sd_are_not_used() {
+        let mut cal = Calibrator::new(&CalibrationModel::default(), G0).expect("calibrator");
+        for i in 0..(10 * 50 * 30) {
+            cal.observe(i as f64 / 50.0, [G0 * 1.02, 0.0, 0.0], None);
+        }
+        let st = cal.state();
+        assert!(st.zero_sd_windows >= 28);
+        assert_eq!(st.still_windows, 0);
+        assert_eq!(st.theta, cal.prior);
+        // They are health windows all the same (actipy counts them).
+        assert!(st.health_windows >= 28);
+    }
+
+    #[test]
+    fn checkpoint_round_trips_and_resumes() {
+        let mut cal = Calibrator::new(&CalibrationModel::default(), G0).expect("calibrator");
+        let mut rng = Lcg(5);
+        let mut tr = truth();
+        for k in 6..12 {
+            tr[k] = 0.0;
+        }
+        feed(&mut cal, &mut rng, &tr, 60, &|_| None, &sphere);
+        let json = serde_json::to_string(cal.state()).expect("json");
+        let back: CalibrationState = serde_json::from_str(&json).expect("back");
+        let mut other = Calibrator::new(&CalibrationModel::default(), G0).expect("calibrator");
+        other.set_state(back);
+        assert_eq!(other.state().theta, cal.state().theta);
+        assert_eq!(
+            other.apply([1.0, 2.0, 3.0], None),
+            cal.apply([1.0, 2.0, 3.0], None)
+        );
+        // A broken one is ignored.
+        let mut bad = cal.state().clone();
+        bad.theta[3] = f64::NAN;
+        let mut fresh = Calibrator::new(&CalibrationModel::default(), G0).expect("calibrator");
+        fresh.set_state(bad);
+        assert_eq!(fresh.state().theta, fresh.prior);
+    }
+}
