@@ -116,6 +116,58 @@ pub struct SimConfig {
     /// Daily life: clock time at t = 0, hours (night 23:00-07:00 is spent
     /// lying, with posture changes; only matters for recordings over ~14 h).
     pub start_hour: f64,
+    /// Accelerometer gain error per axis (0.02: the axis reads 2 % too
+    /// much): `y = (1 + gain + gain_per_c dT) (a + g0 up) + offset + ...`.
+    #[serde(with = "vec3_str", skip_serializing_if = "is_zero3")]
+    pub gain: [f64; 3],
+    /// Offset temperature drift per axis, m/s^2 per degC of `dT = T - temp_ref`.
+    #[serde(with = "vec3_str", skip_serializing_if = "is_zero3")]
+    pub offset_per_c: [f64; 3],
+    /// Gain temperature drift per axis, per degC.
+    #[serde(with = "vec3_str", skip_serializing_if = "is_zero3")]
+    pub gain_per_c: [f64; 3],
+    /// Simulate and record a temperature (a `temp_c` column): `T(t) =
+    /// temp_mean + temp_amp sin(2 pi t / temp_period)`, deterministic.
+    #[serde(skip_serializing_if = "is_false")]
+    pub temp: bool,
+    /// Reference temperature of the gain and offset, degC.
+    #[serde(skip_serializing_if = "is_default_temp_ref")]
+    pub temp_ref: f64,
+    /// Mean temperature, degC.
+    #[serde(skip_serializing_if = "is_default_temp_mean")]
+    pub temp_mean: f64,
+    /// Amplitude of the temperature cycle, degC.
+    #[serde(skip_serializing_if = "is_default_temp_amp")]
+    pub temp_amp: f64,
+    /// Period of the temperature cycle, s.
+    #[serde(skip_serializing_if = "is_default_temp_period")]
+    pub temp_period: f64,
+}
+
+fn is_zero3(v: &[f64; 3]) -> bool {
+    v.iter().all(|x| *x == 0.0)
+}
+
+fn is_false(b: &bool) -> bool {
+    !*b
+}
+
+const TEMP_REF: f64 = 25.0;
+const TEMP_MEAN: f64 = 25.0;
+const TEMP_AMP: f64 = 5.0;
+const TEMP_PERIOD: f64 = 86_400.0;
+
+fn is_default_temp_ref(v: &f64) -> bool {
+    *v == TEMP_REF
+}
+fn is_default_temp_mean(v: &f64) -> bool {
+    *v == TEMP_MEAN
+}
+fn is_default_temp_amp(v: &f64) -> bool {
+    *v == TEMP_AMP
+}
+fn is_default_temp_period(v: &f64) -> bool {
+    *v == TEMP_PERIOD
 }
 
 impl Default for SimConfig {
@@ -145,6 +197,14 @@ impl Default for SimConfig {
             g0: 9.81,
             sway: 1.0,
             start_hour: 9.0,
+            gain: [0.0; 3],
+            offset_per_c: [0.0; 3],
+            gain_per_c: [0.0; 3],
+            temp: false,
+            temp_ref: TEMP_REF,
+            temp_mean: TEMP_MEAN,
+            temp_amp: TEMP_AMP,
+            temp_period: TEMP_PERIOD,
         }
     }
 }
@@ -221,6 +281,8 @@ impl SimConfig {
             ("offset", self.offset),
             ("drift", self.drift),
             ("gyro_bias", self.gyro_bias),
+            ("offset_per_c", self.offset_per_c),
+            ("gain_per_c", self.gain_per_c),
         ] {
             for x in v {
                 finite(f, x)?;
@@ -250,6 +312,16 @@ impl SimConfig {
         if self.sway > 10.0 {
             return Err(invalid("sway", "must be <= 10"));
         }
+        for x in self.gain {
+            finite("gain", x)?;
+            if x.abs() > 0.5 {
+                return Err(invalid("gain", "must be within +-0.5"));
+            }
+        }
+        finite("temp_ref", self.temp_ref)?;
+        finite("temp_mean", self.temp_mean)?;
+        non_negative("temp_amp", self.temp_amp)?;
+        positive("temp_period", self.temp_period)?;
         finite("start_hour", self.start_hour)?;
         if !(0.0..24.0).contains(&self.start_hour) {
             return Err(invalid("start_hour", "must be in [0, 24)"));

@@ -42,6 +42,8 @@ pub struct SimRow {
     pub ang_vel: [f64; 3],
     /// Some axis of `acc` was clipped at ±sat.
     pub saturated: bool,
+    /// Temperature, degC, when the trial simulates one (`temp`).
+    pub temp_c: Option<f64>,
 }
 
 /// Derived statistics of the recorded samples (the meta file's fields).
@@ -256,6 +258,31 @@ impl Simulation {
         self.gap_idx < self.gaps.len() && self.gaps[self.gap_idx].0 <= t
     }
 
+    /// Temperature at `t`, degC (`None` unless the trial simulates one).
+    pub fn temperature_at(&self, t: f64) -> Option<f64> {
+        let c = &self.cfg;
+        c.temp.then(|| {
+            c.temp_mean + c.temp_amp * (2.0 * std::f64::consts::PI * t / c.temp_period).sin()
+        })
+    }
+
+    /// The offset (with its temperature drift) and the specific force `f`
+    /// seen through the gain (with its drift); both as they are when the
+    /// trial has no gain or temperature errors.
+    fn sensor_errors(&self, t: f64, temp_c: Option<f64>, f: [f64; 3]) -> ([f64; 3], [f64; 3]) {
+        let c = &self.cfg;
+        let mut b = self.offset_at(t);
+        let dt = temp_c.map_or(0.0, |v| v - c.temp_ref);
+        if c.offset_per_c != [0.0; 3] {
+            b = add(b, scale(c.offset_per_c, dt));
+        }
+        if c.gain == [0.0; 3] && c.gain_per_c == [0.0; 3] {
+            return (b, f);
+        }
+        let g = |k: usize| 1.0 + c.gain[k] + c.gain_per_c[k] * dt;
+        (b, [g(0) * f[0], g(1) * f[1], g(2) * f[2]])
+    }
+
     fn offset_at(&self, t: f64) -> [f64; 3] {
         let c = &self.cfg;
         let e = 1.0 - (-t / c.drift_tau).exp();
@@ -293,10 +320,11 @@ impl Iterator for Simulation {
             let up = mul_v(&self.r_mis, kin.seg.r[2]);
             let free = to_sensor(kin.acc);
             let w = to_sensor(kin.seg.w);
-            let b = self.offset_at(t);
+            let temp_c = self.temperature_at(t);
+            let (b, f) = self.sensor_errors(t, temp_c, add(free, scale(up, self.cfg.g0)));
             let c = &self.cfg;
             let r = &mut self.noise_rng;
-            let mut y = add(add(free, scale(up, c.g0)), b);
+            let mut y = add(f, b);
             if c.noise > 0.0 {
                 y = add(
                     y,
@@ -347,6 +375,7 @@ impl Iterator for Simulation {
                 free_acc: free,
                 ang_vel: w,
                 saturated,
+                temp_c,
             });
         }
     }

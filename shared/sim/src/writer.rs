@@ -70,6 +70,7 @@ pub struct SimWriter<R: Write, T: Write> {
     up_dec: usize,
     off_dec: usize,
     gyro: bool,
+    temp: bool,
     buf: Vec<u8>,
 }
 
@@ -79,10 +80,14 @@ impl<R: Write, T: Write> SimWriter<R, T> {
     pub fn new(cfg: &SimConfig, mut rec: R, mut truth: T) -> Result<Self, SimError> {
         let gyro = cfg.gyro;
         if gyro {
-            rec.write_all(b"t,ax,ay,az,wx,wy,wz\n")?;
+            rec.write_all(b"t,ax,ay,az,wx,wy,wz")?;
         } else {
-            rec.write_all(b"t,ax,ay,az\n")?;
+            rec.write_all(b"t,ax,ay,az")?;
         }
+        if cfg.temp {
+            rec.write_all(b",temp_c")?;
+        }
+        rec.write_all(b"\n")?;
         truth.write_all(b"t,upx,upy,upz,bx,by,bz\n")?;
         Ok(SimWriter {
             rec,
@@ -92,6 +97,7 @@ impl<R: Write, T: Write> SimWriter<R, T> {
             up_dec: cfg.truth_decimals as usize,
             off_dec: cfg.offset_decimals(),
             gyro,
+            temp: cfg.temp,
             buf: Vec::with_capacity(160),
         })
     }
@@ -111,6 +117,10 @@ impl<R: Write, T: Write> SimWriter<R, T> {
                 b.push(b',');
                 push_fixed(b, v, self.dec);
             }
+        }
+        if self.temp {
+            b.push(b',');
+            push_fixed(b, row.temp_c.unwrap_or(f64::NAN), 3);
         }
         b.push(b'\n');
         self.rec.write_all(b)?;

@@ -567,3 +567,49 @@ fn a_day_at_100_hz() {
         meta.stats.rms_free_acc
     );
 }
+
+#[test]
+fn gain_and_temperature_errors_follow_their_model_and_default_to_none() {
+    let base = SimConfig {
+        noise: 0.0,
+        sway: 0.0,
+        offset: [0.3, -0.2, 0.1],
+        ..adl(600.0, 4)
+    };
+    let cal = SimConfig {
+        gain: [0.02, -0.015, 0.01],
+        offset_per_c: [0.004, -0.003, 0.002],
+        gain_per_c: [1e-4, -2e-4, 5e-5],
+        temp: true,
+        temp_amp: 8.0,
+        temp_period: 300.0,
+        ..base.clone()
+    };
+    let a = rows(&base);
+    let b = rows(&cal);
+    assert_eq!(a.len(), b.len());
+    for (x, y) in a.iter().zip(&b) {
+        assert!(x.temp_c.is_none());
+        let t = y.temp_c.expect("temperature");
+        let want = 25.0 + 8.0 * (2.0 * std::f64::consts::PI * x.sample.t / 300.0).sin();
+        assert!((t - want).abs() < 1e-12);
+        let dt = t - 25.0;
+        for k in 0..3 {
+            let f = x.sample.acc[k] - x.offset[k];
+            let g = 1.0 + cal.gain[k] + cal.gain_per_c[k] * dt;
+            let off = x.offset[k] + cal.offset_per_c[k] * dt;
+            assert!((y.offset[k] - off).abs() < 1e-12);
+            assert!((y.sample.acc[k] - (g * f + off)).abs() < 1e-9);
+        }
+    }
+    // The new settings do not appear in the meta of a trial without them.
+    let (_, _, meta) = bytes(&base);
+    let text = String::from_utf8(meta).expect("utf8");
+    assert!(!text.contains("gain") && !text.contains("temp"), "{text}");
+    let (rec, _, meta) = bytes(&SimConfig { dur: 5.0, ..cal });
+    let rec = String::from_utf8(rec).expect("utf8");
+    assert!(rec.starts_with("t,ax,ay,az,temp_c\n"));
+    let back: SimMeta = serde_json::from_slice(&meta).expect("meta");
+    assert_eq!(back.config.gain, [0.02, -0.015, 0.01]);
+    assert!(back.config.temp);
+}

@@ -105,6 +105,30 @@ pub struct SimulateArgs {
     /// Gyroscope bias x,y,z, rad/s.
     #[arg(long, value_parser = vec3, allow_hyphen_values = true)]
     gyro_bias: Option<[f64; 3]>,
+    /// Accelerometer gain error x,y,z (0.02: the axis reads 2 % too much).
+    #[arg(long, value_parser = vec3, allow_hyphen_values = true)]
+    gain: Option<[f64; 3]>,
+    /// Offset temperature drift x,y,z, m/s^2 per degC.
+    #[arg(long, value_parser = vec3, allow_hyphen_values = true)]
+    offset_per_c: Option<[f64; 3]>,
+    /// Gain temperature drift x,y,z, per degC.
+    #[arg(long, value_parser = vec3, allow_hyphen_values = true)]
+    gain_per_c: Option<[f64; 3]>,
+    /// Simulate and record a temperature (column temp_c).
+    #[arg(long)]
+    temp: bool,
+    /// Reference temperature of gain and offset, degC (default 25).
+    #[arg(long, allow_hyphen_values = true)]
+    temp_ref: Option<f64>,
+    /// Mean temperature, degC (default 25).
+    #[arg(long, allow_hyphen_values = true)]
+    temp_mean: Option<f64>,
+    /// Temperature cycle amplitude, degC (default 5).
+    #[arg(long)]
+    temp_amp: Option<f64>,
+    /// Temperature cycle period, s (default 86400).
+    #[arg(long)]
+    temp_period: Option<f64>,
 }
 
 /// Run `incline simulate`.
@@ -142,8 +166,18 @@ pub fn run(a: &SimulateArgs) -> Result<()> {
     set!(dropout_max, a.dropout_max);
     set!(gyro_noise, a.gyro_noise);
     set!(gyro_bias, a.gyro_bias);
+    set!(gain, a.gain);
+    set!(offset_per_c, a.offset_per_c);
+    set!(gain_per_c, a.gain_per_c);
+    set!(temp_ref, a.temp_ref);
+    set!(temp_mean, a.temp_mean);
+    set!(temp_amp, a.temp_amp);
+    set!(temp_period, a.temp_period);
     if a.gyro {
         c.gyro = true;
+    }
+    if a.temp {
+        c.temp = true;
     }
     c.validate()?;
     let meta = incline_sim::write_trial(&c, &a.out, &a.name)
