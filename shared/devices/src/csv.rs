@@ -33,6 +33,9 @@ pub struct Columns {
     pub acc: [usize; 3],
     /// Columns of `wx`, `wy`, `wz` (rad/s), when the file has a gyroscope.
     pub gyr: Option<[usize; 3]>,
+    /// Column of `temp_c` (degC), when the file has one.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub temp: Option<usize>,
     /// Number of columns in the header; every data row must have as many.
     pub count: usize,
 }
@@ -143,7 +146,7 @@ pub enum CsvError {
 }
 
 /// Column names, in the order of the slots of a parsed row.
-const NAMES: [&str; 7] = ["t", "ax", "ay", "az", "wx", "wy", "wz"];
+const NAMES: [&str; 8] = ["t", "ax", "ay", "az", "wx", "wy", "wz", "temp_c"];
 
 /// Finds the wanted columns in a header line (without its line ending).
 ///
@@ -152,7 +155,7 @@ const NAMES: [&str; 7] = ["t", "ax", "ay", "az", "wx", "wy", "wz"];
 pub fn parse_header(line: &str) -> Result<Columns, CsvHeaderError> {
     let line = line.strip_prefix('\u{feff}').unwrap_or(line);
     let line = line.strip_suffix('\r').unwrap_or(line);
-    let mut slots: [Option<usize>; 7] = [None; 7];
+    let mut slots: [Option<usize>; 8] = [None; 8];
     let mut count = 0;
     for (i, raw) in line.split(',').enumerate() {
         count = i + 1;
@@ -192,7 +195,13 @@ pub fn parse_header(line: &str) -> Result<Columns, CsvHeaderError> {
             return Err(CsvHeaderError::PartialGyro(missing));
         }
     };
-    Ok(Columns { t, acc, gyr, count })
+    Ok(Columns {
+        t,
+        acc,
+        gyr,
+        temp: slots[7],
+        count,
+    })
 }
 
 /// Streaming CSV reader: an iterator of samples over any [`BufRead`].
@@ -210,6 +219,8 @@ pub struct CsvReader<R> {
     /// Bytes consumed (the header and the rows read).
     offset: u64,
     done: bool,
+    /// Temperature of the last row read, degC (a `temp_c` column).
+    temp: Option<f64>,
     report: CsvReport,
 }
 
@@ -255,6 +266,9 @@ impl<R: BufRead> CsvReader<R> {
                 set(c, 4 + k as u8);
             }
         }
+        if let Some(c) = columns.temp {
+            set(c, 7);
+        }
         Ok(Self {
             reader,
             slot_of_column,
@@ -262,6 +276,7 @@ impl<R: BufRead> CsvReader<R> {
             line,
             offset,
             done: false,
+            temp: None,
             report: CsvReport {
                 columns,
                 rows_read: 0,
@@ -270,6 +285,12 @@ impl<R: BufRead> CsvReader<R> {
                 first_skipped: Vec::new(),
             },
         })
+    }
+
+    /// Temperature of the row last handed out, degC (`None` without a
+    /// `temp_c` column or when that row's field is empty).
+    pub fn temperature(&self) -> Option<f64> {
+        self.temp
     }
 
     /// The columns found in the header.
@@ -323,17 +344,24 @@ impl<R: BufRead> CsvReader<R> {
     }
 
     /// Parses the row in `self.buf`: `Ok(None)` for a blank line.
-    fn parse_row(&self) -> Result<Option<Sample>, RowFault> {
+    fn parse_row(&self) -> Result<Option<(Sample, Option<f64>)>, RowFault> {
         let text = std::str::from_utf8(trim_line_end(&self.buf)).map_err(|_| RowFault::NotUtf8)?;
         if text.trim().is_empty() {
             return Ok(None);
         }
-        let mut values = [0.0f64; 7];
+        let mut values = [0.0f64; 8];
+        let mut temp = None;
         let mut found = 0usize;
         for field in text.split(',') {
             if let Some(Some(slot)) = self.slot_of_column.get(found) {
                 let slot = usize::from(*slot);
                 let f = field.trim();
+                if slot == 7 {
+                    // temp_c is optional per row: empty or not a number is none.
+                    temp = f.parse::<f64>().ok().filter(|v| v.is_finite());
+                    found += 1;
+                    continue;
+                }
                 match f.parse::<f64>() {
                     Ok(v) => {
                         if let Some(dst) = values.get_mut(slot) {
@@ -354,12 +382,15 @@ impl<R: BufRead> CsvReader<R> {
         if found != expected {
             return Err(RowFault::ColumnCount { expected, found });
         }
-        let [t, ax, ay, az, wx, wy, wz] = values;
-        Ok(Some(Sample {
-            t,
-            acc: [ax, ay, az],
-            gyr: self.report.columns.gyr.map(|_| [wx, wy, wz]),
-        }))
+        let [t, ax, ay, az, wx, wy, wz, _] = values;
+        Ok(Some((
+            Sample {
+                t,
+                acc: [ax, ay, az],
+                gyr: self.report.columns.gyr.map(|_| [wx, wy, wz]),
+            },
+            temp,
+        )))
     }
 }
 
@@ -375,7 +406,8 @@ impl<R: BufRead> Iterator for CsvReader<R> {
                     self.line += 1;
                     self.offset += n as u64;
                     match self.parse_row() {
-                        Ok(Some(s)) => {
+                        Ok(Some((s, temp))) => {
+                            self.temp = temp;
                             self.report.rows_read += 1;
                             return Some(Ok(s));
                         }

@@ -388,6 +388,15 @@ struct DataSector {
     anchor: f64,
     accel_counts_per_g: u32,
     gyro_range_dps: Option<u32>,
+    /// The sector's temperature, degC (`temperature` word at byte 20).
+    temperature_c: f32,
+}
+
+/// A sector's temperature word (byte 20, low 10 bits) in degC: the
+/// openmovement conversion `(raw * 150 - 20500) / 1000` (AX3 and AX6; what
+/// actipy reads too).
+fn temperature_c(raw: u16) -> f32 {
+    (f32::from(raw & 0x03ff) * 150.0 - 20500.0) / 1000.0
 }
 
 enum Sector {
@@ -475,6 +484,7 @@ fn classify(s: &[u8], offset: usize, header: &CwaHeader) -> Sector {
         anchor,
         accel_counts_per_g,
         gyro_range_dps,
+        temperature_c: temperature_c(u16_at(s, 20)),
     })
 }
 
@@ -712,6 +722,9 @@ pub struct CwaStream {
     emitted: usize,
     last_t: f64,
     finished: bool,
+    /// Per data sector not yet passed: the global index of its first
+    /// sample and its temperature.
+    temps: std::collections::VecDeque<(usize, f32)>,
 }
 
 impl CwaStream {
@@ -741,6 +754,7 @@ impl CwaStream {
             emitted: 0,
             last_t: 0.0,
             finished: false,
+            temps: std::collections::VecDeque::new(),
         };
         s.m = 0;
         Ok(s)
@@ -754,6 +768,19 @@ impl CwaStream {
     /// Gyroscope range of the first data sector with a gyroscope so far.
     pub fn gyro_range_dps(&self) -> Option<u32> {
         self.gyro_range_dps
+    }
+
+    /// The temperature, degC, of the sector that held the `j`-th sample
+    /// handed out (0-based, in order: call with increasing `j`; the sectors
+    /// before are forgotten).
+    pub fn temperature_of(&mut self, j: usize) -> Option<f64> {
+        while self.temps.len() >= 2 && self.temps.get(1).is_some_and(|n| n.0 <= j) {
+            self.temps.pop_front();
+        }
+        self.temps
+            .front()
+            .filter(|f| f.0 <= j)
+            .map(|f| f64::from(f.1))
     }
 
     /// Samples timed and handed out so far.
@@ -837,6 +864,7 @@ impl CwaStream {
         }
         self.anchors
             .push_back((start + d.anchor, (d.whole - self.base) as f64 + d.frac));
+        self.temps.push_back((self.decoded, d.temperature_c));
         let mut v = Vec::with_capacity(d.count);
         decode_samples(s, &d, &mut v);
         self.decoded += v.len();

@@ -244,7 +244,10 @@ impl Source {
         let next = match &mut self.inner {
             Inner::Csv(r) => match r.next() {
                 None => None,
-                Some(Ok(s)) => Some(plain(s, 0)),
+                Some(Ok(s)) => Some(MappedSample {
+                    temperature_c: r.temperature(),
+                    ..plain(s, 0)
+                }),
                 Some(Err(CsvReadError::Io { source, .. })) => {
                     return Err(SourceError::io(path, source))
                 }
@@ -252,7 +255,10 @@ impl Source {
             Inner::Cwa(c) => c
                 .next()
                 .map_err(|e| SourceError::io(path, e))?
-                .map(|s| plain(s, 0)),
+                .map(|(s, temp)| MappedSample {
+                    temperature_c: temp,
+                    ..plain(s, 0)
+                }),
             Inner::Raw(r) => r.next().map_err(|e| SourceError::io(path, e))?,
         };
         if next.is_none() {
@@ -523,6 +529,8 @@ struct CwaSource {
     at: usize,
     eof: bool,
     clipped: u64,
+    /// Samples handed out (for the sector temperature).
+    handed: usize,
 }
 
 impl CwaSource {
@@ -539,10 +547,12 @@ impl CwaSource {
             at: 0,
             eof: false,
             clipped: 0,
+            handed: 0,
         })
     }
 
-    fn next(&mut self) -> std::io::Result<Option<Sample>> {
+    /// The next sample and its sector's temperature, degC.
+    fn next(&mut self) -> std::io::Result<Option<(Sample, Option<f64>)>> {
         while self.at >= self.out.len() {
             if self.eof {
                 return Ok(None);
@@ -566,7 +576,9 @@ impl CwaSource {
                 self.clipped += 1;
             }
         }
-        Ok(Some(s))
+        let temp = self.dec.temperature_of(self.handed);
+        self.handed += 1;
+        Ok(Some((s, temp)))
     }
 }
 

@@ -359,3 +359,33 @@ fn a_raw_recording_replays_its_last_line_and_streams_like_in_memory() {
     assert!(r.report().torn_tail_bytes > 0);
     assert!(mem.len() >= 49, "{}", mem.len());
 }
+
+// The sector temperature rides with every sample (.cwa) and a CSV's
+// optional temp_c column is read (an empty field is none).
+#[test]
+fn temperature_from_cwa_sectors_and_csv_columns() {
+    if let Some(dir) = data_dir() {
+        // actipy reads the same files: AX3 18.20-18.65 degC, AX6 18.95-19.55 degC.
+        for (name, lo, hi) in [
+            ("ax3_testfile.cwa", 18.19, 18.66),
+            ("ax6_testfile.cwa", 18.94, 19.56),
+        ] {
+            let mut src = Source::open(&dir.join("cwa").join(name)).expect("open");
+            let mut n = 0;
+            while let Some(s) = src.next_sample().expect("read") {
+                let t = s.temperature_c.expect("temperature");
+                assert!((lo..=hi).contains(&t), "{name}: {t}");
+                n += 1;
+            }
+            assert!(n > 10_000);
+        }
+    }
+    let p = tmp("temp.csv");
+    std::fs::write(&p, "t,ax,ay,az,temp_c\n0,0,0,9.8,21.5\n0.01,0,0,9.8,\n").expect("write");
+    let mut src = Source::open(&p).expect("open");
+    let a = src.next_sample().expect("read").expect("row");
+    let b = src.next_sample().expect("read").expect("row");
+    assert_eq!(a.temperature_c, Some(21.5));
+    assert_eq!(b.temperature_c, None);
+    assert_eq!(b.sample.acc, [0.0, 0.0, 9.8]);
+}

@@ -7,7 +7,16 @@ use incline_filter::{flags, params::Axis, Method};
 use std::io::IsTerminal;
 use std::path::Path;
 
+/// Whether and how `incline estimate` calibrates.
+pub struct Calibration {
+    /// Calibrate (`--calibrate`).
+    pub on: bool,
+    /// Settings file (`--calibration`).
+    pub settings: Option<std::path::PathBuf>,
+}
+
 /// Run `incline estimate`.
+#[allow(clippy::too_many_arguments)]
 pub fn run(
     input_path: &Path,
     output: &Path,
@@ -16,8 +25,22 @@ pub fn run(
     axis: Option<Axis>,
     saturation: Option<f64>,
     rate: Option<f64>,
+    calibration: Calibration,
 ) -> Result<()> {
     let mut p = input::load_params(params)?;
+    let cal_model = if calibration.on {
+        if method != Method::Kalman {
+            bail!(
+                "--calibrate runs with --method kalman (the real-time filter), not {}",
+                method.name()
+            );
+        }
+        Some(crate::calibrate::load_model(
+            calibration.settings.as_deref(),
+        )?)
+    } else {
+        None
+    };
     if let Some(r) = rate {
         p.sample_rate_hz = Some(r);
     }
@@ -75,14 +98,15 @@ pub fn run(
     let mut last = None;
     // The file is read and decoded on a second thread, a chunk of samples
     // at a time through a bounded channel (memory stays bounded).
-    let (tx, rx) = std::sync::mpsc::sync_channel::<Result<Vec<incline_filter::Sample>>>(4);
+    type Chunk = Vec<(incline_filter::Sample, Option<f64>)>;
+    let (tx, rx) = std::sync::mpsc::sync_channel::<Result<Chunk>>(4);
     let reader = std::thread::spawn(move || {
         loop {
             let mut chunk = Vec::with_capacity(CHUNK);
             let mut failed = None;
             while chunk.len() < CHUNK {
                 match src.next_sample() {
-                    Ok(Some(s)) => chunk.push(s.sample),
+                    Ok(Some(s)) => chunk.push((s.sample, s.temperature_c)),
                     Ok(None) => break,
                     Err(e) => {
                         failed = Some(e);
@@ -104,8 +128,9 @@ pub fn run(
         }
         src
     });
-    let mut chunk: std::vec::IntoIter<incline_filter::Sample> = Vec::new().into_iter();
-    let mut next = || -> Result<Option<incline_filter::Sample>> {
+    let mut chunk: std::vec::IntoIter<(incline_filter::Sample, Option<f64>)> =
+        Vec::new().into_iter();
+    let mut next = || -> Result<Option<(incline_filter::Sample, Option<f64>)>> {
         loop {
             if let Some(s) = chunk.next() {
                 return Ok(Some(s));
@@ -140,7 +165,22 @@ pub fn run(
         last = Some(*e);
         Ok(())
     };
-    incline_filter::stream::run(&mut next, &p, method, fs, blocks, &mut emit)?;
+    let mut cal_summary = None;
+    match &cal_model {
+        None => {
+            let mut next_sample = || next().map(|o| o.map(|(s, _)| s));
+            incline_filter::stream::run(&mut next_sample, &p, method, fs, blocks, &mut emit)?;
+        }
+        Some(m) => {
+            let mut pf = p.clone();
+            pf.sample_rate_hz = Some(fs);
+            let mut f = incline_filter::calibration::CalibratedKalman::new(&pf, fs, m)?;
+            while let Some((s, temp)) = next()? {
+                emit(&f.step(&s, temp))?;
+            }
+            cal_summary = Some(f.cal.summary());
+        }
+    }
     let src = reader
         .join()
         .map_err(|_| anyhow::anyhow!("the reader thread panicked"))?;
@@ -169,6 +209,9 @@ pub fn run(
             "final offset [{:.3}, {:.3}, {:.3}] m/s^2, sd [{:.3}, {:.3}, {:.3}]",
             e.offset[0], e.offset[1], e.offset[2], e.offset_sd[0], e.offset_sd[1], e.offset_sd[2]
         );
+    }
+    if let Some(s) = cal_summary {
+        eprintln!("calibration {}", serde_json::to_string(&s)?);
     }
     Ok(())
 }

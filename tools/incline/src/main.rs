@@ -6,6 +6,7 @@
 //! run time.
 
 mod bench;
+mod calibrate;
 mod decode;
 mod devices;
 mod emulate;
@@ -75,7 +76,24 @@ enum Command {
         /// exactly).
         #[arg(long)]
         rate: Option<f64>,
+        /// Calibrate gain, offset and temperature drift online and feed the
+        /// filter calibrated acceleration (kalman only; off by default, so
+        /// the output is what it always was). The calibration's summary
+        /// goes to stderr as JSON.
+        #[arg(long)]
+        calibrate: bool,
+        /// Calibration settings, TOML (with --calibrate).
+        #[arg(long)]
+        calibration: Option<PathBuf>,
     },
+    /// Online gain, offset and temperature calibration of a recording, as
+    /// the station computes it: one JSON object with the estimate at the end
+    /// of the file (error_before_mg, error_after_mg, still_windows,
+    /// offset_mg, gain, temp_coeff_mg_per_c, gain_temp_per_c with their
+    /// `_sd`, `observed`, coverage_g per axis), or a table with --table.
+    /// Calibration error: the mean of | |a| - 1 g | over still windows (10 s,
+    /// sd below 15 mg on every axis, every axis mean below 2 g), in mg.
+    Calibrate(calibrate::CalibrateArgs),
     /// Identify the acceleration model and noise levels from a recording with
     /// a reference orientation; writes a parameter file for `--params`.
     Identify {
@@ -241,6 +259,8 @@ fn main() -> ExitCode {
             axis,
             saturation,
             rate,
+            calibrate,
+            calibration,
         } => estimate::run(
             &input,
             &output,
@@ -249,7 +269,12 @@ fn main() -> ExitCode {
             axis,
             saturation,
             rate,
+            estimate::Calibration {
+                on: calibrate,
+                settings: calibration,
+            },
         ),
+        Command::Calibrate(args) => calibrate::run(&args),
         Command::Identify {
             recording,
             truth,
