@@ -338,8 +338,12 @@ pub struct Calibrator {
     prior_sd: [f64; NP],
     st: CalibrationState,
     /// Applied coefficients at `cache_t`: offset and 1/gain per axis.
-    cache: (u64, V3, V3),
+    cache: (u64, V3, V3, V3),
     reservoir_seed: u64,
+    /// Refits that changed the parameters (since this calibrator started).
+    refits: u64,
+    /// The parameters before the last refit.
+    prev_theta: [f64; NP],
 }
 
 fn prior_of(m: &CalibrationModel, g0: f64) -> ([f64; NP], [f64; NP]) {
@@ -386,8 +390,10 @@ impl Calibrator {
             prior,
             prior_sd,
             st,
-            cache: (u64::MAX, [0.0; 3], [1.0; 3]),
+            cache: (u64::MAX, [0.0; 3], [1.0; 3], [1.0; 3]),
             reservoir_seed: 0x9e37_79b9_7f4a_7c15,
+            refits: 0,
+            prev_theta: prior,
         };
         c.cache.0 = u64::MAX - 1;
         Ok(c)
@@ -430,6 +436,30 @@ impl Calibrator {
         [th[0] + th[6] * dt, th[1] + th[7] * dt, th[2] + th[8] * dt]
     }
 
+    /// How many times the parameters were refitted (a counter that moves
+    /// when they may have changed).
+    pub fn refits(&self) -> u64 {
+        self.refits
+    }
+
+    /// The offset and gain at temperature `temp` with the parameters
+    /// before the last refit.
+    pub fn previous_at(&self, temp: Option<f64>) -> (V3, V3) {
+        let dt = self.dt(temp);
+        let th = &self.prev_theta;
+        (
+            [th[0] + th[6] * dt, th[1] + th[7] * dt, th[2] + th[8] * dt],
+            [th[3] + th[9] * dt, th[4] + th[10] * dt, th[5] + th[11] * dt],
+        )
+    }
+
+    /// The gain in effect at temperature `temp` (`s + d dT`).
+    pub fn gain_at(&self, temp: Option<f64>) -> V3 {
+        let dt = self.dt(temp);
+        let th = &self.st.theta;
+        [th[3] + th[9] * dt, th[4] + th[10] * dt, th[5] + th[11] * dt]
+    }
+
     /// The sd of the offset, m/s^2.
     pub fn offset_sd(&self) -> V3 {
         [self.st.sd[0], self.st.sd[1], self.st.sd[2]]
@@ -456,14 +486,18 @@ impl Calibrator {
             let th = &self.st.theta;
             let mut o = [0.0; 3];
             let mut inv = [1.0; 3];
+            let mut gain = [1.0; 3];
             for k in 0..3 {
                 o[k] = th[k] + th[6 + k] * dt;
                 let g = th[3 + k] + th[9 + k] * dt;
-                inv[k] = if g.abs() > 0.1 { 1.0 / g } else { 1.0 };
+                if g.abs() > 0.1 {
+                    inv[k] = 1.0 / g;
+                    gain[k] = g;
+                }
             }
-            self.cache = (key, o, inv);
+            self.cache = (key, o, inv, gain);
         }
-        let (_, o, inv) = &self.cache;
+        let (_, o, inv, _) = &self.cache;
         [
             (y[0] - o[0]) * inv[0],
             (y[1] - o[1]) * inv[1],
@@ -471,11 +505,19 @@ impl Calibrator {
         ]
     }
 
+    /// The offset and the gain applied to the last sample calibrated
+    /// ([`Self::apply`]).
+    #[inline]
+    pub fn applied(&self) -> (V3, V3) {
+        (self.cache.1, self.cache.3)
+    }
+
     /// Add one sample (time s, raw output m/s^2, temperature degC). When it
     /// closes a window, says what the window was.
     #[inline]
     pub fn observe(&mut self, t: f64, y: V3, temp: Option<f64>) -> Option<WindowOutcome> {
-        if !(t.is_finite() && y.iter().all(|v| v.is_finite())) {
+        // NaN and infinities fail the plausibility bound too.
+        if !(t.is_finite() && crate::math::is_plausible3(y)) {
             self.st.win.broken = true;
             return None;
         }
@@ -510,6 +552,7 @@ impl Calibrator {
         out
     }
 
+    #[inline(never)]
     fn close(&mut self, w: Window) -> WindowOutcome {
         self.st.windows += 1;
         let none = WindowOutcome {
@@ -726,20 +769,18 @@ impl Calibrator {
             .collect()
     }
 
-    /// Normal equations at `th` over `active`: information (with the prior)
-    /// and the gradient; also the weighted residual sum of squares and the
-    /// weight sum.
-    fn normal(
+    /// Normal equations over all parameters, without the prior: the lower
+    /// triangle of `J^T W J / sigma^2`, `J^T W r / sigma^2` and the weighted
+    /// residual sum of squares.
+    fn normal_full(
         &self,
         pts: &[Point],
         th: &[f64; NP],
-        active: &[usize],
         sigma2: f64,
         robust: bool,
-    ) -> (Vec<f64>, Vec<f64>, f64) {
-        let p = active.len();
-        let mut h = vec![0.0; p * p];
-        let mut g = vec![0.0; p];
+    ) -> ([f64; NP * NP], [f64; NP], f64) {
+        let mut h = [0.0; NP * NP];
+        let mut g = [0.0; NP];
         let mut rss = 0.0;
         let sigma = sigma2.sqrt();
         for pt in pts {
@@ -754,24 +795,42 @@ impl Calibrator {
             }
             rss += w0 * r * r;
             let w = w / sigma2;
-            for (a, &ia) in active.iter().enumerate() {
-                let ja = j[ia] * w;
+            for a in 0..NP {
+                let ja = j[a] * w;
+                if ja == 0.0 {
+                    continue;
+                }
                 g[a] += ja * r;
-                for (b, &ib) in active.iter().enumerate().take(a + 1) {
-                    h[a * p + b] += ja * j[ib];
+                for b in 0..=a {
+                    h[a * NP + b] += ja * j[b];
                 }
             }
         }
-        for a in 0..p {
-            for b in 0..a {
-                h[b * p + a] = h[a * p + b];
+        (h, g, rss)
+    }
+
+    /// The normal equations of `active` with the prior added.
+    fn restrict(
+        &self,
+        full: &([f64; NP * NP], [f64; NP], f64),
+        th: &[f64; NP],
+        active: &[usize],
+        sigma2: f64,
+    ) -> (Vec<f64>, Vec<f64>) {
+        let p = active.len();
+        let mut h = vec![0.0; p * p];
+        let mut g = vec![0.0; p];
+        for (a, &ia) in active.iter().enumerate() {
+            g[a] = full.1[ia] / sigma2;
+            for (b, &ib) in active.iter().enumerate() {
+                let (i, j) = if ia >= ib { (ia, ib) } else { (ib, ia) };
+                h[a * p + b] = full.0[i * NP + j] / sigma2;
             }
-            let ia = active[a];
             let ps = self.prior_sd[ia];
             h[a * p + a] += 1.0 / (ps * ps);
             g[a] += (th[ia] - self.prior[ia]) / (ps * ps);
         }
-        (h, g, rss)
+        (h, g)
     }
 
     fn sigma2(&self, rss: f64, n_pts: usize, p: usize) -> f64 {
@@ -809,7 +868,9 @@ impl Calibrator {
         };
         for round in 0..2 {
             for _ in 0..4 {
-                let (h, g, rss) = self.normal(&pts, &th, &active, sigma2, true);
+                let full = self.normal_full(&pts, &th, sigma2, true);
+                let (h, g) = self.restrict(&full, &th, &active, 1.0);
+                sigma2 = self.sigma2(full.2, pts.len(), active.len());
                 let Some(step) = solve(&h, &g, active.len()) else {
                     break;
                 };
@@ -819,22 +880,23 @@ impl Calibrator {
                     th[i] -= s;
                     big = big.max((s / self.prior_sd[i]).abs());
                 }
-                let _ = rss;
-                let (_, _, rss) = self.normal(&pts, &th, &active, sigma2, false);
-                sigma2 = self.sigma2(rss, pts.len(), active.len());
-                if big < 1e-6 {
+                if big < 1e-5 {
                     break;
                 }
             }
+            // The information at this linearisation per unit variance (the
+            // variance is a factor): admission and the sds from it.
+            let unit = self.normal_full(&pts, &th, 1.0, false);
+            sigma2 = self.sigma2(unit.2, pts.len(), active.len());
             if round == 1 {
                 break;
             }
-            // Admission, in priority order, at this linearisation.
+            // Admission, in priority order.
             let mut adm: Vec<usize> = Vec::new();
             for &c in &candidates {
                 let mut cand = adm.clone();
                 cand.push(c);
-                let (h, _, _) = self.normal(&pts, &th, &cand, sigma2, false);
+                let (h, _) = self.restrict(&unit, &th, &cand, sigma2);
                 let Some(var) = diag_inverse(&h, cand.len()) else {
                     continue;
                 };
@@ -860,11 +922,10 @@ impl Calibrator {
         let mut sd = self.prior_sd;
         let mut observed = [false; NP];
         if !active.is_empty() {
-            let (h, _, rss) = self.normal(&pts, &th, &active, sigma2, false);
-            sigma2 = self.sigma2(rss, pts.len(), active.len());
-            let (h2, _, _) = self.normal(&pts, &th, &active, sigma2, false);
-            let _ = h;
-            if let Some(var) = diag_inverse(&h2, active.len()) {
+            let unit = self.normal_full(&pts, &th, 1.0, false);
+            sigma2 = self.sigma2(unit.2, pts.len(), active.len());
+            let (h, _) = self.restrict(&unit, &th, &active, sigma2);
+            if let Some(var) = diag_inverse(&h, active.len()) {
                 for (a, &i) in active.iter().enumerate() {
                     sd[i] = var[a].max(0.0).sqrt();
                     observed[i] = true;
@@ -872,11 +933,13 @@ impl Calibrator {
             }
         }
         if th.iter().all(|v| v.is_finite()) && (3..6).all(|k| (th[k] - 1.0).abs() < 0.5) {
-            self.st.theta = th;
             self.st.sd = sd;
             self.st.observed = observed;
             self.st.residual_sd_g = sigma2.sqrt() / self.g0;
             self.cache.0 = u64::MAX - 1;
+            self.prev_theta = self.st.theta;
+            self.st.theta = th;
+            self.refits += 1;
         }
     }
 
@@ -958,6 +1021,9 @@ pub struct CalibratedKalman {
     /// The inclination filter.
     pub kalman: crate::Kalman,
     saturation: f64,
+    refits: u64,
+    /// The filter's residual sd, the whole sd from it, at this refit count.
+    sd_cache: (V3, V3, u64),
 }
 
 impl CalibratedKalman {
@@ -971,6 +1037,8 @@ impl CalibratedKalman {
             cal: Calibrator::new(model, params.gravity_mps2)?,
             kalman: crate::Kalman::new(params, fs)?,
             saturation: params.saturation_mps2.unwrap_or(f64::INFINITY),
+            refits: 0,
+            sd_cache: ([f64::NAN; 3], [0.0; 3], 0),
         })
     }
 
@@ -979,6 +1047,22 @@ impl CalibratedKalman {
     #[inline]
     pub fn step(&mut self, s: &crate::Sample, temp: Option<f64>) -> crate::Estimate {
         self.cal.observe(s.t, s.acc, temp);
+        if self.cal.refits() != self.refits {
+            // The calibration took over part of the offset: hand it over
+            // from the filter's residual, so the whole offset (calibration
+            // plus residual) does not count it twice.
+            self.refits = self.cal.refits();
+            let (o1, g1) = (self.cal.offset_at(temp), self.cal.gain_at(temp));
+            let (o0, g0) = self.cal.previous_at(temp);
+            let b = self.kalman.state().offset.b;
+            let mut nb = [0.0; 3];
+            for k in 0..3 {
+                nb[k] = (g0[k] * b[k] - (o1[k] - o0[k])) / g1[k];
+            }
+            if nb.iter().all(|v| v.is_finite()) {
+                self.kalman.set_offset(nb);
+            }
+        }
         let y = s.acc;
         // A saturated or broken sample goes in as it came: the filter flags it.
         let raw = !crate::math::is_finite3(y)
@@ -987,16 +1071,20 @@ impl CalibratedKalman {
             || y[2].abs() >= self.saturation;
         let acc = if raw { y } else { self.cal.apply(y, temp) };
         let mut e = self.kalman.step(&crate::Sample { acc, ..*s });
-        let o = self.cal.offset_at(temp);
-        let osd = self.cal.offset_sd();
-        let th = &self.cal.state().theta;
-        let dt = self.cal.dt(temp);
-        for k in 0..3 {
-            let g = th[3 + k] + th[9 + k] * dt;
-            e.offset[k] = o[k] + g * e.offset[k];
-            let r = g * e.offset_sd[k];
-            e.offset_sd[k] = (osd[k] * osd[k] + r * r).sqrt();
+        let (o, gain) = self.cal.applied();
+        if e.offset_sd != self.sd_cache.0 || self.refits != self.sd_cache.2 {
+            let osd = self.cal.offset_sd();
+            let mut c = [0.0; 3];
+            for k in 0..3 {
+                let r = e.offset_sd[k] * gain[k];
+                c[k] = (osd[k] * osd[k] + r * r).sqrt();
+            }
+            self.sd_cache = (e.offset_sd, c, self.refits);
         }
+        for k in 0..3 {
+            e.offset[k] = o[k] + e.offset[k] * gain[k];
+        }
+        e.offset_sd = self.sd_cache.1;
         e
     }
 }

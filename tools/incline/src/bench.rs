@@ -72,6 +72,24 @@ fn simulated(n: usize, gyro: bool) -> Result<Vec<Sample>> {
         .collect())
 }
 
+/// Daily life with gain, offset and temperature errors (and its temperature).
+fn simulated_adl(n: usize) -> Result<Vec<(Sample, Option<f64>)>> {
+    let cfg = incline_sim::SimConfig {
+        scenario: incline_sim::Scenario::Adl,
+        dur: n as f64 / 100.0 + 1.0,
+        offset: [0.3, -0.4, 0.2],
+        gain: [0.02, -0.015, 0.01],
+        offset_per_c: [0.01, -0.005, 0.005],
+        temp: true,
+        temp_period: 7200.0,
+        ..Default::default()
+    };
+    Ok(incline_sim::Simulation::new(&cfg)?
+        .take(n)
+        .map(|r| (r.sample, r.temp_c))
+        .collect())
+}
+
 fn best_of<F: FnMut() -> usize>(repeat: usize, mut f: F) -> (f64, usize) {
     let mut best = f64::INFINITY;
     let mut keep = 0;
@@ -115,6 +133,41 @@ pub fn run(what: BenchWhat) -> Result<()> {
                 });
                 line(name, secs);
             }
+            // With the online calibration (`estimate --calibrate`): on the
+            // same crate lifting, and on daily life with gain, offset and
+            // temperature errors (still windows: the refits run), each beside
+            // the plain filter on the same samples.
+            let adl = simulated_adl(samples)?;
+            let model = incline_filter::calibration::CalibrationModel::default();
+            let with_temp: Vec<(Sample, Option<f64>)> = acc.iter().map(|s| (*s, None)).collect();
+            for (name, data) in [
+                ("kalman-calibrated", &with_temp),
+                ("kalman-calibrated-adl", &adl),
+            ] {
+                let (secs, _) = best_of(repeat, || {
+                    let Ok(mut k) =
+                        incline_filter::calibration::CalibratedKalman::new(&p, 100.0, &model)
+                    else {
+                        return 0;
+                    };
+                    let mut sink = 0.0;
+                    for (s, t) in data.iter() {
+                        sink += std::hint::black_box(k.step(s, *t)).incl_deg;
+                    }
+                    std::hint::black_box(sink) as usize
+                });
+                line(name, secs);
+            }
+            let mut k = Kalman::new(&p, 100.0)?;
+            let (secs, _) = best_of(repeat, || {
+                k.reset();
+                let mut sink = 0.0;
+                for (s, _) in adl.iter() {
+                    sink += std::hint::black_box(k.step(s)).incl_deg;
+                }
+                std::hint::black_box(sink) as usize
+            });
+            line("kalman-adl", secs);
             for m in [Method::Smoother, Method::Lowpass, Method::LowpassCausal] {
                 let (secs, _) = best_of(repeat, || {
                     incline_filter::estimate(&acc, &p, m)
