@@ -824,7 +824,10 @@ mod tests {
                 assert_eq!(n, 23_456);
                 bytes.push(std::fs::read(&p).unwrap());
             }
-            assert!(bytes[0] == bytes[1], "{enc:?}: threaded and inline files differ");
+            assert!(
+                bytes[0] == bytes[1],
+                "{enc:?}: threaded and inline files differ"
+            );
         }
     }
 

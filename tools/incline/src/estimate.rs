@@ -7,7 +7,16 @@ use incline_filter::{flags, params::Axis, Method};
 use std::io::IsTerminal;
 use std::path::Path;
 
+/// Whether and how `incline estimate` calibrates.
+pub struct Calibration {
+    /// Calibrate (`--calibrate`).
+    pub on: bool,
+    /// Settings file (`--calibration`).
+    pub settings: Option<std::path::PathBuf>,
+}
+
 /// Run `incline estimate`.
+#[allow(clippy::too_many_arguments)]
 pub fn run(
     input_path: &Path,
     output: &Path,
@@ -16,11 +25,23 @@ pub fn run(
     axis: Option<Axis>,
     saturation: Option<f64>,
     rate: Option<f64>,
+    calibration: Calibration,
 ) -> Result<()> {
-    run_counted(input_path, output, method, params, axis, saturation, rate).map(|_| ())
+    run_counted(
+        input_path,
+        output,
+        method,
+        params,
+        axis,
+        saturation,
+        rate,
+        calibration,
+    )
+    .map(|_| ())
 }
 
 /// [`run`], returning the number of estimates written.
+#[allow(clippy::too_many_arguments)]
 pub fn run_counted(
     input_path: &Path,
     output: &Path,
@@ -29,8 +50,22 @@ pub fn run_counted(
     axis: Option<Axis>,
     saturation: Option<f64>,
     rate: Option<f64>,
+    calibration: Calibration,
 ) -> Result<u64> {
     let mut p = input::load_params(params)?;
+    let cal_model = if calibration.on {
+        if method != Method::Kalman {
+            bail!(
+                "--calibrate runs with --method kalman (the real-time filter), not {}",
+                method.name()
+            );
+        }
+        Some(crate::calibrate::load_model(
+            calibration.settings.as_deref(),
+        )?)
+    } else {
+        None
+    };
     if let Some(r) = rate {
         p.sample_rate_hz = Some(r);
     }
@@ -117,14 +152,15 @@ pub fn run_counted(
     let mut last = None;
     // The file is read and decoded on a second thread, a chunk of samples
     // at a time through a bounded channel (memory stays bounded).
-    let (tx, rx) = std::sync::mpsc::sync_channel::<Result<Vec<incline_filter::Sample>>>(4);
+    type Chunk = Vec<(incline_filter::Sample, Option<f64>)>;
+    let (tx, rx) = std::sync::mpsc::sync_channel::<Result<Chunk>>(4);
     let reader = std::thread::spawn(move || {
         loop {
             let mut chunk = Vec::with_capacity(CHUNK);
             let mut failed = None;
             while chunk.len() < CHUNK {
                 match src.next_sample() {
-                    Ok(Some(s)) => chunk.push(s.sample),
+                    Ok(Some(s)) => chunk.push((s.sample, s.temperature_c)),
                     Ok(None) => break,
                     Err(e) => {
                         failed = Some(e);
@@ -146,8 +182,9 @@ pub fn run_counted(
         }
         src
     });
-    let mut chunk: std::vec::IntoIter<incline_filter::Sample> = Vec::new().into_iter();
-    let mut next = || -> Result<Option<incline_filter::Sample>> {
+    let mut chunk: std::vec::IntoIter<(incline_filter::Sample, Option<f64>)> =
+        Vec::new().into_iter();
+    let mut next = || -> Result<Option<(incline_filter::Sample, Option<f64>)>> {
         loop {
             if let Some(s) = chunk.next() {
                 return Ok(Some(s));
@@ -189,7 +226,23 @@ pub fn run_counted(
         last = Some(*e);
         Ok(())
     };
-    let ran = incline_filter::stream::run(&mut next, &p, method, fs, blocks, &mut emit);
+    let mut cal_summary = None;
+    let ran = match &cal_model {
+        None => {
+            let mut next_sample = || next().map(|o| o.map(|(s, _)| s));
+            incline_filter::stream::run(&mut next_sample, &p, method, fs, blocks, &mut emit)
+        }
+        Some(m) => (|| -> Result<()> {
+            let mut pf = p.clone();
+            pf.sample_rate_hz = Some(fs);
+            let mut f = incline_filter::calibration::CalibratedKalman::new(&pf, fs, m)?;
+            while let Some((s, temp)) = next()? {
+                emit(&f.step(&s, temp))?;
+            }
+            cal_summary = Some(f.cal.summary());
+            Ok(())
+        })(),
+    };
     let ran = ran.and_then(|()| {
         if !batch.is_empty() && est_tx.send(std::mem::take(&mut batch)).is_err() {
             bail!("the writer stopped");
@@ -207,7 +260,10 @@ pub fn run_counted(
         .with_context(|| format!("writing {}", output.display()))?;
     ran?;
     if written.is_none() {
-        bail!("writing {}: the writer stopped before the end", output.display());
+        bail!(
+            "writing {}: the writer stopped before the end",
+            output.display()
+        );
     }
     let src = reader
         .join()
@@ -235,6 +291,9 @@ pub fn run_counted(
             "final offset [{:.3}, {:.3}, {:.3}] m/s^2, sd [{:.3}, {:.3}, {:.3}]",
             e.offset[0], e.offset[1], e.offset[2], e.offset_sd[0], e.offset_sd[1], e.offset_sd[2]
         );
+    }
+    if let Some(s) = cal_summary {
+        eprintln!("calibration {}", serde_json::to_string(&s)?);
     }
     Ok(n)
 }
