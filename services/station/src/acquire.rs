@@ -373,7 +373,7 @@ enum AckWait {
 /// sends nothing until it is acknowledged. (The recorder re-acknowledges
 /// its last row every second, so a stream of equal acknowledgements is no
 /// progress.)
-pub const STALL_RELEASE: Duration = Duration::from_millis(1000);
+pub const STALL_RELEASE: Duration = Duration::from_millis(1500);
 
 /// Samples let go per stall.
 const STALL_BURST: u64 = 1024;
@@ -381,7 +381,7 @@ const STALL_BURST: u64 = 1024;
 /// At most this many samples go without progress: with [`ACK_WINDOW`]
 /// they stay within the raw subscriber buffer (16384), so a worker that is
 /// only slow loses nothing.
-const STALL_MAX: u64 = 7 * 1024;
+const STALL_MAX: u64 = 4 * 1024;
 
 /// Waits until an estimate with `seq >= target` was seen.
 fn wait_for_ack(sub: &RecordedSubscriber, acks: &mut Acks, target: u64) -> anyhow::Result<AckWait> {
@@ -606,7 +606,7 @@ pub fn run(
                                         sensor = %cfg.sensor,
                                         seq,
                                         released = acks.released,
-                                        "no acknowledgement for a second: letting samples go"
+                                        "acknowledgements stalled: letting samples go"
                                     );
                                 }
                                 AckWait::GaveUp => {
