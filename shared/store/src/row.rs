@@ -368,7 +368,8 @@ mod tests {
             Just(-f64::INFINITY),
             Just(4.5e15),
             Just(-4.503_599_627_370_496e9),
-            Just(4.503_599_627_370_495_5e9),
+            // The float just below 2^52 / 1e6.
+            Just(f64::from_bits(4.503_599_627_370_496e9f64.to_bits() - 1)),
         ])) {
             let all = fixed_values(&vals);
             for i in 0..VALUE_COLUMNS {
