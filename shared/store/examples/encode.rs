@@ -120,9 +120,17 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let only: Vec<String> = std::env::var("ENCODE_FORMATS")
         .map(|s| s.split(',').map(str::to_string).collect())
         .unwrap_or_else(|_| {
-            ["csv", "csv.zst", "csv.zst-level3", "parquet", "parquet-plain", "parquet-bss", "parquet-thread"]
-                .map(String::from)
-                .to_vec()
+            [
+                "csv",
+                "csv.zst",
+                "csv.zst-level3",
+                "parquet",
+                "parquet-plain",
+                "parquet-bss",
+                "parquet-thread",
+            ]
+            .map(String::from)
+            .to_vec()
         });
     let dir = base.join(format!("incline-store-encode-{}", std::process::id()));
     std::fs::create_dir_all(&dir)?;
@@ -134,7 +142,15 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             .as_deref()
             .map_or("synthetic".into(), |p| p.display().to_string())
     );
-    for label in ["csv", "csv.zst", "csv.zst-level3", "parquet", "parquet-plain", "parquet-bss", "parquet-thread"] {
+    for label in [
+        "csv",
+        "csv.zst",
+        "csv.zst-level3",
+        "parquet",
+        "parquet-plain",
+        "parquet-bss",
+        "parquet-thread",
+    ] {
         if !only.iter().any(|o| o == label) {
             continue;
         }

@@ -187,7 +187,7 @@ impl Encoder {
     fn start(mut w: SerializedFileWriter<File>) -> std::io::Result<Self> {
         use std::sync::atomic::{AtomicU64, Ordering};
         let (tx, rx) = std::sync::mpsc::sync_channel::<Group>(0);
-        let (back_tx, back) = std::sync::mpsc::sync_channel::<Group>(2);
+        let (back_tx, back) = std::sync::mpsc::sync_channel::<Group>(1);
         let written_rows = Arc::new(AtomicU64::new(0));
         let bytes = Arc::new(AtomicU64::new(0));
         let (wr, by) = (written_rows.clone(), bytes.clone());
@@ -824,7 +824,10 @@ mod tests {
                 assert_eq!(n, 23_456);
                 bytes.push(std::fs::read(&p).unwrap());
             }
-            assert!(bytes[0] == bytes[1], "{enc:?}: threaded and inline files differ");
+            assert!(
+                bytes[0] == bytes[1],
+                "{enc:?}: threaded and inline files differ"
+            );
         }
     }
 

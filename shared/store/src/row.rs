@@ -368,7 +368,7 @@ mod tests {
             Just(-f64::INFINITY),
             Just(4.5e15),
             Just(-4.503_599_627_370_496e9),
-            Just(4.503_599_627_370_495_5e9),
+            Just(4.503_599_627_370_495e9),
         ])) {
             let all = fixed_values(&vals);
             for i in 0..VALUE_COLUMNS {

@@ -209,15 +209,8 @@ fn estimate(
         let mut best: Option<(f64, f64, u64, u64)> = None;
         for _ in 0..repeat.max(1) {
             let (t, c) = (Instant::now(), cpu_seconds());
-            let n = crate::estimate::run_counted(
-                input,
-                &out,
-                Method::Kalman,
-                None,
-                None,
-                None,
-                None,
-            );
+            let n =
+                crate::estimate::run_counted(input, &out, Method::Kalman, None, None, None, None);
             let secs = t.elapsed().as_secs_f64();
             let cpu = cpu_seconds() - c;
             let bytes = std::fs::metadata(&out).map(|m| m.len()).unwrap_or(0);

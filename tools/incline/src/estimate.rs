@@ -207,7 +207,10 @@ pub fn run_counted(
         .with_context(|| format!("writing {}", output.display()))?;
     ran?;
     if written.is_none() {
-        bail!("writing {}: the writer stopped before the end", output.display());
+        bail!(
+            "writing {}: the writer stopped before the end",
+            output.display()
+        );
     }
     let src = reader
         .join()

@@ -81,7 +81,13 @@ fn bench_estimate_prints_a_line_per_format() {
     let Some(data) = data() else { return };
     let d = tmp("bench");
     let o = bin()
-        .args(["bench", "estimate", "--format", "parquet,csv,csv.zst", "--input"])
+        .args([
+            "bench",
+            "estimate",
+            "--format",
+            "parquet,csv,csv.zst",
+            "--input",
+        ])
         .arg(data.join("cwa").join("ax3_testfile.cwa"))
         .arg("--dir")
         .arg(&d)
