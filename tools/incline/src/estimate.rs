@@ -79,6 +79,7 @@ pub fn run_counted(
     // file, byte for byte).
     let opts = incline_store::SinkOptions {
         parquet_encode_thread: true,
+        row_group_rows: ROW_GROUP_ROWS,
         ..Default::default()
     };
     let mut sink: Box<dyn incline_store::EstimateSink> = match format {
@@ -247,6 +248,10 @@ const CHUNK: usize = 8192;
 
 /// Estimates per batch to the writer thread.
 const BATCH: usize = 4096;
+
+/// Rows per Parquet row group here: with the encoder thread up to three
+/// groups exist (filling, encoding, one spare), ~9 MB each at this size.
+const ROW_GROUP_ROWS: usize = 1 << 16;
 
 /// Run `incline identify`.
 pub fn identify(recording: &Path, truth: &Path, output: &Path) -> Result<()> {
