@@ -368,8 +368,12 @@ mod tests {
             Just(-f64::INFINITY),
             Just(4.5e15),
             Just(-4.503_599_627_370_496e9),
+<<<<<<< HEAD
             // The float just below 2^52 / 1e6.
             Just(f64::from_bits(4.503_599_627_370_496e9f64.to_bits() - 1)),
+=======
+            Just(4.503_599_627_370_495e9),
+>>>>>>> parq
         ])) {
             let all = fixed_values(&vals);
             for i in 0..VALUE_COLUMNS {

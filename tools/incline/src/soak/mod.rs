@@ -559,7 +559,9 @@ fn soak(
     std::fs::write(&station_file, &station)
         .with_context(|| format!("writing {}", station_file.display()))?;
     let log = out.join("station.log");
-    let needle = station_file.to_string_lossy().to_string();
+    // Every station process names a path under the output folder (the
+    // station file, its checkpoint, position or recording folder).
+    let needle = out.to_string_lossy().to_string();
     let end_t: f64 = checks.iter().map(|c| c.last_t()).fold(0.0, f64::max);
     let total_h = s.days * 24.0;
     let mut schedule = faults::schedule(s, &skipped, total_h);
