@@ -395,9 +395,13 @@ fn wait_for_ack(sub: &RecordedSubscriber, acks: &mut Acks, target: u64) -> anyho
     let mut lp = EventLoop::new();
     lp.watch(sub, Some(tick), |a: &mut Acks, ev| match ev {
         StreamEvent::Sample(e) => {
-            // Progress from before this run (history) cannot be ours.
-            if e.seq <= a.sent && a.acked.is_none_or(|x| e.seq > x) {
-                a.acked = Some(e.seq);
+            // The recording holds everything up to `e.seq`: all of ours up
+            // to there (a restart that resumed behind the recording sends
+            // what is already recorded; the worker drops it, and the
+            // recorder's progress acknowledges it).
+            let s = e.seq.min(a.sent);
+            if a.acked.is_none_or(|x| s > x) {
+                a.acked = Some(s);
                 a.silent_for = Duration::ZERO;
                 a.released = 0;
             }
@@ -437,8 +441,9 @@ fn wait_for_ack(sub: &RecordedSubscriber, acks: &mut Acks, target: u64) -> anyho
 /// buffer would hold the worker back (the estimate stream has backpressure).
 fn drain_acks(sub: &RecordedSubscriber, acks: &mut Acks) -> anyhow::Result<()> {
     sub.drain(|e| {
-        if e.seq <= acks.sent && acks.acked.is_none_or(|x| e.seq > x) {
-            acks.acked = Some(e.seq);
+        let s = e.seq.min(acks.sent);
+        if acks.acked.is_none_or(|x| s > x) {
+            acks.acked = Some(s);
             acks.silent_for = Duration::ZERO;
             acks.released = 0;
         }
