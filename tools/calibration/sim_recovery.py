@@ -24,6 +24,7 @@ import sys
 import tempfile
 
 G0 = 9.81  # the simulator's gravity
+CAL = None  # --calibration settings file
 
 
 def draw(seed):
@@ -58,8 +59,9 @@ def trial(inc, seed, seg, days, rate, scratch):
     params = os.path.join(scratch, "g.toml")
     with open(params, "w") as f:
         f.write(f"gravity_mps2 = {G0}\n")
+    extra = ["--calibration", CAL] if CAL else []
     out = subprocess.run(
-        [inc, "calibrate", os.path.join(scratch, name + ".csv"), "--params", params],
+        [inc, "calibrate", os.path.join(scratch, name + ".csv"), "--params", params] + extra,
         check=True, capture_output=True, text=True,
     ).stdout
     os.remove(os.path.join(scratch, name + ".csv"))
@@ -92,7 +94,10 @@ def main():
     ap.add_argument("--segments", nargs="+", default=["trunk", "pelvis", "thigh"])
     ap.add_argument("--days", type=float, default=1.0)
     ap.add_argument("--rate", type=float, default=50.0)
+    ap.add_argument("--calibration", default=None, help="calibration settings TOML")
     a = ap.parse_args()
+    global CAL
+    CAL = a.calibration
     scratch = tempfile.mkdtemp(prefix="incline-cal-")
     results = []
     try:

@@ -25,7 +25,7 @@
 //! at rest `|a(m)| = g0`. Points are pooled in bins (orientation cell x
 //! temperature degree), so a night asleep in one posture is one bin and does
 //! not outweigh the rest; a bin weighs its window count up to
-//! `bin_weight_cap`. After every still window the parameters are refitted:
+//! `bin_weight_cap` (default 1: one bin, one point). After every still window the parameters are refitted:
 //! Gauss-Newton on `sum w_b (|a(m_b)| - g0)^2 / sigma^2 + prior`, with Huber
 //! weights (`robust_k`) and `sigma^2` the per-window residual variance
 //! pooled with a prior guess.
@@ -84,7 +84,11 @@ pub struct CalibrationModel {
     /// A parameter is estimated only while its posterior sd is below this
     /// fraction of its prior sd.
     pub observed_sd_ratio: f64,
-    /// Largest weight of one bin, windows.
+    /// Largest weight of one bin, windows. Default 1: each bin counts
+    /// once, however many windows it holds, so errors that the windows of
+    /// one posture share (sway, a slow movement) do not average away and
+    /// the sds stay honest (with 30, on simulated days, offsets came out
+    /// within 0.1 mg but up to 8 of their sds away).
     pub bin_weight_cap: f64,
     /// Orientation cells per unit of each component of the up direction.
     pub cells_per_unit: f64,
@@ -120,7 +124,7 @@ impl Default for CalibrationModel {
             temp_gain: true,
             temp_ref_c: None,
             observed_sd_ratio: 0.5,
-            bin_weight_cap: 30.0,
+            bin_weight_cap: 1.0,
             cells_per_unit: 4.0,
             temp_bin_c: 1.0,
             robust_k: 3.0,

@@ -587,3 +587,95 @@ fn evaluate_compares_baselines_in_json_table_and_plot() {
     assert!(!o.status.success());
     assert!(String::from_utf8_lossy(&o.stderr).contains("--baseline"));
 }
+
+// `incline calibrate` on simulated daily life with gain, offset and
+// temperature errors: one JSON object with the documented keys, the gain and
+// offset recovered, the calibration error after below 2 mg; --table for
+// people; `estimate --calibrate` writes the usual format.
+#[test]
+fn calibrate_recovers_gain_offset_and_temperature_drift() {
+    let d = tmp("calibrate");
+    run_ok(bin().args([
+        "simulate",
+        "--scenario",
+        "adl",
+        "--segment",
+        "thigh",
+        "--duration",
+        "10800",
+        "--rate",
+        "50",
+        "--seed",
+        "7",
+        "--offset",
+        "0.3,-0.4,0.2",
+        "--gain",
+        "0.02,-0.015,0.01",
+        "--offset-per-c",
+        "0.01,-0.005,0.005",
+        "--temp",
+        "--temp-period",
+        "7200",
+        "--out",
+        d.to_str().unwrap(),
+        "--name",
+        "c",
+    ]));
+    let params = d.join("g.toml");
+    std::fs::write(&params, "gravity_mps2 = 9.81\n").unwrap();
+    let rec = d.join("c.csv");
+    let o = run_ok(bin().args([
+        "calibrate",
+        rec.to_str().unwrap(),
+        "--params",
+        params.to_str().unwrap(),
+    ]));
+    let j: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    for key in [
+        "error_before_mg",
+        "error_after_mg",
+        "still_windows",
+        "offset_mg",
+        "offset_mg_sd",
+        "gain",
+        "gain_sd",
+        "temp_coeff_mg_per_c",
+        "temp_coeff_mg_per_c_sd",
+        "coverage_g",
+    ] {
+        assert!(!j[key].is_null(), "{key} missing: {j}");
+    }
+    assert!(j["error_before_mg"].as_f64().unwrap() > 10.0, "{j}");
+    assert!(j["error_after_mg"].as_f64().unwrap() < 2.0, "{j}");
+    let truth_gain = [1.02, 0.985, 1.01];
+    let truth_off = [0.3, -0.4, 0.2].map(|v: f64| v / 9.81 * 1000.0);
+    for k in 0..3 {
+        let g = j["gain"][k].as_f64().unwrap();
+        let gs = j["gain_sd"][k].as_f64().unwrap();
+        assert!((g - truth_gain[k]).abs() < 4.0 * gs + 1e-4, "gain {k}: {j}");
+        let o = j["offset_mg"][k].as_f64().unwrap();
+        let os = j["offset_mg_sd"][k].as_f64().unwrap();
+        assert!((o - truth_off[k]).abs() < 4.0 * os + 0.1, "offset {k}: {j}");
+    }
+    let t = run_ok(bin().args([
+        "calibrate",
+        rec.to_str().unwrap(),
+        "--params",
+        params.to_str().unwrap(),
+        "--table",
+    ]));
+    let text = String::from_utf8(t.stdout).unwrap();
+    assert!(text.contains("calibration error: before"), "{text}");
+    let out = d.join("e.csv");
+    run_ok(bin().args([
+        "estimate",
+        rec.to_str().unwrap(),
+        "-o",
+        out.to_str().unwrap(),
+        "--calibrate",
+    ]));
+    let est = std::fs::read_to_string(&out).unwrap();
+    assert!(est.starts_with(HEADER));
+    assert_eq!(est.lines().count(), 10800 * 50 + 1);
+    let _ = std::fs::remove_dir_all(&d);
+}
