@@ -30,13 +30,15 @@
 //! weights (`robust_k`) and `sigma^2` the per-window residual variance
 //! pooled with a prior guess.
 //!
-//! Observability: a parameter is estimated only when the data excite its
-//! direction. Parameters are admitted in the order offsets, gains, offset
-//! temperature coefficients, gain temperature coefficients, each one kept
-//! only if with it every admitted parameter's posterior sd stays below
-//! `observed_sd_ratio` times its prior sd. A parameter not admitted keeps its
-//! prior value and prior sd, and says so ([`CalibrationSummary::observed`]).
-//! Without temperature the temperature terms are never admitted.
+//! Observability: every parameter is fitted with its prior (a MAP
+//! estimate), so a parameter whose direction the data never excited gets no
+//! information from them and keeps its prior value and prior sd; it is
+//! reported observed only when its posterior sd is below
+//! `observed_sd_ratio` times its prior sd ([`CalibrationSummary::observed`]).
+//! A partly excited one (an axis seen only near +1 g: its offset and gain
+//! are nearly one) moves as far as the data say and keeps a large sd, and so
+//! do the parameters it is confounded with. Without temperature the
+//! temperature terms are not fitted at all.
 //!
 //! Health (GGIR/actipy's "calibration error"): the mean over still windows
 //! of `| |m| - 1 g |` before and `| |a(m)| - 1 g |` after, in mg, over
@@ -81,7 +83,7 @@ pub struct CalibrationModel {
     /// Reference temperature, degC (default: the first still window's).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub temp_ref_c: Option<f64>,
-    /// A parameter is estimated only while its posterior sd is below this
+    /// A parameter counts as observed when its posterior sd is below this
     /// fraction of its prior sd.
     pub observed_sd_ratio: f64,
     /// Largest weight of one bin, windows. Default 1: each bin counts
@@ -861,79 +863,49 @@ impl Calibrator {
             }
         }
         let mut th = self.st.theta;
-        let mut active: Vec<usize> = (0..NP).filter(|&i| self.st.observed[i]).collect();
-        active.retain(|i| candidates.contains(i));
-        if active.is_empty() {
-            active = vec![0, 1, 2];
+        // Every parameter the data could inform is fitted with its prior
+        // (MAP): one whose direction the data never excited gets no
+        // information and stays at its prior with its prior sd; one that is
+        // only partly excited moves as far as the data say and keeps a large
+        // sd. Fixing such a parameter at its prior instead would push its
+        // error into the others and make their sds lie.
+        let active = candidates;
+        for i in 0..NP {
+            if !active.contains(&i) {
+                th[i] = self.prior[i];
+            }
         }
         let mut sigma2 = {
             let s = self.st.residual_sd_g * self.g0;
             (s * s).max(1e-12)
         };
-        for round in 0..2 {
-            for _ in 0..4 {
-                let full = self.normal_full(&pts, &th, sigma2, true);
-                let (h, g) = self.restrict(&full, &th, &active, 1.0);
-                sigma2 = self.sigma2(full.2, pts.len(), active.len());
-                let Some(step) = solve(&h, &g, active.len()) else {
-                    break;
-                };
-                let mut big = 0.0f64;
-                for (a, &i) in active.iter().enumerate() {
-                    let s = step[a].clamp(-self.prior_sd[i], self.prior_sd[i]);
-                    th[i] -= s;
-                    big = big.max((s / self.prior_sd[i]).abs());
-                }
-                if big < 1e-5 {
-                    break;
-                }
-            }
-            // The information at this linearisation per unit variance (the
-            // variance is a factor): admission and the sds from it.
-            let unit = self.normal_full(&pts, &th, 1.0, false);
-            sigma2 = self.sigma2(unit.2, pts.len(), active.len());
-            if round == 1 {
+        for _ in 0..6 {
+            let full = self.normal_full(&pts, &th, sigma2, true);
+            let (h, g) = self.restrict(&full, &th, &active, 1.0);
+            sigma2 = self.sigma2(full.2, pts.len(), active.len());
+            let Some(step) = solve(&h, &g, active.len()) else {
                 break;
+            };
+            let mut big = 0.0f64;
+            for (a, &i) in active.iter().enumerate() {
+                let s = step[a].clamp(-self.prior_sd[i], self.prior_sd[i]);
+                th[i] -= s;
+                big = big.max((s / self.prior_sd[i]).abs());
             }
-            // Admission, in priority order.
-            let mut adm: Vec<usize> = Vec::new();
-            for &c in &candidates {
-                let mut cand = adm.clone();
-                cand.push(c);
-                let (h, _) = self.restrict(&unit, &th, &cand, sigma2);
-                let Some(var) = diag_inverse(&h, cand.len()) else {
-                    continue;
-                };
-                let ok = cand
-                    .iter()
-                    .enumerate()
-                    .all(|(a, &i)| var[a].sqrt() < self.m.observed_sd_ratio * self.prior_sd[i]);
-                if ok {
-                    adm = cand;
-                }
-            }
-            let changed = adm != active;
-            for i in 0..NP {
-                if !adm.contains(&i) {
-                    th[i] = self.prior[i];
-                }
-            }
-            active = adm;
-            if active.is_empty() || !changed {
+            if big < 1e-5 {
                 break;
             }
         }
         let mut sd = self.prior_sd;
         let mut observed = [false; NP];
-        if !active.is_empty() {
-            let unit = self.normal_full(&pts, &th, 1.0, false);
-            sigma2 = self.sigma2(unit.2, pts.len(), active.len());
-            let (h, _) = self.restrict(&unit, &th, &active, sigma2);
-            if let Some(var) = diag_inverse(&h, active.len()) {
-                for (a, &i) in active.iter().enumerate() {
-                    sd[i] = var[a].max(0.0).sqrt();
-                    observed[i] = true;
-                }
+        let unit = self.normal_full(&pts, &th, 1.0, false);
+        sigma2 = self.sigma2(unit.2, pts.len(), active.len());
+        let (h, _) = self.restrict(&unit, &th, &active, sigma2);
+        if let Some(var) = diag_inverse(&h, active.len()) {
+            for (a, &i) in active.iter().enumerate() {
+                sd[i] = var[a].max(0.0).sqrt();
+                // Observed: the data, not the prior, set its sd.
+                observed[i] = sd[i] < self.m.observed_sd_ratio * self.prior_sd[i];
             }
         }
         if th.iter().all(|v| v.is_finite()) && (3..6).all(|k| (th[k] - 1.0).abs() < 0.5) {
@@ -1287,7 +1259,7 @@ mod tests {
     }
 
     #[test]
-    fn a_sensor_that_never_turns_over_keeps_the_unexcited_gains_at_their_prior() {
+    fn a_sensor_that_never_turns_over_does_not_claim_the_gain_it_cannot_see() {
         // A thigh-like sensor: x always near +1 g (within 40 degrees).
         let mut cal = Calibrator::new(&CalibrationModel::default(), G0).expect("calibrator");
         let mut rng = Lcg(11);
@@ -1307,18 +1279,20 @@ mod tests {
         // what is estimated is within its sd, the rest keeps its prior.
         let st = cal.state();
         for i in 0..NP {
-            if st.observed[i] {
-                assert!(
-                    ((st.theta[i] - tr[i]) / st.sd[i]).abs() < 3.5,
-                    "{i}: {} vs {} sd {}",
-                    st.theta[i],
-                    tr[i],
-                    st.sd[i]
-                );
-            } else {
-                assert_eq!(st.theta[i], cal.prior[i]);
+            // Observed or not, what is reported is within its sd.
+            assert!(
+                ((st.theta[i] - tr[i]) / st.sd[i]).abs() < 3.5,
+                "{i}: {} vs {} sd {}",
+                st.theta[i],
+                tr[i],
+                st.sd[i]
+            );
+            if !st.observed[i] {
+                assert!(st.sd[i] >= 0.5 * cal.prior_sd[i]);
             }
         }
+        // The gain of x, seen only near +1 g, is not claimed.
+        assert!(!st.observed[3], "{:?}", st.sd);
         // The calibrated norm is right where the sensor goes.
         assert!(s.error_after_mg.expect("after") < 3.0, "{s:?}");
     }
