@@ -337,6 +337,10 @@ struct SegmentWriter {
     gaps: Vec<GapRecord>,
     /// Rows that did not reach the disk since the last successful write.
     unwritten: Option<GapRecord>,
+    /// `seq` of the last row on disk: what is acknowledged while writes
+    /// fail, so a replay that paces on the acknowledgements waits for the
+    /// disk instead of losing its rows at full speed.
+    written_seq: Option<u64>,
     shared: Arc<SegmentShared>,
     metrics: Option<WriterMetrics>,
     publisher: Option<RecordedPublisher>,
@@ -404,6 +408,7 @@ pub fn run(
                 paths: s.paths,
                 segment_id: s.segment_id,
                 unwritten,
+                written_seq: s.cursor.after.seq,
                 cursor: s.cursor,
                 cursor_file,
                 journal: s.journal,
@@ -577,6 +582,7 @@ impl SegmentWriter {
                 flags |= recorded_flags::END_OF_STREAM;
                 s
             }
+            None if self.shared.failing.load(Ordering::Relaxed) => self.written_seq.unwrap_or(0),
             None => self.cursor.after.seq.unwrap_or(0),
         };
         if self.shared.failing.load(Ordering::Relaxed) {
@@ -740,6 +746,7 @@ impl SegmentWriter {
         match result {
             Ok(bytes) => {
                 self.dirty = true;
+                self.written_seq = Some(last.seq);
                 self.cursor.counters.rows += n;
                 self.cursor.counters.bytes += bytes;
                 if let Some(m) = &self.metrics {

@@ -190,6 +190,8 @@ pub struct ResourceSample {
     pub process: String,
     /// Role: acquire, worker, publisher, supervisor.
     pub role: String,
+    /// Its pid (a restarted process is another incarnation).
+    pub pid: u32,
     /// Resident set, MB.
     pub rss_mb: f64,
     /// Anonymous resident memory, MB.
@@ -330,7 +332,14 @@ fn start_station(station_file: &Path, log: &Path) -> Result<StationProc> {
 /// Processes whose command line names `needle` (the station file), other
 /// than this one.
 fn processes_naming(needle: &str) -> Vec<u32> {
-    let me = std::process::id();
+    // This process and those that started it (a `timeout`, a shell) name
+    // the output folder too.
+    let mut mine = vec![std::process::id()];
+    let mut p = std::process::id();
+    while let Some(parent) = parent_of(p).filter(|&q| q > 1 && !mine.contains(&q)) {
+        mine.push(parent);
+        p = parent;
+    }
     let mut v = Vec::new();
     let Ok(rd) = std::fs::read_dir("/proc") else {
         return v;
@@ -339,7 +348,7 @@ fn processes_naming(needle: &str) -> Vec<u32> {
         let Some(pid) = e.file_name().to_str().and_then(|s| s.parse::<u32>().ok()) else {
             continue;
         };
-        if pid == me {
+        if mine.contains(&pid) {
             continue;
         }
         let Ok(cmd) = std::fs::read(format!("/proc/{pid}/cmdline")) else {
@@ -352,6 +361,16 @@ fn processes_naming(needle: &str) -> Vec<u32> {
         }
     }
     v
+}
+
+fn parent_of(pid: u32) -> Option<u32> {
+    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
+    stat.rsplit(')')
+        .next()?
+        .split_whitespace()
+        .nth(1)?
+        .parse()
+        .ok()
 }
 
 fn signal(pid: u32, sig: rustix::process::Signal) -> bool {
@@ -614,6 +633,7 @@ fn soak(
             for (pname, pid) in procs {
                 if let Some((rss, anon, fds, threads)) = read_resources(pid) {
                     samples.push(ResourceSample {
+                        pid,
                         sim_h: next_hour,
                         role: pname.split('/').next().unwrap_or("?").to_string(),
                         process: pname,
@@ -910,17 +930,26 @@ fn median(mut v: Vec<f64>) -> f64 {
 
 type Growth = (BTreeMap<String, f64>, BTreeMap<String, f64>, i64, i64);
 
-/// Per process: the reading at the baseline hour, and the largest after it.
+/// Per process incarnation (pid): its reading at the baseline hour (or,
+/// for one started later, an hour after its start: its warm-up is not
+/// growth), and the largest after it.
 fn growth(samples: &[ResourceSample], base_h: f64) -> Growth {
-    let mut by_proc: BTreeMap<&str, Vec<&ResourceSample>> = BTreeMap::new();
+    let mut by_proc: BTreeMap<(&str, u32), Vec<&ResourceSample>> = BTreeMap::new();
     for r in samples {
-        by_proc.entry(r.process.as_str()).or_default().push(r);
+        by_proc
+            .entry((r.process.as_str(), r.pid))
+            .or_default()
+            .push(r);
     }
     let mut rss: BTreeMap<String, f64> = BTreeMap::new();
     let mut pct: BTreeMap<String, f64> = BTreeMap::new();
     let (mut fds, mut threads) = (0i64, 0i64);
     for v in by_proc.values() {
-        let Some(base) = v.iter().find(|r| r.sim_h >= base_h) else {
+        let Some(first) = v.first() else {
+            continue;
+        };
+        let from = base_h.max(first.sim_h + 1.0);
+        let Some(base) = v.iter().find(|r| r.sim_h >= from) else {
             continue;
         };
         let after = v.iter().filter(|r| r.sim_h > base.sim_h);
