@@ -359,44 +359,39 @@ mod tests {
     }
 
     proptest! {
-            #![proptest_config(ProptestConfig::with_cases(4000))]
-            #[test]
-            fn all_at_once_equals_one_at_a_time(vals in prop::array::uniform16(prop_oneof![
-                value(),
-                Just(f64::NAN),
-                Just(f64::INFINITY),
-                Just(-f64::INFINITY),
-                Just(4.5e15),
-                Just(-4.503_599_627_370_496e9),
-    <<<<<<< HEAD
-                // The float just below 2^52 / 1e6.
-                Just(f64::from_bits(4.503_599_627_370_496e9f64.to_bits() - 1)),
-    =======
-                Just(4.503_599_627_370_495e9),
-    >>>>>>> parq
-            ])) {
-                let all = fixed_values(&vals);
-                for i in 0..VALUE_COLUMNS {
-                    let one = fixed_value(vals[i], DECIMALS[i]);
-                    prop_assert_eq!(all[i].to_bits(), one.to_bits(), "column {} value {}", COLUMNS[i], vals[i]);
-                }
-            }
-
-            #[test]
-            fn values_equal_the_csv_text(vals in prop::array::uniform16(value()), flags in any::<u32>()) {
-                let mut vals = vals;
-                // up drives pitch/roll; keep a few rows with a realistic unit vector.
-                if flags % 3 == 0 {
-                    let n = (vals[2] * vals[2] + vals[3] * vals[3] + vals[4] * vals[4]).sqrt();
-                    if n > 0.0 {
-                        for v in &mut vals[2..5] {
-                            *v /= n;
-                        }
-                    }
-                }
-                check(&estimate(&vals, flags));
+        #![proptest_config(ProptestConfig::with_cases(4000))]
+        #[test]
+        fn all_at_once_equals_one_at_a_time(vals in prop::array::uniform16(prop_oneof![
+            value(),
+            Just(f64::NAN),
+            Just(f64::INFINITY),
+            Just(-f64::INFINITY),
+            Just(4.5e15),
+            Just(-4.503_599_627_370_496e9),
+            Just(4.503_599_627_370_495e9),
+        ])) {
+            let all = fixed_values(&vals);
+            for i in 0..VALUE_COLUMNS {
+                let one = fixed_value(vals[i], DECIMALS[i]);
+                prop_assert_eq!(all[i].to_bits(), one.to_bits(), "column {} value {}", COLUMNS[i], vals[i]);
             }
         }
+
+        #[test]
+        fn values_equal_the_csv_text(vals in prop::array::uniform16(value()), flags in any::<u32>()) {
+            let mut vals = vals;
+            // up drives pitch/roll; keep a few rows with a realistic unit vector.
+            if flags % 3 == 0 {
+                let n = (vals[2] * vals[2] + vals[3] * vals[3] + vals[4] * vals[4]).sqrt();
+                if n > 0.0 {
+                    for v in &mut vals[2..5] {
+                        *v /= n;
+                    }
+                }
+            }
+            check(&estimate(&vals, flags));
+        }
+    }
 
     #[test]
     fn fixed_cases() {
