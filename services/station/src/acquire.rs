@@ -395,13 +395,6 @@ fn wait_for_ack(sub: &RecordedSubscriber, acks: &mut Acks, target: u64) -> anyho
     let mut lp = EventLoop::new();
     lp.watch(sub, Some(tick), |a: &mut Acks, ev| match ev {
         StreamEvent::Sample(e) => {
-            // The recorder is there but its disk refuses the rows: wait for
-            // the disk (a replay loses nothing by waiting), neither letting
-            // samples go nor giving up.
-            if e.flags & incline_layout::recorded_flags::WRITE_FAILING != 0 {
-                a.silent_for = Duration::ZERO;
-                a.stalled_for = Duration::ZERO;
-            }
             // The recording holds everything up to `e.seq`: all of ours up
             // to there (a restart that resumed behind the recording sends
             // what is already recorded; the worker drops it, and the

@@ -337,10 +337,6 @@ struct SegmentWriter {
     gaps: Vec<GapRecord>,
     /// Rows that did not reach the disk since the last successful write.
     unwritten: Option<GapRecord>,
-    /// `seq` of the last row on disk: what is acknowledged while writes
-    /// fail, so a replay that paces on the acknowledgements waits for the
-    /// disk instead of losing its rows at full speed.
-    written_seq: Option<u64>,
     shared: Arc<SegmentShared>,
     metrics: Option<WriterMetrics>,
     publisher: Option<RecordedPublisher>,
@@ -408,7 +404,6 @@ pub fn run(
                 paths: s.paths,
                 segment_id: s.segment_id,
                 unwritten,
-                written_seq: s.cursor.after.seq,
                 cursor: s.cursor,
                 cursor_file,
                 journal: s.journal,
@@ -582,7 +577,10 @@ impl SegmentWriter {
                 flags |= recorded_flags::END_OF_STREAM;
                 s
             }
-            None if self.shared.failing.load(Ordering::Relaxed) => self.written_seq.unwrap_or(0),
+            // While writes fail, what reached the recorder is acknowledged
+            // (the rows not written are counted and marked as a gap):
+            // holding a replay back here would leave the writer without a
+            // row to retry with, and the station stuck (seen in a soak).
             None => self.cursor.after.seq.unwrap_or(0),
         };
         if self.shared.failing.load(Ordering::Relaxed) {
@@ -746,7 +744,6 @@ impl SegmentWriter {
         match result {
             Ok(bytes) => {
                 self.dirty = true;
-                self.written_seq = Some(last.seq);
                 self.cursor.counters.rows += n;
                 self.cursor.counters.bytes += bytes;
                 if let Some(m) = &self.metrics {
