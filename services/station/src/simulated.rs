@@ -98,8 +98,19 @@ impl SimTransport {
     fn at(cfg: &SimConfig, skip: u64) -> anyhow::Result<Self> {
         cfg.validate()
             .map_err(|e| config_err(anyhow::anyhow!("simulation settings: {e}")))?;
-        let rec = RecordingReader::new(cfg, skip)
+        let mut rec = RecordingReader::new(cfg, 0)
             .map_err(|e| config_err(anyhow::anyhow!("simulation settings: {e}")))?;
+        // Skipping a week takes seconds: in steps, beating (skipping is not
+        // hanging; the supervisor's liveness check).
+        let mut left = skip;
+        while left > 0 {
+            let step = left.min(1 << 18);
+            if rec.skip_rows(step) < step {
+                break;
+            }
+            left -= step;
+            incline_ipc::heartbeat::beat();
+        }
         let reader = CsvReader::new(BufReader::with_capacity(64 * 1024, rec))
             .map_err(|e| anyhow::anyhow!("the simulated recording's header: {e}"))?;
         Ok(Self {

@@ -204,6 +204,12 @@ impl RecordingReader {
         })
     }
 
+    /// Leaves out the next `rows` rows (before any row was read: the
+    /// header still comes first); how many were skipped.
+    pub fn skip_rows(&mut self, rows: u64) -> u64 {
+        self.sim.skip_rows(rows)
+    }
+
     /// The simulation behind the stream (settings, statistics so far).
     pub fn simulation(&self) -> &Simulation {
         &self.sim
