@@ -452,6 +452,7 @@ pub fn run(
                 if let Some(s) = segs.get_mut(seg) {
                     s.flush(&opts);
                     s.ended = Some(seq);
+                    s.settle_unwritten();
                     s.acknowledge();
                 }
             }
@@ -459,6 +460,9 @@ pub fn run(
                 for s in &mut segs {
                     s.flush(&opts);
                     s.sync();
+                    s.settle_unwritten();
+                    // Gap records a full disk refused, again.
+                    s.write_gaps();
                     // Once a second even when nothing was written: an
                     // acquisition that subscribed since (a paced replay
                     // does at its end) gets the progress with this send,
@@ -565,6 +569,20 @@ impl SegmentWriter {
                     shared: self.shared.clone(),
                     metrics: self.metrics.clone(),
                 });
+            }
+        }
+    }
+
+    /// At the end of the stream, rows that did not reach the disk wait for
+    /// no next row to carry their gap record: it is written now (open
+    /// ended, `t_to` empty), so the loss is on record.
+    fn settle_unwritten(&mut self) {
+        if self.ended.is_some() && self.pending.is_empty() {
+            if let Some(g) = self.unwritten.take() {
+                tracing::warn!(segment = %self.paths.segment, rows = g.rows, "rows not written before the end of the stream: gap recorded");
+                self.gaps.push(g);
+                self.write_gaps();
+                self.write_cursor();
             }
         }
     }

@@ -254,7 +254,13 @@ pub fn inject(
     match f.kind {
         FaultKind::KillAcquire | FaultKind::KillWorker | FaultKind::KillPublisher => {
             let Some(&pid) = st.pids.get(&target) else {
-                rec.problem = Some(format!("{target} was not running"));
+                // A source that has published its whole stream is done:
+                // nothing to kill, and nothing wrong.
+                if st.processes.get(&target).is_some_and(|p| p.state == "done") {
+                    rec.target = format!("{target} (done: not injected)");
+                } else {
+                    rec.problem = Some(format!("{target} was not running"));
+                }
                 return Ok(rec);
             };
             signal(pid, Signal::KILL);

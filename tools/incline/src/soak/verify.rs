@@ -140,6 +140,8 @@ impl SegmentCheck {
         let stop = Arc::new(AtomicBool::new(false));
         let mut v = Verifier {
             seg: seg.to_string(),
+            n,
+            last_t,
             record_dir: record_dir.to_path_buf(),
             remove,
             rx,
@@ -263,6 +265,9 @@ impl Gap {
 
 struct Verifier {
     seg: String,
+    /// Samples of the input, and the time of its last.
+    n: u64,
+    last_t: f64,
     record_dir: PathBuf,
     remove: bool,
     rx: Receiver<Batch>,
@@ -289,8 +294,17 @@ impl Verifier {
         loop {
             let finishing = stop.load(Ordering::Acquire);
             let cursor = self.cursor();
-            if let Some(t) = cursor.as_ref().and_then(|c| c.after.t) {
-                progress.store(t.to_bits(), Ordering::Relaxed);
+            if let Some(c) = &cursor {
+                // The last seq recorded (or lost at the very end, on
+                // record as a gap) is the end of the input.
+                let t = if c.after.seq.is_some_and(|q| q + 1 >= self.n) {
+                    Some(self.last_t)
+                } else {
+                    c.after.t
+                };
+                if let Some(t) = t {
+                    progress.store(t.to_bits(), Ordering::Relaxed);
+                }
             }
             let current = cursor.map(|c| c.file).unwrap_or_default();
             for f in self.files()? {

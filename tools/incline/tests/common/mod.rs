@@ -221,8 +221,15 @@ pub fn daily_rows(dir: &Path, segment: &str) -> Vec<Vec<f64>> {
     rows_of(&String::from_utf8_lossy(&text))
 }
 
+/// The complete rows of a recording that may still be written: a last
+/// line without its newline is a write in progress, not a torn row (the
+/// writer appends whole lines; a reader can see part of one append).
 pub fn rows(path: &Path) -> Vec<Vec<f64>> {
-    let text = std::fs::read_to_string(path).unwrap_or_default();
+    let mut text = std::fs::read_to_string(path).unwrap_or_default();
+    if !text.ends_with('\n') {
+        let keep = text.rfind('\n').map_or(0, |i| i + 1);
+        text.truncate(keep);
+    }
     rows_of(&text)
 }
 
