@@ -28,7 +28,7 @@ use incline_ipc::{
 };
 use incline_layout::{raw_flags, RawSample};
 
-use crate::position::{FileIdentity, SourcePosition};
+use crate::position::{FileIdentity, PositionKeeper, SourcePosition};
 use crate::{config_err, convert};
 
 /// At `--speed max`, samples sent per notification.
@@ -116,24 +116,13 @@ pub struct FileTransport {
     source: Source,
     first_seq: u64,
     done: bool,
-    resume: Option<Resume>,
+    resume: Option<PositionKeeper>,
     /// Recent CSV row starts (every [`SNAP_EVERY`] samples), to seek to.
     snaps: VecDeque<Position>,
 }
 
-#[derive(Debug)]
-struct Resume {
-    file: PathBuf,
-    pos: SourcePosition,
-    entry: usize,
-    last_write: Option<Instant>,
-}
-
 /// Samples between the CSV row starts a position may seek to.
 const SNAP_EVERY: u64 = 1024;
-
-/// How often the position is written at most.
-const POSITION_EVERY: Duration = Duration::from_secs(1);
 
 impl FileTransport {
     /// Opens `path` (a raw recording or `.cwa` by content, otherwise CSV)
@@ -206,12 +195,7 @@ impl FileTransport {
                 f.first_seq + at
             );
         }
-        t.resume = Some(Resume {
-            file: position_file.to_path_buf(),
-            pos,
-            entry,
-            last_write: None,
-        });
+        t.resume = Some(PositionKeeper::new(position_file, pos, entry));
         Ok(t)
     }
 
@@ -257,27 +241,19 @@ impl Transport for FileTransport {
         let Some(r) = &mut self.resume else {
             return;
         };
-        if !flush && r.last_write.is_some_and(|w| w.elapsed() < POSITION_EVERY) {
-            return;
-        }
-        let Some(f) = r.pos.files.get_mut(r.entry) else {
-            return;
-        };
-        let index = next_seq.saturating_sub(f.first_seq);
-        f.next_index = index;
-        f.complete = at_end && self.done && index == self.source.index();
-        f.seek = self
-            .snaps
-            .iter()
-            .rev()
-            .find(|p| p.index <= index)
-            .map(|p| [p.index, p.csv_offset, p.csv_line]);
-        r.pos.next_seq = next_seq;
-        r.last_write = Some(Instant::now());
-        if let Err(e) = r.pos.save(&r.file) {
-            tracing::warn!(file = %r.file.display(), error = %format!("{e:#}"), "source position not written");
-            eprintln!("incline-acquire: source position not written: {e:#}");
-        }
+        let (done, at, snaps) = (self.done, self.source.index(), &self.snaps);
+        r.record(
+            next_seq,
+            flush,
+            |index| at_end && done && index == at,
+            |index| {
+                snaps
+                    .iter()
+                    .rev()
+                    .find(|p| p.index <= index)
+                    .map(|p| [p.index, p.csv_offset, p.csv_line])
+            },
+        );
     }
 
     fn summary(&self) -> Option<String> {

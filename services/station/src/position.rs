@@ -176,6 +176,68 @@ impl SourcePosition {
     }
 }
 
+/// How often a resumable source writes its position at most.
+pub const POSITION_EVERY: std::time::Duration = std::time::Duration::from_secs(1);
+
+/// A resumable source's position as it publishes: one entry of a
+/// [`SourcePosition`], written to its file at most every
+/// [`POSITION_EVERY`] unless flushed. The file and simulated transports
+/// both keep theirs through it.
+#[derive(Debug)]
+pub struct PositionKeeper {
+    /// The position file.
+    pub file: PathBuf,
+    /// The positions of the sensor's sources.
+    pub pos: SourcePosition,
+    /// This source's entry.
+    pub entry: usize,
+    last_write: Option<std::time::Instant>,
+}
+
+impl PositionKeeper {
+    /// Keeps entry `entry` of `pos` in `file`.
+    pub fn new(file: &Path, pos: SourcePosition, entry: usize) -> Self {
+        Self {
+            file: file.to_path_buf(),
+            pos,
+            entry,
+            last_write: None,
+        }
+    }
+
+    /// Every sample before seq `next_seq` is published: record it (now if
+    /// `flush`, else at most every [`POSITION_EVERY`]). `complete` says,
+    /// from the entry's index, whether the source is published to its end;
+    /// `seek` where a reader may seek to for that index.
+    pub fn record(
+        &mut self,
+        next_seq: u64,
+        flush: bool,
+        complete: impl FnOnce(u64) -> bool,
+        seek: impl FnOnce(u64) -> Option<[u64; 3]>,
+    ) {
+        if !flush
+            && self
+                .last_write
+                .is_some_and(|w| w.elapsed() < POSITION_EVERY)
+        {
+            return;
+        }
+        let Some(f) = self.pos.files.get_mut(self.entry) else {
+            return;
+        };
+        let index = next_seq.saturating_sub(f.first_seq);
+        f.next_index = index;
+        f.complete = complete(index);
+        f.seek = seek(index);
+        self.pos.next_seq = next_seq;
+        self.last_write = Some(std::time::Instant::now());
+        if let Err(e) = self.pos.save(&self.file) {
+            tracing::warn!(file = %self.file.display(), error = %format!("{e:#}"), "source position not written");
+        }
+    }
+}
+
 /// The position file of `sensor` in `state_dir`.
 pub fn path_in(state_dir: &Path, sensor: &str) -> PathBuf {
     state_dir.join("sources").join(format!("{sensor}.json"))

@@ -15,7 +15,7 @@
 
 use std::io::BufReader;
 use std::path::{Path, PathBuf};
-use std::time::{Duration, Instant};
+use std::time::Instant;
 
 use incline_devices::csv::{CsvReadError, CsvReader};
 use incline_layout::raw_flags;
@@ -23,10 +23,7 @@ use incline_sim::{RecordingReader, SimConfig};
 
 use crate::acquire::{Transport, TransportSample};
 use crate::config_err;
-use crate::position::{FileIdentity, SourcePosition};
-
-/// How often the position is written at most.
-const POSITION_EVERY: Duration = Duration::from_secs(1);
+use crate::position::{FileIdentity, PositionKeeper, SourcePosition};
 
 /// The simulated recording of one sensor.
 pub struct SimTransport {
@@ -36,7 +33,7 @@ pub struct SimTransport {
     index: u64,
     first_seq: u64,
     done: bool,
-    resume: Option<Resume>,
+    resume: Option<PositionKeeper>,
 }
 
 impl std::fmt::Debug for SimTransport {
@@ -46,14 +43,6 @@ impl std::fmt::Debug for SimTransport {
             .field("index", &self.index)
             .finish_non_exhaustive()
     }
-}
-
-#[derive(Debug)]
-struct Resume {
-    file: PathBuf,
-    pos: SourcePosition,
-    entry: usize,
-    last_write: Option<Instant>,
 }
 
 /// What identifies a simulation in a position file: its settings.
@@ -164,12 +153,7 @@ impl SimTransport {
                 "resuming the simulation"
             );
         }
-        t.resume = Some(Resume {
-            file: position_file.to_path_buf(),
-            pos,
-            entry,
-            last_write: None,
-        });
+        t.resume = Some(PositionKeeper::new(position_file, pos, entry));
         Ok(t)
     }
 }
@@ -212,20 +196,13 @@ impl Transport for SimTransport {
         let Some(r) = &mut self.resume else {
             return;
         };
-        if !flush && r.last_write.is_some_and(|w| w.elapsed() < POSITION_EVERY) {
-            return;
-        }
-        let Some(f) = r.pos.files.get_mut(r.entry) else {
-            return;
-        };
-        let index = next_seq.saturating_sub(f.first_seq);
-        f.next_index = index;
-        f.complete = at_end && self.done && index == self.index;
-        r.pos.next_seq = next_seq;
-        r.last_write = Some(Instant::now());
-        if let Err(e) = r.pos.save(&r.file) {
-            tracing::warn!(file = %r.file.display(), error = %format!("{e:#}"), "source position not written");
-        }
+        let (done, at) = (self.done, self.index);
+        r.record(
+            next_seq,
+            flush,
+            |index| at_end && done && index == at,
+            |_| None,
+        );
     }
 
     fn summary(&self) -> Option<String> {
