@@ -221,6 +221,76 @@ fn read_resources(pid: u32) -> Option<(f64, f64, u64, u64)> {
     ))
 }
 
+/// What a process's descriptors point to (sorted), for a report of growth.
+fn fd_targets(pid: u32) -> Vec<String> {
+    let Ok(dir) = std::fs::read_dir(format!("/proc/{pid}/fd")) else {
+        return Vec::new();
+    };
+    let mut v: Vec<String> = dir
+        .flatten()
+        .filter_map(|e| std::fs::read_link(e.path()).ok())
+        .map(|p| p.display().to_string())
+        .collect();
+    v.sort();
+    v
+}
+
+/// Keeps each process's descriptor list at its baseline (that of
+/// [`growth`]); when one has more descriptors later, writes both lists to
+/// `DIR/fds/<process>-<pid>.txt` (once per process) so the report's fd
+/// growth can be traced.
+struct FdWatch {
+    base_h: f64,
+    first_h: BTreeMap<u32, f64>,
+    base: BTreeMap<u32, (u64, Vec<String>)>,
+    written: std::collections::BTreeSet<u32>,
+}
+
+impl FdWatch {
+    fn new(base_h: f64) -> Self {
+        Self {
+            base_h,
+            first_h: BTreeMap::new(),
+            base: BTreeMap::new(),
+            written: Default::default(),
+        }
+    }
+
+    fn observe(&mut self, out: &Path, process: &str, pid: u32, fds: u64, sim_h: f64) {
+        let first = *self.first_h.entry(pid).or_insert(sim_h);
+        if sim_h < self.base_h.max(first + 1.0) {
+            return;
+        }
+        let (n0, list0) = self
+            .base
+            .entry(pid)
+            .or_insert_with(|| (fds, fd_targets(pid)));
+        if fds <= *n0 || self.written.contains(&pid) {
+            return;
+        }
+        let now = fd_targets(pid);
+        let dir = out.join("fds");
+        let _ = std::fs::create_dir_all(&dir);
+        let text = format!(
+            "# {process} pid {pid}: {n0} descriptors at first, {fds} at simulated hour {sim_h}\n# first:\n{}\n# now:\n{}\n",
+            list0.join("\n"),
+            now.join("\n")
+        );
+        let name = format!("{}-{pid}.txt", process.replace('/', "_"));
+        if std::fs::write(dir.join(name), text).is_ok() {
+            tracing::warn!(
+                process,
+                pid,
+                from = *n0,
+                to = fds,
+                sim_h,
+                "a process has more open descriptors than at its start"
+            );
+        }
+        self.written.insert(pid);
+    }
+}
+
 /// The station's `status.json`, as much as the soak reads.
 #[derive(Debug, Clone, Default, Deserialize)]
 struct Status {
@@ -433,6 +503,8 @@ pub struct Report {
     pub recovery_max_at_h: Option<f64>,
     /// Rows outside tolerance outside a recovery window.
     pub rows_diverged: u64,
+    /// Those rows, in runs (segment, first and last t, worst differences).
+    pub divergences: Vec<verify::Divergence>,
     /// Worker restarts checked: offset resumed within its sd.
     pub offset_resumes_checked: u64,
     /// Worst |offset after - offset before| / sd over them.
@@ -442,6 +514,8 @@ pub struct Report {
     pub rss_growth_mb: BTreeMap<String, f64>,
     /// Open-descriptor growth after the same point, max over processes.
     pub fd_growth: i64,
+    /// The same, max per role.
+    pub fd_growth_by_role: BTreeMap<String, i64>,
     /// Thread growth after the same point, max over processes.
     pub thread_growth: i64,
     /// RSS growth relative to the baseline, max per role, percent.
@@ -593,6 +667,7 @@ fn soak(
 
     let mut proc = start_station(&station_file, &log)?;
     let mut samples: Vec<ResourceSample> = Vec::new();
+    let mut fd_watch = FdWatch::new(baseline_h(total_h));
     let mut latency: Vec<LatencyPoint> = Vec::new();
     let mut fault_log: Vec<faults::FaultRecord> = Vec::new();
     let mut last_scrape: Option<Vec<(f64, f64)>> = None;
@@ -632,6 +707,7 @@ fn soak(
             procs.push(("supervisor".into(), proc.child.id()));
             for (pname, pid) in procs {
                 if let Some((rss, anon, fds, threads)) = read_resources(pid) {
+                    fd_watch.observe(out, &pname, pid, fds, next_hour);
                     samples.push(ResourceSample {
                         pid,
                         sim_h: next_hour,
@@ -745,6 +821,7 @@ fn soak(
     // Verification of what is left (the last hours, the open files).
     let mut totals = verify::Totals::default();
     let mut episodes = Vec::new();
+    let mut divergences = Vec::new();
     let mut lost_by_fault: BTreeMap<String, u64> = BTreeMap::new();
     for c in checks.into_iter() {
         let r = c.finish()?;
@@ -761,6 +838,7 @@ fn soak(
         }
         totals.add(&r.totals);
         episodes.extend(r.episodes);
+        divergences.extend(r.divergences);
     }
 
     let mut faults_count: BTreeMap<String, u64> = BTreeMap::new();
@@ -776,12 +854,9 @@ fn soak(
         }
     }
     // Resources: growth after the baseline hour.
-    let base_h = if total_h > 48.0 {
-        24.0
-    } else {
-        (total_h / 4.0).ceil().max(1.0)
-    };
-    let (rss_growth, rss_growth_pct, fd_growth, thread_growth) = growth(&samples, base_h);
+    let base_h = baseline_h(total_h);
+    let (rss_growth, rss_growth_pct, fd_growth_by_role, thread_growth) = growth(&samples, base_h);
+    let fd_growth = fd_growth_by_role.values().copied().max().unwrap_or(0);
     let day = |from: f64, to: f64| -> Option<f64> {
         let v: Vec<f64> = latency
             .iter()
@@ -898,10 +973,12 @@ fn soak(
         recovery_max_s,
         recovery_max_at_h,
         rows_diverged: totals.diverged,
+        divergences,
         offset_resumes_checked: totals.offset_resumes,
         offset_resume_worst_sd: totals.offset_resume_worst,
         rss_growth_mb: rss_growth,
         fd_growth,
+        fd_growth_by_role,
         thread_growth,
         rss_growth_percent: rss_growth_pct,
         p99_first_ms: p99_first,
@@ -923,12 +1000,27 @@ fn soak(
     Ok(report)
 }
 
+/// The simulated hour after which resources must not grow: the first day,
+/// or a quarter of a run of two days or less.
+fn baseline_h(total_h: f64) -> f64 {
+    if total_h > 48.0 {
+        24.0
+    } else {
+        (total_h / 4.0).ceil().max(1.0)
+    }
+}
+
 fn median(mut v: Vec<f64>) -> f64 {
     v.sort_by(f64::total_cmp);
     v[v.len() / 2]
 }
 
-type Growth = (BTreeMap<String, f64>, BTreeMap<String, f64>, i64, i64);
+type Growth = (
+    BTreeMap<String, f64>,
+    BTreeMap<String, f64>,
+    BTreeMap<String, i64>,
+    i64,
+);
 
 /// Per process incarnation (pid): its reading at the baseline hour (or,
 /// for one started later, an hour after its start: its warm-up is not
@@ -943,7 +1035,8 @@ fn growth(samples: &[ResourceSample], base_h: f64) -> Growth {
     }
     let mut rss: BTreeMap<String, f64> = BTreeMap::new();
     let mut pct: BTreeMap<String, f64> = BTreeMap::new();
-    let (mut fds, mut threads) = (0i64, 0i64);
+    let mut fds: BTreeMap<String, i64> = BTreeMap::new();
+    let mut threads = 0i64;
     for v in by_proc.values() {
         let Some(first) = v.first() else {
             continue;
@@ -954,9 +1047,10 @@ fn growth(samples: &[ResourceSample], base_h: f64) -> Growth {
         };
         let after = v.iter().filter(|r| r.sim_h > base.sim_h);
         let mut g = 0.0f64;
+        let f = fds.entry(base.role.clone()).or_insert(0);
         for r in after {
             g = g.max(r.rss_mb - base.rss_mb);
-            fds = fds.max(r.fds as i64 - base.fds as i64);
+            *f = (*f).max(r.fds as i64 - base.fds as i64);
             threads = threads.max(r.threads as i64 - base.threads as i64);
         }
         let e = rss.entry(base.role.clone()).or_insert(0.0);

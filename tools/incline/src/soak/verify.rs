@@ -102,11 +102,28 @@ pub struct Episode {
     pub duration_s: f64,
 }
 
+/// A run of rows that differ from the offline filter outside any
+/// recovery window (rows less than a minute apart are one run).
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct Divergence {
+    pub segment: String,
+    pub first_t: f64,
+    pub last_t: f64,
+    pub rows: u64,
+    /// Largest inclination difference, degrees.
+    pub worst_incl_deg: f64,
+    /// Largest offset difference, in the offline filter's sd.
+    pub worst_offset_sd: f64,
+    /// Seconds from the start of the last recovery (or gap) before it.
+    pub since_recovery_s: Option<f64>,
+}
+
 /// What a segment's verification found.
 pub struct SegmentResult {
     pub seg: String,
     pub totals: Totals,
     pub episodes: Vec<Episode>,
+    pub divergences: Vec<Divergence>,
 }
 
 /// A segment being verified.
@@ -149,6 +166,8 @@ impl SegmentCheck {
             pos: 0,
             totals: Totals::default(),
             episodes: Vec::new(),
+            divergences: Vec::new(),
+            last_recovery_t: None,
             last: None,
             missing: Vec::new(),
             recovering: None,
@@ -275,6 +294,9 @@ struct Verifier {
     pos: usize,
     totals: Totals,
     episodes: Vec<Episode>,
+    divergences: Vec<Divergence>,
+    /// Start of the last recovery.
+    last_recovery_t: Option<f64>,
     last: Option<Row>,
     /// Times of the expected rows skipped since the last recorded row.
     missing: Vec<f64>,
@@ -339,6 +361,7 @@ impl Verifier {
             seg: self.seg.clone(),
             totals: std::mem::take(&mut self.totals),
             episodes: std::mem::take(&mut self.episodes),
+            divergences: std::mem::take(&mut self.divergences),
         })
     }
 
@@ -503,6 +526,7 @@ impl Verifier {
             }
             self.close_recovery();
             self.recovering = Some((t, t));
+            self.last_recovery_t = Some(t);
         }
         if exp.as_slice() == line {
             self.totals.identical += 1;
@@ -514,17 +538,23 @@ impl Verifier {
         if let Some(e) = &expected {
             if rec.flags & !e.flags != 0 && self.recovering.is_none() {
                 self.recovering = Some((t, t));
+                self.last_recovery_t = Some(t);
             }
         }
-        let within = match expected {
+        let (within, d_incl, d_off_sd) = match expected {
             Some(e) => {
-                (e.values[1] - rec.values[1]).abs() <= TOL_INCL_DEG
-                    && (0..3).all(|i| {
-                        let tol = (0.5 * e.values[8 + i]).max(TOL_OFFSET);
-                        (e.values[5 + i] - rec.values[5 + i]).abs() <= tol
-                    })
+                let d_incl = (e.values[1] - rec.values[1]).abs();
+                let mut d_sd = 0.0f64;
+                let mut off_ok = true;
+                for i in 0..3 {
+                    let d = (e.values[5 + i] - rec.values[5 + i]).abs();
+                    let tol = (0.5 * e.values[8 + i]).max(TOL_OFFSET);
+                    off_ok &= d <= tol;
+                    d_sd = d_sd.max(d / e.values[8 + i].max(1e-9));
+                }
+                (d_incl <= TOL_INCL_DEG && off_ok, d_incl, d_sd)
             }
-            None => false,
+            None => (false, f64::INFINITY, f64::INFINITY),
         };
         // Out of tolerance is allowed within the window after a gap; the
         // recovery took until its last such row.
@@ -536,7 +566,7 @@ impl Verifier {
         match &mut self.recovering {
             Some((_, last_bad)) if !within => *last_bad = t,
             Some(_) => {}
-            None if !within => self.diverged(t, rec.flags),
+            None if !within => self.diverged(t, rec.flags, d_incl, d_off_sd),
             None => {}
         }
         self.last = Some(rec);
@@ -551,11 +581,28 @@ impl Verifier {
         }
     }
 
-    fn diverged(&mut self, t: f64, flags: u32) {
+    fn diverged(&mut self, t: f64, flags: u32, d_incl: f64, d_off_sd: f64) {
         if self.totals.diverged == 0 {
-            tracing::warn!(segment = %self.seg, t, flags, "first row that differs from the offline filter outside a recovery");
+            tracing::warn!(segment = %self.seg, t, flags, d_incl, d_off_sd, "first row that differs from the offline filter outside a recovery");
         }
         self.totals.diverged += 1;
+        match self.divergences.last_mut() {
+            Some(d) if t - d.last_t < 60.0 => {
+                d.last_t = t;
+                d.rows += 1;
+                d.worst_incl_deg = d.worst_incl_deg.max(d_incl);
+                d.worst_offset_sd = d.worst_offset_sd.max(d_off_sd);
+            }
+            _ => self.divergences.push(Divergence {
+                segment: self.seg.clone(),
+                first_t: t,
+                last_t: t,
+                rows: 1,
+                worst_incl_deg: d_incl,
+                worst_offset_sd: d_off_sd,
+                since_recovery_s: self.last_recovery_t.map(|r| t - r),
+            }),
+        }
     }
 
     /// Accounts the run of missing rows that ends before `until` (None: at
