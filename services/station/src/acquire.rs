@@ -14,6 +14,14 @@
 //! estimate stream (`--ack-segment`; every estimate carries its raw `seq`).
 //! After the end-of-stream marker it waits for that marker's estimate, so
 //! its publisher stays until the worker has everything.
+//!
+//! Rewind: acquisition keeps its last [`REWIND_DEPTH`] samples. A worker
+//! that starts (replaced after a crash or a hang) asks for the samples
+//! after its checkpoint (`incline_layout::Resume` on
+//! `incline/v3/resume/<segment>`); acquisition sends them again from its
+//! ring, so the worker filters exactly what its predecessor would have and
+//! no row is lost. A station restarted on its state_dir starts a resumed
+//! source at the worker's checkpoint ([`crate::checkpoint::resume_cap`]).
 
 use std::collections::VecDeque;
 use std::path::{Path, PathBuf};
@@ -24,9 +32,9 @@ use incline_devices::source::{Position, Source};
 use incline_filter::Sample;
 use incline_ipc::{
     monotonic_ns, termination_requested, EventLoop, Flow, LoopExit, RawPublisher,
-    RecordedSubscriber, Station, StreamEvent,
+    RecordedSubscriber, ResumeSubscriber, Station, StreamEvent,
 };
-use incline_layout::{raw_flags, RawSample};
+use incline_layout::{raw_flags, RawSample, Resume};
 
 use crate::position::{FileIdentity, PositionKeeper, SourcePosition};
 use crate::{config_err, convert};
@@ -44,6 +52,125 @@ pub const ACK_WINDOW: u64 = 8192;
 /// How long acquisition waits for an acknowledgement before it gives up
 /// (the worker is gone); then it exits without waiting further.
 pub const ACK_PATIENCE: Duration = Duration::from_secs(30);
+
+/// Samples acquisition keeps to send again to a restarted worker (3.4 MB):
+/// 5.5 min at 100 Hz, so a worker's checkpoint ([`crate::worker::CHECKPOINT_INTERVAL_S`]
+/// of data apart) plus the time to replace it fits at up to ~400 Hz, and at
+/// full speed more than the ack window plus the stall releases.
+pub const REWIND_DEPTH: usize = 1 << 15;
+
+/// How often acquisition looks for resume requests at most.
+const REWIND_POLL: Duration = Duration::from_millis(50);
+
+/// The samples kept for restarted workers, and the requests served.
+struct Rewinder {
+    sub: Option<ResumeSubscriber>,
+    ring: VecDeque<RawSample>,
+    depth: usize,
+    /// Requests older than this process are not for it.
+    started_ns: u64,
+    /// The last request served (its `request_ns`).
+    served: u64,
+    last_poll: Instant,
+    /// Samples sent again, over the run.
+    resent: u64,
+}
+
+impl Rewinder {
+    fn keep(&mut self, raw: &RawSample) {
+        if self.sub.is_none() || self.depth == 0 {
+            return;
+        }
+        if self.ring.len() >= self.depth {
+            self.ring.pop_front();
+        }
+        self.ring.push_back(*raw);
+    }
+
+    /// A new request, if one came (checked at most every [`REWIND_POLL`]
+    /// unless `now`).
+    fn request(&mut self, now: bool) -> anyhow::Result<Option<Resume>> {
+        let Some(sub) = &self.sub else {
+            return Ok(None);
+        };
+        if !now && self.last_poll.elapsed() < REWIND_POLL {
+            return Ok(None);
+        }
+        self.last_poll = Instant::now();
+        let mut newest: Option<Resume> = None;
+        sub.drain(|r| {
+            if r.request_ns > self.started_ns
+                && r.request_ns != self.served
+                && newest.is_none_or(|n| r.request_ns > n.request_ns)
+            {
+                newest = Some(*r);
+            }
+        })
+        .context("reading resume requests")?;
+        if let Some(r) = &newest {
+            self.served = r.request_ns;
+        }
+        Ok(newest)
+    }
+
+    /// Sends the kept samples from `r.seq` on again (in batches, then one
+    /// notification); `next_seq`: the seq the stream is at.
+    fn serve(
+        &mut self,
+        publisher: &RawPublisher,
+        sensor: &str,
+        r: &Resume,
+        next_seq: u64,
+    ) -> anyhow::Result<()> {
+        let oldest = self.ring.front().map(|s| s.seq);
+        let from = self.ring.partition_point(|s| s.seq < r.seq);
+        let n = self.ring.len() - from;
+        if n == 0 {
+            tracing::info!(
+                sensor,
+                asked_from = r.seq,
+                next_seq,
+                worker_pid = r.worker_pid,
+                "a restarted worker asked for samples: none kept from there"
+            );
+            return Ok(());
+        }
+        let mut chunk: Vec<RawSample> = Vec::with_capacity(BATCH_LEN);
+        for s in self.ring.range(from..) {
+            chunk.push(*s);
+            if chunk.len() >= BATCH_LEN {
+                let now = monotonic_ns();
+                publisher
+                    .send_batch(&chunk, |x| x.acq_send_ns = now)
+                    .map_err(|e| anyhow::Error::new(e).context("sending raw samples again"))?;
+                chunk.clear();
+            }
+        }
+        if !chunk.is_empty() {
+            let now = monotonic_ns();
+            publisher
+                .send_batch(&chunk, |x| x.acq_send_ns = now)
+                .map_err(|e| anyhow::Error::new(e).context("sending raw samples again"))?;
+        }
+        publisher
+            .notify_subscribers()
+            .map_err(|e| anyhow::Error::new(e).context("notifying raw subscribers"))?;
+        self.resent += n as u64;
+        let first = self.ring.get(from).map(|s| s.seq);
+        if first.is_some_and(|f| f > r.seq) {
+            tracing::warn!(sensor, asked_from = r.seq, first_kept = oldest, resent = n, worker_pid = r.worker_pid, "a restarted worker asked for samples older than those kept: sent from the oldest (the rest is a gap)");
+        } else {
+            tracing::info!(
+                sensor,
+                from_seq = r.seq,
+                resent = n,
+                worker_pid = r.worker_pid,
+                "sent samples again to a restarted worker"
+            );
+        }
+        Ok(())
+    }
+}
 
 /// How long acquisition waits for its worker to subscribe at start.
 pub const SUBSCRIBER_TIMEOUT: Duration = Duration::from_secs(30);
@@ -144,7 +271,16 @@ impl FileTransport {
     /// `position_file` for `sensor` (none: from the start; recorded at the
     /// end: nothing left to replay; the file changed: from its start, with
     /// a warning). The position is kept there as samples are published.
-    pub fn resumable(path: &Path, sensor: &str, position_file: &Path) -> anyhow::Result<Self> {
+    ///
+    /// `cap`: the first seq the segment's worker needs after its
+    /// checkpoint ([`crate::checkpoint::resume_cap`]); the replay starts
+    /// no later than that.
+    pub fn resumable(
+        path: &Path,
+        sensor: &str,
+        position_file: &Path,
+        cap: Option<u64>,
+    ) -> anyhow::Result<Self> {
         let mut t = Self::open(path)?;
         let id = FileIdentity::of(path).map_err(config_err)?;
         let mut pos = SourcePosition::load(position_file)
@@ -154,6 +290,10 @@ impl FileTransport {
         if let Some(why) = changed {
             tracing::warn!(sensor, file = %path.display(), "{why}");
             eprintln!("incline-acquire {sensor}: {why}");
+        }
+        let back = pos.files[entry].cap_at(cap);
+        if back > 0 {
+            tracing::info!(sensor, samples = back, "starting before the recorded position: the worker resumes from an older checkpoint");
         }
         let f = pos.files[entry].clone();
         t.first_seq = f.first_seq;
@@ -302,6 +442,10 @@ pub struct AcquireConfig {
     pub speed: Speed,
     /// Segment whose estimates acknowledge this sensor's samples.
     pub ack_segment: Option<String>,
+    /// Segment whose restarted worker may ask for samples again.
+    pub rewind_segment: Option<String>,
+    /// Samples kept for it ([`REWIND_DEPTH`] by default; 0: none).
+    pub rewind_depth: usize,
     /// Subscribers (workers, recorders) to wait for before publishing.
     pub wait_subscribers: usize,
 }
@@ -328,6 +472,8 @@ struct Acks {
     /// This wait: time without progress, and whether it ended on a stall.
     stalled_for: Duration,
     stalled: bool,
+    /// A resume request that ended a wait.
+    rewind: Option<Resume>,
 }
 
 /// How a wait for acknowledgements ended.
@@ -340,6 +486,8 @@ enum AckWait {
     Stalled,
     /// No progress for [`ACK_PATIENCE`], or SIGINT/SIGTERM.
     GaveUp,
+    /// A restarted worker asked for samples again ([`Acks::rewind`]).
+    Rewind,
 }
 
 /// At full speed, how long acknowledgements may stand still before
@@ -359,15 +507,26 @@ const STALL_BURST: u64 = 1024;
 /// only slow loses nothing.
 const STALL_MAX: u64 = 4 * 1024;
 
-/// Waits until an estimate with `seq >= target` was seen.
-fn wait_for_ack(sub: &RecordedSubscriber, acks: &mut Acks, target: u64) -> anyhow::Result<AckWait> {
+/// Waits until an estimate with `seq >= target` was seen (or a restarted
+/// worker asks for samples again).
+fn wait_for_ack(
+    sub: &RecordedSubscriber,
+    acks: &mut Acks,
+    target: u64,
+    rewinder: &mut Rewinder,
+) -> anyhow::Result<AckWait> {
     if acks.acked.is_some_and(|a| a >= target) {
         return Ok(AckWait::Acked);
+    }
+    if let Some(r) = rewinder.request(true)? {
+        acks.rewind = Some(r);
+        return Ok(AckWait::Rewind);
     }
     acks.target = target;
     let tick = Duration::from_millis(100);
     acks.stalled_for = Duration::ZERO;
     acks.stalled = false;
+    let mut request_error = None;
     let mut lp = EventLoop::new();
     lp.watch(sub, Some(tick), |a: &mut Acks, ev| match ev {
         StreamEvent::Sample(e) => {
@@ -390,6 +549,17 @@ fn wait_for_ack(sub: &RecordedSubscriber, acks: &mut Acks, target: u64) -> anyho
         StreamEvent::DeadlineMissed => {
             a.silent_for += tick;
             a.stalled_for += tick;
+            match rewinder.request(true) {
+                Ok(Some(r)) => {
+                    a.rewind = Some(r);
+                    return Flow::Stop;
+                }
+                Ok(None) => {}
+                Err(e) => {
+                    request_error = Some(e);
+                    return Flow::Stop;
+                }
+            }
             if a.silent_for >= ACK_PATIENCE {
                 Flow::Stop
             } else if a.stalled_for >= STALL_RELEASE && a.released < STALL_MAX {
@@ -402,6 +572,13 @@ fn wait_for_ack(sub: &RecordedSubscriber, acks: &mut Acks, target: u64) -> anyho
         StreamEvent::Publisher(_) => Flow::Continue,
     });
     let exit = lp.run(acks).context("waiting for acknowledgements")?;
+    drop(lp);
+    if let Some(e) = request_error {
+        return Err(e);
+    }
+    if exit == LoopExit::Stopped && acks.rewind.is_some() {
+        return Ok(AckWait::Rewind);
+    }
     if exit == LoopExit::Stopped && acks.acked.is_some_and(|a| a >= target) {
         return Ok(AckWait::Acked);
     }
@@ -495,6 +672,25 @@ pub fn run(
         released: 0,
         stalled_for: Duration::ZERO,
         stalled: false,
+        rewind: None,
+    };
+    let mut rewinder = Rewinder {
+        sub: match &cfg.rewind_segment {
+            Some(seg) => Some(ResumeSubscriber::open(&node, seg).map_err(|e| {
+                anyhow::Error::new(e).context(format!("resume subscriber for {seg:?}"))
+            })?),
+            None => None,
+        },
+        ring: VecDeque::with_capacity(if cfg.rewind_segment.is_some() {
+            cfg.rewind_depth
+        } else {
+            0
+        }),
+        depth: cfg.rewind_depth,
+        started_ns: monotonic_ns(),
+        served: 0,
+        last_poll: Instant::now(),
+        resent: 0,
     };
     // Where the samples let go on a stall have brought the window.
     let mut let_go_to: u64 = 0;
@@ -547,6 +743,14 @@ pub fn run(
         if seq.is_multiple_of(64) {
             incline_ipc::heartbeat::beat();
         }
+        // A restarted worker's request (a clock read per 16 samples, or per
+        // sample of a live device).
+        if live || seq.is_multiple_of(16) {
+            if let Some(r) = rewinder.request(false)? {
+                announce(&mut batch, &mut unannounced)?;
+                rewinder.serve(&publisher, &cfg.sensor, &r, seq)?;
+            }
+        }
         // A live transport ends its stream itself on SIGTERM, after the
         // samples it has already read (and recorded raw): those are
         // published too, so the raw recording and the estimates agree.
@@ -579,8 +783,14 @@ pub fn run(
                         let need = seq - ACK_WINDOW;
                         if acks.acked.is_none_or(|a| a < need) {
                             announce(&mut batch, &mut unannounced)?;
-                            match wait_for_ack(sub, &mut acks, seq - ACK_WINDOW / 2)? {
+                            match wait_for_ack(sub, &mut acks, seq - ACK_WINDOW / 2, &mut rewinder)?
+                            {
                                 AckWait::Acked => {}
+                                AckWait::Rewind => {
+                                    if let Some(r) = acks.rewind.take() {
+                                        rewinder.serve(&publisher, &cfg.sensor, &r, seq)?;
+                                    }
+                                }
                                 AckWait::Stalled => {
                                     let_go_to = seq + STALL_BURST;
                                     tracing::debug!(
@@ -617,6 +827,7 @@ pub fn run(
         } else {
             monotonic_ns()
         };
+        rewinder.keep(&raw);
         if burst {
             batch.push(raw);
             if batch.len() >= BATCH_LEN {
@@ -636,6 +847,7 @@ pub fn run(
     announce(&mut batch, &mut unannounced)?;
     let mut end = RawSample::end_of_stream(cfg.sensor_id, seq);
     end.host_recv_ns = monotonic_ns();
+    rewinder.keep(&end);
     publish(end)?;
     transport.published(seq, true, true);
     acks.sent = seq + 1;
@@ -647,9 +859,12 @@ pub fn run(
         (None, _) => None,
     };
     if let Some(sub) = &ack {
-        let mut end = wait_for_ack(sub, &mut acks, seq)?;
-        while end == AckWait::Stalled {
-            end = wait_for_ack(sub, &mut acks, seq)?;
+        let mut end = wait_for_ack(sub, &mut acks, seq, &mut rewinder)?;
+        while matches!(end, AckWait::Stalled | AckWait::Rewind) {
+            if let Some(r) = acks.rewind.take() {
+                rewinder.serve(&publisher, &cfg.sensor, &r, seq + 1)?;
+            }
+            end = wait_for_ack(sub, &mut acks, seq, &mut rewinder)?;
         }
         if end != AckWait::Acked && !termination_requested() {
             eprintln!(

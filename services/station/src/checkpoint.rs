@@ -63,6 +63,21 @@ pub fn load(path: &Path) -> anyhow::Result<Option<Checkpoint>> {
     Ok(Some(cp))
 }
 
+/// The first raw `seq` a worker resuming from the checkpoint at `path`
+/// (of `sensor`) needs: a resumed source starts no later than this. None
+/// without a usable checkpoint of that sensor (then the source's own
+/// position stands).
+pub fn resume_cap(path: &Path, sensor: &str) -> Option<u64> {
+    match load(path) {
+        Ok(Some(cp)) if cp.sensor == sensor => cp.last_seq.map(|s| s + 1),
+        Ok(_) => None,
+        Err(e) => {
+            tracing::warn!(checkpoint = %path.display(), error = format!("{e:#}"), "checkpoint unreadable: resuming at the source's own position");
+            None
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

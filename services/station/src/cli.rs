@@ -111,6 +111,18 @@ pub struct AcquireArgs {
     /// a lossless `--speed max`).
     #[arg(long)]
     pub ack_segment: Option<String>,
+    /// Segment whose restarted worker may ask for samples again (default:
+    /// `--ack-segment`): acquisition keeps its last samples for it.
+    #[arg(long)]
+    pub rewind_segment: Option<String>,
+    /// That segment's worker checkpoint: a resumed recording or simulation
+    /// starts no later than the first sample after it, so a worker that
+    /// resumes from it (a station restarted) misses nothing.
+    #[arg(long, value_name = "PATH")]
+    pub rewind_checkpoint: Option<PathBuf>,
+    /// Samples kept to send again to a restarted worker (0: none).
+    #[arg(long, default_value_t = acquire::REWIND_DEPTH)]
+    pub rewind_depth: usize,
     /// Wait for this many raw subscribers before publishing.
     #[arg(long, default_value_t = 1)]
     pub wait_subscribers: usize,
@@ -281,9 +293,13 @@ pub fn transport_from_args(args: &AcquireArgs) -> anyhow::Result<Box<dyn acquire
             std::time::Duration::from_secs_f64(args.reconnect_max_s.clamp(0.05, 3600.0));
         c
     };
+    let cap = args
+        .rewind_checkpoint
+        .as_deref()
+        .and_then(|p| crate::checkpoint::resume_cap(p, &args.sensor));
     if let Some(file) = &args.file {
         return Ok(match &args.position {
-            Some(p) => Box::new(FileTransport::resumable(file, &args.sensor, p)?),
+            Some(p) => Box::new(FileTransport::resumable(file, &args.sensor, p, cap)?),
             None => Box::new(FileTransport::open(file)?),
         });
     }
@@ -295,6 +311,7 @@ pub fn transport_from_args(args: &AcquireArgs) -> anyhow::Result<Box<dyn acquire
                 &cfg,
                 &args.sensor,
                 p,
+                cap,
             )?),
             None => Box::new(crate::simulated::SimTransport::open(&cfg)?),
         });
@@ -390,6 +407,8 @@ fn acquire_main(args: AcquireArgs) -> anyhow::Result<()> {
         sensor: args.sensor,
         sensor_id: args.sensor_id,
         speed: args.speed,
+        rewind_segment: args.rewind_segment.or_else(|| args.ack_segment.clone()),
+        rewind_depth: args.rewind_depth,
         ack_segment: args.ack_segment,
         wait_subscribers: args.wait_subscribers,
     };

@@ -92,6 +92,29 @@ pub struct FilePosition {
     pub seek: Option<[u64; 3]>,
 }
 
+impl FilePosition {
+    /// Moves the position back to stream seq `cap` when it is further on
+    /// (a worker's checkpoint behind the recorded position: the worker
+    /// needs the samples after its checkpoint again). Returns how many
+    /// samples it went back. A file read to its end stays so (its worker
+    /// checkpointed at the end of the stream).
+    pub fn cap_at(&mut self, cap: Option<u64>) -> u64 {
+        let Some(cap) = cap else {
+            return 0;
+        };
+        if self.complete || cap < self.first_seq {
+            return 0;
+        }
+        let index = cap - self.first_seq;
+        if index >= self.next_index {
+            return 0;
+        }
+        let back = self.next_index - index;
+        self.next_index = index;
+        back
+    }
+}
+
 /// A sensor's recorded position.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
 pub struct SourcePosition {

@@ -122,7 +122,13 @@ impl SimTransport {
     /// The simulation of `cfg`, continued at the position recorded in
     /// `position_file` for `sensor` (none: from the start; at the end:
     /// nothing left; other settings: from the start, with a warning).
-    pub fn resumable(cfg: &SimConfig, sensor: &str, position_file: &Path) -> anyhow::Result<Self> {
+    /// `cap`: as for [`crate::acquire::FileTransport::resumable`].
+    pub fn resumable(
+        cfg: &SimConfig,
+        sensor: &str,
+        position_file: &Path,
+        cap: Option<u64>,
+    ) -> anyhow::Result<Self> {
         let id = identity(cfg)?;
         let mut pos = SourcePosition::load(position_file)
             .map_err(config_err)?
@@ -130,6 +136,10 @@ impl SimTransport {
         let (entry, changed) = pos.plan(id);
         if let Some(why) = changed {
             tracing::warn!(sensor, "{why}");
+        }
+        let back = pos.files[entry].cap_at(cap);
+        if back > 0 {
+            tracing::info!(sensor, samples = back, "starting before the recorded position: the worker resumes from an older checkpoint");
         }
         let f = pos.files[entry].clone();
         let skip = if f.complete { 0 } else { f.next_index };

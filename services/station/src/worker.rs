@@ -20,6 +20,13 @@
 //! recording shows the gap). A raw sample sent again (a restarted or
 //! resumed acquisition) is dropped and counted ([`is_resend`]); the last
 //! processed `seq` is kept in the checkpoint for that.
+//!
+//! At its start a worker asks its acquisition for the samples after its
+//! checkpoint (`incline_layout::Resume`, seq 0 without one): acquisition
+//! keeps its last samples and sends them again, so a replaced worker
+//! filters exactly what its predecessor would have, and nothing is lost.
+//! Until they come (at most [`REWIND_WAIT`]), newer samples are held back,
+//! not filtered: filtering one would put a gap before the ones asked for.
 
 use std::path::PathBuf;
 use std::time::Duration;
@@ -27,9 +34,10 @@ use std::time::Duration;
 use anyhow::Context;
 use incline_filter::{Kalman, Params};
 use incline_ipc::{
-    monotonic_ns, EstimatePublisher, EventLoop, Flow, LoopExit, RawSubscriber, Station, StreamEvent,
+    monotonic_ns, EstimatePublisher, EventLoop, Flow, LoopExit, RawSubscriber, ResumePublisher,
+    Station, StreamEvent,
 };
-use incline_layout::{filter_flags, raw_flags, Estimate, RawSample};
+use incline_layout::{filter_flags, raw_flags, resume_flags, Estimate, RawSample, Resume};
 
 use crate::checkpoint::{self, Checkpoint, CHECKPOINT_VERSION};
 use crate::config_err;
@@ -49,6 +57,67 @@ pub const CHECKPOINT_INTERVAL_S: f64 = 60.0;
 
 /// A silent sensor is reported after this long without a sample.
 pub const SILENCE_DEADLINE: Duration = Duration::from_secs(5);
+
+/// How often the worker wakes without samples (to notice silence, and the
+/// end of a wait for resent samples).
+const TICK: Duration = Duration::from_millis(250);
+
+/// How long a starting worker holds newer samples back while it waits for
+/// the ones it asked for (an acquisition that cannot send them again, or
+/// has none of them, does not answer: then the held samples are filtered,
+/// after the gap).
+pub const REWIND_WAIT: Duration = Duration::from_secs(1);
+
+/// Samples held back at most while waiting (3.4 MB); more, and the wait
+/// ends.
+const HOLD_MAX: usize = 1 << 15;
+
+/// A starting worker's wait for the samples it asked for.
+#[derive(Debug)]
+struct RewindGate {
+    /// The first seq asked for.
+    want: u64,
+    since: std::time::Instant,
+    /// Newer samples that came first, in order.
+    held: Vec<RawSample>,
+}
+
+/// What the gate does with a sample.
+#[derive(Debug, PartialEq)]
+enum GateStep {
+    /// Hold it back (still waiting).
+    Hold,
+    /// The wait is over: filter these (held ones, then the sample), in
+    /// order.
+    Open(Vec<RawSample>),
+}
+
+impl RewindGate {
+    /// A sample while waiting: the one asked for (or older: a resend)
+    /// first opens the gate; one at or before the oldest held means the
+    /// acquisition went back (the held ones will come again: dropped);
+    /// anything else is held, until the wait or the room runs out.
+    fn step(&mut self, s: &RawSample) -> GateStep {
+        let rewound = match self.held.first() {
+            None => s.seq <= self.want,
+            Some(h) => s.seq <= h.seq,
+        };
+        if rewound {
+            self.held.clear();
+            return GateStep::Open(vec![*s]);
+        }
+        self.held.push(*s);
+        if self.held.len() >= HOLD_MAX || self.since.elapsed() >= REWIND_WAIT {
+            return GateStep::Open(std::mem::take(&mut self.held));
+        }
+        GateStep::Hold
+    }
+
+    /// Without a sample: the held ones once the wait is over.
+    fn expire(&mut self) -> Option<Vec<RawSample>> {
+        (self.since.elapsed() >= REWIND_WAIT).then(|| std::mem::take(&mut self.held))
+    }
+}
 
 /// How far behind the last processed `seq` a raw sample may be and still be
 /// taken for a resend (see [`is_resend`]): more than acquisition ever has in
@@ -140,9 +209,78 @@ struct WorkerState {
     /// Estimates made but not sent yet (at most [`SEND_BATCH`]).
     pending: Vec<Estimate>,
     error: Option<anyhow::Error>,
+    /// Waiting for the samples asked for at start.
+    gate: Option<RewindGate>,
+    /// Time without a sample.
+    silent_for: Duration,
 }
 
 impl WorkerState {
+    /// One raw sample through the gate (if still waiting), the resend check
+    /// and the filter; `Flow::Stop` when publishing failed.
+    fn on_sample(&mut self, s: &RawSample, out: &EstimatePublisher) -> Flow {
+        self.silent_for = Duration::ZERO;
+        let Some(g) = &mut self.gate else {
+            return self.take(s, out);
+        };
+        match g.step(s) {
+            GateStep::Hold => Flow::Continue,
+            GateStep::Open(v) => self.open_gate(v, out),
+        }
+    }
+
+    /// The wait is over: filters what it let through.
+    fn open_gate(&mut self, v: Vec<RawSample>, out: &EstimatePublisher) -> Flow {
+        if let Some(g) = self.gate.take() {
+            let first = v.first().map(|s| s.seq);
+            let rewound = first.is_some_and(|f| f <= g.want);
+            tracing::info!(
+                segment = %self.cfg.segment,
+                asked_from = g.want,
+                first_seq = first,
+                held = if rewound { 0 } else { v.len() },
+                waited_s = g.since.elapsed().as_secs_f64(),
+                "{}",
+                if rewound || first.is_none() {
+                    "resuming with the samples asked for"
+                } else {
+                    "the samples asked for did not come: filtering from the first one held"
+                }
+            );
+        }
+        for s in &v {
+            if self.take(s, out) == Flow::Stop {
+                return Flow::Stop;
+            }
+        }
+        Flow::Continue
+    }
+
+    /// One raw sample through the resend check and the filter.
+    fn take(&mut self, s: &RawSample, out: &EstimatePublisher) -> Flow {
+        let recv = monotonic_ns();
+        if self.drop_resend(s) {
+            return Flow::Continue;
+        }
+        let e = self.estimate(s, recv);
+        self.pending.push(e);
+        if self.pending.len() >= SEND_BATCH && !self.flush(out) {
+            return Flow::Stop;
+        }
+        // Within a long burst too: a subscriber that is woken only by
+        // notifications must be able to make room.
+        if self.unannounced >= NOTIFY_EVERY && !self.announce(out) {
+            return Flow::Stop;
+        }
+        if self.checkpoint_due(s) {
+            self.checkpoint();
+            if !s.has(raw_flags::NO_DATA) {
+                self.last_checkpoint_t = Some(s.device_time_s);
+            }
+        }
+        Flow::Continue
+    }
+
     fn checkpoint(&mut self) {
         let Some(path) = &self.cfg.checkpoint else {
             return;
@@ -224,8 +362,17 @@ impl WorkerState {
             e.acc_mps2 = s.acc_mps2;
             e
         };
-        if self.resumed_pending {
-            e.filter_flags |= filter_flags::RESUMED_FROM_CHECKPOINT;
+        if self.resumed_pending && !s.has(raw_flags::NO_DATA) {
+            // Right after the checkpoint's last sample (the acquisition
+            // sent the samples asked for): the state is the one the
+            // predecessor had, the estimate the one it would have made.
+            // Otherwise samples are missing between them: said here.
+            if self
+                .last_data_seq
+                .is_none_or(|l| s.seq != l.wrapping_add(1))
+            {
+                e.filter_flags |= filter_flags::RESUMED_FROM_CHECKPOINT;
+            }
             self.resumed_pending = false;
         }
         if self.cold_pending && !s.has(raw_flags::NO_DATA) {
@@ -349,6 +496,26 @@ pub fn run(station: &Station, cfg: WorkerConfig) -> anyhow::Result<()> {
     let raw = RawSubscriber::open(&node, &cfg.sensor).map_err(|e| {
         anyhow::Error::new(e).context(format!("raw subscriber for {:?}", cfg.sensor))
     })?;
+    // Ask for the samples after the checkpoint (all of them without one),
+    // once subscribed, so the ones sent again reach this worker. The port
+    // stays open for the worker's life: an acquisition that subscribes
+    // later finds the request in the stream's history.
+    let want = last.0.map_or(0, |s: u64| s + 1);
+    let resume_port = ResumePublisher::open(&node, &cfg.segment).map_err(|e| {
+        anyhow::Error::new(e).context(format!("resume publisher for {:?}", cfg.segment))
+    })?;
+    let request = Resume {
+        segment_id: cfg.segment_id,
+        flags: if resumed { 0 } else { resume_flags::COLD },
+        seq: want,
+        request_ns: monotonic_ns(),
+        worker_pid: std::process::id(),
+        reserved: 0,
+    };
+    resume_port
+        .publish(request)
+        .map_err(|e| anyhow::Error::new(e).context("publishing the resume request"))?;
+    tracing::info!(segment = %cfg.segment, from_seq = want, resumed, "asked acquisition for the samples after the checkpoint");
 
     let segment = cfg.segment.clone();
     let mut st = WorkerState {
@@ -368,34 +535,33 @@ pub fn run(station: &Station, cfg: WorkerConfig) -> anyhow::Result<()> {
         unannounced: 0,
         pending: Vec::with_capacity(SEND_BATCH),
         error: None,
+        gate: Some(RewindGate {
+            want,
+            since: std::time::Instant::now(),
+            held: Vec::new(),
+        }),
+        silent_for: Duration::ZERO,
     };
     let exit = {
         let mut lp = EventLoop::new();
-        lp.watch(&raw, Some(SILENCE_DEADLINE), |st: &mut WorkerState, ev| {
+        lp.watch(&raw, Some(TICK), |st: &mut WorkerState, ev| {
             match ev {
                 StreamEvent::Sample(s) => {
-                    let recv = monotonic_ns();
-                    if st.drop_resend(s) {
-                        return Flow::Continue;
-                    }
-                    let e = st.estimate(s, recv);
-                    st.pending.push(e);
-                    if st.pending.len() >= SEND_BATCH && !st.flush(&out) {
+                    if st.on_sample(s, &out) == Flow::Stop {
                         return Flow::Stop;
-                    }
-                    // Within a long burst too: a subscriber that is woken
-                    // only by notifications must be able to make room.
-                    if st.unannounced >= NOTIFY_EVERY && !st.announce(&out) {
-                        return Flow::Stop;
-                    }
-                    if st.checkpoint_due(s) {
-                        st.checkpoint();
-                        if !s.has(raw_flags::NO_DATA) {
-                            st.last_checkpoint_t = Some(s.device_time_s);
-                        }
                     }
                 }
                 StreamEvent::DeadlineMissed => {
+                    if let Some(v) = st.gate.as_mut().and_then(|g| g.expire()) {
+                        if st.open_gate(v, &out) == Flow::Stop {
+                            return Flow::Stop;
+                        }
+                    }
+                    st.silent_for += TICK;
+                    if st.silent_for < SILENCE_DEADLINE {
+                        return Flow::Continue;
+                    }
+                    st.silent_for = Duration::ZERO;
                     tracing::warn!(segment = %segment, "sensor silent");
                     // A restarted publisher subscribes while the stream may
                     // be quiet (a full-speed replay waits for it): connect

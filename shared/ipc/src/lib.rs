@@ -41,8 +41,9 @@ pub use station::{
 };
 pub use stream::{
     DrainError, Drained, EstimatePublisher, EstimateSubscriber, PublishError, PublisherOpenError,
-    RawPublisher, RawSubscriber, RecordedPublisher, RecordedSubscriber, ServiceOpenError,
-    StreamPayload, StreamPublisher, StreamSubscriber, SubscriberOpenError,
+    RawPublisher, RawSubscriber, RecordedPublisher, RecordedSubscriber, ResumePublisher,
+    ResumeSubscriber, ServiceOpenError, StreamPayload, StreamPublisher, StreamSubscriber,
+    SubscriberOpenError,
 };
 
 /// The iceoryx2 node type every incline process uses.

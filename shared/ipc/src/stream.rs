@@ -26,7 +26,7 @@ use iceoryx2::service::builder::publish_subscribe::PublishSubscribeOpenOrCreateE
 use iceoryx2::service::port_factory::{event, publish_subscribe};
 use iceoryx2::service::service_name::ServiceNameError;
 use incline_layout::services::{event_ids, service_names, NameError, ServiceNames, Stream};
-use incline_layout::{Estimate, RawSample, Recorded};
+use incline_layout::{Estimate, RawSample, Recorded, Resume};
 
 /// A payload type that travels on one of incline's streams.
 pub trait StreamPayload: Debug + Copy + ZeroCopySend + 'static {
@@ -46,6 +46,10 @@ impl StreamPayload for Recorded {
     const STREAM: Stream = Stream::Recorded;
 }
 
+impl StreamPayload for Resume {
+    const STREAM: Stream = Stream::Resume;
+}
+
 /// Publishes [`RawSample`]s of one sensor (acquisition).
 pub type RawPublisher = StreamPublisher<RawSample>;
 /// Receives [`RawSample`]s of one sensor (worker, recorder).
@@ -58,6 +62,10 @@ pub type EstimateSubscriber = StreamSubscriber<Estimate>;
 pub type RecordedPublisher = StreamPublisher<Recorded>;
 /// Receives [`Recorded`] progress of one segment (acquisition at full speed).
 pub type RecordedSubscriber = StreamSubscriber<Recorded>;
+/// Publishes a worker's [`Resume`] request (worker).
+pub type ResumePublisher = StreamPublisher<Resume>;
+/// Receives [`Resume`] requests of one segment (acquisition).
+pub type ResumeSubscriber = StreamSubscriber<Resume>;
 
 /// Why the services of a stream could not be opened or created.
 #[derive(Debug, thiserror::Error)]

@@ -12,17 +12,21 @@
 //! * [`Estimate`]: one filter output from a segment's worker.
 //! * [`Recorded`]: how far a segment's recording has got (the publisher's
 //!   acknowledgement, which full-speed replays pace on).
+//! * [`Resume`]: a restarted worker's request for the raw samples since its
+//!   checkpoint (acquisition sends them again).
 //! * [`services`]: names, payload types, buffer sizes, history and port limits.
 #![warn(missing_docs)]
 
 pub mod estimate;
 pub mod raw;
 pub mod recorded;
+pub mod resume;
 pub mod services;
 
 pub use estimate::{filter_flags, Estimate};
 pub use raw::{raw_flags, RawSample};
 pub use recorded::{recorded_flags, Recorded};
+pub use resume::{resume_flags, Resume};
 
 /// The marker trait every payload implements so that iceoryx2 accepts it
 /// (re-exported from `iceoryx2-bb-elementary-traits`, the crate

@@ -27,6 +27,7 @@ use core::time::Duration;
 use crate::estimate::ESTIMATE_SIZE;
 use crate::raw::RAW_SAMPLE_SIZE;
 use crate::recorded::RECORDED_SIZE;
+use crate::resume::RESUME_SIZE;
 
 /// First path element of every incline service name.
 pub const NAMESPACE: &str = "incline";
@@ -90,11 +91,20 @@ pub enum Stream {
     /// How far each segment's recording has got, one service per body
     /// segment, published by the publisher; full-speed replays pace on it.
     Recorded,
+    /// A restarted worker's request for the raw samples since its
+    /// checkpoint, one service per body segment, published by the worker;
+    /// the segment's acquisition sends them again.
+    Resume,
 }
 
 impl Stream {
     /// All streams.
-    pub const ALL: [Stream; 3] = [Stream::Raw, Stream::Estimate, Stream::Recorded];
+    pub const ALL: [Stream; 4] = [
+        Stream::Raw,
+        Stream::Estimate,
+        Stream::Recorded,
+        Stream::Resume,
+    ];
 
     /// The service definition of this stream.
     pub const fn spec(self) -> &'static ServiceSpec {
@@ -102,6 +112,7 @@ impl Stream {
             Stream::Raw => &RAW,
             Stream::Estimate => &ESTIMATE,
             Stream::Recorded => &RECORDED,
+            Stream::Resume => &RESUME,
         }
     }
 
@@ -111,6 +122,7 @@ impl Stream {
             Stream::Raw => "raw",
             Stream::Estimate => "estimate",
             Stream::Recorded => "recorded",
+            Stream::Resume => "resume",
         }
     }
 
@@ -118,7 +130,7 @@ impl Stream {
     pub const fn key_kind(self) -> &'static str {
         match self {
             Stream::Raw => "sensor",
-            Stream::Estimate | Stream::Recorded => "segment",
+            Stream::Estimate | Stream::Recorded | Stream::Resume => "segment",
         }
     }
 }
@@ -293,6 +305,37 @@ pub const RECORDED: ServiceSpec = ServiceSpec {
     },
 };
 
+/// Resume requests: `incline/v3/resume/<segment>`, payload
+/// [`crate::Resume`], published once by each worker at its start. A
+/// history of one, so an acquisition that subscribes after the request
+/// still gets it; a small buffer that overflows (requests are rare and
+/// only the newest matters).
+pub const RESUME: ServiceSpec = ServiceSpec {
+    stream: Stream::Resume,
+    type_name: "incline::Resume/v1",
+    payload_size: RESUME_SIZE,
+    data: PubSubLimits {
+        subscriber_max_buffer_size: 8,
+        max_slice_len: 1,
+        history_size: 1,
+        // A worker and its replacement while the dead one is not yet
+        // cleaned up.
+        max_publishers: 2,
+        // The segment's acquisition and its successor, tools.
+        max_subscribers: 4,
+        max_nodes: 8,
+        publisher_max_loaned_samples: 2,
+        subscriber_max_borrowed_samples: 4,
+        enable_safe_overflow: true,
+    },
+    event: EventLimits {
+        max_notifiers: 4,
+        max_listeners: 8,
+        max_nodes: 8,
+        event_id_max_value: event_ids::MAX,
+    },
+};
+
 /// Payloads per iceoryx2 sample at most on every stream
 /// ([`PubSubLimits::max_slice_len`]). Measured on 2 cores: one sample per
 /// send cost about 0.6-0.8 us of CPU per hop; 16 per send amortise the
@@ -319,6 +362,7 @@ pub const fn spec_is_consistent(s: &ServiceSpec) -> bool {
 const _: () = assert!(spec_is_consistent(&RAW));
 const _: () = assert!(spec_is_consistent(&ESTIMATE));
 const _: () = assert!(spec_is_consistent(&RECORDED));
+const _: () = assert!(spec_is_consistent(&RESUME));
 // 40 s of raw samples at 100 Hz, even unbatched.
 const _: () = assert!(RAW.data.subscriber_max_buffer_size >= 4000);
 
@@ -517,6 +561,12 @@ mod tests {
             core::mem::size_of::<crate::Recorded>()
         );
         assert_eq!(Stream::Recorded.spec(), &RECORDED);
+        // SAFETY: as above.
+        #[allow(unsafe_code)]
+        let res = unsafe { <crate::Resume as ZeroCopySend>::type_name() };
+        assert_eq!(RESUME.type_name, res);
+        assert_eq!(RESUME.payload_size, core::mem::size_of::<crate::Resume>());
+        assert_eq!(Stream::Resume.spec(), &RESUME);
     }
 
     #[test]

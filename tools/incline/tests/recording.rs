@@ -127,6 +127,103 @@ fn publisher_killed_at_full_speed_loses_no_row() {
         );
     }
     assert!(gaps(&d.join("state/recordings/trunk.gaps.csv")).is_empty());
+    let _ = std::fs::remove_dir_all(&d);
+}
+
+/// A worker SIGKILLed twice at full speed: each successor resumes from
+/// its checkpoint and gets the samples after it again from the
+/// acquisition, so the recording is still `incline estimate`'s byte for
+/// byte, with no gap.
+#[test]
+fn worker_killed_at_full_speed_loses_no_row() {
+    let d = tmp("rec-wkill-max");
+    simulate(
+        &d,
+        incline_sim::Segment::Thigh,
+        "t",
+        2.0 * 3600.0,
+        [0.1, 0.0, -0.1],
+    );
+    let input = d.join("input/t.csv");
+    let expected = offline(&input, &d.join("offline.csv"));
+    let n = expected.iter().filter(|&&b| b == b'\n').count() as f64 - 1.0;
+    let port = free_port();
+    let st = write_station(&d, &unique("wkmax"), port, &[("trunk", "t")], "max");
+    let mut r = Running::start(&st, &d.join("state"), Duration::from_secs(600));
+    let mut killed = 0;
+    for at in [0.2, 0.6] {
+        r.wait_for("rows recorded", |_| recorded(port) >= at * n);
+        if recorded(port) >= n {
+            break;
+        }
+        let pid = r.pid("worker/trunk").unwrap();
+        signal(pid, "KILL");
+        killed += 1;
+        r.wait_for("the worker's restart", |r| {
+            r.pid("worker/trunk").is_some_and(|p| p != pid)
+        });
+    }
+    r.wait_for("every row recorded", |_| recorded(port) >= n);
+    assert_eq!(lost_total(port), 0.0);
+    let status = r.stop();
+    assert!(status.success(), "incline run: {status}");
+    assert!(
+        killed >= 1,
+        "the replay ended before the worker could be killed"
+    );
+    let rec = std::fs::read(d.join("state/recordings/trunk.csv")).unwrap();
+    if rec != expected {
+        let a = String::from_utf8_lossy(&rec);
+        let b = String::from_utf8_lossy(&expected);
+        let first = a
+            .lines()
+            .zip(b.lines())
+            .position(|(x, y)| x != y)
+            .map(|i| (i, a.lines().nth(i), b.lines().nth(i)));
+        panic!(
+            "after {killed} worker kill(s) the recording differs: {} vs {} lines, first difference {first:?}",
+            a.lines().count(),
+            b.lines().count()
+        );
+    }
+    assert!(gaps(&d.join("state/recordings/trunk.gaps.csv")).is_empty());
+    let _ = std::fs::remove_dir_all(&d);
+}
+
+/// A worker killed before its first checkpoint restarts cold and asks for
+/// the stream from its start, which the acquisition still keeps: no gap,
+/// the recording is `incline estimate`'s.
+#[test]
+fn worker_killed_before_its_first_checkpoint_gets_the_stream_again() {
+    let d = tmp("rec-wkill-cold");
+    simulate(&d, incline_sim::Segment::Pelvis, "p", 120.0, [0.0; 3]);
+    let input = d.join("input/p.csv");
+    let expected = offline(&input, &d.join("offline.csv"));
+    let st = write_station(&d, &unique("wcold"), free_port(), &[("pelvis", "p")], "5");
+    let mut r = Running::start(&st, &d.join("state"), Duration::from_secs(120));
+    let rec = d.join("state/recordings/pelvis.csv");
+    r.wait_for("10 s of data", |_| {
+        rows(&rec).last().is_some_and(|x| x[0] > 10.0)
+    });
+    assert!(!d.join("state/checkpoints/pelvis.json").exists());
+    let pid = r.pid("worker/pelvis").unwrap();
+    signal(pid, "KILL");
+    r.wait_for("the worker's restart", |r| {
+        r.pid("worker/pelvis").is_some_and(|p| p != pid)
+    });
+    r.wait_for("the end of the recording", |_| {
+        rows(&rec).last().is_some_and(|x| x[0] > 119.0)
+    });
+    let status = r.stop();
+    assert!(status.success());
+    let got = std::fs::read(&rec).unwrap();
+    assert!(
+        got == expected,
+        "the recording differs from incline estimate after a cold restart: {} vs {} bytes",
+        got.len(),
+        expected.len()
+    );
+    let _ = std::fs::remove_dir_all(&d);
 }
 
 #[test]

@@ -144,6 +144,77 @@ fn bad_station_files_name_the_key() {
     }
 }
 
+/// A worker SIGKILLed mid-replay (paced) is restarted, resumes from its
+/// checkpoint and gets the samples after it again from the acquisition:
+/// the recording is `incline estimate`'s, byte for byte, no gap.
+#[test]
+fn killed_worker_is_resumed_with_the_samples_after_its_checkpoint() {
+    let d = tmp("worker-rewind");
+    simulate(
+        &d,
+        incline_sim::Segment::Pelvis,
+        "p",
+        300.0,
+        [0.3, -0.2, 0.4],
+    );
+    let input = d.join("input/p.csv");
+    let o = bin()
+        .arg("estimate")
+        .arg(&input)
+        .arg("-o")
+        .arg(d.join("offline.csv"))
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let expected = std::fs::read_to_string(d.join("offline.csv")).unwrap();
+    let port = free_port();
+    let st = write_station(&d, &unique("wrewind"), port, &[("pelvis", "p")], "20");
+    let mut r = Running::start(&st, &d.join("state"), Duration::from_secs(120));
+    let rec = d.join("state/recordings/pelvis.csv");
+    // Past the first checkpoint (every 60 s of data), well before the next.
+    r.wait_for("90 s of data", |_| {
+        rows(&rec).last().map(|x| x[0] > 90.0).unwrap_or(false)
+    });
+    let pid = r.pid("worker/pelvis").unwrap();
+    signal(pid, "KILL");
+    r.wait_for("the worker's restart", |r| {
+        r.status()["restarts"]["worker/pelvis"].as_u64() == Some(1)
+            && r.pid("worker/pelvis").is_some_and(|p| p != pid)
+    });
+    r.wait_for("the end of the recording", |_| {
+        rows(&rec).last().map(|x| x[0] > 299.0).unwrap_or(false)
+    });
+    let m = scrape(port);
+    let status = r.stop();
+    assert!(status.success());
+    let got = std::fs::read_to_string(&rec).unwrap();
+    if got != expected {
+        let first = got
+            .lines()
+            .zip(expected.lines())
+            .position(|(a, b)| a != b)
+            .map(|i| (i, got.lines().nth(i), expected.lines().nth(i)));
+        panic!(
+            "the recording differs from incline estimate after the worker's restart: {} vs {} lines, first difference {first:?}",
+            got.lines().count(),
+            expected.lines().count()
+        );
+    }
+    assert_eq!(
+        metric(&m, "incline_gaps_total{sensor=\"pelvis-dev\"}"),
+        0.0,
+        "{m}"
+    );
+    assert!(
+        !d.join("state/recordings/pelvis.gaps.csv").exists() || {
+            let g = std::fs::read_to_string(d.join("state/recordings/pelvis.gaps.csv")).unwrap();
+            g.lines().count() <= 1
+        }
+    );
+}
+
+/// Without samples kept for it (`rewind_samples = 0`), a restarted worker
+/// resumes its offset from the checkpoint across the gap.
 #[test]
 fn killed_worker_is_restarted_and_resumes_its_offset() {
     let d = tmp("worker");
@@ -156,6 +227,7 @@ fn killed_worker_is_restarted_and_resumes_its_offset() {
     );
     let port = free_port();
     let st = write_station(&d, &unique("worker"), port, &[("pelvis", "p")], "20");
+    set_rewind_samples(&st, 0);
     let mut r = Running::start(&st, &d.join("state"), Duration::from_secs(120));
     let rec = d.join("state/recordings/pelvis.csv");
     // Past the first checkpoints (every 60 s of data).
@@ -521,6 +593,8 @@ fn a_worker_killed_before_its_first_checkpoint_flags_the_row_after_the_gap() {
     let d = tmp("cold");
     simulate(&d, incline_sim::Segment::Pelvis, "p", 120.0, [0.0; 3]);
     let st = write_station(&d, &unique("cold"), free_port(), &[("pelvis", "p")], "5");
+    // Nothing kept to send again: the restart is a gap.
+    set_rewind_samples(&st, 0);
     let mut r = Running::start(&st, &d.join("state"), Duration::from_secs(120));
     let rec = d.join("state/recordings/pelvis.csv");
     r.wait_for("10 s of data", |_| {

@@ -212,13 +212,36 @@ fn read_resources(pid: u32) -> Option<(f64, f64, u64, u64)> {
             .and_then(|v| v.parse::<f64>().ok())
             .unwrap_or(0.0)
     };
-    let fds = std::fs::read_dir(format!("/proc/{pid}/fd")).ok()?.count() as u64;
+    let fds = persistent_fds(pid)?;
     Some((
         kb("VmRSS:") / 1024.0,
         kb("RssAnon:") / 1024.0,
         fds,
         kb("Threads:") as u64,
     ))
+}
+
+/// Open descriptors of `pid` that outlive the operation that opened them.
+/// Two kinds exist only for the length of one: a checkpoint's or
+/// position's temporary file (`*.tmp`, open while it is written, then
+/// renamed) and one epoll instance (a wait for acknowledgements creates its
+/// WaitSet and drops it after); sampled hourly, they would show as growth
+/// by chance. Neither is counted, except a second or further epoll
+/// instance, which would be a leak.
+fn persistent_fds(pid: u32) -> Option<u64> {
+    let dir = std::fs::read_dir(format!("/proc/{pid}/fd")).ok()?;
+    let (mut n, mut epoll) = (0u64, 0u64);
+    for e in dir.flatten() {
+        let target = std::fs::read_link(e.path())
+            .map(|p| p.display().to_string())
+            .unwrap_or_default();
+        if target == "anon_inode:[eventpoll]" {
+            epoll += 1;
+        } else if !target.ends_with(".tmp") {
+            n += 1;
+        }
+    }
+    Some(n + epoll.saturating_sub(1))
 }
 
 /// What a process's descriptors point to (sorted), for a report of growth.
@@ -512,7 +535,9 @@ pub struct Report {
     /// RSS growth after the first simulated day (or quarter of the run),
     /// max per role, MB.
     pub rss_growth_mb: BTreeMap<String, f64>,
-    /// Open-descriptor growth after the same point, max over processes.
+    /// Open-descriptor growth after the same point, max over processes
+    /// (without the descriptors open only during one operation: see
+    /// `persistent_fds`).
     pub fd_growth: i64,
     /// The same, max per role.
     pub fd_growth_by_role: BTreeMap<String, i64>,
@@ -679,8 +704,16 @@ fn soak(
     let mut extra_hangs = 0u64;
     let mut last_progress = (0.0f64, Instant::now());
     let mut fault_done = Instant::now();
+    // SIGINT/SIGTERM: stop the station (it runs in a session of its own, so
+    // a terminal's ^C does not reach it), then give up without a report.
+    incline_ipc::install_termination_handler();
+    let mut interrupted = None;
     loop {
         std::thread::sleep(Duration::from_millis(100));
+        if incline_ipc::termination_requested() {
+            interrupted = Some(next_hour - 1.0);
+            break;
+        }
         if let Ok(Some(st)) = proc.child.try_wait() {
             failures.push(format!("the station exited by itself ({st})"));
             break;
@@ -803,6 +836,12 @@ fn soak(
         failures.push("the station did not stop within 30 s of SIGTERM".into());
         signal(pid, rustix::process::Signal::KILL);
         let _ = proc.child.wait();
+    }
+    if let Some(h) = interrupted {
+        anyhow::bail!(
+            "interrupted at about simulated hour {h:.0}: the station is stopped{}; no report (the run is incomplete)",
+            if stopped { "" } else { " (killed: it did not stop within 30 s)" }
+        );
     }
     let wall_s = t0.elapsed().as_secs_f64();
     std::thread::sleep(Duration::from_millis(300));

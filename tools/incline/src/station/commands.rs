@@ -27,6 +27,7 @@ fn restart_default() -> Restart {
         backoff_max: Duration::from_secs(5),
         stop_timeout: Duration::from_secs(5),
         hang_timeout: Some(Duration::from_secs(5)),
+        rewind_samples: incline_station::acquire::REWIND_DEPTH as u64,
     }
 }
 

@@ -44,7 +44,14 @@ pub struct RestartSection {
     /// A process without a heartbeat for this long is hung: killed and
     /// restarted, s (0: never).
     pub hang_timeout_s: f64,
+    /// Samples each acquisition keeps to send again to a worker that
+    /// restarts (it resumes from its checkpoint and asks for the samples
+    /// after it); 0: none kept (a restart loses the samples in between).
+    pub rewind_samples: u64,
 }
+
+/// Most samples `restart.rewind_samples` may keep (104 bytes each: 109 MB).
+pub const MAX_REWIND_SAMPLES: u64 = 1 << 20;
 
 impl Default for RestartSection {
     fn default() -> Self {
@@ -56,6 +63,7 @@ impl Default for RestartSection {
             backoff_max_s: 10.0,
             stop_timeout_s: 5.0,
             hang_timeout_s: 5.0,
+            rewind_samples: incline_station::acquire::REWIND_DEPTH as u64,
         }
     }
 }
@@ -259,6 +267,8 @@ pub struct Restart {
     /// Silence after which a process is hung (`None`: liveness not
     /// watched).
     pub hang_timeout: Option<std::time::Duration>,
+    /// Samples each acquisition keeps for a restarted worker.
+    pub rewind_samples: u64,
 }
 
 /// A resolved sensor.
@@ -416,6 +426,14 @@ impl StationFile {
             backoff_max: secs("restart.backoff_max_s", r.backoff_max_s)?,
             stop_timeout: secs("restart.stop_timeout_s", r.stop_timeout_s)?,
             hang_timeout: hang_timeout(r.hang_timeout_s)?,
+            rewind_samples: if r.rewind_samples <= MAX_REWIND_SAMPLES {
+                r.rewind_samples
+            } else {
+                bail!(
+                    "`restart.rewind_samples` = {}: at most {MAX_REWIND_SAMPLES} (each kept sample is 104 bytes of memory per sensor)",
+                    r.rewind_samples
+                )
+            },
         };
         if self.sensor.is_empty() {
             bail!("`sensor`: the station needs at least one [[sensor]]");

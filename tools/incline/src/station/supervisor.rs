@@ -283,10 +283,7 @@ fn processes(cfg: &StationConfig, until_complete: bool) -> Vec<Proc> {
             "--rate".into(),
             s.rate_hz.to_string().into(),
             "--checkpoint".into(),
-            cfg.state_dir
-                .join("checkpoints")
-                .join(format!("{}.json", g.name))
-                .into(),
+            checkpoint_path(cfg, &g.name).into(),
         ];
         if let Some(p) = &g.params {
             a.push("--params".into());
@@ -341,12 +338,29 @@ fn processes(cfg: &StationConfig, until_complete: bool) -> Vec<Proc> {
                 a.extend(["--wait-subscribers".into(), "1".into()]);
             }
         }
+        // A replaced worker asks its acquisition for the samples after its
+        // checkpoint; a resumed source starts no later than that.
+        a.extend([
+            "--rewind-segment".into(),
+            g.name.clone().into(),
+            "--rewind-checkpoint".into(),
+            checkpoint_path(cfg, &g.name).into(),
+            "--rewind-depth".into(),
+            cfg.restart.rewind_samples.to_string().into(),
+        ]);
         let mut q = mk(format!("acquire/{}", s.name), Role::Acquire, a);
         // Its samples go to the segment's worker, and on to the publisher.
         q.downstream = vec![1 + i, 0];
         v.push(q);
     }
     v
+}
+
+/// Where a segment's worker keeps its checkpoint.
+fn checkpoint_path(cfg: &StationConfig, segment: &str) -> PathBuf {
+    cfg.state_dir
+        .join("checkpoints")
+        .join(format!("{segment}.json"))
 }
 
 /// `status.json`: per process its state, and a pid only while it runs.

@@ -270,6 +270,19 @@ pub fn write_station(
     p
 }
 
+/// Sets `restart.rewind_samples` in a station file from [`write_station`]
+/// (0: a restarted worker gets no samples again, and its restart is a gap).
+#[allow(dead_code)]
+pub fn set_rewind_samples(station: &Path, n: u64) {
+    let t = std::fs::read_to_string(station).unwrap();
+    let t = t.replacen(
+        "[restart]\n",
+        &format!("[restart]\nrewind_samples = {n}\n"),
+        1,
+    );
+    std::fs::write(station, t).unwrap();
+}
+
 pub fn unique(tag: &str) -> String {
     format!("t{}-{tag}", std::process::id())
 }
