@@ -1,6 +1,6 @@
 //! `incline soak` end to end: the real station (every process, real shared
-//! memory) for two simulated hours of two sensors, every fault kind once,
-//! and the soak's own verification of every row.
+//! memory) for two simulated hours of two sensors at 150 x real time,
+//! every fault kind once, and the soak's own verification of every row.
 
 use std::process::Command;
 
@@ -17,6 +17,11 @@ fn short_soak_with_every_fault_kind_loses_nothing_unaccounted() {
             "0.0833333333",
             "--faults-per-hour",
             "0",
+            // Paced: at full speed two simulated hours take about ten
+            // seconds, less than the seven faults and their recoveries
+            // (the full-speed paths have tests of their own).
+            "--speed",
+            "150",
             "--seed",
             "7",
             "--out",
