@@ -1,8 +1,9 @@
 //! The recorder's writer on real files: rotation at UTC midnight without a
 //! lost or repeated row, a crash in the middle of a zstd frame (the torn
 //! frame cut, every earlier row intact, the next run continuing), a full
-//! disk (a small tmpfs: rows counted as unwritten, marked as a gap, writing
-//! resumed when space returns), and retention.
+//! disk (a small tmpfs: rows beyond the hold counted as unwritten, marked
+//! as a gap, writing resumed when space returns; a disk full for a moment
+//! loses nothing), and retention.
 //!
 //! The writer runs in-process here (it is a thread of the publisher); the
 //! publisher's own crash and restart are tested with real processes in
@@ -301,6 +302,108 @@ fn a_full_disk_counts_rows_marks_the_gap_and_recording_resumes() {
         })
         .sum();
     assert_eq!(total, unwritten, "{gaps}");
+}
+
+/// A disk full for a moment: the rows are held and written once space
+/// returns (tried again on a timer, with no new row to carry the retry),
+/// so nothing is unwritten and the file is whole.
+#[test]
+fn a_disk_full_for_a_moment_loses_no_row() {
+    let d = tmp("full-moment");
+    let mnt = d.0.join("mnt");
+    std::fs::create_dir_all(&mnt).unwrap();
+    let ok = std::process::Command::new("mount")
+        .args(["-t", "tmpfs", "-o", "size=2m", "tmpfs"])
+        .arg(&mnt)
+        .status()
+        .map(|s| s.success())
+        .unwrap_or(false);
+    if !ok {
+        eprintln!("skipping: cannot mount a tmpfs here (needs root)");
+        return;
+    }
+    struct Unmount(PathBuf);
+    impl Drop for Unmount {
+        fn drop(&mut self) {
+            let _ = std::process::Command::new("umount").arg(&self.0).status();
+        }
+    }
+    let _u = Unmount(mnt.clone());
+    let o = opts(Rotation::Never, Compression::None);
+    let rows: Vec<Estimate> = (0..8_000).map(|i| est(i as f64 * 0.01)).collect();
+    let p = paths(&mnt, &o);
+    let (cursor, journal, _) = writer::restore(&p, &o).expect("restore");
+    let shared = Arc::new(SegmentShared::default());
+    let start = SegmentStart {
+        paths: p.clone(),
+        segment_id: 0,
+        cursor,
+        journal,
+        shared: shared.clone(),
+        metrics: None,
+    };
+    let (tx, rx) = crossbeam_channel::bounded(64);
+    let o2 = o.clone();
+    let h = std::thread::spawn(move || writer::run(None, o2, vec![start], rx));
+    let send = |from: usize, to: usize| {
+        for k in (from..to).step_by(100) {
+            let rows = (k..(k + 100).min(to))
+                .map(|i| Row {
+                    seq: i as u64,
+                    e: rows[i],
+                })
+                .collect();
+            tx.send(ToWriter::Rows { seg: 0, rows }).unwrap();
+        }
+    };
+    send(0, 2_000);
+    // Wait for the first rows on disk, then fill it.
+    let t = std::time::Instant::now();
+    while Cursor::load(&p.cursor()).map_or(0, |c| c.counters.rows) == 0 {
+        assert!(
+            t.elapsed() < std::time::Duration::from_secs(10),
+            "nothing written"
+        );
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+    let filler = mnt.join("filler");
+    let mut f = std::fs::File::create(&filler).unwrap();
+    let _ = std::io::Write::write_all(&mut f, &vec![0u8; 4 << 20]);
+    drop(f);
+    send(2_000, 6_000);
+    // Held while full: failing, not counted as unwritten.
+    let t = std::time::Instant::now();
+    while !shared.failing.load(std::sync::atomic::Ordering::Relaxed) {
+        assert!(
+            t.elapsed() < std::time::Duration::from_secs(10),
+            "writes never failed"
+        );
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+    std::thread::sleep(std::time::Duration::from_millis(600));
+    std::fs::remove_file(&filler).unwrap();
+    // No new row: the timer's retry writes what is held.
+    let t = std::time::Instant::now();
+    while Cursor::load(&p.cursor()).map_or(0, |c| c.counters.rows) < 6_000 {
+        assert!(
+            t.elapsed() < std::time::Duration::from_secs(10),
+            "the held rows were not written once space returned"
+        );
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+    send(6_000, 8_000);
+    drop(send);
+    drop(tx);
+    h.join().unwrap();
+    let c = Cursor::load(&p.cursor()).unwrap();
+    assert_eq!(
+        c.counters.lost.get("unwritten").copied().unwrap_or(0),
+        0,
+        "{c:?}"
+    );
+    assert_eq!(c.counters.rows, 8_000, "{c:?}");
+    assert_eq!(std::fs::read(p.journal(None)).unwrap(), expected_csv(&rows));
+    assert!(!p.gaps().exists() || std::fs::read_to_string(p.gaps()).unwrap().lines().count() <= 1);
 }
 
 #[test]

@@ -6,9 +6,13 @@
 //! Why a thread of its own behind a bounded queue: the publisher's event
 //! loop must keep draining the estimate streams and answering /metrics
 //! whatever the disk does. A full disk makes writes fail fast: the rows are
-//! counted as unwritten, marked as a gap, and writing resumes when space
-//! returns. A disk too slow for the stream fills the queue: the event loop
-//! then drops rows (counted as `writer_backlog`) instead of waiting.
+//! held (up to [`HOLD_ROWS`] per segment) and written again every
+//! [`RETRY_INTERVAL`]; they are not acknowledged meanwhile, so a replay at
+//! full speed waits and loses nothing. Rows beyond the hold (a live stream
+//! on a disk full for minutes) are counted as unwritten, marked as a gap,
+//! and writing resumes when space returns. A disk too slow for the stream
+//! fills the queue: the event loop then drops rows (counted as
+//! `writer_backlog`) instead of waiting.
 
 use std::fs::{File, OpenOptions};
 use std::os::unix::fs::FileExt;
@@ -35,6 +39,15 @@ pub const FLUSH_ROWS: usize = 2048;
 
 /// Longest time a row waits in memory.
 pub const FLUSH_INTERVAL: Duration = Duration::from_secs(1);
+
+/// Rows a segment holds at most while writes fail (about 2.6 MB): more
+/// than a full-speed replay has in flight (the acknowledgement window and
+/// the stall releases), and 2.7 minutes of a 100 Hz live stream. Older
+/// rows beyond it are counted as unwritten (a gap).
+pub const HOLD_ROWS: usize = 1 << 14;
+
+/// While writes fail, how often they are tried again.
+pub const RETRY_INTERVAL: Duration = Duration::from_millis(250);
 
 /// One row for the writer: the estimate as the filter made it and its `seq`.
 #[derive(Debug, Clone, Copy)]
@@ -347,6 +360,8 @@ struct SegmentWriter {
     convert: Option<crossbeam_channel::Sender<Conversion>>,
     /// Parquet files converted by earlier runs.
     base_parquet: u64,
+    /// While writes fail: when to try the held rows again.
+    retry_at: Option<Instant>,
 }
 
 /// Runs the writer until the queue is closed; then writes what is left and
@@ -418,6 +433,7 @@ pub fn run(
                 dirty: false,
                 convert: convert_tx.clone(),
                 base_parquet,
+                retry_at: None,
             }
         })
         .collect();
@@ -430,7 +446,10 @@ pub fn run(
     }
     let mut next_flush = Instant::now() + FLUSH_INTERVAL;
     loop {
-        let wait = next_flush.saturating_duration_since(Instant::now());
+        // Held rows are tried again sooner than the flush interval.
+        let retry = segs.iter().filter_map(|s| s.retry_at).min();
+        let wake = retry.map_or(next_flush, |r| r.min(next_flush));
+        let wait = wake.saturating_duration_since(Instant::now());
         match rx.recv_timeout(wait) {
             Ok(ToWriter::Rows { seg, rows }) => {
                 if let Some(s) = segs.get_mut(seg) {
@@ -456,6 +475,15 @@ pub fn run(
                     s.acknowledge();
                 }
             }
+            Err(RecvTimeoutError::Timeout) if Instant::now() < next_flush => {
+                for s in &mut segs {
+                    if s.retry_at.is_some_and(|t| Instant::now() >= t) {
+                        s.flush(&opts);
+                        s.settle_unwritten();
+                        s.acknowledge();
+                    }
+                }
+            }
             Err(RecvTimeoutError::Timeout) => {
                 for s in &mut segs {
                     s.flush(&opts);
@@ -475,7 +503,16 @@ pub fn run(
         }
     }
     for s in &mut segs {
+        s.retry_at = None;
         s.flush(&opts);
+        // Still failing at the stop: what is held is unwritten, on record
+        // (in the cursor, for the next run's first row, or at the end of
+        // the stream as an open gap record).
+        if !s.pending.is_empty() {
+            let rows = std::mem::take(&mut s.pending);
+            s.count_unwritten(&rows);
+            s.settle_unwritten();
+        }
         s.sync();
         s.write_cursor();
     }
@@ -591,15 +628,15 @@ impl SegmentWriter {
         let Some(p) = &self.publisher else { return };
         let mut flags = 0;
         let seq = match self.ended {
-            Some(s) => {
+            Some(s) if self.pending.is_empty() => {
                 flags |= recorded_flags::END_OF_STREAM;
                 s
             }
-            // While writes fail, what reached the recorder is acknowledged
-            // (the rows not written are counted and marked as a gap):
-            // holding a replay back here would leave the writer without a
-            // row to retry with, and the station stuck (seen in a soak).
-            None => self.cursor.after.seq.unwrap_or(0),
+            // While writes fail, only what is written (or counted as
+            // unwritten) is acknowledged: a replay at full speed waits for
+            // the held rows, which are tried again on a timer
+            // ([`RETRY_INTERVAL`]), not only when a new row comes.
+            _ => self.cursor.after.seq.unwrap_or(0),
         };
         if self.shared.failing.load(Ordering::Relaxed) {
             flags |= recorded_flags::WRITE_FAILING;
@@ -642,20 +679,96 @@ impl SegmentWriter {
         if self.pending.is_empty() {
             return;
         }
-        let rows = std::mem::take(&mut self.pending);
+        // Failing: the held rows wait for their retry (or for the hold to
+        // fill), rather than being encoded again with every new row.
+        if self
+            .retry_at
+            .is_some_and(|t| Instant::now() < t && self.pending.len() < HOLD_ROWS)
+        {
+            return;
+        }
+        let mut rows = std::mem::take(&mut self.pending);
         let mut start = 0;
+        let mut failed = None;
         while start < rows.len() {
             let p = self.period(opts, rows[start].e.t);
             let mut end = start + 1;
             while end < rows.len() && self.period(opts, rows[end].e.t) == p {
                 end += 1;
             }
-            self.write_run(opts, p, &rows[start..end]);
+            if let Err(e) = self.write_run(opts, p, &rows[start..end]) {
+                failed = Some(e);
+                break;
+            }
             start = end;
         }
-        self.pending = rows;
-        self.pending.clear();
+        match failed {
+            None => {
+                self.retry_at = None;
+                rows.clear();
+                self.pending = rows;
+            }
+            Some(e) => {
+                // Everything from the failed run on is held, in order;
+                // beyond the hold, the oldest are unwritten.
+                rows.drain(..start);
+                if rows.len() > HOLD_ROWS {
+                    let spill: Vec<Row> = rows.drain(..rows.len() - HOLD_ROWS).collect();
+                    self.count_unwritten(&spill);
+                }
+                self.write_failed(&e, rows.len());
+                self.pending = rows;
+                self.retry_at = Some(Instant::now() + RETRY_INTERVAL);
+            }
+        }
         self.acknowledge();
+    }
+
+    /// Rows that will not be written: counted, and the gap before the next
+    /// written row recorded.
+    fn count_unwritten(&mut self, rows: &[Row]) {
+        let Some(last) = rows.last() else { return };
+        let n = rows.len() as u64;
+        self.cursor.after = Mark {
+            seq: Some(last.seq),
+            t: self.cursor.after.t,
+            ..self.cursor.after
+        };
+        self.cursor.before = self.cursor.after;
+        *self
+            .cursor
+            .counters
+            .lost
+            .entry(LossCause::Unwritten.name().into())
+            .or_default() += n;
+        let g = self.unwritten.get_or_insert(GapRecord {
+            t_from: self.cursor.after.t,
+            t_to: None,
+            rows: 0,
+            cause: LossCause::Unwritten,
+        });
+        g.rows += n;
+        let total = g.rows;
+        if let Some(m) = &self.metrics {
+            m.unwritten.inc_by(n);
+        }
+        tracing::error!(segment = %self.paths.segment, rows = n, unwritten_so_far = total, "recording: rows not written (counted, marked as a gap; writing resumes when the disk takes them)");
+        self.write_cursor();
+    }
+
+    /// A write failed: the rows are held; said once, then every minute.
+    fn write_failed(&mut self, e: &std::io::Error, held: usize) {
+        if let Some(m) = &self.metrics {
+            m.failing.set(1);
+        }
+        let first = !self.shared.failing.swap(true, Ordering::Relaxed);
+        let due = self
+            .last_error_logged
+            .is_none_or(|t| t.elapsed() >= Duration::from_secs(60));
+        if first || due {
+            tracing::error!(segment = %self.paths.segment, held, hold_max = HOLD_ROWS, error = %e, "recording: write failed; rows held and tried again (beyond the hold they are counted as unwritten and marked as a gap)");
+            self.last_error_logged = Some(Instant::now());
+        }
     }
 
     /// Opens the journal of period `p` if it is not the open one (closing
@@ -722,10 +835,22 @@ impl SegmentWriter {
         }
     }
 
-    fn write_run(&mut self, opts: &RecordingOptions, p: Option<i64>, rows: &[Row]) {
+    /// Writes one run of rows of period `p`; on failure nothing of it is
+    /// in the file and the cursor is as before.
+    fn write_run(
+        &mut self,
+        opts: &RecordingOptions,
+        p: Option<i64>,
+        rows: &[Row],
+    ) -> std::io::Result<()> {
         let n = rows.len() as u64;
-        let Some(last) = rows.last() else { return };
+        let Some(last) = rows.last() else {
+            return Ok(());
+        };
         let first_t = rows[0].e.t;
+        // The marks as they are once the run's file is open: what a failed
+        // append goes back to.
+        let mut marks = None;
         let result = self.switch_to(opts, p).and_then(|()| {
             let Some(j) = &self.journal else {
                 return Err(std::io::Error::other("no journal"));
@@ -747,6 +872,7 @@ impl SegmentWriter {
             j.encode(&self.csv)
         });
         let result = result.and_then(|encoded| {
+            marks = Some((self.cursor.before, self.cursor.after));
             self.cursor.before = self.cursor.after;
             self.cursor.after = Mark {
                 len: self.cursor.before.len + encoded.len() as u64,
@@ -778,41 +904,17 @@ impl SegmentWriter {
                 }
                 self.write_gaps();
                 self.write_cursor();
+                Ok(())
             }
             Err(e) => {
-                // Nothing of this run is in the file: back to before it.
-                self.cursor.after = Mark {
-                    seq: Some(last.seq),
-                    t: self.cursor.before.t,
-                    ..self.cursor.before
-                };
-                self.cursor.before = self.cursor.after;
-                *self
-                    .cursor
-                    .counters
-                    .lost
-                    .entry(LossCause::Unwritten.name().into())
-                    .or_default() += n;
-                let g = self.unwritten.get_or_insert(GapRecord {
-                    t_from: self.cursor.after.t,
-                    t_to: None,
-                    rows: 0,
-                    cause: LossCause::Unwritten,
-                });
-                g.rows += n;
-                if let Some(m) = &self.metrics {
-                    m.unwritten.inc_by(n);
-                    m.failing.set(1);
+                // Nothing of this run is in the file (the journal cuts a
+                // partial append back): the cursor goes back to before it.
+                if let Some((before, after)) = marks {
+                    self.cursor.before = before;
+                    self.cursor.after = after;
+                    self.write_cursor();
                 }
-                let first = !self.shared.failing.swap(true, Ordering::Relaxed);
-                let due = self
-                    .last_error_logged
-                    .is_none_or(|t| t.elapsed() >= Duration::from_secs(60));
-                if first || due {
-                    tracing::error!(segment = %self.paths.segment, rows = n, unwritten_so_far = g.rows, error = %e, "recording: rows not written (counted, marked as a gap; writing resumes when the disk takes them)");
-                    self.last_error_logged = Some(Instant::now());
-                }
-                self.write_cursor();
+                Err(e)
             }
         }
     }
