@@ -751,4 +751,5 @@ fn a_busy_station_at_max_speed_is_not_taken_for_hung() {
     }
     let status = r.stop();
     assert!(status.success());
+    let _ = std::fs::remove_dir_all(&d);
 }

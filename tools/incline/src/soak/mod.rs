@@ -533,8 +533,16 @@ pub struct Report {
     /// Worst |offset after - offset before| / sd over them.
     pub offset_resume_worst_sd: f64,
     /// RSS growth after the first simulated day (or quarter of the run),
-    /// max per role, MB.
+    /// max per role, MB: per process, the median of its last three hourly
+    /// readings minus that of its first three after the baseline (a
+    /// restarted process: an hour after its start), over the processes
+    /// with at least six readings after it (`growth_processes`).
     pub rss_growth_mb: BTreeMap<String, f64>,
+    /// Processes the growth figures cover, and those too short-lived for
+    /// them (replaced within six simulated hours of their baseline).
+    pub growth_processes: u64,
+    /// See `growth_processes`.
+    pub growth_processes_short_lived: u64,
     /// Open-descriptor growth after the same point, max over processes
     /// (without the descriptors open only during one operation: see
     /// `persistent_fds`).
@@ -894,7 +902,13 @@ fn soak(
     }
     // Resources: growth after the baseline hour.
     let base_h = baseline_h(total_h);
-    let (rss_growth, rss_growth_pct, fd_growth_by_role, thread_growth) = growth(&samples, base_h);
+    let (
+        rss_growth,
+        rss_growth_pct,
+        fd_growth_by_role,
+        thread_growth,
+        (growth_processes, growth_short),
+    ) = growth(&samples, base_h);
     let fd_growth = fd_growth_by_role.values().copied().max().unwrap_or(0);
     let day = |from: f64, to: f64| -> Option<f64> {
         let v: Vec<f64> = latency
@@ -1016,6 +1030,8 @@ fn soak(
         offset_resumes_checked: totals.offset_resumes,
         offset_resume_worst_sd: totals.offset_resume_worst,
         rss_growth_mb: rss_growth,
+        growth_processes,
+        growth_processes_short_lived: growth_short,
         fd_growth,
         fd_growth_by_role,
         thread_growth,
@@ -1036,7 +1052,22 @@ fn soak(
         failures,
     };
     plot::write_plots(out, &samples, &latency, &fault_log)?;
+    write_resources(out, &samples)?;
     Ok(report)
+}
+
+/// Every hourly reading, `DIR/resources.csv`, for the growth figures to be
+/// checked or recomputed.
+fn write_resources(out: &Path, samples: &[ResourceSample]) -> Result<()> {
+    let mut t = String::from("sim_h,process,role,pid,rss_mb,anon_mb,fds,threads\n");
+    for r in samples {
+        t.push_str(&format!(
+            "{},{},{},{},{:.3},{:.3},{},{}\n",
+            r.sim_h, r.process, r.role, r.pid, r.rss_mb, r.anon_mb, r.fds, r.threads
+        ));
+    }
+    let path = out.join("resources.csv");
+    std::fs::write(&path, t).with_context(|| format!("writing {}", path.display()))
 }
 
 /// The simulated hour after which resources must not grow: the first day,
@@ -1059,11 +1090,22 @@ type Growth = (
     BTreeMap<String, f64>,
     BTreeMap<String, i64>,
     i64,
+    (u64, u64),
 );
 
-/// Per process incarnation (pid): its reading at the baseline hour (or,
-/// for one started later, an hour after its start: its warm-up is not
-/// growth), and the largest after it.
+/// Readings of one process a growth is measured over at the least, after
+/// its baseline: fewer, and a restarted process is too short-lived to tell
+/// growth from its start-up.
+const GROWTH_MIN_SAMPLES: usize = 6;
+
+/// Per process incarnation (pid), from the baseline hour on (or, for one
+/// started later, an hour after its start: its warm-up is not growth): the
+/// median of its last three hourly readings minus the median of its first
+/// three. Medians, because a reading can fall on a moment (a peer being
+/// replaced, a resumed simulation still skipping to its position at
+/// start-up) that says nothing about growth; a leak moves both the last
+/// readings and their median. Processes with fewer than
+/// [`GROWTH_MIN_SAMPLES`] readings are not measured.
 fn growth(samples: &[ResourceSample], base_h: f64) -> Growth {
     let mut by_proc: BTreeMap<(&str, u32), Vec<&ResourceSample>> = BTreeMap::new();
     for r in samples {
@@ -1072,30 +1114,40 @@ fn growth(samples: &[ResourceSample], base_h: f64) -> Growth {
             .or_default()
             .push(r);
     }
+    let med3 = |v: &[&ResourceSample], f: &dyn Fn(&ResourceSample) -> f64| -> f64 {
+        let mut x: Vec<f64> = v.iter().map(|r| f(r)).collect();
+        x.sort_by(f64::total_cmp);
+        x[x.len() / 2]
+    };
     let mut rss: BTreeMap<String, f64> = BTreeMap::new();
     let mut pct: BTreeMap<String, f64> = BTreeMap::new();
     let mut fds: BTreeMap<String, i64> = BTreeMap::new();
     let mut threads = 0i64;
+    let (mut measured, mut short) = (0u64, 0u64);
     for v in by_proc.values() {
         let Some(first) = v.first() else {
             continue;
         };
         let from = base_h.max(first.sim_h + 1.0);
-        let Some(base) = v.iter().find(|r| r.sim_h >= from) else {
+        let after: Vec<&ResourceSample> = v.iter().copied().filter(|r| r.sim_h >= from).collect();
+        if after.len() < GROWTH_MIN_SAMPLES {
+            short += 1;
             continue;
-        };
-        let after = v.iter().filter(|r| r.sim_h > base.sim_h);
-        let mut g = 0.0f64;
-        let f = fds.entry(base.role.clone()).or_insert(0);
-        for r in after {
-            g = g.max(r.rss_mb - base.rss_mb);
-            *f = (*f).max(r.fds as i64 - base.fds as i64);
-            threads = threads.max(r.threads as i64 - base.threads as i64);
         }
-        let e = rss.entry(base.role.clone()).or_insert(0.0);
+        measured += 1;
+        let (head, tail) = (&after[..3], &after[after.len() - 3..]);
+        let role = after[0].role.clone();
+        let base_rss = med3(head, &|r| r.rss_mb);
+        let g = med3(tail, &|r| r.rss_mb) - base_rss;
+        let e = rss.entry(role.clone()).or_insert(0.0);
         *e = e.max(g);
-        let p = pct.entry(base.role.clone()).or_insert(0.0);
-        *p = p.max(g / base.rss_mb.max(1e-9) * 100.0);
+        let p = pct.entry(role.clone()).or_insert(0.0);
+        *p = p.max(g / base_rss.max(1e-9) * 100.0);
+        let fd = (med3(tail, &|r| r.fds as f64) - med3(head, &|r| r.fds as f64)) as i64;
+        let f = fds.entry(role).or_insert(0);
+        *f = (*f).max(fd);
+        let th = (med3(tail, &|r| r.threads as f64) - med3(head, &|r| r.threads as f64)) as i64;
+        threads = threads.max(th);
     }
-    (rss, pct, fds, threads)
+    (rss, pct, fds, threads, (measured, short))
 }
