@@ -392,7 +392,6 @@ fn a_disk_full_for_a_moment_loses_no_row() {
         std::thread::sleep(std::time::Duration::from_millis(20));
     }
     send(6_000, 8_000);
-    drop(send);
     drop(tx);
     h.join().unwrap();
     let c = Cursor::load(&p.cursor()).unwrap();

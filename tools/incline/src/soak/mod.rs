@@ -538,6 +538,11 @@ pub struct Report {
     /// restarted process: an hour after its start), over the processes
     /// with at least six readings after it (`growth_processes`).
     pub rss_growth_mb: BTreeMap<String, f64>,
+    /// The same for anonymous (private) resident memory, MB: what a leak
+    /// grows. RSS also counts the pages of the bounded shared-memory pools
+    /// as a process first touches them, which it may do for hours after
+    /// its start; the run fails on anonymous growth over 5 MB.
+    pub anon_growth_mb: BTreeMap<String, f64>,
     /// Processes the growth figures cover, and those too short-lived for
     /// them (replaced within six simulated hours of their baseline).
     pub growth_processes: u64,
@@ -908,6 +913,7 @@ fn soak(
         fd_growth_by_role,
         thread_growth,
         (growth_processes, growth_short),
+        anon_growth,
     ) = growth(&samples, base_h);
     let fd_growth = fd_growth_by_role.values().copied().max().unwrap_or(0);
     let day = |from: f64, to: f64| -> Option<f64> {
@@ -995,10 +1001,10 @@ fn soak(
         fd_growth <= 0,
         format!("open descriptors grew by {fd_growth}"),
     );
-    for (role, g) in &rss_growth {
+    for (role, g) in &anon_growth {
         check(
             *g <= 5.0,
-            format!("RSS of {role} grew by {g:.1} MB after the baseline"),
+            format!("anonymous memory of {role} grew by {g:.1} MB after the baseline"),
         );
     }
     let report = Report {
@@ -1030,6 +1036,7 @@ fn soak(
         offset_resumes_checked: totals.offset_resumes,
         offset_resume_worst_sd: totals.offset_resume_worst,
         rss_growth_mb: rss_growth,
+        anon_growth_mb: anon_growth,
         growth_processes,
         growth_processes_short_lived: growth_short,
         fd_growth,
@@ -1091,6 +1098,7 @@ type Growth = (
     BTreeMap<String, i64>,
     i64,
     (u64, u64),
+    BTreeMap<String, f64>,
 );
 
 /// Readings of one process a growth is measured over at the least, after
@@ -1120,6 +1128,7 @@ fn growth(samples: &[ResourceSample], base_h: f64) -> Growth {
         x[x.len() / 2]
     };
     let mut rss: BTreeMap<String, f64> = BTreeMap::new();
+    let mut anon: BTreeMap<String, f64> = BTreeMap::new();
     let mut pct: BTreeMap<String, f64> = BTreeMap::new();
     let mut fds: BTreeMap<String, i64> = BTreeMap::new();
     let mut threads = 0i64;
@@ -1141,6 +1150,9 @@ fn growth(samples: &[ResourceSample], base_h: f64) -> Growth {
         let g = med3(tail, &|r| r.rss_mb) - base_rss;
         let e = rss.entry(role.clone()).or_insert(0.0);
         *e = e.max(g);
+        let ga = med3(tail, &|r| r.anon_mb) - med3(head, &|r| r.anon_mb);
+        let a = anon.entry(role.clone()).or_insert(0.0);
+        *a = a.max(ga);
         let p = pct.entry(role.clone()).or_insert(0.0);
         *p = p.max(g / base_rss.max(1e-9) * 100.0);
         let fd = (med3(tail, &|r| r.fds as f64) - med3(head, &|r| r.fds as f64)) as i64;
@@ -1149,5 +1161,5 @@ fn growth(samples: &[ResourceSample], base_h: f64) -> Growth {
         let th = (med3(tail, &|r| r.threads as f64) - med3(head, &|r| r.threads as f64)) as i64;
         threads = threads.max(th);
     }
-    (rss, pct, fds, threads, (measured, short))
+    (rss, pct, fds, threads, (measured, short), anon)
 }
