@@ -1,6 +1,6 @@
 //! `incline soak` end to end: the real station (every process, real shared
-//! memory) for two simulated hours of two sensors at 150 x real time,
-//! every fault kind once, and the soak's own verification of every row.
+//! memory) for twelve simulated hours of two sensors at full speed, every
+//! fault kind once, and the soak's own verification of every row.
 
 use std::process::Command;
 
@@ -13,15 +13,12 @@ fn short_soak_with_every_fault_kind_loses_nothing_unaccounted() {
             "soak",
             "--sensors",
             "2",
+            // Twelve simulated hours: at full speed two take about ten
+            // seconds, less than the seven faults and their recoveries.
             "--days",
-            "0.0833333333",
+            "0.5",
             "--faults-per-hour",
             "0",
-            // Paced: at full speed two simulated hours take about ten
-            // seconds, less than the seven faults and their recoveries
-            // (the full-speed paths have tests of their own).
-            "--speed",
-            "150",
             "--seed",
             "7",
             "--out",
@@ -64,7 +61,7 @@ fn short_soak_with_every_fault_kind_loses_nothing_unaccounted() {
             "fault {k} not injected: {text}"
         );
     }
-    assert_eq!(r["rows_expected"], 2 * 720_000);
+    assert_eq!(r["rows_expected"], 2 * 4_320_000);
     assert_eq!(r["rows_lost_unaccounted"], 0);
     assert_eq!(r["duplicates"], 0);
     assert_eq!(r["torn_lines"], 0);
@@ -74,7 +71,7 @@ fn short_soak_with_every_fault_kind_loses_nothing_unaccounted() {
     assert!(r["shm_left"].as_array().is_some_and(|a| a.is_empty()));
     let recorded = r["rows_recorded"].as_u64().unwrap_or(0);
     let lost = r["rows_lost"].as_u64().unwrap_or(0);
-    assert_eq!(recorded + lost, 2 * 720_000, "{text}");
+    assert_eq!(recorded + lost, 2 * 4_320_000, "{text}");
     // Most rows are the offline filter's, byte for byte.
     assert!(
         r["rows_identical"].as_u64().unwrap_or(0) > recorded / 10,
