@@ -362,6 +362,8 @@ struct SegmentWriter {
     base_parquet: u64,
     /// While writes fail: when to try the held rows again.
     retry_at: Option<Instant>,
+    /// When rows were last said to be unwritten.
+    last_unwritten_logged: Option<Instant>,
 }
 
 /// Runs the writer until the queue is closed; then writes what is left and
@@ -434,6 +436,7 @@ pub fn run(
                 convert: convert_tx.clone(),
                 base_parquet,
                 retry_at: None,
+                last_unwritten_logged: None,
             }
         })
         .collect();
@@ -679,12 +682,18 @@ impl SegmentWriter {
         if self.pending.is_empty() {
             return;
         }
-        // Failing: the held rows wait for their retry (or for the hold to
-        // fill), rather than being encoded again with every new row.
-        if self
-            .retry_at
-            .is_some_and(|t| Instant::now() < t && self.pending.len() < HOLD_ROWS)
-        {
+        // Failing: the held rows wait for their retry rather than being
+        // encoded again with every new row; beyond the hold the oldest are
+        // unwritten at once (a full hold tried with every new batch made
+        // the writer too slow for a paced stream: its queue overflowed).
+        if self.retry_at.is_some_and(|t| Instant::now() < t) {
+            if self.pending.len() > HOLD_ROWS {
+                let spill: Vec<Row> = self
+                    .pending
+                    .drain(..self.pending.len() - HOLD_ROWS)
+                    .collect();
+                self.count_unwritten(&spill);
+            }
             return;
         }
         let mut rows = std::mem::take(&mut self.pending);
@@ -752,7 +761,14 @@ impl SegmentWriter {
         if let Some(m) = &self.metrics {
             m.unwritten.inc_by(n);
         }
-        tracing::error!(segment = %self.paths.segment, rows = n, unwritten_so_far = total, "recording: rows not written (counted, marked as a gap; writing resumes when the disk takes them)");
+        // Once, then every minute: a long full disk spills with every batch.
+        let due = self
+            .last_unwritten_logged
+            .is_none_or(|t| t.elapsed() >= Duration::from_secs(60));
+        if due {
+            tracing::error!(segment = %self.paths.segment, rows = n, unwritten_so_far = total, "recording: rows not written (counted, marked as a gap; writing resumes when the disk takes them)");
+            self.last_unwritten_logged = Some(Instant::now());
+        }
         self.write_cursor();
     }
 
