@@ -49,6 +49,25 @@ fn lost_total(port: u16) -> f64 {
         .sum()
 }
 
+/// The recording must be `incline estimate`'s byte for byte; otherwise
+/// says where it first differs.
+fn assert_identical(rec: &[u8], expected: &[u8], what: &str) {
+    if rec != expected {
+        let a = String::from_utf8_lossy(rec);
+        let b = String::from_utf8_lossy(expected);
+        let first = a
+            .lines()
+            .zip(b.lines())
+            .position(|(x, y)| x != y)
+            .map(|i| (i, a.lines().nth(i), b.lines().nth(i)));
+        panic!(
+            "after {what} the recording differs: {} vs {} lines, first difference {first:?}",
+            a.lines().count(),
+            b.lines().count()
+        );
+    }
+}
+
 struct Gap {
     t_from: f64,
     t_to: f64,
@@ -112,20 +131,7 @@ fn publisher_killed_at_full_speed_loses_no_row() {
         "the replay ended before the publisher could be killed"
     );
     let rec = std::fs::read(d.join("state/recordings/trunk.csv")).unwrap();
-    if rec != expected {
-        let a = String::from_utf8_lossy(&rec);
-        let b = String::from_utf8_lossy(&expected);
-        let first = a
-            .lines()
-            .zip(b.lines())
-            .position(|(x, y)| x != y)
-            .map(|i| (i, a.lines().nth(i), b.lines().nth(i)));
-        panic!(
-            "after {killed} publisher kill(s) the recording differs: {} vs {} lines, first difference {first:?}",
-            a.lines().count(),
-            b.lines().count()
-        );
-    }
+    assert_identical(&rec, &expected, &format!("{killed} publisher kill(s)"));
     assert!(gaps(&d.join("state/recordings/trunk.gaps.csv")).is_empty());
     let _ = std::fs::remove_dir_all(&d);
 }
@@ -172,20 +178,7 @@ fn worker_killed_at_full_speed_loses_no_row() {
         "the replay ended before the worker could be killed"
     );
     let rec = std::fs::read(d.join("state/recordings/trunk.csv")).unwrap();
-    if rec != expected {
-        let a = String::from_utf8_lossy(&rec);
-        let b = String::from_utf8_lossy(&expected);
-        let first = a
-            .lines()
-            .zip(b.lines())
-            .position(|(x, y)| x != y)
-            .map(|i| (i, a.lines().nth(i), b.lines().nth(i)));
-        panic!(
-            "after {killed} worker kill(s) the recording differs: {} vs {} lines, first difference {first:?}",
-            a.lines().count(),
-            b.lines().count()
-        );
-    }
+    assert_identical(&rec, &expected, &format!("{killed} worker kill(s)"));
     assert!(gaps(&d.join("state/recordings/trunk.gaps.csv")).is_empty());
     let _ = std::fs::remove_dir_all(&d);
 }
@@ -217,12 +210,7 @@ fn worker_killed_before_its_first_checkpoint_gets_the_stream_again() {
     let status = r.stop();
     assert!(status.success());
     let got = std::fs::read(&rec).unwrap();
-    assert!(
-        got == expected,
-        "the recording differs from incline estimate after a cold restart: {} vs {} bytes",
-        got.len(),
-        expected.len()
-    );
+    assert_identical(&got, &expected, "a cold restart");
     let _ = std::fs::remove_dir_all(&d);
 }
 
