@@ -34,6 +34,28 @@ fn tmp(tag: &str) -> TmpDir {
     TmpDir(d)
 }
 
+/// A small tmpfs at `at` (root only), unmounted on drop.
+struct Tmpfs(PathBuf);
+
+impl Tmpfs {
+    fn mount(at: &Path, size: &str) -> Option<Self> {
+        std::fs::create_dir_all(at).unwrap();
+        let ok = std::process::Command::new("mount")
+            .args(["-t", "tmpfs", "-o", &format!("size={size}"), "tmpfs"])
+            .arg(at)
+            .status()
+            .map(|s| s.success())
+            .unwrap_or(false);
+        ok.then(|| Tmpfs(at.to_path_buf()))
+    }
+}
+
+impl Drop for Tmpfs {
+    fn drop(&mut self) {
+        let _ = std::process::Command::new("umount").arg(&self.0).status();
+    }
+}
+
 fn est(t: f64) -> Estimate {
     Estimate {
         t,
@@ -235,24 +257,10 @@ fn retention_keeps_the_last_days() {
 fn a_full_disk_counts_rows_marks_the_gap_and_recording_resumes() {
     let d = tmp("full");
     let mnt = d.0.join("mnt");
-    std::fs::create_dir_all(&mnt).unwrap();
-    let ok = std::process::Command::new("mount")
-        .args(["-t", "tmpfs", "-o", "size=1m", "tmpfs"])
-        .arg(&mnt)
-        .status()
-        .map(|s| s.success())
-        .unwrap_or(false);
-    if !ok {
+    let Some(_u) = Tmpfs::mount(&mnt, "1m") else {
         eprintln!("skipping: cannot mount a tmpfs here (needs root)");
         return;
-    }
-    struct Unmount(PathBuf);
-    impl Drop for Unmount {
-        fn drop(&mut self) {
-            let _ = std::process::Command::new("umount").arg(&self.0).status();
-        }
-    }
-    let _u = Unmount(mnt.clone());
+    };
     let o = opts(Rotation::Never, Compression::None);
     let rows: Vec<Estimate> = (0..30_000).map(|i| est(i as f64 * 0.01)).collect();
     // Most of the disk taken by something else.
@@ -311,24 +319,10 @@ fn a_full_disk_counts_rows_marks_the_gap_and_recording_resumes() {
 fn a_disk_full_for_a_moment_loses_no_row() {
     let d = tmp("full-moment");
     let mnt = d.0.join("mnt");
-    std::fs::create_dir_all(&mnt).unwrap();
-    let ok = std::process::Command::new("mount")
-        .args(["-t", "tmpfs", "-o", "size=2m", "tmpfs"])
-        .arg(&mnt)
-        .status()
-        .map(|s| s.success())
-        .unwrap_or(false);
-    if !ok {
+    let Some(_u) = Tmpfs::mount(&mnt, "2m") else {
         eprintln!("skipping: cannot mount a tmpfs here (needs root)");
         return;
-    }
-    struct Unmount(PathBuf);
-    impl Drop for Unmount {
-        fn drop(&mut self) {
-            let _ = std::process::Command::new("umount").arg(&self.0).status();
-        }
-    }
-    let _u = Unmount(mnt.clone());
+    };
     let o = opts(Rotation::Never, Compression::None);
     let rows: Vec<Estimate> = (0..8_000).map(|i| est(i as f64 * 0.01)).collect();
     let p = paths(&mnt, &o);
