@@ -6,7 +6,16 @@
 //! start. Writing a temporary file beside the target, syncing it and renaming
 //! it over the target means a crash leaves either the old or the new
 //! checkpoint, never a torn one.
+//!
+//! A checkpoint is never ahead of the recording ([`Held`]): a worker that
+//! saved the state after rows its publisher had not yet written would,
+//! resumed after a crash that took the publisher too (a supervisor killed:
+//! every child gets SIGTERM at once), ask for the samples after rows that
+//! are not recorded, and those rows would be lost. So a checkpoint waits
+//! in memory until the publisher's progress (`incline_layout::Recorded`)
+//! has reached its last sample, and only then is it written.
 
+use std::collections::VecDeque;
 use std::fs;
 use std::path::Path;
 
@@ -63,6 +72,74 @@ pub fn load(path: &Path) -> anyhow::Result<Option<Checkpoint>> {
     Ok(Some(cp))
 }
 
+/// Checkpoints made but held until the recording has every row they cover.
+#[derive(Debug, Default)]
+pub struct Held {
+    /// Oldest first.
+    pending: VecDeque<Checkpoint>,
+    /// The newest recorded `seq` reported.
+    recorded: Option<u64>,
+}
+
+impl Held {
+    /// Checkpoints held at most: at one per minute of data, an hour of a
+    /// recording that does not acknowledge (no publisher). Beyond that the
+    /// newest is written ahead of the recording: a checkpoint further back
+    /// than that could not be rewound to anyway (acquisition keeps
+    /// `restart.rewind_samples`), and the calibration would grow stale.
+    pub const MAX: usize = 64;
+
+    /// Holds `cp`; returns what to write now (`cp` itself when it is
+    /// already recorded, or the newest when too many are held).
+    pub fn push(&mut self, cp: Checkpoint) -> Option<Checkpoint> {
+        let Some(seq) = cp.last_seq else {
+            // No sample in it yet: nothing to wait for.
+            self.pending.clear();
+            return Some(cp);
+        };
+        if self.recorded.is_some_and(|r| r >= seq) {
+            self.pending.clear();
+            return Some(cp);
+        }
+        self.pending.push_back(cp);
+        if self.pending.len() > Self::MAX {
+            tracing::warn!(
+                held = self.pending.len(),
+                recorded_seq = self.recorded,
+                "the recording has not caught up with the last checkpoints: writing the newest ahead of it"
+            );
+            return self.pending.drain(..).next_back();
+        }
+        None
+    }
+
+    /// The recording has everything up to `seq`: returns the newest held
+    /// checkpoint that covers no more than that (and forgets the older).
+    pub fn recorded(&mut self, seq: u64) -> Option<Checkpoint> {
+        self.recorded = Some(seq);
+        let i = self
+            .pending
+            .iter()
+            .rposition(|c| c.last_seq.is_some_and(|l| l <= seq))?;
+        self.pending.drain(..=i).next_back()
+    }
+
+    /// The newest recorded `seq` reported.
+    pub fn recorded_seq(&self) -> Option<u64> {
+        self.recorded
+    }
+
+    /// Checkpoints waiting.
+    pub fn len(&self) -> usize {
+        self.pending.len()
+    }
+
+    /// Whether none is waiting.
+    pub fn is_empty(&self) -> bool {
+        self.pending.is_empty()
+    }
+}
+
 /// The first raw `seq` a worker resuming from the checkpoint at `path`
 /// (of `sensor`) needs: a resumed source starts no later than this. None
 /// without a usable checkpoint of that sensor (then the source's own
@@ -82,6 +159,62 @@ pub fn resume_cap(path: &Path, sensor: &str) -> Option<u64> {
 mod tests {
     use super::*;
     use incline_filter::{Kalman, Params, Sample};
+
+    fn cp(seq: Option<u64>) -> Checkpoint {
+        Checkpoint {
+            version: CHECKPOINT_VERSION,
+            sensor: "s1".into(),
+            rate_hz: 100.0,
+            state: incline_filter::Kalman::new(&incline_filter::Params::default(), 100.0)
+                .expect("filter")
+                .state()
+                .clone(),
+            last_seq: seq,
+            last_t: seq.map(|s| s as f64 * 0.01),
+        }
+    }
+
+    #[test]
+    fn a_checkpoint_is_written_only_once_the_recording_has_its_rows() {
+        let mut h = Held::default();
+        assert_eq!(h.push(cp(Some(6000))), None, "nothing recorded yet");
+        assert_eq!(h.push(cp(Some(12000))), None);
+        assert_eq!(h.recorded(5999), None, "one row short of the first");
+        let w = h.recorded(6000).expect("the first is recorded");
+        assert_eq!(w.last_seq, Some(6000));
+        assert_eq!(h.len(), 1);
+        // Far past both: the newest, and the older forgotten.
+        assert_eq!(h.push(cp(Some(18000))), None);
+        let w = h.recorded(20000).expect("recorded");
+        assert_eq!(w.last_seq, Some(18000));
+        assert!(h.is_empty());
+        // Already recorded when made: written at once.
+        assert_eq!(h.push(cp(Some(19000))).and_then(|c| c.last_seq), Some(19000));
+        // Without a sample: nothing to wait for.
+        assert_eq!(h.push(cp(None)).map(|c| c.last_seq), Some(None));
+    }
+
+    #[test]
+    fn a_recording_that_never_acknowledges_holds_back_at_most_max_checkpoints() {
+        let mut h = Held::default();
+        for k in 0..Held::MAX as u64 {
+            assert_eq!(h.push(cp(Some(k * 6000 + 1))), None);
+        }
+        let w = h.push(cp(Some(1_000_000))).expect("written ahead");
+        assert_eq!(w.last_seq, Some(1_000_000));
+        assert!(h.is_empty());
+    }
+
+    #[test]
+    fn a_sequence_that_starts_again_does_not_keep_the_old_ones_waiting() {
+        // A live acquisition restarted: seq from 0 again. The old
+        // sequence's checkpoints go once a new one is recorded.
+        let mut h = Held::default();
+        assert_eq!(h.push(cp(Some(500_000))), None);
+        assert_eq!(h.push(cp(Some(3000))), None);
+        assert_eq!(h.recorded(3500).and_then(|c| c.last_seq), Some(3000));
+        assert!(h.is_empty());
+    }
 
     #[test]
     fn save_then_load_gives_the_same_state_and_resumes_identically() {

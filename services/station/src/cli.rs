@@ -150,6 +150,11 @@ pub struct WorkerArgs {
     /// Calibration checkpoint (JSON; resumed from if present).
     #[arg(long)]
     pub checkpoint: Option<PathBuf>,
+    /// No incline publisher records this segment: write checkpoints when
+    /// made (by default each waits until the segment's recording has the
+    /// rows it covers, so a crash of both never loses rows between them).
+    #[arg(long)]
+    pub unrecorded: bool,
 }
 
 /// `incline-publisher`: record estimate streams to CSV files and, with
@@ -443,6 +448,7 @@ fn worker_main(args: WorkerArgs) -> anyhow::Result<()> {
             rate_hz: args.rate,
             params,
             checkpoint: args.checkpoint,
+            recorded: !args.unrecorded,
         },
     )
 }

@@ -27,6 +27,14 @@
 //! filters exactly what its predecessor would have, and nothing is lost.
 //! Until they come (at most [`REWIND_WAIT`]), newer samples are held back,
 //! not filtered: filtering one would put a gap before the ones asked for.
+//!
+//! A checkpoint is written only once the publisher has recorded the rows it
+//! covers ([`checkpoint::Held`], the segment's `Recorded` stream): if the
+//! publisher dies with the worker (a supervisor killed), the successor
+//! resumes no later than the recording ends, and nothing falls between
+//! them. Resumed behind the recording, the worker filters the samples it
+//! is sent again up to the recording's end without publishing them (the
+//! rows are there), and publishes from the first one not recorded.
 
 use std::path::PathBuf;
 use std::time::Duration;
@@ -34,8 +42,8 @@ use std::time::Duration;
 use anyhow::Context;
 use incline_filter::{Kalman, Params};
 use incline_ipc::{
-    monotonic_ns, EstimatePublisher, EventLoop, Flow, LoopExit, RawSubscriber, ResumePublisher,
-    Station, StreamEvent,
+    monotonic_ns, EstimatePublisher, EventLoop, Flow, LoopExit, RawSubscriber,
+    RecordedSubscriber, ResumePublisher, Station, StreamEvent,
 };
 use incline_layout::{filter_flags, raw_flags, resume_flags, Estimate, RawSample, Resume};
 
@@ -67,6 +75,12 @@ const TICK: Duration = Duration::from_millis(250);
 /// has none of them, does not answer: then the held samples are filtered,
 /// after the gap).
 pub const REWIND_WAIT: Duration = Duration::from_secs(1);
+
+/// How long a stopping worker waits for the publisher to record its last
+/// estimates before it writes its last checkpoint (a stop in data-flow
+/// order takes milliseconds; a publisher stopping at the same moment never
+/// answers, and the newest checkpoint already recorded is kept).
+pub const STOP_RECORDED_WAIT: Duration = Duration::from_millis(500);
 
 /// Samples held back at most while waiting (3.4 MB); more, and the wait
 /// ends.
@@ -164,6 +178,10 @@ pub struct WorkerConfig {
     pub params: Params,
     /// Where the calibration checkpoint lives, if anywhere.
     pub checkpoint: Option<PathBuf>,
+    /// Whether an incline publisher records the segment: checkpoints wait
+    /// for its progress ([`checkpoint::Held`]). Without one they are
+    /// written when made.
+    pub recorded: bool,
 }
 
 /// Loads filter parameters from a TOML file (the same keys as `incline
@@ -213,6 +231,15 @@ struct WorkerState {
     gate: Option<RewindGate>,
     /// Time without a sample.
     silent_for: Duration,
+    /// Checkpoints waiting for the recording.
+    held: checkpoint::Held,
+    /// Resumed from a checkpoint: the first recording progress seen tells
+    /// how far the samples sent again are already recorded.
+    skip_armed: bool,
+    /// Filter but do not publish contiguous samples up to this `seq`.
+    skip_through: Option<u64>,
+    /// Samples filtered again and not published (already recorded).
+    refiltered: u64,
 }
 
 impl WorkerState {
@@ -262,15 +289,20 @@ impl WorkerState {
         if self.drop_resend(s) {
             return Flow::Continue;
         }
+        let recorded = self.already_recorded(s);
         let e = self.estimate(s, recv);
-        self.pending.push(e);
-        if self.pending.len() >= SEND_BATCH && !self.flush(out) {
-            return Flow::Stop;
-        }
-        // Within a long burst too: a subscriber that is woken only by
-        // notifications must be able to make room.
-        if self.unannounced >= NOTIFY_EVERY && !self.announce(out) {
-            return Flow::Stop;
+        if recorded {
+            self.refiltered += 1;
+        } else {
+            self.pending.push(e);
+            if self.pending.len() >= SEND_BATCH && !self.flush(out) {
+                return Flow::Stop;
+            }
+            // Within a long burst too: a subscriber that is woken only by
+            // notifications must be able to make room.
+            if self.unannounced >= NOTIFY_EVERY && !self.announce(out) {
+                return Flow::Stop;
+            }
         }
         if self.checkpoint_due(s) {
             self.checkpoint();
@@ -281,10 +313,33 @@ impl WorkerState {
         Flow::Continue
     }
 
-    fn checkpoint(&mut self) {
-        let Some(path) = &self.cfg.checkpoint else {
-            return;
+    /// Whether `s` is one sent again that the recording already has (after
+    /// a resume behind the recording's end): filtered, not published.
+    fn already_recorded(&mut self, s: &RawSample) -> bool {
+        let Some(through) = self.skip_through else {
+            return false;
         };
+        let contiguous = self.last_seq.is_some_and(|l| s.seq == l.wrapping_add(1));
+        if contiguous && s.seq <= through && !s.has(raw_flags::NO_DATA) {
+            return true;
+        }
+        self.skip_through = None;
+        tracing::info!(
+            segment = %self.cfg.segment,
+            refiltered = self.refiltered,
+            recorded_through = through,
+            next_seq = s.seq,
+            "filtered the recorded samples again without publishing them; publishing from here"
+        );
+        false
+    }
+
+    /// Makes a checkpoint of the state now: written, or held until the
+    /// recording has its rows.
+    fn checkpoint(&mut self) {
+        if self.cfg.checkpoint.is_none() {
+            return;
+        }
         let cp = Checkpoint {
             version: CHECKPOINT_VERSION,
             sensor: self.cfg.sensor.clone(),
@@ -293,9 +348,64 @@ impl WorkerState {
             last_seq: self.last_data_seq,
             last_t: self.last_data_t,
         };
+        if !self.cfg.recorded {
+            self.write_checkpoint(&cp);
+        } else if let Some(cp) = self.held.push(cp) {
+            self.write_checkpoint(&cp);
+        }
+    }
+
+    fn write_checkpoint(&self, cp: &Checkpoint) {
+        let Some(path) = &self.cfg.checkpoint else {
+            return;
+        };
         // A failed checkpoint must not stop the segment's estimates.
-        if let Err(e) = checkpoint::save(path, &cp) {
+        if let Err(e) = checkpoint::save(path, cp) {
             tracing::warn!(segment = %self.cfg.segment, error = format!("{e:#}"), "checkpoint failed");
+        }
+    }
+
+    /// Takes the recording's progress: writes the newest checkpoint it
+    /// covers; right after a resume, learns how far the samples sent again
+    /// are recorded.
+    fn settle(&mut self, rec: Option<&RecordedSubscriber>) {
+        let Some(rec) = rec else {
+            return;
+        };
+        let mut newest = None;
+        if let Err(e) = rec.drain(|r| newest = Some(newest.map_or(r.seq, |n: u64| n.max(r.seq))))
+        {
+            tracing::warn!(segment = %self.cfg.segment, error = %e, "reading the recording's progress");
+            return;
+        }
+        let Some(seq) = newest else {
+            return;
+        };
+        if std::mem::take(&mut self.skip_armed) && self.last_seq.is_some_and(|l| l < seq) {
+            self.skip_through = Some(seq);
+        }
+        if let Some(cp) = self.held.recorded(seq) {
+            self.write_checkpoint(&cp);
+        }
+    }
+
+    /// The last checkpoint, when stopping: the state now once the
+    /// publisher has recorded it (waiting at most [`STOP_RECORDED_WAIT`]),
+    /// else the newest it has recorded.
+    fn last_checkpoint(&mut self, rec: Option<&RecordedSubscriber>) {
+        self.checkpoint();
+        let until = std::time::Instant::now() + STOP_RECORDED_WAIT;
+        while !self.held.is_empty() && std::time::Instant::now() < until {
+            std::thread::sleep(Duration::from_millis(10));
+            self.settle(rec);
+        }
+        if !self.held.is_empty() {
+            tracing::info!(
+                segment = %self.cfg.segment,
+                last_seq = self.last_data_seq,
+                recorded_seq = self.held.recorded_seq(),
+                "the recording did not catch up: the checkpoint kept is the newest it covers"
+            );
         }
     }
 
@@ -501,6 +611,15 @@ pub fn run(station: &Station, cfg: WorkerConfig) -> anyhow::Result<()> {
     // stays open for the worker's life: an acquisition that subscribes
     // later finds the request in the stream's history.
     let want = last.0.map_or(0, |s: u64| s + 1);
+    // The recording's progress, for holding checkpoints (and skipping what
+    // is recorded after a resume behind it).
+    let rec = if cfg.recorded && cfg.checkpoint.is_some() {
+        Some(RecordedSubscriber::open(&node, &cfg.segment).map_err(|e| {
+            anyhow::Error::new(e).context(format!("recording progress for {:?}", cfg.segment))
+        })?)
+    } else {
+        None
+    };
     let resume_port = ResumePublisher::open(&node, &cfg.segment).map_err(|e| {
         anyhow::Error::new(e).context(format!("resume publisher for {:?}", cfg.segment))
     })?;
@@ -541,6 +660,10 @@ pub fn run(station: &Station, cfg: WorkerConfig) -> anyhow::Result<()> {
             held: Vec::new(),
         }),
         silent_for: Duration::ZERO,
+        held: checkpoint::Held::default(),
+        skip_armed: resumed,
+        skip_through: None,
+        refiltered: 0,
     };
     let exit = {
         let mut lp = EventLoop::new();
@@ -552,6 +675,7 @@ pub fn run(station: &Station, cfg: WorkerConfig) -> anyhow::Result<()> {
                     }
                 }
                 StreamEvent::DeadlineMissed => {
+                    st.settle(rec.as_ref());
                     if let Some(v) = st.gate.as_mut().and_then(|g| g.expire()) {
                         if st.open_gate(v, &out) == Flow::Stop {
                             return Flow::Stop;
@@ -582,6 +706,7 @@ pub fn run(station: &Station, cfg: WorkerConfig) -> anyhow::Result<()> {
         });
         // One notification per drained burst (one per sample when paced).
         lp.after_each_wake(|st: &mut WorkerState| {
+            st.settle(rec.as_ref());
             if st.flush(&out) && st.announce(&out) {
                 Flow::Continue
             } else {
@@ -596,10 +721,10 @@ pub fn run(station: &Station, cfg: WorkerConfig) -> anyhow::Result<()> {
         st.announce(&out);
     }
     if let Some(e) = st.error.take() {
-        st.checkpoint();
+        st.last_checkpoint(rec.as_ref());
         return Err(e);
     }
-    st.checkpoint();
+    st.last_checkpoint(rec.as_ref());
     match exit {
         LoopExit::TerminationRequested | LoopExit::Stopped | LoopExit::StopRequested => Ok(()),
     }

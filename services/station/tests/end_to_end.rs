@@ -10,7 +10,7 @@
 
 use std::path::Path;
 use std::process::{Command, Stdio};
-use std::time::Instant;
+use std::time::{Duration, Instant};
 
 use incline_devices::estimate_csv;
 use incline_filter::{Kalman, Params};
@@ -363,6 +363,23 @@ fn worker_resumes_from_its_checkpoint() {
             );
         }
         assert!(got[100].has_filter_flag(filter_flags::NO_UPDATE));
+
+        // Nothing is recorded yet: the checkpoint of the state reached is
+        // held, the one on disk is still the one resumed from.
+        std::thread::sleep(Duration::from_millis(300));
+        let on_disk = checkpoint::load(&cp_path).expect("load").expect("there");
+        assert_eq!(on_disk.last_seq, None, "written before it was recorded");
+        // As the publisher would: the recording has everything.
+        let progress = incline_ipc::RecordedPublisher::open(&node, "seg").expect("progress");
+        progress
+            .publish(incline_layout::Recorded {
+                segment_id: 7,
+                flags: incline_layout::recorded_flags::END_OF_STREAM,
+                seq: 100,
+                device_time_s: sample(599).t,
+                rows_total: 100,
+            })
+            .expect("publish progress");
 
         kids.signal(worker, libc::SIGTERM);
         let status = kids.wait(worker, deadline);
