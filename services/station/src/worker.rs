@@ -32,9 +32,9 @@
 //! covers ([`checkpoint::Held`], the segment's `Recorded` stream): if the
 //! publisher dies with the worker (a supervisor killed), the successor
 //! resumes no later than the recording ends, and nothing falls between
-//! them. Resumed behind the recording, the worker filters the samples it
-//! is sent again up to the recording's end without publishing them (the
-//! rows are there), and publishes from the first one not recorded.
+//! them. Resumed behind the recording, the worker publishes again rows
+//! the recording has; the recorder refuses them as duplicates (counted in
+//! `incline_rows_refused_total{reason="duplicate"}`).
 
 use std::path::PathBuf;
 use std::time::Duration;
@@ -233,13 +233,6 @@ struct WorkerState {
     silent_for: Duration,
     /// Checkpoints waiting for the recording.
     held: checkpoint::Held,
-    /// Resumed from a checkpoint: the first recording progress seen tells
-    /// how far the samples sent again are already recorded.
-    skip_armed: bool,
-    /// Filter but do not publish contiguous samples up to this `seq`.
-    skip_through: Option<u64>,
-    /// Samples filtered again and not published (already recorded).
-    refiltered: u64,
 }
 
 impl WorkerState {
@@ -289,20 +282,15 @@ impl WorkerState {
         if self.drop_resend(s) {
             return Flow::Continue;
         }
-        let recorded = self.already_recorded(s);
         let e = self.estimate(s, recv);
-        if recorded {
-            self.refiltered += 1;
-        } else {
-            self.pending.push(e);
-            if self.pending.len() >= SEND_BATCH && !self.flush(out) {
-                return Flow::Stop;
-            }
-            // Within a long burst too: a subscriber that is woken only by
-            // notifications must be able to make room.
-            if self.unannounced >= NOTIFY_EVERY && !self.announce(out) {
-                return Flow::Stop;
-            }
+        self.pending.push(e);
+        if self.pending.len() >= SEND_BATCH && !self.flush(out) {
+            return Flow::Stop;
+        }
+        // Within a long burst too: a subscriber that is woken only by
+        // notifications must be able to make room.
+        if self.unannounced >= NOTIFY_EVERY && !self.announce(out) {
+            return Flow::Stop;
         }
         if self.checkpoint_due(s) {
             self.checkpoint();
@@ -311,27 +299,6 @@ impl WorkerState {
             }
         }
         Flow::Continue
-    }
-
-    /// Whether `s` is one sent again that the recording already has (after
-    /// a resume behind the recording's end): filtered, not published.
-    fn already_recorded(&mut self, s: &RawSample) -> bool {
-        let Some(through) = self.skip_through else {
-            return false;
-        };
-        let contiguous = self.last_seq.is_some_and(|l| s.seq == l.wrapping_add(1));
-        if contiguous && s.seq <= through && !s.has(raw_flags::NO_DATA) {
-            return true;
-        }
-        self.skip_through = None;
-        tracing::info!(
-            segment = %self.cfg.segment,
-            refiltered = self.refiltered,
-            recorded_through = through,
-            next_seq = s.seq,
-            "filtered the recorded samples again without publishing them; publishing from here"
-        );
-        false
     }
 
     /// Makes a checkpoint of the state now: written, or held until the
@@ -366,8 +333,7 @@ impl WorkerState {
     }
 
     /// Takes the recording's progress: writes the newest checkpoint it
-    /// covers; right after a resume, learns how far the samples sent again
-    /// are recorded.
+    /// covers.
     fn settle(&mut self, rec: Option<&RecordedSubscriber>) {
         let Some(rec) = rec else {
             return;
@@ -381,9 +347,6 @@ impl WorkerState {
         let Some(seq) = newest else {
             return;
         };
-        if std::mem::take(&mut self.skip_armed) && self.last_seq.is_some_and(|l| l < seq) {
-            self.skip_through = Some(seq);
-        }
         if let Some(cp) = self.held.recorded(seq) {
             self.write_checkpoint(&cp);
         }
@@ -611,8 +574,7 @@ pub fn run(station: &Station, cfg: WorkerConfig) -> anyhow::Result<()> {
     // stays open for the worker's life: an acquisition that subscribes
     // later finds the request in the stream's history.
     let want = last.0.map_or(0, |s: u64| s + 1);
-    // The recording's progress, for holding checkpoints (and skipping what
-    // is recorded after a resume behind it).
+    // The recording's progress, for holding checkpoints.
     let rec = if cfg.recorded && cfg.checkpoint.is_some() {
         Some(RecordedSubscriber::open(&node, &cfg.segment).map_err(|e| {
             anyhow::Error::new(e).context(format!("recording progress for {:?}", cfg.segment))
@@ -661,9 +623,6 @@ pub fn run(station: &Station, cfg: WorkerConfig) -> anyhow::Result<()> {
         }),
         silent_for: Duration::ZERO,
         held: checkpoint::Held::default(),
-        skip_armed: resumed,
-        skip_through: None,
-        refiltered: 0,
     };
     let exit = {
         let mut lp = EventLoop::new();

@@ -72,11 +72,13 @@ fn short_soak_with_every_fault_kind_loses_nothing_unaccounted() {
     let recorded = r["rows_recorded"].as_u64().unwrap_or(0);
     let lost = r["rows_lost"].as_u64().unwrap_or(0);
     assert_eq!(recorded + lost, 2 * 4_320_000, "{text}");
-    // Most rows are the offline filter's, byte for byte.
-    assert!(
-        r["rows_identical"].as_u64().unwrap_or(0) > recorded / 10,
-        "{text}"
-    );
+    // At full speed nothing is lost to any fault (the replay waits for the
+    // recording; restarted workers and publishers get what they missed;
+    // checkpoints are never ahead of the recording, so a supervisor killed
+    // with its children loses nothing either), and every row is the
+    // offline filter's, byte for byte.
+    assert_eq!(lost, 0, "{text}");
+    assert_eq!(r["rows_identical"].as_u64(), Some(recorded), "{text}");
     assert_eq!(r["hangs_in_time"], 2, "{text}");
     assert!(dir.join("rss.svg").exists() && dir.join("latency.svg").exists());
     let _ = std::fs::remove_dir_all(&dir);
