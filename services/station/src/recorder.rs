@@ -194,6 +194,11 @@ struct SegmentState {
     gap_from: Option<f64>,
     /// Rows the queue had no room for since the last accepted batch.
     backlog: Option<GapRecord>,
+    /// Gaps found (rows lost upstream) that go with the next batch.
+    gaps: Vec<GapRecord>,
+    /// Time of the last row the writer's queue took (where a gap of rows
+    /// it had no room for starts).
+    shipped_t: Option<f64>,
     rows: u64,
     ended: bool,
     latency_ns: Histogram<u64>,
@@ -401,62 +406,66 @@ struct RecorderState {
 }
 
 impl RecorderState {
-    fn send(&mut self, i: usize, msg: ToWriter) -> bool {
-        let Some(tx) = &self.tx else { return false };
+    /// Queues `msg` for the writer without waiting; gives it back when
+    /// there is no room (or no writer).
+    fn send(&mut self, i: usize, msg: ToWriter) -> Result<(), ToWriter> {
+        let Some(tx) = &self.tx else { return Err(msg) };
         match tx.try_send(msg) {
-            Ok(()) => true,
-            Err(crossbeam_channel::TrySendError::Full(_)) => false,
-            Err(crossbeam_channel::TrySendError::Disconnected(_)) => {
+            Ok(()) => Ok(()),
+            Err(crossbeam_channel::TrySendError::Full(m)) => Err(m),
+            Err(crossbeam_channel::TrySendError::Disconnected(m)) => {
                 tracing::error!(segment = %self.segs[i].name, "the recorder's writer is gone");
-                false
+                Err(m)
             }
         }
     }
 
-    /// Queues segment `i`'s collected rows; with no room, counts them lost
-    /// (`writer_backlog`) and keeps the gap for the next row that fits.
+    /// Queues segment `i`'s collected rows with the gaps before and among
+    /// them; with no room, counts the rows lost (`writer_backlog`) and
+    /// keeps the gaps, and the gap of the lost rows, for the next batch
+    /// that fits (its first row flagged).
     fn ship(&mut self, i: usize) {
         if self.segs[i].outbox.is_empty() {
             return;
         }
         let mut rows = std::mem::take(&mut self.segs[i].outbox);
-        if let Some(mut g) = self.segs[i].backlog {
-            // The first row after the rows that found no room is flagged.
+        self.segs[i].outbox = Vec::with_capacity(OUTBOX_ROWS);
+        let s = &mut self.segs[i];
+        let mut gaps = std::mem::take(&mut s.gaps);
+        let after_backlog = s.backlog.is_some();
+        if let Some(mut g) = s.backlog {
             g.t_to = Some(rows[0].e.t);
-            rows[0].e.flags |= incline_filter::flags::GAP_BEFORE;
-            let n = rows.len() as u64;
-            self.segs[i]
-                .shared
-                .queued_rows
-                .fetch_add(n, Ordering::Relaxed);
-            if self.send(i, ToWriter::Rows { seg: i, rows }) {
-                self.segs[i].backlog = None;
-                self.send(i, ToWriter::Gap { seg: i, gap: g });
-            } else {
-                self.segs[i]
-                    .shared
-                    .queued_rows
-                    .fetch_sub(n, Ordering::Relaxed);
-                self.count_backlog(i, n, None);
-            }
-            self.segs[i].outbox = Vec::with_capacity(OUTBOX_ROWS);
-            return;
+            gaps.push(g);
         }
         let n = rows.len() as u64;
         let first_t = rows[0].e.t;
-        self.segs[i]
-            .shared
-            .queued_rows
-            .fetch_add(n, Ordering::Relaxed);
-        if !self.send(i, ToWriter::Rows { seg: i, rows }) {
-            self.segs[i]
-                .shared
-                .queued_rows
-                .fetch_sub(n, Ordering::Relaxed);
-            let before = self.segs[i].position.last_t;
-            self.count_backlog(i, n, Some((before, first_t)));
+        let last_t = rows[rows.len() - 1].e.t;
+        if after_backlog {
+            // The first row after the rows that found no room is flagged.
+            rows[0].e.flags |= incline_filter::flags::GAP_BEFORE;
         }
-        self.segs[i].outbox = Vec::with_capacity(OUTBOX_ROWS);
+        s.shared.queued_rows.fetch_add(n, Ordering::Relaxed);
+        let msg = ToWriter::Rows { seg: i, rows, gaps };
+        match self.send(i, msg) {
+            Ok(()) => {
+                let s = &mut self.segs[i];
+                s.backlog = None;
+                s.shipped_t = Some(last_t);
+            }
+            Err(msg) => {
+                let s = &mut self.segs[i];
+                s.shared.queued_rows.fetch_sub(n, Ordering::Relaxed);
+                if let ToWriter::Rows { mut gaps, .. } = msg {
+                    // The backlog's own record is rebuilt, wider.
+                    if after_backlog {
+                        gaps.pop();
+                    }
+                    s.gaps = gaps;
+                }
+                let before = s.shipped_t;
+                self.count_backlog(i, n, Some((before, first_t)));
+            }
+        }
     }
 
     fn count_backlog(&mut self, i: usize, n: u64, span: Option<(Option<f64>, f64)>) {
@@ -478,6 +487,33 @@ impl RecorderState {
         g.rows += n;
     }
 
+    /// At the stop: what is collected, the gaps and the rows the queue
+    /// had no room for (an open gap record) go to the writer, waiting for
+    /// room (it drains its queue whatever the disk does).
+    fn ship_at_stop(&mut self) {
+        let Some(tx) = self.tx.clone() else { return };
+        for (i, s) in self.segs.iter_mut().enumerate() {
+            let mut rows = std::mem::take(&mut s.outbox);
+            let mut gaps = std::mem::take(&mut s.gaps);
+            if let Some(mut g) = s.backlog.take() {
+                g.t_to = rows.first().map(|r| r.e.t);
+                if let Some(r) = rows.first_mut() {
+                    r.e.flags |= incline_filter::flags::GAP_BEFORE;
+                }
+                gaps.push(g);
+            }
+            if rows.is_empty() && gaps.is_empty() {
+                continue;
+            }
+            s.shared
+                .queued_rows
+                .fetch_add(rows.len() as u64, Ordering::Relaxed);
+            if tx.send(ToWriter::Rows { seg: i, rows, gaps }).is_err() {
+                tracing::error!(segment = %s.name, "the recorder's writer is gone");
+            }
+        }
+    }
+
     fn ship_all(&mut self) {
         for i in 0..self.segs.len() {
             self.ship(i);
@@ -492,7 +528,24 @@ impl RecorderState {
         if e.flags & raw_flags::NO_DATA != 0 {
             if e.flags & raw_flags::END_OF_STREAM != 0 {
                 self.ship(i);
-                self.send(i, ToWriter::End { seg: i, seq: e.seq });
+                // Rows lost to a full queue up to the end: an open gap.
+                let s = &mut self.segs[i];
+                let mut gaps = std::mem::take(&mut s.gaps);
+                gaps.extend(s.backlog.take());
+                // The end waits for room: it is sent once, and the
+                // writer drains its queue whatever the disk does.
+                if let Some(tx) = &self.tx {
+                    if tx
+                        .send(ToWriter::End {
+                            seg: i,
+                            seq: e.seq,
+                            gaps,
+                        })
+                        .is_err()
+                    {
+                        tracing::error!(segment = %self.segs[i].name, "the recorder's writer is gone");
+                    }
+                }
             }
             return;
         }
@@ -540,8 +593,10 @@ impl RecorderState {
                 rows: n,
                 cause,
             };
+            // With the row after it (the next batch), so the record and
+            // the rows go to the writer together or not at all.
             self.ship(i);
-            self.send(i, ToWriter::Gap { seg: i, gap: g });
+            self.segs[i].gaps.push(g);
         }
         let s = &mut self.segs[i];
         s.gap_from = Some(e.device_time_s);
@@ -655,6 +710,8 @@ pub fn run(
             refused_metrics,
             outbox: Vec::with_capacity(OUTBOX_ROWS),
             backlog: None,
+            gaps: Vec::new(),
+            shipped_t: resume.t,
             rows: 0,
             ended: false,
             latency_ns: latency_histogram(),
@@ -718,6 +775,7 @@ pub fn run(
         lp.run(&mut st).context("recorder event loop")
     };
     st.ship_all();
+    st.ship_at_stop();
     // Closing the queue lets the writer write what is left and sync.
     st.tx = None;
     if writer.join().is_err() {

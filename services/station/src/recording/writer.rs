@@ -61,27 +61,26 @@ pub struct Row {
 /// What the event loop sends the writer.
 #[derive(Debug)]
 pub enum ToWriter {
-    /// Rows of a segment, in order.
+    /// Rows of a segment, in order, with the gaps the event loop found
+    /// before and among them (in one message, so a full queue never takes
+    /// a gap record without its rows, or the other way round).
     Rows {
         /// Segment index.
         seg: usize,
         /// The rows.
         rows: Vec<Row>,
+        /// Gaps before or among the rows.
+        gaps: Vec<GapRecord>,
     },
-    /// A gap the event loop found (written to the gap records once the row
-    /// after it is written).
-    Gap {
-        /// Segment index.
-        seg: usize,
-        /// The gap.
-        gap: GapRecord,
-    },
-    /// The segment's end-of-stream marker, `seq`.
+    /// The segment's end-of-stream marker, `seq`, with the gaps not sent
+    /// yet (rows lost to a full queue up to the end: open-ended).
     End {
         /// Segment index.
         seg: usize,
         /// The marker's `seq`.
         seq: u64,
+        /// Gaps not sent with rows.
+        gaps: Vec<GapRecord>,
     },
 }
 
@@ -454,8 +453,9 @@ pub fn run(
         let wake = retry.map_or(next_flush, |r| r.min(next_flush));
         let wait = wake.saturating_duration_since(Instant::now());
         match rx.recv_timeout(wait) {
-            Ok(ToWriter::Rows { seg, rows }) => {
+            Ok(ToWriter::Rows { seg, rows, gaps }) => {
                 if let Some(s) = segs.get_mut(seg) {
+                    s.gaps.extend(gaps);
                     s.shared
                         .queued_rows
                         .fetch_sub(rows.len() as u64, Ordering::Relaxed);
@@ -465,13 +465,9 @@ pub fn run(
                     }
                 }
             }
-            Ok(ToWriter::Gap { seg, gap }) => {
+            Ok(ToWriter::End { seg, seq, gaps }) => {
                 if let Some(s) = segs.get_mut(seg) {
-                    s.gaps.push(gap);
-                }
-            }
-            Ok(ToWriter::End { seg, seq }) => {
-                if let Some(s) = segs.get_mut(seg) {
+                    s.gaps.extend(gaps);
                     s.flush(&opts);
                     s.ended = Some(seq);
                     s.settle_unwritten();
@@ -508,6 +504,8 @@ pub fn run(
     for s in &mut segs {
         s.retry_at = None;
         s.flush(&opts);
+        // Gap records of rows lost before the stop (no row after them).
+        s.write_gaps();
         // Still failing at the stop: what is held is unwritten, on record
         // (in the cursor, for the next run's first row, or at the end of
         // the stream as an open gap record).

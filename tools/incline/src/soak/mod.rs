@@ -528,6 +528,8 @@ pub struct Report {
     pub rows_diverged: u64,
     /// Those rows, in runs (segment, first and last t, worst differences).
     pub divergences: Vec<verify::Divergence>,
+    /// Runs of lost rows gap records do not account for (each a failure).
+    pub unaccounted_spans: Vec<verify::Unaccounted>,
     /// Worker restarts checked: offset resumed within its sd.
     pub offset_resumes_checked: u64,
     /// Worst |offset after - offset before| / sd over them.
@@ -1033,6 +1035,7 @@ fn soak(
         recovery_max_at_h,
         rows_diverged: totals.diverged,
         divergences,
+        unaccounted_spans: totals.unaccounted.clone(),
         offset_resumes_checked: totals.offset_resumes,
         offset_resume_worst_sd: totals.offset_resume_worst,
         rss_growth_mb: rss_growth,

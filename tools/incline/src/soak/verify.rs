@@ -71,6 +71,22 @@ pub struct Totals {
     pub diverged: u64,
     pub offset_resumes: u64,
     pub offset_resume_worst: f64,
+    /// Runs of lost rows that gap records do not account for in full.
+    pub unaccounted: Vec<Unaccounted>,
+}
+
+/// A run of lost rows not (fully) accounted for by gap records.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct Unaccounted {
+    pub segment: String,
+    /// Time of the first and the last missing row, simulated s.
+    pub first_t: f64,
+    pub last_t: f64,
+    /// Rows missing in the run, and how many of them gap records cover.
+    pub rows: u64,
+    pub covered: u64,
+    /// The gap records that overlap it: `cause from..to (rows)`.
+    pub gaps: Vec<String>,
 }
 
 impl Totals {
@@ -92,6 +108,7 @@ impl Totals {
         self.diverged += o.diverged;
         self.offset_resumes += o.offset_resumes;
         self.offset_resume_worst = self.offset_resume_worst.max(o.offset_resume_worst);
+        self.unaccounted.extend(o.unaccounted.iter().cloned());
     }
 }
 
@@ -621,10 +638,18 @@ impl Verifier {
         // rows in its span.
         let mut covered = 0u64;
         let (first, last) = (self.missing[0], self.missing[self.missing.len() - 1]);
+        let mut near = Vec::new();
         for g in &self.gaps {
             if g.t_to.is_some_and(|b| b < first) || g.t_from.is_some_and(|a| a > last) {
                 continue;
             }
+            near.push(format!(
+                "{} {}..{} ({} rows)",
+                g.cause,
+                g.t_from.map_or("start".into(), |t| format!("{t:.2}")),
+                g.t_to.map_or("end".into(), |t| format!("{t:.2}")),
+                g.rows
+            ));
             let inside = self.missing.iter().filter(|&&t| g.spans(t)).count() as u64;
             let c = inside.min(g.rows);
             if c > 0 {
@@ -640,6 +665,17 @@ impl Verifier {
             }
         }
         self.totals.lost_unaccounted += n.saturating_sub(covered);
+        if covered < n {
+            tracing::warn!(segment = %self.seg, first_t = first, last_t = last, rows = n, covered, gaps = ?near, "lost rows no gap record accounts for");
+            self.totals.unaccounted.push(Unaccounted {
+                segment: self.seg.clone(),
+                first_t: first,
+                last_t: last,
+                rows: n,
+                covered,
+                gaps: near,
+            });
+        }
         self.missing.clear();
         causes
     }
