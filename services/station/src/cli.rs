@@ -98,6 +98,11 @@ pub struct AcquireArgs {
     /// them).
     #[arg(long)]
     pub record_raw: Option<PathBuf>,
+    /// Keep the time line's state here (a live source): a restarted
+    /// acquisition continues the time line after the last sample of the
+    /// one before, and says so in its raw recording.
+    #[arg(long)]
+    pub timeline_state: Option<PathBuf>,
     /// Longest wait between reconnection attempts, s.
     #[arg(long, default_value_t = 1.0)]
     pub reconnect_max_s: f64,
@@ -294,6 +299,7 @@ pub fn transport_from_args(args: &AcquireArgs) -> anyhow::Result<Box<dyn acquire
         c.settings_text = text;
         c.sensor = args.sensor.clone();
         c.record_raw = args.record_raw.clone();
+        c.timeline_state = args.timeline_state.clone();
         c.reconnect_max =
             std::time::Duration::from_secs_f64(args.reconnect_max_s.clamp(0.05, 3600.0));
         c

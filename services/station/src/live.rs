@@ -17,12 +17,13 @@ use std::time::{Duration, Instant};
 
 use incline_devices::protocols::ProtocolSettings;
 use incline_devices::stream::{DeviceSample, LinkState, Protocol, Rejections};
-use incline_devices::timeline::{MappedSample, SampleMapper};
+use incline_devices::timeline::{MappedSample, SampleMapper, TimelineState};
 use incline_ipc::{monotonic_ns, termination_requested};
 use incline_layout::raw_flags;
 
 use crate::acquire::{Transport, TransportSample};
 use crate::rawsink::{BlockKind, RawSink};
+use anyhow::Context;
 
 /// What one read from a link found.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -76,6 +77,9 @@ pub struct LiveConfig {
     pub settings_text: String,
     /// The sensor's name, for the raw recording's session header.
     pub sensor: String,
+    /// Where the time line's state is kept across restarts
+    /// ([`TimelineState`]), if anywhere.
+    pub timeline_state: Option<std::path::PathBuf>,
 }
 
 impl LiveConfig {
@@ -91,6 +95,7 @@ impl LiveConfig {
             source,
             settings_text: String::new(),
             sensor: String::new(),
+            timeline_state: None,
         }
     }
 }
@@ -140,6 +145,11 @@ pub struct LiveTransport<L: Link> {
     sink: Option<RawSink>,
     failed_reported: bool,
     last_report: Instant,
+    /// The time line's state file, and what was last written to it.
+    timeline_file: Option<std::fs::File>,
+    timeline_written: Option<TimelineState>,
+    /// The predecessor's time line, for the first session header.
+    continues: Option<TimelineState>,
 }
 
 impl<L: Link> LiveTransport<L> {
@@ -154,8 +164,20 @@ impl<L: Link> LiveTransport<L> {
             Some(p) => Some(RawSink::open(p).map_err(crate::config_err)?),
             None => None,
         };
+        let mut mapper = SampleMapper::new();
+        let (timeline_file, continues) = match &cfg.timeline_state {
+            Some(p) => open_timeline_state(p)?,
+            None => (None, None),
+        };
+        if let Some(c) = continues {
+            tracing::info!(sensor = %cfg.sensor, last_t = c.last_t, "continuing the time line of the acquisition before");
+            mapper.continue_from(c);
+        }
         let now = Instant::now();
         Ok(Self {
+            timeline_file,
+            timeline_written: continues,
+            continues,
             link,
             backoff: cfg.reconnect_initial,
             cfg,
@@ -171,7 +193,7 @@ impl<L: Link> LiveTransport<L> {
             decoded: Vec::new(),
             to_device: Vec::new(),
             buf: vec![0u8; 4096],
-            mapper: SampleMapper::new(),
+            mapper,
             stats: LiveStats::default(),
             session_rejections: Rejections::default(),
             sink,
@@ -256,6 +278,9 @@ impl<L: Link> LiveTransport<L> {
                 } else {
                     self.log("connected");
                 }
+                // This process's first session says where the time line
+                // of the one before stood (a replay continues as it did).
+                let continues = self.continues.take();
                 if let Some(sink) = &mut self.sink {
                     if let Err(e) = sink.session(
                         self.cfg.protocol.kind().name(),
@@ -263,6 +288,7 @@ impl<L: Link> LiveTransport<L> {
                         &self.cfg.sensor,
                         &self.cfg.source,
                         desc.as_deref(),
+                        continues,
                     ) {
                         self.log(&format!("raw recording stopped: {e:#}"));
                         self.sink = None;
@@ -411,6 +437,27 @@ impl<L: Link> LiveTransport<L> {
         }
     }
 
+    /// Writes the time line's state when it moved (one small write in
+    /// place, no sync: it must survive the process, not a power cut).
+    fn save_timeline(&mut self) {
+        let Some(f) = &self.timeline_file else {
+            return;
+        };
+        let Some(st) = self.mapper.state() else {
+            return;
+        };
+        if self.timeline_written == Some(st) {
+            return;
+        }
+        use std::os::unix::fs::FileExt;
+        if let Err(e) = f.write_all_at(st.to_line().as_bytes(), 0) {
+            tracing::warn!(sensor = %self.cfg.sensor, error = %e, "time line state not kept");
+            self.timeline_file = None;
+            return;
+        }
+        self.timeline_written = Some(st);
+    }
+
     fn convert(&mut self, d: DeviceSample, recv_ns: u64) -> Option<TransportSample> {
         let s = self.mapper.convert(&d, recv_ns).map(transport_sample);
         if s.is_none() && self.mapper.without_acceleration == 1 {
@@ -470,8 +517,12 @@ impl<L: Link> Transport for LiveTransport<L> {
                 if let Some(sink) = &mut self.sink {
                     let _ = sink.sync();
                 }
+                self.save_timeline();
                 return Ok(None);
             }
+            // Everything read so far is handed out: the time line's state
+            // is that of the last sample given.
+            self.save_timeline();
             self.pump();
         }
     }
@@ -484,6 +535,44 @@ impl<L: Link> Drop for LiveTransport<L> {
         }
         self.link.close();
     }
+}
+
+/// Opens (creating) the time line state file at `path` and reads the state
+/// a predecessor left there. An unreadable state is said and ignored (the
+/// time line then starts from the device's time).
+fn open_timeline_state(
+    path: &std::path::Path,
+) -> anyhow::Result<(Option<std::fs::File>, Option<TimelineState>)> {
+    use std::io::Read;
+    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir)
+            .with_context(|| format!("creating {}", dir.display()))
+            .map_err(crate::config_err)?;
+    }
+    let mut f = std::fs::OpenOptions::new()
+        .read(true)
+        .write(true)
+        .create(true)
+        .truncate(false)
+        .open(path)
+        .with_context(|| format!("opening {}", path.display()))
+        .map_err(crate::config_err)?;
+    let mut text = String::new();
+    let state = match f.read_to_string(&mut text) {
+        Ok(0) => None,
+        Ok(_) => {
+            let st = TimelineState::from_line(&text);
+            if st.is_none() {
+                tracing::warn!(file = %path.display(), "unreadable time line state: the time line starts from the device's time");
+            }
+            st
+        }
+        Err(e) => {
+            tracing::warn!(file = %path.display(), error = %e, "time line state not read");
+            None
+        }
+    };
+    Ok((Some(f), state))
 }
 
 /// The acquisition sample of a mapped device sample.

@@ -64,8 +64,10 @@ impl RawSink {
         sensor: &str,
         source: &str,
         hid_descriptor: Option<&[u8]>,
+        continues: Option<incline_devices::timeline::TimelineState>,
     ) -> anyhow::Result<()> {
         let mut h = SessionHeader::new(protocol);
+        h.continues = continues;
         h.settings_toml = settings_toml.to_string();
         h.sensor = sensor.to_string();
         h.source = source.to_string();

@@ -310,7 +310,7 @@ pub fn looks_like_raw_recording(data: &[u8]) -> bool {
 
 /// What a session recorded, so that its bytes can be decoded later without
 /// the station file: the first block of every session.
-#[derive(Debug, Clone, PartialEq, Eq)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct SessionHeader {
     /// The header format version ([`FORMAT_VERSION`] when written by this
     /// version; a reader accepts any, as newer versions only add keys).
@@ -330,6 +330,12 @@ pub struct SessionHeader {
     pub hid_descriptor: Option<Vec<u8>>,
     /// The recording software and its version (e.g. `incline 0.1.0`).
     pub software: String,
+    /// A restarted acquisition's first session: the time line continues
+    /// from this last sample of the one before (its station time, s, and
+    /// host monotonic ns), as the acquisition did live (keys
+    /// `continues_t` and `continues_host_ns`; absent: the time line goes on
+    /// from the previous session's own last sample, or starts).
+    pub continues: Option<crate::timeline::TimelineState>,
 }
 
 impl SessionHeader {
@@ -344,6 +350,7 @@ impl SessionHeader {
             settings_toml: String::new(),
             hid_descriptor: None,
             software: concat!("incline ", env!("CARGO_PKG_VERSION")).to_string(),
+            continues: None,
         }
     }
 
@@ -371,6 +378,13 @@ impl SessionHeader {
         }
         push_key(&mut s, "software", false);
         push_json_str(&mut s, &self.software);
+        if let Some(c) = &self.continues {
+            // Shortest round-trip form: read back to the same bits.
+            push_key(&mut s, "continues_t", false);
+            s.push_str(&format!("{:?}", c.last_t));
+            push_key(&mut s, "continues_host_ns", false);
+            s.push_str(&c.last_host_ns.to_string());
+        }
         s.push('}');
         s
     }
@@ -420,7 +434,27 @@ impl SessionHeader {
             ),
             Some(_) => return Err(HeaderError::new("`hid_descriptor_hex` is not a string")),
         };
+        let continues = match (get("continues_t"), get("continues_host_ns")) {
+            (None, None) => None,
+            (Some(t), Some(h)) => match (t.as_f64(), h.as_u64()) {
+                (Some(t), Some(h)) if t.is_finite() => Some(crate::timeline::TimelineState {
+                    last_t: t,
+                    last_host_ns: h,
+                }),
+                _ => {
+                    return Err(HeaderError::new(
+                        "`continues_t`/`continues_host_ns` are not a finite time and whole ns",
+                    ))
+                }
+            },
+            _ => {
+                return Err(HeaderError::new(
+                    "`continues_t` and `continues_host_ns` come together",
+                ))
+            }
+        };
         Ok(Self {
+            continues,
             format_version,
             protocol,
             sensor: text_of("sensor")?,

@@ -762,6 +762,10 @@ impl RawSource {
         if let Ok((s, _)) = &settings {
             self.protocol = Some(s.kind());
         }
+        // A restarted acquisition went on from where its time line was.
+        if let Some(c) = header.as_ref().and_then(|h| h.continues) {
+            self.mapper.continue_from(c);
+        }
         self.session = Some(RawSession {
             index,
             settings,

@@ -24,6 +24,36 @@ pub struct MappedSample {
     pub host_ns: u64,
 }
 
+/// Where a time line stands: its last sample's station time and the host
+/// monotonic time its bytes were read. A restarted acquisition continues
+/// from it (kept in a state file, and written into its raw recording's
+/// session header so a replay continues the same way).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TimelineState {
+    /// Station time of the last sample, s.
+    pub last_t: f64,
+    /// Host `CLOCK_MONOTONIC` ns when its bytes were read.
+    pub last_host_ns: u64,
+}
+
+impl TimelineState {
+    /// The state file's text: fixed length, the time as its bits (exact).
+    pub fn to_line(&self) -> String {
+        format!("{:016x} {:020}\n", self.last_t.to_bits(), self.last_host_ns)
+    }
+
+    /// Reads [`Self::to_line`]'s text.
+    pub fn from_line(text: &str) -> Option<Self> {
+        let mut w = text.split_whitespace();
+        let t = f64::from_bits(u64::from_str_radix(w.next()?, 16).ok()?);
+        let h = w.next()?.parse().ok()?;
+        t.is_finite().then_some(Self {
+            last_t: t,
+            last_host_ns: h,
+        })
+    }
+}
+
 /// Maps device time onto one continuous station timeline: the first
 /// connection keeps the device's own time; after a reconnection or a device
 /// restart (device time going back), the timeline continues from the last
@@ -71,6 +101,8 @@ impl Timeline {
 pub struct SampleMapper {
     timeline: Timeline,
     outage_pending: bool,
+    /// Host ns of the last sample mapped.
+    last_host_ns: Option<u64>,
     /// Samples delivered.
     pub samples: u64,
     /// Gaps flagged (counter jumps and outages).
@@ -83,6 +115,24 @@ impl SampleMapper {
     /// A mapper for a new source.
     pub fn new() -> Self {
         Self::default()
+    }
+
+    /// Continues a time line another process (an acquisition before a
+    /// restart) left at `state`: the next sample is flagged as after a gap
+    /// and comes after `state.last_t` by the host time that passed.
+    pub fn continue_from(&mut self, state: TimelineState) {
+        self.timeline.last_t = Some(state.last_t);
+        self.timeline.last_host_s = Some(state.last_host_ns as f64 * 1e-9);
+        self.timeline.reanchor = true;
+        self.outage_pending = true;
+    }
+
+    /// Where the time line stands (after the last sample mapped).
+    pub fn state(&self) -> Option<TimelineState> {
+        Some(TimelineState {
+            last_t: self.timeline.last_t?,
+            last_host_ns: self.last_host_ns?,
+        })
     }
 
     /// The connection was lost: the next sample is flagged as after a gap
@@ -100,6 +150,7 @@ impl SampleMapper {
             return None;
         };
         let t = self.timeline.map(d.device_time_s, host_ns as f64 * 1e-9);
+        self.last_host_ns = Some(host_ns);
         let gap_before = d.missing_before > 0 || self.outage_pending;
         if gap_before {
             self.gaps += 1;

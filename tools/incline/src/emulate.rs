@@ -8,6 +8,12 @@
 //! closed and a new one opened, like a USB adapter pulled and plugged back),
 //! and a stable symlink (`--link`) that follows the current pty the way
 //! /dev/serial/by-id follows a device.
+//!
+//! For soak tests: `--speed F` streams F times faster than the device's
+//! rate on the wall clock (the device's own time still advances at its
+//! rate: counters and timestamps are those of a real device), `--commands`
+//! takes `unplug SECONDS` lines on stdin (an unplug when the caller wants
+//! one), and `--stats FILE` writes what was sent, as JSON, at the end.
 
 use std::io::{Read, Write};
 use std::path::{Path, PathBuf};
@@ -69,6 +75,37 @@ pub struct EmulateArgs {
     /// `x,y,z`.
     #[arg(long, value_delimiter = ',', default_value = "0.3,-0.2,0.25")]
     pub offset: Vec<f64>,
+    /// Stream this many times faster than the device's rate (wall clock);
+    /// the device's time advances at its rate.
+    #[arg(long, default_value_t = 1.0)]
+    pub speed: f64,
+    /// Take commands on stdin, one per line: `unplug SECONDS` (the pty is
+    /// closed and, after that long, a new one opened, as `--unplug-at`).
+    #[arg(long)]
+    pub commands: bool,
+    /// Write what was sent (samples, unplugs, dropped writes) to this JSON
+    /// file at the end.
+    #[arg(long)]
+    pub stats: Option<PathBuf>,
+}
+
+/// What an emulated device sent (`--stats`).
+#[derive(Debug, Clone, Default, serde::Serialize, serde::Deserialize)]
+pub struct EmulatorStats {
+    /// The protocol.
+    pub protocol: String,
+    /// Samples encoded and written to the pty while streaming.
+    pub samples_sent: u64,
+    /// Bytes corrupted on purpose (`--corrupt`).
+    pub bytes_corrupted: u64,
+    /// Writes dropped because nobody read the pty and its buffer was full.
+    pub writes_dropped: u64,
+    /// Unplugs: wall s after the start, and samples sent before each.
+    pub unplugs: Vec<(f64, u64)>,
+    /// `--speed`.
+    pub speed: f64,
+    /// Wall s streamed.
+    pub wall_s: f64,
 }
 
 /// Reads a protocol's settings table from a TOML file (or the defaults).
@@ -149,6 +186,9 @@ pub fn run(args: &EmulateArgs) -> Result<()> {
     if !(0.0..=1.0).contains(&args.corrupt) {
         bail!("--corrupt {}: a fraction between 0 and 1", args.corrupt);
     }
+    if !(args.speed.is_finite() && args.speed > 0.0 && args.speed <= 10_000.0) {
+        bail!("--speed {}: a factor > 0 (at most 10000)", args.speed);
+    }
     let settings = load_settings(args.protocol, args.settings.as_deref())?;
     let default_rate = match args.protocol {
         ProtocolKind::Shimmer => 51.2,
@@ -178,7 +218,10 @@ pub fn run(args: &EmulateArgs) -> Result<()> {
     let mut unplugs = unplugs.into_iter().peekable();
     let mut host_in = vec![0u8; 1024];
     let mut to_host = Vec::new();
+    let mut sample_bytes = Vec::new();
     let mut stats = (0u64, 0u64, 0u64); // samples, corrupted bytes, dropped writes
+    let mut unplugged = Vec::new();
+    let commands = args.commands.then(read_commands);
 
     loop {
         if incline_ipc::termination_requested() {
@@ -188,14 +231,20 @@ pub fn run(args: &EmulateArgs) -> Result<()> {
         if args.seconds.is_some_and(|s| elapsed >= s) {
             break;
         }
-        if unplugs.peek().is_some_and(|&u| elapsed >= u) {
-            unplugs.next();
+        let asked = commands.as_ref().and_then(|rx| rx.try_recv().ok());
+        let scripted = unplugs.peek().is_some_and(|&u| elapsed >= u);
+        if scripted || asked.is_some() {
+            if scripted {
+                unplugs.next();
+            }
+            let for_s = asked.unwrap_or(args.unplug_for).max(0.0);
             drop(pty);
             if let Some(link) = &args.link {
                 let _ = std::fs::remove_file(link);
             }
-            eprintln!("incline emulate: unplugged for {} s", args.unplug_for);
-            std::thread::sleep(Duration::from_secs_f64(args.unplug_for.max(0.0)));
+            unplugged.push((elapsed, stats.0));
+            tracing::info!(seconds = for_s, samples_sent = stats.0, "unplugged");
+            std::thread::sleep(Duration::from_secs_f64(for_s));
             pty = open_pty(args.link.as_deref())?;
             writeln!(stdout, "replugged {}", pty.path)?;
             stdout.flush()?;
@@ -223,37 +272,96 @@ pub fn run(args: &EmulateArgs) -> Result<()> {
         if Instant::now() < next_tick {
             continue;
         }
-        next_tick += Duration::from_secs_f64(1.0 / rate);
+        // Every sample due (many per wake-up when streaming fast), in one
+        // write.
+        let period = Duration::from_secs_f64(1.0 / (rate * args.speed));
+        sample_bytes.clear();
+        let mut n = 0u64;
+        let mut ended = false;
+        while Instant::now() >= next_tick && n < MAX_BURST {
+            next_tick += period;
+            let Some(row) = sim.next() else {
+                ended = true;
+                break;
+            };
+            sent_t = row.sample.t;
+            if model.is_streaming() {
+                model.encode_sample(row.sample.acc, row.sample.gyr, &mut sample_bytes);
+                n += 1;
+            }
+        }
         // A device descheduled for long catches up without a burst of
         // stale samples.
         if Instant::now() > next_tick + Duration::from_millis(200) {
             next_tick = Instant::now();
         }
-        let Some(row) = sim.next() else {
-            break;
-        };
-        sent_t = row.sample.t;
-        if model.is_streaming() {
-            to_host.clear();
-            model.encode_sample(row.sample.acc, row.sample.gyr, &mut to_host);
+        if n > 0 {
             write_out(
                 &mut pty.master,
-                &to_host,
+                &sample_bytes,
                 args.corrupt,
                 &mut noise,
                 &mut stats,
             );
-            stats.0 += 1;
+            stats.0 += n;
+        }
+        if ended {
+            break;
         }
     }
     if let Some(link) = &args.link {
         let _ = std::fs::remove_file(link);
     }
-    eprintln!(
-        "incline emulate: {} samples sent, {} bytes corrupted, {} writes dropped (no reader)",
-        stats.0, stats.1, stats.2
+    tracing::info!(
+        samples_sent = stats.0,
+        bytes_corrupted = stats.1,
+        writes_dropped = stats.2,
+        "emulated device stopped"
     );
+    if let Some(path) = &args.stats {
+        let st = EmulatorStats {
+            protocol: args.protocol.to_string(),
+            samples_sent: stats.0,
+            bytes_corrupted: stats.1,
+            writes_dropped: stats.2,
+            unplugs: unplugged,
+            speed: args.speed,
+            wall_s: start.elapsed().as_secs_f64(),
+        };
+        let json = serde_json::to_vec_pretty(&st)?;
+        std::fs::write(path, json).with_context(|| format!("writing {}", path.display()))?;
+    }
     Ok(())
+}
+
+/// Samples written at most per wake-up.
+const MAX_BURST: u64 = 512;
+
+/// `unplug SECONDS` lines from stdin, in a thread of their own.
+fn read_commands() -> std::sync::mpsc::Receiver<f64> {
+    let (tx, rx) = std::sync::mpsc::channel();
+    let spawned = std::thread::Builder::new()
+        .name("commands".into())
+        .spawn(move || {
+            use std::io::BufRead;
+            for line in std::io::stdin().lock().lines() {
+                let Ok(line) = line else { break };
+                let mut w = line.split_whitespace();
+                match (w.next(), w.next().map(str::parse::<f64>)) {
+                    (Some("unplug"), Some(Ok(s))) if s.is_finite() && s >= 0.0 => {
+                        if tx.send(s).is_err() {
+                            break;
+                        }
+                    }
+                    (None, _) => {}
+                    _ => tracing::warn!(command = %line, "unknown command (try `unplug SECONDS`)"),
+                }
+            }
+        });
+    if let Err(e) = spawned {
+        tracing::warn!(error = %e, "commands on stdin not read");
+    }
+    rx
 }
 
 fn write_out(

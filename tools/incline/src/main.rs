@@ -314,7 +314,10 @@ fn main() -> ExitCode {
             };
         }
         Command::Decode(args) => decode::run(&args),
-        Command::Emulate(args) => emulate::run(&args),
+        Command::Emulate(args) => {
+            incline_ipc::log::init("incline-emulate");
+            emulate::run(&args)
+        }
         Command::Devices => devices::run(),
         Command::Run { station, fresh } => station::commands::run_station(&station, fresh),
         Command::Replay {

@@ -32,10 +32,12 @@ pub enum FaultKind {
     /// SIGKILL of the supervisor, then the station started again on the
     /// same state_dir.
     KillSupervisor,
+    /// An emulated serial device unplugged for a second and replugged.
+    Unplug,
 }
 
 /// Every kind, in report order.
-pub const ALL: [FaultKind; 7] = [
+pub const ALL: [FaultKind; 8] = [
     FaultKind::KillAcquire,
     FaultKind::KillWorker,
     FaultKind::KillPublisher,
@@ -43,6 +45,7 @@ pub const ALL: [FaultKind; 7] = [
     FaultKind::HangPublisher,
     FaultKind::DiskFull,
     FaultKind::KillSupervisor,
+    FaultKind::Unplug,
 ];
 
 impl FaultKind {
@@ -56,6 +59,7 @@ impl FaultKind {
             FaultKind::HangPublisher => "hang-publisher",
             FaultKind::DiskFull => "disk-full",
             FaultKind::KillSupervisor => "kill-supervisor",
+            FaultKind::Unplug => "unplug",
         }
     }
 
@@ -227,11 +231,17 @@ pub fn inject(
     station_file: &Path,
     log: &Path,
     proc: &mut StationProc,
+    devices: &mut [super::emulated::Emulated],
     sim_h: f64,
     at_t: BTreeMap<String, f64>,
 ) -> Result<FaultRecord> {
     let (seg, sensor, _) = s.sensor(f.target);
+    let device = (!devices.is_empty()).then(|| f.target % devices.len());
     let target = match f.kind {
+        FaultKind::Unplug => match device {
+            Some(d) => format!("device/{}", devices[d].sensor),
+            None => "device (none emulated)".to_string(),
+        },
         FaultKind::KillAcquire => format!("acquire/{sensor}"),
         FaultKind::KillWorker | FaultKind::HangWorker => format!("worker/{seg}"),
         FaultKind::KillPublisher | FaultKind::HangPublisher => "publisher".to_string(),
@@ -337,6 +347,33 @@ pub fn inject(
             }
             *proc = start_station(station_file, log)?;
             rec.recovered_s = wait_whole(s, state_dir, &children, t0);
+        }
+        FaultKind::Unplug => {
+            let Some(d) = device else {
+                rec.problem = Some("no emulated device to unplug".into());
+                return Ok(rec);
+            };
+            let dev = &mut devices[d];
+            let seg = dev.seg.clone();
+            dev.unplug(super::emulated::UNPLUG_S)?;
+            // Recovered: the station reads the replugged device and its
+            // recording goes on (beyond what it had read before).
+            std::thread::sleep(Duration::from_secs_f64(super::emulated::UNPLUG_S));
+            let before = super::emulated::progress_t(record_dir, &seg);
+            let mut back = None;
+            while t0.elapsed() < RECOVERY_LIMIT {
+                if super::emulated::progress_t(record_dir, &seg) > before {
+                    back = Some(t0.elapsed().as_secs_f64());
+                    break;
+                }
+                std::thread::sleep(Duration::from_millis(20));
+            }
+            if back.is_none() {
+                rec.problem = Some(format!(
+                    "{seg}: no row recorded within {RECOVERY_LIMIT:?} of the replug"
+                ));
+            }
+            rec.recovered_s = back;
         }
     }
     if rec.recovered_s.is_none() && rec.problem.is_none() {

@@ -16,6 +16,7 @@
 //! the next. Their times are simulated (the recordings' progress); their
 //! durations wall-clock (a hang is detected on the wall clock).
 
+mod emulated;
 mod faults;
 mod plot;
 mod verify;
@@ -68,6 +69,15 @@ pub struct SoakArgs {
     /// verified).
     #[arg(long)]
     pub keep_recordings: bool,
+    /// Of the sensors, this many are emulated serial devices (`incline
+    /// emulate`: Xbus, Shimmer, line protocol in turn) on pseudo-terminals,
+    /// read live by the station, unplugged and replugged (fault `unplug`).
+    #[arg(long)]
+    pub emulated: Option<usize>,
+    /// How much faster than real time the emulated devices stream
+    /// (default: the soak's speed factor; 100 at `max`).
+    #[arg(long)]
+    pub emulated_speed: Option<f64>,
 }
 
 #[derive(Debug, Clone, Default, Deserialize)]
@@ -82,6 +92,8 @@ struct SoakFile {
     out: Option<PathBuf>,
     hang_timeout_s: Option<f64>,
     keep_recordings: Option<bool>,
+    emulated: Option<usize>,
+    emulated_speed: Option<f64>,
 }
 
 /// Resolved settings.
@@ -107,6 +119,10 @@ pub struct Settings {
     pub backoff_s: f64,
     /// Keep recordings.
     pub keep_recordings: bool,
+    /// Sensors that are emulated serial devices (the first ones).
+    pub emulated: usize,
+    /// Their speed factor.
+    pub emulated_speed: f64,
 }
 
 impl Settings {
@@ -146,7 +162,22 @@ impl Settings {
             .clone()
             .or(f.out)
             .ok_or_else(|| anyhow::anyhow!("--out: the soak's output folder is required"))?;
+        let emulated = a.emulated.or(f.emulated).unwrap_or(0);
+        if emulated > sensors {
+            bail!("emulated = {emulated}: at most the number of sensors ({sensors})");
+        }
+        let paced: Option<f64> = speed.parse().ok();
+        let emulated_speed = a
+            .emulated_speed
+            .or(f.emulated_speed)
+            .or(paced)
+            .unwrap_or(100.0);
+        if !(emulated_speed.is_finite() && (0.1..=1000.0).contains(&emulated_speed)) {
+            bail!("emulated_speed = {emulated_speed}: give 0.1 to 1000");
+        }
         Ok(Self {
+            emulated,
+            emulated_speed,
             sensors,
             days,
             speed,
@@ -530,6 +561,8 @@ pub struct Report {
     pub divergences: Vec<verify::Divergence>,
     /// Runs of lost rows gap records do not account for (each a failure).
     pub unaccounted_spans: Vec<verify::Unaccounted>,
+    /// The emulated serial devices: what each sent, what the station read.
+    pub emulated: Vec<emulated::EmulatedReport>,
     /// Worker restarts checked: offset resumed within its sd.
     pub offset_resumes_checked: u64,
     /// Worst |offset after - offset before| / sd over them.
@@ -633,6 +666,12 @@ pub fn run(a: &SoakArgs) -> Result<bool> {
     } else {
         false
     };
+    if s.kinds.contains(&FaultKind::Unplug) && s.emulated == 0 {
+        skipped.insert(
+            FaultKind::Unplug.name().to_string(),
+            "no emulated serial devices to unplug (--emulated K)".into(),
+        );
+    }
     let result = soak(&s, &out, &state_dir, &record_dir, skipped, t0);
     if tmpfs {
         faults::unmount_tmpfs(&record_dir);
@@ -669,8 +708,30 @@ fn soak(
     );
     let mut inputs = Vec::new();
     let mut checks = Vec::new();
+    let mut devices: Vec<emulated::Emulated> = Vec::new();
     for i in 0..s.sensors {
         let (seg, sensor, args) = s.sensor(i);
+        if i < s.emulated {
+            let body = ["trunk", "pelvis", "thigh"][i % 3];
+            let d = emulated::Emulated::start(
+                i,
+                &seg,
+                &sensor,
+                body,
+                s.seed + i as u64,
+                s.emulated_speed,
+                out,
+                state_dir,
+            )?;
+            station.push_str(&d.station_toml());
+            inputs.push(BTreeMap::from([
+                ("segment".to_string(), seg.clone()),
+                ("sensor".to_string(), sensor.clone()),
+                ("emulate".to_string(), d.command_line()),
+            ]));
+            devices.push(d);
+            continue;
+        }
         station.push_str(&format!(
             "\n[[sensor]]\nname = \"{sensor}\"\nkind = \"simulate\"\nsimulate = \"{args}\"\nspeed = \"{}\"\n\n[[segment]]\nname = \"{seg}\"\nsensor = \"{sensor}\"\n",
             s.speed
@@ -695,8 +756,15 @@ fn soak(
     // Every station process names a path under the output folder (the
     // station file, its checkpoint, position or recording folder).
     let needle = out.to_string_lossy().to_string();
-    let end_t: f64 = checks.iter().map(|c| c.last_t()).fold(0.0, f64::max);
     let total_h = s.days * 24.0;
+    // The soak's clock: the simulated sensors' progress (the emulated
+    // stream at their own pace beside them), or the emulated ones' when
+    // every sensor is emulated.
+    let end_t: f64 = if checks.is_empty() {
+        s.days * 86_400.0
+    } else {
+        checks.iter().map(|c| c.last_t()).fold(0.0, f64::max)
+    };
     let mut schedule = faults::schedule(s, &skipped, total_h);
     tracing::info!(
         faults = schedule.len(),
@@ -736,10 +804,25 @@ fn soak(
         for c in checks.iter_mut() {
             c.poll()?;
         }
-        let progress = checks
-            .iter()
-            .map(|c| c.progress_t())
-            .fold(f64::INFINITY, f64::min);
+        let progress = if checks.is_empty() {
+            devices
+                .iter()
+                .map(|d| emulated::progress_t(record_dir, &d.seg))
+                .fold(f64::INFINITY, f64::min)
+        } else {
+            checks
+                .iter()
+                .map(|c| c.progress_t())
+                .fold(f64::INFINITY, f64::min)
+        };
+        for d in devices.iter_mut() {
+            if !d.running() {
+                failures.push(format!("the emulator of {} exited by itself", d.sensor));
+            }
+        }
+        if failures.iter().any(|f| f.starts_with("the emulator")) {
+            break;
+        }
         let sim_h = progress / 3600.0;
         if progress > last_progress.0 {
             last_progress = (progress, Instant::now());
@@ -795,6 +878,11 @@ fn soak(
                 let at_t: BTreeMap<String, f64> = checks
                     .iter()
                     .map(|c| (c.segment().to_string(), c.progress_t()))
+                    .chain(
+                        devices
+                            .iter()
+                            .map(|d| (d.seg.clone(), emulated::progress_t(record_dir, &d.seg))),
+                    )
                     .collect();
                 let rec = faults::inject(
                     &f,
@@ -804,6 +892,7 @@ fn soak(
                     &station_file,
                     &log,
                     &mut proc,
+                    &mut devices,
                     sim_h,
                     at_t,
                 )?;
@@ -831,6 +920,36 @@ fn soak(
         }
         if progress >= end_t {
             break;
+        }
+    }
+    // The emulated devices stop first (unplugged for good), and the station
+    // records what it read of them before it stops.
+    let mut device_stats = Vec::new();
+    for d in devices.iter_mut() {
+        match d.stop() {
+            Ok(st) => device_stats.push(Some(st)),
+            Err(e) => {
+                failures.push(format!("emulator of {}: {e:#}", d.sensor));
+                device_stats.push(None);
+            }
+        }
+    }
+    if !devices.is_empty() {
+        let mut last: Vec<f64> = Vec::new();
+        let mut still_since = Instant::now();
+        let t = Instant::now();
+        while t.elapsed() < Duration::from_secs(30) {
+            let now: Vec<f64> = devices
+                .iter()
+                .map(|d| emulated::progress_t(record_dir, &d.seg))
+                .collect();
+            if now != last {
+                last = now;
+                still_since = Instant::now();
+            } else if still_since.elapsed() >= Duration::from_millis(1500) {
+                break;
+            }
+            std::thread::sleep(Duration::from_millis(100));
         }
     }
     // Stop as systemd does: SIGTERM, then SIGCONT.
@@ -872,6 +991,40 @@ fn soak(
         signal(*pid, rustix::process::Signal::KILL);
     }
 
+    // The emulated segments, against their raw recordings, now whole.
+    let mut device_reports = Vec::new();
+    for (d, st) in devices.iter().zip(&device_stats) {
+        let rate = emulated::rate_hz(d.protocol);
+        checks.push(verify::SegmentCheck::start_raw(
+            &d.seg,
+            &d.raw_path,
+            rate,
+            record_dir,
+        )?);
+        let (read, raw_gaps) = match emulated::raw_counts(&d.raw_path) {
+            Ok(c) => c,
+            Err(e) => {
+                failures.push(format!("raw recording of {}: {e:#}", d.sensor));
+                (0, 0)
+            }
+        };
+        if let Some(st) = st {
+            device_reports.push(emulated::EmulatedReport {
+                segment: d.seg.clone(),
+                sensor: d.sensor.clone(),
+                protocol: d.protocol.to_string(),
+                emulate: d.command_line(),
+                speed: st.speed,
+                wall_s: st.wall_s,
+                samples_sent: st.samples_sent,
+                samples_read: read,
+                samples_not_read: st.samples_sent.saturating_sub(read),
+                raw_gaps,
+                unplugs: st.unplugs.len() as u64,
+                writes_dropped: st.writes_dropped,
+            });
+        }
+    }
     // Verification of what is left (the last hours, the open files).
     let mut totals = verify::Totals::default();
     let mut episodes = Vec::new();
@@ -1036,6 +1189,7 @@ fn soak(
         rows_diverged: totals.diverged,
         divergences,
         unaccounted_spans: totals.unaccounted.clone(),
+        emulated: device_reports,
         offset_resumes_checked: totals.offset_resumes,
         offset_resume_worst_sd: totals.offset_resume_worst,
         rss_growth_mb: rss_growth,

@@ -170,6 +170,35 @@ impl SegmentCheck {
                 }
             })
             .context("starting the offline filter")?;
+        Self::verify(seg, rx, n, last_t, record_dir, remove)
+    }
+
+    /// Starts the verification of segment `seg`, a live device's, against
+    /// the offline filter (at `fs` Hz) run on the station's raw recording
+    /// of it, `raw`: once the station has stopped (the raw recording is
+    /// whole), every sample it holds is expected as a row.
+    pub fn start_raw(seg: &str, raw: &Path, fs: f64, record_dir: &Path) -> Result<Self> {
+        let (tx, rx) = sync_channel::<Batch>(16);
+        let raw = raw.to_path_buf();
+        std::thread::Builder::new()
+            .name(format!("expect-{seg}"))
+            .spawn(move || {
+                if let Err(e) = expected_rows_raw(&raw, fs, tx) {
+                    tracing::error!(error = format!("{e:#}"), "the offline filter stopped");
+                }
+            })
+            .context("starting the offline filter")?;
+        Self::verify(seg, rx, u64::MAX, f64::INFINITY, record_dir, false)
+    }
+
+    fn verify(
+        seg: &str,
+        rx: Receiver<Batch>,
+        n: u64,
+        last_t: f64,
+        record_dir: &Path,
+        remove: bool,
+    ) -> Result<Self> {
         let progress = Arc::new(AtomicU64::new(0f64.to_bits()));
         let stop = Arc::new(AtomicBool::new(false));
         let mut v = Verifier {
@@ -242,7 +271,6 @@ fn expected_rows(cfg: &SimConfig, fs: f64, tx: std::sync::mpsc::SyncSender<Batch
     let rec = incline_sim::RecordingReader::new(cfg, 0)?;
     let mut reader = incline_devices::csv::CsvReader::new(BufReader::with_capacity(1 << 16, rec))
         .map_err(|e| anyhow::anyhow!("{e}"))?;
-    let params = incline_filter::Params::default();
     let mut next = || -> Result<Option<incline_filter::Sample>> {
         match reader.next() {
             None => Ok(None),
@@ -250,6 +278,27 @@ fn expected_rows(cfg: &SimConfig, fs: f64, tx: std::sync::mpsc::SyncSender<Batch
             Some(Err(e)) => Err(anyhow::anyhow!("{e}")),
         }
     };
+    filter_to(&mut next, fs, tx)
+}
+
+/// The offline filter's rows of a live device's raw recording (as `incline
+/// estimate FILE.raw` gives them).
+fn expected_rows_raw(raw: &Path, fs: f64, tx: std::sync::mpsc::SyncSender<Batch>) -> Result<()> {
+    let mut src = incline_devices::source::Source::open(raw)
+        .with_context(|| format!("opening {}", raw.display()))?;
+    let mut next = || -> Result<Option<incline_filter::Sample>> {
+        Ok(src.next_sample()?.map(|m| m.sample))
+    };
+    filter_to(&mut next, fs, tx)
+}
+
+/// Runs the offline filter over `next`'s samples and sends its rows as CSV.
+fn filter_to(
+    next: &mut dyn FnMut() -> Result<Option<incline_filter::Sample>>,
+    fs: f64,
+    tx: std::sync::mpsc::SyncSender<Batch>,
+) -> Result<()> {
+    let params = incline_filter::Params::default();
     let mut b = Batch {
         text: Vec::with_capacity(BATCH * 130),
         ends: Vec::with_capacity(BATCH),
@@ -271,7 +320,7 @@ fn expected_rows(cfg: &SimConfig, fs: f64, tx: std::sync::mpsc::SyncSender<Batch
         Ok(())
     };
     incline_filter::stream::run(
-        &mut next,
+        next,
         &params,
         Method::Kalman,
         fs,

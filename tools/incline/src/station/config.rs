@@ -755,6 +755,15 @@ fn resolve_live(
         args.push("--record-raw".into());
         args.push(state_dir.join("raw").join(format!("{}.raw", s.name)).into());
     }
+    // Beside the file sources' positions: `incline run --fresh` starts it
+    // over with them.
+    args.push("--timeline-state".into());
+    args.push(
+        state_dir
+            .join("sources")
+            .join(format!("{}.timeline", s.name))
+            .into(),
+    );
     if let Some(r) = s.reconnect_max_s {
         if !(r.is_finite() && r > 0.0) {
             bail!("`sensor[{i}].reconnect_max_s` = {r}: must be > 0");
