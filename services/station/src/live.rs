@@ -145,11 +145,52 @@ pub struct LiveTransport<L: Link> {
     sink: Option<RawSink>,
     failed_reported: bool,
     last_report: Instant,
-    /// The time line's state file, and what was last written to it.
+    /// The state file ([`LiveState`]), and what was last written to it.
     timeline_file: Option<std::fs::File>,
-    timeline_written: Option<TimelineState>,
+    timeline_written: Option<LiveState>,
     /// The predecessor's time line, for the first session header.
     continues: Option<TimelineState>,
+    /// The seq of this run's first sample: after every sample the runs
+    /// before read (so those they read and did not get recorded show as
+    /// missing, and are counted).
+    first_seq: u64,
+}
+
+/// What a live acquisition keeps across its restarts: where its time line
+/// stands and the seq after the last sample it read.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LiveState {
+    /// The time line after the last sample read.
+    pub timeline: TimelineState,
+    /// The seq the next sample gets.
+    pub next_seq: u64,
+}
+
+impl LiveState {
+    /// Fixed-length text (the time as its bits: exact).
+    pub fn to_line(&self) -> String {
+        format!(
+            "{:016x} {:020} {:020}\n",
+            self.timeline.last_t.to_bits(),
+            self.timeline.last_host_ns,
+            self.next_seq
+        )
+    }
+
+    /// Reads [`Self::to_line`]'s text.
+    pub fn from_line(text: &str) -> Option<Self> {
+        let mut w = text.split_whitespace();
+        let t = f64::from_bits(u64::from_str_radix(w.next()?, 16).ok()?);
+        let host = w.next()?.parse().ok()?;
+        let next_seq = w.next()?.parse().ok()?;
+        t.is_finite().then_some(Self {
+            timeline: TimelineState {
+                last_t: t,
+                last_host_ns: host,
+            },
+            next_seq,
+        })
+    }
 }
 
 impl<L: Link> LiveTransport<L> {
@@ -165,19 +206,20 @@ impl<L: Link> LiveTransport<L> {
             None => None,
         };
         let mut mapper = SampleMapper::new();
-        let (timeline_file, continues) = match &cfg.timeline_state {
+        let (timeline_file, before) = match &cfg.timeline_state {
             Some(p) => open_timeline_state(p)?,
             None => (None, None),
         };
-        if let Some(c) = continues {
-            tracing::info!(sensor = %cfg.sensor, last_t = c.last_t, "continuing the time line of the acquisition before");
-            mapper.continue_from(c);
+        if let Some(b) = before {
+            tracing::info!(sensor = %cfg.sensor, last_t = b.timeline.last_t, next_seq = b.next_seq, "continuing the time line and the numbering of the acquisition before");
+            mapper.continue_from(b.timeline);
         }
         let now = Instant::now();
         Ok(Self {
             timeline_file,
-            timeline_written: continues,
-            continues,
+            timeline_written: before,
+            continues: before.map(|b| b.timeline),
+            first_seq: before.map_or(0, |b| b.next_seq),
             link,
             backoff: cfg.reconnect_initial,
             cfg,
@@ -376,14 +418,22 @@ impl<L: Link> LiveTransport<L> {
                 let recv_ns = monotonic_ns();
                 self.last_recv_ns = recv_ns;
                 let data = buf.get(..n).unwrap_or(&[]);
-                self.record_at(BlockKind::FromDevice, recv_ns, data);
                 self.last_data = Instant::now();
                 if let Some(p) = &mut self.protocol {
                     p.push(data, &mut self.decoded, &mut self.to_device);
                 }
-                for s in self.decoded.drain(..) {
-                    self.queue.push_back((s, recv_ns));
+                // Mapped at once, and the state saved before the bytes are
+                // recorded: a successor numbers after every sample read
+                // here, so one this run reads and does not get recorded is
+                // a counted gap, never a silent one.
+                let decoded: Vec<DeviceSample> = self.decoded.drain(..).collect();
+                for d in decoded {
+                    if let Some(t) = self.convert(d, recv_ns) {
+                        self.ready.push_back(t);
+                    }
                 }
+                self.save_timeline();
+                self.record_at(BlockKind::FromDevice, recv_ns, data);
                 self.buf = buf;
                 self.send_pending();
             }
@@ -443,8 +493,12 @@ impl<L: Link> LiveTransport<L> {
         let Some(f) = &self.timeline_file else {
             return;
         };
-        let Some(st) = self.mapper.state() else {
+        let Some(timeline) = self.mapper.state() else {
             return;
+        };
+        let st = LiveState {
+            timeline,
+            next_seq: self.first_seq + self.mapper.samples,
         };
         if self.timeline_written == Some(st) {
             return;
@@ -479,6 +533,10 @@ impl<L: Link> Transport for LiveTransport<L> {
 
     fn is_live(&self) -> bool {
         true
+    }
+
+    fn first_seq(&self) -> u64 {
+        self.first_seq
     }
 
     fn summary(&self) -> Option<String> {
@@ -520,8 +578,7 @@ impl<L: Link> Transport for LiveTransport<L> {
                 self.save_timeline();
                 return Ok(None);
             }
-            // Everything read so far is handed out: the time line's state
-            // is that of the last sample given.
+            // Samples mapped on a disconnection or at the end.
             self.save_timeline();
             self.pump();
         }
@@ -542,7 +599,7 @@ impl<L: Link> Drop for LiveTransport<L> {
 /// time line then starts from the device's time).
 fn open_timeline_state(
     path: &std::path::Path,
-) -> anyhow::Result<(Option<std::fs::File>, Option<TimelineState>)> {
+) -> anyhow::Result<(Option<std::fs::File>, Option<LiveState>)> {
     use std::io::Read;
     if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
         std::fs::create_dir_all(dir)
@@ -561,7 +618,7 @@ fn open_timeline_state(
     let state = match f.read_to_string(&mut text) {
         Ok(0) => None,
         Ok(_) => {
-            let st = TimelineState::from_line(&text);
+            let st = LiveState::from_line(&text);
             if st.is_none() {
                 tracing::warn!(file = %path.display(), "unreadable time line state: the time line starts from the device's time");
             }

@@ -36,24 +36,6 @@ pub struct TimelineState {
     pub last_host_ns: u64,
 }
 
-impl TimelineState {
-    /// The state file's text: fixed length, the time as its bits (exact).
-    pub fn to_line(&self) -> String {
-        format!("{:016x} {:020}\n", self.last_t.to_bits(), self.last_host_ns)
-    }
-
-    /// Reads [`Self::to_line`]'s text.
-    pub fn from_line(text: &str) -> Option<Self> {
-        let mut w = text.split_whitespace();
-        let t = f64::from_bits(u64::from_str_radix(w.next()?, 16).ok()?);
-        let h = w.next()?.parse().ok()?;
-        t.is_finite().then_some(Self {
-            last_t: t,
-            last_host_ns: h,
-        })
-    }
-}
-
 /// Maps device time onto one continuous station timeline: the first
 /// connection keeps the device's own time; after a reconnection or a device
 /// restart (device time going back), the timeline continues from the last
