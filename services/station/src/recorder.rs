@@ -397,6 +397,10 @@ const OUTBOX_ROWS: usize = 256;
 /// never overflows it; about 35 MB at most if a stalled disk fills it.
 const QUEUE_BATCHES: usize = 1024;
 
+/// How long a segment's estimates may be silent before its subscriber
+/// connects its publishers again (and drains).
+const SILENT_RECONNECT: Duration = Duration::from_millis(500);
+
 struct RecorderState {
     segs: Vec<SegmentState>,
     tx: Option<crossbeam_channel::Sender<ToWriter>>,
@@ -752,7 +756,11 @@ pub fn run(
     let result = {
         let mut lp = EventLoop::new();
         for (i, sub) in subs.iter().enumerate() {
-            lp.watch(sub, None, move |st: &mut RecorderState, ev| {
+            // A deadline: a segment that goes silent is drained and its
+            // publishers connected again every half second (a worker
+            // restarted while its killed predecessor was not yet cleaned
+            // up was seen never to reach this subscriber otherwise).
+            lp.watch(sub, Some(SILENT_RECONNECT), move |st: &mut RecorderState, ev| {
                 if let StreamEvent::Sample(e) = ev {
                     st.on_estimate(i, e);
                     if st.exit_at_end && st.segs.iter().all(|s| s.ended) {

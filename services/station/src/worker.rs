@@ -76,6 +76,13 @@ const TICK: Duration = Duration::from_millis(250);
 /// after the gap).
 pub const REWIND_WAIT: Duration = Duration::from_secs(1);
 
+/// How long estimates may reach no subscriber while the stream's service
+/// lists one before it is said: seen after a worker restart, when the
+/// publisher's subscriber had not connected to the new port (iceoryx2
+/// 0.10; the recording stopped). The publisher connects a silent segment
+/// again every half second; the worker tries too, with every send.
+pub const UNCONNECTED_WARN: Duration = Duration::from_secs(2);
+
 /// How long a stopping worker waits for the publisher to record its last
 /// estimates before it writes its last checkpoint (a stop in data-flow
 /// order takes milliseconds; a publisher stopping at the same moment never
@@ -233,6 +240,12 @@ struct WorkerState {
     silent_for: Duration,
     /// Checkpoints waiting for the recording.
     held: checkpoint::Held,
+    /// Estimates sent while no subscriber was connected, and since when.
+    undelivered: u64,
+    undelivered_since: Option<std::time::Instant>,
+    /// Since when sends reach no subscriber while one is listed.
+    unconnected_since: Option<std::time::Instant>,
+    unconnected_warned: bool,
 }
 
 impl WorkerState {
@@ -482,9 +495,51 @@ impl WorkerState {
             return true;
         }
         let now = monotonic_ns();
-        if let Err(err) = out.send_batch(&self.pending, |e| e.worker_send_ns = now) {
-            self.error = Some(anyhow::Error::new(err).context("publishing estimates"));
-            return false;
+        match out.send_batch(&self.pending, |e| e.worker_send_ns = now) {
+            Err(err) => {
+                self.error = Some(anyhow::Error::new(err).context("publishing estimates"));
+                return false;
+            }
+            Ok(0) => {
+                // Nobody took them: the publisher is away (restarting: its
+                // successor gets the history), or a subscriber is listed
+                // and this port did not connect to it. Connecting is tried
+                // again; a port that stays unconnected is given up (the
+                // worker exits and is restarted with a new one), or every
+                // estimate from here on would go nowhere.
+                self.undelivered += self.pending.len() as u64;
+                let listed = out.listed_subscribers();
+                let now_i = std::time::Instant::now();
+                let since = *self.undelivered_since.get_or_insert_with(|| {
+                    tracing::info!(segment = %self.cfg.segment, listed_subscribers = listed, "estimates sent to no subscriber");
+                    now_i
+                });
+                if listed > 0 {
+                    let listed_since = *self.unconnected_since.get_or_insert(now_i);
+                    if now_i.duration_since(listed_since) >= UNCONNECTED_WARN && !self.unconnected_warned {
+                        self.unconnected_warned = true;
+                        tracing::warn!(
+                            segment = %self.cfg.segment,
+                            listed_subscribers = listed,
+                            undelivered = self.undelivered,
+                            for_s = now_i.duration_since(since).as_secs_f64(),
+                            "estimates reach no subscriber though one is listed: connecting again"
+                        );
+                    }
+                    if let Err(e) = out.update_connections() {
+                        tracing::warn!(segment = %self.cfg.segment, error = ?e, "estimate subscribers not connected");
+                    }
+                } else {
+                    self.unconnected_since = None;
+                }
+            }
+            Ok(n) => {
+                self.unconnected_since = None;
+                self.unconnected_warned = false;
+                if let Some(since) = self.undelivered_since.take() {
+                    tracing::info!(segment = %self.cfg.segment, subscribers = n, undelivered = self.undelivered, after_s = since.elapsed().as_secs_f64(), "estimates reach a subscriber again");
+                }
+            }
         }
         self.published += self.pending.len() as u64;
         self.unannounced += self.pending.len();
@@ -623,6 +678,10 @@ pub fn run(station: &Station, cfg: WorkerConfig) -> anyhow::Result<()> {
         }),
         silent_for: Duration::ZERO,
         held: checkpoint::Held::default(),
+        undelivered: 0,
+        undelivered_since: None,
+        unconnected_since: None,
+        unconnected_warned: false,
     };
     let exit = {
         let mut lp = EventLoop::new();

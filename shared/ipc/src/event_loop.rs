@@ -224,6 +224,13 @@ where
             }
         };
         if missed {
+            // A silent stream may be one whose new publisher this
+            // subscriber never connected to (a predecessor killed and not
+            // yet cleaned up took its place): connect what the service
+            // lists now.
+            if let Err(e) = self.subscriber.update_connections() {
+                tracing::debug!(error = ?e, "publishers not connected");
+            }
             merge((self.callback)(state, StreamEvent::DeadlineMissed));
         }
         let callback = &mut self.callback;

@@ -455,6 +455,14 @@ impl<T: StreamPayload> StreamPublisher<T> {
         self.publisher.update_connections()?;
         self.notifier.update_connections()
     }
+
+    /// Subscribers the stream's service lists (alive or not yet cleaned
+    /// up): a send that reaches none of them while some are listed did not
+    /// connect.
+    pub fn listed_subscribers(&self) -> usize {
+        use iceoryx2::service::port_factory::PortFactory as _;
+        self.services.data.dynamic_config().number_of_subscribers()
+    }
 }
 
 /// Receives one stream (`T`'s) of one sensor or segment, and owns the
