@@ -557,6 +557,10 @@ pub struct Report {
     pub recovery_max_at_h: Option<f64>,
     /// Rows outside tolerance outside a recovery window.
     pub rows_diverged: u64,
+    /// Rows outside tolerance outside a recovery window of a segment whose
+    /// worker lost input samples upstream (a live stream it could not keep
+    /// up with): the offline filter saw samples it did not. Not a failure.
+    pub rows_differ_after_upstream_loss: u64,
     /// Those rows, in runs (segment, first and last t, worst differences).
     pub divergences: Vec<verify::Divergence>,
     /// Runs of lost rows gap records do not account for (each a failure).
@@ -1187,6 +1191,7 @@ fn soak(
         recovery_max_s,
         recovery_max_at_h,
         rows_diverged: totals.diverged,
+        rows_differ_after_upstream_loss: totals.differ_after_upstream_loss,
         divergences,
         unaccounted_spans: totals.unaccounted.clone(),
         emulated: device_reports,

@@ -73,6 +73,11 @@ pub struct Totals {
     pub offset_resume_worst: f64,
     /// Runs of lost rows that gap records do not account for in full.
     pub unaccounted: Vec<Unaccounted>,
+    /// Rows out of tolerance outside a recovery window after samples were
+    /// lost upstream of the worker (a live stream the worker could not
+    /// keep up with): the offline filter had samples the station's did
+    /// not, so the two need not agree again. Reported, not a failure.
+    pub differ_after_upstream_loss: u64,
 }
 
 /// A run of lost rows not (fully) accounted for by gap records.
@@ -109,6 +114,7 @@ impl Totals {
         self.offset_resumes += o.offset_resumes;
         self.offset_resume_worst = self.offset_resume_worst.max(o.offset_resume_worst);
         self.unaccounted.extend(o.unaccounted.iter().cloned());
+        self.differ_after_upstream_loss += o.differ_after_upstream_loss;
     }
 }
 
@@ -219,6 +225,7 @@ impl SegmentCheck {
             recovering: None,
             gaps: Vec::new(),
             done_files: Vec::new(),
+            input_differs: false,
         };
         let (p, st) = (progress.clone(), stop.clone());
         let handle = std::thread::Builder::new()
@@ -370,6 +377,9 @@ struct Verifier {
     recovering: Option<(f64, f64)>,
     gaps: Vec<Gap>,
     done_files: Vec<String>,
+    /// Samples were lost upstream of the worker: its input is not the
+    /// offline filter's any more.
+    input_differs: bool,
 }
 
 fn t_of(line: &[u8]) -> Option<f64> {
@@ -578,6 +588,9 @@ impl Verifier {
                 self.totals.gaps_unflagged += 1;
             }
             let causes = self.close_missing(Some(t));
+            if causes.iter().any(|c| c == "upstream") {
+                self.input_differs = true;
+            }
             if let (Some(prev), true) = (self.last, causes.iter().any(|c| c == "worker_restart")) {
                 // A replaced worker resumes its offset from the checkpoint:
                 // within its sd of the value before the crash.
@@ -632,6 +645,7 @@ impl Verifier {
         match &mut self.recovering {
             Some((_, last_bad)) if !within => *last_bad = t,
             Some(_) => {}
+            None if !within && self.input_differs => self.totals.differ_after_upstream_loss += 1,
             None if !within => self.diverged(t, rec.flags, d_incl, d_off_sd),
             None => {}
         }
