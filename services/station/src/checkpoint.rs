@@ -189,7 +189,10 @@ mod tests {
         assert_eq!(w.last_seq, Some(18000));
         assert!(h.is_empty());
         // Already recorded when made: written at once.
-        assert_eq!(h.push(cp(Some(19000))).and_then(|c| c.last_seq), Some(19000));
+        assert_eq!(
+            h.push(cp(Some(19000))).and_then(|c| c.last_seq),
+            Some(19000)
+        );
         // Without a sample: nothing to wait for.
         assert_eq!(h.push(cp(None)).map(|c| c.last_seq), Some(None));
     }

@@ -760,15 +760,19 @@ pub fn run(
             // publishers connected again every half second (a worker
             // restarted while its killed predecessor was not yet cleaned
             // up was seen never to reach this subscriber otherwise).
-            lp.watch(sub, Some(SILENT_RECONNECT), move |st: &mut RecorderState, ev| {
-                if let StreamEvent::Sample(e) = ev {
-                    st.on_estimate(i, e);
-                    if st.exit_at_end && st.segs.iter().all(|s| s.ended) {
-                        return Flow::Stop;
+            lp.watch(
+                sub,
+                Some(SILENT_RECONNECT),
+                move |st: &mut RecorderState, ev| {
+                    if let StreamEvent::Sample(e) = ev {
+                        st.on_estimate(i, e);
+                        if st.exit_at_end && st.segs.iter().all(|s| s.ended) {
+                            return Flow::Stop;
+                        }
                     }
-                }
-                Flow::Continue
-            });
+                    Flow::Continue
+                },
+            );
         }
         lp.after_each_wake(|st: &mut RecorderState| {
             st.ship_all();

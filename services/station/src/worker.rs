@@ -42,8 +42,8 @@ use std::time::Duration;
 use anyhow::Context;
 use incline_filter::{Kalman, Params};
 use incline_ipc::{
-    monotonic_ns, EstimatePublisher, EventLoop, Flow, LoopExit, RawSubscriber,
-    RecordedSubscriber, ResumePublisher, Station, StreamEvent,
+    monotonic_ns, EstimatePublisher, EventLoop, Flow, LoopExit, RawSubscriber, RecordedSubscriber,
+    ResumePublisher, Station, StreamEvent,
 };
 use incline_layout::{filter_flags, raw_flags, resume_flags, Estimate, RawSample, Resume};
 
@@ -352,8 +352,7 @@ impl WorkerState {
             return;
         };
         let mut newest = None;
-        if let Err(e) = rec.drain(|r| newest = Some(newest.map_or(r.seq, |n: u64| n.max(r.seq))))
-        {
+        if let Err(e) = rec.drain(|r| newest = Some(newest.map_or(r.seq, |n: u64| n.max(r.seq)))) {
             tracing::warn!(segment = %self.cfg.segment, error = %e, "reading the recording's progress");
             return;
         }
@@ -516,7 +515,9 @@ impl WorkerState {
                 });
                 if listed > 0 {
                     let listed_since = *self.unconnected_since.get_or_insert(now_i);
-                    if now_i.duration_since(listed_since) >= UNCONNECTED_WARN && !self.unconnected_warned {
+                    if now_i.duration_since(listed_since) >= UNCONNECTED_WARN
+                        && !self.unconnected_warned
+                    {
                         self.unconnected_warned = true;
                         tracing::warn!(
                             segment = %self.cfg.segment,

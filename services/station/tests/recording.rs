@@ -119,7 +119,12 @@ fn run_writer(
                 e: *e,
             })
             .collect();
-        tx.send(ToWriter::Rows { seg: 0, rows }).unwrap();
+        tx.send(ToWriter::Rows {
+            seg: 0,
+            rows,
+            gaps: Vec::new(),
+        })
+        .unwrap();
     }
     drop(tx);
     h.join().unwrap();
@@ -347,7 +352,12 @@ fn a_disk_full_for_a_moment_loses_no_row() {
                     e: rows[i],
                 })
                 .collect();
-            tx.send(ToWriter::Rows { seg: 0, rows }).unwrap();
+            tx.send(ToWriter::Rows {
+                seg: 0,
+                rows,
+                gaps: Vec::new(),
+            })
+            .unwrap();
         }
     };
     send(0, 2_000);

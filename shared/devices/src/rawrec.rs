@@ -1023,6 +1023,23 @@ mod tests {
     use super::*;
 
     #[test]
+    fn a_restarted_acquisitions_header_says_where_its_time_line_continues() {
+        let mut h = SessionHeader::new("xbus");
+        assert_eq!(SessionHeader::from_json(h.to_json().as_bytes()).expect("reads"), h);
+        h.continues = Some(crate::timeline::TimelineState {
+            last_t: 3704.210000000001,
+            last_host_ns: 18_446_744_073_709_551_000,
+        });
+        let back = SessionHeader::from_json(h.to_json().as_bytes()).expect("reads");
+        // The time to the bit, the host time to the ns.
+        assert_eq!(back, h);
+        // One key without the other is a damaged header, said as such.
+        let half = h.to_json().replace(",\"continues_host_ns\":18446744073709551000", "");
+        let e = SessionHeader::from_json(half.as_bytes()).expect_err("half");
+        assert!(e.to_string().contains("continues"), "{e}");
+    }
+
+    #[test]
     fn crc32_check_value() {
         assert_eq!(crc32(b"123456789"), 0xCBF4_3926);
         assert_eq!(crc32(b""), 0);

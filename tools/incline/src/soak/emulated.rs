@@ -201,7 +201,8 @@ impl Emulated {
         }
         let text = std::fs::read_to_string(&self.stats_path)
             .with_context(|| format!("reading {}", self.stats_path.display()))?;
-        serde_json::from_str(&text).with_context(|| format!("parsing {}", self.stats_path.display()))
+        serde_json::from_str(&text)
+            .with_context(|| format!("parsing {}", self.stats_path.display()))
     }
 }
 

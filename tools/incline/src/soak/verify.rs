@@ -293,9 +293,8 @@ fn expected_rows(cfg: &SimConfig, fs: f64, tx: std::sync::mpsc::SyncSender<Batch
 fn expected_rows_raw(raw: &Path, fs: f64, tx: std::sync::mpsc::SyncSender<Batch>) -> Result<()> {
     let mut src = incline_devices::source::Source::open(raw)
         .with_context(|| format!("opening {}", raw.display()))?;
-    let mut next = || -> Result<Option<incline_filter::Sample>> {
-        Ok(src.next_sample()?.map(|m| m.sample))
-    };
+    let mut next =
+        || -> Result<Option<incline_filter::Sample>> { Ok(src.next_sample()?.map(|m| m.sample)) };
     filter_to(&mut next, fs, tx)
 }
 
