@@ -83,6 +83,10 @@ pub const REWIND_WAIT: Duration = Duration::from_secs(1);
 /// again every half second; the worker tries too, with every send.
 pub const UNCONNECTED_WARN: Duration = Duration::from_secs(2);
 
+/// Connection attempts from a worker whose estimates reach nobody, at most
+/// this often (a paced worker sends thousands of times a second).
+const RECONNECT_EVERY: Duration = Duration::from_millis(100);
+
 /// How long a stopping worker waits for the publisher to record its last
 /// estimates before it writes its last checkpoint (a stop in data-flow
 /// order takes milliseconds; a publisher stopping at the same moment never
@@ -246,6 +250,10 @@ struct WorkerState {
     /// Since when sends reach no subscriber while one is listed.
     unconnected_since: Option<std::time::Instant>,
     unconnected_warned: bool,
+    /// No new connection attempt before this.
+    reconnect_at: Option<std::time::Instant>,
+    /// A connection attempt is due ([`nudge_connections`]).
+    nudge_wanted: bool,
 }
 
 impl WorkerState {
@@ -502,10 +510,10 @@ impl WorkerState {
             Ok(0) => {
                 // Nobody took them: the publisher is away (restarting: its
                 // successor gets the history), or a subscriber is listed
-                // and this port did not connect to it. Connecting is tried
-                // again; a port that stays unconnected is given up (the
-                // worker exits and is restarted with a new one), or every
-                // estimate from here on would go nowhere.
+                // and this port did not connect to it. iceoryx2 0.10 tries
+                // a connection again only when the list of ports changes,
+                // so the worker changes it ([`nudge_connections`]), at most
+                // every RECONNECT_EVERY.
                 self.undelivered += self.pending.len() as u64;
                 let listed = out.listed_subscribers();
                 let now_i = std::time::Instant::now();
@@ -527,8 +535,9 @@ impl WorkerState {
                             "estimates reach no subscriber though one is listed: connecting again"
                         );
                     }
-                    if let Err(e) = out.update_connections() {
-                        tracing::warn!(segment = %self.cfg.segment, error = ?e, "estimate subscribers not connected");
+                    if self.reconnect_at.is_none_or(|t| now_i >= t) {
+                        self.reconnect_at = Some(now_i + RECONNECT_EVERY);
+                        self.nudge_wanted = true;
                     }
                 } else {
                     self.unconnected_since = None;
@@ -581,6 +590,35 @@ impl WorkerState {
             }
             Some(t0) => s.device_time_s - t0 >= CHECKPOINT_INTERVAL_S,
         }
+    }
+}
+
+/// Makes every port of the segment's estimate stream connect again:
+/// iceoryx2 0.10 establishes a connection when the list of ports changes
+/// and does not try a failed one again until it changes once more (a
+/// publisher's subscriber that failed to connect to a restarted worker
+/// never received from it: the recording stopped). A probe subscriber and
+/// a probe publisher, opened and dropped at once, change both lists: this
+/// worker's publisher connects the subscribers again at its next send, the
+/// publisher's subscriber its publishers at its next receive (it drains a
+/// silent segment every half second).
+fn nudge_connections(
+    node: &iceoryx2::prelude::Node<iceoryx2::prelude::ipc::Service>,
+    segment: &str,
+    out: &EstimatePublisher,
+) {
+    match incline_ipc::EstimateSubscriber::open(node, segment) {
+        Ok(probe) => drop(probe),
+        Err(e) => tracing::debug!(segment, error = %e, "probe subscriber not opened"),
+    }
+    match EstimatePublisher::open(node, segment) {
+        Ok(probe) => drop(probe),
+        // The stream's publishers may all be taken (a dead predecessor
+        // not yet cleaned up): the probe subscriber did its part.
+        Err(e) => tracing::debug!(segment, error = %e, "probe publisher not opened"),
+    }
+    if let Err(e) = out.update_connections() {
+        tracing::warn!(segment, error = ?e, "estimate subscribers not connected");
     }
 }
 
@@ -683,6 +721,8 @@ pub fn run(station: &Station, cfg: WorkerConfig) -> anyhow::Result<()> {
         undelivered_since: None,
         unconnected_since: None,
         unconnected_warned: false,
+        reconnect_at: None,
+        nudge_wanted: false,
     };
     let exit = {
         let mut lp = EventLoop::new();
@@ -726,6 +766,9 @@ pub fn run(station: &Station, cfg: WorkerConfig) -> anyhow::Result<()> {
         // One notification per drained burst (one per sample when paced).
         lp.after_each_wake(|st: &mut WorkerState| {
             st.settle(rec.as_ref());
+            if std::mem::take(&mut st.nudge_wanted) {
+                nudge_connections(&node, &st.cfg.segment, &out);
+            }
             if st.flush(&out) && st.announce(&out) {
                 Flow::Continue
             } else {

@@ -1025,7 +1025,10 @@ mod tests {
     #[test]
     fn a_restarted_acquisitions_header_says_where_its_time_line_continues() {
         let mut h = SessionHeader::new("xbus");
-        assert_eq!(SessionHeader::from_json(h.to_json().as_bytes()).expect("reads"), h);
+        assert_eq!(
+            SessionHeader::from_json(h.to_json().as_bytes()).expect("reads"),
+            h
+        );
         h.continues = Some(crate::timeline::TimelineState {
             last_t: 3704.210000000001,
             last_host_ns: 18_446_744_073_709_551_000,
@@ -1034,7 +1037,9 @@ mod tests {
         // The time to the bit, the host time to the ns.
         assert_eq!(back, h);
         // One key without the other is a damaged header, said as such.
-        let half = h.to_json().replace(",\"continues_host_ns\":18446744073709551000", "");
+        let half = h
+            .to_json()
+            .replace(",\"continues_host_ns\":18446744073709551000", "");
         let e = SessionHeader::from_json(half.as_bytes()).expect_err("half");
         assert!(e.to_string().contains("continues"), "{e}");
     }

@@ -355,7 +355,10 @@ pub fn inject(
             };
             let dev = &mut devices[d];
             let seg = dev.seg.clone();
-            dev.unplug(super::emulated::UNPLUG_S)?;
+            if let Err(e) = dev.unplug(super::emulated::UNPLUG_S) {
+                rec.problem = Some(format!("{e:#}"));
+                return Ok(rec);
+            }
             // Recovered: the station reads the replugged device and its
             // recording goes on (beyond what it had read before).
             std::thread::sleep(Duration::from_secs_f64(super::emulated::UNPLUG_S));

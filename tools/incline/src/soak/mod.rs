@@ -50,7 +50,8 @@ pub struct SoakArgs {
     pub speed: Option<String>,
     /// Fault kinds, comma-separated, or `all` (default) or `none`:
     /// kill-acquire, kill-worker, kill-publisher, hang-worker,
-    /// hang-publisher, disk-full, kill-supervisor.
+    /// hang-publisher, disk-full, kill-supervisor, unplug (with
+    /// `--emulated`).
     #[arg(long)]
     pub faults: Option<String>,
     /// Faults per simulated hour on average (default 1).
