@@ -111,8 +111,10 @@ pub struct FaultRecord {
     pub recovered_s: Option<f64>,
     /// A hang: from SIGSTOP until the process was replaced, wall s.
     pub detect_s: Option<f64>,
-    /// A hang replaced within hang_timeout_s + backoff (+ the supervisor's
-    /// poll and a heartbeat interval).
+    /// A hang: the restart backoff the supervisor applied, s.
+    pub backoff_s: Option<f64>,
+    /// A hang replaced within hang_timeout_s + that backoff (+ the
+    /// supervisor's poll and a heartbeat interval).
     pub in_time: bool,
     /// What went wrong, if anything.
     pub problem: Option<String>,
@@ -255,6 +257,7 @@ pub fn inject(
         at_t,
         recovered_s: None,
         detect_s: None,
+        backoff_s: None,
         in_time: false,
         problem: None,
     };
@@ -289,10 +292,19 @@ pub fn inject(
                 if now.pids.get(&target).is_some_and(|p| *p != pid) {
                     let d = t0.elapsed().as_secs_f64();
                     rec.detect_s = Some(d);
+                    // The backoff is the one the supervisor waited (it
+                    // doubles for a process restarted often within
+                    // `window_s`; status.json says it).
+                    let backoff = now
+                        .processes
+                        .get(&target)
+                        .and_then(|p| p.backoff_s)
+                        .unwrap_or(s.backoff_s);
+                    rec.backoff_s = Some(backoff);
                     // The supervisor polls every 50 ms; a heartbeat may be
                     // up to one interval (0.5 s) old when the stop comes.
                     let bound = s.hang_timeout_s
-                        + s.backoff_s
+                        + backoff
                         + incline_ipc::heartbeat::BEAT_INTERVAL.as_secs_f64()
                         + 0.25;
                     rec.in_time = d <= bound;

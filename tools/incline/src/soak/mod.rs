@@ -363,6 +363,9 @@ struct Status {
 struct ProcStatus {
     #[serde(default)]
     state: String,
+    /// The backoff the supervisor waited before this start, s.
+    #[serde(default)]
+    backoff_s: Option<f64>,
 }
 
 fn read_status(state_dir: &Path) -> Status {

@@ -96,6 +96,8 @@ struct Proc {
     cpu_prev_s: f64,
     /// Times it was killed as hung.
     hangs: u64,
+    /// The backoff waited before the current (or next) start, s.
+    backoff_s: f64,
     /// Its heartbeat file and the file it writes its fatal error to.
     heartbeat: PathBuf,
     fatal: PathBuf,
@@ -208,6 +210,7 @@ fn processes(cfg: &StationConfig, until_complete: bool) -> Vec<Proc> {
             cpu_s: 0.0,
             cpu_prev_s: 0.0,
             hangs: 0,
+            backoff_s: 0.0,
             last_beat_ns: None,
             excused_ns: 0,
             started_ns: 0,
@@ -391,6 +394,7 @@ fn write_status(cfg: &StationConfig, procs: &[Proc]) {
                 },
                 "restarts": p.restarts,
                 "hangs": p.hangs,
+                "backoff_s": p.backoff_s,
             });
             if let Some(c) = &p.child {
                 o["pid"] = c.id().into();
@@ -567,6 +571,7 @@ fn on_end(
     );
     p.recent.push_back(now);
     p.restarts += 1;
+    p.backoff_s = delay.as_secs_f64();
     p.next_start = Some(now + delay);
     p.state = ProcState::Waiting;
     Ended::Continue
