@@ -289,7 +289,6 @@ impl FileTransport {
         let (entry, changed) = pos.plan(id);
         if let Some(why) = changed {
             tracing::warn!(sensor, file = %path.display(), "{why}");
-            eprintln!("incline-acquire {sensor}: {why}");
         }
         let back = pos.files[entry].cap_at(cap);
         if back > 0 {
@@ -299,11 +298,6 @@ impl FileTransport {
         t.first_seq = f.first_seq;
         if f.complete {
             tracing::info!(sensor, file = %path.display(), samples = f.next_index, "already replayed to its end (start over with --fresh)");
-            eprintln!(
-                "incline-acquire {sensor}: {}: already replayed to its end ({} samples; --fresh starts over)",
-                path.display(),
-                f.next_index
-            );
             t.done = true;
             // Nothing to publish but the end marker, after the last seq.
             t.first_seq = f.first_seq + f.next_index;
@@ -329,11 +323,6 @@ impl FileTransport {
                 .map_err(config_err)?;
             let at = t.source.index();
             tracing::info!(sensor, file = %path.display(), index = at, seq = f.first_seq + at, skipped, "resuming");
-            eprintln!(
-                "incline-acquire {sensor}: {}: resuming at sample {at} (seq {})",
-                path.display(),
-                f.first_seq + at
-            );
         }
         t.resume = Some(PositionKeeper::new(position_file, pos, entry));
         Ok(t)
@@ -633,9 +622,9 @@ pub fn run(
         _ => None,
     };
     if cfg.speed == Speed::Max && ack.is_none() {
-        eprintln!(
-            "incline-acquire {}: --speed max without --ack-segment may overrun the worker",
-            cfg.sensor
+        tracing::warn!(
+            sensor = %cfg.sensor,
+            "--speed max without --ack-segment may overrun the worker"
         );
     }
     let mut report = AcquireReport::default();
@@ -658,9 +647,10 @@ pub fn run(
             );
         }
         // A device is read (and recorded raw) even without its worker.
-        eprintln!(
-            "incline-acquire {}: no worker after {SUBSCRIBER_TIMEOUT:?}; reading the device anyway",
-            cfg.sensor
+        tracing::warn!(
+            sensor = %cfg.sensor,
+            waited_s = SUBSCRIBER_TIMEOUT.as_secs_f64(),
+            "no worker subscribed; reading the device anyway"
         );
     }
 
@@ -867,9 +857,10 @@ pub fn run(
             end = wait_for_ack(sub, &mut acks, seq, &mut rewinder)?;
         }
         if end != AckWait::Acked && !termination_requested() {
-            eprintln!(
-                "incline-acquire {}: end of stream not acknowledged within {ACK_PATIENCE:?}",
-                cfg.sensor
+            tracing::warn!(
+                sensor = %cfg.sensor,
+                waited_s = ACK_PATIENCE.as_secs_f64(),
+                "end of stream not acknowledged"
             );
         }
     }

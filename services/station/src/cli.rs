@@ -255,8 +255,8 @@ pub const FATAL_FILE_ENV: &str = "INCLINE_FATAL_FILE";
 
 /// The exit code of a `run_*`, after printing the error and, when the
 /// supervisor asked for it ([`FATAL_FILE_ENV`]), writing it to its file.
-fn finish(program: &'static str, result: anyhow::Result<()>) -> i32 {
-    let code = exit_code(program, &result);
+fn finish(result: anyhow::Result<()>) -> i32 {
+    let code = exit_code(&result);
     if let Err(e) = &result {
         if let Some(path) = std::env::var_os(FATAL_FILE_ENV).filter(|p| !p.is_empty()) {
             // Best effort: the error is on stderr already.
@@ -268,20 +268,23 @@ fn finish(program: &'static str, result: anyhow::Result<()>) -> i32 {
 
 /// Runs `incline-acquire`; returns the exit code.
 pub fn run_acquire(args: AcquireArgs) -> i32 {
-    incline_ipc::log::init("incline-acquire");
-    finish("incline-acquire", acquire_main(args))
+    incline_telemetry::log::init("incline-acquire");
+    tracing::debug!(args = ?args, "starting");
+    finish(acquire_main(args))
 }
 
 /// Runs `incline-worker`; returns the exit code.
 pub fn run_worker(args: WorkerArgs) -> i32 {
-    incline_ipc::log::init("incline-worker");
-    finish("incline-worker", worker_main(args))
+    incline_telemetry::log::init("incline-worker");
+    tracing::debug!(args = ?args, "starting");
+    finish(worker_main(args))
 }
 
 /// Runs `incline-publisher`; returns the exit code.
 pub fn run_publisher(args: PublisherArgs) -> i32 {
-    incline_ipc::log::init("incline-publisher");
-    finish("incline-publisher", publisher_main(args))
+    incline_telemetry::log::init("incline-publisher");
+    tracing::debug!(args = ?args, "starting");
+    finish(publisher_main(args))
 }
 
 /// The transport an acquisition's arguments name.
@@ -425,17 +428,17 @@ fn acquire_main(args: AcquireArgs) -> anyhow::Result<()> {
     };
     let r = acquire::run(&station, &cfg, transport.as_mut());
     if let Some(summary) = transport.summary() {
-        eprintln!("incline-acquire {}: {summary}", cfg.sensor);
+        tracing::info!(sensor = %cfg.sensor, "{summary}");
     }
     let r = r?;
     if r.elapsed_s > 0.0 {
-        eprintln!(
-            "incline-acquire {}: published {} samples in {:.3} s ({:.0} samples/s){}",
-            cfg.sensor,
-            r.samples,
-            r.elapsed_s,
-            r.samples as f64 / r.elapsed_s,
-            if r.ended { ", end of stream" } else { "" }
+        tracing::info!(
+            sensor = %cfg.sensor,
+            samples = r.samples,
+            elapsed_s = r.elapsed_s,
+            samples_per_s = (r.samples as f64 / r.elapsed_s).round(),
+            end_of_stream = r.ended,
+            "published"
         );
     }
     Ok(())
@@ -562,10 +565,7 @@ fn publisher_main(args: PublisherArgs) -> anyhow::Result<()> {
             })
             // A runtime error: the port may be free again on a restart.
             .context("serving /metrics")?;
-            eprintln!(
-                "incline-publisher: serving metrics on http://{}/metrics",
-                server.addr
-            );
+            tracing::info!(url = %format!("http://{}/metrics", server.addr), "serving metrics");
             Some((m, server))
         }
     };
@@ -581,20 +581,20 @@ fn publisher_main(args: PublisherArgs) -> anyhow::Result<()> {
                 h.value_at_quantile(q) as f64 / 1e3
             }
         };
-        eprintln!(
-            "incline-publisher {}: {} rows{}; host_recv->worker_send p50={:.1}us p99={:.1}us \
-             p99.9={:.1}us max={:.1}us",
-            r.segment,
-            r.rows,
-            if r.ended { ", end of stream" } else { "" },
-            us(0.5),
-            us(0.99),
-            us(0.999),
-            if h.is_empty() {
+        // Latency from the host's receipt to the worker's send, us.
+        tracing::info!(
+            segment = %r.segment,
+            rows = r.rows,
+            end_of_stream = r.ended,
+            p50_us = us(0.5),
+            p99_us = us(0.99),
+            p99_9_us = us(0.999),
+            max_us = if h.is_empty() {
                 0.0
             } else {
                 h.max() as f64 / 1e3
             },
+            "recorded"
         );
     }
     Ok(())

@@ -324,9 +324,10 @@ impl Link for HidLink {
         if let Ok(layout) = AccelLayout::from_descriptor(&descriptor) {
             if let Some(report) = layout.feature_report(&self.settings, None) {
                 if let Err(e) = dev.send_feature_report(&report) {
-                    eprintln!(
-                        "incline-acquire {}: setting the report interval failed ({e}); reading at the device's rate",
-                        self.selector
+                    tracing::warn!(
+                        device = %self.selector,
+                        error = %e,
+                        "setting the report interval failed: reading at the device's rate"
                     );
                 }
             }

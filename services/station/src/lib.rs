@@ -96,12 +96,14 @@ pub fn config_err(e: impl Into<anyhow::Error>) -> anyhow::Error {
     anyhow::Error::new(ConfigError(e.into()))
 }
 
-/// The exit code for the result of a `run`, after printing the error.
-pub fn exit_code(program: &str, result: &anyhow::Result<()>) -> i32 {
+/// The exit code for the result of a `run`, after logging the error (an
+/// ERROR event: the process's subscriber, [`incline_telemetry::log::init`], is
+/// installed first).
+pub fn exit_code(result: &anyhow::Result<()>) -> i32 {
     match result {
         Ok(()) => EXIT_OK,
         Err(e) => {
-            eprintln!("{program}: {e:#}");
+            tracing::error!("{e:#}");
             if e.downcast_ref::<ConfigError>().is_some() {
                 EXIT_CONFIG
             } else {

@@ -262,7 +262,11 @@ impl<L: Link> LiveTransport<L> {
     }
 
     fn log(&self, msg: &str) {
-        eprintln!("incline-acquire {}: {msg}", self.link.describe());
+        tracing::info!(sensor = %self.cfg.sensor, device = %self.link.describe(), "{msg}");
+    }
+
+    fn warn(&self, msg: &str) {
+        tracing::warn!(sensor = %self.cfg.sensor, device = %self.link.describe(), "{msg}");
     }
 
     fn record(&mut self, kind: BlockKind, data: &[u8]) {
@@ -272,9 +276,11 @@ impl<L: Link> LiveTransport<L> {
     fn record_at(&mut self, kind: BlockKind, host_ns: u64, data: &[u8]) {
         if let Some(sink) = &mut self.sink {
             if let Err(e) = sink.block(kind, host_ns, data) {
-                eprintln!(
-                    "incline-acquire {}: raw recording stopped: {e:#}",
-                    self.link.describe()
+                tracing::error!(
+                    sensor = %self.cfg.sensor,
+                    device = %self.link.describe(),
+                    error = format!("{e:#}"),
+                    "raw recording stopped"
                 );
                 self.sink = None;
             }
@@ -303,7 +309,7 @@ impl<L: Link> LiveTransport<L> {
                 let protocol = match self.cfg.protocol.host(desc.as_deref()) {
                     Ok(p) => p,
                     Err(e) => {
-                        self.log(&format!("cannot decode this device: {e}"));
+                        self.warn(&format!("cannot decode this device: {e}"));
                         self.link.close();
                         self.schedule_retry();
                         return;
@@ -332,7 +338,7 @@ impl<L: Link> LiveTransport<L> {
                         desc.as_deref(),
                         continues,
                     ) {
-                        self.log(&format!("raw recording stopped: {e:#}"));
+                        self.warn(&format!("raw recording stopped: {e:#}"));
                         self.sink = None;
                     }
                 }
@@ -345,7 +351,7 @@ impl<L: Link> LiveTransport<L> {
             }
             Err(e) => {
                 if !self.open_error_reported {
-                    self.log(&format!(
+                    self.warn(&format!(
                         "not available ({e:#}); retrying every ≤ {:?}",
                         self.cfg.reconnect_max
                     ));
@@ -365,7 +371,7 @@ impl<L: Link> LiveTransport<L> {
         if !self.connected {
             return;
         }
-        self.log(&format!("connection lost: {why}"));
+        self.warn(&format!("connection lost: {why}"));
         self.record(BlockKind::Disconnected, why.as_bytes());
         if let Some(sink) = &mut self.sink {
             let _ = sink.sync();
@@ -456,7 +462,7 @@ impl<L: Link> LiveTransport<L> {
         if let Some(p) = &self.protocol {
             if let LinkState::Failed(msg) = p.state() {
                 if !self.failed_reported {
-                    self.log(&format!("device not working: {msg}"));
+                    self.warn(&format!("device not working: {msg}"));
                     self.failed_reported = true;
                 }
                 self.disconnect("protocol failed");
@@ -520,7 +526,7 @@ impl<L: Link> LiveTransport<L> {
                 .as_ref()
                 .and_then(|p| p.advice())
                 .unwrap_or_else(|| "configure the device to send acceleration".into());
-            self.log(&format!("a sample without acceleration: {advice}"));
+            self.warn(&format!("a sample without acceleration: {advice}"));
         }
         s
     }

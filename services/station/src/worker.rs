@@ -787,6 +787,16 @@ pub fn run(station: &Station, cfg: WorkerConfig) -> anyhow::Result<()> {
         return Err(e);
     }
     st.last_checkpoint(rec.as_ref());
+    tracing::info!(
+        segment = %st.cfg.segment,
+        estimates = st.published,
+        gaps = st.gaps,
+        resent_dropped = st.resent_dropped,
+        undelivered = st.undelivered,
+        last_seq = ?st.last_seq,
+        exit = ?exit,
+        "stopped"
+    );
     match exit {
         LoopExit::TerminationRequested | LoopExit::Stopped | LoopExit::StopRequested => Ok(()),
     }

@@ -433,3 +433,86 @@ fn a_closed_day_becomes_parquet_and_its_journal_goes() {
     let c = Cursor::load(&p.cursor()).unwrap();
     assert_eq!(c.counters.parquet_files, 1);
 }
+
+/// A segment whose rows stop coming is still flushed (and, with a station,
+/// acknowledged) once a second while another segment's rows keep the queue
+/// busy without a pause: the periodic work ran only when the queue was
+/// idle, so with eight segments at full speed a segment that had nothing
+/// new (an acquisition resending what was already recorded) was never
+/// re-acknowledged, and the station stalled.
+#[test]
+fn a_quiet_segment_is_flushed_while_another_keeps_the_queue_busy() {
+    let d = tmp("quiet");
+    let o = opts(Rotation::Never, Compression::None);
+    let start = |name: &str, id: u32| {
+        let mut p = paths(&d.0, &o);
+        p.segment = name.into();
+        let (cursor, journal, _) = writer::restore(&p, &o).expect("restore");
+        SegmentStart {
+            paths: p,
+            segment_id: id,
+            cursor,
+            journal,
+            shared: Arc::new(SegmentShared::default()),
+            metrics: None,
+        }
+    };
+    let quiet = start("quiet", 0);
+    let busy = start("busy", 1);
+    let quiet_paths = quiet.paths.clone();
+    let (tx, rx) = crossbeam_channel::bounded(4);
+    let o2 = o.clone();
+    let h = std::thread::spawn(move || writer::run(None, o2, vec![quiet, busy], rx));
+    let few: Vec<Estimate> = (0..10).map(|i| est(i as f64 * 0.01)).collect();
+    tx.send(ToWriter::Rows {
+        seg: 0,
+        rows: few
+            .iter()
+            .enumerate()
+            .map(|(i, e)| Row {
+                seq: i as u64,
+                e: *e,
+            })
+            .collect(),
+        gaps: Vec::new(),
+    })
+    .unwrap();
+    // The busy segment: batches as fast as the writer takes them, for up
+    // to 10 s (the flush interval is 1 s).
+    let t0 = std::time::Instant::now();
+    let mut seq = 0u64;
+    let mut flushed_after = None;
+    let mut next_look = t0;
+    while t0.elapsed() < std::time::Duration::from_secs(10) {
+        let rows = (0..100)
+            .map(|_| {
+                seq += 1;
+                Row {
+                    seq,
+                    e: est(seq as f64 * 0.01),
+                }
+            })
+            .collect();
+        tx.send(ToWriter::Rows {
+            seg: 1,
+            rows,
+            gaps: Vec::new(),
+        })
+        .unwrap();
+        if std::time::Instant::now() >= next_look {
+            next_look += std::time::Duration::from_millis(50);
+            let on_disk = std::fs::read(quiet_paths.journal(None)).unwrap_or_default();
+            if on_disk == expected_csv(&few) {
+                flushed_after = Some(t0.elapsed());
+                break;
+            }
+        }
+    }
+    drop(tx);
+    h.join().unwrap();
+    let after = flushed_after
+        .expect("the quiet segment's rows were not written while the other kept the queue busy");
+    assert!(seq > 0);
+    eprintln!("quiet segment flushed after {after:?}, {seq} busy rows queued meanwhile");
+    assert_eq!(read_segment(&quiet_paths).unwrap(), expected_csv(&few));
+}

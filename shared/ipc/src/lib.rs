@@ -23,7 +23,6 @@ pub mod cleanup;
 pub mod clock;
 pub mod event_loop;
 pub mod heartbeat;
-pub mod log;
 pub mod station;
 pub mod stream;
 

@@ -286,6 +286,7 @@ fn open_services<T: StreamPayload>(
             name: names.event.clone(),
             source,
         })?;
+    tracing::debug!(data = %names.data, event = %names.event, "iceoryx2 services opened");
     Ok(Services { names, data, event })
 }
 

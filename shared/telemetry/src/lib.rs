@@ -9,8 +9,10 @@
 //! end to end). Per segment: inclination, offset estimate and its sd per
 //! axis, the offset-health figure (GGIR's calibration error over
 //! quasi-static windows, mg) and the quasi-static fraction. Per process:
-//! restarts.
+//! restarts. [`log`] is the `tracing` subscriber of every process.
 #![warn(missing_docs)]
+
+pub mod log;
 
 use incline_layout::Estimate;
 /// The Prometheus client the metrics are made of (for handles held by other crates).

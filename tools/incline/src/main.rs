@@ -37,6 +37,11 @@ incline evaluate day1.csv truth.csv --plot report.svg"
 struct Cli {
     #[command(subcommand)]
     command: Command,
+    /// Log lines on stderr: `human` (default) or `json` (one object per
+    /// line, for journald or Loki); a station's processes all use it. Also
+    /// `INCLINE_LOG_FORMAT`; `RUST_LOG` selects the events.
+    #[arg(long, global = true, value_name = "human|json")]
+    log_format: Option<incline_telemetry::log::LogFormat>,
 }
 
 #[derive(Subcommand)]
@@ -249,6 +254,17 @@ fn main() -> ExitCode {
         }
     };
     let code = |c: i32| ExitCode::from(c.clamp(0, 255) as u8);
+    // The subscriber first, named for the process this command is (the
+    // services' own `init` calls then change nothing).
+    let program = match &cli.command {
+        Command::Acquire(_) => "incline-acquire",
+        Command::Worker(_) => "incline-worker",
+        Command::Publisher(_) => "incline-publisher",
+        Command::Soak(_) => "incline-soak",
+        Command::Emulate(_) => "incline-emulate",
+        _ => "incline",
+    };
+    incline_telemetry::log::init_with(program, cli.log_format);
     let station_command = matches!(
         cli.command,
         Command::Run { .. } | Command::Replay { .. } | Command::Demo { .. }
@@ -300,7 +316,7 @@ fn main() -> ExitCode {
             .map_err(anyhow::Error::from),
         Command::Bench { what } => bench::run(what),
         Command::Soak(args) => {
-            incline_ipc::log::init("incline-soak");
+            incline_telemetry::log::init("incline-soak");
             return match soak::run(&args) {
                 Ok(true) => ExitCode::SUCCESS,
                 Ok(false) => {
@@ -315,7 +331,7 @@ fn main() -> ExitCode {
         }
         Command::Decode(args) => decode::run(&args),
         Command::Emulate(args) => {
-            incline_ipc::log::init("incline-emulate");
+            incline_telemetry::log::init("incline-emulate");
             emulate::run(&args)
         }
         Command::Devices => devices::run(),

@@ -474,31 +474,39 @@ pub fn run(
                     s.acknowledge();
                 }
             }
-            Err(RecvTimeoutError::Timeout) if Instant::now() < next_flush => {
-                for s in &mut segs {
-                    if s.retry_at.is_some_and(|t| Instant::now() >= t) {
-                        s.flush(&opts);
-                        s.settle_unwritten();
-                        s.acknowledge();
-                    }
-                }
-            }
-            Err(RecvTimeoutError::Timeout) => {
-                for s in &mut segs {
+            Err(RecvTimeoutError::Timeout) => {}
+            Err(RecvTimeoutError::Disconnected) => break,
+        }
+        // The timers are checked after every message, not only when the
+        // queue is idle: with other segments' rows arriving without a pause
+        // (eight at full speed), a segment without new rows was never
+        // re-acknowledged, its partial batch never flushed, its held rows
+        // never retried. An acquisition that resent rows already recorded
+        // then waited for progress that never came, gave up after 30 s,
+        // and its successor did the same (the stuck week soak).
+        let now = Instant::now();
+        if now < next_flush {
+            for s in &mut segs {
+                if s.retry_at.is_some_and(|t| now >= t) {
                     s.flush(&opts);
-                    s.sync();
                     s.settle_unwritten();
-                    // Gap records a full disk refused, again.
-                    s.write_gaps();
-                    // Once a second even when nothing was written: an
-                    // acquisition that subscribed since (a paced replay
-                    // does at its end) gets the progress with this send,
-                    // history is only handed over when the publisher sends.
                     s.acknowledge();
                 }
-                next_flush = Instant::now() + FLUSH_INTERVAL;
             }
-            Err(RecvTimeoutError::Disconnected) => break,
+        } else {
+            for s in &mut segs {
+                s.flush(&opts);
+                s.sync();
+                s.settle_unwritten();
+                // Gap records a full disk refused, again.
+                s.write_gaps();
+                // Once a second even when nothing was written: an
+                // acquisition that subscribed since (a paced replay
+                // does at its end) gets the progress with this send,
+                // history is only handed over when the publisher sends.
+                s.acknowledge();
+            }
+            next_flush = Instant::now() + FLUSH_INTERVAL;
         }
     }
     for s in &mut segs {

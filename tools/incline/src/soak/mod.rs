@@ -449,6 +449,11 @@ fn start_station(station_file: &Path, log: &Path) -> Result<StationProc> {
     let child = Command::new(exe)
         .arg("run")
         .arg(station_file)
+        // station.log in the soak's own format.
+        .env(
+            incline_telemetry::log::FORMAT_ENV,
+            incline_telemetry::log::format().name(),
+        )
         .stdin(Stdio::null())
         .stdout(log.try_clone().context("log")?)
         .stderr(log)
@@ -501,11 +506,7 @@ fn parent_of(pid: u32) -> Option<u32> {
         .ok()
 }
 
-fn signal(pid: u32, sig: rustix::process::Signal) -> bool {
-    rustix::process::Pid::from_raw(pid as i32)
-        .map(|p| rustix::process::kill_process(p, sig).is_ok())
-        .unwrap_or(false)
-}
+use crate::station::guard::signal;
 
 /// The report (`DIR/soak.json`).
 #[derive(Debug, Clone, Serialize)]

@@ -353,10 +353,7 @@ struct EmulatorChild(std::process::Child);
 
 impl Drop for EmulatorChild {
     fn drop(&mut self) {
-        let _ = std::process::Command::new("kill")
-            .arg("-TERM")
-            .arg(self.0.id().to_string())
-            .status();
+        super::guard::signal(self.0.id(), super::guard::Signal::TERM);
         let _ = self.0.wait();
     }
 }

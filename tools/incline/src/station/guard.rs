@@ -17,7 +17,7 @@
 //!   killed.
 
 use anyhow::{anyhow, Context, Result};
-use iceoryx2_bb_posix::signal::Signal;
+pub use rustix::process::Signal;
 use std::fs::File;
 use std::io::{Read, Seek, SeekFrom, Write};
 use std::path::{Path, PathBuf};
@@ -179,12 +179,14 @@ fn alive(pid: u32) -> bool {
         .unwrap_or(false)
 }
 
-/// Sends `sig` to `pid` (iceoryx2's safe `kill(2)`); a process already gone
-/// is no error.
-fn send(pid: u32, sig: Signal) {
-    use iceoryx2_bb_posix::process::{Process, ProcessId};
-    let Ok(pid) = i32::try_from(pid) else { return };
-    let _ = Process::from_pid(ProcessId::new(pid)).send_signal(sig);
+/// Sends `sig` to `pid` (`kill(2)` through rustix); whether it was sent (a
+/// process already gone is no error to the caller: false).
+pub fn signal(pid: u32, sig: Signal) -> bool {
+    i32::try_from(pid)
+        .ok()
+        .and_then(rustix::process::Pid::from_raw)
+        .map(|p| rustix::process::kill_process(p, sig).is_ok())
+        .unwrap_or(false)
 }
 
 /// Kills what an earlier supervisor of this station left running (it must
@@ -242,8 +244,8 @@ pub fn reap_stale(station: &incline_ipc::Station, status_path: &Path, grace: Dur
             station = station.name(),
             "a process of an earlier run of this station is still running: stopping it"
         );
-        send(pid, Signal::Terminate);
-        send(pid, Signal::Continue);
+        signal(pid, Signal::TERM);
+        signal(pid, Signal::CONT);
     }
     let deadline = Instant::now() + grace;
     while ours.iter().any(|&p| alive(p)) && Instant::now() < deadline {
@@ -252,7 +254,7 @@ pub fn reap_stale(station: &incline_ipc::Station, status_path: &Path, grace: Dur
     for &pid in &ours {
         if alive(pid) {
             tracing::warn!(pid, "ignored SIGTERM: killing it");
-            send(pid, Signal::Kill);
+            signal(pid, Signal::KILL);
         }
     }
     let deadline = Instant::now() + Duration::from_secs(5);

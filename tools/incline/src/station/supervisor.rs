@@ -163,16 +163,6 @@ fn exe() -> Result<PathBuf> {
     std::env::current_exe().context("finding the incline binary to start the station's processes")
 }
 
-fn signal(pid: u32, sig: &str) {
-    // `kill(1)`: no unsafe code for a once-per-stop signal.
-    let _ = Command::new("kill")
-        .arg(format!("-{sig}"))
-        .arg(pid.to_string())
-        .stdout(Stdio::null())
-        .stderr(Stdio::null())
-        .status();
-}
-
 /// Where the publisher keeps the figures of its run, rewritten every minute
 /// and when it stops (rows per segment, latency per stage):
 /// `<state_dir>/latency.json`.
@@ -580,7 +570,7 @@ fn on_end(
 /// Run a station until it is told to stop (or, with `until_complete`, until
 /// every recording has been consumed and written).
 pub fn run(cfg: &StationConfig, opts: &RunOptions) -> Result<RunReport> {
-    incline_ipc::log::init("incline");
+    incline_telemetry::log::init("incline");
     incline_ipc::install_termination_handler();
     let station = incline_ipc::Station::new(&cfg.name)
         .with_context(|| format!("station name {:?}", cfg.name))?;
@@ -634,7 +624,13 @@ pub fn run(cfg: &StationConfig, opts: &RunOptions) -> Result<RunReport> {
             .args(&p.args)
             .stdin(Stdio::null())
             .env(incline_ipc::heartbeat::HEARTBEAT_ENV, &p.heartbeat)
-            .env(incline_station::cli::FATAL_FILE_ENV, &p.fatal);
+            .env(incline_station::cli::FATAL_FILE_ENV, &p.fatal)
+            // Its lines name the process, in this station's log format.
+            .env(incline_telemetry::log::PROCESS_ENV, &p.name)
+            .env(
+                incline_telemetry::log::FORMAT_ENV,
+                incline_telemetry::log::format().name(),
+            );
         station.configure_command(&mut cmd);
         guard::die_with_parent(&mut cmd);
         if opts.quiet_children {
@@ -966,7 +962,7 @@ fn shutdown(procs: &mut [Proc], cfg: &StationConfig) {
             .collect();
         for p in &group {
             if let Some(c) = &p.child {
-                signal(c.id(), "TERM");
+                super::guard::signal(c.id(), super::guard::Signal::TERM);
             }
         }
         let deadline = Instant::now() + cfg.restart.stop_timeout;

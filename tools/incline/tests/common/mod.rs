@@ -39,11 +39,19 @@ pub fn simulate(dir: &Path, seg: incline_sim::Segment, name: &str, dur: f64, off
     incline_sim::write_trial(&c, &dir.join("input"), name).unwrap();
 }
 
+/// Sends the signal named `sig` (`KILL`, `STOP`, `CONT`, `TERM`, `INT`).
 pub fn signal(pid: u32, sig: &str) {
-    let _ = Command::new("kill")
-        .arg(format!("-{sig}"))
-        .arg(pid.to_string())
-        .status();
+    use rustix::process::Signal;
+    let sig = match sig {
+        "KILL" => Signal::KILL,
+        "STOP" => Signal::STOP,
+        "CONT" => Signal::CONT,
+        "TERM" => Signal::TERM,
+        "INT" => Signal::INT,
+        other => panic!("no signal {other} in the tests' list"),
+    };
+    let pid = rustix::process::Pid::from_raw(pid as i32).expect("a pid is not 0");
+    let _ = rustix::process::kill_process(pid, sig);
 }
 
 pub fn alive(pid: u32) -> bool {
