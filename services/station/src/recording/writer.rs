@@ -46,6 +46,9 @@ pub const FLUSH_INTERVAL: Duration = Duration::from_secs(1);
 /// rows beyond it are counted as unwritten (a gap).
 pub const HOLD_ROWS: usize = 1 << 14;
 
+/// The CSV buffer of one flush ([`FLUSH_ROWS`] rows of about 180 bytes).
+const CSV_CAPACITY: usize = FLUSH_ROWS * 180;
+
 /// While writes fail, how often they are tried again.
 pub const RETRY_INTERVAL: Duration = Duration::from_millis(250);
 
@@ -423,14 +426,14 @@ pub fn run(
                 cursor: s.cursor,
                 cursor_file,
                 journal: s.journal,
-                pending: Vec::with_capacity(FLUSH_ROWS * 2),
+                pending: Vec::with_capacity(2 * FLUSH_ROWS),
                 gaps: Vec::new(),
                 shared: s.shared,
                 metrics: s.metrics,
                 publisher,
                 ended: None,
                 last_error_logged: None,
-                csv: Vec::with_capacity(FLUSH_ROWS * 180),
+                csv: Vec::with_capacity(CSV_CAPACITY),
                 dirty: false,
                 convert: convert_tx.clone(),
                 base_parquet,
@@ -722,6 +725,7 @@ impl SegmentWriter {
                 self.retry_at = None;
                 rows.clear();
                 self.pending = rows;
+                self.shrink_buffers();
             }
             Some(e) => {
                 // Everything from the failed run on is held, in order;
@@ -737,6 +741,23 @@ impl SegmentWriter {
             }
         }
         self.acknowledge();
+    }
+
+    /// After a hold was written at once (up to [`HOLD_ROWS`] rows after a
+    /// full disk), the row and CSV buffers go back to their usual size: a
+    /// station running for weeks must not keep a full disk's worth of
+    /// memory per segment (measured: +13-15 MB of anonymous memory in the
+    /// publisher after each full disk of the week soak, kept for good).
+    /// Freed blocks this large go back to the system only when they were
+    /// mapped on their own: the supervisor fixes glibc's mmap threshold for
+    /// its children (`GLIBC_TUNABLES`, tools/incline/src/station/supervisor.rs).
+    fn shrink_buffers(&mut self) {
+        if self.csv.capacity() > 2 * CSV_CAPACITY {
+            self.csv = Vec::with_capacity(CSV_CAPACITY);
+        }
+        if self.pending.capacity() > 4 * FLUSH_ROWS {
+            self.pending = Vec::with_capacity(2 * FLUSH_ROWS);
+        }
     }
 
     /// Rows that will not be written: counted, and the gap before the next

@@ -159,6 +159,19 @@ pub struct RunOptions {
     pub before_shutdown: Option<Arc<dyn Fn() + Send + Sync>>,
 }
 
+/// glibc's tunables variable; see [`malloc_tunables`].
+const MALLOC_TUNABLES_ENV: &str = "GLIBC_TUNABLES";
+
+/// The children's glibc tunables: the supervisor's own (an operator's
+/// choice wins), else a fixed mmap threshold of 256 KiB.
+fn malloc_tunables() -> String {
+    match std::env::var(MALLOC_TUNABLES_ENV) {
+        Ok(t) if t.contains("glibc.malloc.mmap_threshold") => t,
+        Ok(t) if !t.is_empty() => format!("{t}:glibc.malloc.mmap_threshold=262144"),
+        _ => "glibc.malloc.mmap_threshold=262144".to_string(),
+    }
+}
+
 fn exe() -> Result<PathBuf> {
     std::env::current_exe().context("finding the incline binary to start the station's processes")
 }
@@ -627,6 +640,11 @@ pub fn run(cfg: &StationConfig, opts: &RunOptions) -> Result<RunReport> {
             .env(incline_station::cli::FATAL_FILE_ENV, &p.fatal)
             // Its lines name the process, in this station's log format.
             .env(incline_telemetry::log::PROCESS_ENV, &p.name)
+            // glibc raises its mmap threshold to the largest block freed
+            // (up to 32 MiB), after which a burst's buffers (the recorder's
+            // full-disk hold) come from the heap and are never returned: a
+            // fixed threshold keeps them mapped, and returned when freed.
+            .env(MALLOC_TUNABLES_ENV, malloc_tunables())
             .env(
                 incline_telemetry::log::FORMAT_ENV,
                 incline_telemetry::log::format().name(),
