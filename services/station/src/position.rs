@@ -202,6 +202,16 @@ impl SourcePosition {
 /// How often a resumable source writes its position at most.
 pub const POSITION_EVERY: std::time::Duration = std::time::Duration::from_secs(1);
 
+/// A resumable source writes its position after this many samples too, even
+/// within [`POSITION_EVERY`]: at full speed a second is 100-200 k samples,
+/// and a restarted acquisition resends everything after its position. A
+/// worker takes a sample for a resend only within
+/// [`crate::worker::RESEND_WINDOW`] of what it filtered last; one second
+/// behind (115,391 samples, measured) it took them for a new sequence,
+/// filtered them twice, and every later estimate differed from the offline
+/// filter's (within tolerance, but not the same).
+pub const POSITION_EVERY_SAMPLES: u64 = 1 << 14;
+
 /// A resumable source's position as it publishes: one entry of a
 /// [`SourcePosition`], written to its file at most every
 /// [`POSITION_EVERY`] unless flushed. The file and simulated transports
@@ -215,6 +225,8 @@ pub struct PositionKeeper {
     /// This source's entry.
     pub entry: usize,
     last_write: Option<std::time::Instant>,
+    /// The `next_seq` last written.
+    last_written_seq: u64,
 }
 
 impl PositionKeeper {
@@ -222,6 +234,7 @@ impl PositionKeeper {
     pub fn new(file: &Path, pos: SourcePosition, entry: usize) -> Self {
         Self {
             file: file.to_path_buf(),
+            last_written_seq: pos.next_seq,
             pos,
             entry,
             last_write: None,
@@ -229,7 +242,8 @@ impl PositionKeeper {
     }
 
     /// Every sample before seq `next_seq` is published: record it (now if
-    /// `flush`, else at most every [`POSITION_EVERY`]). `complete` says,
+    /// `flush`, else at most every [`POSITION_EVERY`] or every
+    /// [`POSITION_EVERY_SAMPLES`], whichever comes first). `complete` says,
     /// from the entry's index, whether the source is published to its end;
     /// `seek` where a reader may seek to for that index.
     pub fn record(
@@ -240,6 +254,7 @@ impl PositionKeeper {
         seek: impl FnOnce(u64) -> Option<[u64; 3]>,
     ) {
         if !flush
+            && next_seq.saturating_sub(self.last_written_seq) < POSITION_EVERY_SAMPLES
             && self
                 .last_write
                 .is_some_and(|w| w.elapsed() < POSITION_EVERY)
@@ -255,6 +270,7 @@ impl PositionKeeper {
         f.seek = seek(index);
         self.pos.next_seq = next_seq;
         self.last_write = Some(std::time::Instant::now());
+        self.last_written_seq = next_seq;
         if let Err(e) = self.pos.save(&self.file) {
             tracing::warn!(file = %self.file.display(), error = %format!("{e:#}"), "source position not written");
         }
@@ -277,6 +293,25 @@ mod tests {
             mtime_ns: 7,
             head_crc32: crc.into(),
         }
+    }
+
+    #[test]
+    fn the_position_is_written_every_second_or_every_block_of_samples() {
+        let dir = std::env::temp_dir().join(format!("incline-pos-{}", std::process::id()));
+        let file = dir.join("s.json");
+        let mut p = SourcePosition::new("s");
+        p.plan(id(100, "aa"));
+        let mut k = PositionKeeper::new(&file, p, 0);
+        let saved = |f: &Path| SourcePosition::load(f).unwrap().map(|p| p.next_seq);
+        // The first record is written; within the second, a few more
+        // samples are not; a block of them is, at once.
+        k.record(10, false, |_| false, |_| None);
+        assert_eq!(saved(&file), Some(10));
+        k.record(10 + POSITION_EVERY_SAMPLES - 1, false, |_| false, |_| None);
+        assert_eq!(saved(&file), Some(10));
+        k.record(10 + POSITION_EVERY_SAMPLES, false, |_| false, |_| None);
+        assert_eq!(saved(&file), Some(10 + POSITION_EVERY_SAMPLES));
+        let _ = std::fs::remove_dir_all(&dir);
     }
 
     #[test]

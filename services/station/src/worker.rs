@@ -146,7 +146,9 @@ impl RewindGate {
 
 /// How far behind the last processed `seq` a raw sample may be and still be
 /// taken for a resend (see [`is_resend`]): more than acquisition ever has in
-/// flight ([`crate::acquire::ACK_WINDOW`]) or replays after a restart.
+/// flight ([`crate::acquire::ACK_WINDOW`]) or replays after a restart (a
+/// resumable source's position is at most
+/// [`crate::position::POSITION_EVERY_SAMPLES`] behind what it published).
 pub const RESEND_WINDOW: u64 = 1 << 16;
 
 /// Whether raw sample `s` is a resend of what the worker has already
@@ -789,7 +791,8 @@ pub fn run(station: &Station, cfg: WorkerConfig) -> anyhow::Result<()> {
     st.last_checkpoint(rec.as_ref());
     tracing::info!(
         segment = %st.cfg.segment,
-        estimates = st.published,
+        // Estimates sent, an end-of-stream marker included.
+        sent = st.published,
         gaps = st.gaps,
         resent_dropped = st.resent_dropped,
         undelivered = st.undelivered,

@@ -114,7 +114,8 @@ fn json_lines_show_each_process_start_services_and_end_counts() {
     assert_eq!(published[0]["fields"]["end_of_stream"], true);
     let stopped = of("incline-worker", "stopped");
     assert_eq!(stopped.len(), 1, "{err}");
-    assert_eq!(stopped[0]["fields"]["estimates"].as_u64(), Some(n));
+    // Every estimate and the end-of-stream marker.
+    assert_eq!(stopped[0]["fields"]["sent"].as_u64(), Some(n + 1));
     let recorded = of("incline-publisher", "recorded");
     assert_eq!(recorded.len(), 1, "{err}");
     assert_eq!(recorded[0]["fields"]["segment"], "trunk");
