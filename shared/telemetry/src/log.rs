@@ -27,7 +27,7 @@ use tracing_subscriber::fmt::{FmtContext, FormatEvent, FormatFields};
 use tracing_subscriber::layer::SubscriberExt as _;
 use tracing_subscriber::registry::LookupSpan;
 use tracing_subscriber::util::SubscriberInitExt as _;
-use tracing_subscriber::{EnvFilter, Layer as _};
+use tracing_subscriber::EnvFilter;
 
 /// Environment variable with `EnvFilter` directives (takes precedence).
 pub const FILTER_ENV: &str = "RUST_LOG";
@@ -116,19 +116,17 @@ pub fn init_with(program: &'static str, format: Option<LogFormat>) {
         pid: std::process::id(),
         process: std::env::var(PROCESS_ENV).ok().filter(|p| !p.is_empty()),
     };
-    let layer = match format {
-        LogFormat::Human => tracing_subscriber::fmt::layer()
-            .with_writer(std::io::stderr)
-            .event_format(Human {
-                who,
-                colour: std::io::stderr().is_terminal(),
-            })
-            .boxed(),
-        LogFormat::Json => tracing_subscriber::fmt::layer()
-            .with_writer(std::io::stderr)
-            .event_format(Json { who })
-            .boxed(),
-    };
+    let layer = tracing_subscriber::fmt::layer()
+        .with_writer(std::io::stderr)
+        .event_format(Lines {
+            who,
+            form: match format {
+                LogFormat::Human => Form::Human {
+                    colour: std::io::stderr().is_terminal(),
+                },
+                LogFormat::Json => Form::Json,
+            },
+        });
     if tracing_subscriber::registry()
         .with(filter)
         .with(layer)
@@ -160,12 +158,18 @@ struct Who {
     process: Option<String>,
 }
 
-struct Human {
+/// One line per event, in the process's format.
+struct Lines {
     who: Who,
-    colour: bool,
+    form: Form,
 }
 
-impl<S, N> FormatEvent<S, N> for Human
+enum Form {
+    Human { colour: bool },
+    Json,
+}
+
+impl<S, N> FormatEvent<S, N> for Lines
 where
     S: Subscriber + for<'a> LookupSpan<'a>,
     N: for<'a> FormatFields<'a> + 'static,
@@ -173,15 +177,34 @@ where
     fn format_event(
         &self,
         ctx: &FmtContext<'_, S, N>,
-        mut w: Writer<'_>,
+        w: Writer<'_>,
         event: &Event<'_>,
     ) -> std::fmt::Result {
+        match self.form {
+            Form::Human { colour } => self.human(ctx, w, event, colour),
+            Form::Json => self.json(w, event),
+        }
+    }
+}
+
+impl Lines {
+    fn human<S, N>(
+        &self,
+        ctx: &FmtContext<'_, S, N>,
+        mut w: Writer<'_>,
+        event: &Event<'_>,
+        colour: bool,
+    ) -> std::fmt::Result
+    where
+        S: Subscriber + for<'a> LookupSpan<'a>,
+        N: for<'a> FormatFields<'a> + 'static,
+    {
         write!(w, "{}[{}]", self.who.program, self.who.pid)?;
         if let Some(p) = &self.who.process {
             write!(w, " {p}")?;
         }
         let level = *event.metadata().level();
-        if self.colour {
+        if colour {
             let code = match level {
                 Level::ERROR => "31",
                 Level::WARN => "33",
@@ -196,10 +219,28 @@ where
         ctx.field_format().format_fields(w.by_ref(), event)?;
         writeln!(w)
     }
-}
 
-struct Json {
-    who: Who,
+    fn json(&self, mut w: Writer<'_>, event: &Event<'_>) -> std::fmt::Result {
+        let mut f = JsonFields::default();
+        event.record(&mut f);
+        let ts = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map(|d| (d.as_micros() as f64) / 1e6)
+            .unwrap_or(0.0);
+        let line = serde_json::json!({
+            "ts": ts,
+            "level": event.metadata().level().as_str(),
+            "program": self.who.program,
+            "pid": self.who.pid,
+            "process": self.who.process,
+            "target": event.metadata().target(),
+            "message": f.message.unwrap_or_default(),
+            "fields": f.fields,
+        });
+        let mut s = line.to_string();
+        s.push('\n');
+        w.write_str(&s)
+    }
 }
 
 /// An event's fields as JSON values.
@@ -253,39 +294,6 @@ impl Visit for JsonFields {
 
     fn record_debug(&mut self, field: &Field, value: &dyn std::fmt::Debug) {
         self.put(field, format!("{value:?}").into());
-    }
-}
-
-impl<S, N> FormatEvent<S, N> for Json
-where
-    S: Subscriber + for<'a> LookupSpan<'a>,
-    N: for<'a> FormatFields<'a> + 'static,
-{
-    fn format_event(
-        &self,
-        _ctx: &FmtContext<'_, S, N>,
-        mut w: Writer<'_>,
-        event: &Event<'_>,
-    ) -> std::fmt::Result {
-        let mut f = JsonFields::default();
-        event.record(&mut f);
-        let ts = std::time::SystemTime::now()
-            .duration_since(std::time::UNIX_EPOCH)
-            .map(|d| (d.as_micros() as f64) / 1e6)
-            .unwrap_or(0.0);
-        let line = serde_json::json!({
-            "ts": ts,
-            "level": event.metadata().level().as_str(),
-            "program": self.who.program,
-            "pid": self.who.pid,
-            "process": self.who.process,
-            "target": event.metadata().target(),
-            "message": f.message.unwrap_or_default(),
-            "fields": f.fields,
-        });
-        let mut s = line.to_string();
-        s.push('\n');
-        w.write_str(&s)
     }
 }
 

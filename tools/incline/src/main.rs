@@ -316,7 +316,6 @@ fn main() -> ExitCode {
             .map_err(anyhow::Error::from),
         Command::Bench { what } => bench::run(what),
         Command::Soak(args) => {
-            incline_telemetry::log::init("incline-soak");
             return match soak::run(&args) {
                 Ok(true) => ExitCode::SUCCESS,
                 Ok(false) => {
@@ -330,10 +329,7 @@ fn main() -> ExitCode {
             };
         }
         Command::Decode(args) => decode::run(&args),
-        Command::Emulate(args) => {
-            incline_telemetry::log::init("incline-emulate");
-            emulate::run(&args)
-        }
+        Command::Emulate(args) => emulate::run(&args),
         Command::Devices => devices::run(),
         Command::Run { station, fresh } => station::commands::run_station(&station, fresh),
         Command::Replay {

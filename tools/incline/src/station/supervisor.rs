@@ -583,7 +583,6 @@ fn on_end(
 /// Run a station until it is told to stop (or, with `until_complete`, until
 /// every recording has been consumed and written).
 pub fn run(cfg: &StationConfig, opts: &RunOptions) -> Result<RunReport> {
-    incline_telemetry::log::init("incline");
     incline_ipc::install_termination_handler();
     let station = incline_ipc::Station::new(&cfg.name)
         .with_context(|| format!("station name {:?}", cfg.name))?;
