@@ -45,6 +45,98 @@ pub struct Checkpoint {
     /// Device time of that sample, s.
     #[serde(default)]
     pub last_t: Option<f64>,
+    /// The online calibration at the same sample (a worker with
+    /// `--calibrate`): resumed with the filter state, so a restarted worker
+    /// makes the estimates its predecessor would have. Absent in
+    /// checkpoints of workers without calibration and of earlier versions.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub calibration: Option<SensorCalibration>,
+}
+
+/// The calibration of one physical sensor, as a worker keeps it: in its
+/// checkpoint, and on its own in `state_dir/calibration/<device>.json`
+/// (which a new day or another segment resumes).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SensorCalibration {
+    /// The physical sensor: its device id or serial where it has one, else
+    /// the sensor's name in the station file.
+    pub device: String,
+    /// The calibrator's state.
+    pub state: incline_filter::calibration::CalibrationState,
+}
+
+/// Version of the calibration file format.
+pub const CALIBRATION_FILE_VERSION: u32 = 1;
+
+/// `state_dir/calibration/<device>.json`: a physical sensor's calibration
+/// and its health, written by the worker that filters it (every
+/// [`crate::worker::CALIBRATION_WRITE_EVERY`] while windows close, and when it
+/// stops), read by the publisher for `/metrics` and by a worker that starts
+/// without a checkpoint of its own for this sensor.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct CalibrationFile {
+    /// [`CALIBRATION_FILE_VERSION`].
+    pub version: u32,
+    /// The physical sensor.
+    pub device: String,
+    /// The sensor's name in the station file.
+    pub sensor: String,
+    /// The segment it was on.
+    pub segment: String,
+    /// Wall-clock time of writing, Unix seconds.
+    pub written_unix_s: f64,
+    /// Device time of the last sample included, s.
+    pub device_time_s: Option<f64>,
+    /// The calibration in mg and g, with health (what `incline calibrate`
+    /// prints).
+    pub summary: incline_filter::calibration::CalibrationSummary,
+    /// The calibrator's state (to resume).
+    pub state: incline_filter::calibration::CalibrationState,
+}
+
+/// The file name of a physical sensor's calibration in `dir` (characters
+/// outside `[A-Za-z0-9._-]` become `_`).
+pub fn calibration_path(dir: &Path, device: &str) -> std::path::PathBuf {
+    let name: String = device
+        .chars()
+        .map(|c| {
+            if c.is_ascii_alphanumeric() || matches!(c, '.' | '_' | '-') {
+                c
+            } else {
+                '_'
+            }
+        })
+        .collect();
+    let name = name.trim_start_matches('.');
+    dir.join(format!("{}.json", if name.is_empty() { "_" } else { name }))
+}
+
+/// Writes a calibration file atomically.
+pub fn save_calibration(path: &Path, f: &CalibrationFile) -> anyhow::Result<()> {
+    let json = serde_json::to_vec(f).context("serialising the calibration")?;
+    if let Some(dir) = path.parent() {
+        fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    }
+    crate::replace_file(path, &json, true)
+}
+
+/// Reads a calibration file; `Ok(None)` when there is none.
+pub fn load_calibration(path: &Path) -> anyhow::Result<Option<CalibrationFile>> {
+    let bytes = match fs::read(path) {
+        Ok(b) => b,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(None),
+        Err(e) => return Err(e).with_context(|| format!("reading {}", path.display())),
+    };
+    let f: CalibrationFile =
+        serde_json::from_slice(&bytes).with_context(|| format!("parsing {}", path.display()))?;
+    if f.version != CALIBRATION_FILE_VERSION {
+        anyhow::bail!(
+            "{}: calibration file version {} (this version reads {CALIBRATION_FILE_VERSION})",
+            path.display(),
+            f.version
+        );
+    }
+    Ok(Some(f))
 }
 
 /// Writes `cp` to `path` atomically (temporary file, fsync, rename).

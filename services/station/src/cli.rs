@@ -160,6 +160,23 @@ pub struct WorkerArgs {
     /// rows it covers, so a crash of both never loses rows between them).
     #[arg(long)]
     pub unrecorded: bool,
+    /// Calibrate gain, offset and temperature drift online and feed the
+    /// filter calibrated acceleration (as `incline estimate --calibrate`).
+    #[arg(long)]
+    pub calibrate: bool,
+    /// Calibration settings (TOML, the keys of `incline calibrate
+    /// --calibration`; with --calibrate).
+    #[arg(long, requires = "calibrate")]
+    pub calibration: Option<PathBuf>,
+    /// The physical sensor whose calibration this is: its device id or
+    /// serial (default: the sensor key).
+    #[arg(long, requires = "calibrate")]
+    pub device: Option<String>,
+    /// The sensor's calibration file (JSON: written while calibrating, read
+    /// at start when the checkpoint does not carry this device's
+    /// calibration).
+    #[arg(long, requires = "calibrate")]
+    pub calibration_file: Option<PathBuf>,
 }
 
 /// `incline-publisher`: record estimate streams to CSV files and, with
@@ -188,6 +205,11 @@ pub struct PublisherArgs {
     /// per segment; default: the segment name).
     #[arg(long = "sensor-of", value_name = "SEGMENT=SENSOR", value_parser = parse_sensor_of)]
     pub sensor_of: Vec<(String, String)>,
+    /// A calibrating segment's calibration file, `SEGMENT=PATH` (repeat per
+    /// segment), read on every scrape into the `incline_calibration_*`
+    /// metrics; missing or unreadable: the figures are NaN.
+    #[arg(long = "calibration-of", value_name = "SEGMENT=PATH", value_parser = parse_calibration_of)]
+    pub calibration_of: Vec<(String, PathBuf)>,
     /// Write the run's figures here as JSON, every minute and when the
     /// recording ends: rows per segment and the latency per stage over every
     /// row since this process started (`{"segments": {..}, "stages":
@@ -235,6 +257,15 @@ fn parse_segment_id(s: &str) -> Result<(String, u32), String> {
             .map(|id| (seg.to_string(), id))
             .map_err(|_| format!("expected SEGMENT=ID with a number, got {s:?}")),
         _ => Err(format!("expected SEGMENT=ID, got {s:?}")),
+    }
+}
+
+fn parse_calibration_of(s: &str) -> Result<(String, PathBuf), String> {
+    match s.split_once('=') {
+        Some((seg, path)) if !seg.is_empty() && !path.is_empty() => {
+            Ok((seg.to_string(), PathBuf::from(path)))
+        }
+        _ => Err(format!("expected SEGMENT=PATH, got {s:?}")),
     }
 }
 
@@ -448,6 +479,15 @@ fn worker_main(args: WorkerArgs) -> anyhow::Result<()> {
     let station = crate::station_from_env()?;
     let params = worker::load_params(args.params.as_deref())?;
     let segment = args.segment.unwrap_or_else(|| args.sensor.clone());
+    let calibration = if args.calibrate {
+        Some(worker::CalibrationConfig {
+            model: worker::load_calibration_model(args.calibration.as_deref())?,
+            device: args.device.unwrap_or_else(|| args.sensor.clone()),
+            file: args.calibration_file,
+        })
+    } else {
+        None
+    };
     worker::run(
         &station,
         WorkerConfig {
@@ -458,8 +498,126 @@ fn worker_main(args: WorkerArgs) -> anyhow::Result<()> {
             params,
             checkpoint: args.checkpoint,
             recorded: !args.unrecorded,
+            calibration,
         },
     )
+}
+
+/// What the publisher reads of a calibration file
+/// ([`crate::checkpoint::CalibrationFile`]; the state is skipped).
+#[derive(Debug, serde::Deserialize)]
+struct CalibrationHealth {
+    device: String,
+    written_unix_s: f64,
+    summary: incline_filter::calibration::CalibrationSummary,
+}
+
+/// Sets the `incline_calibration_*` metrics from each segment's calibration
+/// file (`(segment, path)`): every series is set again at every call, so a
+/// sensor that moved leaves no stale series; a segment whose file is
+/// missing or unreadable keeps its series with NaN.
+pub fn sync_calibration(m: &incline_telemetry::CalibrationMetrics, files: &[(String, PathBuf)]) {
+    if files.is_empty() {
+        return;
+    }
+    for g in [
+        &m.error_mg,
+        &m.windows,
+        &m.parameter,
+        &m.parameter_sd,
+        &m.parameter_observed,
+        &m.coverage_g,
+        &m.sphere_populated,
+        &m.residual_sd_mg,
+        &m.temperature_ref_celsius,
+        &m.updated_seconds,
+    ] {
+        g.reset();
+    }
+    const AXES: [&str; 3] = ["x", "y", "z"];
+    for (segment, path) in files {
+        let read = std::fs::read(path)
+            .map_err(|e| e.to_string())
+            .and_then(|b| {
+                serde_json::from_slice::<CalibrationHealth>(&b).map_err(|e| e.to_string())
+            });
+        let h = match read {
+            Ok(h) => h,
+            Err(e) => {
+                tracing::debug!(segment, path = %path.display(), error = %e, "calibration file unreadable");
+                let device = "";
+                for when in ["before", "after"] {
+                    m.error_mg
+                        .with_label_values(&[segment, device, when])
+                        .set(f64::NAN);
+                }
+                continue;
+            }
+        };
+        let d = h.device.as_str();
+        let s = &h.summary;
+        let seg = segment.as_str();
+        m.error_mg
+            .with_label_values(&[seg, d, "before"])
+            .set(s.error_before_mg.unwrap_or(f64::NAN));
+        m.error_mg
+            .with_label_values(&[seg, d, "after"])
+            .set(s.error_after_mg.unwrap_or(f64::NAN));
+        for (kind, n) in [
+            ("closed", s.windows),
+            ("still", s.still_windows),
+            ("health", s.health_windows),
+            ("idle", s.zero_sd_windows),
+        ] {
+            m.windows.with_label_values(&[seg, d, kind]).set(n as f64);
+        }
+        let params = [
+            ("offset_mg", s.offset_mg, s.offset_mg_sd, s.observed[0]),
+            ("gain", s.gain, s.gain_sd, s.observed[1]),
+            (
+                "temp_coeff_mg_per_c",
+                s.temp_coeff_mg_per_c,
+                s.temp_coeff_mg_per_c_sd,
+                s.observed[2],
+            ),
+            (
+                "gain_temp_per_c",
+                s.gain_temp_per_c,
+                s.gain_temp_per_c_sd,
+                s.observed[3],
+            ),
+        ];
+        for (name, v, sd, ob) in params {
+            for k in 0..3 {
+                let l = [seg, d, name, AXES[k]];
+                m.parameter.with_label_values(&l).set(v[k]);
+                m.parameter_sd.with_label_values(&l).set(sd[k]);
+                m.parameter_observed
+                    .with_label_values(&l)
+                    .set(if ob[k] { 1.0 } else { 0.0 });
+            }
+        }
+        let seen = s.still_windows > 0;
+        for k in 0..3 {
+            for (b, bound) in ["min", "max"].iter().enumerate() {
+                m.coverage_g
+                    .with_label_values(&[seg, d, AXES[k], bound])
+                    .set(if seen { s.coverage_g[k][b] } else { f64::NAN });
+            }
+        }
+        m.sphere_populated
+            .with_label_values(&[seg, d])
+            .set(if s.sphere_populated { 1.0 } else { 0.0 });
+        m.residual_sd_mg
+            .with_label_values(&[seg, d])
+            .set(s.residual_sd_mg);
+        m.temperature_ref_celsius
+            .with_label_values(&[seg, d])
+            .set(s.temp_ref_c.unwrap_or(f64::NAN));
+        m.updated_seconds
+            .with_label_values(&[seg, d])
+            .set(h.written_unix_s);
+    }
 }
 
 /// The supervisor's status file.
@@ -539,6 +697,13 @@ fn publisher_main(args: PublisherArgs) -> anyhow::Result<()> {
             "--keep-days needs --rotate day or hour (a recording that is never rotated has no old periods)"
         )));
     }
+    for (seg, _) in &args.calibration_of {
+        if !cfg.segments.contains(seg) {
+            return Err(config_err(anyhow::anyhow!(
+                "--calibration-of names segment {seg:?}, which is not recorded (--segment)"
+            )));
+        }
+    }
     for seg in cfg.sensor_of.keys() {
         if !cfg.segments.contains(seg) {
             return Err(config_err(anyhow::anyhow!(
@@ -556,10 +721,12 @@ fn publisher_main(args: PublisherArgs) -> anyhow::Result<()> {
             let state_dir = status
                 .as_ref()
                 .and_then(|p| p.parent().map(Path::to_path_buf));
+            let calibration = args.calibration_of.clone();
             let server = incline_telemetry::serve(addr, move || {
                 if let Some(p) = &status {
                     sync_restarts(&served, p);
                 }
+                sync_calibration(&served.calibration, &calibration);
                 sync_disk(&served, &record_dir, state_dir.as_deref());
                 served.render()
             })

@@ -40,6 +40,7 @@ use std::path::PathBuf;
 use std::time::Duration;
 
 use anyhow::Context;
+use incline_filter::calibration::{CalibratedKalman, CalibrationModel};
 use incline_filter::{Kalman, Params};
 use incline_ipc::{
     monotonic_ns, EstimatePublisher, EventLoop, Flow, LoopExit, RawSubscriber, RecordedSubscriber,
@@ -47,7 +48,10 @@ use incline_ipc::{
 };
 use incline_layout::{filter_flags, raw_flags, resume_flags, Estimate, RawSample, Resume};
 
-use crate::checkpoint::{self, Checkpoint, CHECKPOINT_VERSION};
+use crate::checkpoint::{
+    self, CalibrationFile, Checkpoint, SensorCalibration, CALIBRATION_FILE_VERSION,
+    CHECKPOINT_VERSION,
+};
 use crate::config_err;
 use crate::convert;
 
@@ -92,6 +96,12 @@ const RECONNECT_EVERY: Duration = Duration::from_millis(100);
 /// order takes milliseconds; a publisher stopping at the same moment never
 /// answers, and the newest checkpoint already recorded is kept).
 pub const STOP_RECORDED_WAIT: Duration = Duration::from_millis(500);
+
+/// How often a calibrating worker writes its sensor's calibration file
+/// (`state_dir/calibration/<device>.json`, read by the publisher for
+/// /metrics) while windows close: wall-clock time, so a replay at full
+/// speed writes it no more often than a live sensor.
+pub const CALIBRATION_WRITE_EVERY: Duration = Duration::from_secs(10);
 
 /// Samples held back at most while waiting (3.4 MB); more, and the wait
 /// ends.
@@ -195,6 +205,52 @@ pub struct WorkerConfig {
     /// for its progress ([`checkpoint::Held`]). Without one they are
     /// written when made.
     pub recorded: bool,
+    /// Online gain, offset and temperature calibration (off: `None`, and
+    /// the estimates are the plain filter's).
+    pub calibration: Option<CalibrationConfig>,
+}
+
+/// A worker's online calibration ([`incline_filter::calibration`]): the
+/// filter is fed calibrated acceleration, as `incline estimate
+/// --calibrate` does.
+#[derive(Debug, Clone)]
+pub struct CalibrationConfig {
+    /// Its settings.
+    pub model: CalibrationModel,
+    /// The physical sensor (device id or serial, else the sensor's name):
+    /// its calibration follows it from segment to segment and day to day.
+    pub device: String,
+    /// The sensor's calibration file ([`CalibrationFile`]), if kept.
+    pub file: Option<PathBuf>,
+}
+
+/// The filter a worker runs.
+#[derive(Debug)]
+enum Filter {
+    /// The inclination filter on the sensor's output.
+    Plain(Kalman),
+    /// The same filter on calibrated acceleration.
+    Calibrated(Box<CalibratedKalman>),
+}
+
+impl Filter {
+    fn kalman(&self) -> &Kalman {
+        match self {
+            Filter::Plain(k) => k,
+            Filter::Calibrated(c) => &c.kalman,
+        }
+    }
+
+    fn step(&mut self, s: &RawSample) -> incline_filter::Estimate {
+        let fs = convert::filter_sample(s);
+        match self {
+            Filter::Plain(k) => k.step(&fs),
+            Filter::Calibrated(c) => {
+                let temp = s.has(raw_flags::HAS_TEMPERATURE).then_some(s.temperature_c);
+                c.step(&fs, temp)
+            }
+        }
+    }
 }
 
 /// Loads filter parameters from a TOML file (the same keys as `incline
@@ -215,8 +271,29 @@ pub fn load_params(path: Option<&std::path::Path>) -> anyhow::Result<Params> {
     Ok(p)
 }
 
+/// Loads calibration settings from a TOML file (the keys of
+/// `incline_filter::calibration::CalibrationModel`), or the defaults;
+/// validated, a bad key named.
+pub fn load_calibration_model(path: Option<&std::path::Path>) -> anyhow::Result<CalibrationModel> {
+    let m: CalibrationModel = match path {
+        None => CalibrationModel::default(),
+        Some(path) => {
+            let text = std::fs::read_to_string(path)
+                .with_context(|| format!("reading {}", path.display()))
+                .map_err(config_err)?;
+            toml::from_str(&text)
+                .with_context(|| format!("in {}", path.display()))
+                .map_err(config_err)?
+        }
+    };
+    m.validate().map_err(config_err)?;
+    Ok(m)
+}
+
 struct WorkerState {
-    kalman: Kalman,
+    filter: Filter,
+    /// When the calibration file was last written, and the windows closed then.
+    calibration_written: Option<(std::time::Instant, u64)>,
     cfg: WorkerConfig,
     last_seq: Option<u64>,
     /// `seq` and device time of the last data sample filtered (kept in the
@@ -334,9 +411,16 @@ impl WorkerState {
             version: CHECKPOINT_VERSION,
             sensor: self.cfg.sensor.clone(),
             rate_hz: self.cfg.rate_hz,
-            state: self.kalman.state().clone(),
+            state: self.filter.kalman().state().clone(),
             last_seq: self.last_data_seq,
             last_t: self.last_data_t,
+            calibration: match (&self.filter, &self.cfg.calibration) {
+                (Filter::Calibrated(c), Some(cc)) => Some(SensorCalibration {
+                    device: cc.device.clone(),
+                    state: c.cal.state().clone(),
+                }),
+                _ => None,
+            },
         };
         if !self.cfg.recorded {
             self.write_checkpoint(&cp);
@@ -352,6 +436,48 @@ impl WorkerState {
         // A failed checkpoint must not stop the segment's estimates.
         if let Err(e) = checkpoint::save(path, cp) {
             tracing::warn!(segment = %self.cfg.segment, error = format!("{e:#}"), "checkpoint failed");
+        }
+    }
+
+    /// Writes the sensor's calibration file when it is due (`force`: now,
+    /// when anything changed since the last one).
+    fn write_calibration(&mut self, force: bool) {
+        let (Filter::Calibrated(c), Some(cc)) = (&self.filter, &self.cfg.calibration) else {
+            return;
+        };
+        let Some(path) = &cc.file else {
+            return;
+        };
+        let windows = c.cal.state().windows;
+        if let Some((at, w)) = self.calibration_written {
+            if w == windows || (!force && at.elapsed() < CALIBRATION_WRITE_EVERY) {
+                return;
+            }
+        }
+        let f = CalibrationFile {
+            version: CALIBRATION_FILE_VERSION,
+            device: cc.device.clone(),
+            sensor: self.cfg.sensor.clone(),
+            segment: self.cfg.segment.clone(),
+            written_unix_s: std::time::SystemTime::now()
+                .duration_since(std::time::UNIX_EPOCH)
+                .map_or(0.0, |d| d.as_secs_f64()),
+            device_time_s: self.last_data_t,
+            summary: c.cal.summary(),
+            state: c.cal.state().clone(),
+        };
+        self.calibration_written = Some((std::time::Instant::now(), windows));
+        // A failed write costs /metrics a fresh figure, not the estimates.
+        if let Err(e) = checkpoint::save_calibration(path, &f) {
+            tracing::warn!(segment = %self.cfg.segment, device = %cc.device, error = format!("{e:#}"), "calibration file not written");
+        } else {
+            tracing::debug!(
+                segment = %self.cfg.segment,
+                device = %cc.device,
+                still_windows = f.summary.still_windows,
+                error_after_mg = f.summary.error_after_mg,
+                "calibration written"
+            );
         }
     }
 
@@ -444,10 +570,10 @@ impl WorkerState {
             e.filter_flags |= filter_flags::NO_UPDATE;
             e
         } else {
-            let k = self.kalman.step(&convert::filter_sample(s));
+            let k = self.filter.step(s);
             let mut e = Estimate::default();
             convert::fill_estimate(&mut e, &k);
-            let st = self.kalman.state();
+            let st = self.filter.kalman().state();
             e.offset_health_mg = st.offset.last_health_mg.unwrap_or(f64::NAN);
             e.quasi_static_fraction = if st.offset.windows == 0 {
                 0.0
@@ -627,13 +753,41 @@ fn nudge_connections(
 /// Runs the worker until SIGINT/SIGTERM; checkpoints on the way out.
 pub fn run(station: &Station, cfg: WorkerConfig) -> anyhow::Result<()> {
     incline_ipc::install_termination_handler();
-    let mut kalman = Kalman::new(&cfg.params, cfg.rate_hz).map_err(config_err)?;
+    let mut filter = match &cfg.calibration {
+        None => Filter::Plain(Kalman::new(&cfg.params, cfg.rate_hz).map_err(config_err)?),
+        Some(c) => {
+            let mut p = cfg.params.clone();
+            p.sample_rate_hz = Some(cfg.rate_hz);
+            Filter::Calibrated(Box::new(
+                CalibratedKalman::new(&p, cfg.rate_hz, &c.model).map_err(config_err)?,
+            ))
+        }
+    };
     let mut resumed = false;
+    // Whether the calibration came with the checkpoint (else from the
+    // sensor's own file, or its prior).
+    let mut calibration_resumed = false;
     let mut last = (None, None);
     if let Some(path) = &cfg.checkpoint {
         match checkpoint::load(path) {
             Ok(Some(cp)) if cp.sensor == cfg.sensor => {
-                kalman.set_state(cp.state);
+                match (&mut filter, cp.calibration, &cfg.calibration) {
+                    (Filter::Plain(k), _, _) => k.set_state(cp.state),
+                    (Filter::Calibrated(c), Some(sc), Some(cc)) if sc.device == cc.device => {
+                        c.resume(cp.state, sc.state);
+                        calibration_resumed = true;
+                    }
+                    (Filter::Calibrated(c), sc, _) => {
+                        c.kalman.set_state(cp.state);
+                        if let Some(sc) = sc {
+                            tracing::warn!(
+                                segment = %cfg.segment,
+                                of = %sc.device,
+                                "the checkpoint's calibration is of another device: the sensor's own is used"
+                            );
+                        }
+                    }
+                }
                 last = (cp.last_seq, cp.last_t.filter(|t| t.is_finite()));
                 resumed = true;
             }
@@ -650,6 +804,41 @@ pub fn run(station: &Station, cfg: WorkerConfig) -> anyhow::Result<()> {
                 segment = %cfg.segment,
                 error = format!("{e:#}"),
                 "unusable checkpoint; starting cold"
+            ),
+        }
+    }
+
+    if let (Filter::Calibrated(c), Some(cc), false) =
+        (&mut filter, &cfg.calibration, calibration_resumed)
+    {
+        // A new day, or the sensor on another segment: its own calibration.
+        match cc.file.as_deref().map(checkpoint::load_calibration) {
+            None | Some(Ok(None)) => tracing::info!(
+                segment = %cfg.segment,
+                device = %cc.device,
+                "calibration starts from its prior"
+            ),
+            Some(Ok(Some(f))) if f.device == cc.device => {
+                c.cal.set_state(f.state);
+                tracing::info!(
+                    segment = %cfg.segment,
+                    device = %cc.device,
+                    from_segment = %f.segment,
+                    still_windows = c.cal.state().still_windows,
+                    "calibration resumed from the sensor's file"
+                );
+            }
+            Some(Ok(Some(f))) => tracing::warn!(
+                segment = %cfg.segment,
+                device = %cc.device,
+                of = %f.device,
+                "the calibration file is of another device; starting from the prior"
+            ),
+            // A damaged file costs the calibration, not the segment.
+            Some(Err(e)) => tracing::warn!(
+                segment = %cfg.segment,
+                error = format!("{e:#}"),
+                "unusable calibration file; starting from the prior"
             ),
         }
     }
@@ -696,7 +885,8 @@ pub fn run(station: &Station, cfg: WorkerConfig) -> anyhow::Result<()> {
 
     let segment = cfg.segment.clone();
     let mut st = WorkerState {
-        kalman,
+        filter,
+        calibration_written: None,
         cfg,
         last_seq: last.0,
         last_data_seq: last.0,
@@ -737,6 +927,7 @@ pub fn run(station: &Station, cfg: WorkerConfig) -> anyhow::Result<()> {
                 }
                 StreamEvent::DeadlineMissed => {
                     st.settle(rec.as_ref());
+                    st.write_calibration(false);
                     if let Some(v) = st.gate.as_mut().and_then(|g| g.expire()) {
                         if st.open_gate(v, &out) == Flow::Stop {
                             return Flow::Stop;
@@ -768,6 +959,7 @@ pub fn run(station: &Station, cfg: WorkerConfig) -> anyhow::Result<()> {
         // One notification per drained burst (one per sample when paced).
         lp.after_each_wake(|st: &mut WorkerState| {
             st.settle(rec.as_ref());
+            st.write_calibration(false);
             if std::mem::take(&mut st.nudge_wanted) {
                 nudge_connections(&node, &st.cfg.segment, &out);
             }
@@ -784,6 +976,7 @@ pub fn run(station: &Station, cfg: WorkerConfig) -> anyhow::Result<()> {
     if st.error.is_none() && st.flush(&out) {
         st.announce(&out);
     }
+    st.write_calibration(true);
     if let Some(e) = st.error.take() {
         st.last_checkpoint(rec.as_ref());
         return Err(e);

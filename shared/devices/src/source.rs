@@ -73,6 +73,21 @@ pub fn sniff(head: &[u8]) -> Format {
     }
 }
 
+/// The physical device a recording file comes from, where its content
+/// names one: a `.cwa` file's device id (`axivity-<id>`). `None` for other
+/// formats, an unreadable file or a header without an id.
+pub fn device_id(path: &std::path::Path) -> Option<String> {
+    use std::io::Read;
+    let mut head = vec![0u8; crate::cwa::HEADER_LEN];
+    let mut f = std::fs::File::open(path).ok()?;
+    f.read_exact(&mut head).ok()?;
+    if sniff(&head) != Format::Cwa {
+        return None;
+    }
+    let h = crate::cwa::parse_header(&head).ok()?;
+    (h.device_id != 0).then(|| format!("axivity-{}", h.device_id))
+}
+
 /// Why a recording cannot be opened or read (damage inside is not an error).
 #[derive(Debug, thiserror::Error)]
 pub enum SourceError {

@@ -263,7 +263,9 @@ pub struct CalibrationState {
     pub zero_sd_windows: u64,
     /// Windows that carried a temperature.
     pub temp_windows: u64,
-    /// Smallest and largest still-window mean per axis, g.
+    /// Smallest and largest still-window mean per axis, g (NaN before the
+    /// first still window: `null` in JSON).
+    #[serde(deserialize_with = "nan_for_null")]
     pub coverage_g: [[f64; 2]; 3],
     /// Smallest and largest still-window temperature, degC.
     pub temp_range_c: Option<[f64; 2]>,
@@ -278,6 +280,12 @@ pub struct CalibrationState {
     /// Health windows kept: mean and temperature (NaN: none).
     #[serde(skip)]
     kept: Vec<[f32; 4]>,
+}
+
+/// Reads numbers that JSON wrote as `null` (non-finite) back as NaN.
+fn nan_for_null<'de, D: serde::Deserializer<'de>>(d: D) -> Result<[[f64; 2]; 3], D::Error> {
+    let v: [[Option<f64>; 2]; 3] = Deserialize::deserialize(d)?;
+    Ok(v.map(|p| p.map(|x| x.unwrap_or(f64::NAN))))
 }
 
 /// What a closed window was.
@@ -381,7 +389,8 @@ impl Calibrator {
             still_windows: 0,
             zero_sd_windows: 0,
             temp_windows: 0,
-            coverage_g: [[f64::INFINITY, f64::NEG_INFINITY]; 3],
+            // NaN: `min`/`max` take the first value over it.
+            coverage_g: [[f64::NAN; 2]; 3],
             temp_range_c: None,
             residual_sd_g: m.residual_sd_prior_g,
             health_windows: 0,
@@ -420,6 +429,16 @@ impl Calibrator {
     /// progress is dropped. A broken checkpoint (non-finite values, a gain
     /// not near 1) is ignored.
     pub fn set_state(&mut self, mut st: CalibrationState) {
+        st.win = Window::default();
+        self.resume(st);
+    }
+
+    /// Resume exactly where a checkpoint of this calibration was taken (the
+    /// same sensor, the next sample): the window in progress is kept too,
+    /// so the estimates that follow are the ones an uninterrupted run makes.
+    /// The health windows kept for the "after" figure restart. A broken
+    /// checkpoint is ignored, as in [`Self::set_state`].
+    pub fn resume(&mut self, mut st: CalibrationState) {
         let finite = st.theta.iter().chain(st.sd.iter()).all(|v| v.is_finite())
             && st
                 .bins
@@ -429,7 +448,6 @@ impl Calibrator {
         if !(finite && gains_ok) {
             return;
         }
-        st.win = Window::default();
         st.kept.clear();
         self.st = st;
         self.cache.0 = u64::MAX - 1;
@@ -998,8 +1016,9 @@ pub struct CalibratedKalman {
     pub kalman: crate::Kalman,
     saturation: f64,
     refits: u64,
-    /// The filter's residual sd, the whole sd from it, at this refit count.
-    sd_cache: (V3, V3, u64),
+    /// The filter's residual sd, the whole sd from it, at this refit count
+    /// and gain.
+    sd_cache: (V3, V3, u64, V3),
 }
 
 impl CalibratedKalman {
@@ -1014,8 +1033,16 @@ impl CalibratedKalman {
             kalman: crate::Kalman::new(params, fs)?,
             saturation: params.saturation_mps2.unwrap_or(f64::INFINITY),
             refits: 0,
-            sd_cache: ([f64::NAN; 3], [0.0; 3], 0),
+            sd_cache: ([f64::NAN; 3], [0.0; 3], 0, [f64::NAN; 3]),
         })
+    }
+
+    /// Resume from a checkpoint taken after some sample (the filter's and
+    /// the calibration's state then): the estimates that follow are the
+    /// ones an uninterrupted run makes.
+    pub fn resume(&mut self, kalman: crate::State, cal: CalibrationState) {
+        self.kalman.set_state(kalman);
+        self.cal.resume(cal);
     }
 
     /// One sample (with its temperature, degC, when the device gives one)
@@ -1048,14 +1075,20 @@ impl CalibratedKalman {
         let acc = if raw { y } else { self.cal.apply(y, temp) };
         let mut e = self.kalman.step(&crate::Sample { acc, ..*s });
         let (o, gain) = self.cal.applied();
-        if e.offset_sd != self.sd_cache.0 || self.refits != self.sd_cache.2 {
+        // Keyed on everything it depends on: the filter's sd, the gain in
+        // effect (it moves with temperature) and the calibration's sd (it
+        // moves at a refit).
+        if e.offset_sd != self.sd_cache.0
+            || gain != self.sd_cache.3
+            || self.refits != self.sd_cache.2
+        {
             let osd = self.cal.offset_sd();
             let mut c = [0.0; 3];
             for k in 0..3 {
                 let r = e.offset_sd[k] * gain[k];
                 c[k] = (osd[k] * osd[k] + r * r).sqrt();
             }
-            self.sd_cache = (e.offset_sd, c, self.refits);
+            self.sd_cache = (e.offset_sd, c, self.refits, gain);
         }
         for k in 0..3 {
             e.offset[k] = o[k] + e.offset[k] * gain[k];
@@ -1309,6 +1342,65 @@ mod tests {
         assert_eq!(st.theta, cal.prior);
         // They are health windows all the same (actipy counts them).
         assert!(st.health_windows >= 28);
+    }
+
+    #[test]
+    fn a_filter_resumed_from_a_checkpoint_makes_the_uninterrupted_runs_estimates() {
+        // Postures and movement with temperature, as `feed` makes them.
+        let fs = 50.0;
+        let tr = truth();
+        let mut rng = Lcg(21);
+        let mut samples = Vec::new();
+        let mut t = 0.0;
+        for p in 0..40 {
+            let up = sphere(&mut rng);
+            let tc = 20.0 + 0.2 * p as f64;
+            let dt = tc - truth_ref();
+            for i in 0..(40.0 * fs) as usize {
+                let mut y = [0.0; 3];
+                for k in 0..3 {
+                    let g = tr[3 + k] + tr[9 + k] * dt;
+                    y[k] = g * G0 * up[k] + tr[k] + tr[6 + k] * dt + 0.02 * rng.normal();
+                }
+                if i > (35.0 * fs) as usize {
+                    y[0] += 3.0 * (i as f64).sin();
+                }
+                samples.push((t, y, tc));
+                t += 1.0 / fs;
+            }
+        }
+        let params = crate::Params::default();
+        let model = CalibrationModel::default();
+        let mut whole = CalibratedKalman::new(&params, fs, &model).expect("filter");
+        let sample = |&(t, acc, _): &(f64, V3, f64)| crate::Sample { t, acc, gyr: None };
+        let all: Vec<crate::Estimate> = samples
+            .iter()
+            .map(|s| whole.step(&sample(s), Some(s.2)))
+            .collect();
+        assert!(whole.cal.state().still_windows > 20);
+        // Checkpoints before the first still window, mid-window after refits,
+        // and near the end.
+        for cut in [100, 20_000 + 137, samples.len() - 10] {
+            let mut a = CalibratedKalman::new(&params, fs, &model).expect("filter");
+            for s in &samples[..cut] {
+                a.step(&sample(s), Some(s.2));
+            }
+            let k = serde_json::to_string(a.kalman.state()).expect("json");
+            let c = serde_json::to_string(a.cal.state()).expect("json");
+            let mut b = CalibratedKalman::new(&params, fs, &model).expect("filter");
+            b.resume(
+                serde_json::from_str(&k).expect("kalman state"),
+                serde_json::from_str(&c).expect("calibration state"),
+            );
+            for (i, s) in samples.iter().enumerate().skip(cut) {
+                let e = b.step(&sample(s), Some(s.2));
+                assert_eq!(
+                    format!("{e:?}"),
+                    format!("{:?}", all[i]),
+                    "cut {cut}, sample {i}"
+                );
+            }
+        }
     }
 
     #[test]

@@ -79,6 +79,43 @@ pub struct StationMetrics {
     pub last_seq: IntGaugeVec,
     /// The recording: rows and bytes written, rows lost and refused, disk.
     pub recording: RecordingMetrics,
+    /// The online calibration of each calibrating segment's sensor.
+    pub calibration: CalibrationMetrics,
+}
+
+/// The online gain, offset and temperature calibration per segment and
+/// physical sensor (`device`): health in GGIR/actipy's terms, the
+/// parameters with their sd, and what the data covered. Read from the
+/// sensor's calibration file at every scrape; NaN where there is no figure
+/// yet (no still window).
+#[derive(Clone)]
+pub struct CalibrationMetrics {
+    /// Calibration error, mg: mean `| |a| - 1 g |` over still windows,
+    /// `when` = `before` (raw output) or `after` (calibrated).
+    pub error_mg: GaugeVec,
+    /// Windows, by `kind`: `closed`, `still` (used by the estimator),
+    /// `health` (actipy's still windows), `idle` (an axis sd exactly 0).
+    pub windows: GaugeVec,
+    /// Each parameter per axis (`offset_mg`, `gain`, `temp_coeff_mg_per_c`,
+    /// `gain_temp_per_c`).
+    pub parameter: GaugeVec,
+    /// Its sd.
+    pub parameter_sd: GaugeVec,
+    /// 1 when the data excited the parameter (estimated), 0 when it keeps
+    /// its prior.
+    pub parameter_observed: GaugeVec,
+    /// Sphere coverage: smallest (`bound="min"`) and largest still-window
+    /// mean per axis, g.
+    pub coverage_g: GaugeVec,
+    /// 1 when every axis was seen below -0.3 g and above +0.3 g (GGIR's
+    /// condition for a calibration it trusts).
+    pub sphere_populated: GaugeVec,
+    /// Per-window residual sd of the fit, mg.
+    pub residual_sd_mg: GaugeVec,
+    /// Reference temperature of the temperature terms, degC.
+    pub temperature_ref_celsius: GaugeVec,
+    /// When the worker last wrote the calibration, Unix seconds.
+    pub updated_seconds: GaugeVec,
 }
 
 /// The recording's metrics: what was written, what could not be and why,
@@ -235,8 +272,63 @@ impl StationMetrics {
                 &["segment"],
             )?,
         };
+        // Label arrays written out at every metric: the dashboard test reads
+        // them from this source.
+        let calibration = CalibrationMetrics {
+            error_mg: gauge(
+                "incline_calibration_error_mg",
+                "Calibration error (GGIR/actipy): mean | |a| - 1 g | over still windows, mg; when=before (raw output) or after (calibrated).",
+                &["segment", "device", "when"],
+            )?,
+            windows: gauge(
+                "incline_calibration_windows",
+                "Calibration windows (10 s) by kind: closed, still (used by the estimator), health (actipy's still windows), idle (an axis sd exactly 0, not used).",
+                &["segment", "device", "kind"],
+            )?,
+            parameter: gauge(
+                "incline_calibration_parameter",
+                "Calibration parameter per axis: offset_mg, gain, temp_coeff_mg_per_c (offset drift), gain_temp_per_c (gain drift).",
+                &["segment", "device", "parameter", "axis"],
+            )?,
+            parameter_sd: gauge(
+                "incline_calibration_parameter_sd",
+                "Standard deviation of the calibration parameter (its prior sd where the data did not excite it).",
+                &["segment", "device", "parameter", "axis"],
+            )?,
+            parameter_observed: gauge(
+                "incline_calibration_parameter_observed",
+                "1 when the data excited the calibration parameter (estimated), 0 when it keeps its prior.",
+                &["segment", "device", "parameter", "axis"],
+            )?,
+            coverage_g: gauge(
+                "incline_calibration_coverage_g",
+                "Sphere coverage: smallest (bound=min) and largest (bound=max) still-window mean per axis, g.",
+                &["segment", "device", "axis", "bound"],
+            )?,
+            sphere_populated: gauge(
+                "incline_calibration_sphere_populated",
+                "1 when every axis was seen below -0.3 g and above +0.3 g at rest (GGIR's condition).",
+                &["segment", "device"],
+            )?,
+            residual_sd_mg: gauge(
+                "incline_calibration_residual_sd_mg",
+                "Per-window residual sd of the calibration fit, mg.",
+                &["segment", "device"],
+            )?,
+            temperature_ref_celsius: gauge(
+                "incline_calibration_temperature_reference_celsius",
+                "Reference temperature of the calibration's temperature terms (NaN without temperature).",
+                &["segment", "device"],
+            )?,
+            updated_seconds: gauge(
+                "incline_calibration_updated_timestamp_seconds",
+                "When the worker last wrote the sensor's calibration, Unix seconds.",
+                &["segment", "device"],
+            )?,
+        };
         Ok(Self {
             registry,
+            calibration,
             samples_total,
             gaps_total,
             dropped_total,

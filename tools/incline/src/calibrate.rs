@@ -4,7 +4,7 @@
 //! one JSON object (or a table with `--table`).
 
 use crate::input;
-use anyhow::{Context, Result};
+use anyhow::Result;
 use incline_filter::calibration::{CalibrationModel, CalibrationSummary, Calibrator};
 use std::path::{Path, PathBuf};
 
@@ -32,18 +32,10 @@ pub struct CalibrateArgs {
     pub no_temperature: bool,
 }
 
-/// Read a calibration settings file (unknown keys and bad values name the key).
+/// Read a calibration settings file (unknown keys and bad values name the
+/// key): the station's worker reads it the same way.
 pub fn load_model(path: Option<&Path>) -> Result<CalibrationModel> {
-    let m: CalibrationModel = match path {
-        None => CalibrationModel::default(),
-        Some(p) => {
-            let text =
-                std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?;
-            toml::from_str(&text).with_context(|| format!("in {}", p.display()))?
-        }
-    };
-    m.validate()?;
-    Ok(m)
+    incline_station::worker::load_calibration_model(path)
 }
 
 /// What `incline calibrate` prints.

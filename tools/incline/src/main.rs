@@ -184,6 +184,13 @@ enum Command {
         /// matters only where a replay's state is kept).
         #[arg(long)]
         fresh: bool,
+        /// Calibrate gain, offset and temperature drift online in every
+        /// worker (the recordings then equal `incline estimate --calibrate`).
+        #[arg(long)]
+        calibrate: bool,
+        /// Calibration settings, TOML (with --calibrate).
+        #[arg(long, requires = "calibrate")]
+        calibration: Option<PathBuf>,
     },
     /// The whole station on three simulated wearables (trunk, pelvis,
     /// thigh) in real time: a live table, and /metrics for Prometheus.
@@ -341,6 +348,8 @@ fn main() -> ExitCode {
             rotate,
             compression,
             fresh,
+            calibrate,
+            calibration,
         } => station::commands::replay(
             &files,
             &segment,
@@ -354,6 +363,7 @@ fn main() -> ExitCode {
                 ..Default::default()
             },
             fresh,
+            calibrate.then_some(calibration),
         ),
         Command::Demo {
             seconds,

@@ -110,6 +110,7 @@ pub(crate) fn file_station(
                 speed: speed.to_string(),
             },
             rate_hz,
+            calibration: None,
         });
         segments.push(Segment {
             name: seg.clone(),
@@ -174,7 +175,11 @@ pub fn replay(
     metrics: Option<std::net::SocketAddr>,
     recording: incline_station::recording::RecordingOptions,
     fresh: bool,
+    calibrate: Option<Option<PathBuf>>,
 ) -> Result<()> {
+    if let Some(Some(p)) = &calibrate {
+        incline_station::worker::load_calibration_model(Some(p))?;
+    }
     if files.len() != segments.len() {
         return Err(incline_station::config_err(anyhow::anyhow!(
             "{} files but {} segment names: give one --segment name per file (comma-separated)",
@@ -203,6 +208,18 @@ pub fn replay(
     )?;
     let mut cfg = cfg;
     cfg.recording = recording;
+    if let Some(settings) = calibrate {
+        for s in &mut cfg.sensors {
+            let device = match &s.source {
+                SensorSource::File { path, .. } => incline_devices::source::device_id(path),
+                _ => None,
+            };
+            s.calibration = Some(config::SensorCalibration {
+                settings: settings.clone(),
+                device: device.unwrap_or_else(|| s.name.clone()),
+            });
+        }
+    }
     // A replay makes new recordings: one already in DIR is kept aside, not
     // continued (its cursor belongs to another run).
     set_recordings_aside(&cfg)?;

@@ -130,6 +130,21 @@ pub struct SensorSection {
     /// (default 1).
     #[serde(default)]
     pub reconnect_max_s: Option<f64>,
+    /// Calibrate the sensor's gain, offset and temperature drift online and
+    /// feed the filter calibrated acceleration (default false: the plain
+    /// filter, as `incline estimate` without `--calibrate`).
+    #[serde(default)]
+    pub calibrate: Option<bool>,
+    /// With `calibrate`: calibration settings (TOML, the keys of `incline
+    /// calibrate --calibration`; default: every default).
+    #[serde(default)]
+    pub calibration: Option<PathBuf>,
+    /// The physical sensor's id or serial, which its calibration is kept
+    /// under (`state_dir/calibration/<device_id>.json`), so it follows the
+    /// sensor to another segment or station file. Default: a `.cwa`
+    /// recording's device id (`axivity-<id>`), else the sensor's name.
+    #[serde(default)]
+    pub device_id: Option<String>,
 }
 
 /// `[[segment]]`: one body segment and the sensor strapped to it.
@@ -282,6 +297,18 @@ pub struct Sensor {
     pub source: SensorSource,
     /// Rate, Hz.
     pub rate_hz: f64,
+    /// Online calibration, if on.
+    pub calibration: Option<SensorCalibration>,
+}
+
+/// A sensor's online calibration.
+#[derive(Debug, Clone)]
+pub struct SensorCalibration {
+    /// Settings file, checked to parse.
+    pub settings: Option<PathBuf>,
+    /// The physical sensor (`device_id`, a `.cwa` file's device id, or the
+    /// sensor's name).
+    pub device: String,
 }
 
 /// Where a sensor's samples come from.
@@ -459,11 +486,13 @@ impl StationFile {
                     "`sensor[{i}].kind` = {other:?}: use \"file\" (a recording replayed), \"simulate\", \"serial\" or \"hid\""
                 ),
             };
+            let calibration = resolve_calibration(i, s, &source, &abs)?;
             sensors.push(Sensor {
                 name: s.name.clone(),
                 id: i as u32,
                 source,
                 rate_hz,
+                calibration,
             });
         }
         let mut seg_names = BTreeSet::new();
@@ -515,6 +544,48 @@ impl StationFile {
             recording: self.recording.resolve()?,
         })
     }
+}
+
+fn resolve_calibration(
+    i: usize,
+    s: &SensorSection,
+    source: &SensorSource,
+    abs: &dyn Fn(&Path) -> PathBuf,
+) -> Result<Option<SensorCalibration>> {
+    if s.calibrate != Some(true) {
+        for (k, present) in [
+            ("calibration", s.calibration.is_some()),
+            ("device_id", s.device_id.is_some()),
+        ] {
+            if present {
+                bail!("`sensor[{i}].{k}`: only with `calibrate = true`");
+            }
+        }
+        return Ok(None);
+    }
+    let settings = s.calibration.as_deref().map(abs);
+    if let Some(p) = &settings {
+        incline_station::worker::load_calibration_model(Some(p))
+            .map_err(|e| anyhow!("`sensor[{i}].calibration`: {e:#}"))?;
+    }
+    let device = match &s.device_id {
+        Some(d) => {
+            let d = d.trim();
+            if d.is_empty() || d.len() > 128 || d.chars().any(char::is_control) {
+                bail!(
+                    "`sensor[{i}].device_id` = {d:?}: give the device's id or serial (1-128 printable characters)"
+                );
+            }
+            d.to_string()
+        }
+        None => match source {
+            SensorSource::File { path, .. } => {
+                incline_devices::source::device_id(path).unwrap_or_else(|| s.name.clone())
+            }
+            _ => s.name.clone(),
+        },
+    };
+    Ok(Some(SensorCalibration { settings, device }))
 }
 
 fn check_rate(i: usize, r: Option<f64>) -> Result<Option<f64>> {

@@ -228,6 +228,12 @@ fn processes(cfg: &StationConfig, until_complete: bool) -> Vec<Proc> {
         pa.push(g.name.clone().into());
         pa.push("--sensor-of".into());
         pa.push(format!("{}={}", g.name, cfg.sensors[g.sensor].name).into());
+        if let Some(c) = &cfg.sensors[g.sensor].calibration {
+            pa.push("--calibration-of".into());
+            let mut v = OsString::from(format!("{}=", g.name));
+            v.push(calibration_path(cfg, &c.device));
+            pa.push(v);
+        }
     }
     if let Some(m) = cfg.metrics {
         pa.push("--metrics".into());
@@ -294,6 +300,17 @@ fn processes(cfg: &StationConfig, until_complete: bool) -> Vec<Proc> {
         if let Some(p) = &g.params {
             a.push("--params".into());
             a.push(p.clone().into());
+        }
+        if let Some(c) = &s.calibration {
+            a.push("--calibrate".into());
+            if let Some(p) = &c.settings {
+                a.push("--calibration".into());
+                a.push(p.clone().into());
+            }
+            a.push("--device".into());
+            a.push(c.device.clone().into());
+            a.push("--calibration-file".into());
+            a.push(calibration_path(cfg, &c.device).into());
         }
         let mut w = mk(format!("worker/{}", g.name), Role::Worker, a);
         // Its estimates go to the publisher (index 0).
@@ -363,6 +380,11 @@ fn processes(cfg: &StationConfig, until_complete: bool) -> Vec<Proc> {
 }
 
 /// Where a segment's worker keeps its checkpoint.
+/// A physical sensor's calibration file.
+fn calibration_path(cfg: &StationConfig, device: &str) -> PathBuf {
+    incline_station::checkpoint::calibration_path(&cfg.state_dir.join("calibration"), device)
+}
+
 fn checkpoint_path(cfg: &StationConfig, segment: &str) -> PathBuf {
     cfg.state_dir
         .join("checkpoints")
