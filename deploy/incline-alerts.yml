@@ -64,3 +64,14 @@ groups:
           severity: warn
         annotations:
           summary: "{{ $labels.process }} stopped beating (hung) and was killed and restarted by the supervisor"
+      - alert: InclineCalibrationErrorHigh
+        # GGIR's acceptance bound: after calibration the mean | |a| - 1 g |
+        # over still windows should be below 10 mg. An hour above it: the
+        # sensor is damaged, badly placed for calibration (never still, one
+        # posture only), or its temperature drift is not modelled.
+        expr: incline_calibration_error_mg{when="after"} > 10
+        for: 1h
+        labels:
+          severity: warn
+        annotations:
+          summary: "segment {{ $labels.segment }} (device {{ $labels.device }}): calibration error {{ $value | printf \"%.1f\" }} mg after calibration for an hour (bound 10 mg)"

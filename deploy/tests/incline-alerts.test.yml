@@ -62,3 +62,31 @@ tests:
               instance: station
             exp_annotations:
               summary: "segment trunk: rows missing from the recording (unwritten); see its gaps.csv"
+
+  # Calibration error after: 12 mg for 70 minutes fires; a series that
+  # dips below 10 mg within the hour, or has no figure yet (NaN), does not.
+  - interval: 5m
+    input_series:
+      - series: 'incline_calibration_error_mg{segment="thigh",device="axivity-1234",when="after",instance="station"}'
+        values: '12x14'
+      - series: 'incline_calibration_error_mg{segment="trunk",device="trunk-dev",when="after",instance="station"}'
+        values: '12 12 12 12 12 12 8 12 12 12 12 12 12 12 12'
+      - series: 'incline_calibration_error_mg{segment="pelvis",device="pelvis-dev",when="after",instance="station"}'
+        values: 'NaN NaN NaN NaN NaN NaN NaN NaN NaN NaN NaN NaN NaN NaN NaN'
+      - series: 'incline_calibration_error_mg{segment="thigh",device="axivity-1234",when="before",instance="station"}'
+        values: '40x14'
+    alert_rule_test:
+      - eval_time: 70m
+        alertname: InclineCalibrationErrorHigh
+        exp_alerts:
+          - exp_labels:
+              severity: warn
+              segment: thigh
+              device: axivity-1234
+              when: after
+              instance: station
+            exp_annotations:
+              summary: "segment thigh (device axivity-1234): calibration error 12.0 mg after calibration for an hour (bound 10 mg)"
+      - eval_time: 50m
+        alertname: InclineCalibrationErrorHigh
+        exp_alerts: []

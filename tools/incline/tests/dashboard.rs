@@ -456,6 +456,14 @@ fn a_real_prometheus_scrapes_the_station_and_answers_every_dashboard_query() {
     let metrics_port = common::free_port();
     let name = common::unique("prom");
     let station = common::write_station(&d, &name, metrics_port, &[("trunk", "trunk")], "1");
+    // Calibrating, so the calibration panels have data too.
+    let text = std::fs::read_to_string(&station).unwrap();
+    let text = text.replacen(
+        "[[segment]]",
+        "calibrate = true\ndevice_id = \"AX3 #42\"\n\n[[segment]]",
+        1,
+    );
+    std::fs::write(&station, text).unwrap();
     let mut run = common::Running::start(&station, &d.join("state"), Duration::from_secs(180));
 
     // The shipped scrape configuration, pointed at this station, faster.
@@ -502,6 +510,14 @@ fn a_real_prometheus_scrapes_the_station_and_answers_every_dashboard_query() {
         .ok()?;
         let v: f64 = r.first()?["value"][1].as_str()?.parse().ok()?;
         (v > 50.0).then_some(())
+    });
+    wait_until("the calibration to be scraped", limit, || {
+        let r = query(
+            port,
+            "incline_calibration_windows{segment=\"trunk\",device=\"AX3 #42\",kind=\"closed\"}",
+        )
+        .ok()?;
+        (!r.is_empty()).then_some(())
     });
     // A few more scrapes, so every rate() has two points in its window.
     std::thread::sleep(Duration::from_secs(6));

@@ -753,3 +753,190 @@ fn a_busy_station_at_max_speed_is_not_taken_for_hung() {
     assert!(status.success());
     let _ = std::fs::remove_dir_all(&d);
 }
+
+/// A calibrating sensor (`calibrate = true`): the recording is what
+/// `incline estimate --calibrate` writes, through a worker SIGKILLed after
+/// its calibration has refitted; the sensor's calibration file feeds
+/// /metrics, and a segment that later takes the same sensor starts from it.
+#[test]
+fn a_calibrating_worker_killed_mid_run_records_the_offline_calibrated_estimates() {
+    let d = tmp("calibrating");
+    let o = bin()
+        .args([
+            "simulate",
+            "--scenario",
+            "adl",
+            "--segment",
+            "thigh",
+            "--duration",
+            "600",
+            "--seed",
+            "111",
+            "--gain",
+            "0.02,-0.015,0.01",
+            "--offset",
+            "0.4,-0.3,0.2",
+            "--offset-per-c",
+            "0.01,-0.005,0.008",
+            "--temp",
+            "--temp-amp",
+            "4",
+            "--temp-period",
+            "600",
+            "--name",
+            "thigh",
+            "--out",
+        ])
+        .arg(d.join("input"))
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let input = d.join("input/thigh.csv");
+    let o = bin()
+        .arg("estimate")
+        .arg(&input)
+        .arg("-o")
+        .arg(d.join("offline.csv"))
+        .arg("--calibrate")
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let expected = std::fs::read_to_string(d.join("offline.csv")).unwrap();
+    let plain = bin()
+        .arg("estimate")
+        .arg(&input)
+        .arg("-o")
+        .arg(d.join("plain.csv"))
+        .output()
+        .unwrap();
+    assert!(plain.status.success());
+    assert_ne!(
+        std::fs::read_to_string(d.join("plain.csv")).unwrap(),
+        expected,
+        "calibration changes nothing on this recording: the test would prove nothing"
+    );
+
+    let port = free_port();
+    let st = write_station(&d, &unique("calib"), port, &[("thigh", "thigh")], "20");
+    let t = std::fs::read_to_string(&st).unwrap();
+    std::fs::write(
+        &st,
+        t.replacen(
+            "[[segment]]",
+            "calibrate = true\ndevice_id = \"thigh-unit\"\n\n[[segment]]",
+            1,
+        ),
+    )
+    .unwrap();
+    let mut r = Running::start(&st, &d.join("state"), Duration::from_secs(180));
+    let rec = d.join("state/recordings/thigh.csv");
+    let cal_file = d.join("state/calibration/thigh-unit.json");
+    // Past two checkpoints, with still windows in the calibration.
+    r.wait_for("150 s of data", |_| {
+        rows(&rec).last().map(|x| x[0] > 150.0).unwrap_or(false)
+    });
+    let pid = r.pid("worker/thigh").unwrap();
+    signal(pid, "KILL");
+    r.wait_for("the worker's restart", |r| {
+        r.status()["restarts"]["worker/thigh"].as_u64() == Some(1)
+            && r.pid("worker/thigh").is_some_and(|p| p != pid)
+    });
+    r.wait_for("the end of the recording", |_| {
+        rows(&rec).last().map(|x| x[0] > 599.0).unwrap_or(false)
+    });
+    // The calibration as of the end (written every 10 s while windows close).
+    r.wait_for("the calibration file to cover the end", |_| {
+        std::fs::read_to_string(&cal_file)
+            .ok()
+            .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
+            .and_then(|v| v["device_time_s"].as_f64())
+            .is_some_and(|t| t > 590.0)
+    });
+    let m = scrape(port);
+    let status = r.stop();
+    assert!(status.success());
+    let got = std::fs::read_to_string(&rec).unwrap();
+    if got != expected {
+        let first = got
+            .lines()
+            .zip(expected.lines())
+            .position(|(a, b)| a != b)
+            .map(|i| (i, got.lines().nth(i), expected.lines().nth(i)));
+        panic!(
+            "the recording differs from incline estimate --calibrate after the worker's restart: {} vs {} lines, first difference {first:?}",
+            got.lines().count(),
+            expected.lines().count()
+        );
+    }
+    let f: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&cal_file).unwrap()).unwrap();
+    assert_eq!(f["device"], "thigh-unit");
+    let still = f["summary"]["still_windows"].as_u64().unwrap();
+    assert!(still > 10, "{still} still windows");
+    let after = f["summary"]["error_after_mg"].as_f64().unwrap();
+    let before = f["summary"]["error_before_mg"].as_f64().unwrap();
+    assert!(
+        after < before / 3.0,
+        "calibration error {before} mg -> {after} mg"
+    );
+    // The exposition orders labels by name.
+    let still_m = metric(
+        &m,
+        "incline_calibration_windows{device=\"thigh-unit\",kind=\"still\",segment=\"thigh\"}",
+    );
+    assert!(still_m > 0.0, "{m}");
+    let scraped_after = metric(
+        &m,
+        "incline_calibration_error_mg{device=\"thigh-unit\",segment=\"thigh\",when=\"after\"}",
+    );
+    assert!(scraped_after < before / 3.0, "{m}");
+    // Within 2 sd of the truth (+2 %), whether or not observed yet.
+    let p = |name: &str| {
+        let l =
+            format!("{{axis=\"x\",device=\"thigh-unit\",parameter=\"gain\",segment=\"thigh\"}}");
+        metric(&m, &format!("{name}{l}"))
+    };
+    let (gain_x, sd) = (
+        p("incline_calibration_parameter"),
+        p("incline_calibration_parameter_sd"),
+    );
+    assert!(
+        (gain_x - 1.02).abs() < 2.0 * sd,
+        "gain x {gain_x} sd {sd}: {m}"
+    );
+
+    // Another segment and sensor name take the same device (a new day,
+    // another placement, `device_id` kept): no checkpoint of its own, so it
+    // starts from the device's calibration.
+    let t = std::fs::read_to_string(&st).unwrap();
+    // Both renamed: the file source of "thigh-dev" is at its end.
+    let t = t
+        .replace("name = \"thigh\"", "name = \"thigh-2\"")
+        .replace("thigh-dev", "thigh-dev2");
+    std::fs::write(&st, t).unwrap();
+    let mut r = Running::start(&st, &d.join("state"), Duration::from_secs(180));
+    let rec2 = d.join("state/recordings/thigh-2.csv");
+    r.wait_for("the second recording's end", |_| {
+        rows(&rec2).last().map(|x| x[0] > 599.0).unwrap_or(false)
+    });
+    r.wait_for("the calibration file of the second run", |_| {
+        std::fs::read_to_string(&cal_file)
+            .ok()
+            .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
+            .is_some_and(|v| {
+                v["segment"] == "thigh-2" && v["device_time_s"].as_f64().is_some_and(|t| t > 590.0)
+            })
+    });
+    r.stop();
+    let f2: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&cal_file).unwrap()).unwrap();
+    let still2 = f2["summary"]["still_windows"].as_u64().unwrap();
+    assert!(
+        still2 > still + 10,
+        "the second segment's calibration did not continue the sensor's: {still} then {still2} still windows"
+    );
+    // Started from the calibrated state, its first rows are already
+    // calibrated: not the offline rows of a cold start.
+    let got2 = std::fs::read_to_string(&rec2).unwrap();
+    assert_ne!(got2, expected);
+}
