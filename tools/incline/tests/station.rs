@@ -54,6 +54,16 @@ fn example_station_file_runs_and_sigterm_leaves_nothing_behind() {
         m.contains("incline_latency_seconds_bucket{segment=\"pelvis\",stage=\"end_to_end\""),
         "{m}"
     );
+    // The example calibrates the thigh's device.
+    assert!(
+        m.contains(
+            "incline_calibration_windows{device=\"thigh-unit-1\",kind=\"closed\",segment=\"thigh\"}"
+        ),
+        "{m}"
+    );
+    assert!(d
+        .join("incline-state/calibration/thigh-unit-1.json")
+        .exists());
     let pids: Vec<u32> = r.status()["pids"]
         .as_object()
         .unwrap()
@@ -104,7 +114,8 @@ fn bad_station_files_name_the_key() {
     let d = tmp("bad");
     simulate(&d, incline_sim::Segment::Trunk, "a", 5.0, [0.0; 3]);
     let good = "[station]\nname = \"ok\"\nstate_dir = \"s\"\nmetrics = \"off\"\n\n[[sensor]]\nname = \"dev\"\nkind = \"file\"\npath = \"input/a.csv\"\n\n[[segment]]\nname = \"trunk\"\nsensor = \"dev\"\n";
-    let cases: [(&str, &str, &str); 8] = [
+    std::fs::write(d.join("cal.toml"), "window_s = -1\n").unwrap();
+    let cases: [(&str, &str, &str); 11] = [
         ("name = \"ok\"", "name = \"Lab 1\"", "station.name"),
         ("kind = \"file\"", "kind = \"usb\"", "sensor[0].kind"),
         ("sensor = \"dev\"", "sensor = \"nope\"", "segment[0].sensor"),
@@ -132,6 +143,21 @@ fn bad_station_files_name_the_key() {
             "metrics = \"off\"\n",
             "metrics = \"off\"\n[restart]\nhang_timeout_s = 0.2\n",
             "restart.hang_timeout_s",
+        ),
+        (
+            "kind = \"file\"",
+            "kind = \"file\"\ndevice_id = \"AX3-1\"",
+            "sensor[0].device_id",
+        ),
+        (
+            "kind = \"file\"",
+            "kind = \"file\"\ncalibrate = true\ncalibration = \"cal.toml\"",
+            "calibration.window_s",
+        ),
+        (
+            "kind = \"file\"",
+            "kind = \"file\"\ncalibrate = true\ndevice_id = \"\"",
+            "sensor[0].device_id",
         ),
     ];
     for (from, to, key) in cases {
