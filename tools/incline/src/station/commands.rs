@@ -228,6 +228,23 @@ pub fn replay(
         ..Default::default()
     };
     let r = supervisor::run(&cfg, &opts);
+    // The calibration lives in the replay's state folder, removed now: its
+    // summary is said first (what `incline estimate --calibrate` prints).
+    for g in &cfg.segments {
+        let Some(c) = &cfg.sensors[g.sensor].calibration else {
+            continue;
+        };
+        let path = supervisor::calibration_path(&cfg, &c.device);
+        match incline_station::checkpoint::load_calibration(&path) {
+            Ok(Some(f)) => eprintln!(
+                "incline: {}: calibration {}",
+                g.name,
+                serde_json::to_string(&f.summary)?
+            ),
+            Ok(None) => eprintln!("incline: {}: no calibration was written", g.name),
+            Err(e) => eprintln!("incline: {}: calibration unreadable: {e:#}", g.name),
+        }
+    }
     let _ = std::fs::remove_dir_all(&state);
     let r = r?;
     print_report(&r);

@@ -381,7 +381,7 @@ fn processes(cfg: &StationConfig, until_complete: bool) -> Vec<Proc> {
 
 /// Where a segment's worker keeps its checkpoint.
 /// A physical sensor's calibration file.
-fn calibration_path(cfg: &StationConfig, device: &str) -> PathBuf {
+pub(crate) fn calibration_path(cfg: &StationConfig, device: &str) -> PathBuf {
     incline_station::checkpoint::calibration_path(&cfg.state_dir.join("calibration"), device)
 }
 
