@@ -18,7 +18,7 @@
 //! Rewind: acquisition keeps its last [`REWIND_DEPTH`] samples. A worker
 //! that starts (replaced after a crash or a hang) asks for the samples
 //! after its checkpoint (`incline_layout::Resume` on
-//! `incline/v3/resume/<segment>`); acquisition sends them again from its
+//! `incline/v4/resume/<segment>`); acquisition sends them again from its
 //! ring, so the worker filters exactly what its predecessor would have and
 //! no row is lost. A station restarted on its state_dir starts a resumed
 //! source at the worker's checkpoint ([`crate::checkpoint::resume_cap`]).

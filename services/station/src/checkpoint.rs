@@ -263,6 +263,7 @@ mod tests {
                 .clone(),
             last_seq: seq,
             last_t: seq.map(|s| s as f64 * 0.01),
+            calibration: None,
         }
     }
 
@@ -335,8 +336,13 @@ mod tests {
             state: k.state().clone(),
             last_seq: Some(499),
             last_t: Some(4.99),
+            calibration: None,
         };
         save(&path, &cp).expect("save");
+        // Without calibration the file is what earlier workers wrote (no
+        // `calibration` key), and theirs load.
+        let text = std::fs::read_to_string(&path).expect("read");
+        assert!(!text.contains("calibration"), "{text}");
         assert!(!crate::tmp_path(&path).exists());
         let back = load(&path).expect("load").expect("some");
         assert_eq!(back.sensor, "s1");
@@ -377,6 +383,67 @@ mod tests {
         let path = dir.join("bad.json");
         fs::write(&path, b"{\"version\":1,\"sens").expect("write");
         assert!(load(&path).is_err());
+        fs::remove_dir_all(&dir).expect("clean");
+    }
+
+    #[test]
+    fn a_checkpoint_carries_the_calibration_and_device_files_round_trip() {
+        use incline_filter::calibration::{CalibrationModel, Calibrator};
+        let dir = std::env::temp_dir().join(format!("incline-cal-cp-{}", std::process::id()));
+        let _ = fs::remove_dir_all(&dir);
+        fs::create_dir_all(&dir).expect("dir");
+        let mut cal = Calibrator::new(&CalibrationModel::default(), 9.81).expect("calibrator");
+        // No still window yet: coverage is NaN, written as null, read back.
+        for i in 0..1000 {
+            cal.observe(
+                i as f64 * 0.01,
+                [0.1, 0.2, 9.8 + (i as f64).sin() * 0.5],
+                Some(25.0),
+            );
+        }
+        let mut c = cp(Some(999));
+        c.calibration = Some(SensorCalibration {
+            device: "axivity-1234".into(),
+            state: cal.state().clone(),
+        });
+        let path = dir.join("seg.json");
+        save(&path, &c).expect("save");
+        let back = load(&path).expect("load").expect("some");
+        let sc = back.calibration.expect("calibration");
+        assert_eq!(sc.device, "axivity-1234");
+        assert_eq!(sc.state.windows, cal.state().windows);
+        assert_eq!(sc.state.theta, cal.state().theta);
+        assert!(sc.state.coverage_g[0][0].is_nan());
+
+        let f = CalibrationFile {
+            version: CALIBRATION_FILE_VERSION,
+            device: "AX3 #42/../x".into(),
+            sensor: "s1".into(),
+            segment: "thigh".into(),
+            written_unix_s: 1.0,
+            device_time_s: Some(9.99),
+            summary: cal.summary(),
+            state: cal.state().clone(),
+        };
+        let p = calibration_path(&dir.join("calibration"), &f.device);
+        assert_eq!(
+            p.file_name().and_then(|n| n.to_str()),
+            Some("AX3__42_.._x.json")
+        );
+        assert_eq!(p.parent(), Some(dir.join("calibration").as_path()));
+        save_calibration(&p, &f).expect("save");
+        // (NaN coverage: compared as JSON, NaN != NaN.)
+        let back = load_calibration(&p).expect("load").expect("some");
+        assert_eq!(
+            serde_json::to_string(&back).expect("json"),
+            serde_json::to_string(&f).expect("json")
+        );
+        assert_eq!(
+            load_calibration(&dir.join("none.json")).expect("load"),
+            None
+        );
+        fs::write(&p, b"{\"version\": 9}").expect("write");
+        assert!(load_calibration(&p).is_err());
         fs::remove_dir_all(&dir).expect("clean");
     }
 }

@@ -598,11 +598,11 @@ pub fn sync_calibration(m: &incline_telemetry::CalibrationMetrics, files: &[(Str
             }
         }
         let seen = s.still_windows > 0;
-        for k in 0..3 {
-            for (b, bound) in ["min", "max"].iter().enumerate() {
+        for (axis, range) in AXES.iter().zip(&s.coverage_g) {
+            for (bound, v) in ["min", "max"].iter().zip(range) {
                 m.coverage_g
-                    .with_label_values(&[seg, d, AXES[k], bound])
-                    .set(if seen { s.coverage_g[k][b] } else { f64::NAN });
+                    .with_label_values(&[seg, d, axis, bound])
+                    .set(if seen { *v } else { f64::NAN });
             }
         }
         m.sphere_populated

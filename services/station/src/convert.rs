@@ -6,23 +6,14 @@
 //! copied, never recomputed) and converting back gives the same
 //! `incline_filter::Estimate`.
 //!
-//! Layout gap worked around here: `incline::Estimate/v1` has no field for the
-//! filter's own quality bits (`incline_filter::flags`), whose values end up
-//! in the CSV's `flags` column. They travel verbatim in bits
-//! [`KALMAN_FLAGS_SHIFT`].. of `Estimate::filter_flags` (bits v1 leaves
-//! undefined), beside the v1 bits derived from them.
+//! The filter's own quality bits (`incline_filter::flags`, the CSV's
+//! `flags` column) travel verbatim in `Estimate::kalman_flags`; the worker's
+//! view of them (`filter_flags`: initialising, quasi-static, reset, no
+//! update) is derived from them here. (`incline::Estimate/v1` carried them
+//! in the upper bits of `filter_flags`.)
 
 use incline_filter::flags as kf;
 use incline_layout::{filter_flags, raw_flags, Estimate, RawSample};
-
-/// First bit of `Estimate::filter_flags` that carries the filter's own
-/// `incline_filter::flags` (8 bits: 16..=23).
-pub const KALMAN_FLAGS_SHIFT: u32 = 16;
-/// Mask of the filter's own flags after shifting down.
-pub const KALMAN_FLAGS_MASK: u32 = 0xff;
-
-const _: () = assert!(filter_flags::ALL_V1 < (1 << KALMAN_FLAGS_SHIFT));
-const _: () = assert!((kf::GYRO_UNUSED << 1) - 1 <= KALMAN_FLAGS_MASK);
 
 /// The filter's input for a raw sample: device time, acceleration, and the
 /// rate of turn when the sample has one.
@@ -55,10 +46,9 @@ pub fn raw_sample(sensor_id: u32, index: u64, s: &incline_filter::Sample, flags:
     }
 }
 
-/// The v1 `filter_flags` bits derived from the filter's own flags, plus the
-/// filter's flags verbatim in the upper bits.
+/// The [`filter_flags`] bits derived from the filter's own flags.
 pub fn encode_filter_flags(kalman: u32) -> u32 {
-    let mut f = (kalman & KALMAN_FLAGS_MASK) << KALMAN_FLAGS_SHIFT;
+    let mut f = 0;
     if kalman & kf::SETTLING != 0 {
         f |= filter_flags::INITIALISING;
     }
@@ -77,16 +67,11 @@ pub fn encode_filter_flags(kalman: u32) -> u32 {
 /// Marks `e` as the first estimate after a gap the filter did not see (a
 /// cold restart of the worker, [`filter_flags::COLD_RESTART`]): the
 /// filter's own gap-before bit (the recording's `flags` column shows
-/// `incline_filter::flags::GAP_BEFORE`, 4) and the v1 bits
+/// `incline_filter::flags::GAP_BEFORE`, 4) and the bits
 /// [`filter_flags::RESET`] and [`filter_flags::COLD_RESTART`].
 pub fn mark_cold_restart(e: &mut Estimate) {
-    e.filter_flags |=
-        (kf::GAP_BEFORE << KALMAN_FLAGS_SHIFT) | filter_flags::RESET | filter_flags::COLD_RESTART;
-}
-
-/// The filter's own flags carried in `filter_flags`.
-pub fn decode_filter_flags(filter_flags: u32) -> u32 {
-    (filter_flags >> KALMAN_FLAGS_SHIFT) & KALMAN_FLAGS_MASK
+    e.kalman_flags |= kf::GAP_BEFORE;
+    e.filter_flags |= filter_flags::RESET | filter_flags::COLD_RESTART;
 }
 
 /// Copies a filter estimate into a layout estimate (the caller fills the
@@ -99,6 +84,7 @@ pub fn fill_estimate(out: &mut Estimate, e: &incline_filter::Estimate) {
     out.offset_sd_mps2 = e.offset_sd;
     out.free_acc_mps2 = e.free_acc;
     out.filter_flags = encode_filter_flags(e.flags);
+    out.kalman_flags = e.flags;
 }
 
 /// The filter estimate a layout estimate carries (exactly the values the
@@ -111,7 +97,7 @@ pub fn filter_estimate(e: &Estimate) -> incline_filter::Estimate {
         offset: e.offset_mps2,
         offset_sd: e.offset_sd_mps2,
         free_acc: e.free_acc_mps2,
-        flags: decode_filter_flags(e.filter_flags),
+        flags: e.kalman_flags,
     }
 }
 

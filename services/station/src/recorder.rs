@@ -15,7 +15,7 @@
 //! cause, the row after them carries `GAP_BEFORE`, and every count lives in
 //! the segment's cursor, so the counters continue after a restart. Rows go
 //! to the writer thread ([`crate::recording::writer`]) through a bounded
-//! queue; it acknowledges what is written on `incline/v3/recorded/<segment>`,
+//! queue; it acknowledges what is written on `incline/v4/recorded/<segment>`,
 //! which full-speed replays pace on, so a dead publisher holds them back
 //! instead of losing their rows.
 //!

@@ -17,7 +17,8 @@
 //! first checkpoint), the first estimate of a stream that had samples
 //! before it (`seq` > 0) is marked a cold restart
 //! (`filter_flags::COLD_RESTART`, and the filter's gap-before bit, so the
-//! recording shows the gap). A raw sample sent again (a restarted or
+//! recording shows the gap); at the stream's first sample (`seq` 0) it is
+//! a fresh start instead (`filter_flags::FRESH_START`). A raw sample sent again (a restarted or
 //! resumed acquisition) is dropped and counted ([`is_resend`]); the last
 //! processed `seq` is kept in the checkpoint for that.
 //!
@@ -228,7 +229,7 @@ pub struct CalibrationConfig {
 #[derive(Debug)]
 enum Filter {
     /// The inclination filter on the sensor's output.
-    Plain(Kalman),
+    Plain(Box<Kalman>),
     /// The same filter on calibrated acceleration.
     Calibrated(Box<CalibratedKalman>),
 }
@@ -603,6 +604,10 @@ impl WorkerState {
             if s.seq > 0 {
                 convert::mark_cold_restart(&mut e);
                 self.gaps += 1;
+            } else {
+                // The stream's first sample, filtered from nothing: a new
+                // recording, not a restart.
+                e.filter_flags |= filter_flags::FRESH_START;
             }
             self.cold_pending = false;
         }
@@ -754,7 +759,9 @@ fn nudge_connections(
 pub fn run(station: &Station, cfg: WorkerConfig) -> anyhow::Result<()> {
     incline_ipc::install_termination_handler();
     let mut filter = match &cfg.calibration {
-        None => Filter::Plain(Kalman::new(&cfg.params, cfg.rate_hz).map_err(config_err)?),
+        None => Filter::Plain(Box::new(
+            Kalman::new(&cfg.params, cfg.rate_hz).map_err(config_err)?,
+        )),
         Some(c) => {
             let mut p = cfg.params.clone();
             p.sample_rate_hz = Some(cfg.rate_hz);

@@ -265,9 +265,10 @@ fn worker_resumes_from_its_checkpoint() {
             sensor: "s1".into(),
             rate_hz: 100.0,
             state: offline.state().clone(),
-            // As an earlier worker wrote it: no last seq.
+            // As an earlier worker wrote it: no last seq, no calibration.
             last_seq: None,
             last_t: None,
+            calibration: None,
         },
     )
     .expect("save");
@@ -352,6 +353,10 @@ fn worker_resumes_from_its_checkpoint() {
         assert_eq!(got.len(), 101);
         assert!(got[0].has_filter_flag(filter_flags::RESUMED_FROM_CHECKPOINT));
         assert!(!got[1].has_filter_flag(filter_flags::RESUMED_FROM_CHECKPOINT));
+        // Resumed: neither a fresh start nor a cold restart.
+        assert!(got.iter().all(|e| e.filter_flags
+            & (filter_flags::FRESH_START | filter_flags::COLD_RESTART)
+            == 0));
         for (k, e) in got[..100].iter().enumerate() {
             assert_eq!(e.segment_id, 7);
             assert_eq!(e.seq, k as u64);
@@ -392,4 +397,108 @@ fn worker_resumes_from_its_checkpoint() {
     drop(kids);
     assert_no_files(&station);
     drop(guard);
+}
+
+/// A worker without a checkpoint marks the first estimate of a stream that
+/// starts at `seq` 0 a fresh start (`Estimate/v2`), and carries the filter's
+/// own flags in `kalman_flags`; started on a stream that had samples
+/// before, it marks a cold restart instead.
+#[test]
+fn a_fresh_start_and_a_cold_restart_are_told_apart() {
+    use incline_ipc::{EstimateSubscriber, EventLoop, Flow, RawPublisher, StopSignal, StreamEvent};
+    use incline_layout::{filter_flags, raw_flags, RawSample};
+
+    let sample = |i: u64| incline_filter::Sample {
+        t: i as f64 * 0.01,
+        acc: [9.7, 0.3 * (i as f64 * 0.05).sin(), 0.5],
+        gyr: None,
+    };
+    for first_seq in [0u64, 40] {
+        let station = Station::unique_for_test();
+        let guard = StationGuard(station.clone());
+        let mut kids = Children(Vec::new());
+        let deadline = Instant::now() + TIMEOUT;
+        let stop = StopSignal::new().expect("stop signal");
+        let got = {
+            let node = station.create_node("test/fresh").expect("node");
+            let estimates = EstimateSubscriber::open(&node, "seg").expect("subscriber");
+            let raw = RawPublisher::open(&node, "s1").expect("publisher");
+            let worker = kids.spawn(
+                &station,
+                "incline-worker",
+                WORKER,
+                &[
+                    "--sensor",
+                    "s1",
+                    "--segment",
+                    "seg",
+                    "--segment-id",
+                    "3",
+                    "--rate",
+                    "100",
+                    "--unrecorded",
+                ],
+            );
+            assert!(
+                incline_station::wait_for_subscribers::<RawSample>(&node, "s1", 1, TIMEOUT)
+                    .expect("wait for the worker"),
+                "the worker never subscribed"
+            );
+            for i in first_seq..first_seq + 50 {
+                let r = incline_station::convert::raw_sample(1, i, &sample(i), 0);
+                raw.publish(RawSample { seq: i, ..r }).expect("publish");
+            }
+            raw.publish(RawSample::end_of_stream(1, first_seq + 50))
+                .expect("publish end");
+            let handle = stop.handle();
+            let (cancel, wait) = std::sync::mpsc::channel::<()>();
+            let dog = std::thread::spawn(move || {
+                if wait.recv_timeout(TIMEOUT).is_err() {
+                    handle.request_stop();
+                }
+            });
+            let mut got: Vec<Estimate> = Vec::new();
+            let mut lp = EventLoop::new();
+            lp.stop_on(&stop)
+                .watch(&estimates, None, |got: &mut Vec<Estimate>, ev| {
+                    if let StreamEvent::Sample(e) = ev {
+                        got.push(*e);
+                        if e.flags & raw_flags::END_OF_STREAM != 0 {
+                            return Flow::Stop;
+                        }
+                    }
+                    Flow::Continue
+                });
+            let exit = lp.run(&mut got).expect("loop");
+            drop(lp);
+            drop(cancel);
+            let _ = dog.join();
+            assert_eq!(exit, incline_ipc::LoopExit::Stopped, "watchdog fired");
+            kids.signal(worker, libc::SIGTERM);
+            let status = kids.wait(worker, deadline);
+            assert!(status.success(), "worker: {status:?}");
+            got
+        };
+        assert_eq!(got.len(), 51, "first seq {first_seq}");
+        let fresh = |e: &Estimate| e.has_filter_flag(filter_flags::FRESH_START);
+        let cold = |e: &Estimate| e.has_filter_flag(filter_flags::COLD_RESTART);
+        if first_seq == 0 {
+            assert!(fresh(&got[0]) && !cold(&got[0]));
+        } else {
+            assert!(cold(&got[0]) && !fresh(&got[0]));
+            assert_ne!(got[0].kalman_flags & incline_filter::flags::GAP_BEFORE, 0);
+        }
+        assert!(got[1..].iter().all(|e| !fresh(e) && !cold(e)));
+        // The filter's own flags, as offline (settling at the start).
+        let mut offline = Kalman::new(&Params::default(), 100.0).expect("filter");
+        let first = offline.step(&sample(first_seq));
+        assert_eq!(
+            got[0].kalman_flags & !incline_filter::flags::GAP_BEFORE,
+            first.flags
+        );
+        assert_ne!(first.flags & incline_filter::flags::SETTLING, 0);
+        drop(kids);
+        assert_no_files(&station);
+        drop(guard);
+    }
 }

@@ -38,7 +38,14 @@ pub mod filter_flags {
     /// sets [`RESET`] and the filter's own gap-before bit on it (the
     /// recording's `flags` column shows 4).
     pub const COLD_RESTART: u32 = 1 << 7;
-    /// All bits that `incline::Estimate/v1` defines.
+    /// The first estimate of a filter that started from nothing at the
+    /// stream's beginning (no checkpoint, `seq` 0): a new recording, not a
+    /// restart. Its rival bits say otherwise: [`RESUMED_FROM_CHECKPOINT`]
+    /// (a restart that kept the state) and [`COLD_RESTART`] (one that lost
+    /// it, after samples it never saw). New in `incline::Estimate/v2`.
+    pub const FRESH_START: u32 = 1 << 8;
+    /// The bits that `incline::Estimate/v1` defined (its upper bits carried
+    /// the filter's own flags, now [`super::Estimate::kalman_flags`]).
     pub const ALL_V1: u32 = INITIALISING
         | QUASI_STATIC
         | OFFSET_CONVERGED
@@ -47,6 +54,8 @@ pub mod filter_flags {
         | NON_FINITE_REPAIRED
         | NO_UPDATE
         | COLD_RESTART;
+    /// All bits that `incline::Estimate/v2` defines.
+    pub const ALL: u32 = ALL_V1 | FRESH_START;
 }
 
 /// One output of a segment's filter (ALGORITHM.md), one per raw sample.
@@ -56,7 +65,7 @@ pub mod filter_flags {
 /// sample, so `worker_send_ns - host_recv_ns` is the latency from device
 /// bytes to estimate.
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
-#[type_name("incline::Estimate/v1")]
+#[type_name("incline::Estimate/v2")]
 #[repr(C)]
 pub struct Estimate {
     /// Station-wide body segment number (from the station file).
@@ -103,13 +112,19 @@ pub struct Estimate {
     /// [`crate::raw_flags::GAP_BEFORE`] or sequence jumps) the worker has
     /// seen since it started.
     pub gaps: u64,
-    /// [`filter_flags`] bits.
+    /// [`filter_flags`] bits: the worker's view of the filter (initialising,
+    /// resumed, restarted, ...).
     pub filter_flags: u32,
-    /// Explicit padding to the 8-byte alignment; always 0.
-    pub _pad0: u32,
+    /// The filter's own quality bits (`incline_filter::flags`: non-finite,
+    /// saturated, gap before, time not increasing, settling, offset
+    /// updated, quasi-static, gyro unused), exactly as `incline estimate`
+    /// writes them in its `flags` column. In `v1` they travelled in the
+    /// upper bits of `filter_flags`, and this field was padding.
+    pub kalman_flags: u32,
 }
 
-/// Size of [`Estimate`] in bytes; part of the `v1` contract.
+/// Size of [`Estimate`] in bytes (the same in `v1` and `v2`: `v2` gave the
+/// padding a meaning).
 pub const ESTIMATE_SIZE: usize = 216;
 
 const _: () = assert!(size_of::<Estimate>() == ESTIMATE_SIZE);
@@ -130,7 +145,7 @@ const _: () = assert!(offset_of!(Estimate, offset_health_mg) == 184);
 const _: () = assert!(offset_of!(Estimate, quasi_static_fraction) == 192);
 const _: () = assert!(offset_of!(Estimate, gaps) == 200);
 const _: () = assert!(offset_of!(Estimate, filter_flags) == 208);
-const _: () = assert!(offset_of!(Estimate, _pad0) == 212);
+const _: () = assert!(offset_of!(Estimate, kalman_flags) == 212);
 
 impl Estimate {
     /// True when every bit in `mask` is set in [`Estimate::filter_flags`].
@@ -152,7 +167,7 @@ mod tests {
         // method is unsafe only for implementors.
         #[allow(unsafe_code)]
         let name = unsafe { <Estimate as ZeroCopySend>::type_name() };
-        assert_eq!(name, "incline::Estimate/v1");
+        assert_eq!(name, "incline::Estimate/v2");
     }
 
     #[test]
@@ -166,6 +181,7 @@ mod tests {
             filter_flags::NON_FINITE_REPAIRED,
             filter_flags::NO_UPDATE,
             filter_flags::COLD_RESTART,
+            filter_flags::FRESH_START,
         ];
         let mut seen = 0u32;
         for f in all {
@@ -173,13 +189,14 @@ mod tests {
             assert_eq!(seen & f, 0);
             seen |= f;
         }
-        assert_eq!(seen, filter_flags::ALL_V1);
+        assert_eq!(seen, filter_flags::ALL);
+        assert_eq!(filter_flags::ALL_V1 & filter_flags::FRESH_START, 0);
     }
 
     #[test]
     fn default_is_all_zero() {
         let e = Estimate::default();
-        assert_eq!(e._pad0, 0);
+        assert_eq!(e.kalman_flags, 0);
         assert!(!e.has_filter_flag(filter_flags::INITIALISING));
     }
 }

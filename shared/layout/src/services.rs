@@ -16,8 +16,8 @@
 //! * Inside a station, service names are
 //!   `incline/v<SERVICE_VERSION>/<stream>/<key>` for the data (publish-
 //!   subscribe) service and the same name plus `/event` for its event
-//!   service: `incline/v3/raw/thigh-left`, `incline/v3/raw/thigh-left/event`,
-//!   `incline/v3/estimate/thigh`, `incline/v3/estimate/thigh/event`.
+//!   service: `incline/v4/raw/thigh-left`, `incline/v4/raw/thigh-left/event`,
+//!   `incline/v4/estimate/thigh`, `incline/v4/estimate/thigh/event`.
 //! * A change of any payload layout changes its `type_name` (`/v2`); a change
 //!   of any limit here bumps [`SERVICE_VERSION`], so old and new processes
 //!   never open each other's services with mismatched limits.
@@ -33,8 +33,9 @@ use crate::resume::RESUME_SIZE;
 pub const NAMESPACE: &str = "incline";
 
 /// Version of the service definitions (names and limits) in this module.
-/// Bump it whenever a limit below changes.
-pub const SERVICE_VERSION: u32 = 3;
+/// Bump it whenever a limit below changes, or a payload's version (4:
+/// `incline::Estimate/v2`).
+pub const SERVICE_VERSION: u32 = 4;
 
 /// Suffix of the event service name that belongs to a data service.
 pub const EVENT_SUFFIX: &str = "/event";
@@ -195,7 +196,7 @@ pub struct ServiceSpec {
     pub event: EventLimits,
 }
 
-/// Raw samples: `incline/v3/raw/<sensor>`, payload slices of
+/// Raw samples: `incline/v4/raw/<sensor>`, payload slices of
 /// [`crate::RawSample`].
 ///
 /// 4096 batches of subscriber buffer: a live device's samples travel one per
@@ -230,13 +231,13 @@ pub const RAW: ServiceSpec = ServiceSpec {
     },
 };
 
-/// Estimates: `incline/v3/estimate/<segment>`, payload slices of
+/// Estimates: `incline/v4/estimate/<segment>`, payload slices of
 /// [`crate::Estimate`]. 2048 batches of buffer (with backpressure, the
 /// buffer only sets how far a worker may run ahead of a slow subscriber)
 /// and a history of 1024; about 35 MB of shared memory per segment.
 pub const ESTIMATE: ServiceSpec = ServiceSpec {
     stream: Stream::Estimate,
-    type_name: "incline::Estimate/v1",
+    type_name: "incline::Estimate/v2",
     payload_size: ESTIMATE_SIZE,
     data: PubSubLimits {
         // Twice the history: a subscriber that connects gets the history
@@ -276,7 +277,7 @@ pub const ESTIMATE: ServiceSpec = ServiceSpec {
 /// ([`ESTIMATE`]'s history).
 pub const ESTIMATE_HISTORY: usize = 1024;
 
-/// Recording progress: `incline/v3/recorded/<segment>`, payload
+/// Recording progress: `incline/v4/recorded/<segment>`, payload
 /// [`crate::Recorded`], published by the publisher after every write. Only
 /// the newest matters: a small buffer that overflows (an acquisition that
 /// stops reading never holds the publisher back) and a history of one, so
@@ -305,7 +306,7 @@ pub const RECORDED: ServiceSpec = ServiceSpec {
     },
 };
 
-/// Resume requests: `incline/v3/resume/<segment>`, payload
+/// Resume requests: `incline/v4/resume/<segment>`, payload
 /// [`crate::Resume`], published once by each worker at its start. A
 /// history of one, so an acquisition that subscribes after the request
 /// still gets it; a small buffer that overflows (requests are rare and
@@ -503,7 +504,7 @@ pub struct ServiceNames {
 }
 
 /// The names of the data and event services of `stream` for `key`, e.g.
-/// `incline/v3/raw/thigh-left` and `incline/v3/raw/thigh-left/event`.
+/// `incline/v4/raw/thigh-left` and `incline/v4/raw/thigh-left/event`.
 pub fn service_names(stream: Stream, key: &str) -> Result<ServiceNames, NameError> {
     validate_key(stream, key)?;
     let data = format!(
@@ -589,10 +590,10 @@ mod tests {
     #[test]
     fn service_names_follow_the_scheme() {
         let n = service_names(Stream::Raw, "thigh-left").expect("valid key");
-        assert_eq!(n.data, "incline/v3/raw/thigh-left");
-        assert_eq!(n.event, "incline/v3/raw/thigh-left/event");
+        assert_eq!(n.data, "incline/v4/raw/thigh-left");
+        assert_eq!(n.event, "incline/v4/raw/thigh-left/event");
         let n = service_names(Stream::Estimate, "Trunk_1").expect("valid key");
-        assert_eq!(n.data, "incline/v3/estimate/Trunk_1");
+        assert_eq!(n.data, "incline/v4/estimate/Trunk_1");
         assert_eq!(
             parse_data_service_name(&n.data),
             Some((Stream::Estimate, "Trunk_1"))

@@ -353,17 +353,19 @@ fn main() -> ExitCode {
         } => station::commands::replay(
             &files,
             &segment,
-            &speed,
             &out,
-            metrics,
-            incline_station::recording::RecordingOptions {
-                rotation: rotate,
-                compression,
-                zstd_level: 1,
-                ..Default::default()
+            station::commands::ReplayOptions {
+                speed,
+                metrics,
+                recording: incline_station::recording::RecordingOptions {
+                    rotation: rotate,
+                    compression,
+                    zstd_level: 1,
+                    ..Default::default()
+                },
+                fresh,
+                calibrate: calibrate.then_some(calibration),
             },
-            fresh,
-            calibrate.then_some(calibration),
         ),
         Command::Demo {
             seconds,

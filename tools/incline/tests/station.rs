@@ -918,8 +918,7 @@ fn a_calibrating_worker_killed_mid_run_records_the_offline_calibrated_estimates(
     assert!(scraped_after < before / 3.0, "{m}");
     // Within 2 sd of the truth (+2 %), whether or not observed yet.
     let p = |name: &str| {
-        let l =
-            format!("{{axis=\"x\",device=\"thigh-unit\",parameter=\"gain\",segment=\"thigh\"}}");
+        let l = "{axis=\"x\",device=\"thigh-unit\",parameter=\"gain\",segment=\"thigh\"}";
         metric(&m, &format!("{name}{l}"))
     };
     let (gain_x, sd) = (

@@ -1,7 +1,7 @@
 //! The recorder's writer thread: formats, compresses and writes every
 //! segment's rows, rotates and retires files, keeps each segment's cursor,
 //! and tells acquisition how far the recording has got
-//! (`incline/v3/recorded/<segment>`).
+//! (`incline/v4/recorded/<segment>`).
 //!
 //! Why a thread of its own behind a bounded queue: the publisher's event
 //! loop must keep draining the estimate streams and answering /metrics

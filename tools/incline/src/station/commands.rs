@@ -166,17 +166,31 @@ pub fn run_station(path: &Path, fresh: bool) -> Result<()> {
     Ok(())
 }
 
+/// How `incline replay` runs (its flags beside the files and segments).
+pub struct ReplayOptions {
+    /// `max` or a factor of real time.
+    pub speed: String,
+    /// Also serve /metrics here.
+    pub metrics: Option<std::net::SocketAddr>,
+    /// How the recordings are kept.
+    pub recording: incline_station::recording::RecordingOptions,
+    /// Every file from its first sample.
+    pub fresh: bool,
+    /// Calibrate online in every worker, with these settings (`Some(None)`:
+    /// the defaults).
+    pub calibrate: Option<Option<PathBuf>>,
+}
+
 /// `incline replay FILE... --segment NAME,... --speed S --out DIR`.
-pub fn replay(
-    files: &[PathBuf],
-    segments: &[String],
-    speed: &str,
-    out: &Path,
-    metrics: Option<std::net::SocketAddr>,
-    recording: incline_station::recording::RecordingOptions,
-    fresh: bool,
-    calibrate: Option<Option<PathBuf>>,
-) -> Result<()> {
+pub fn replay(files: &[PathBuf], segments: &[String], out: &Path, o: ReplayOptions) -> Result<()> {
+    let ReplayOptions {
+        speed,
+        metrics,
+        recording,
+        fresh,
+        calibrate,
+    } = o;
+    let speed = speed.as_str();
     if let Some(Some(p)) = &calibrate {
         incline_station::worker::load_calibration_model(Some(p))?;
     }
