@@ -19,7 +19,7 @@
 //! - [`shimmer`]: Shimmer3 LogAndStream over Bluetooth serial.
 //! - [`hid_sensor`]: HID Sensor Accelerometer 3D, decoded from its report
 //!   descriptor.
-//! - [`line`]: a configurable text line protocol for DIY wearables.
+//! - [`line`](mod@line): a configurable text line protocol for DIY wearables.
 //! - [`rawrec`]: the raw recording format (transport bytes with host times,
 //!   in checksummed blocks).
 #![warn(missing_docs)]
