@@ -18,7 +18,7 @@
 //! - [`xbus`]: Xsens MTi, Xbus over serial (MTData2).
 //! - [`shimmer`]: Shimmer3 LogAndStream over Bluetooth serial.
 //! - [`hid_sensor`]: HID Sensor Accelerometer 3D, decoded from its report
-//!   descriptor.
+//!   descriptor ([`hid_descriptor`]: the general report-descriptor parser).
 //! - [`line`](mod@line): a configurable text line protocol for DIY wearables.
 //! - [`rawrec`]: the raw recording format (transport bytes with host times,
 //!   in checksummed blocks).
@@ -27,6 +27,7 @@
 pub mod csv;
 pub mod cwa;
 pub mod estimate_csv;
+pub mod hid_descriptor;
 pub mod hid_sensor;
 pub mod line;
 pub mod protocols;
