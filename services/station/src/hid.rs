@@ -62,20 +62,52 @@ impl std::str::FromStr for HidSelector {
     }
 }
 
+/// Why a HID device could not be listed, opened, read or written. hidapi's
+/// own errors are kept as their source.
+#[derive(Debug, thiserror::Error)]
+pub enum HidLinkError {
+    /// hidapi could not start, or not list the devices.
+    #[error("hidapi: {0}")]
+    Api(#[source] hidapi::HidError),
+    /// The device is not there (yet), or cannot be opened (permissions).
+    #[error("opening {selector}: {source}")]
+    Open {
+        /// The device asked for.
+        selector: String,
+        /// hidapi's reason.
+        source: hidapi::HidError,
+    },
+    /// Its report descriptor could not be read.
+    #[error("reading the report descriptor: {0}")]
+    Descriptor(#[source] hidapi::HidError),
+    /// An input report could not be read (the device went away).
+    #[error("reading an input report: {0}")]
+    Read(#[source] hidapi::HidError),
+    /// A Feature report could not be sent.
+    #[error("sending a feature report: {0}")]
+    Feature(#[source] hidapi::HidError),
+    /// The emulated device is unplugged ([`FakeHidBackend`]).
+    #[error("no such device (unplugged)")]
+    Unplugged,
+    /// The emulated device was unplugged while open.
+    #[error("device disconnected")]
+    Disconnected,
+}
+
 /// An open HID device.
 pub trait HidDevice {
     /// The device's report descriptor.
-    fn report_descriptor(&self) -> Result<Vec<u8>, String>;
+    fn report_descriptor(&self) -> Result<Vec<u8>, HidLinkError>;
     /// Waits up to `timeout` for one input report; `Ok(0)` on timeout.
-    fn read_timeout(&mut self, buf: &mut [u8], timeout: Duration) -> Result<usize, String>;
+    fn read_timeout(&mut self, buf: &mut [u8], timeout: Duration) -> Result<usize, HidLinkError>;
     /// Sends a Feature report (first byte: the report id).
-    fn send_feature_report(&mut self, data: &[u8]) -> Result<(), String>;
+    fn send_feature_report(&mut self, data: &[u8]) -> Result<(), HidLinkError>;
 }
 
 /// Where HID devices come from.
 pub trait HidBackend {
     /// Opens the device `sel` names; an error means "not there (yet)".
-    fn open(&mut self, sel: &HidSelector) -> Result<Box<dyn HidDevice>, String>;
+    fn open(&mut self, sel: &HidSelector) -> Result<Box<dyn HidDevice>, HidLinkError>;
 }
 
 /// hidapi (Linux native backend): the real devices.
@@ -99,42 +131,47 @@ impl Default for HidApiBackend {
 struct HidApiDevice(hidapi::HidDevice);
 
 impl HidDevice for HidApiDevice {
-    fn report_descriptor(&self) -> Result<Vec<u8>, String> {
+    fn report_descriptor(&self) -> Result<Vec<u8>, HidLinkError> {
         let mut buf = vec![0u8; hidapi::MAX_REPORT_DESCRIPTOR_SIZE];
         let n = self
             .0
             .get_report_descriptor(&mut buf)
-            .map_err(|e| e.to_string())?;
+            .map_err(HidLinkError::Descriptor)?;
         buf.truncate(n);
         Ok(buf)
     }
 
-    fn read_timeout(&mut self, buf: &mut [u8], timeout: Duration) -> Result<usize, String> {
+    fn read_timeout(&mut self, buf: &mut [u8], timeout: Duration) -> Result<usize, HidLinkError> {
         let ms = i32::try_from(timeout.as_millis()).unwrap_or(i32::MAX);
-        self.0.read_timeout(buf, ms).map_err(|e| e.to_string())
+        self.0.read_timeout(buf, ms).map_err(HidLinkError::Read)
     }
 
-    fn send_feature_report(&mut self, data: &[u8]) -> Result<(), String> {
-        self.0.send_feature_report(data).map_err(|e| e.to_string())
+    fn send_feature_report(&mut self, data: &[u8]) -> Result<(), HidLinkError> {
+        self.0
+            .send_feature_report(data)
+            .map_err(HidLinkError::Feature)
     }
 }
 
 impl HidBackend for HidApiBackend {
-    fn open(&mut self, sel: &HidSelector) -> Result<Box<dyn HidDevice>, String> {
+    fn open(&mut self, sel: &HidSelector) -> Result<Box<dyn HidDevice>, HidLinkError> {
         let api = match &mut self.api {
             Some(api) => {
-                api.refresh_devices().map_err(|e| e.to_string())?;
+                api.refresh_devices().map_err(HidLinkError::Api)?;
                 api
             }
             None => self
                 .api
-                .insert(hidapi::HidApi::new().map_err(|e| format!("hidapi: {e}"))?),
+                .insert(hidapi::HidApi::new().map_err(HidLinkError::Api)?),
         };
         let dev = match &sel.serial {
             Some(sn) => api.open_serial(sel.vendor_id, sel.product_id, sn),
             None => api.open(sel.vendor_id, sel.product_id),
         }
-        .map_err(|e| e.to_string())?;
+        .map_err(|source| HidLinkError::Open {
+            selector: sel.to_string(),
+            source,
+        })?;
         Ok(Box::new(HidApiDevice(dev)))
     }
 }
@@ -158,8 +195,8 @@ pub struct HidInfo {
 
 /// HID devices that may be accelerometers (HID Sensor usage page 0x20, or
 /// an unknown page: the report descriptor decides), for `incline devices`.
-pub fn list_hid_sensors() -> Result<Vec<HidInfo>, String> {
-    let api = hidapi::HidApi::new().map_err(|e| format!("hidapi: {e}"))?;
+pub fn list_hid_sensors() -> Result<Vec<HidInfo>, HidLinkError> {
+    let api = hidapi::HidApi::new().map_err(HidLinkError::Api)?;
     Ok(api
         .device_list()
         .filter(|d| d.usage_page() == 0x20 || d.usage_page() == 0)
@@ -224,9 +261,9 @@ struct FakeHidDevice {
 }
 
 impl HidBackend for FakeHidBackend {
-    fn open(&mut self, _sel: &HidSelector) -> Result<Box<dyn HidDevice>, String> {
+    fn open(&mut self, _sel: &HidSelector) -> Result<Box<dyn HidDevice>, HidLinkError> {
         if !Self::plugged_at(&self.unplugs, self.born, Instant::now()) {
-            return Err("no such device (unplugged)".into());
+            return Err(HidLinkError::Unplugged);
         }
         let model = HidSensorDevice::new(self.rate_hz);
         let descriptor = model.descriptor().to_vec();
@@ -245,14 +282,14 @@ impl HidBackend for FakeHidBackend {
 }
 
 impl HidDevice for FakeHidDevice {
-    fn report_descriptor(&self) -> Result<Vec<u8>, String> {
+    fn report_descriptor(&self) -> Result<Vec<u8>, HidLinkError> {
         Ok(self.descriptor.clone())
     }
 
-    fn read_timeout(&mut self, buf: &mut [u8], timeout: Duration) -> Result<usize, String> {
+    fn read_timeout(&mut self, buf: &mut [u8], timeout: Duration) -> Result<usize, HidLinkError> {
         let now = Instant::now();
         if !FakeHidBackend::plugged_at(&self.unplugs, self.born, now) {
-            return Err("device disconnected".into());
+            return Err(HidLinkError::Disconnected);
         }
         if self.next > now {
             let wait = self.next - now;
@@ -273,7 +310,7 @@ impl HidDevice for FakeHidDevice {
         Ok(n)
     }
 
-    fn send_feature_report(&mut self, data: &[u8]) -> Result<(), String> {
+    fn send_feature_report(&mut self, data: &[u8]) -> Result<(), HidLinkError> {
         let mut reply = Vec::new();
         self.model.on_host_bytes(data, &mut reply);
         Ok(())
@@ -314,13 +351,8 @@ impl Link for HidLink {
     }
 
     fn open(&mut self) -> anyhow::Result<()> {
-        let mut dev = self
-            .backend
-            .open(&self.selector)
-            .map_err(|e| anyhow::anyhow!(e))?;
-        let descriptor = dev
-            .report_descriptor()
-            .map_err(|e| anyhow::anyhow!("reading the report descriptor: {e}"))?;
+        let mut dev = self.backend.open(&self.selector)?;
+        let descriptor = dev.report_descriptor()?;
         if let Ok(layout) = AccelLayout::from_descriptor(&descriptor) {
             if let Some(report) = layout.feature_report(&self.settings, None) {
                 if let Err(e) = dev.send_feature_report(&report) {
@@ -348,7 +380,7 @@ impl Link for HidLink {
         match dev.read_timeout(buf, crate::serial::POLL_PERIOD) {
             Ok(0) => ReadOutcome::Idle,
             Ok(n) => ReadOutcome::Data(n),
-            Err(e) => ReadOutcome::Closed(e),
+            Err(e) => ReadOutcome::Closed(e.to_string()),
         }
     }
 

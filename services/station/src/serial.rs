@@ -47,39 +47,70 @@ impl SerialSettings {
     }
 
     /// The framing as `serialport` values; an error names the bad setting.
-    pub fn framing(&self) -> Result<(DataBits, Parity, StopBits, FlowControl), String> {
+    pub fn framing(&self) -> Result<(DataBits, Parity, StopBits, FlowControl), FramingError> {
         let data_bits = match self.data_bits {
             5 => DataBits::Five,
             6 => DataBits::Six,
             7 => DataBits::Seven,
             8 => DataBits::Eight,
-            n => return Err(format!("data_bits = {n}: use 5, 6, 7 or 8")),
+            n => return Err(FramingError::DataBits(n)),
         };
         let parity = match self.parity.to_ascii_lowercase().as_str() {
             "none" => Parity::None,
             "odd" => Parity::Odd,
             "even" => Parity::Even,
-            p => return Err(format!("parity = {p:?}: use \"none\", \"odd\" or \"even\"")),
+            _ => return Err(FramingError::Parity(self.parity.clone())),
         };
         let stop_bits = match self.stop_bits {
             1 => StopBits::One,
             2 => StopBits::Two,
-            n => return Err(format!("stop_bits = {n}: use 1 or 2")),
+            n => return Err(FramingError::StopBits(n)),
         };
         let flow = match self.flow_control.to_ascii_lowercase().as_str() {
             "none" => FlowControl::None,
             "software" => FlowControl::Software,
             "hardware" => FlowControl::Hardware,
-            f => {
-                return Err(format!(
-                    "flow_control = {f:?}: use \"none\", \"software\" or \"hardware\""
-                ))
-            }
+            _ => return Err(FramingError::FlowControl(self.flow_control.clone())),
         };
         if self.baud == 0 {
-            return Err("baud = 0: give the device's baud rate (e.g. 115200)".into());
+            return Err(FramingError::Baud);
         }
         Ok((data_bits, parity, stop_bits, flow))
+    }
+}
+
+/// Serial framing that cannot work: the setting (its key in the station
+/// file, [`FramingError::key`]) and what to give instead.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum FramingError {
+    /// Not 5 to 8 data bits.
+    #[error("data_bits = {0}: use 5, 6, 7 or 8")]
+    DataBits(u8),
+    /// An unknown parity.
+    #[error("parity = {0:?}: use \"none\", \"odd\" or \"even\"")]
+    Parity(String),
+    /// Not 1 or 2 stop bits.
+    #[error("stop_bits = {0}: use 1 or 2")]
+    StopBits(u8),
+    /// An unknown flow control.
+    #[error("flow_control = {0:?}: use \"none\", \"software\" or \"hardware\"")]
+    FlowControl(String),
+    /// A baud rate of 0.
+    #[error("baud = 0: give the device's baud rate (e.g. 115200)")]
+    Baud,
+}
+
+impl FramingError {
+    /// The setting's key (`data_bits`, `parity`, `stop_bits`,
+    /// `flow_control`, `baud`).
+    pub fn key(&self) -> &'static str {
+        match self {
+            FramingError::DataBits(_) => "data_bits",
+            FramingError::Parity(_) => "parity",
+            FramingError::StopBits(_) => "stop_bits",
+            FramingError::FlowControl(_) => "flow_control",
+            FramingError::Baud => "baud",
+        }
     }
 }
 
@@ -112,8 +143,7 @@ impl Link for SerialLink {
     }
 
     fn open(&mut self) -> anyhow::Result<()> {
-        let (data_bits, parity, stop_bits, flow) =
-            self.settings.framing().map_err(|e| anyhow::anyhow!(e))?;
+        let (data_bits, parity, stop_bits, flow) = self.settings.framing()?;
         let path = self.settings.port.to_string_lossy().into_owned();
         let mut port = serialport::new(path, self.settings.baud)
             .data_bits(data_bits)
@@ -224,4 +254,58 @@ fn by_id_links() -> Vec<(String, String)> {
             Some((link.display().to_string(), target.display().to_string()))
         })
         .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn bad_framing_names_its_key() {
+        let good = SerialSettings::new("/dev/ttyUSB0".into(), 115_200);
+        assert!(good.framing().is_ok());
+        let cases = [
+            (
+                SerialSettings {
+                    data_bits: 9,
+                    ..good.clone()
+                },
+                "data_bits",
+            ),
+            (
+                SerialSettings {
+                    parity: "mark".into(),
+                    ..good.clone()
+                },
+                "parity",
+            ),
+            (
+                SerialSettings {
+                    stop_bits: 3,
+                    ..good.clone()
+                },
+                "stop_bits",
+            ),
+            (
+                SerialSettings {
+                    flow_control: "rts".into(),
+                    ..good.clone()
+                },
+                "flow_control",
+            ),
+            (
+                SerialSettings {
+                    baud: 0,
+                    ..good.clone()
+                },
+                "baud",
+            ),
+        ];
+        for (s, key) in cases {
+            let e = s.framing().err().map(|e| (e.key(), e.to_string()));
+            let (k, text) = e.unwrap_or_default();
+            assert_eq!(k, key);
+            assert!(text.starts_with(&format!("{key} = ")), "{text}");
+        }
+    }
 }

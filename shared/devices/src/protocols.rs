@@ -94,6 +94,24 @@ pub enum ProtocolSettings {
     Line(LineSettings),
 }
 
+/// Why a protocol's settings cannot make a decoder or a device.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum ProtocolError {
+    /// Xbus settings that cannot work.
+    #[error(transparent)]
+    Xbus(#[from] crate::xbus::XbusSettingsError),
+    /// Shimmer settings that cannot work.
+    #[error(transparent)]
+    Shimmer(#[from] crate::shimmer::ShimmerSettingsError),
+    /// Line protocol settings that cannot work.
+    #[error(transparent)]
+    Line(#[from] crate::line::LineSettingsError),
+    /// The HID decoder is made from the device's report descriptor, and
+    /// there is none.
+    #[error("hid-sensor needs the device's report descriptor")]
+    NoHidDescriptor,
+}
+
 impl ProtocolSettings {
     /// Which protocol.
     pub fn kind(&self) -> ProtocolKind {
@@ -122,44 +140,40 @@ impl ProtocolSettings {
     }
 
     /// Settings that cannot work, said in words naming the key.
-    pub fn validate(&self) -> Result<(), String> {
+    pub fn validate(&self) -> Result<(), ProtocolError> {
         match self {
-            ProtocolSettings::Xbus(s) => s.validate(),
-            ProtocolSettings::Shimmer(s) => ShimmerDecoder::new(s.clone())
-                .map(|_| ())
-                .map_err(|e| e.to_string()),
+            ProtocolSettings::Xbus(s) => Ok(s.validate()?),
+            ProtocolSettings::Shimmer(s) => Ok(ShimmerDecoder::new(s.clone()).map(|_| ())?),
             ProtocolSettings::HidSensor(_) => Ok(()),
-            ProtocolSettings::Line(s) => s.validate().map_err(|e| e.to_string()),
+            ProtocolSettings::Line(s) => Ok(s.validate()?),
         }
     }
 
     /// The host side of the protocol, as acquisition runs it: with the
     /// configuration exchange where the settings ask for it. HID needs the
     /// device's report descriptor.
-    pub fn host(&self, hid_descriptor: Option<&[u8]>) -> Result<Box<dyn Protocol>, String> {
+    pub fn host(&self, hid_descriptor: Option<&[u8]>) -> Result<Box<dyn Protocol>, ProtocolError> {
         Ok(match self {
             ProtocolSettings::Xbus(s) => {
                 s.validate()?;
                 Box::new(XbusDecoder::new(s.clone()))
             }
-            ProtocolSettings::Shimmer(s) => {
-                Box::new(ShimmerDecoder::new(s.clone()).map_err(|e| e.to_string())?)
-            }
+            ProtocolSettings::Shimmer(s) => Box::new(ShimmerDecoder::new(s.clone())?),
             ProtocolSettings::HidSensor(s) => {
-                let d = hid_descriptor
-                    .ok_or_else(|| "hid-sensor needs the device's report descriptor".to_string())?;
+                let d = hid_descriptor.ok_or(ProtocolError::NoHidDescriptor)?;
                 Box::new(HidSensorDecoder::new(d, s.clone()))
             }
-            ProtocolSettings::Line(s) => {
-                Box::new(LineDecoder::new(s.clone()).map_err(|e| e.to_string())?)
-            }
+            ProtocolSettings::Line(s) => Box::new(LineDecoder::new(s.clone())?),
         })
     }
 
     /// The host side for a recorded byte stream: nothing is sent, what
     /// arrives is decoded (Xbus passive; Shimmer learns its layout from the
     /// inquiry response in the stream, or from `channels`/`rate_hz`).
-    pub fn passive(&self, hid_descriptor: Option<&[u8]>) -> Result<Box<dyn Protocol>, String> {
+    pub fn passive(
+        &self,
+        hid_descriptor: Option<&[u8]>,
+    ) -> Result<Box<dyn Protocol>, ProtocolError> {
         match self {
             ProtocolSettings::Xbus(s) => {
                 let mut s = s.clone();
@@ -179,7 +193,7 @@ impl ProtocolSettings {
     /// at `rate_hz` where the protocol lets the device choose (Xbus and
     /// Shimmer devices are configured by the host or keep their own
     /// defaults).
-    pub fn device(&self, rate_hz: f64) -> Result<Box<dyn DeviceModel>, String> {
+    pub fn device(&self, rate_hz: f64) -> Result<Box<dyn DeviceModel>, ProtocolError> {
         Ok(match self {
             ProtocolSettings::Xbus(_) => Box::new(XbusDevice::new()),
             ProtocolSettings::Shimmer(_) => Box::new(ShimmerDevice::new(ShimmerDeviceConfig {
@@ -192,7 +206,7 @@ impl ProtocolSettings {
                 if s.rate_hz.is_none() {
                     s.rate_hz = Some(rate_hz);
                 }
-                Box::new(LineDevice::new(s).map_err(|e| e.to_string())?)
+                Box::new(LineDevice::new(s)?)
             }
         })
     }

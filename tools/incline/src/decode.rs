@@ -132,7 +132,7 @@ impl Decoder {
             // The same as `ProtocolSettings::passive`, kept concrete for
             // `finish`.
             ProtocolSettings::Xbus(s) => {
-                s.validate().map_err(anyhow::Error::msg)?;
+                s.validate()?;
                 Decoder::Xbus(Box::new(XbusDecoder::new(XbusSettings {
                     configure: false,
                     ..s.clone()

@@ -45,13 +45,10 @@ impl XbusSettings {
         }
     }
 
-    /// Checks the values; the message names the bad key.
-    pub fn validate(&self) -> Result<(), String> {
+    /// Checks the values; the error names the bad key.
+    pub fn validate(&self) -> Result<(), XbusSettingsError> {
         if self.rate_hz == 0 || self.rate_hz > 2000 {
-            return Err(format!(
-                "xbus rate_hz = {} is outside 1..=2000 (MTi devices support divisors of 400 or 2000 Hz, e.g. 100)",
-                self.rate_hz
-            ));
+            return Err(XbusSettingsError::RateHz(self.rate_hz));
         }
         Ok(())
     }
@@ -87,6 +84,16 @@ impl XbusSettings {
         }
         items
     }
+}
+
+/// Xbus settings that cannot work.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum XbusSettingsError {
+    /// `rate_hz` out of range.
+    #[error(
+        "xbus rate_hz = {0} is outside 1..=2000 (MTi devices support divisors of 400 or 2000 Hz, e.g. 100)"
+    )]
+    RateHz(u16),
 }
 
 /// Resends of an unanswered command before giving up.

@@ -778,10 +778,8 @@ fn resolve_live(
             stop_bits: s.stop_bits.unwrap_or(1),
             flow_control: s.flow_control.clone().unwrap_or_else(|| "none".into()),
         };
-        ss.framing().map_err(|e| match e.split_once(" = ") {
-            Some((key, rest)) => anyhow!("`sensor[{i}].{key}` = {rest}"),
-            None => anyhow!("`sensor[{i}]`: {e}"),
-        })?;
+        ss.framing()
+            .map_err(|e| anyhow!("`sensor[{i}].{}`: {e}", e.key()))?;
         for (k, v) in [
             ("--serial", port.display().to_string()),
             ("--baud", ss.baud.to_string()),
