@@ -332,97 +332,63 @@ impl SessionHeader {
 
     /// The header as one line of JSON (the payload of a `Session` block).
     pub fn to_json(&self) -> String {
-        let mut s = String::with_capacity(256);
-        s.push('{');
-        push_key(&mut s, "format", true);
-        push_json_str(&mut s, FORMAT_NAME);
-        push_key(&mut s, "format_version", false);
-        s.push_str(&self.format_version.to_string());
-        for (k, v) in [
-            ("protocol", &self.protocol),
-            ("sensor", &self.sensor),
-            ("source", &self.source),
-            ("settings_toml", &self.settings_toml),
-        ] {
-            push_key(&mut s, k, false);
-            push_json_str(&mut s, v);
-        }
-        push_key(&mut s, "hid_descriptor_hex", false);
-        match &self.hid_descriptor {
-            Some(d) => push_json_str(&mut s, &to_hex(d)),
-            None => s.push_str("null"),
-        }
-        push_key(&mut s, "software", false);
-        push_json_str(&mut s, &self.software);
-        if let Some(c) = &self.continues {
-            // Shortest round-trip form: read back to the same bits.
-            push_key(&mut s, "continues_t", false);
-            s.push_str(&format!("{:?}", c.last_t));
-            push_key(&mut s, "continues_host_ns", false);
-            s.push_str(&c.last_host_ns.to_string());
-        }
-        s.push('}');
-        s
+        let wire = HeaderJson {
+            format: FORMAT_NAME.to_string(),
+            format_version: self.format_version,
+            protocol: Some(self.protocol.clone()),
+            sensor: Some(self.sensor.clone()),
+            source: Some(self.source.clone()),
+            settings_toml: Some(self.settings_toml.clone()),
+            hid_descriptor_hex: self.hid_descriptor.as_deref().map(hex::encode),
+            software: Some(self.software.clone()),
+            continues_t: self.continues.map(|c| c.last_t),
+            continues_host_ns: self.continues.map(|c| c.last_host_ns),
+        };
+        // Strings, numbers and options only: serialising cannot fail.
+        serde_json::to_string(&wire).unwrap_or_default()
     }
 
     /// Reads a header from a `Session` block's payload. Unknown keys are
     /// ignored; `format` must be [`FORMAT_NAME`] and `protocol` present.
     pub fn from_json(payload: &[u8]) -> Result<Self, HeaderError> {
-        use serde_json::Value;
         let text = std::str::from_utf8(payload).map_err(|_| HeaderError::new("not UTF-8"))?;
-        let value: Value =
+        let value: serde_json::Value =
             serde_json::from_str(text).map_err(|e| HeaderError::new(format!("JSON: {e}")))?;
         if too_deep(&value, 0) {
             return Err(HeaderError::new("JSON: nesting too deep"));
         }
-        let Value::Object(fields) = value else {
+        if !value.is_object() {
             return Err(HeaderError::new("not a JSON object"));
-        };
-        let get = |k: &str| fields.get(k);
-        let text_of = |k: &'static str| -> Result<String, HeaderError> {
-            match get(k) {
-                None | Some(Value::Null) => Ok(String::new()),
-                Some(Value::String(s)) => Ok(s.clone()),
-                Some(_) => Err(HeaderError::new(format!("`{k}` is not a string"))),
-            }
-        };
-        match get("format") {
-            Some(Value::String(f)) if f == FORMAT_NAME => {}
-            _ => {
-                return Err(HeaderError::new(format!(
-                    "`format` is not \"{FORMAT_NAME}\""
-                )))
-            }
         }
-        let format_version = match get("format_version").and_then(Value::as_f64) {
-            Some(v) if (0.0..=f64::from(u32::MAX)).contains(&v) && v.fract() == 0.0 => v as u32,
-            _ => return Err(HeaderError::new("`format_version` is not a whole number")),
-        };
-        let protocol = text_of("protocol")?;
+        let w: HeaderJson =
+            serde_json::from_value(value).map_err(|e| HeaderError::new(e.to_string()))?;
+        if w.format != FORMAT_NAME {
+            return Err(HeaderError::new(format!(
+                "`format` is not \"{FORMAT_NAME}\""
+            )));
+        }
+        let protocol = w.protocol.unwrap_or_default();
         if protocol.is_empty() {
             return Err(HeaderError::new("`protocol` is missing"));
         }
-        let hid_descriptor = match get("hid_descriptor_hex") {
-            None | Some(Value::Null) => None,
-            Some(Value::String(h)) => Some(
+        let hid_descriptor = match &w.hid_descriptor_hex {
+            None => None,
+            Some(h) => Some(
                 from_hex(h)
                     .ok_or_else(|| HeaderError::new("`hid_descriptor_hex` is not hex bytes"))?,
             ),
-            Some(_) => return Err(HeaderError::new("`hid_descriptor_hex` is not a string")),
         };
-        let continues = match (get("continues_t"), get("continues_host_ns")) {
+        let continues = match (w.continues_t, w.continues_host_ns) {
             (None, None) => None,
-            (Some(t), Some(h)) => match (t.as_f64(), h.as_u64()) {
-                (Some(t), Some(h)) if t.is_finite() => Some(crate::timeline::TimelineState {
-                    last_t: t,
-                    last_host_ns: h,
-                }),
-                _ => {
-                    return Err(HeaderError::new(
-                        "`continues_t`/`continues_host_ns` are not a finite time and whole ns",
-                    ))
-                }
-            },
+            (Some(t), Some(h)) if t.is_finite() => Some(crate::timeline::TimelineState {
+                last_t: t,
+                last_host_ns: h,
+            }),
+            (Some(_), Some(_)) => {
+                return Err(HeaderError::new(
+                    "`continues_t`/`continues_host_ns` are not a finite time and whole ns",
+                ))
+            }
             _ => {
                 return Err(HeaderError::new(
                     "`continues_t` and `continues_host_ns` come together",
@@ -431,15 +397,40 @@ impl SessionHeader {
         };
         Ok(Self {
             continues,
-            format_version,
+            format_version: w.format_version,
             protocol,
-            sensor: text_of("sensor")?,
-            source: text_of("source")?,
-            settings_toml: text_of("settings_toml")?,
+            sensor: w.sensor.unwrap_or_default(),
+            source: w.source.unwrap_or_default(),
+            settings_toml: w.settings_toml.unwrap_or_default(),
             hid_descriptor,
-            software: text_of("software")?,
+            software: w.software.unwrap_or_default(),
         })
     }
+}
+
+/// A session header as JSON: one flat object, the keys in this order.
+/// Unknown keys are ignored on reading; a text key that is missing or
+/// `null` is empty.
+#[derive(Debug, serde::Serialize, serde::Deserialize)]
+struct HeaderJson {
+    format: String,
+    format_version: u32,
+    #[serde(default)]
+    protocol: Option<String>,
+    #[serde(default)]
+    sensor: Option<String>,
+    #[serde(default)]
+    source: Option<String>,
+    #[serde(default)]
+    settings_toml: Option<String>,
+    #[serde(default)]
+    hid_descriptor_hex: Option<String>,
+    #[serde(default)]
+    software: Option<String>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    continues_t: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    continues_host_ns: Option<u64>,
 }
 
 /// Deepest nesting a session header may have: the top value is at depth 0,
@@ -473,55 +464,11 @@ impl HeaderError {
     }
 }
 
-fn push_key(s: &mut String, k: &str, first: bool) {
-    if !first {
-        s.push(',');
-    }
-    push_json_str(s, k);
-    s.push(':');
-}
-
-fn push_json_str(s: &mut String, v: &str) {
-    s.push('"');
-    for c in v.chars() {
-        match c {
-            '"' => s.push_str("\\\""),
-            '\\' => s.push_str("\\\\"),
-            '\n' => s.push_str("\\n"),
-            '\r' => s.push_str("\\r"),
-            '\t' => s.push_str("\\t"),
-            c if u32::from(c) < 0x20 || c == '\u{7f}' => {
-                s.push_str(&format!("\\u{:04x}", u32::from(c)));
-            }
-            c => s.push(c),
-        }
-    }
-    s.push('"');
-}
-
-fn to_hex(b: &[u8]) -> String {
-    const D: &[u8; 16] = b"0123456789abcdef";
-    let mut s = String::with_capacity(b.len() * 2);
-    for &x in b {
-        s.push(char::from(D[usize::from(x >> 4)]));
-        s.push(char::from(D[usize::from(x & 15)]));
-    }
-    s
-}
-
 /// Hex text (upper or lower case, whitespace between bytes allowed) to
 /// bytes; `None` when it is not whole hex bytes.
 pub fn from_hex(text: &str) -> Option<Vec<u8>> {
-    let digits: Vec<u8> = text
-        .bytes()
-        .filter(|b| !b.is_ascii_whitespace())
-        .map(|b| (b as char).to_digit(16).map(|d| d as u8))
-        .collect::<Option<_>>()?;
-    let pairs = digits.chunks_exact(2);
-    if !pairs.remainder().is_empty() {
-        return None;
-    }
-    Some(pairs.map(|p| (p[0] << 4) | p[1]).collect())
+    let digits: String = text.chars().filter(|c| !c.is_ascii_whitespace()).collect();
+    hex::decode(digits).ok()
 }
 
 // ---------------------------------------------------------------------------
