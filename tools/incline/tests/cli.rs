@@ -679,3 +679,68 @@ fn calibrate_recovers_gain_offset_and_temperature_drift() {
     assert_eq!(est.lines().count(), 10800 * 50 + 1);
     let _ = std::fs::remove_dir_all(&d);
 }
+
+/// The README's Architecture section names every crate of the workspace
+/// (`cargo metadata`), its service names are the ones `incline-layout`
+/// defines, and it names no crate that does not exist.
+#[test]
+fn the_readme_architecture_matches_cargo_metadata() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
+    let readme = std::fs::read_to_string(root.join("README.md")).unwrap();
+    let arch = readme
+        .split("\n## Architecture\n")
+        .nth(1)
+        .and_then(|s| s.split("\n## ").next())
+        .expect("an Architecture section");
+    let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
+    let out = Command::new(cargo)
+        .args([
+            "metadata",
+            "--no-deps",
+            "--format-version",
+            "1",
+            "--offline",
+        ])
+        .current_dir(&root)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let meta: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let crates: Vec<String> = meta["packages"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|p| p["name"].as_str().unwrap().to_string())
+        .collect();
+    assert!(crates.len() >= 9, "{crates:?}");
+    let words: std::collections::BTreeSet<&str> = arch
+        .split(|c: char| !(c.is_ascii_alphanumeric() || c == '-'))
+        .filter(|w| w.starts_with("incline-") || *w == "incline")
+        .collect();
+    for c in &crates {
+        assert!(
+            words.contains(c.as_str()),
+            "the Architecture section does not name {c}"
+        );
+    }
+    for w in words.iter().filter(|w| w.starts_with("incline-")) {
+        assert!(
+            crates.iter().any(|c| c == w),
+            "the Architecture section names {w}, no such crate"
+        );
+    }
+    for stream in ["raw", "estimate", "recorded", "resume"] {
+        let name = format!(
+            "incline/v{}/{stream}/",
+            incline_layout::services::SERVICE_VERSION
+        );
+        assert!(
+            arch.contains(&name),
+            "no {name} in the Architecture section"
+        );
+    }
+}
