@@ -40,5 +40,6 @@ pub mod xbus;
 
 pub use incline_filter::Sample;
 
-/// Standard gravity, m/s^2 (the unit "g" of accelerometer data sheets).
-pub const STANDARD_GRAVITY: f64 = 9.80665;
+/// Standard gravity, m/s^2 (the unit "g" of accelerometer data sheets):
+/// the filter's one definition.
+pub use incline_filter::STANDARD_GRAVITY;
