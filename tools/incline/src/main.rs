@@ -192,6 +192,25 @@ enum Command {
         #[arg(long, requires = "calibrate")]
         calibration: Option<PathBuf>,
     },
+    /// Run the processes a file lists under the station's supervision (its
+    /// `[restart]` policy: backoff, restart limits, hang detection through
+    /// heartbeats, the stop in data-flow order), until SIGINT/SIGTERM;
+    /// prints the report as JSON. `[[process]]`: name, role (publisher,
+    /// worker, acquire), program (default: this binary in that role), args,
+    /// downstream (indices).
+    Supervise {
+        /// The list (TOML: name, state_dir, [restart], [[process]]).
+        spec: PathBuf,
+    },
+    /// A process that misbehaves for the supervisor's tests.
+    #[command(hide = true)]
+    Fixture {
+        /// run, crash, hang, ignore-term or config-error.
+        behaviour: station::fixture::Behaviour,
+        /// Seconds of beating before a crash or a hang.
+        #[arg(long, default_value_t = 0.5)]
+        after: f64,
+    },
     /// The whole station on three simulated wearables (trunk, pelvis,
     /// thigh) in real time: a live table, and /metrics for Prometheus.
     Demo {
@@ -274,9 +293,16 @@ fn main() -> ExitCode {
     incline_telemetry::log::init_with(program, cli.log_format);
     let station_command = matches!(
         cli.command,
-        Command::Run { .. } | Command::Replay { .. } | Command::Demo { .. }
+        Command::Run { .. }
+            | Command::Replay { .. }
+            | Command::Demo { .. }
+            | Command::Supervise { .. }
     );
     let result = match cli.command {
+        Command::Fixture { behaviour, after } => {
+            return code(station::fixture::run(behaviour, after))
+        }
+        Command::Supervise { spec } => station::commands::supervise(&spec),
         Command::Acquire(a) => return code(incline_station::cli::run_acquire(a)),
         Command::Worker(a) => return code(incline_station::cli::run_worker(a)),
         Command::Publisher(a) => return code(incline_station::cli::run_publisher(a)),

@@ -522,6 +522,7 @@ fn run_with_table(
             });
         })),
         before_shutdown: Some(Arc::new(move || t2.stop())),
+        until_idle: false,
     };
     supervisor::run(cfg, &opts)
 }
@@ -576,4 +577,76 @@ pub fn demo(
         cfg.record_dir.display()
     );
     Ok(())
+}
+
+/// `incline supervise SPEC.toml`: the processes the file lists, under the
+/// station's supervision (its `[restart]` policy, state folder and lock),
+/// until SIGINT/SIGTERM or, when none is left running, by itself; prints
+/// the run's report (restarts, hangs, given up) as JSON on stdout.
+pub fn supervise(spec: &Path) -> Result<()> {
+    let text = std::fs::read_to_string(spec)
+        .with_context(|| format!("reading {}", spec.display()))
+        .map_err(incline_station::config_err)?;
+    let f: SuperviseFile = toml::from_str(&text)
+        .with_context(|| format!("in {}", spec.display()))
+        .map_err(incline_station::config_err)?;
+    config::key_name("name", &f.name).map_err(incline_station::config_err)?;
+    if f.process.is_empty() {
+        return Err(incline_station::config_err(anyhow::anyhow!(
+            "{}: `process`: give at least one [[process]]",
+            spec.display()
+        )));
+    }
+    for (i, p) in f.process.iter().enumerate() {
+        if let Some(j) = p.downstream.iter().find(|&&j| j >= f.process.len()) {
+            return Err(incline_station::config_err(anyhow::anyhow!(
+                "`process[{i}].downstream`: {j} is not a process index"
+            )));
+        }
+    }
+    let base = spec.parent().unwrap_or(Path::new("."));
+    let state_dir = base.join(&f.state_dir);
+    let cfg = StationConfig {
+        name: f.name,
+        record_dir: state_dir.join("recordings"),
+        state_dir,
+        metrics: None,
+        restart: f.restart.resolve().map_err(incline_station::config_err)?,
+        sensors: Vec::new(),
+        segments: Vec::new(),
+        recording: incline_station::recording::RecordingOptions::default(),
+    };
+    let opts = RunOptions {
+        until_idle: true,
+        ..Default::default()
+    };
+    let r = supervisor::run_specs(&cfg, f.process, &opts)?;
+    println!(
+        "{}",
+        serde_json::json!({
+            "restarts": r.restarts,
+            "hangs": r.hangs,
+            "failed": r.failed,
+            "files_left": r.files_left,
+        })
+    );
+    if !r.failed.is_empty() {
+        bail!("given up on: {}", r.failed.join(", "));
+    }
+    Ok(())
+}
+
+/// What `incline supervise` reads.
+#[derive(Debug, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+struct SuperviseFile {
+    /// The station name (isolates its shared memory and lock).
+    name: String,
+    /// Its state folder (status.json, heartbeats), relative to the file.
+    state_dir: PathBuf,
+    /// As in a station file.
+    #[serde(default)]
+    restart: config::RestartSection,
+    /// The processes, in any order (started by role).
+    process: Vec<supervisor::ProcessSpec>,
 }

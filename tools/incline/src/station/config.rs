@@ -68,6 +68,36 @@ impl Default for RestartSection {
     }
 }
 
+impl RestartSection {
+    /// Validated, in the supervisor's units; errors name the key.
+    pub fn resolve(&self) -> Result<Restart> {
+        let r = self;
+        let policy = match r.policy.as_str() {
+            "never" => Policy::Never,
+            "on-failure" => Policy::OnFailure,
+            "always" => Policy::Always,
+            p => bail!("`restart.policy` = {p:?}: use never, on-failure or always"),
+        };
+        Ok(Restart {
+            policy,
+            max_restarts: r.max_restarts,
+            window: secs("restart.window_s", r.window_s)?,
+            backoff_initial: secs("restart.backoff_initial_s", r.backoff_initial_s)?,
+            backoff_max: secs("restart.backoff_max_s", r.backoff_max_s)?,
+            stop_timeout: secs("restart.stop_timeout_s", r.stop_timeout_s)?,
+            hang_timeout: hang_timeout(r.hang_timeout_s)?,
+            rewind_samples: if r.rewind_samples <= MAX_REWIND_SAMPLES {
+                r.rewind_samples
+            } else {
+                bail!(
+                "`restart.rewind_samples` = {}: at most {MAX_REWIND_SAMPLES} (each kept sample is 104 bytes of memory per sensor)",
+                r.rewind_samples
+            )
+            },
+        })
+    }
+}
+
 /// `[[sensor]]`: one device and how to read it.
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -371,7 +401,7 @@ pub struct StationConfig {
     pub recording: RecordingOptions,
 }
 
-fn key_name(key: &str, v: &str) -> Result<()> {
+pub(crate) fn key_name(key: &str, v: &str) -> Result<()> {
     if v.is_empty()
         || v.len() > 32
         || !v
@@ -438,30 +468,7 @@ impl StationFile {
                 anyhow!("`station.metrics` = {a:?}: {e} (give ip:port, e.g. 127.0.0.1:9464, or \"off\")")
             })?),
         };
-        let r = &self.restart;
-        let policy = match r.policy.as_str() {
-            "never" => Policy::Never,
-            "on-failure" => Policy::OnFailure,
-            "always" => Policy::Always,
-            p => bail!("`restart.policy` = {p:?}: use never, on-failure or always"),
-        };
-        let restart = Restart {
-            policy,
-            max_restarts: r.max_restarts,
-            window: secs("restart.window_s", r.window_s)?,
-            backoff_initial: secs("restart.backoff_initial_s", r.backoff_initial_s)?,
-            backoff_max: secs("restart.backoff_max_s", r.backoff_max_s)?,
-            stop_timeout: secs("restart.stop_timeout_s", r.stop_timeout_s)?,
-            hang_timeout: hang_timeout(r.hang_timeout_s)?,
-            rewind_samples: if r.rewind_samples <= MAX_REWIND_SAMPLES {
-                r.rewind_samples
-            } else {
-                bail!(
-                    "`restart.rewind_samples` = {}: at most {MAX_REWIND_SAMPLES} (each kept sample is 104 bytes of memory per sensor)",
-                    r.rewind_samples
-                )
-            },
-        };
+        let restart = self.restart.resolve()?;
         if self.sensor.is_empty() {
             bail!("`sensor`: the station needs at least one [[sensor]]");
         }

@@ -42,7 +42,8 @@ use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 /// A process's role.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
 pub enum Role {
     /// `incline publisher`.
     Publisher,
@@ -84,6 +85,9 @@ impl ProcState {
 struct Proc {
     name: String,
     role: Role,
+    /// The program (`None`: this binary, started with the role's
+    /// subcommand before `args`).
+    program: Option<PathBuf>,
     args: Vec<OsString>,
     child: Option<Child>,
     state: ProcState,
@@ -116,6 +120,36 @@ struct Proc {
     start_ticks: Option<u64>,
     /// Why it last ended, when not cleanly.
     last_error: Option<String>,
+}
+
+/// One process the supervisor runs: the station's own are this binary in a
+/// role ([`specs`]); a test gives others (fixtures that crash, hang or
+/// ignore SIGTERM) to check the policy on them ([`run_specs`]).
+#[derive(Debug, Clone, PartialEq, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ProcessSpec {
+    /// Its name in status.json and the logs (`worker/trunk`); also names
+    /// its heartbeat and error files.
+    pub name: String,
+    /// Its role: the start order (publisher, workers, acquisition), the
+    /// stop order (the reverse) and the restart policy's exceptions.
+    pub role: Role,
+    /// The program; absent: this binary with the role's subcommand.
+    #[serde(default)]
+    pub program: Option<PathBuf>,
+    /// Its arguments (after the subcommand for this binary).
+    #[serde(default, deserialize_with = "os_strings")]
+    pub args: Vec<OsString>,
+    /// The processes it feeds (indices into the list): while one of them is
+    /// silent, this one is not blamed for its own silence.
+    #[serde(default)]
+    pub downstream: Vec<usize>,
+}
+
+/// Arguments as text (TOML and JSON have no other strings).
+fn os_strings<'de, D: serde::Deserializer<'de>>(d: D) -> Result<Vec<OsString>, D::Error> {
+    let v: Vec<String> = serde::Deserialize::deserialize(d)?;
+    Ok(v.into_iter().map(OsString::from).collect())
 }
 
 /// What a run did.
@@ -157,6 +191,9 @@ pub struct RunOptions {
     /// Called before the processes are stopped (to end the caller's own
     /// iceoryx2 nodes, so the station's shared memory can be removed).
     pub before_shutdown: Option<Arc<dyn Fn() + Send + Sync>>,
+    /// End once no process is running or waiting to restart (every one
+    /// finished or given up on): `incline supervise`.
+    pub until_idle: bool,
 }
 
 /// glibc's tunables variable; see [`malloc_tunables`].
@@ -194,34 +231,59 @@ fn run_dir(cfg: &StationConfig) -> PathBuf {
 }
 
 /// The process table of a station.
+/// A process not started yet: its files in `run` (the run folder).
+fn new_proc(
+    run: &std::path::Path,
+    name: String,
+    role: Role,
+    program: Option<PathBuf>,
+    args: Vec<OsString>,
+) -> Proc {
+    let stem = name.replace('/', ".");
+    Proc {
+        heartbeat: run.join(format!("{stem}.heartbeat")),
+        fatal: run.join(format!("{stem}.error")),
+        name,
+        role,
+        program,
+        args,
+        child: None,
+        state: ProcState::Waiting,
+        recent: VecDeque::new(),
+        restarts: 0,
+        next_start: Some(Instant::now()),
+        cpu_s: 0.0,
+        cpu_prev_s: 0.0,
+        hangs: 0,
+        backoff_s: 0.0,
+        last_beat_ns: None,
+        excused_ns: 0,
+        started_ns: 0,
+        downstream: Vec::new(),
+        start_ticks: None,
+        last_error: None,
+    }
+}
+
+/// The processes of a list of specs.
+fn procs_of(cfg: &StationConfig, specs: Vec<ProcessSpec>) -> Vec<Proc> {
+    let run = run_dir(cfg);
+    specs
+        .into_iter()
+        .map(|sp| {
+            let mut p = new_proc(&run, sp.name, sp.role, sp.program, sp.args);
+            p.downstream = sp.downstream;
+            p
+        })
+        .collect()
+}
+
+/// The station's processes: the publisher, a worker per segment, an
+/// acquisition per sensor, each this binary in its role.
 fn processes(cfg: &StationConfig, until_complete: bool) -> Vec<Proc> {
     let mut v = Vec::new();
     let run = run_dir(cfg);
-    let mk = |name: String, role: Role, args: Vec<OsString>| {
-        let stem = name.replace('/', ".");
-        Proc {
-            heartbeat: run.join(format!("{stem}.heartbeat")),
-            fatal: run.join(format!("{stem}.error")),
-            name,
-            role,
-            args,
-            child: None,
-            state: ProcState::Waiting,
-            recent: VecDeque::new(),
-            restarts: 0,
-            next_start: Some(Instant::now()),
-            cpu_s: 0.0,
-            cpu_prev_s: 0.0,
-            hangs: 0,
-            backoff_s: 0.0,
-            last_beat_ns: None,
-            excused_ns: 0,
-            started_ns: 0,
-            downstream: Vec::new(),
-            start_ticks: None,
-            last_error: None,
-        }
-    };
+    let mk = |name: String, role: Role, args: Vec<OsString>| new_proc(&run, name, role, None, args);
     let mut pa: Vec<OsString> = vec!["--dir".into(), cfg.record_dir.clone().into()];
     for g in &cfg.segments {
         pa.push("--segment".into());
@@ -605,6 +667,22 @@ fn on_end(
 /// Run a station until it is told to stop (or, with `until_complete`, until
 /// every recording has been consumed and written).
 pub fn run(cfg: &StationConfig, opts: &RunOptions) -> Result<RunReport> {
+    run_procs(cfg, processes(cfg, opts.until_complete), opts)
+}
+
+/// Run these processes under the station's policy (`cfg.restart`, its
+/// state folder and lock) instead of the station's own: the same start
+/// order by role, liveness, restarts and stop. A publisher that is not this
+/// binary is not waited for (it listens on no estimate stream).
+pub fn run_specs(
+    cfg: &StationConfig,
+    specs: Vec<ProcessSpec>,
+    opts: &RunOptions,
+) -> Result<RunReport> {
+    run_procs(cfg, procs_of(cfg, specs), opts)
+}
+
+fn run_procs(cfg: &StationConfig, procs: Vec<Proc>, opts: &RunOptions) -> Result<RunReport> {
     incline_ipc::install_termination_handler();
     let station = incline_ipc::Station::new(&cfg.name)
         .with_context(|| format!("station name {:?}", cfg.name))?;
@@ -643,7 +721,7 @@ pub fn run(cfg: &StationConfig, opts: &RunOptions) -> Result<RunReport> {
         Err(e) => tracing::info!(error = %e, "station clean-up before the start"),
     }
     let exe = exe()?;
-    let mut procs = processes(cfg, opts.until_complete);
+    let mut procs = procs;
     write_status(cfg, &procs);
     let node = station
         .create_node("supervisor")
@@ -653,9 +731,15 @@ pub fn run(cfg: &StationConfig, opts: &RunOptions) -> Result<RunReport> {
         incline_ipc::heartbeat::reset(&p.heartbeat)
             .with_context(|| format!("creating {}", p.heartbeat.display()))?;
         let _ = std::fs::remove_file(&p.fatal);
-        let mut cmd = Command::new(&exe);
-        cmd.arg(p.role.subcommand())
-            .args(&p.args)
+        let mut cmd = match &p.program {
+            None => {
+                let mut c = Command::new(&exe);
+                c.arg(p.role.subcommand());
+                c
+            }
+            Some(program) => Command::new(program),
+        };
+        cmd.args(&p.args)
             .stdin(Stdio::null())
             .env(incline_ipc::heartbeat::HEARTBEAT_ENV, &p.heartbeat)
             .env(incline_station::cli::FATAL_FILE_ENV, &p.fatal)
@@ -677,9 +761,13 @@ pub fn run(cfg: &StationConfig, opts: &RunOptions) -> Result<RunReport> {
         } else {
             cmd.stdout(Stdio::null());
         }
-        let child = cmd
-            .spawn()
-            .with_context(|| format!("starting {} ({})", p.name, exe.display()))?;
+        let child = cmd.spawn().with_context(|| {
+            format!(
+                "starting {} ({})",
+                p.name,
+                p.program.as_ref().unwrap_or(&exe).display()
+            )
+        })?;
         p.start_ticks = guard::start_ticks(child.id());
         p.child = Some(child);
         p.cpu_prev_s = p.cpu_s;
@@ -707,7 +795,10 @@ pub fn run(cfg: &StationConfig, opts: &RunOptions) -> Result<RunReport> {
                 return Err(e);
             }
         }
-        if role == Role::Publisher {
+        let own_publisher = procs
+            .iter()
+            .any(|p| p.role == Role::Publisher && p.program.is_none());
+        if role == Role::Publisher && own_publisher {
             if let Err(e) = wait_for_publisher(&node, cfg, &mut procs) {
                 abort_start(&mut procs, cfg, &station);
                 return Err(e);
@@ -811,6 +902,13 @@ pub fn run(cfg: &StationConfig, opts: &RunOptions) -> Result<RunReport> {
         }
         if changed {
             write_status(cfg, &procs);
+        }
+        if opts.until_idle
+            && procs
+                .iter()
+                .all(|p| matches!(p.state, ProcState::Done | ProcState::Failed))
+        {
+            break;
         }
         std::thread::sleep(Duration::from_millis(50));
     }
@@ -1014,7 +1112,11 @@ fn shutdown(procs: &mut [Proc], cfg: &StationConfig) {
                             std::thread::sleep(Duration::from_millis(10))
                         }
                         _ => {
-                            tracing::warn!(process = %p.name, "ignored SIGTERM: killing it");
+                            tracing::warn!(
+                                process = %p.name,
+                                stop_timeout_s = cfg.restart.stop_timeout.as_secs_f64(),
+                                "ignored SIGTERM: killing it (SIGKILL)"
+                            );
                             let _ = c.kill();
                             let _ = c.wait();
                             break;
