@@ -405,6 +405,17 @@ pub enum Speed {
     Factor(f64),
 }
 
+/// As its command-line text (`max` or the factor), which [`std::str::FromStr`]
+/// reads back.
+impl serde::Serialize for Speed {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        match self {
+            Speed::Max => s.serialize_str("max"),
+            Speed::Factor(f) => s.serialize_str(&f.to_string()),
+        }
+    }
+}
+
 impl std::str::FromStr for Speed {
     type Err = String;
     fn from_str(s: &str) -> Result<Self, Self::Err> {

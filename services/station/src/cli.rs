@@ -22,6 +22,87 @@ use anyhow::Context;
 
 use crate::{config_err, exit_code};
 
+/// Why [`to_argv`] cannot write a command line.
+#[derive(Debug, thiserror::Error)]
+pub enum ArgvError {
+    /// The arguments did not serialise (a path that is not UTF-8).
+    #[error("arguments: {0}")]
+    Serialise(#[from] serde_json::Error),
+    /// A field that is no argument of the command (a programming error,
+    /// caught by the round-trip tests).
+    #[error("field {0:?} is not an argument")]
+    NotAnArgument(String),
+    /// A value with no command-line text (a nested object).
+    #[error("field {0:?}: no command-line form for {1}")]
+    Unwritable(String, String),
+}
+
+/// The command line that parses back to `args`: the supervisor builds the
+/// typed arguments of a station process ([`AcquireArgs`], [`WorkerArgs`],
+/// [`PublisherArgs`]) and passes this, so a renamed field or flag is a
+/// compile error or a failed round-trip test, not a process that will not
+/// start. Names come from clap itself (each field's long flag); values are
+/// the fields' serde forms: text and numbers as they are, a pair as
+/// `A=B`, a list as the flag repeated, a `bool` flag present when true,
+/// `None` absent.
+pub fn to_argv<T: clap::Args + serde::Serialize>(
+    args: &T,
+) -> Result<Vec<std::ffi::OsString>, ArgvError> {
+    let cmd = T::augment_args(clap::Command::new("argv"));
+    let serde_json::Value::Object(fields) = serde_json::to_value(args)? else {
+        return Err(ArgvError::Unwritable(String::new(), "a non-struct".into()));
+    };
+    let text = |field: &str, v: &serde_json::Value| -> Result<String, ArgvError> {
+        match v {
+            serde_json::Value::String(s) => Ok(s.clone()),
+            serde_json::Value::Number(n) => Ok(n.to_string()),
+            serde_json::Value::Bool(b) => Ok(b.to_string()),
+            // `SEGMENT=SENSOR` and the like.
+            serde_json::Value::Array(parts) => Ok(parts
+                .iter()
+                .map(|p| match p {
+                    serde_json::Value::String(s) => Ok(s.clone()),
+                    serde_json::Value::Number(n) => Ok(n.to_string()),
+                    other => Err(ArgvError::Unwritable(field.into(), other.to_string())),
+                })
+                .collect::<Result<Vec<_>, _>>()?
+                .join("=")),
+            other => Err(ArgvError::Unwritable(field.into(), other.to_string())),
+        }
+    };
+    let mut out = Vec::new();
+    for (field, value) in &fields {
+        let arg = cmd
+            .get_arguments()
+            .find(|a| a.get_id().as_str() == field.as_str())
+            .ok_or_else(|| ArgvError::NotAnArgument(field.clone()))?;
+        let long = format!(
+            "--{}",
+            arg.get_long()
+                .ok_or_else(|| ArgvError::NotAnArgument(field.clone()))?
+        );
+        match (arg.get_action(), value) {
+            (_, serde_json::Value::Null) => {}
+            (clap::ArgAction::SetTrue, serde_json::Value::Bool(b)) => {
+                if *b {
+                    out.push(long.into());
+                }
+            }
+            (clap::ArgAction::Append, serde_json::Value::Array(items)) => {
+                for item in items {
+                    out.push(long.clone().into());
+                    out.push(text(field, item)?.into());
+                }
+            }
+            (_, v) => {
+                out.push(long.into());
+                out.push(text(field, v)?.into());
+            }
+        }
+    }
+    Ok(out)
+}
+
 /// Parses the process's command line as `P`; on an argument error prints it
 /// and exits with [`crate::EXIT_CONFIG`] (`--help` / `--version` exit 0).
 pub fn parse_or_exit<P: clap::Parser>() -> P {
@@ -39,7 +120,7 @@ pub fn parse_or_exit<P: clap::Parser>() -> P {
 }
 
 /// `incline-acquire`: replay a recording onto a sensor's raw stream.
-#[derive(Debug, Clone, clap::Args)]
+#[derive(Debug, Clone, PartialEq, clap::Args, serde::Serialize)]
 pub struct AcquireArgs {
     /// Raw stream key of the sensor (`incline/v2/raw/<SENSOR>`).
     #[arg(long)]
@@ -133,9 +214,43 @@ pub struct AcquireArgs {
     pub wait_subscribers: usize,
 }
 
+impl AcquireArgs {
+    /// The arguments of sensor `sensor` (number `sensor_id`) with every
+    /// other one at its command-line default and no source yet: the
+    /// supervisor fills in the rest.
+    pub fn new(sensor: &str, sensor_id: u32) -> Self {
+        Self {
+            sensor: sensor.to_string(),
+            sensor_id,
+            file: None,
+            simulate: None,
+            position: None,
+            serial: None,
+            hid: None,
+            protocol: None,
+            settings: String::new(),
+            baud: 115_200,
+            data_bits: 8,
+            parity: "none".into(),
+            stop_bits: 1,
+            flow_control: "none".into(),
+            record_raw: None,
+            timeline_state: None,
+            reconnect_max_s: 1.0,
+            fake_rate: 100.0,
+            speed: Speed::Factor(1.0),
+            ack_segment: None,
+            rewind_segment: None,
+            rewind_checkpoint: None,
+            rewind_depth: acquire::REWIND_DEPTH,
+            wait_subscribers: 1,
+        }
+    }
+}
+
 /// `incline-worker`: filter one sensor's raw samples into one segment's
 /// estimates.
-#[derive(Debug, Clone, clap::Args)]
+#[derive(Debug, Clone, PartialEq, clap::Args, serde::Serialize)]
 pub struct WorkerArgs {
     /// Raw stream key of the sensor (`incline/v2/raw/<SENSOR>`).
     #[arg(long)]
@@ -181,7 +296,7 @@ pub struct WorkerArgs {
 
 /// `incline-publisher`: record estimate streams to CSV files and, with
 /// `--metrics`, serve them to Prometheus.
-#[derive(Debug, Clone, clap::Args)]
+#[derive(Debug, Clone, PartialEq, clap::Args, serde::Serialize)]
 pub struct PublisherArgs {
     /// Directory of the recordings.
     #[arg(long)]
@@ -770,6 +885,200 @@ fn publisher_main(args: PublisherArgs) -> anyhow::Result<()> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[derive(Debug, clap::Parser)]
+    struct Cmd<A: clap::Args> {
+        #[command(flatten)]
+        a: A,
+    }
+
+    /// Parses `argv`, writes it back with [`to_argv`], parses that: the
+    /// same arguments, every field.
+    fn round_trip<A>(argv: &[&str])
+    where
+        A: clap::Args + clap::FromArgMatches + serde::Serialize + PartialEq + std::fmt::Debug,
+    {
+        use clap::Parser;
+        let first = Cmd::<A>::try_parse_from(std::iter::once("x").chain(argv.iter().copied()))
+            .expect("the original parses")
+            .a;
+        let back = to_argv(&first).expect("written");
+        let second = Cmd::<A>::try_parse_from(
+            std::iter::once(std::ffi::OsString::from("x")).chain(back.iter().cloned()),
+        )
+        .unwrap_or_else(|e| panic!("{back:?} does not parse: {e}"))
+        .a;
+        assert_eq!(first, second, "{back:?}");
+    }
+
+    #[test]
+    fn every_process_command_line_round_trips_through_to_argv() {
+        round_trip::<WorkerArgs>(&[
+            "--sensor",
+            "s1",
+            "--segment",
+            "trunk",
+            "--segment-id",
+            "3",
+            "--rate",
+            "51.2",
+            "--params",
+            "/p/params.toml",
+            "--checkpoint",
+            "/s/cp.json",
+            "--unrecorded",
+            "--calibrate",
+            "--calibration",
+            "/c.toml",
+            "--device",
+            "AX3 #42",
+            "--calibration-file",
+            "/s/calibration/AX3__42.json",
+        ]);
+        round_trip::<WorkerArgs>(&["--sensor", "s1", "--segment-id", "0", "--rate", "100"]);
+        round_trip::<PublisherArgs>(&[
+            "--dir",
+            "/r",
+            "--segment",
+            "trunk",
+            "--segment",
+            "pelvis",
+            "--metrics",
+            "127.0.0.1:9464",
+            "--status-file",
+            "/s/status.json",
+            "--sensor-of",
+            "trunk=t-dev",
+            "--sensor-of",
+            "pelvis=p=dev",
+            "--calibration-of",
+            "trunk=/s/c/x.json",
+            "--latency-report",
+            "/s/latency.json",
+            "--rotate",
+            "day",
+            "--compression",
+            "zstd",
+            "--zstd-level",
+            "3",
+            "--keep-days",
+            "30",
+            "--parquet",
+            "--period-clock",
+            "device",
+            "--segment-id",
+            "trunk=4",
+            "--segment-id",
+            "pelvis=5",
+            "--exit-at-end",
+        ]);
+        round_trip::<PublisherArgs>(&["--dir", "/r", "--segment", "a"]);
+        round_trip::<AcquireArgs>(&[
+            "--sensor",
+            "s1",
+            "--sensor-id",
+            "2",
+            "--file",
+            "/in/a.csv",
+            "--speed",
+            "max",
+            "--ack-segment",
+            "trunk",
+            "--wait-subscribers",
+            "1",
+            "--position",
+            "/s/sources/s1.json",
+            "--rewind-segment",
+            "trunk",
+            "--rewind-checkpoint",
+            "/s/cp.json",
+            "--rewind-depth",
+            "4096",
+        ]);
+        round_trip::<AcquireArgs>(&[
+            "--sensor",
+            "m",
+            "--serial",
+            "/dev/ttyUSB0",
+            "--protocol",
+            "hid-sensor",
+            "--settings",
+            "rate_hz = 100\n",
+            "--baud",
+            "921600",
+            "--data-bits",
+            "7",
+            "--parity",
+            "even",
+            "--stop-bits",
+            "2",
+            "--flow-control",
+            "hardware",
+            "--record-raw",
+            "/s/raw/m.raw",
+            "--timeline-state",
+            "/s/sources/m.timeline",
+            "--reconnect-max-s",
+            "2.5",
+            "--speed",
+            "1.5",
+        ]);
+        round_trip::<AcquireArgs>(&["--sensor", "h", "--hid", "fake", "--fake-rate", "200"]);
+    }
+
+    #[test]
+    fn acquire_args_new_has_the_command_line_defaults() {
+        use clap::Parser;
+        let parsed = Cmd::<AcquireArgs>::try_parse_from(["x", "--sensor", "s", "--hid", "fake"])
+            .expect("parses")
+            .a;
+        let made = AcquireArgs {
+            hid: Some("fake".into()),
+            ..AcquireArgs::new("s", 0)
+        };
+        assert_eq!(made, parsed);
+    }
+
+    #[test]
+    fn a_field_that_is_no_argument_is_refused() {
+        #[derive(serde::Serialize, clap::Args)]
+        struct Two {
+            #[arg(long)]
+            a: u32,
+        }
+        #[derive(serde::Serialize)]
+        struct Other {
+            b: u32,
+        }
+        // A struct whose fields clap does not know: said, not dropped.
+        struct Wrong(Other);
+        impl serde::Serialize for Wrong {
+            fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+                self.0.serialize(s)
+            }
+        }
+        impl clap::FromArgMatches for Wrong {
+            fn from_arg_matches(_: &clap::ArgMatches) -> Result<Self, clap::Error> {
+                Ok(Wrong(Other { b: 0 }))
+            }
+            fn update_from_arg_matches(&mut self, _: &clap::ArgMatches) -> Result<(), clap::Error> {
+                Ok(())
+            }
+        }
+        impl clap::Args for Wrong {
+            fn augment_args(c: clap::Command) -> clap::Command {
+                Two::augment_args(c)
+            }
+            fn augment_args_for_update(c: clap::Command) -> clap::Command {
+                Two::augment_args(c)
+            }
+        }
+        assert!(to_argv(&Two { a: 1 }).is_ok());
+        assert!(matches!(
+            to_argv(&Wrong(Other { b: 1 })),
+            Err(ArgvError::NotAnArgument(f)) if f == "b"
+        ));
+    }
 
     #[test]
     fn sensor_of_parses_segment_equals_sensor() {

@@ -15,7 +15,7 @@ use crate::stream::{DeviceModel, Protocol};
 use crate::xbus::{XbusDecoder, XbusDevice, XbusSettings};
 
 /// The protocols incline speaks.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Deserialize, serde::Serialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum ProtocolKind {
     /// Xsens MTi, Xbus over serial.

@@ -359,11 +359,11 @@ pub enum SensorSource {
         /// `max` or a factor.
         speed: String,
     },
-    /// A live device: the acquisition arguments that name it (after
-    /// `--sensor`/`--sensor-id`).
+    /// A live device: the acquisition's arguments that name it and its
+    /// protocol (the supervisor adds the rest).
     Live {
-        /// `--serial ...` or `--hid ...` and their settings.
-        args: Vec<std::ffi::OsString>,
+        /// Serial port or HID device, protocol and settings, raw recording.
+        acquire: Box<incline_station::cli::AcquireArgs>,
     },
 }
 
@@ -769,7 +769,7 @@ fn resolve_live(
             kind.name()
         )
     })?;
-    let mut args: Vec<std::ffi::OsString> = Vec::new();
+    let mut args = incline_station::cli::AcquireArgs::new(&s.name, i as u32);
     if serial {
         refuse_keys(i, "serial", &[("hid", s.hid.is_some())])?;
         let port = s.port.as_deref().map(abs).ok_or_else(|| {
@@ -787,17 +787,12 @@ fn resolve_live(
         };
         ss.framing()
             .map_err(|e| anyhow!("`sensor[{i}].{}`: {e}", e.key()))?;
-        for (k, v) in [
-            ("--serial", port.display().to_string()),
-            ("--baud", ss.baud.to_string()),
-            ("--data-bits", ss.data_bits.to_string()),
-            ("--parity", ss.parity.clone()),
-            ("--stop-bits", ss.stop_bits.to_string()),
-            ("--flow-control", ss.flow_control.clone()),
-        ] {
-            args.push(k.into());
-            args.push(v.into());
-        }
+        args.serial = Some(port);
+        args.baud = ss.baud;
+        args.data_bits = ss.data_bits;
+        args.parity = ss.parity;
+        args.stop_bits = ss.stop_bits;
+        args.flow_control = ss.flow_control;
     } else {
         refuse_keys(
             i,
@@ -818,36 +813,33 @@ fn resolve_live(
             hid.parse::<incline_station::hid::HidSelector>()
                 .map_err(|e| anyhow!("`sensor[{i}].hid`: {e}"))?;
         }
-        args.push("--hid".into());
-        args.push(hid.into());
-        args.push("--fake-rate".into());
-        args.push(rate_hz.to_string().into());
+        args.hid = Some(hid);
+        args.fake_rate = rate_hz;
     }
-    args.push("--protocol".into());
-    args.push(kind.name().into());
-    args.push("--settings".into());
-    args.push(settings_text.into());
+    args.protocol = Some(kind);
+    args.settings = settings_text;
     if s.record_raw.unwrap_or(true) {
-        args.push("--record-raw".into());
-        args.push(state_dir.join("raw").join(format!("{}.raw", s.name)).into());
+        args.record_raw = Some(state_dir.join("raw").join(format!("{}.raw", s.name)));
     }
     // Beside the file sources' positions: `incline run --fresh` starts it
     // over with them.
-    args.push("--timeline-state".into());
-    args.push(
+    args.timeline_state = Some(
         state_dir
             .join("sources")
-            .join(format!("{}.timeline", s.name))
-            .into(),
+            .join(format!("{}.timeline", s.name)),
     );
     if let Some(r) = s.reconnect_max_s {
         if !(r.is_finite() && r > 0.0) {
             bail!("`sensor[{i}].reconnect_max_s` = {r}: must be > 0");
         }
-        args.push("--reconnect-max-s".into());
-        args.push(r.to_string().into());
+        args.reconnect_max_s = r;
     }
-    Ok((SensorSource::Live { args }, rate_hz))
+    Ok((
+        SensorSource::Live {
+            acquire: Box::new(args),
+        },
+        rate_hz,
+    ))
 }
 
 /// Read, parse and resolve a station file.
@@ -906,16 +898,15 @@ mod tests {
         assert_eq!(cfg.sensors.len(), 4);
         let rates: Vec<f64> = cfg.sensors.iter().map(|s| s.rate_hz).collect();
         assert_eq!(rates, [100.0, 51.2, 100.0, 100.0]);
-        let SensorSource::Live { args } = &cfg.sensors[0].source else {
+        let SensorSource::Live { acquire } = &cfg.sensors[0].source else {
             panic!("a serial sensor is live");
         };
-        let args: Vec<String> = args
-            .iter()
-            .map(|a| a.to_string_lossy().into_owned())
-            .collect();
-        assert!(args.contains(&"--serial".to_string()), "{args:?}");
-        assert!(args.contains(&"xbus".to_string()), "{args:?}");
-        assert!(args.contains(&"--record-raw".to_string()), "{args:?}");
+        assert!(acquire.serial.is_some(), "{acquire:?}");
+        assert_eq!(
+            acquire.protocol,
+            Some(incline_devices::protocols::ProtocolKind::Xbus)
+        );
+        assert!(acquire.record_raw.is_some(), "{acquire:?}");
     }
 
     #[test]

@@ -280,165 +280,124 @@ fn procs_of(cfg: &StationConfig, specs: Vec<ProcessSpec>) -> Vec<Proc> {
 
 /// The station's processes: the publisher, a worker per segment, an
 /// acquisition per sensor, each this binary in its role.
-fn processes(cfg: &StationConfig, until_complete: bool) -> Vec<Proc> {
-    let mut v = Vec::new();
+fn processes(cfg: &StationConfig, until_complete: bool) -> Result<Vec<Proc>> {
+    use incline_station::cli::{to_argv, AcquireArgs, PublisherArgs, WorkerArgs};
     let run = run_dir(cfg);
     let mk = |name: String, role: Role, args: Vec<OsString>| new_proc(&run, name, role, None, args);
-    let mut pa: Vec<OsString> = vec!["--dir".into(), cfg.record_dir.clone().into()];
-    for g in &cfg.segments {
-        pa.push("--segment".into());
-        pa.push(g.name.clone().into());
-        pa.push("--sensor-of".into());
-        pa.push(format!("{}={}", g.name, cfg.sensors[g.sensor].name).into());
-        if let Some(c) = &cfg.sensors[g.sensor].calibration {
-            pa.push("--calibration-of".into());
-            let mut v = OsString::from(format!("{}=", g.name));
-            v.push(calibration_path(cfg, &c.device));
-            pa.push(v);
-        }
-    }
-    if let Some(m) = cfg.metrics {
-        pa.push("--metrics".into());
-        pa.push(m.to_string().into());
-    }
-    pa.push("--status-file".into());
-    pa.push(status_path(cfg).into());
-    pa.push("--latency-report".into());
-    pa.push(latency_report_path(cfg).into());
-    for g in &cfg.segments {
-        pa.push("--segment-id".into());
-        pa.push(format!("{}={}", g.name, g.id).into());
-    }
+    let argv = |name: &str, r: Result<Vec<OsString>, incline_station::cli::ArgvError>| {
+        r.map_err(|e| incline_station::config_err(anyhow!("{name}'s command line: {e}")))
+    };
     let rec = &cfg.recording;
-    let rotate = match rec.rotation {
-        incline_station::recording::Rotation::Never => "never",
-        incline_station::recording::Rotation::Day => "day",
-        incline_station::recording::Rotation::Hour => "hour",
+    let publisher = PublisherArgs {
+        dir: cfg.record_dir.clone(),
+        segments: cfg.segments.iter().map(|g| g.name.clone()).collect(),
+        metrics: cfg.metrics,
+        status_file: Some(status_path(cfg)),
+        sensor_of: cfg
+            .segments
+            .iter()
+            .map(|g| (g.name.clone(), cfg.sensors[g.sensor].name.clone()))
+            .collect(),
+        calibration_of: cfg
+            .segments
+            .iter()
+            .filter_map(|g| {
+                let c = cfg.sensors[g.sensor].calibration.as_ref()?;
+                Some((g.name.clone(), calibration_path(cfg, &c.device)))
+            })
+            .collect(),
+        latency_report: Some(latency_report_path(cfg)),
+        rotate: rec.rotation,
+        compression: rec.compression,
+        zstd_level: rec.zstd_level.max(1),
+        keep_days: rec.keep_days,
+        parquet: rec.parquet,
+        period_clock: rec.clock,
+        segment_ids: cfg
+            .segments
+            .iter()
+            .map(|g| (g.name.clone(), g.id))
+            .collect(),
+        // A replay ends when its recordings do; a station's publisher stays
+        // (and /metrics with it) until the station is stopped.
+        exit_at_end: until_complete,
     };
-    let compression = match rec.compression {
-        incline_station::recording::Compression::None => "none",
-        incline_station::recording::Compression::Zstd => "zstd",
-    };
-    let clock = match rec.clock {
-        incline_station::recording::PeriodClock::Host => "host",
-        incline_station::recording::PeriodClock::Device => "device",
-    };
-    for (k, v) in [
-        ("--rotate", rotate.to_string()),
-        ("--compression", compression.to_string()),
-        ("--zstd-level", rec.zstd_level.max(1).to_string()),
-        ("--period-clock", clock.to_string()),
-    ] {
-        pa.push(k.into());
-        pa.push(v.into());
-    }
-    if rec.parquet {
-        pa.push("--parquet".into());
-    }
-    if let Some(k) = rec.keep_days {
-        pa.push("--keep-days".into());
-        pa.push(k.to_string().into());
-    }
-    // A replay ends when its recordings do; a station's publisher stays (and
-    // /metrics with it) until the station is stopped.
-    if until_complete {
-        pa.push("--exit-at-end".into());
-    }
-    v.push(mk("publisher".into(), Role::Publisher, pa));
+    let mut v = vec![mk(
+        "publisher".into(),
+        Role::Publisher,
+        argv("publisher", to_argv(&publisher))?,
+    )];
     for g in &cfg.segments {
         let s = &cfg.sensors[g.sensor];
-        let mut a: Vec<OsString> = vec![
-            "--sensor".into(),
-            s.name.clone().into(),
-            "--segment".into(),
-            g.name.clone().into(),
-            "--segment-id".into(),
-            g.id.to_string().into(),
-            "--rate".into(),
-            s.rate_hz.to_string().into(),
-            "--checkpoint".into(),
-            checkpoint_path(cfg, &g.name).into(),
-        ];
-        if let Some(p) = &g.params {
-            a.push("--params".into());
-            a.push(p.clone().into());
-        }
-        if let Some(c) = &s.calibration {
-            a.push("--calibrate".into());
-            if let Some(p) = &c.settings {
-                a.push("--calibration".into());
-                a.push(p.clone().into());
-            }
-            a.push("--device".into());
-            a.push(c.device.clone().into());
-            a.push("--calibration-file".into());
-            a.push(calibration_path(cfg, &c.device).into());
-        }
-        let mut w = mk(format!("worker/{}", g.name), Role::Worker, a);
+        let worker = WorkerArgs {
+            sensor: s.name.clone(),
+            segment: Some(g.name.clone()),
+            segment_id: g.id,
+            rate: s.rate_hz,
+            params: g.params.clone(),
+            checkpoint: Some(checkpoint_path(cfg, &g.name)),
+            unrecorded: false,
+            calibrate: s.calibration.is_some(),
+            calibration: s.calibration.as_ref().and_then(|c| c.settings.clone()),
+            device: s.calibration.as_ref().map(|c| c.device.clone()),
+            calibration_file: s
+                .calibration
+                .as_ref()
+                .map(|c| calibration_path(cfg, &c.device)),
+        };
+        let name = format!("worker/{}", g.name);
+        let mut w = mk(name.clone(), Role::Worker, argv(&name, to_argv(&worker))?);
         // Its estimates go to the publisher (index 0).
         w.downstream = vec![0];
         v.push(w);
     }
     for (i, g) in cfg.segments.iter().enumerate() {
         let s = &cfg.sensors[g.sensor];
-        let mut a: Vec<OsString> = vec![
-            "--sensor".into(),
-            s.name.clone().into(),
-            "--sensor-id".into(),
-            s.id.to_string().into(),
-        ];
-        match &s.source {
-            SensorSource::File { path, speed } => a.extend([
-                "--file".into(),
-                path.clone().into(),
-                "--speed".into(),
-                speed.clone().into(),
-                "--ack-segment".into(),
-                g.name.clone().into(),
-                "--wait-subscribers".into(),
-                "1".into(),
+        let speed = |text: &str| -> Result<incline_station::acquire::Speed> {
+            text.parse()
+                .map_err(|e: String| incline_station::config_err(anyhow!("{}: {e}", s.name)))
+        };
+        let mut a = match &s.source {
+            SensorSource::File { path, speed: sp } => AcquireArgs {
+                file: Some(path.clone()),
+                speed: speed(sp)?,
+                ack_segment: Some(g.name.clone()),
                 // Where the replay stands, so a restart continues there.
-                "--position".into(),
-                incline_station::position::path_in(&cfg.state_dir, &s.name).into(),
-            ]),
-            SensorSource::Simulated { config, speed, .. } => a.extend([
-                "--simulate".into(),
-                serde_json::to_string(config.as_ref())
-                    .unwrap_or_default()
-                    .into(),
-                "--speed".into(),
-                speed.clone().into(),
-                "--ack-segment".into(),
-                g.name.clone().into(),
-                "--wait-subscribers".into(),
-                "1".into(),
-                "--position".into(),
-                incline_station::position::path_in(&cfg.state_dir, &s.name).into(),
-            ]),
+                position: Some(incline_station::position::path_in(&cfg.state_dir, &s.name)),
+                ..AcquireArgs::new(&s.name, s.id)
+            },
+            SensorSource::Simulated { config, speed: sp } => AcquireArgs {
+                simulate: Some(
+                    serde_json::to_string(config.as_ref())
+                        .context("the simulated sensor's settings")?,
+                ),
+                speed: speed(sp)?,
+                ack_segment: Some(g.name.clone()),
+                position: Some(incline_station::position::path_in(&cfg.state_dir, &s.name)),
+                ..AcquireArgs::new(&s.name, s.id)
+            },
             // A live device is opened once its worker listens (so the
             // estimates start with the raw recording's first sample); if
             // the worker does not come, it is read anyway (recorded raw).
-            SensorSource::Live { args } => {
-                a.extend(args.iter().cloned());
-                a.extend(["--wait-subscribers".into(), "1".into()]);
-            }
-        }
+            SensorSource::Live { acquire } => AcquireArgs {
+                sensor: s.name.clone(),
+                sensor_id: s.id,
+                ..acquire.as_ref().clone()
+            },
+        };
+        a.wait_subscribers = 1;
         // A replaced worker asks its acquisition for the samples after its
         // checkpoint; a resumed source starts no later than that.
-        a.extend([
-            "--rewind-segment".into(),
-            g.name.clone().into(),
-            "--rewind-checkpoint".into(),
-            checkpoint_path(cfg, &g.name).into(),
-            "--rewind-depth".into(),
-            cfg.restart.rewind_samples.to_string().into(),
-        ]);
-        let mut q = mk(format!("acquire/{}", s.name), Role::Acquire, a);
+        a.rewind_segment = Some(g.name.clone());
+        a.rewind_checkpoint = Some(checkpoint_path(cfg, &g.name));
+        a.rewind_depth = usize::try_from(cfg.restart.rewind_samples).unwrap_or(usize::MAX);
+        let name = format!("acquire/{}", s.name);
+        let mut q = mk(name.clone(), Role::Acquire, argv(&name, to_argv(&a))?);
         // Its samples go to the segment's worker, and on to the publisher.
         q.downstream = vec![1 + i, 0];
         v.push(q);
     }
-    v
+    Ok(v)
 }
 
 /// Where a segment's worker keeps its checkpoint.
@@ -667,7 +626,7 @@ fn on_end(
 /// Run a station until it is told to stop (or, with `until_complete`, until
 /// every recording has been consumed and written).
 pub fn run(cfg: &StationConfig, opts: &RunOptions) -> Result<RunReport> {
-    run_procs(cfg, processes(cfg, opts.until_complete), opts)
+    run_procs(cfg, processes(cfg, opts.until_complete)?, opts)
 }
 
 /// Run these processes under the station's policy (`cfg.restart`, its
