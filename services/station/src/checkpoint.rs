@@ -111,57 +111,68 @@ pub fn calibration_path(dir: &Path, device: &str) -> std::path::PathBuf {
     dir.join(format!("{}.json", if name.is_empty() { "_" } else { name }))
 }
 
-/// Writes a calibration file atomically.
+/// Writes a calibration file atomically (its folder made if needed).
 pub fn save_calibration(path: &Path, f: &CalibrationFile) -> anyhow::Result<()> {
-    let json = serde_json::to_vec(f).context("serialising the calibration")?;
     if let Some(dir) = path.parent() {
         fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     }
-    crate::replace_file(path, &json, true)
+    save_json(path, f, "the calibration")
 }
 
 /// Reads a calibration file; `Ok(None)` when there is none.
 pub fn load_calibration(path: &Path) -> anyhow::Result<Option<CalibrationFile>> {
-    let bytes = match fs::read(path) {
-        Ok(b) => b,
-        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(None),
-        Err(e) => return Err(e).with_context(|| format!("reading {}", path.display())),
-    };
-    let f: CalibrationFile =
-        serde_json::from_slice(&bytes).with_context(|| format!("parsing {}", path.display()))?;
-    if f.version != CALIBRATION_FILE_VERSION {
-        anyhow::bail!(
-            "{}: calibration file version {} (this version reads {CALIBRATION_FILE_VERSION})",
-            path.display(),
-            f.version
-        );
-    }
-    Ok(Some(f))
+    load_json(
+        path,
+        |f: &CalibrationFile| f.version,
+        CALIBRATION_FILE_VERSION,
+        "calibration file",
+    )
 }
 
 /// Writes `cp` to `path` atomically (temporary file, fsync, rename).
 pub fn save(path: &Path, cp: &Checkpoint) -> anyhow::Result<()> {
-    let json = serde_json::to_vec(cp).context("serialising the checkpoint")?;
-    crate::replace_file(path, &json, true)
+    save_json(path, cp, "the checkpoint")
 }
 
 /// Reads the checkpoint at `path`; `Ok(None)` when there is none.
 pub fn load(path: &Path) -> anyhow::Result<Option<Checkpoint>> {
+    load_json(
+        path,
+        |cp: &Checkpoint| cp.version,
+        CHECKPOINT_VERSION,
+        "checkpoint",
+    )
+}
+
+/// `value` as JSON at `path`, atomically and synced.
+fn save_json<T: Serialize>(path: &Path, value: &T, what: &str) -> anyhow::Result<()> {
+    let json = serde_json::to_vec(value).with_context(|| format!("serialising {what}"))?;
+    crate::replace_file(path, &json, true)
+}
+
+/// The JSON file at `path` (`None`: there is none), refused unless its
+/// version (`version_of`) is `version`.
+fn load_json<T: serde::de::DeserializeOwned>(
+    path: &Path,
+    version_of: impl Fn(&T) -> u32,
+    version: u32,
+    what: &str,
+) -> anyhow::Result<Option<T>> {
     let bytes = match fs::read(path) {
         Ok(b) => b,
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(None),
         Err(e) => return Err(e).with_context(|| format!("reading {}", path.display())),
     };
-    let cp: Checkpoint =
+    let v: T =
         serde_json::from_slice(&bytes).with_context(|| format!("parsing {}", path.display()))?;
-    if cp.version != CHECKPOINT_VERSION {
+    if version_of(&v) != version {
         anyhow::bail!(
-            "{}: checkpoint version {} (this worker reads {CHECKPOINT_VERSION})",
+            "{}: {what} version {} (this version reads {version})",
             path.display(),
-            cp.version
+            version_of(&v)
         );
     }
-    Ok(Some(cp))
+    Ok(Some(v))
 }
 
 /// Checkpoints made but held until the recording has every row they cover.

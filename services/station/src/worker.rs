@@ -257,27 +257,28 @@ impl Filter {
 /// Loads filter parameters from a TOML file (the same keys as `incline
 /// estimate --params`), or the defaults; validated.
 pub fn load_params(path: Option<&std::path::Path>) -> anyhow::Result<Params> {
-    let p: Params = match path {
-        None => Params::default(),
-        Some(path) => {
-            let text = std::fs::read_to_string(path)
-                .with_context(|| format!("reading {}", path.display()))
-                .map_err(config_err)?;
-            toml::from_str(&text)
-                .with_context(|| format!("in {}", path.display()))
-                .map_err(config_err)?
-        }
-    };
-    p.validate().map_err(config_err)?;
-    Ok(p)
+    load_toml(path, |p: &Params| p.validate())
 }
 
 /// Loads calibration settings from a TOML file (the keys of
 /// `incline_filter::calibration::CalibrationModel`), or the defaults;
 /// validated, a bad key named.
 pub fn load_calibration_model(path: Option<&std::path::Path>) -> anyhow::Result<CalibrationModel> {
-    let m: CalibrationModel = match path {
-        None => CalibrationModel::default(),
+    load_toml(path, |m: &CalibrationModel| m.validate())
+}
+
+/// A settings file (`None`: the defaults), validated; every failure is a
+/// configuration error naming the file and the key.
+fn load_toml<T, E>(
+    path: Option<&std::path::Path>,
+    validate: impl Fn(&T) -> Result<(), E>,
+) -> anyhow::Result<T>
+where
+    T: serde::de::DeserializeOwned + Default,
+    E: std::error::Error + Send + Sync + 'static,
+{
+    let v: T = match path {
+        None => T::default(),
         Some(path) => {
             let text = std::fs::read_to_string(path)
                 .with_context(|| format!("reading {}", path.display()))
@@ -287,8 +288,8 @@ pub fn load_calibration_model(path: Option<&std::path::Path>) -> anyhow::Result<
                 .map_err(config_err)?
         }
     };
-    m.validate().map_err(config_err)?;
-    Ok(m)
+    validate(&v).map_err(config_err)?;
+    Ok(v)
 }
 
 struct WorkerState {

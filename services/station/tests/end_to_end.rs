@@ -242,8 +242,8 @@ fn configuration_errors_exit_with_code_1() {
 /// the same state. On SIGTERM it checkpoints the state it reached.
 #[test]
 fn worker_resumes_from_its_checkpoint() {
-    use incline_ipc::{EstimateSubscriber, EventLoop, Flow, RawPublisher, StopSignal, StreamEvent};
-    use incline_layout::{filter_flags, raw_flags, RawSample};
+    use incline_ipc::{EstimateSubscriber, RawPublisher, StopSignal};
+    use incline_layout::{filter_flags, RawSample};
     use incline_station::checkpoint::{self, Checkpoint, CHECKPOINT_VERSION};
 
     let sample = |i: u64| incline_filter::Sample {
@@ -325,31 +325,7 @@ fn worker_resumes_from_its_checkpoint() {
         raw.publish(RawSample::end_of_stream(1, 100))
             .expect("publish end");
 
-        // Watchdog for the loop below.
-        let handle = stop.handle();
-        let (cancel, wait) = std::sync::mpsc::channel::<()>();
-        let dog = std::thread::spawn(move || {
-            if wait.recv_timeout(TIMEOUT).is_err() {
-                handle.request_stop();
-            }
-        });
-        let mut got: Vec<Estimate> = Vec::new();
-        let mut lp = EventLoop::new();
-        lp.stop_on(&stop)
-            .watch(&estimates, None, |got: &mut Vec<Estimate>, ev| {
-                if let StreamEvent::Sample(e) = ev {
-                    got.push(*e);
-                    if e.flags & raw_flags::END_OF_STREAM != 0 {
-                        return Flow::Stop;
-                    }
-                }
-                Flow::Continue
-            });
-        let exit = lp.run(&mut got).expect("loop");
-        drop(lp);
-        drop(cancel);
-        let _ = dog.join();
-        assert_eq!(exit, incline_ipc::LoopExit::Stopped, "watchdog fired");
+        let got = estimates_to_the_end(&estimates, &stop);
         assert_eq!(got.len(), 101);
         assert!(got[0].has_filter_flag(filter_flags::RESUMED_FROM_CHECKPOINT));
         assert!(!got[1].has_filter_flag(filter_flags::RESUMED_FROM_CHECKPOINT));
@@ -405,8 +381,8 @@ fn worker_resumes_from_its_checkpoint() {
 /// before, it marks a cold restart instead.
 #[test]
 fn a_fresh_start_and_a_cold_restart_are_told_apart() {
-    use incline_ipc::{EstimateSubscriber, EventLoop, Flow, RawPublisher, StopSignal, StreamEvent};
-    use incline_layout::{filter_flags, raw_flags, RawSample};
+    use incline_ipc::{EstimateSubscriber, RawPublisher, StopSignal};
+    use incline_layout::{filter_flags, RawSample};
 
     let sample = |i: u64| incline_filter::Sample {
         t: i as f64 * 0.01,
@@ -450,30 +426,7 @@ fn a_fresh_start_and_a_cold_restart_are_told_apart() {
             }
             raw.publish(RawSample::end_of_stream(1, first_seq + 50))
                 .expect("publish end");
-            let handle = stop.handle();
-            let (cancel, wait) = std::sync::mpsc::channel::<()>();
-            let dog = std::thread::spawn(move || {
-                if wait.recv_timeout(TIMEOUT).is_err() {
-                    handle.request_stop();
-                }
-            });
-            let mut got: Vec<Estimate> = Vec::new();
-            let mut lp = EventLoop::new();
-            lp.stop_on(&stop)
-                .watch(&estimates, None, |got: &mut Vec<Estimate>, ev| {
-                    if let StreamEvent::Sample(e) = ev {
-                        got.push(*e);
-                        if e.flags & raw_flags::END_OF_STREAM != 0 {
-                            return Flow::Stop;
-                        }
-                    }
-                    Flow::Continue
-                });
-            let exit = lp.run(&mut got).expect("loop");
-            drop(lp);
-            drop(cancel);
-            let _ = dog.join();
-            assert_eq!(exit, incline_ipc::LoopExit::Stopped, "watchdog fired");
+            let got = estimates_to_the_end(&estimates, &stop);
             kids.signal(worker, libc::SIGTERM);
             let status = kids.wait(worker, deadline);
             assert!(status.success(), "worker: {status:?}");
@@ -501,4 +454,38 @@ fn a_fresh_start_and_a_cold_restart_are_told_apart() {
         assert_no_files(&station);
         drop(guard);
     }
+}
+
+/// Every estimate on `estimates` up to and including the end-of-stream
+/// marker's, behind a watchdog ([`TIMEOUT`]: the test fails).
+fn estimates_to_the_end(
+    estimates: &incline_ipc::EstimateSubscriber,
+    stop: &incline_ipc::StopSignal,
+) -> Vec<Estimate> {
+    use incline_ipc::{EventLoop, Flow, StreamEvent};
+    let handle = stop.handle();
+    let (cancel, wait) = std::sync::mpsc::channel::<()>();
+    let dog = std::thread::spawn(move || {
+        if wait.recv_timeout(TIMEOUT).is_err() {
+            handle.request_stop();
+        }
+    });
+    let mut got: Vec<Estimate> = Vec::new();
+    let mut lp = EventLoop::new();
+    lp.stop_on(stop)
+        .watch(estimates, None, |got: &mut Vec<Estimate>, ev| {
+            if let StreamEvent::Sample(e) = ev {
+                got.push(*e);
+                if e.flags & incline_layout::raw_flags::END_OF_STREAM != 0 {
+                    return Flow::Stop;
+                }
+            }
+            Flow::Continue
+        });
+    let exit = lp.run(&mut got).expect("loop");
+    drop(lp);
+    drop(cancel);
+    let _ = dog.join();
+    assert_eq!(exit, incline_ipc::LoopExit::Stopped, "watchdog fired");
+    got
 }

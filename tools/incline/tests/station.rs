@@ -213,19 +213,11 @@ fn killed_worker_is_resumed_with_the_samples_after_its_checkpoint() {
     let m = scrape(port);
     let status = r.stop();
     assert!(status.success());
-    let got = std::fs::read_to_string(&rec).unwrap();
-    if got != expected {
-        let first = got
-            .lines()
-            .zip(expected.lines())
-            .position(|(a, b)| a != b)
-            .map(|i| (i, got.lines().nth(i), expected.lines().nth(i)));
-        panic!(
-            "the recording differs from incline estimate after the worker's restart: {} vs {} lines, first difference {first:?}",
-            got.lines().count(),
-            expected.lines().count()
-        );
-    }
+    assert_same_rows(
+        &std::fs::read_to_string(&rec).unwrap(),
+        &expected,
+        "incline estimate after the worker's restart",
+    );
     assert_eq!(
         metric(&m, "incline_gaps_total{sensor=\"pelvis-dev\"}"),
         0.0,
@@ -881,19 +873,11 @@ fn a_calibrating_worker_killed_mid_run_records_the_offline_calibrated_estimates(
     let m = scrape(port);
     let status = r.stop();
     assert!(status.success());
-    let got = std::fs::read_to_string(&rec).unwrap();
-    if got != expected {
-        let first = got
-            .lines()
-            .zip(expected.lines())
-            .position(|(a, b)| a != b)
-            .map(|i| (i, got.lines().nth(i), expected.lines().nth(i)));
-        panic!(
-            "the recording differs from incline estimate --calibrate after the worker's restart: {} vs {} lines, first difference {first:?}",
-            got.lines().count(),
-            expected.lines().count()
-        );
-    }
+    assert_same_rows(
+        &std::fs::read_to_string(&rec).unwrap(),
+        &expected,
+        "incline estimate --calibrate after the worker's restart",
+    );
     let f: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(&cal_file).unwrap()).unwrap();
     assert_eq!(f["device"], "thigh-unit");
@@ -964,4 +948,21 @@ fn a_calibrating_worker_killed_mid_run_records_the_offline_calibrated_estimates(
     // calibrated: not the offline rows of a cold start.
     let got2 = std::fs::read_to_string(&rec2).unwrap();
     assert_ne!(got2, expected);
+}
+
+/// The recording `got` is `expected` byte for byte; else the first line
+/// that differs is said.
+fn assert_same_rows(got: &str, expected: &str, what: &str) {
+    if got != expected {
+        let first = got
+            .lines()
+            .zip(expected.lines())
+            .position(|(a, b)| a != b)
+            .map(|i| (i, got.lines().nth(i), expected.lines().nth(i)));
+        panic!(
+            "the recording differs from {what}: {} vs {} lines, first difference {first:?}",
+            got.lines().count(),
+            expected.lines().count()
+        );
+    }
 }
