@@ -79,6 +79,11 @@ pub struct SoakArgs {
     /// (default: the soak's speed factor; 100 at `max`).
     #[arg(long)]
     pub emulated_speed: Option<f64>,
+    /// The simulated sensors have gain errors (+2 %, -1.5 %, +1 % on x, y,
+    /// z) and the station calibrates them online (`calibrate = true`);
+    /// every row is checked against `incline estimate --calibrate`.
+    #[arg(long)]
+    pub calibrate: bool,
 }
 
 #[derive(Debug, Clone, Default, Deserialize)]
@@ -95,6 +100,7 @@ struct SoakFile {
     keep_recordings: Option<bool>,
     emulated: Option<usize>,
     emulated_speed: Option<f64>,
+    calibrate: Option<bool>,
 }
 
 /// Resolved settings.
@@ -120,6 +126,8 @@ pub struct Settings {
     pub backoff_s: f64,
     /// Keep recordings.
     pub keep_recordings: bool,
+    /// Calibrating simulated sensors with gain errors.
+    pub calibrate: bool,
     /// Sensors that are emulated serial devices (the first ones).
     pub emulated: usize,
     /// Their speed factor.
@@ -189,6 +197,7 @@ impl Settings {
             hang_timeout_s,
             backoff_s: 0.2,
             keep_recordings: a.keep_recordings || f.keep_recordings.unwrap_or(false),
+            calibrate: a.calibrate || f.calibrate.unwrap_or(false),
         })
     }
 
@@ -196,11 +205,14 @@ impl Settings {
     fn sensor(&self, i: usize) -> (String, String, String) {
         let body = ["trunk", "pelvis", "thigh"][i % 3];
         let seg = format!("{body}{}", i + 1);
-        let args = format!(
+        let mut args = format!(
             "--scenario adl --segment {body} --seed {} --duration {}",
             self.seed + i as u64,
             fmt_num((self.days * 86_400.0).round())
         );
+        if self.calibrate {
+            args.push_str(" --gain 0.02,-0.015,0.01");
+        }
         (seg, format!("s{}", i + 1), args)
     }
 }
@@ -519,6 +531,8 @@ pub struct Report {
     pub speed: String,
     /// Seed.
     pub seed: u64,
+    /// Whether the simulated sensors were calibrated online.
+    pub calibrate: bool,
     /// Per sensor: segment and the `incline simulate` arguments that
     /// reproduce its input.
     pub inputs: Vec<BTreeMap<String, String>>,
@@ -742,8 +756,8 @@ fn soak(
             continue;
         }
         station.push_str(&format!(
-            "\n[[sensor]]\nname = \"{sensor}\"\nkind = \"simulate\"\nsimulate = \"{args}\"\nspeed = \"{}\"\n\n[[segment]]\nname = \"{seg}\"\nsensor = \"{sensor}\"\n",
-            s.speed
+            "\n[[sensor]]\nname = \"{sensor}\"\nkind = \"simulate\"\nsimulate = \"{args}\"\nspeed = \"{}\"\ncalibrate = {}\n\n[[segment]]\nname = \"{seg}\"\nsensor = \"{sensor}\"\n",
+            s.speed, s.calibrate
         ));
         let cfg = crate::simulate::config_from_args(&args)?;
         inputs.push(BTreeMap::from([
@@ -756,6 +770,7 @@ fn soak(
             &cfg,
             record_dir,
             !s.keep_recordings,
+            s.calibrate,
         )?);
     }
     let station_file = out.join("station.toml");
@@ -1176,6 +1191,7 @@ fn soak(
         days: s.days,
         speed: s.speed.clone(),
         seed: s.seed,
+        calibrate: s.calibrate,
         inputs,
         faults: faults_count,
         faults_skipped: skipped,

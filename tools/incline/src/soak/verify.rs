@@ -162,7 +162,13 @@ impl SegmentCheck {
     /// Starts the expected rows of `cfg` and the verification of segment
     /// `seg`'s recordings in `record_dir` (closed hours removed once
     /// verified when `remove`).
-    pub fn start(seg: &str, cfg: &SimConfig, record_dir: &Path, remove: bool) -> Result<Self> {
+    pub fn start(
+        seg: &str,
+        cfg: &SimConfig,
+        record_dir: &Path,
+        remove: bool,
+        calibrate: bool,
+    ) -> Result<Self> {
         let fs = incline_station::simulated::nominal_rate_hz(cfg)?;
         let n = cfg.nominal_samples();
         let last_t = (n.saturating_sub(1)) as f64 / cfg.fs;
@@ -171,7 +177,7 @@ impl SegmentCheck {
         std::thread::Builder::new()
             .name(format!("expect-{seg}"))
             .spawn(move || {
-                if let Err(e) = expected_rows(&cfg2, fs, tx) {
+                if let Err(e) = expected_rows(&cfg2, fs, calibrate, tx) {
                     tracing::error!(error = format!("{e:#}"), "the offline filter stopped");
                 }
             })
@@ -273,7 +279,12 @@ impl SegmentCheck {
     }
 }
 
-fn expected_rows(cfg: &SimConfig, fs: f64, tx: std::sync::mpsc::SyncSender<Batch>) -> Result<()> {
+fn expected_rows(
+    cfg: &SimConfig,
+    fs: f64,
+    calibrate: bool,
+    tx: std::sync::mpsc::SyncSender<Batch>,
+) -> Result<()> {
     use std::io::BufReader;
     let rec = incline_sim::RecordingReader::new(cfg, 0)?;
     let mut reader = incline_devices::csv::CsvReader::new(BufReader::with_capacity(1 << 16, rec))
@@ -285,7 +296,7 @@ fn expected_rows(cfg: &SimConfig, fs: f64, tx: std::sync::mpsc::SyncSender<Batch
             Some(Err(e)) => Err(anyhow::anyhow!("{e}")),
         }
     };
-    filter_to(&mut next, fs, tx)
+    filter_to(&mut next, fs, calibrate, tx)
 }
 
 /// The offline filter's rows of a live device's raw recording (as `incline
@@ -295,13 +306,16 @@ fn expected_rows_raw(raw: &Path, fs: f64, tx: std::sync::mpsc::SyncSender<Batch>
         .with_context(|| format!("opening {}", raw.display()))?;
     let mut next =
         || -> Result<Option<incline_filter::Sample>> { Ok(src.next_sample()?.map(|m| m.sample)) };
-    filter_to(&mut next, fs, tx)
+    filter_to(&mut next, fs, false, tx)
 }
 
-/// Runs the offline filter over `next`'s samples and sends its rows as CSV.
+/// Runs the offline filter over `next`'s samples (calibrated, as `incline
+/// estimate --calibrate`, with `calibrate`; the simulated sensors carry no
+/// temperature) and sends its rows as CSV.
 fn filter_to(
     next: &mut dyn FnMut() -> Result<Option<incline_filter::Sample>>,
     fs: f64,
+    calibrate: bool,
     tx: std::sync::mpsc::SyncSender<Batch>,
 ) -> Result<()> {
     let params = incline_filter::Params::default();
@@ -325,14 +339,27 @@ fn filter_to(
         }
         Ok(())
     };
-    incline_filter::stream::run(
-        next,
-        &params,
-        Method::Kalman,
-        fs,
-        incline_filter::stream::Blocks::default_at(fs),
-        &mut emit,
-    )?;
+    if calibrate {
+        let mut p = params.clone();
+        p.sample_rate_hz = Some(fs);
+        let mut f = incline_filter::calibration::CalibratedKalman::new(
+            &p,
+            fs,
+            &incline_filter::calibration::CalibrationModel::default(),
+        )?;
+        while let Some(s) = next()? {
+            emit(&f.step(&s, None))?;
+        }
+    } else {
+        incline_filter::stream::run(
+            next,
+            &params,
+            Method::Kalman,
+            fs,
+            incline_filter::stream::Blocks::default_at(fs),
+            &mut emit,
+        )?;
+    }
     if !b.ends.is_empty() {
         let _ = tx.send(b);
     }
