@@ -29,6 +29,11 @@ fn short_soak_with_every_fault_kind_loses_nothing_unaccounted() {
             "0",
             "--seed",
             "7",
+            // Gain errors and the online calibration: a worker's checkpoint
+            // carries the calibration, so every fault must keep the rows
+            // those of `incline estimate --calibrate` (the plain filter
+            // under faults: the paced soak below and the station tests).
+            "--calibrate",
             "--out",
         ])
         .arg(&dir)
@@ -48,6 +53,7 @@ fn short_soak_with_every_fault_kind_loses_nothing_unaccounted() {
         r["failures"],
         log.lines().rev().take(40).collect::<Vec<_>>().join("\n")
     );
+    assert_eq!(r["calibrate"], true);
     let root = rustix_is_root();
     let mut kinds = vec![
         "kill-acquire",
