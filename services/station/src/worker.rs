@@ -302,6 +302,8 @@ struct WorkerState {
     /// checkpoint).
     last_data_seq: Option<u64>,
     last_data_t: Option<f64>,
+    /// `seq` of the last end-of-stream marker passed on by this process.
+    last_marker_seq: Option<u64>,
     /// Resent raw samples dropped since the start, and in the current run
     /// of them (reported when it ends).
     resent_dropped: u64,
@@ -525,7 +527,16 @@ impl WorkerState {
     /// Whether to drop `s` as a resend ([`is_resend`]); counts and reports
     /// runs of them.
     fn drop_resend(&mut self, s: &RawSample) -> bool {
-        if is_resend(s, self.last_data_seq, self.last_data_t) {
+        // The end-of-stream marker this worker already passed on, sent
+        // again with nothing after it (an acquisition that answered this
+        // worker's request for samples after sending them all: it resends
+        // the marker too). Passed on twice, it counted a gap and an
+        // estimate too many. A marker this process has not passed on (it
+        // restarted) always goes through.
+        let repeated_marker = s.has(raw_flags::NO_DATA)
+            && self.last_marker_seq == Some(s.seq)
+            && self.last_seq == Some(s.seq);
+        if repeated_marker || is_resend(s, self.last_data_seq, self.last_data_t) {
             self.resent_dropped += 1;
             self.resent_run = Some(match self.resent_run {
                 None => (s.seq, s.seq, 1),
@@ -612,7 +623,9 @@ impl WorkerState {
             }
             self.cold_pending = false;
         }
-        if !s.has(raw_flags::NO_DATA) {
+        if s.has(raw_flags::NO_DATA) {
+            self.last_marker_seq = Some(s.seq);
+        } else {
             self.last_data_seq = Some(s.seq);
             self.last_data_t = Some(s.device_time_s);
         }
@@ -899,6 +912,7 @@ pub fn run(station: &Station, cfg: WorkerConfig) -> anyhow::Result<()> {
         last_seq: last.0,
         last_data_seq: last.0,
         last_data_t: last.1,
+        last_marker_seq: None,
         resent_dropped: 0,
         resent_run: None,
         gaps: 0,

@@ -691,7 +691,8 @@ fn a_publisher_that_cannot_start_stops_the_station_with_its_cause() {
     // The metrics port is taken.
     let taken = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
     let port = taken.local_addr().unwrap().port();
-    let st = write_station(&d, &unique("nostart"), port, &[("trunk", "t")], "max");
+    let name = unique("nostart");
+    let st = write_station(&d, &name, port, &[("trunk", "t")], "max");
     let (code, err) = run_to_end(&st, Duration::from_secs(60));
     assert_eq!(code, Some(1), "{err}");
     assert!(
@@ -716,6 +717,14 @@ fn a_publisher_that_cannot_start_stops_the_station_with_its_cause() {
         "{err}"
     );
     assert!(!err.contains("did not subscribe"), "{err}");
+    // A failed start leaves nothing in shared memory (the supervisor's own
+    // node went before the clean-up; it used to leave the station's
+    // management file).
+    let station = incline_ipc::Station::new(&name).unwrap();
+    assert_eq!(
+        incline_ipc::station_files(&station).unwrap(),
+        Vec::<PathBuf>::new()
+    );
     std::fs::remove_dir(d.join("state/recordings/trunk.csv")).unwrap();
     // A read-only record_dir.
     let ro = d.join("ro");

@@ -750,6 +750,9 @@ fn run_procs(cfg: &StationConfig, procs: Vec<Proc>, opts: &RunOptions) -> Result
         }
         for p in procs.iter_mut().filter(|p| p.role == role) {
             if let Err(e) = start(p) {
+                // This node first: the clean-up removes only what no live
+                // node holds (it left the station's management file).
+                drop(node);
                 abort_start(&mut procs, cfg, &station);
                 return Err(e);
             }
@@ -759,6 +762,7 @@ fn run_procs(cfg: &StationConfig, procs: Vec<Proc>, opts: &RunOptions) -> Result
             .any(|p| p.role == Role::Publisher && p.program.is_none());
         if role == Role::Publisher && own_publisher {
             if let Err(e) = wait_for_publisher(&node, cfg, &mut procs) {
+                drop(node);
                 abort_start(&mut procs, cfg, &station);
                 return Err(e);
             }
