@@ -228,3 +228,20 @@ fn a_configuration_error_at_start_stops_everything_with_its_cause() {
     assert_eq!(st["processes"]["worker/bad"]["restarts"], 0, "{st}");
     assert!(st["pids"].as_object().is_some_and(|m| m.is_empty()), "{st}");
 }
+
+#[test]
+fn a_spec_with_two_processes_of_one_name_is_refused() {
+    let d = tmp("sup-names");
+    let s = spec(
+        &d,
+        &unique("names"),
+        "",
+        &[
+            ("worker/a", "worker", &["run"]),
+            ("worker/a", "worker", &["run"]),
+        ],
+    );
+    let (code, _, err) = finish(start(&s));
+    assert_eq!(code, Some(1), "{err}");
+    assert!(err.contains("process[1].name"), "{err}");
+}

@@ -597,7 +597,15 @@ pub fn supervise(spec: &Path) -> Result<()> {
             spec.display()
         )));
     }
+    let mut names = std::collections::BTreeSet::new();
     for (i, p) in f.process.iter().enumerate() {
+        // The name is its heartbeat and error files' name too.
+        if p.name.is_empty() || !names.insert(p.name.as_str()) {
+            return Err(incline_station::config_err(anyhow::anyhow!(
+                "`process[{i}].name` = {:?}: give each process a name of its own",
+                p.name
+            )));
+        }
         if let Some(j) = p.downstream.iter().find(|&&j| j >= f.process.len()) {
             return Err(incline_station::config_err(anyhow::anyhow!(
                 "`process[{i}].downstream`: {j} is not a process index"

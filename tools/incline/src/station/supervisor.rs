@@ -123,7 +123,7 @@ struct Proc {
 }
 
 /// One process the supervisor runs: the station's own are this binary in a
-/// role ([`specs`]); a test gives others (fixtures that crash, hang or
+/// role ([`run`]); a test gives others (fixtures that crash, hang or
 /// ignore SIGTERM) to check the policy on them ([`run_specs`]).
 #[derive(Debug, Clone, PartialEq, serde::Deserialize)]
 #[serde(deny_unknown_fields)]
