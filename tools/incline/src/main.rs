@@ -199,7 +199,7 @@ enum Command {
     /// worker, acquire), program (default: this binary in that role), args,
     /// downstream (indices).
     Supervise {
-        /// The list (TOML: name, state_dir, [restart], [[process]]).
+        /// The list (TOML: `name`, `state_dir`, `[restart]`, `[[process]]`).
         spec: PathBuf,
     },
     /// A process that misbehaves for the supervisor's tests.
