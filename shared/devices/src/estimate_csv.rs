@@ -198,13 +198,8 @@ mod tests {
                 out.extend_from_slice(&digits[len - d..]);
             }
         }
-        let mut s = 0x9e37_79b9_7f4a_7c15u64;
-        let mut next = move || {
-            s ^= s << 13;
-            s ^= s >> 7;
-            s ^= s << 17;
-            s
-        };
+        let mut rng = incline_sim::rng::Rng::new(0x9e37_79b9_7f4a_7c15);
+        let mut next = move || rng.next_u64();
         let mut values = vec![
             0.0,
             -0.0,

@@ -4,6 +4,7 @@
 use incline_devices::line::{Column, LineDecoder, LineDevice, LineSettings};
 use incline_devices::stream::{DeviceModel, DeviceSample, LinkState, Protocol};
 use incline_devices::STANDARD_GRAVITY;
+use incline_sim::rng::Rng;
 use proptest::prelude::*;
 
 fn full_settings() -> LineSettings {
@@ -245,17 +246,6 @@ fn a_device_restart_is_followed_after_one_line() {
     assert_eq!(dec.rejections().total(), 0);
 }
 
-/// A small deterministic generator (xorshift) for the corruption test.
-struct Rng(u64);
-impl Rng {
-    fn next(&mut self) -> u64 {
-        self.0 ^= self.0 << 13;
-        self.0 ^= self.0 >> 7;
-        self.0 ^= self.0 << 17;
-        self.0
-    }
-}
-
 #[test]
 fn one_percent_corrupted_bytes_leave_intact_lines_exact() {
     let s = full_settings();
@@ -273,12 +263,12 @@ fn one_percent_corrupted_bytes_leave_intact_lines_exact() {
             start = i + 1;
         }
     }
-    let mut rng = Rng(0x9E37_79B9_7F4A_7C15);
+    let mut rng = Rng::new(0x9E37_79B9_7F4A_7C15);
     let mut bytes = clean.clone();
     let mut corrupted = vec![false; clean.len()];
     for (i, b) in bytes.iter_mut().enumerate() {
-        if rng.next() % 100 < 1 {
-            let new = (rng.next() & 0xFF) as u8;
+        if rng.next_u64() % 100 < 1 {
+            let new = (rng.next_u64() & 0xFF) as u8;
             if new != *b {
                 *b = new;
                 corrupted[i] = true;

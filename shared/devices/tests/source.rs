@@ -158,15 +158,12 @@ fn cwa_stream_is_invariant_to_chunk_boundaries() {
                 (0..body).step_by(513).collect(),
                 (0..body).step_by(65536).collect(),
             ];
-            // Pseudo-random split points (a fixed LCG: reproducible).
-            let mut x: u64 = 0x9e37_79b9_7f4a_7c15;
+            // Pseudo-random split points (a fixed seed: reproducible).
+            let mut rng = incline_sim::rng::Rng::new(0x9e37_79b9_7f4a_7c15);
             let mut cuts = Vec::new();
             let mut at = 0usize;
             while at < body {
-                x = x
-                    .wrapping_mul(6364136223846793005)
-                    .wrapping_add(1442695040888963407);
-                at += 1 + (x >> 33) as usize % 3000;
+                at += 1 + rng.below(3000) as usize;
                 cuts.push(at);
             }
             splits.push(cuts);

@@ -3,6 +3,7 @@
 //! damage, the configuration exchange with the emulated device, and no panic
 //! on arbitrary bytes.
 
+use incline_sim::rng::Rng;
 use std::path::PathBuf;
 
 use incline_devices::stream::{DeviceModel, DeviceSample, LinkState, Protocol, Rejections};
@@ -317,21 +318,6 @@ fn decode_in_chunks(
     (out, dec.rejections().clone())
 }
 
-/// A small deterministic PRNG (xorshift64*).
-struct Rng(u64);
-
-impl Rng {
-    fn next(&mut self) -> u64 {
-        self.0 ^= self.0 >> 12;
-        self.0 ^= self.0 << 25;
-        self.0 ^= self.0 >> 27;
-        self.0.wrapping_mul(0x2545_F491_4F6C_DD1D)
-    }
-    fn below(&mut self, n: u64) -> u64 {
-        self.next() % n
-    }
-}
-
 /// `n` emulated samples; returns the stream and each frame's byte range.
 fn emulated_stream(device: &mut XbusDevice, n: usize) -> (Vec<u8>, Vec<std::ops::Range<usize>>) {
     let mut bytes = Vec::new();
@@ -361,7 +347,7 @@ fn chunking_never_changes_the_result() {
     bytes.extend_from_slice(&[0xFA, 0xFF, 0x36]);
     let whole = decode_in_chunks(&bytes, &mut || usize::MAX);
     let single = decode_in_chunks(&bytes, &mut || 1);
-    let mut rng = Rng(7);
+    let mut rng = Rng::new(7);
     let random = decode_in_chunks(&bytes, &mut || 1 + rng.below(97) as usize);
     assert_eq!(whole, single);
     assert_eq!(whole, random);
@@ -451,7 +437,7 @@ fn one_percent_corruption_loses_only_the_corrupted_frames() {
     assert_eq!(rej.total(), 0);
     assert_eq!(reference.len(), n);
     let mut bytes = clean.clone();
-    let mut rng = Rng(0x1234_5678_9ABC_DEF1);
+    let mut rng = Rng::new(0x1234_5678_9ABC_DEF1);
     let mut corrupted = vec![false; bytes.len()];
     let hits = bytes.len() / 100;
     for _ in 0..hits {
@@ -464,7 +450,7 @@ fn one_percent_corruption_loses_only_the_corrupted_frames() {
         .map(|r| corrupted[r.clone()].iter().any(|c| *c))
         .collect();
     let n_damaged = damaged.iter().filter(|d| **d).count();
-    let mut sizes = Rng(99);
+    let mut sizes = Rng::new(99);
     let (samples, rej) = decode_in_chunks(&bytes, &mut || 1 + sizes.below(300) as usize);
     let by_counter: std::collections::HashMap<u64, &DeviceSample> =
         samples.iter().map(|s| (s.counter, s)).collect();

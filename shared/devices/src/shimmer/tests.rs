@@ -2,6 +2,7 @@
 
 use super::*;
 use crate::stream::{DeviceModel, LinkState, Protocol};
+use incline_sim::rng::Rng;
 use proptest::prelude::*;
 use serde::Deserialize;
 
@@ -302,20 +303,6 @@ fn garbage_between_packets_resyncs() {
     }
 }
 
-/// A tiny deterministic PRNG (xorshift64*).
-struct Rng(u64);
-impl Rng {
-    fn next(&mut self) -> u64 {
-        self.0 ^= self.0 >> 12;
-        self.0 ^= self.0 << 25;
-        self.0 ^= self.0 >> 27;
-        self.0.wrapping_mul(0x2545_F491_4F6C_DD1D)
-    }
-    fn unit(&mut self) -> f64 {
-        (self.next() >> 11) as f64 / (1u64 << 53) as f64
-    }
-}
-
 #[test]
 fn one_percent_corrupted_bytes() {
     let (mut host, mut dev, _) =
@@ -328,14 +315,14 @@ fn one_percent_corrupted_bytes() {
         let (a, g) = motion(i);
         dev.encode_sample(a, Some(g), &mut bytes);
     }
-    let mut rng = Rng(0x9E37_79B9_7F4A_7C15);
+    let mut rng = Rng::new(0x9E37_79B9_7F4A_7C15);
     let mut intact = vec![true; n];
     // The first packets stay intact: they anchor the clock.
     for (k, b) in bytes.iter_mut().enumerate().skip(10 * len) {
-        if rng.unit() < 0.01 {
+        if rng.uniform() < 0.01 {
             let old = *b;
             while *b == old {
-                *b = (rng.next() >> 56) as u8;
+                *b = (rng.next_u64() >> 56) as u8;
             }
             intact[k / len] = false;
         }
@@ -385,7 +372,7 @@ fn messy_transcript() -> (Vec<u8>, ShimmerDevice) {
     let mut dev = ShimmerDevice::default();
     let mut host = ShimmerDecoder::new(ShimmerSettings::default()).expect("settings");
     let mut bytes = connect(&mut host, &mut dev);
-    let mut rng = Rng(7);
+    let mut rng = Rng::new(7);
     for i in 0..400 {
         let (a, g) = motion(i);
         dev.encode_sample(a, Some(g), &mut bytes);
@@ -393,8 +380,8 @@ fn messy_transcript() -> (Vec<u8>, ShimmerDevice) {
             bytes.extend([0x8A, STATUS_RESPONSE, 0x12]);
         }
         if i % 61 == 30 {
-            for _ in 0..(rng.next() % 30) {
-                bytes.push((rng.next() >> 56) as u8);
+            for _ in 0..(rng.next_u64() % 30) {
+                bytes.push((rng.next_u64() >> 56) as u8);
             }
         }
     }
