@@ -384,7 +384,7 @@ impl Link for HidLink {
         }
     }
 
-    fn write(&mut self, data: &[u8]) -> Result<(), String> {
+    fn write(&mut self, data: &[u8]) -> std::io::Result<()> {
         // HID sensors take settings as Feature reports (sent on open), not
         // as a byte stream.
         let _ = data;

@@ -46,8 +46,8 @@ pub trait Link {
     fn close(&mut self);
     /// Waits up to the link's poll period (tens of ms) for bytes.
     fn read(&mut self, buf: &mut [u8]) -> ReadOutcome;
-    /// Writes all of `data`.
-    fn write(&mut self, data: &[u8]) -> Result<(), String>;
+    /// Writes all of `data` (a link that is not open: `NotConnected`).
+    fn write(&mut self, data: &[u8]) -> std::io::Result<()>;
     /// The HID report descriptor of the open device (HID links only).
     fn hid_descriptor(&self) -> Option<Vec<u8>> {
         None

@@ -181,11 +181,14 @@ impl Link for SerialLink {
         }
     }
 
-    fn write(&mut self, data: &[u8]) -> Result<(), String> {
+    fn write(&mut self, data: &[u8]) -> std::io::Result<()> {
         let Some(port) = &mut self.port else {
-            return Err("not open".into());
+            return Err(std::io::Error::new(
+                std::io::ErrorKind::NotConnected,
+                "not open",
+            ));
         };
-        port.write_all(data).map_err(|e| e.to_string())
+        port.write_all(data)
     }
 }
 

@@ -634,16 +634,46 @@ pub struct RawSource {
 struct RawSession {
     index: usize,
     /// Settings and descriptor, or why the session's blocks are skipped.
-    settings: Result<(ProtocolSettings, Option<Vec<u8>>), String>,
+    settings: Result<(ProtocolSettings, Option<Vec<u8>>), SessionSettingsError>,
     protocol: Option<Box<dyn Protocol>>,
     skipped_blocks: usize,
     failed: bool,
 }
 
-fn settings_of(h: &SessionHeader) -> Result<ProtocolSettings, String> {
-    let kind: ProtocolKind = h.protocol.parse()?;
-    let table = toml::Deserializer::parse(&h.settings_toml).map_err(|e| e.to_string())?;
-    ProtocolSettings::deserialize(kind, table).map_err(|e| format!("{kind} settings: {e}"))
+/// Why a raw recording's session cannot be decoded (its blocks are
+/// skipped and counted).
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum SessionSettingsError {
+    /// The session's header is missing or unreadable.
+    #[error("no readable header")]
+    NoHeader,
+    /// The header names a protocol this version does not know.
+    #[error("{0}")]
+    UnknownProtocol(String),
+    /// The settings are not TOML.
+    #[error("settings: {0}")]
+    Toml(String),
+    /// The settings do not fit the protocol.
+    #[error("{kind} settings: {message}")]
+    Settings {
+        /// The protocol.
+        kind: ProtocolKind,
+        /// What is wrong, naming the key.
+        message: String,
+    },
+}
+
+fn settings_of(h: &SessionHeader) -> Result<ProtocolSettings, SessionSettingsError> {
+    let kind: ProtocolKind = h
+        .protocol
+        .parse()
+        .map_err(SessionSettingsError::UnknownProtocol)?;
+    let table = toml::Deserializer::parse(&h.settings_toml)
+        .map_err(|e| SessionSettingsError::Toml(e.to_string()))?;
+    ProtocolSettings::deserialize(kind, table).map_err(|e| SessionSettingsError::Settings {
+        kind,
+        message: e.to_string(),
+    })
 }
 
 impl RawSource {
@@ -771,7 +801,7 @@ impl RawSource {
         let index = self.sessions;
         self.sessions += 1;
         let settings = match &header {
-            None => Err("no readable header".to_string()),
+            None => Err(SessionSettingsError::NoHeader),
             Some(h) => settings_of(h).map(|s| (s, h.hid_descriptor.clone())),
         };
         if let Ok((s, _)) = &settings {
