@@ -81,6 +81,8 @@ pub fn to_argv<T: clap::Args + serde::Serialize>(
             arg.get_long()
                 .ok_or_else(|| ArgvError::NotAnArgument(field.clone()))?
         );
+        // `--flag=value`, one word: a value that starts with `-` (a name,
+        // a device id, TOML text) is never taken for a flag.
         match (arg.get_action(), value) {
             (_, serde_json::Value::Null) => {}
             (clap::ArgAction::SetTrue, serde_json::Value::Bool(b)) => {
@@ -90,14 +92,10 @@ pub fn to_argv<T: clap::Args + serde::Serialize>(
             }
             (clap::ArgAction::Append, serde_json::Value::Array(items)) => {
                 for item in items {
-                    out.push(long.clone().into());
-                    out.push(text(field, item)?.into());
+                    out.push(format!("{long}={}", text(field, item)?).into());
                 }
             }
-            (_, v) => {
-                out.push(long.into());
-                out.push(text(field, v)?.into());
-            }
+            (_, v) => out.push(format!("{long}={}", text(field, v)?).into()),
         }
     }
     Ok(out)
@@ -1024,6 +1022,24 @@ mod tests {
             "1.5",
         ]);
         round_trip::<AcquireArgs>(&["--sensor", "h", "--hid", "fake", "--fake-rate", "200"]);
+        // Values that start with `-`: never taken for flags.
+        round_trip::<WorkerArgs>(&[
+            "--sensor=-s",
+            "--segment-id",
+            "1",
+            "--rate",
+            "100",
+            "--calibrate",
+            "--device=-AX3 42",
+        ]);
+        round_trip::<AcquireArgs>(&[
+            "--sensor=-m",
+            "--serial",
+            "/dev/ttyUSB0",
+            "--protocol",
+            "line",
+            "--settings=-x = 1\n",
+        ]);
     }
 
     #[test]
