@@ -115,12 +115,8 @@ fn publisher_killed_at_full_speed_loses_no_row() {
         if recorded(port) >= n {
             break;
         }
-        let pid = r.pid("publisher").unwrap();
-        signal(pid, "KILL");
+        r.kill_and_await_restart("publisher");
         killed += 1;
-        r.wait_for("the publisher's restart", |r| {
-            r.pid("publisher").is_some_and(|p| p != pid)
-        });
     }
     r.wait_for("every row recorded", |_| recorded(port) >= n);
     assert_eq!(lost_total(port), 0.0);
@@ -162,12 +158,8 @@ fn worker_killed_at_full_speed_loses_no_row() {
         if recorded(port) >= n {
             break;
         }
-        let pid = r.pid("worker/trunk").unwrap();
-        signal(pid, "KILL");
+        r.kill_and_await_restart("worker/trunk");
         killed += 1;
-        r.wait_for("the worker's restart", |r| {
-            r.pid("worker/trunk").is_some_and(|p| p != pid)
-        });
     }
     r.wait_for("every row recorded", |_| recorded(port) >= n);
     assert_eq!(lost_total(port), 0.0);
@@ -195,18 +187,10 @@ fn worker_killed_before_its_first_checkpoint_gets_the_stream_again() {
     let st = write_station(&d, &unique("wcold"), free_port(), &[("pelvis", "p")], "5");
     let mut r = Running::start(&st, &d.join("state"), Duration::from_secs(120));
     let rec = d.join("state/recordings/pelvis.csv");
-    r.wait_for("10 s of data", |_| {
-        rows(&rec).last().is_some_and(|x| x[0] > 10.0)
-    });
+    r.wait_rows_past(&rec, 10.0);
     assert!(!d.join("state/checkpoints/pelvis.json").exists());
-    let pid = r.pid("worker/pelvis").unwrap();
-    signal(pid, "KILL");
-    r.wait_for("the worker's restart", |r| {
-        r.pid("worker/pelvis").is_some_and(|p| p != pid)
-    });
-    r.wait_for("the end of the recording", |_| {
-        rows(&rec).last().is_some_and(|x| x[0] > 119.0)
-    });
+    r.kill_and_await_restart("worker/pelvis");
+    r.wait_rows_past(&rec, 119.0);
     let status = r.stop();
     assert!(status.success());
     let got = std::fs::read(&rec).unwrap();
@@ -226,11 +210,7 @@ fn publisher_killed_while_paced_accounts_for_every_row() {
     let st = write_station(&d, &unique("rkpaced"), port, &[("trunk", "t")], "50");
     let mut r = Running::start(&st, &d.join("state"), Duration::from_secs(300));
     r.wait_for("a minute of data", |_| recorded(port) >= 6000.0);
-    let pid = r.pid("publisher").unwrap();
-    signal(pid, "KILL");
-    r.wait_for("the publisher's restart", |r| {
-        r.pid("publisher").is_some_and(|p| p != pid)
-    });
+    r.kill_and_await_restart("publisher");
     r.wait_for("every row recorded or accounted for", |_| {
         recorded(port) + lost_total(port) >= n
     });

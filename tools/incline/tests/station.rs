@@ -198,18 +198,9 @@ fn killed_worker_is_resumed_with_the_samples_after_its_checkpoint() {
     let mut r = Running::start(&st, &d.join("state"), Duration::from_secs(120));
     let rec = d.join("state/recordings/pelvis.csv");
     // Past the first checkpoint (every 60 s of data), well before the next.
-    r.wait_for("90 s of data", |_| {
-        rows(&rec).last().map(|x| x[0] > 90.0).unwrap_or(false)
-    });
-    let pid = r.pid("worker/pelvis").unwrap();
-    signal(pid, "KILL");
-    r.wait_for("the worker's restart", |r| {
-        r.status()["restarts"]["worker/pelvis"].as_u64() == Some(1)
-            && r.pid("worker/pelvis").is_some_and(|p| p != pid)
-    });
-    r.wait_for("the end of the recording", |_| {
-        rows(&rec).last().map(|x| x[0] > 299.0).unwrap_or(false)
-    });
+    r.wait_rows_past(&rec, 90.0);
+    r.kill_and_await_restart("worker/pelvis");
+    r.wait_rows_past(&rec, 299.0);
     let m = scrape(port);
     let status = r.stop();
     assert!(status.success());
@@ -249,25 +240,14 @@ fn killed_worker_is_restarted_and_resumes_its_offset() {
     let mut r = Running::start(&st, &d.join("state"), Duration::from_secs(120));
     let rec = d.join("state/recordings/pelvis.csv");
     // Past the first checkpoints (every 60 s of data).
-    r.wait_for("200 s of data", |_| {
-        rows(&rec).last().map(|x| x[0] > 200.0).unwrap_or(false)
-    });
+    r.wait_rows_past(&rec, 200.0);
     let before = rows(&rec);
     let last = before.last().unwrap().clone();
-    let pid = r.pid("worker/pelvis").unwrap();
-    signal(pid, "KILL");
-    r.wait_for("the worker's restart", |r| {
-        r.status()["restarts"]["worker/pelvis"].as_u64() == Some(1)
-            && r.pid("worker/pelvis").is_some_and(|p| p != pid)
-    });
+    r.kill_and_await_restart("worker/pelvis");
     // Scraped while the stream still runs (the publisher ends with it).
-    r.wait_for("300 s of data", |_| {
-        rows(&rec).last().map(|x| x[0] > 300.0).unwrap_or(false)
-    });
+    r.wait_rows_past(&rec, 300.0);
     let m = scrape(port);
-    r.wait_for("the end of the recording", |_| {
-        rows(&rec).last().map(|x| x[0] > 399.0).unwrap_or(false)
-    });
+    r.wait_rows_past(&rec, 399.0);
     let after = rows(&rec);
     let status = r.stop();
     assert!(status.success());
@@ -310,18 +290,9 @@ fn killed_publisher_is_restarted_and_the_recording_continues() {
     let st = write_station(&d, &unique("publisher"), port, &[("trunk", "t")], "20");
     let mut r = Running::start(&st, &d.join("state"), Duration::from_secs(120));
     let rec = d.join("state/recordings/trunk.csv");
-    r.wait_for("50 s of data", |_| {
-        rows(&rec).last().map(|x| x[0] > 50.0).unwrap_or(false)
-    });
-    let pid = r.pid("publisher").unwrap();
-    signal(pid, "KILL");
-    r.wait_for("the publisher's restart", |r| {
-        r.status()["restarts"]["publisher"].as_u64() == Some(1)
-            && r.pid("publisher").is_some_and(|p| p != pid)
-    });
-    r.wait_for("the end of the recording", |_| {
-        rows(&rec).last().map(|x| x[0] > 199.0).unwrap_or(false)
-    });
+    r.wait_rows_past(&rec, 50.0);
+    r.kill_and_await_restart("publisher");
+    r.wait_rows_past(&rec, 199.0);
     let status = r.stop();
     assert!(status.success());
     let text = std::fs::read_to_string(&rec).unwrap();
@@ -615,19 +586,11 @@ fn a_worker_killed_before_its_first_checkpoint_flags_the_row_after_the_gap() {
     set_rewind_samples(&st, 0);
     let mut r = Running::start(&st, &d.join("state"), Duration::from_secs(120));
     let rec = d.join("state/recordings/pelvis.csv");
-    r.wait_for("10 s of data", |_| {
-        rows(&rec).last().is_some_and(|x| x[0] > 10.0)
-    });
+    r.wait_rows_past(&rec, 10.0);
     // Checkpoints come every 60 s of data: none yet.
     assert!(!d.join("state/checkpoints/pelvis.json").exists());
-    let pid = r.pid("worker/pelvis").unwrap();
-    signal(pid, "KILL");
-    r.wait_for("the worker's restart", |r| {
-        r.pid("worker/pelvis").is_some_and(|p| p != pid)
-    });
-    r.wait_for("the end of the recording", |_| {
-        rows(&rec).last().is_some_and(|x| x[0] > 119.0)
-    });
+    r.kill_and_await_restart("worker/pelvis");
+    r.wait_rows_past(&rec, 119.0);
     // The acquisition finished: it is listed as done, without a pid.
     r.wait_for("the acquisition's end", |r| {
         r.status()["processes"]["acquire/pelvis-dev"]["state"] == "done"
@@ -768,9 +731,7 @@ fn a_busy_station_at_max_speed_is_not_taken_for_hung() {
     let mut r = Running::start(&st, &d.join("state"), Duration::from_secs(240));
     for seg in ["trunk", "pelvis"] {
         let rec = d.join(format!("state/recordings/{seg}.csv"));
-        r.wait_for("the end of the recording", |_| {
-            rows(&rec).last().is_some_and(|x| x[0] > 1499.0)
-        });
+        r.wait_rows_past(&rec, 1499.0);
     }
     let s = r.status();
     for (p, n) in s["hangs"].as_object().unwrap() {
@@ -859,18 +820,9 @@ fn a_calibrating_worker_killed_mid_run_records_the_offline_calibrated_estimates(
     let rec = d.join("state/recordings/thigh.csv");
     let cal_file = d.join("state/calibration/thigh-unit.json");
     // Past two checkpoints, with still windows in the calibration.
-    r.wait_for("150 s of data", |_| {
-        rows(&rec).last().map(|x| x[0] > 150.0).unwrap_or(false)
-    });
-    let pid = r.pid("worker/thigh").unwrap();
-    signal(pid, "KILL");
-    r.wait_for("the worker's restart", |r| {
-        r.status()["restarts"]["worker/thigh"].as_u64() == Some(1)
-            && r.pid("worker/thigh").is_some_and(|p| p != pid)
-    });
-    r.wait_for("the end of the recording", |_| {
-        rows(&rec).last().map(|x| x[0] > 599.0).unwrap_or(false)
-    });
+    r.wait_rows_past(&rec, 150.0);
+    r.kill_and_await_restart("worker/thigh");
+    r.wait_rows_past(&rec, 599.0);
     // The calibration as of the end (written every 10 s while windows close).
     r.wait_for("the calibration file to cover the end", |_| {
         std::fs::read_to_string(&cal_file)

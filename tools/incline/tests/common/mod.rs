@@ -152,6 +152,26 @@ impl Running {
         }
     }
 
+    /// SIGKILLs `process` and waits until the supervisor has started it
+    /// again (a new pid, one restart more than before); the killed pid.
+    pub fn kill_and_await_restart(&mut self, process: &str) -> u32 {
+        let restarts = |r: &Self| r.status()["restarts"][process].as_u64().unwrap_or(0);
+        let before = restarts(self);
+        let pid = self.pid(process).unwrap();
+        signal(pid, "KILL");
+        self.wait_for(&format!("the restart of {process}"), |r| {
+            restarts(r) > before && r.pid(process).is_some_and(|p| p != pid)
+        });
+        pid
+    }
+
+    /// Waits until the recording `rec` has a row after `t` s.
+    pub fn wait_rows_past(&mut self, rec: &Path, t: f64) {
+        self.wait_for(&format!("rows after {t} s"), |_| {
+            rows(rec).last().is_some_and(|x| x[0] > t)
+        });
+    }
+
     /// SIGTERM and wait: the exit status.
     pub fn stop(&mut self) -> std::process::ExitStatus {
         let mut c = self.child.take().unwrap();
