@@ -96,6 +96,9 @@ pub(crate) fn file_station(
     record_dir: PathBuf,
     metrics: Option<std::net::SocketAddr>,
 ) -> Result<StationConfig> {
+    let speed: incline_station::acquire::Speed = speed
+        .parse()
+        .map_err(|e: String| incline_station::config_err(anyhow::anyhow!("--speed: {e}")))?;
     let mut sensors = Vec::new();
     let mut segments = Vec::new();
     for (i, (seg, path)) in files.iter().enumerate() {
@@ -107,7 +110,7 @@ pub(crate) fn file_station(
             id: i as u32,
             source: SensorSource::File {
                 path: path.clone(),
-                speed: speed.to_string(),
+                speed,
             },
             rate_hz,
             calibration: None,

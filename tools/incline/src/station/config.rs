@@ -349,7 +349,7 @@ pub enum SensorSource {
         /// The recording.
         path: PathBuf,
         /// `max` or a factor.
-        speed: String,
+        speed: incline_station::acquire::Speed,
     },
     /// A simulated recording.
     Simulated {
@@ -357,7 +357,7 @@ pub enum SensorSource {
         /// `simulate` arguments uses).
         config: Box<incline_sim::SimConfig>,
         /// `max` or a factor.
-        speed: String,
+        speed: incline_station::acquire::Speed,
     },
     /// A live device: the acquisition's arguments that name it and its
     /// protocol (the supervisor adds the rest).
@@ -614,17 +614,15 @@ fn refuse_keys(i: usize, kind: &str, keys: &[(&str, bool)]) -> Result<()> {
 }
 
 /// `sensor[i].speed` of a replayed or simulated sensor (default "1").
-fn replay_speed(i: usize, s: &SensorSection) -> Result<String> {
-    let speed = s.speed.clone().unwrap_or_else(|| "1".into());
-    if speed != "max"
-        && !speed
-            .parse::<f64>()
-            .map(|v| v > 0.0 && v.is_finite())
-            .unwrap_or(false)
-    {
-        bail!("`sensor[{i}].speed` = {speed:?}: use \"max\" or a factor > 0, e.g. \"1\"");
+fn replay_speed(i: usize, s: &SensorSection) -> Result<incline_station::acquire::Speed> {
+    let speed = s.speed.as_deref().unwrap_or("1");
+    let bad =
+        || anyhow!("`sensor[{i}].speed` = {speed:?}: use \"max\" or a factor > 0, e.g. \"1\"");
+    // Exactly "max" here (the acquisition's own parser takes any case).
+    if speed.eq_ignore_ascii_case("max") && speed != "max" {
+        return Err(bad());
     }
-    Ok(speed)
+    speed.parse().map_err(|_: String| bad())
 }
 
 fn resolve_simulated(i: usize, s: &SensorSection) -> Result<(SensorSource, f64)> {

@@ -353,25 +353,21 @@ fn processes(cfg: &StationConfig, until_complete: bool) -> Result<Vec<Proc>> {
     }
     for (i, g) in cfg.segments.iter().enumerate() {
         let s = &cfg.sensors[g.sensor];
-        let speed = |text: &str| -> Result<incline_station::acquire::Speed> {
-            text.parse()
-                .map_err(|e: String| incline_station::config_err(anyhow!("{}: {e}", s.name)))
-        };
         let mut a = match &s.source {
-            SensorSource::File { path, speed: sp } => AcquireArgs {
+            SensorSource::File { path, speed } => AcquireArgs {
                 file: Some(path.clone()),
-                speed: speed(sp)?,
+                speed: *speed,
                 ack_segment: Some(g.name.clone()),
                 // Where the replay stands, so a restart continues there.
                 position: Some(incline_station::position::path_in(&cfg.state_dir, &s.name)),
                 ..AcquireArgs::new(&s.name, s.id)
             },
-            SensorSource::Simulated { config, speed: sp } => AcquireArgs {
+            SensorSource::Simulated { config, speed } => AcquireArgs {
                 simulate: Some(
                     serde_json::to_string(config.as_ref())
                         .context("the simulated sensor's settings")?,
                 ),
-                speed: speed(sp)?,
+                speed: *speed,
                 ack_segment: Some(g.name.clone()),
                 position: Some(incline_station::position::path_in(&cfg.state_dir, &s.name)),
                 ..AcquireArgs::new(&s.name, s.id)
