@@ -11,7 +11,7 @@
 //!   "target", "message", "fields": {...}}`; numbers stay numbers.
 //!
 //! Which events: `RUST_LOG` (tracing-subscriber's `EnvFilter` directives,
-//! e.g. `debug` or `incline_station=debug,iceoryx2=warn`); without it,
+//! e.g. `debug` or `incline_worker=debug,iceoryx2=warn`); without it,
 //! incline's own events from INFO up (`INCLINE_LOG` = `error`, `warn`,
 //! `info`, `debug` or `trace` moves that) and other crates' (iceoryx2's)
 //! from ERROR up. A `RUST_LOG` or format that does not parse is said in a
@@ -146,7 +146,7 @@ fn default_filter() -> EnvFilter {
         Ok(l @ ("error" | "warn" | "info" | "debug" | "trace")) => l.to_string(),
         _ => "info".to_string(),
     };
-    // Targets are module paths: `incline` covers incline_station::worker,
+    // Targets are module paths: `incline` covers incline_process::worker,
     // incline_ipc::stream, the incline binary.
     EnvFilter::new(format!("error,incline={level}"))
 }

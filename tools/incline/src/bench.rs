@@ -328,7 +328,8 @@ fn recorded_rows(path: &std::path::Path) -> Result<u64> {
 /// machine's floor is measured in the same run ([`crate::floor`]) so the
 /// station can be read as a ratio to it.
 pub fn pipeline(sensors: usize, rate: &str, seconds: f64, floor_seconds: f64) -> Result<()> {
-    use crate::station::{commands, supervisor};
+    use crate::station::commands;
+    use incline_supervisor::supervisor;
     check_sensors(sensors)?;
     let (fs, speed) = if rate == "max" {
         (100.0, "max".to_string())
@@ -387,7 +388,7 @@ pub fn pipeline(sensors: usize, rate: &str, seconds: f64, floor_seconds: f64) ->
     let expected_total: u64 = expected.iter().sum();
     let lost = expected_total.saturating_sub(received);
     let round2 = |x: f64| (x * 100.0).round() / 100.0;
-    for name in incline_station::recorder::StageLatency::NAMES {
+    for name in incline_publisher::recorder::StageLatency::NAMES {
         let st = stages
             .get(name)
             .ok_or_else(|| anyhow::anyhow!("the publisher's report has no stage {name}"))?;
@@ -429,14 +430,14 @@ pub fn pipeline(sensors: usize, rate: &str, seconds: f64, floor_seconds: f64) ->
 /// Runs a paced station to its end; its report, the publisher's latency
 /// per stage (the `stages` of its `--latency-report`) and the rows recorded.
 fn paced_report(
-    cfg: &crate::station::config::StationConfig,
-    opts: &crate::station::supervisor::RunOptions,
+    cfg: &incline_supervisor::config::StationConfig,
+    opts: &incline_supervisor::supervisor::RunOptions,
 ) -> Result<(
-    crate::station::supervisor::RunReport,
+    incline_supervisor::supervisor::RunReport,
     serde_json::Map<String, serde_json::Value>,
     u64,
 )> {
-    use crate::station::supervisor;
+    use incline_supervisor::supervisor;
     let report = supervisor::run(cfg, opts)?;
     if !report.completed {
         anyhow::bail!("the station did not complete: failed {:?}", report.failed);
@@ -462,8 +463,8 @@ fn paced_report(
 /// the time from the start of acquisition until the publisher has written
 /// and synced every row of every segment, and the rows counted in the
 /// recordings.
-fn pipeline_max(cfg: &crate::station::config::StationConfig, expected: &[u64]) -> Result<()> {
-    use crate::station::supervisor;
+fn pipeline_max(cfg: &incline_supervisor::config::StationConfig, expected: &[u64]) -> Result<()> {
+    use incline_supervisor::supervisor;
     use std::sync::{Arc, Mutex};
     use std::time::Instant;
     let t0: Arc<Mutex<Option<Instant>>> = Arc::new(Mutex::new(None));

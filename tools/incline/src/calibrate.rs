@@ -35,7 +35,7 @@ pub struct CalibrateArgs {
 /// Read a calibration settings file (unknown keys and bad values name the
 /// key): the station's worker reads it the same way.
 pub fn load_model(path: Option<&Path>) -> Result<CalibrationModel> {
-    incline_station::worker::load_calibration_model(path)
+    incline_worker::load_calibration_model(path)
 }
 
 /// What `incline calibrate` prints.

@@ -5,7 +5,7 @@ use anyhow::Result;
 
 /// Runs `incline devices`.
 pub fn run() -> Result<()> {
-    let ports = incline_station::serial::list_ports();
+    let ports = incline_acquire::serial::list_ports();
     println!("Serial ports ({}):", ports.len());
     if ports.is_empty() {
         println!("  none (USB-serial adapters show up as /dev/ttyUSB*, /dev/ttyACM*; Bluetooth SPP as /dev/rfcomm*)");
@@ -16,7 +16,7 @@ pub fn run() -> Result<()> {
             println!("    stable name: {l}");
         }
     }
-    match incline_station::hid::list_hid_sensors() {
+    match incline_acquire::hid::list_hid_sensors() {
         Ok(list) => {
             println!("HID devices that may be accelerometers ({}):", list.len());
             if list.is_empty() {

@@ -111,7 +111,7 @@ fn need<'a>(p: &'a Option<PathBuf>, what: &str) -> Result<&'a Path> {
 }
 
 fn own_cpu_s() -> f64 {
-    crate::station::supervisor::cpu_seconds(std::process::id()).unwrap_or(0.0)
+    incline_supervisor::supervisor::cpu_seconds(std::process::id()).unwrap_or(0.0)
 }
 
 fn bind(path: &Path) -> Result<UnixDatagram> {

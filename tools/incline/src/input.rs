@@ -2,7 +2,7 @@
 //! live device, recognised by content (`incline_devices::source`), streamed;
 //! what was skipped is reported on stderr.
 
-use anyhow::{Context, Result};
+use anyhow::Result;
 use incline_devices::source::Source;
 use incline_filter::Sample;
 use std::path::Path;
@@ -37,33 +37,9 @@ pub fn load(path: &Path) -> Result<Recording> {
     })
 }
 
-/// The nominal sample rate of a recording from the head of the file
-/// (never reading it all).
-pub fn file_rate_hz(path: &Path) -> Result<f64> {
-    let mut src = open(path)?;
-    src.nominal_rate_hz()?.with_context(|| {
-        format!(
-            "{}: cannot find the sample rate: fewer than two samples with increasing, finite time at its start",
-            path.display()
-        )
-    })
-}
-
-/// Read a TOML parameter file; unknown keys and bad values name the key.
+/// Read a TOML parameter file; unknown keys and bad values name the key
+/// (the worker's reader: the station and `incline estimate` read a
+/// parameter file the same way).
 pub fn load_params(path: Option<&Path>) -> Result<incline_filter::Params> {
-    let p: incline_filter::Params = match path {
-        None => Default::default(),
-        Some(path) => {
-            let text = std::fs::read_to_string(path)
-                .with_context(|| format!("reading {}", path.display()))?;
-            toml::from_str(&text).with_context(|| format!("in {}", path.display()))?
-        }
-    };
-    p.validate().with_context(|| {
-        format!(
-            "in {}",
-            path.map(|p| p.display().to_string()).unwrap_or_default()
-        )
-    })?;
-    Ok(p)
+    incline_worker::load_params(path)
 }

@@ -175,10 +175,10 @@ enum Command {
         /// Split each recording per UTC `day` or `hour` of the replayed
         /// time (DIR/<segment>/<date>.csv), or `never` (DIR/<segment>.csv).
         #[arg(long, default_value = "never")]
-        rotate: incline_station::recording::Rotation,
+        rotate: incline_publisher::recording::Rotation,
         /// `zstd` (.csv.zst) or `none` (plain CSV).
         #[arg(long, default_value = "none")]
-        compression: incline_station::recording::Compression,
+        compression: incline_publisher::recording::Compression,
         /// Start every file over from its first sample (removes recorded
         /// positions; a replay's state folder is new for every run, so this
         /// matters only where a replay's state is kept).
@@ -206,7 +206,7 @@ enum Command {
     #[command(hide = true)]
     Fixture {
         /// run, crash, hang, ignore-term or config-error.
-        behaviour: station::fixture::Behaviour,
+        behaviour: incline_supervisor::fixture::Behaviour,
         /// Seconds of beating before a crash or a hang.
         #[arg(long, default_value_t = 0.5)]
         after: f64,
@@ -232,13 +232,13 @@ enum Command {
     },
     /// (station process) acquisition of one sensor; started by the supervisor.
     #[command(hide = true)]
-    Acquire(incline_station::cli::AcquireArgs),
+    Acquire(incline_acquire::AcquireArgs),
     /// (station process) filter worker of one segment; started by the supervisor.
     #[command(hide = true)]
-    Worker(incline_station::cli::WorkerArgs),
+    Worker(incline_worker::WorkerArgs),
     /// (station process) publisher: recordings and /metrics; started by the supervisor.
     #[command(hide = true)]
-    Publisher(incline_station::cli::PublisherArgs),
+    Publisher(incline_publisher::PublisherArgs),
     /// Decode a device's byte stream (a capture, or an incline raw
     /// recording) into one CSV row per sample; rejected frames are skipped
     /// and counted on stderr.
@@ -300,12 +300,12 @@ fn main() -> ExitCode {
     );
     let result = match cli.command {
         Command::Fixture { behaviour, after } => {
-            return code(station::fixture::run(behaviour, after))
+            return code(incline_supervisor::fixture::run(behaviour, after))
         }
         Command::Supervise { spec } => station::commands::supervise(&spec),
-        Command::Acquire(a) => return code(incline_station::cli::run_acquire(a)),
-        Command::Worker(a) => return code(incline_station::cli::run_worker(a)),
-        Command::Publisher(a) => return code(incline_station::cli::run_publisher(a)),
+        Command::Acquire(a) => return code(incline_acquire::run_acquire(a)),
+        Command::Worker(a) => return code(incline_worker::run_worker(a)),
+        Command::Publisher(a) => return code(incline_publisher::run_publisher(a)),
         Command::Estimate {
             input,
             output,
@@ -383,7 +383,7 @@ fn main() -> ExitCode {
             station::commands::ReplayOptions {
                 speed,
                 metrics,
-                recording: incline_station::recording::RecordingOptions {
+                recording: incline_publisher::recording::RecordingOptions {
                     rotation: rotate,
                     compression,
                     zstd_level: 1,
@@ -416,7 +416,7 @@ fn main() -> ExitCode {
             eprintln!("incline: {e:#}");
             // The station commands fail at run time (shared memory, a
             // process given up on); the offline ones on their input.
-            if station_command && e.downcast_ref::<incline_station::ConfigError>().is_none() {
+            if station_command && e.downcast_ref::<incline_process::ConfigError>().is_none() {
                 ExitCode::from(2)
             } else {
                 ExitCode::from(1)

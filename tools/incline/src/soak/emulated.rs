@@ -252,7 +252,9 @@ pub fn progress_t(record_dir: &Path, seg: &str) -> f64 {
     let p = record_dir.join(".incline").join(format!("{seg}.cursor"));
     std::fs::read_to_string(p)
         .ok()
-        .and_then(|t| serde_json::from_str::<incline_station::recording::Cursor>(t.trim_end()).ok())
+        .and_then(|t| {
+            serde_json::from_str::<incline_publisher::recording::Cursor>(t.trim_end()).ok()
+        })
         .and_then(|c| c.after.t)
         .unwrap_or(0.0)
 }

@@ -154,7 +154,7 @@ impl Settings {
         }
         let speed = a.speed.clone().or(f.speed).unwrap_or_else(|| "max".into());
         speed
-            .parse::<incline_station::acquire::Speed>()
+            .parse::<incline_acquire::Speed>()
             .map_err(|e| anyhow::anyhow!("speed = {speed:?}: {e}"))?;
         let kinds =
             FaultKind::parse_list(a.faults.as_deref().or(f.faults.as_deref()).unwrap_or("all"))?;
@@ -518,7 +518,7 @@ fn parent_of(pid: u32) -> Option<u32> {
         .ok()
 }
 
-use crate::station::guard::signal;
+use incline_supervisor::guard::signal;
 
 /// The report (`DIR/soak.json`).
 #[derive(Debug, Clone, Serialize)]

@@ -169,7 +169,7 @@ impl SegmentCheck {
         remove: bool,
         calibrate: bool,
     ) -> Result<Self> {
-        let fs = incline_station::simulated::nominal_rate_hz(cfg)?;
+        let fs = incline_acquire::simulated::nominal_rate_hz(cfg)?;
         let n = cfg.nominal_samples();
         let last_t = (n.saturating_sub(1)) as f64 / cfg.fs;
         let (tx, rx) = sync_channel::<Batch>(16);
@@ -467,7 +467,7 @@ impl Verifier {
         })
     }
 
-    fn cursor(&self) -> Option<incline_station::recording::Cursor> {
+    fn cursor(&self) -> Option<incline_publisher::recording::Cursor> {
         let p = self
             .record_dir
             .join(".incline")

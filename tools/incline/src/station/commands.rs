@@ -2,11 +2,13 @@
 //! pipeline`: the supervisor driven from a station file, from a list of
 //! recordings, from the simulator, or as a measurement.
 
-use super::config::{self, Policy, Restart, Segment, Sensor, SensorSource, StationConfig};
-use super::supervisor::{self, RunOptions};
 use anyhow::{bail, Context, Result};
 use incline_ipc::{EstimateSubscriber, EventLoop, Flow, StopSignal, StreamEvent};
 use incline_layout::{raw_flags, Estimate};
+use incline_supervisor::config::{
+    self, Policy, Restart, Segment, Sensor, SensorSource, StationConfig,
+};
+use incline_supervisor::supervisor::{self, RunOptions};
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
@@ -27,7 +29,7 @@ fn restart_default() -> Restart {
         backoff_max: Duration::from_secs(5),
         stop_timeout: Duration::from_secs(5),
         hang_timeout: Some(Duration::from_secs(5)),
-        rewind_samples: incline_station::acquire::REWIND_DEPTH as u64,
+        rewind_samples: incline_acquire::REWIND_DEPTH as u64,
     }
 }
 
@@ -71,13 +73,13 @@ fn start_over(cfg: &StationConfig) -> Result<()> {
 /// saying what moved.
 fn set_recordings_aside(cfg: &StationConfig) -> Result<()> {
     for g in &cfg.segments {
-        let paths = incline_station::recording::SegmentPaths {
+        let paths = incline_publisher::recording::SegmentPaths {
             dir: cfg.record_dir.clone(),
             segment: g.name.clone(),
             rotation: cfg.recording.rotation,
             compression: cfg.recording.compression,
         };
-        for (from, to) in incline_station::recording::set_aside(&paths)? {
+        for (from, to) in incline_publisher::recording::set_aside(&paths)? {
             eprintln!(
                 "incline: {} existed: kept as {}",
                 from.display(),
@@ -96,15 +98,16 @@ pub(crate) fn file_station(
     record_dir: PathBuf,
     metrics: Option<std::net::SocketAddr>,
 ) -> Result<StationConfig> {
-    let speed: incline_station::acquire::Speed = speed
+    let speed: incline_acquire::Speed = speed
         .parse()
-        .map_err(|e: String| incline_station::config_err(anyhow::anyhow!("--speed: {e}")))?;
+        .map_err(|e: String| incline_process::config_err(anyhow::anyhow!("--speed: {e}")))?;
     let mut sensors = Vec::new();
     let mut segments = Vec::new();
     for (i, (seg, path)) in files.iter().enumerate() {
         // From the head of the file (never reading it all); a file that is
         // no recording is bad input (exit 1).
-        let rate_hz = crate::input::file_rate_hz(path).map_err(incline_station::config_err)?;
+        let rate_hz =
+            incline_supervisor::config::file_rate_hz(path).map_err(incline_process::config_err)?;
         sensors.push(Sensor {
             name: format!("{seg}-src"),
             id: i as u32,
@@ -131,7 +134,7 @@ pub(crate) fn file_station(
         sensors,
         segments,
         // `incline replay --out DIR` writes DIR/<segment>.csv, plain.
-        recording: incline_station::recording::RecordingOptions::default(),
+        recording: incline_publisher::recording::RecordingOptions::default(),
     })
 }
 
@@ -176,7 +179,7 @@ pub struct ReplayOptions {
     /// Also serve /metrics here.
     pub metrics: Option<std::net::SocketAddr>,
     /// How the recordings are kept.
-    pub recording: incline_station::recording::RecordingOptions,
+    pub recording: incline_publisher::recording::RecordingOptions,
     /// Every file from its first sample.
     pub fresh: bool,
     /// Calibrate online in every worker, with these settings (`Some(None)`:
@@ -195,10 +198,10 @@ pub fn replay(files: &[PathBuf], segments: &[String], out: &Path, o: ReplayOptio
     } = o;
     let speed = speed.as_str();
     if let Some(Some(p)) = &calibrate {
-        incline_station::worker::load_calibration_model(Some(p))?;
+        incline_worker::load_calibration_model(Some(p))?;
     }
     if files.len() != segments.len() {
-        return Err(incline_station::config_err(anyhow::anyhow!(
+        return Err(incline_process::config_err(anyhow::anyhow!(
             "{} files but {} segment names: give one --segment name per file (comma-separated)",
             files.len(),
             segments.len()
@@ -252,7 +255,7 @@ pub fn replay(files: &[PathBuf], segments: &[String], out: &Path, o: ReplayOptio
             continue;
         };
         let path = supervisor::calibration_path(&cfg, &c.device);
-        match incline_station::checkpoint::load_calibration(&path) {
+        match incline_process::checkpoint::load_calibration(&path) {
             Ok(Some(f)) => eprintln!(
                 "incline: {}: calibration {}",
                 g.name,
@@ -269,14 +272,14 @@ pub fn replay(files: &[PathBuf], segments: &[String], out: &Path, o: ReplayOptio
         bail!("the replay did not complete");
     }
     for g in &cfg.segments {
-        let paths = incline_station::recording::SegmentPaths {
+        let paths = incline_publisher::recording::SegmentPaths {
             dir: out.to_path_buf(),
             segment: g.name.clone(),
             rotation: cfg.recording.rotation,
             compression: cfg.recording.compression,
         };
         let shown = match cfg.recording.rotation {
-            incline_station::recording::Rotation::Never => paths.journal(None),
+            incline_publisher::recording::Rotation::Never => paths.journal(None),
             _ => paths.folder(),
         };
         eprintln!("incline: {}", shown.display());
@@ -404,7 +407,7 @@ struct EmulatorChild(std::process::Child);
 
 impl Drop for EmulatorChild {
     fn drop(&mut self) {
-        super::guard::signal(self.0.id(), super::guard::Signal::TERM);
+        incline_supervisor::guard::signal(self.0.id(), incline_supervisor::guard::Signal::TERM);
         let _ = self.0.wait();
     }
 }
@@ -589,13 +592,13 @@ pub fn demo(
 pub fn supervise(spec: &Path) -> Result<()> {
     let text = std::fs::read_to_string(spec)
         .with_context(|| format!("reading {}", spec.display()))
-        .map_err(incline_station::config_err)?;
+        .map_err(incline_process::config_err)?;
     let f: SuperviseFile = toml::from_str(&text)
         .with_context(|| format!("in {}", spec.display()))
-        .map_err(incline_station::config_err)?;
-    config::key_name("name", &f.name).map_err(incline_station::config_err)?;
+        .map_err(incline_process::config_err)?;
+    config::key_name("name", &f.name).map_err(incline_process::config_err)?;
     if f.process.is_empty() {
-        return Err(incline_station::config_err(anyhow::anyhow!(
+        return Err(incline_process::config_err(anyhow::anyhow!(
             "{}: `process`: give at least one [[process]]",
             spec.display()
         )));
@@ -604,13 +607,13 @@ pub fn supervise(spec: &Path) -> Result<()> {
     for (i, p) in f.process.iter().enumerate() {
         // The name is its heartbeat and error files' name too.
         if p.name.is_empty() || !names.insert(p.name.as_str()) {
-            return Err(incline_station::config_err(anyhow::anyhow!(
+            return Err(incline_process::config_err(anyhow::anyhow!(
                 "`process[{i}].name` = {:?}: give each process a name of its own",
                 p.name
             )));
         }
         if let Some(j) = p.downstream.iter().find(|&&j| j >= f.process.len()) {
-            return Err(incline_station::config_err(anyhow::anyhow!(
+            return Err(incline_process::config_err(anyhow::anyhow!(
                 "`process[{i}].downstream`: {j} is not a process index"
             )));
         }
@@ -622,10 +625,10 @@ pub fn supervise(spec: &Path) -> Result<()> {
         record_dir: state_dir.join("recordings"),
         state_dir,
         metrics: None,
-        restart: f.restart.resolve().map_err(incline_station::config_err)?,
+        restart: f.restart.resolve().map_err(incline_process::config_err)?,
         sensors: Vec::new(),
         segments: Vec::new(),
-        recording: incline_station::recording::RecordingOptions::default(),
+        recording: incline_publisher::recording::RecordingOptions::default(),
     };
     let opts = RunOptions {
         until_idle: true,

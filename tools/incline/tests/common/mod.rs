@@ -3,6 +3,8 @@
 //! that kills what it started, /metrics scraping, recordings read back.
 #![allow(clippy::unwrap_used, dead_code)]
 
+pub mod processes;
+
 use std::io::{BufRead, BufReader, Read, Write};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
@@ -239,13 +241,13 @@ pub fn metric(text: &str, prefix: &str) -> f64 {
 /// The rows of a station's recording of `segment` under `dir` kept as the
 /// station file's default `[recording]` (a zstd file per UTC day).
 pub fn daily_rows(dir: &Path, segment: &str) -> Vec<Vec<f64>> {
-    let paths = incline_station::recording::SegmentPaths {
+    let paths = incline_publisher::recording::SegmentPaths {
         dir: dir.to_path_buf(),
         segment: segment.to_string(),
-        rotation: incline_station::recording::Rotation::Day,
-        compression: incline_station::recording::Compression::Zstd,
+        rotation: incline_publisher::recording::Rotation::Day,
+        compression: incline_publisher::recording::Compression::Zstd,
     };
-    let text = incline_station::recording::journal::read_segment(&paths).unwrap_or_default();
+    let text = incline_publisher::recording::journal::read_segment(&paths).unwrap_or_default();
     rows_of(&String::from_utf8_lossy(&text))
 }
 
