@@ -8,6 +8,7 @@ use serde::Deserialize;
 use std::collections::BTreeSet;
 use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
+use std::time::Duration;
 
 /// `[station]`.
 #[derive(Debug, Clone, Deserialize)]
@@ -853,6 +854,70 @@ pub fn load(path: &Path) -> Result<StationConfig> {
         .and_then(|f| f.resolve(base))
         .with_context(|| format!("in {}", path.display()))
         .map_err(incline_process::config_err)
+}
+
+/// The policy of a station made on the command line (`incline replay`,
+/// `incline demo`, `incline bench pipeline`): restarted on failure, at
+/// most 5 times a minute, hung after 5 s of silence.
+pub fn command_line_restart() -> Restart {
+    Restart {
+        policy: Policy::OnFailure,
+        max_restarts: 5,
+        window: Duration::from_secs(60),
+        backoff_initial: Duration::from_millis(200),
+        backoff_max: Duration::from_secs(5),
+        stop_timeout: Duration::from_secs(5),
+        hang_timeout: Some(Duration::from_secs(5)),
+        rewind_samples: incline_acquire::REWIND_DEPTH as u64,
+    }
+}
+
+/// A station of recording files, one sensor and one segment per
+/// `(segment, file)` (`incline replay`, the demo, the benchmarks): each
+/// file's rate from its head, the recordings plain (`record_dir/<segment>.csv`),
+/// the [`command_line_restart`] policy.
+pub fn file_station(
+    name: String,
+    files: &[(String, PathBuf)],
+    speed: incline_acquire::Speed,
+    state_dir: PathBuf,
+    record_dir: PathBuf,
+    metrics: Option<std::net::SocketAddr>,
+) -> Result<StationConfig> {
+    let mut sensors = Vec::new();
+    let mut segments = Vec::new();
+    for (i, (seg, path)) in files.iter().enumerate() {
+        // From the head of the file (never reading it all); a file that is
+        // no recording is bad input (exit 1).
+        let rate_hz = file_rate_hz(path).map_err(incline_process::config_err)?;
+        sensors.push(Sensor {
+            name: format!("{seg}-src"),
+            id: i as u32,
+            source: SensorSource::File {
+                path: path.clone(),
+                speed,
+            },
+            rate_hz,
+            calibration: None,
+        });
+        segments.push(Segment {
+            name: seg.clone(),
+            id: i as u32,
+            sensor: i,
+            params: None,
+        });
+    }
+    Ok(StationConfig {
+        name,
+        state_dir,
+        record_dir,
+        metrics,
+        restart: command_line_restart(),
+        sensors,
+        segments,
+        // `incline replay --out DIR` writes DIR/<segment>.csv, plain.
+        recording: incline_publisher::recording::RecordingOptions::default(),
+    })
 }
 
 /// The nominal sample rate of a recording from the head of the file

@@ -12,9 +12,12 @@
 //! * [`guard`]: one station per name and state folder (locks), children
 //!   that die with the supervisor, what a killed supervisor left reaped,
 //!   signals.
+//! * [`state`]: the state folder between runs (`--fresh`, a replay's new
+//!   recordings): nothing recorded deleted, only kept aside.
 #![warn(missing_docs)]
 
 pub mod config;
 pub mod fixture;
 pub mod guard;
+pub mod state;
 pub mod supervisor;

@@ -15,7 +15,7 @@
 //! computed analytically from the channels' first and second derivatives.
 
 use crate::config::Segment;
-use crate::math::{add, col, cross, mul_v, post_rotate, scale, Axis, I3, M3, V3};
+use crate::math::{post_rotate, Axis, M3, V3};
 use crate::rng::Rng;
 use crate::track::{Jet, Track};
 
@@ -57,19 +57,21 @@ impl Geometry {
     /// A subject of random size (about ±8 %).
     pub fn random(rng: &mut Rng) -> Self {
         let k = rng.gauss_clip(1.0, 0.05, 0.88, 1.12);
-        let s = |v: V3| scale(v, k);
+        let s = |x: f64, y: f64, z: f64| V3::new(x, y, z) * k;
         Geometry {
-            sacrum: s([0.05, -0.07, 0.0]),
-            l5: s([0.10, -0.05, 0.0]),
-            t4: s([0.37, -0.09, 0.0]),
-            hip_joint: s([0.0, 0.0, -0.09]),
-            thigh: s([-0.23, 0.0, -0.07]),
+            sacrum: s(0.05, -0.07, 0.0),
+            l5: s(0.10, -0.05, 0.0),
+            t4: s(0.37, -0.09, 0.0),
+            hip_joint: s(0.0, 0.0, -0.09),
+            thigh: s(-0.23, 0.0, -0.07),
         }
     }
 }
 
 /// Upright segment axes in the heading frame: x -> Z, y -> X, z -> Y.
-const R0: M3 = [[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [1.0, 0.0, 0.0]];
+fn r0() -> M3 {
+    M3::new(0.0, 1.0, 0.0, 0.0, 0.0, 1.0, 1.0, 0.0, 0.0)
+}
 
 /// Orientation (segment -> world), angular velocity and acceleration (world).
 #[derive(Debug, Clone, Copy)]
@@ -83,18 +85,21 @@ pub struct Frame {
 }
 
 impl Frame {
-    const WORLD: Frame = Frame {
-        r: I3,
-        w: [0.0; 3],
-        al: [0.0; 3],
-    };
+    /// The world frame, at rest.
+    fn world() -> Frame {
+        Frame {
+            r: M3::identity(),
+            w: V3::zeros(),
+            al: V3::zeros(),
+        }
+    }
 
     /// This frame followed by a rotation about its own `axis` by the angle `q`.
     #[inline]
     fn rotate(&self, axis: Axis, q: Jet) -> Frame {
-        let k = col(&self.r, axis as usize);
-        let w = add(self.w, scale(k, q.v));
-        let al = add(add(self.al, scale(k, q.a)), scale(cross(self.w, k), q.v));
+        let k: V3 = self.r.column(axis as usize).into_owned();
+        let w = self.w + k * q.v;
+        let al = self.al + k * q.a + self.w.cross(&k) * q.v;
         let (s, c) = q.p.sin_cos();
         Frame {
             r: post_rotate(&self.r, axis, s, c),
@@ -107,8 +112,8 @@ impl Frame {
     /// the frame's origin, world frame: α × r + ω × (ω × r).
     #[inline]
     fn lever(&self, r: V3) -> V3 {
-        let rw = mul_v(&self.r, r);
-        add(cross(self.al, rw), cross(self.w, cross(self.w, rw)))
+        let rw = self.r * r;
+        self.al.cross(&rw) + self.w.cross(&self.w.cross(&rw))
     }
 }
 
@@ -175,9 +180,9 @@ impl Body {
     /// decrease between calls).
     pub fn kinematics(&mut self, seg: Segment, geo: &Geometry, t: f64) -> Kin {
         let psi = self.ch[HEADING].eval(t);
-        let heading = Frame::WORLD.rotate(Axis::Z, psi);
+        let heading = Frame::world().rotate(Axis::Z, psi);
         let base = Frame {
-            r: crate::math::mul_m(&heading.r, &R0),
+            r: heading.r * r0(),
             ..heading
         };
 
@@ -191,27 +196,24 @@ impl Body {
         let s = self.ch[SPEED].eval(t);
         let (w, wd) = (psi.v, psi.a);
         // d'' + 2 Ω × d' + Ω' × d + Ω × (Ω × d) + (s', s ψ', 0), Ω = ψ' Z
-        let local = [
+        let local = V3::new(
             dx.a - 2.0 * w * dy.v - wd * dy.p - w * w * dx.p + s.v,
             dy.a + 2.0 * w * dx.v + wd * dx.p - w * w * dy.p + s.p * w,
             dz.a,
-        ];
-        let hip = add(mul_v(&heading.r, local), [wx.a, wy.a, 0.0]);
+        );
+        let hip = heading.r * local + V3::new(wx.a, wy.a, 0.0);
 
         let pelvis = self.segment_frame(&base, PEL, t, false);
         let (seg_frame, acc) = match seg {
-            Segment::Pelvis => (pelvis, add(hip, pelvis.lever(geo.sacrum))),
+            Segment::Pelvis => (pelvis, hip + pelvis.lever(geo.sacrum)),
             Segment::Trunk => {
                 let trunk = self.segment_frame(&base, TRK, t, false);
-                let a = add(add(hip, pelvis.lever(geo.l5)), trunk.lever(geo.t4));
+                let a = hip + pelvis.lever(geo.l5) + trunk.lever(geo.t4);
                 (trunk, a)
             }
             Segment::Thigh => {
                 let thigh = self.segment_frame(&base, THI, t, true);
-                let a = add(
-                    add(hip, pelvis.lever(geo.hip_joint)),
-                    thigh.lever(geo.thigh),
-                );
+                let a = hip + pelvis.lever(geo.hip_joint) + thigh.lever(geo.thigh);
                 (thigh, a)
             }
         };
@@ -225,7 +227,6 @@ impl Body {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::math::sub;
     use crate::track::Osc;
 
     fn moving_body() -> Body {
@@ -261,7 +262,7 @@ mod tests {
         // Progression: ∫ s(τ) (cos ψ, sin ψ) dτ, fine Simpson.
         let n = 4000;
         let h = t / n as f64;
-        let mut prog = [0.0; 3];
+        let mut prog = V3::zeros();
         let mut b2 = moving_body();
         for i in 0..=n {
             let tau = i as f64 * h;
@@ -274,32 +275,30 @@ mod tests {
             } else {
                 2.0
             };
-            prog = add(prog, scale([psi.cos(), psi.sin(), 0.0], wgt * s * h / 3.0));
+            prog += V3::new(psi.cos(), psi.sin(), 0.0) * (wgt * s * h / 3.0);
         }
         let psi = b.ch[HEADING].eval(t).p;
-        let heading = Frame::WORLD.rotate(Axis::Z, Jet::constant(psi));
-        let d = [
+        let heading = Frame::world().rotate(Axis::Z, Jet::constant(psi));
+        let d = V3::new(
             b.ch[HIP].eval(t).p,
             b.ch[HIP + 1].eval(t).p,
             b.ch[HIP + 2].eval(t).p,
-        ];
-        let hip = add(
-            add(mul_v(&heading.r, d), prog),
-            [b.ch[WORLD].eval(t).p, b.ch[WORLD + 1].eval(t).p, 0.0],
         );
+        let hip =
+            heading.r * d + prog + V3::new(b.ch[WORLD].eval(t).p, b.ch[WORLD + 1].eval(t).p, 0.0);
         let k = b.kinematics(Segment::Pelvis, geo, t);
         let pel = k.seg.r;
         match seg {
-            Segment::Pelvis => add(hip, mul_v(&pel, geo.sacrum)),
+            Segment::Pelvis => hip + pel * geo.sacrum,
             Segment::Trunk => {
                 let mut b3 = moving_body();
                 let tr = b3.kinematics(Segment::Trunk, geo, t).seg.r;
-                add(add(hip, mul_v(&pel, geo.l5)), mul_v(&tr, geo.t4))
+                hip + pel * geo.l5 + tr * geo.t4
             }
             Segment::Thigh => {
                 let mut b3 = moving_body();
                 let th = b3.kinematics(Segment::Thigh, geo, t).seg.r;
-                add(add(hip, mul_v(&pel, geo.hip_joint)), mul_v(&th, geo.thigh))
+                hip + pel * geo.hip_joint + th * geo.thigh
             }
         }
     }
@@ -313,12 +312,11 @@ mod tests {
                 let pm = position(seg, &geo, t - h);
                 let p0 = position(seg, &geo, t);
                 let pp = position(seg, &geo, t + h);
-                let fd = scale(add(sub(pp, p0), sub(pm, p0)), 1.0 / (h * h));
+                let fd = ((pp - p0) + (pm - p0)) * (1.0 / (h * h));
                 let a = moving_body().kinematics(seg, &geo, t).acc;
-                let err = sub(fd, a);
-                let e = crate::math::norm2(err).sqrt();
+                let e = (fd - a).norm();
                 assert!(
-                    e < 2e-3 * (1.0 + crate::math::norm2(a).sqrt()),
+                    e < 2e-3 * (1.0 + a.norm()),
                     "{seg:?} t={t} fd={fd:?} a={a:?}"
                 );
             }
@@ -335,20 +333,10 @@ mod tests {
             let rm = moving_body().kinematics(seg, &geo, t - h).seg.r;
             let rp = moving_body().kinematics(seg, &geo, t + h).seg.r;
             let k = moving_body().kinematics(seg, &geo, t);
-            let mut rd = [[0.0; 3]; 3];
-            for i in 0..3 {
-                for j in 0..3 {
-                    rd[i][j] = (rp[i][j] - rm[i][j]) / (2.0 * h);
-                }
-            }
+            let rd = (rp - rm) / (2.0 * h);
             // W = R' R^T
-            let mut wm = [[0.0; 3]; 3];
-            for (i, row) in wm.iter_mut().enumerate() {
-                for (j, x) in row.iter_mut().enumerate() {
-                    *x = (0..3).map(|m| rd[i][m] * k.seg.r[j][m]).sum();
-                }
-            }
-            let w = [wm[2][1], wm[0][2], wm[1][0]];
+            let wm = rd * k.seg.r.transpose();
+            let w = [wm[(2, 1)], wm[(0, 2)], wm[(1, 0)]];
             for i in 0..3 {
                 assert!(
                     (w[i] - k.seg.w[i]).abs() < 1e-6,

@@ -1,85 +1,12 @@
-//! Minimal 3-D vector and rotation-matrix helpers (row-major `[[f64; 3]; 3]`).
+//! The simulator's 3-D algebra: nalgebra's fixed-size types (the vocabulary
+//! of the workspace), plus the two rotations the kinematics need in a form
+//! nalgebra has not (a column rotation about a frame's own axis, given the
+//! sine and cosine; Rodrigues' formula as the reference trials were made).
 
 /// A 3-vector.
-pub type V3 = [f64; 3];
-/// A 3x3 matrix, row-major: `m[row][col]`.
-pub type M3 = [[f64; 3]; 3];
-
-/// Identity matrix.
-pub const I3: M3 = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]];
-
-/// a + b
-#[inline]
-pub fn add(a: V3, b: V3) -> V3 {
-    [a[0] + b[0], a[1] + b[1], a[2] + b[2]]
-}
-
-/// a - b
-#[inline]
-pub fn sub(a: V3, b: V3) -> V3 {
-    [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
-}
-
-/// s * a
-#[inline]
-pub fn scale(a: V3, s: f64) -> V3 {
-    [a[0] * s, a[1] * s, a[2] * s]
-}
-
-/// a · b
-#[inline]
-pub fn dot(a: V3, b: V3) -> f64 {
-    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
-}
-
-/// a × b
-#[inline]
-pub fn cross(a: V3, b: V3) -> V3 {
-    [
-        a[1] * b[2] - a[2] * b[1],
-        a[2] * b[0] - a[0] * b[2],
-        a[0] * b[1] - a[1] * b[0],
-    ]
-}
-
-/// |a|^2
-#[inline]
-pub fn norm2(a: V3) -> f64 {
-    dot(a, a)
-}
-
-/// m v
-#[inline]
-pub fn mul_v(m: &M3, v: V3) -> V3 {
-    [dot(m[0], v), dot(m[1], v), dot(m[2], v)]
-}
-
-/// m^T v
-#[inline]
-pub fn mul_tv(m: &M3, v: V3) -> V3 {
-    [
-        m[0][0] * v[0] + m[1][0] * v[1] + m[2][0] * v[2],
-        m[0][1] * v[0] + m[1][1] * v[1] + m[2][1] * v[2],
-        m[0][2] * v[0] + m[1][2] * v[1] + m[2][2] * v[2],
-    ]
-}
-
-/// a b
-pub fn mul_m(a: &M3, b: &M3) -> M3 {
-    let mut r = [[0.0; 3]; 3];
-    for (i, row) in r.iter_mut().enumerate() {
-        for (j, x) in row.iter_mut().enumerate() {
-            *x = a[i][0] * b[0][j] + a[i][1] * b[1][j] + a[i][2] * b[2][j];
-        }
-    }
-    r
-}
-
-/// Column `j` of `m`.
-#[inline]
-pub fn col(m: &M3, j: usize) -> V3 {
-    [m[0][j], m[1][j], m[2][j]]
-}
+pub type V3 = nalgebra::Vector3<f64>;
+/// A 3x3 matrix.
+pub type M3 = nalgebra::Matrix3<f64>;
 
 /// A coordinate axis of a frame: its x, y or z axis.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -103,33 +30,27 @@ pub fn post_rotate(m: &M3, axis: Axis, s: f64, c: f64) -> M3 {
         Axis::Z => (0, 1),
     };
     let mut r = *m;
-    for row in r.iter_mut() {
-        let a = row[i];
-        let b = row[j];
-        row[i] = c * a + s * b;
-        row[j] = -s * a + c * b;
+    for row in 0..3 {
+        let a = m[(row, i)];
+        let b = m[(row, j)];
+        r[(row, i)] = c * a + s * b;
+        r[(row, j)] = -s * a + c * b;
     }
     r
 }
 
 /// Rotation matrix of the rotation vector `r` (axis * angle, rad), Rodrigues.
 pub fn exp_so3(r: V3) -> M3 {
-    let th2 = norm2(r);
+    let th2 = r.norm_squared();
     let th = th2.sqrt();
     let (a, b) = if th < 1e-8 {
         (1.0 - th2 / 6.0, 0.5 - th2 / 24.0)
     } else {
         (th.sin() / th, (1.0 - th.cos()) / th2)
     };
-    let k = [[0.0, -r[2], r[1]], [r[2], 0.0, -r[0]], [-r[1], r[0], 0.0]];
-    let k2 = mul_m(&k, &k);
-    let mut m = I3;
-    for i in 0..3 {
-        for j in 0..3 {
-            m[i][j] += a * k[i][j] + b * k2[i][j];
-        }
-    }
-    m
+    let k = r.cross_matrix();
+    let k2 = k * k;
+    M3::identity() + (k * a + k2 * b)
 }
 
 /// The angle equivalent to `target` nearest to `current` (differs by 2πk).
@@ -151,25 +72,24 @@ mod tests {
     use super::*;
 
     fn close(a: &M3, b: &M3) -> bool {
-        (0..3).all(|i| (0..3).all(|j| (a[i][j] - b[i][j]).abs() < 1e-12))
+        (a - b).amax() < 1e-12
     }
 
     #[test]
     fn post_rotate_matches_exp() {
-        for (ax, v) in [
-            (Axis::X, [1.0, 0.0, 0.0]),
-            (Axis::Y, [0.0, 1.0, 0.0]),
-            (Axis::Z, [0.0, 0.0, 1.0]),
-        ] {
+        for (ax, v) in [(Axis::X, V3::x()), (Axis::Y, V3::y()), (Axis::Z, V3::z())] {
             let q: f64 = 0.7;
             let (s, c) = q.sin_cos();
-            let r = post_rotate(&I3, ax, s, c);
-            assert!(close(&r, &exp_so3(scale(v, q))));
+            let r = post_rotate(&M3::identity(), ax, s, c);
+            assert!(close(&r, &exp_so3(v * q)));
+            // nalgebra's own rotation agrees.
+            let n = nalgebra::Rotation3::from_axis_angle(&nalgebra::Unit::new_unchecked(v), q);
+            assert!(close(&r, n.matrix()));
         }
         // z rotation takes x towards y
         let (s, c) = 0.3f64.sin_cos();
-        let r = post_rotate(&I3, Axis::Z, s, c);
-        assert!(r[1][0] > 0.0);
+        let r = post_rotate(&M3::identity(), Axis::Z, s, c);
+        assert!(r[(1, 0)] > 0.0);
     }
 
     #[test]

@@ -20,7 +20,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::body::{Body, Geometry};
 use crate::config::{Scenario, SimConfig, SimError};
-use crate::math::{add, dot, exp_so3, mul_tv, mul_v, norm2, rad, scale, sub, M3};
+use crate::math::{exp_so3, rad, M3, V3};
 use crate::plan::adl::AdlPlan;
 use crate::plan::crate_lift::CratePlan;
 use crate::plan::{Activity, Planner};
@@ -111,7 +111,7 @@ pub struct Simulation {
     noise_rng: Rng,
     gaps: Vec<(f64, f64)>,
     gap_idx: usize,
-    rw: [f64; 3],
+    rw: V3,
     rw_step: f64,
     acc: Acc,
 }
@@ -133,11 +133,11 @@ impl Simulation {
 
         let mut mis_rng = Rng::stream(cfg.seed, &format!("misalign:{seg}"));
         let m = rad(cfg.misalign);
-        let rv = [
+        let rv = V3::new(
             m * mis_rng.normal(),
             m * mis_rng.normal(),
             m * mis_rng.normal(),
-        ];
+        );
         let r_mis = exp_so3(rv);
 
         let mut gap_rng = Rng::stream(cfg.seed, &format!("dropouts:{seg}"));
@@ -169,7 +169,7 @@ impl Simulation {
             noise_rng: Rng::stream(cfg.seed, &format!("noise:{seg}")),
             gaps: merged,
             gap_idx: 0,
-            rw: [0.0; 3],
+            rw: V3::zeros(),
             rw_step: cfg.offset_rw * (1.0 / cfg.fs).sqrt(),
             acc: Acc {
                 n: 0,
@@ -191,7 +191,8 @@ impl Simulation {
 
     /// Sensor misalignment `R_mis` (`v_sensor = R_mis v_segment`).
     pub fn r_mis(&self) -> [[f64; 3]; 3] {
-        self.r_mis
+        let m = &self.r_mis;
+        [0, 1, 2].map(|i| [m[(i, 0)], m[(i, 1)], m[(i, 2)]])
     }
 
     /// Dropout gaps `[start, end)` in s, sorted and merged.
@@ -243,7 +244,7 @@ impl Simulation {
         SimMeta {
             config: self.cfg.clone(),
             stats: self.stats(),
-            r_mis: self.r_mis,
+            r_mis: self.r_mis(),
             activities: match self.cfg.scenario {
                 Scenario::Adl => Some(self.activities()),
                 Scenario::Crate => None,
@@ -269,24 +270,24 @@ impl Simulation {
     /// The offset (with its temperature drift) and the specific force `f`
     /// seen through the gain (with its drift); both as they are when the
     /// trial has no gain or temperature errors.
-    fn sensor_errors(&self, t: f64, temp_c: Option<f64>, f: [f64; 3]) -> ([f64; 3], [f64; 3]) {
+    fn sensor_errors(&self, t: f64, temp_c: Option<f64>, f: V3) -> (V3, V3) {
         let c = &self.cfg;
         let mut b = self.offset_at(t);
         let dt = temp_c.map_or(0.0, |v| v - c.temp_ref);
         if c.offset_per_c != [0.0; 3] {
-            b = add(b, scale(c.offset_per_c, dt));
+            b += V3::from(c.offset_per_c) * dt;
         }
         if c.gain == [0.0; 3] && c.gain_per_c == [0.0; 3] {
             return (b, f);
         }
         let g = |k: usize| 1.0 + c.gain[k] + c.gain_per_c[k] * dt;
-        (b, [g(0) * f[0], g(1) * f[1], g(2) * f[2]])
+        (b, V3::new(g(0) * f[0], g(1) * f[1], g(2) * f[2]))
     }
 
-    fn offset_at(&self, t: f64) -> [f64; 3] {
+    fn offset_at(&self, t: f64) -> V3 {
         let c = &self.cfg;
         let e = 1.0 - (-t / c.drift_tau).exp();
-        add(add(c.offset, scale(c.drift, e)), self.rw)
+        V3::from(c.offset) + V3::from(c.drift) * e + self.rw
     }
 }
 
@@ -306,8 +307,8 @@ impl Simulation {
             let t = k as f64 / self.cfg.fs;
             if k > 0 && self.rw_step > 0.0 {
                 let r = &mut self.noise_rng;
-                let step = [r.normal(), r.normal(), r.normal()];
-                self.rw = add(self.rw, scale(step, self.rw_step));
+                let step = V3::new(r.normal(), r.normal(), r.normal());
+                self.rw += step * self.rw_step;
             }
             if self.in_gap(t) {
                 self.acc.dropped += 1;
@@ -323,16 +324,16 @@ impl Simulation {
 
     /// The white noise of one sample: accelerometer (when `noise` > 0) and
     /// gyroscope (when simulated with `gyro_noise` > 0), in that order.
-    fn draw_noise(&mut self) -> (Option<[f64; 3]>, Option<[f64; 3]>) {
+    fn draw_noise(&mut self) -> (Option<V3>, Option<V3>) {
         let c = &self.cfg;
         let r = &mut self.noise_rng;
         let acc = (c.noise > 0.0).then(|| {
             let s = c.noise;
-            [s * r.normal(), s * r.normal(), s * r.normal()]
+            V3::new(s * r.normal(), s * r.normal(), s * r.normal())
         });
         let gyr = (c.gyro && c.gyro_noise > 0.0).then(|| {
             let s = c.gyro_noise;
-            [s * r.normal(), s * r.normal(), s * r.normal()]
+            V3::new(s * r.normal(), s * r.normal(), s * r.normal())
         });
         (acc, gyr)
     }
@@ -364,17 +365,17 @@ impl Iterator for Simulation {
         let t = self.advance()?;
         let kin = self.body.kinematics(self.cfg.seg, &self.geo, t);
         // Segment -> sensor: v_s = R_mis R_segᵀ v_world.
-        let to_sensor = |v| mul_v(&self.r_mis, mul_tv(&kin.seg.r, v));
-        let up = mul_v(&self.r_mis, kin.seg.r[2]);
+        let to_sensor = |v: V3| self.r_mis * kin.seg.r.tr_mul(&v);
+        let up = self.r_mis * kin.seg.r.row(2).transpose();
         let free = to_sensor(kin.acc);
         let w = to_sensor(kin.seg.w);
         let temp_c = self.temperature_at(t);
-        let (b, f) = self.sensor_errors(t, temp_c, add(free, scale(up, self.cfg.g0)));
+        let (b, f) = self.sensor_errors(t, temp_c, free + up * self.cfg.g0);
         let (acc_noise, gyr_noise) = self.draw_noise();
         let c = &self.cfg;
-        let mut y = add(f, b);
+        let mut y = f + b;
         if let Some(v) = acc_noise {
-            y = add(y, v);
+            y += v;
         }
         let mut saturated = false;
         if c.sat > 0.0 {
@@ -386,11 +387,11 @@ impl Iterator for Simulation {
             }
         }
         let gyr = if c.gyro {
-            let mut g = add(w, c.gyro_bias);
+            let mut g = w + V3::from(c.gyro_bias);
             if let Some(v) = gyr_noise {
-                g = add(g, v);
+                g += v;
             }
-            Some(g)
+            Some(g.into())
         } else {
             None
         };
@@ -399,21 +400,24 @@ impl Iterator for Simulation {
         let a = &mut self.acc;
         a.n += 1;
         a.saturated += u64::from(saturated);
-        let f2 = norm2(free);
-        a.s_free += f2;
-        let horiz = sub(free, scale(up, dot(free, up)));
-        a.s_horiz += norm2(horiz);
-        a.s_w += norm2(w);
+        a.s_free += free.norm_squared();
+        let horiz = free - up * free.dot(&up);
+        a.s_horiz += horiz.norm_squared();
+        a.s_w += w.norm_squared();
         let incl = up[0].clamp(-1.0, 1.0).acos().to_degrees();
         a.incl_min = a.incl_min.min(incl);
         a.incl_max = a.incl_max.max(incl);
 
         Some(SimRow {
-            sample: Sample { t, acc: y, gyr },
-            up,
-            offset: b,
-            free_acc: free,
-            ang_vel: w,
+            sample: Sample {
+                t,
+                acc: y.into(),
+                gyr,
+            },
+            up: up.into(),
+            offset: b.into(),
+            free_acc: free.into(),
+            ang_vel: w.into(),
             saturated,
             temp_c,
         })

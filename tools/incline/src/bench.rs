@@ -332,14 +332,14 @@ pub fn pipeline(sensors: usize, rate: &str, seconds: f64, floor_seconds: f64) ->
     use incline_supervisor::supervisor;
     check_sensors(sensors)?;
     let (fs, speed) = if rate == "max" {
-        (100.0, "max".to_string())
+        (100.0, incline_acquire::Speed::Max)
     } else {
         let r: f64 = rate
             .parse()
             .ok()
             .filter(|r: &f64| r.is_finite() && *r > 0.0)
             .ok_or_else(|| anyhow::anyhow!("--rate {rate:?}: give a rate in Hz or max"))?;
-        (r, "1".to_string())
+        (r, incline_acquire::Speed::Factor(1.0))
     };
     let dir = commands::temp_dir("bench")?;
     let mut files = Vec::new();
@@ -357,10 +357,10 @@ pub fn pipeline(sensors: usize, rate: &str, seconds: f64, floor_seconds: f64) ->
         expected.push(meta.stats.samples);
         files.push((name.clone(), dir.join(format!("{name}.csv"))));
     }
-    let cfg = commands::file_station(
+    let cfg = incline_supervisor::config::file_station(
         format!("bench-{}", std::process::id()),
         &files,
-        &speed,
+        speed,
         dir.join("state"),
         dir.join("recordings"),
         None,

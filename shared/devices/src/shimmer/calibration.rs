@@ -2,6 +2,7 @@
 //! sensor) and the calibration registers it comes from.
 
 use super::*;
+use nalgebra::{Matrix3, Vector3};
 
 /// One sensor's calibration: calibrated = R⁻¹ K⁻¹ (raw − offset).
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -15,32 +16,9 @@ pub struct InertialCalibration {
     pub alignment: [[f64; 3]; 3],
 }
 
-pub(super) fn det3(m: &[[f64; 3]; 3]) -> f64 {
-    m[0][0] * (m[1][1] * m[2][2] - m[1][2] * m[2][1])
-        - m[0][1] * (m[1][0] * m[2][2] - m[1][2] * m[2][0])
-        + m[0][2] * (m[1][0] * m[2][1] - m[1][1] * m[2][0])
-}
-
-pub(super) fn inv3(m: &[[f64; 3]; 3]) -> Option<[[f64; 3]; 3]> {
-    let d = det3(m);
-    if !d.is_finite() || d.abs() < 1e-9 {
-        return None;
-    }
-    let c =
-        |r0: usize, c0: usize, r1: usize, c1: usize| m[r0][c0] * m[r1][c1] - m[r0][c1] * m[r1][c0];
-    Some([
-        [c(1, 1, 2, 2) / d, -c(0, 1, 2, 2) / d, c(0, 1, 1, 2) / d],
-        [-c(1, 0, 2, 2) / d, c(0, 0, 2, 2) / d, -c(0, 0, 1, 2) / d],
-        [c(1, 0, 2, 1) / d, -c(0, 0, 2, 1) / d, c(0, 0, 1, 1) / d],
-    ])
-}
-
-pub(super) fn mat_vec(m: &[[f64; 3]; 3], v: [f64; 3]) -> [f64; 3] {
-    [
-        m[0][0] * v[0] + m[0][1] * v[1] + m[0][2] * v[2],
-        m[1][0] * v[0] + m[1][1] * v[1] + m[1][2] * v[2],
-        m[2][0] * v[0] + m[2][1] * v[1] + m[2][2] * v[2],
-    ]
+/// A row-major matrix as stored in the registers, as nalgebra's.
+fn matrix(m: &[[f64; 3]; 3]) -> Matrix3<f64> {
+    Matrix3::from_fn(|r, c| m[r][c])
 }
 
 pub(super) const ALIGN_KX: [[f64; 3]; 3] = [[0.0, -1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, -1.0]];
@@ -152,12 +130,8 @@ impl InertialCalibration {
 
     /// Raw counts (unrounded) for a calibrated value: K R v + b.
     pub fn uncalibrate(&self, value: [f64; 3]) -> [f64; 3] {
-        let rv = mat_vec(&self.alignment, value);
-        [
-            self.sensitivity[0] * rv[0] + self.offset[0],
-            self.sensitivity[1] * rv[1] + self.offset[1],
-            self.sensitivity[2] * rv[2] + self.offset[2],
-        ]
+        let rv = matrix(&self.alignment) * Vector3::from(value);
+        (Vector3::from(self.sensitivity).component_mul(&rv) + Vector3::from(self.offset)).into()
     }
 }
 
@@ -165,29 +139,26 @@ impl InertialCalibration {
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub(super) struct Calibrator {
     /// (K R)⁻¹ = R⁻¹ K⁻¹.
-    pub(super) m: [[f64; 3]; 3],
-    b: [f64; 3],
+    pub(super) m: Matrix3<f64>,
+    b: Vector3<f64>,
 }
 
 impl Calibrator {
     pub(super) fn new(cal: InertialCalibration) -> Option<Self> {
-        let mut kr = cal.alignment;
-        for (i, row) in kr.iter_mut().enumerate() {
-            for v in row.iter_mut() {
-                *v *= cal.sensitivity[i];
-            }
+        let kr = Matrix3::from_fn(|r, c| cal.alignment[r][c] * cal.sensitivity[r]);
+        // A singular (or not finite) K R is no calibration.
+        let d = kr.determinant();
+        if !d.is_finite() || d.abs() < 1e-9 {
+            return None;
         }
         Some(Self {
-            m: inv3(&kr)?,
-            b: cal.offset,
+            m: kr.try_inverse()?,
+            b: Vector3::from(cal.offset),
         })
     }
 
     pub(super) fn apply(&self, raw: [f64; 3]) -> [f64; 3] {
-        mat_vec(
-            &self.m,
-            [raw[0] - self.b[0], raw[1] - self.b[1], raw[2] - self.b[2]],
-        )
+        (self.m * (Vector3::from(raw) - self.b)).into()
     }
 }
 

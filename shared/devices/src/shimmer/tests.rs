@@ -46,7 +46,8 @@ fn motion(i: usize) -> ([f64; 3], [f64; 3]) {
 fn half_count(host: &ShimmerDecoder, s: InertialSensor) -> [f64; 3] {
     let a = host.calibration(s).expect("calibrated");
     let k = Calibrator::new(a.calibration).expect("invertible");
-    k.m.map(|row| 0.5 * row.iter().map(|v| v.abs()).sum::<f64>() + 1e-9)
+    let rows = k.m.abs().column_sum();
+    [0, 1, 2].map(|i| 0.5 * rows[i] + 1e-9)
 }
 
 fn within(a: [f64; 3], b: [f64; 3], tol: [f64; 3]) -> bool {

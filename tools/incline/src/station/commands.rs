@@ -5,9 +5,8 @@
 use anyhow::{bail, Context, Result};
 use incline_ipc::{EstimateSubscriber, EventLoop, Flow, StopSignal, StreamEvent};
 use incline_layout::{raw_flags, Estimate};
-use incline_supervisor::config::{
-    self, Policy, Restart, Segment, Sensor, SensorSource, StationConfig,
-};
+use incline_supervisor::config::{self, SensorSource, StationConfig};
+use incline_supervisor::state;
 use incline_supervisor::supervisor::{self, RunOptions};
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -20,122 +19,29 @@ pub(crate) fn temp_dir(what: &str) -> Result<PathBuf> {
     Ok(d)
 }
 
-fn restart_default() -> Restart {
-    Restart {
-        policy: Policy::OnFailure,
-        max_restarts: 5,
-        window: Duration::from_secs(60),
-        backoff_initial: Duration::from_millis(200),
-        backoff_max: Duration::from_secs(5),
-        stop_timeout: Duration::from_secs(5),
-        hang_timeout: Some(Duration::from_secs(5)),
-        rewind_samples: incline_acquire::REWIND_DEPTH as u64,
+/// Says what [`state::start_over`] did.
+fn print_started_over(done: &state::StartedOver) {
+    if let Some(dir) = &done.positions_removed {
+        eprintln!(
+            "incline: --fresh: removed the source positions in {}",
+            dir.display()
+        );
     }
-}
-
-/// `--fresh`: removes the recorded file-source positions of a state folder.
-fn forget_positions(state_dir: &Path) -> Result<()> {
-    let dir = state_dir.join("sources");
-    match std::fs::remove_dir_all(&dir) {
-        Ok(()) => {
-            eprintln!(
-                "incline: --fresh: removed the source positions in {}",
-                dir.display()
-            );
-            Ok(())
-        }
-        Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(()),
-        Err(e) => Err(e).with_context(|| format!("--fresh: removing {}", dir.display())),
-    }
-}
-
-/// `incline run --fresh`: every source from its first sample, new
-/// checkpoints and new recordings. Nothing recorded is deleted: the
-/// recordings and checkpoints of the earlier run are kept aside
-/// (`<name>.before-<unix time>`).
-fn start_over(cfg: &StationConfig) -> Result<()> {
-    forget_positions(&cfg.state_dir)?;
-    let checkpoints = cfg.state_dir.join("checkpoints");
-    if checkpoints.exists() {
-        let stamp = std::time::SystemTime::now()
-            .duration_since(std::time::UNIX_EPOCH)
-            .map(|d| d.as_secs())
-            .unwrap_or(0);
-        let to = cfg.state_dir.join(format!("checkpoints.before-{stamp}"));
-        std::fs::rename(&checkpoints, &to)
-            .with_context(|| format!("--fresh: moving {} aside", checkpoints.display()))?;
+    if let Some((_, to)) = &done.checkpoints_kept {
         eprintln!("incline: --fresh: checkpoints kept as {}", to.display());
     }
-    set_recordings_aside(cfg)
+    print_kept(&done.recordings_kept);
 }
 
-/// Moves every segment's existing recording aside (nothing is deleted),
-/// saying what moved.
-fn set_recordings_aside(cfg: &StationConfig) -> Result<()> {
-    for g in &cfg.segments {
-        let paths = incline_publisher::recording::SegmentPaths {
-            dir: cfg.record_dir.clone(),
-            segment: g.name.clone(),
-            rotation: cfg.recording.rotation,
-            compression: cfg.recording.compression,
-        };
-        for (from, to) in incline_publisher::recording::set_aside(&paths)? {
-            eprintln!(
-                "incline: {} existed: kept as {}",
-                from.display(),
-                to.display()
-            );
-        }
+/// Says which recordings were kept aside, and where.
+fn print_kept(moved: &[(PathBuf, PathBuf)]) {
+    for (from, to) in moved {
+        eprintln!(
+            "incline: {} existed: kept as {}",
+            from.display(),
+            to.display()
+        );
     }
-    Ok(())
-}
-
-pub(crate) fn file_station(
-    name: String,
-    files: &[(String, PathBuf)],
-    speed: &str,
-    state_dir: PathBuf,
-    record_dir: PathBuf,
-    metrics: Option<std::net::SocketAddr>,
-) -> Result<StationConfig> {
-    let speed: incline_acquire::Speed = speed
-        .parse()
-        .map_err(|e: String| incline_process::config_err(anyhow::anyhow!("--speed: {e}")))?;
-    let mut sensors = Vec::new();
-    let mut segments = Vec::new();
-    for (i, (seg, path)) in files.iter().enumerate() {
-        // From the head of the file (never reading it all); a file that is
-        // no recording is bad input (exit 1).
-        let rate_hz =
-            incline_supervisor::config::file_rate_hz(path).map_err(incline_process::config_err)?;
-        sensors.push(Sensor {
-            name: format!("{seg}-src"),
-            id: i as u32,
-            source: SensorSource::File {
-                path: path.clone(),
-                speed,
-            },
-            rate_hz,
-            calibration: None,
-        });
-        segments.push(Segment {
-            name: seg.clone(),
-            id: i as u32,
-            sensor: i,
-            params: None,
-        });
-    }
-    Ok(StationConfig {
-        name,
-        state_dir,
-        record_dir,
-        metrics,
-        restart: restart_default(),
-        sensors,
-        segments,
-        // `incline replay --out DIR` writes DIR/<segment>.csv, plain.
-        recording: incline_publisher::recording::RecordingOptions::default(),
-    })
 }
 
 fn print_report(r: &supervisor::RunReport) {
@@ -155,7 +61,7 @@ fn print_report(r: &supervisor::RunReport) {
 pub fn run_station(path: &Path, fresh: bool) -> Result<()> {
     let cfg = config::load(path)?;
     if fresh {
-        start_over(&cfg)?;
+        print_started_over(&state::start_over(&cfg).context("--fresh")?);
     }
     eprintln!(
         "incline: station {:?}: {} sensors, {} segments, recordings in {}, /metrics on {}",
@@ -214,11 +120,14 @@ pub fn replay(files: &[PathBuf], segments: &[String], out: &Path, o: ReplayOptio
         .collect();
     let state = temp_dir("replay")?;
     if fresh {
-        forget_positions(&state)?;
+        state::forget_positions(&state).context("--fresh")?;
     }
     // A fresh state folder: no checkpoint to resume from, so the estimates
     // equal `incline estimate`'s.
-    let cfg = file_station(
+    let speed: incline_acquire::Speed = speed
+        .parse()
+        .map_err(|e: String| incline_process::config_err(anyhow::anyhow!("--speed: {e}")))?;
+    let cfg = config::file_station(
         format!("replay-{}", std::process::id()),
         &pairs,
         speed,
@@ -242,7 +151,7 @@ pub fn replay(files: &[PathBuf], segments: &[String], out: &Path, o: ReplayOptio
     }
     // A replay makes new recordings: one already in DIR is kept aside, not
     // continued (its cursor belongs to another run).
-    set_recordings_aside(&cfg)?;
+    print_kept(&state::set_recordings_aside(&cfg)?);
     let opts = RunOptions {
         until_complete: true,
         ..Default::default()
@@ -563,10 +472,10 @@ pub fn demo(
         incline_sim::write_trial(&c, &dir, seg)?;
         files.push((seg.to_string(), dir.join(format!("{seg}.csv"))));
     }
-    let cfg = file_station(
+    let cfg = config::file_station(
         format!("demo-{}", std::process::id()),
         &files,
-        "1",
+        incline_acquire::Speed::Factor(1.0),
         dir.join("state"),
         dir.join("recordings"),
         metrics,
