@@ -239,7 +239,9 @@ pub struct GyroModel {
     /// 0: no bias estimation in motion).
     pub bias_obs_sd: f64,
     /// Strapdown: innovations beyond this many standard deviations count as
-    /// that size (a tap or a jolt moves gravity by a bounded step).
+    /// that size (a tap or a jolt moves gravity by a bounded step; default
+    /// 2, chosen on the BROAD tuning half: 3 -> 2 took its kalman mean 0.646
+    /// -> 0.640 deg, the smoother 0.497 -> 0.495).
     pub reject_sigma: f64,
     /// Rest: largest deviation of the rate of turn from its running mean, rad/s.
     pub rest_gyro_radps: f64,
@@ -282,7 +284,7 @@ impl Default for GyroModel {
             drift_sd_radps: 0.002,
             drift_tau_s: 2.0,
             bias_obs_sd: 0.01,
-            reject_sigma: 3.0,
+            reject_sigma: 2.0,
             rest_gyro_radps: 0.035,
             rest_acc_mps2: 0.5,
             rest_time_s: 1.5,
