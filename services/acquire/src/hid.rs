@@ -15,7 +15,7 @@ use std::time::{Duration, Instant};
 use incline_devices::hid_sensor::{AccelLayout, HidSensorDevice, HidSensorSettings};
 use incline_devices::stream::DeviceModel;
 
-use crate::live::{Link, ReadOutcome};
+use crate::live::{Link, LinkClosed, ReadOutcome};
 
 /// Which HID device: vendor and product id, and the serial number when
 /// several identical devices are plugged in.
@@ -375,12 +375,12 @@ impl Link for HidLink {
 
     fn read(&mut self, buf: &mut [u8]) -> ReadOutcome {
         let Some(dev) = &mut self.device else {
-            return ReadOutcome::Closed("not open".into());
+            return ReadOutcome::Closed(LinkClosed::NotOpen);
         };
         match dev.read_timeout(buf, crate::serial::POLL_PERIOD) {
             Ok(0) => ReadOutcome::Idle,
             Ok(n) => ReadOutcome::Data(n),
-            Err(e) => ReadOutcome::Closed(e.to_string()),
+            Err(e) => ReadOutcome::Closed(LinkClosed::Device(Box::new(e))),
         }
     }
 

@@ -26,14 +26,32 @@ use crate::{Transport, TransportSample};
 use anyhow::Context;
 
 /// What one read from a link found.
-#[derive(Debug, Clone, PartialEq, Eq)]
+#[derive(Debug)]
 pub enum ReadOutcome {
     /// This many bytes (for HID: one whole report) are in the buffer.
     Data(usize),
     /// Nothing arrived within the link's poll period.
     Idle,
     /// The link is gone (unplugged, hung up, I/O error): why.
-    Closed(String),
+    Closed(LinkClosed),
+}
+
+/// Why a link stopped delivering bytes (the transport disconnects, says
+/// why, and reconnects).
+#[derive(Debug, thiserror::Error)]
+pub enum LinkClosed {
+    /// Read before it was opened (or after it was closed).
+    #[error("not open")]
+    NotOpen,
+    /// The other end hung up (a serial read of 0 bytes: end of file).
+    #[error("end of file (hung up)")]
+    HungUp,
+    /// An I/O error of the port.
+    #[error("{0}")]
+    Io(#[from] std::io::Error),
+    /// An error of the device's library (hidapi).
+    #[error("{0}")]
+    Device(Box<dyn std::error::Error + Send + Sync>),
 }
 
 /// A byte link to a device.
@@ -456,7 +474,7 @@ impl<L: Link> LiveTransport<L> {
             }
             ReadOutcome::Closed(why) => {
                 self.buf = buf;
-                self.disconnect(&why);
+                self.disconnect(&why.to_string());
             }
         }
         if let Some(p) = &self.protocol {

@@ -10,7 +10,7 @@ use std::time::Duration;
 use serde::{Deserialize, Serialize};
 use serialport::{DataBits, FlowControl, Parity, SerialPort, StopBits, TTYPort};
 
-use crate::live::{Link, ReadOutcome};
+use crate::live::{Link, LinkClosed, ReadOutcome};
 
 /// How long one read waits for bytes before it reports [`ReadOutcome::Idle`].
 pub const POLL_PERIOD: Duration = Duration::from_millis(50);
@@ -170,14 +170,14 @@ impl Link for SerialLink {
 
     fn read(&mut self, buf: &mut [u8]) -> ReadOutcome {
         let Some(port) = &mut self.port else {
-            return ReadOutcome::Closed("not open".into());
+            return ReadOutcome::Closed(LinkClosed::NotOpen);
         };
         match port.read(buf) {
-            Ok(0) => ReadOutcome::Closed("end of file (hung up)".into()),
+            Ok(0) => ReadOutcome::Closed(LinkClosed::HungUp),
             Ok(n) => ReadOutcome::Data(n),
             Err(e) if e.kind() == std::io::ErrorKind::TimedOut => ReadOutcome::Idle,
             Err(e) if e.kind() == std::io::ErrorKind::Interrupted => ReadOutcome::Idle,
-            Err(e) => ReadOutcome::Closed(e.to_string()),
+            Err(e) => ReadOutcome::Closed(LinkClosed::Io(e)),
         }
     }
 

@@ -1161,22 +1161,8 @@ fn diag_inverse(h: &[f64], p: usize) -> Option<Vec<f64>> {
 mod tests {
     use super::*;
 
-    /// A tiny deterministic generator for the tests.
-    struct Lcg(u64);
-    impl Lcg {
-        fn uniform(&mut self) -> f64 {
-            self.0 = self
-                .0
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            ((self.0 >> 11) as f64 + 0.5) / (1u64 << 53) as f64
-        }
-        fn normal(&mut self) -> f64 {
-            let u = self.uniform();
-            let v = self.uniform();
-            (-2.0 * u.ln()).sqrt() * (2.0 * std::f64::consts::PI * v).cos()
-        }
-    }
+    /// The workspace's one generator (incline-sim's, a dev-dependency).
+    use incline_sim::rng::Rng;
 
     const G0: f64 = 9.81;
 
@@ -1184,11 +1170,11 @@ mod tests {
     /// the sensor with offset `o`, gain `s`, temperature terms `c`, `d`.
     fn feed(
         cal: &mut Calibrator,
-        rng: &mut Lcg,
+        rng: &mut Rng,
         truth: &[f64; NP],
         postures: usize,
         temp: &dyn Fn(usize) -> Option<f64>,
-        orient: &dyn Fn(&mut Lcg) -> V3,
+        orient: &dyn Fn(&mut Rng) -> V3,
     ) {
         let fs = 50.0;
         let mut t = 0.0;
@@ -1221,7 +1207,7 @@ mod tests {
         25.0
     }
 
-    fn sphere(rng: &mut Lcg) -> V3 {
+    fn sphere(rng: &mut Rng) -> V3 {
         let v = [rng.normal(), rng.normal(), rng.normal()];
         let n = crate::math::norm(v);
         [v[0] / n, v[1] / n, v[2] / n]
@@ -1240,7 +1226,7 @@ mod tests {
             ..CalibrationModel::default()
         };
         let mut cal = Calibrator::new(&m, G0).expect("calibrator");
-        let mut rng = Lcg(7);
+        let mut rng = Rng::new(7);
         let tr = truth();
         feed(
             &mut cal,
@@ -1273,7 +1259,7 @@ mod tests {
     #[test]
     fn without_temperature_the_temperature_terms_keep_their_prior() {
         let mut cal = Calibrator::new(&CalibrationModel::default(), G0).expect("calibrator");
-        let mut rng = Lcg(3);
+        let mut rng = Rng::new(3);
         let mut tr = truth();
         for k in 6..12 {
             tr[k] = 0.0;
@@ -1295,12 +1281,12 @@ mod tests {
     fn a_sensor_that_never_turns_over_does_not_claim_the_gain_it_cannot_see() {
         // A thigh-like sensor: x always near +1 g (within 40 degrees).
         let mut cal = Calibrator::new(&CalibrationModel::default(), G0).expect("calibrator");
-        let mut rng = Lcg(11);
+        let mut rng = Rng::new(11);
         let mut tr = truth();
         for k in 6..12 {
             tr[k] = 0.0;
         }
-        let cone = |r: &mut Lcg| {
+        let cone = |r: &mut Rng| {
             let a = 0.7 * r.uniform();
             let b = 2.0 * std::f64::consts::PI * r.uniform();
             [a.cos(), a.sin() * b.cos(), a.sin() * b.sin()]
@@ -1349,7 +1335,7 @@ mod tests {
         // Postures and movement with temperature, as `feed` makes them.
         let fs = 50.0;
         let tr = truth();
-        let mut rng = Lcg(21);
+        let mut rng = Rng::new(21);
         let mut samples = Vec::new();
         let mut t = 0.0;
         for p in 0..40 {
@@ -1406,7 +1392,7 @@ mod tests {
     #[test]
     fn checkpoint_round_trips_and_resumes() {
         let mut cal = Calibrator::new(&CalibrationModel::default(), G0).expect("calibrator");
-        let mut rng = Lcg(5);
+        let mut rng = Rng::new(5);
         let mut tr = truth();
         for k in 6..12 {
             tr[k] = 0.0;

@@ -8,20 +8,8 @@ use proptest::prelude::*;
 
 const G0: f64 = STANDARD_GRAVITY;
 
-/// A small deterministic generator (xorshift) with Gaussian draws.
-struct Rng(u64);
-impl Rng {
-    fn uniform(&mut self) -> f64 {
-        self.0 ^= self.0 << 13;
-        self.0 ^= self.0 >> 7;
-        self.0 ^= self.0 << 17;
-        ((self.0 >> 11) as f64 + 0.5) / (1u64 << 53) as f64
-    }
-    fn normal(&mut self) -> f64 {
-        let (u, v) = (self.uniform(), self.uniform());
-        (-2.0 * u.ln()).sqrt() * (2.0 * std::f64::consts::PI * v).cos()
-    }
-}
+/// The workspace's one generator (incline-sim's, a dev-dependency).
+use incline_sim::rng::Rng;
 
 /// Up vector tilted by `th` (rad) from x towards y, and by `ph` towards z.
 fn up_of(th: f64, ph: f64) -> [f64; 3] {
@@ -38,7 +26,7 @@ fn synth(
     sd: f64,
     seed: u64,
 ) -> (Vec<Sample>, Vec<[f64; 3]>) {
-    let mut r = Rng(seed);
+    let mut r = Rng::new(seed);
     let mut s = Vec::with_capacity(n);
     let mut u = Vec::with_capacity(n);
     for i in 0..n {
@@ -229,7 +217,7 @@ fn gyro_bias_is_estimated() {
     let (mut s, up) = synth(12_000, f, [0.0; 3], 0.05, 6);
     // Horizontal acceleration bursts that the accelerometer alone would
     // take for tilt.
-    let mut r = Rng(7);
+    let mut r = Rng::new(7);
     let mut a = [0.0; 3];
     for x in s.iter_mut() {
         for v in a.iter_mut() {
@@ -293,7 +281,7 @@ fn strapdown_bias_at_rest_then_motion() {
     let bias = [0.015, -0.01, 0.02];
     add_gyro(&mut s, &up, bias);
     // Gyro white noise too.
-    let mut r = Rng(22);
+    let mut r = Rng::new(22);
     for x in s.iter_mut() {
         if let Some(w) = x.gyr.as_mut() {
             for v in w.iter_mut() {
@@ -494,7 +482,7 @@ fn params_round_trip_through_toml() {
 
 /// AR(2) series with known coefficients.
 fn ar2_series(n: usize, c: [f64; 2], sd: f64, seed: u64) -> Vec<f64> {
-    let mut r = Rng(seed);
+    let mut r = Rng::new(seed);
     let mut x = vec![0.0; n];
     for t in 2..n {
         x[t] = c[0] * x[t - 1] + c[1] * x[t - 2] + sd * r.normal();
