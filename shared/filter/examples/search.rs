@@ -95,13 +95,8 @@ fn main() {
     let (m, x) = score(&best);
     let mut best_s = m + 0.5 * x;
     println!("start mean {m:.3} max {x:.3}");
-    let mut seed: u64 = 0x9E3779B97F4A7C15;
-    let mut rnd = || {
-        seed ^= seed << 13;
-        seed ^= seed >> 7;
-        seed ^= seed << 17;
-        (seed >> 11) as f64 / (1u64 << 53) as f64
-    };
+    let mut rng = incline_sim::rng::Rng::new(0x9E3779B97F4A7C15);
+    let mut rnd = || rng.uniform();
     // Log-scaled knobs: (name, accessor). The smoother's runs read its own
     // overrides, so the search perturbs those for it.
     type Knob = (&'static str, fn(&mut Params) -> &mut f64);

@@ -12,13 +12,8 @@ use std::time::Instant;
 
 fn synth(n: usize, gyro: bool) -> Vec<Sample> {
     let g0 = incline_filter::STANDARD_GRAVITY;
-    let mut seed: u64 = 0x2545F4914F6CDD1D;
-    let mut rnd = move || {
-        seed ^= seed << 13;
-        seed ^= seed >> 7;
-        seed ^= seed << 17;
-        (seed >> 11) as f64 / (1u64 << 53) as f64 - 0.5
-    };
+    let mut rng = incline_sim::rng::Rng::new(0x2545F4914F6CDD1D);
+    let mut rnd = move || rng.uniform() - 0.5;
     (0..n)
         .map(|i| {
             let t = i as f64 * 0.01;
