@@ -49,6 +49,10 @@ use incline_process::convert;
 
 pub use crate::recording::writer::FLUSH_INTERVAL;
 
+/// Least time between two reports of the recorder's queue overflowing
+/// (each overflow is counted and marked in the recording whatever is said).
+pub const BACKLOG_LOG_EVERY: Duration = Duration::from_secs(60);
+
 /// How often a running recorder rewrites its report
 /// ([`RecorderConfig::report`]).
 pub const REPORT_INTERVAL: Duration = Duration::from_secs(60);
@@ -194,6 +198,9 @@ struct SegmentState {
     gap_from: Option<f64>,
     /// Rows the queue had no room for since the last accepted batch.
     backlog: Option<GapRecord>,
+    /// When the queue's last overflow was logged, and the overflows since
+    /// (a slow disk overflows it again and again: one line a minute).
+    backlog_logged: Option<(std::time::Instant, u64)>,
     /// Gaps found (rows lost upstream) that go with the next batch.
     gaps: Vec<GapRecord>,
     /// Time of the last row the writer's queue took (where a gap of rows
@@ -486,7 +493,19 @@ impl RecorderState {
             cause: LossCause::WriterBacklog,
         });
         if g.rows == 0 {
-            tracing::error!(segment = %s.name, "the recorder's queue is full (disk too slow): rows are dropped, counted and marked as a gap");
+            // One line per overflow, at most one a minute per segment.
+            match &mut s.backlog_logged {
+                Some((at, since)) if at.elapsed() < BACKLOG_LOG_EVERY => *since += 1,
+                logged => {
+                    let earlier = logged.map_or(0, |(_, since)| since);
+                    tracing::error!(
+                        segment = %s.name,
+                        overflows_since_last_report = earlier,
+                        "the recorder's queue is full (disk too slow): rows are dropped, counted and marked as a gap"
+                    );
+                    *logged = Some((std::time::Instant::now(), 0));
+                }
+            }
         }
         g.rows += n;
     }
@@ -716,6 +735,7 @@ pub fn run(
             refused_metrics,
             outbox: Vec::with_capacity(OUTBOX_ROWS),
             backlog: None,
+            backlog_logged: None,
             gaps: Vec::new(),
             shipped_t: resume.t,
             rows: 0,

@@ -18,5 +18,5 @@ pub use args::{run_worker, WorkerArgs};
 pub use segment::{
     is_resend, load_calibration_model, load_params, run, CalibrationConfig, WorkerConfig,
     CALIBRATION_WRITE_EVERY, CHECKPOINT_INTERVAL_S, RESEND_WINDOW, REWIND_WAIT, SILENCE_DEADLINE,
-    STOP_RECORDED_WAIT, UNCONNECTED_WARN,
+    SILENCE_REPORT_MAX, STOP_RECORDED_WAIT, UNCONNECTED_WARN,
 };

@@ -68,8 +68,14 @@ const SEND_BATCH: usize = incline_layout::services::BATCH_LEN;
 /// Seconds of data (device time) between two checkpoints.
 pub const CHECKPOINT_INTERVAL_S: f64 = 60.0;
 
-/// A silent sensor is reported after this long without a sample.
+/// A silent sensor is reported after this long without a sample (and its
+/// estimate subscribers connected again every such period of silence).
 pub const SILENCE_DEADLINE: Duration = Duration::from_secs(5);
+
+/// A sensor silent for long is reported again after twice the silence of
+/// the last report, at most this far apart (an unplugged sensor is said
+/// at 5, 10, 20, 40 s ... and then every 10 minutes, not every 5 s).
+pub const SILENCE_REPORT_MAX: Duration = Duration::from_secs(600);
 
 /// How often the worker wakes without samples (to notice silence, and the
 /// end of a wait for resent samples).
@@ -330,8 +336,11 @@ struct WorkerState {
     error: Option<anyhow::Error>,
     /// Waiting for the samples asked for at start.
     gate: Option<RewindGate>,
-    /// Time without a sample.
+    /// Time without a sample, since the last reconnection nudge.
     silent_for: Duration,
+    /// Time without a sample in all, and when it is to be said next.
+    silence: Duration,
+    silence_report_at: Duration,
     /// Checkpoints waiting for the recording.
     held: checkpoint::Held,
     /// Estimates sent while no subscriber was connected, and since when.
@@ -351,6 +360,15 @@ impl WorkerState {
     /// and the filter; `Flow::Stop` when publishing failed.
     fn on_sample(&mut self, s: &RawSample, out: &EstimatePublisher) -> Flow {
         self.silent_for = Duration::ZERO;
+        if self.silence >= SILENCE_DEADLINE {
+            tracing::info!(
+                segment = %self.cfg.segment,
+                silent_s = self.silence.as_secs_f64(),
+                "sensor back"
+            );
+        }
+        self.silence = Duration::ZERO;
+        self.silence_report_at = SILENCE_DEADLINE;
         let Some(g) = &mut self.gate else {
             return self.take(s, out);
         };
@@ -937,6 +955,8 @@ pub fn run(station: &Station, cfg: WorkerConfig) -> anyhow::Result<()> {
             held: Vec::new(),
         }),
         silent_for: Duration::ZERO,
+        silence: Duration::ZERO,
+        silence_report_at: SILENCE_DEADLINE,
         held: checkpoint::Held::default(),
         undelivered: 0,
         undelivered_since: None,
@@ -963,11 +983,20 @@ pub fn run(station: &Station, cfg: WorkerConfig) -> anyhow::Result<()> {
                         }
                     }
                     st.silent_for += TICK;
+                    st.silence += TICK;
                     if st.silent_for < SILENCE_DEADLINE {
                         return Flow::Continue;
                     }
                     st.silent_for = Duration::ZERO;
-                    tracing::warn!(segment = %segment, "sensor silent");
+                    if st.silence >= st.silence_report_at {
+                        tracing::warn!(
+                            segment = %segment,
+                            silent_s = st.silence.as_secs_f64(),
+                            "sensor silent"
+                        );
+                        st.silence_report_at =
+                            (st.silence * 2).min(st.silence + SILENCE_REPORT_MAX);
+                    }
                     // A restarted publisher subscribes while the stream may
                     // be quiet (a full-speed replay waits for it): connect
                     // it now, which hands it the history it needs.
