@@ -479,6 +479,7 @@ impl StationFile {
             bail!("`segment`: the station needs at least one [[segment]]");
         }
         let mut names = BTreeSet::new();
+        let mut calibration_files = std::collections::BTreeMap::new();
         let mut sensors = Vec::new();
         for (i, s) in self.sensor.iter().enumerate() {
             key_name(&format!("sensor[{i}].name"), &s.name)?;
@@ -497,6 +498,20 @@ impl StationFile {
                 ),
             };
             let calibration = resolve_calibration(i, s, &source, &abs)?;
+            if let Some(c) = &calibration {
+                // One file per physical sensor: two sensors writing the
+                // same one would overwrite each other's calibration.
+                let file = incline_process::checkpoint::calibration_path(Path::new(""), &c.device);
+                if let Some((j, other)) =
+                    calibration_files.insert(file.clone(), (i, c.device.clone()))
+                {
+                    bail!(
+                        "`sensor[{i}]` (device {:?}) and `sensor[{j}]` (device {other:?}) would keep their calibration in the same file, calibration/{}: give them distinct `device_id`s",
+                        c.device,
+                        file.display()
+                    );
+                }
+            }
             sensors.push(Sensor {
                 name: s.name.clone(),
                 id: i as u32,
@@ -1022,5 +1037,34 @@ mod tests {
             let msg = format!("{err:#}");
             assert!(msg.contains(key), "{sensor:?}: {msg} (should name {key})");
         }
+    }
+
+    #[test]
+    fn two_sensors_sharing_a_calibration_file_are_refused() {
+        let station = |a: &str, b: &str| {
+            format!(
+                "[station]\nname = \"e\"\nstate_dir = \"/tmp/x\"\nmetrics = \"off\"\n\
+                 [[segment]]\nname = \"s\"\nsensor = \"d\"\n\
+                 [[segment]]\nname = \"t\"\nsensor = \"e\"\n\
+                 [[sensor]]\nname = \"d\"\nkind = \"hid\"\nhid = \"fake\"\nrate_hz = 100.0\ncalibrate = true\ndevice_id = {a:?}\n\
+                 [[sensor]]\nname = \"e\"\nkind = \"hid\"\nhid = \"fake\"\nrate_hz = 100.0\ncalibrate = true\ndevice_id = {b:?}\n"
+            )
+        };
+        let resolve =
+            |text: String| StationFile::parse(&text).and_then(|f| f.resolve(Path::new("/")));
+        // The same device twice, and two ids that make one file name.
+        for (a, b) in [("AX3-1", "AX3-1"), ("AX3 #42", "AX3__42")] {
+            let msg = format!(
+                "{:#}",
+                resolve(station(a, b))
+                    .err()
+                    .unwrap_or_else(|| panic!("{a} / {b} accepted"))
+            );
+            assert!(
+                msg.contains("sensor[1]") && msg.contains("sensor[0]") && msg.contains("device_id"),
+                "{msg}"
+            );
+        }
+        assert!(resolve(station("AX3-1", "AX3-2")).is_ok());
     }
 }
