@@ -173,7 +173,9 @@ pub struct SensorSection {
     /// The physical sensor's id or serial, which its calibration is kept
     /// under (`state_dir/calibration/<device_id>.json`), so it follows the
     /// sensor to another segment or station file. Default: a `.cwa`
-    /// recording's device id (`axivity-<id>`), else the sensor's name.
+    /// recording's device id (`axivity-<id>`), a HID device chosen by its
+    /// serial number (`hid-<vid>-<pid>-<serial>`), else the sensor's name.
+    /// Two calibrating sensors may not share a file.
     #[serde(default)]
     pub device_id: Option<String>,
 }
@@ -607,7 +609,21 @@ fn resolve_calibration(
             SensorSource::File { path, .. } => {
                 incline_devices::source::device_id(path).unwrap_or_else(|| s.name.clone())
             }
-            _ => s.name.clone(),
+            // A HID device chosen by its serial number is that device
+            // wherever it is plugged in.
+            SensorSource::Live { acquire } => acquire
+                .hid
+                .as_deref()
+                .and_then(|h| h.parse::<incline_acquire::hid::HidSelector>().ok())
+                .and_then(|sel| {
+                    let serial = sel.serial?;
+                    Some(format!(
+                        "hid-{:04x}-{:04x}-{serial}",
+                        sel.vendor_id, sel.product_id
+                    ))
+                })
+                .unwrap_or_else(|| s.name.clone()),
+            SensorSource::Simulated { .. } => s.name.clone(),
         },
     };
     Ok(Some(SensorCalibration { settings, device }))
@@ -1066,5 +1082,30 @@ mod tests {
             );
         }
         assert!(resolve(station("AX3-1", "AX3-2")).is_ok());
+    }
+
+    #[test]
+    fn a_hid_sensor_chosen_by_serial_calibrates_as_that_device() {
+        let text = |hid: &str| {
+            format!(
+                "[station]\nname = \"e\"\nstate_dir = \"/tmp/x\"\nmetrics = \"off\"\n\
+                 [[segment]]\nname = \"s\"\nsensor = \"d\"\n\
+                 [[sensor]]\nname = \"d\"\nkind = \"hid\"\nhid = {hid:?}\nrate_hz = 100.0\ncalibrate = true\n"
+            )
+        };
+        let device = |hid: &str| -> String {
+            let cfg = StationFile::parse(&text(hid))
+                .and_then(|f| f.resolve(Path::new("/")))
+                .unwrap_or_else(|e| panic!("{hid}: {e:#}"));
+            cfg.sensors[0]
+                .calibration
+                .as_ref()
+                .map(|c| c.device.clone())
+                .unwrap_or_default()
+        };
+        assert_eq!(device("0483:5740:ABC123"), "hid-0483-5740-ABC123");
+        // No serial: the sensor's name (another device may take the port).
+        assert_eq!(device("0483:5740"), "d");
+        assert_eq!(device("fake"), "d");
     }
 }
