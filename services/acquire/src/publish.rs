@@ -491,7 +491,7 @@ enum AckWait {
 }
 
 /// At full speed, how long acknowledgements may stand still before
-/// acquisition lets [`STALL_BURST`] samples go. Why: a worker replaced
+/// acquisition lets `STALL_BURST` samples go. Why: a worker replaced
 /// after a crash or a hang resumes from its checkpoint and subscribes
 /// anew; it acknowledges nothing until it gets samples, and acquisition
 /// sends nothing until it is acknowledged. (The recorder re-acknowledges

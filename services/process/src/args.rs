@@ -34,8 +34,8 @@ pub enum ArgvError {
 }
 
 /// The command line that parses back to `args`: the supervisor builds the
-/// typed arguments of a station process ([`AcquireArgs`], [`WorkerArgs`],
-/// [`PublisherArgs`]) and passes this, so a renamed field or flag is a
+/// typed arguments of a station process (`AcquireArgs`, `WorkerArgs`,
+/// `PublisherArgs`) and passes this, so a renamed field or flag is a
 /// compile error or a failed round-trip test, not a process that will not
 /// start. Names come from clap itself (each field's long flag); values are
 /// the fields' serde forms: text and numbers as they are, a pair as

@@ -154,7 +154,7 @@ pub struct SensorSection {
     #[serde(default)]
     pub hid: Option<String>,
     /// `serial`/`hid`: record the raw transport bytes to
-    /// state_dir/raw/<name>.raw (default true).
+    /// `state_dir/raw/<name>.raw` (default true).
     #[serde(default)]
     pub record_raw: Option<bool>,
     /// `serial`/`hid`: longest wait between reconnection attempts, s
