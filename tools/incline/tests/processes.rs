@@ -73,11 +73,9 @@ fn replay_and_compare(dur: f64, speed: &str) {
     let mut kids = Children(Vec::new());
     let deadline = Instant::now() + TIMEOUT;
     let finished = {
-        let node = station.create_node("test/e2e").expect("node");
-        let publisher = kids.spawn(
+        let publisher = kids.spawn_publisher(
             &station,
-            "incline-publisher",
-            PUBLISHER,
+            "trunk",
             &[
                 "--dir",
                 out_dir.to_str().expect("utf8"),
@@ -86,14 +84,6 @@ fn replay_and_compare(dur: f64, speed: &str) {
                 "--exit-at-end",
             ],
         );
-        // Estimates have a history of one only: the recorder subscribes
-        // before the worker publishes.
-        assert!(
-            incline_process::wait_for_subscribers::<Estimate>(&node, "trunk", 1, TIMEOUT)
-                .expect("wait for the recorder"),
-            "the recorder never subscribed"
-        );
-        drop(node);
         let worker = kids.spawn(
             &station,
             "incline-worker",
@@ -239,6 +229,15 @@ fn configuration_errors_exit_with_code_1() {
     drop(guard);
 }
 
+/// Sample `i` of a 100 Hz synthetic stream (a slow sway about x).
+fn sample(i: u64) -> incline_filter::Sample {
+    incline_filter::Sample {
+        t: i as f64 * 0.01,
+        acc: [9.7, 0.3 * (i as f64 * 0.05).sin(), 0.5],
+        gyr: None,
+    }
+}
+
 /// A worker started with an existing checkpoint resumes from it: its first
 /// estimate says so, and its estimates equal an offline filter thawed from
 /// the same state. On SIGTERM it checkpoints the state it reached.
@@ -248,11 +247,6 @@ fn worker_resumes_from_its_checkpoint() {
     use incline_layout::{filter_flags, RawSample};
     use incline_process::checkpoint::{self, Checkpoint, CHECKPOINT_VERSION};
 
-    let sample = |i: u64| incline_filter::Sample {
-        t: i as f64 * 0.01,
-        acc: [9.7, 0.3 * (i as f64 * 0.05).sin(), 0.5],
-        gyr: None,
-    };
     let p = Params::default();
     let mut offline = Kalman::new(&p, 100.0).expect("filter");
     for i in 0..500 {
@@ -386,11 +380,6 @@ fn a_fresh_start_and_a_cold_restart_are_told_apart() {
     use incline_ipc::{EstimateSubscriber, RawPublisher, StopSignal};
     use incline_layout::{filter_flags, RawSample};
 
-    let sample = |i: u64| incline_filter::Sample {
-        t: i as f64 * 0.01,
-        acc: [9.7, 0.3 * (i as f64 * 0.05).sin(), 0.5],
-        gyr: None,
-    };
     for first_seq in [0u64, 40] {
         let station = Station::unique_for_test();
         let guard = StationGuard(station.clone());

@@ -18,11 +18,10 @@ use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 use incline_ipc::Station;
-use incline_layout::Estimate;
 use incline_sim::{write_trial, SimConfig};
 
 mod common;
-use common::processes::{Children, StationGuard, TempDir, ACQUIRE, PUBLISHER, TIMEOUT, WORKER};
+use common::processes::{Children, StationGuard, TempDir, ACQUIRE, TIMEOUT, WORKER};
 
 /// `GET /metrics` (HTTP/1.0); the body, or `None` while nothing listens.
 fn scrape(addr: &str) -> Option<String> {
@@ -111,11 +110,9 @@ fn publisher_serves_metrics_that_promtool_accepts() {
     let guard = StationGuard(station.clone());
     let mut kids = Children(Vec::new());
     let deadline = Instant::now() + TIMEOUT;
-    let node = station.create_node("test/metrics").expect("node");
-    let publisher = kids.spawn(
+    let publisher = kids.spawn_publisher(
         &station,
-        "incline-publisher",
-        PUBLISHER,
+        "trunk",
         &[
             "--dir",
             out_dir.to_str().expect("utf8"),
@@ -131,12 +128,6 @@ fn publisher_serves_metrics_that_promtool_accepts() {
             status_file.to_str().expect("utf8"),
         ],
     );
-    assert!(
-        incline_process::wait_for_subscribers::<Estimate>(&node, "trunk", 1, TIMEOUT)
-            .expect("wait for the recorder"),
-        "the recorder never subscribed"
-    );
-    drop(node);
     let worker = kids.spawn(
         &station,
         "incline-worker",

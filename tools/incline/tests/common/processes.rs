@@ -51,6 +51,22 @@ impl Children {
         self.0.len() - 1
     }
 
+    /// Starts `incline publisher ARGS` and waits until it subscribes to
+    /// `segment`'s estimates: they have a history of one only, so the
+    /// recorder must subscribe before the worker publishes.
+    pub fn spawn_publisher(&mut self, station: &Station, segment: &str, args: &[&str]) -> usize {
+        let node = station.create_node("test/publisher-wait").expect("node");
+        let i = self.spawn(station, "incline-publisher", PUBLISHER, args);
+        assert!(
+            incline_process::wait_for_subscribers::<incline_layout::Estimate>(
+                &node, segment, 1, TIMEOUT
+            )
+            .expect("wait for the recorder"),
+            "the recorder never subscribed"
+        );
+        i
+    }
+
     /// The watchdog: waits for child `i` until `deadline`, then kills every
     /// child and fails.
     pub fn wait(&mut self, i: usize, deadline: Instant) -> ExitStatus {
