@@ -123,6 +123,12 @@ pub struct SinkOptions {
     /// memory: one more row group). `incline estimate` turns it on; off by
     /// default, so a station's background conversion stays on one core.
     pub parquet_encode_thread: bool,
+    /// Parquet with the encoder thread: threads that encode the column
+    /// chunks of one row group (the encoder thread and `n - 1` more, each
+    /// chunk encoded into memory and appended in schema order: the same
+    /// file, byte for byte; memory: the group's compressed chunks, ~3 MB
+    /// at 65,536 rows). 1 (the default): the encoder thread alone.
+    pub parquet_encode_workers: usize,
 }
 
 /// How the Parquet value columns are encoded (all zstd compressed).
@@ -151,6 +157,7 @@ impl Default for SinkOptions {
             parquet_zstd_level: 1,
             parquet_encoding: ParquetEncoding::PerColumn,
             parquet_encode_thread: false,
+            parquet_encode_workers: 1,
         }
     }
 }

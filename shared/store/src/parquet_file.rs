@@ -148,6 +148,94 @@ fn write_group(
     Ok(())
 }
 
+/// One column chunk encoded apart, into memory, with what closing its
+/// writer reported (offsets relative to the buffer's start).
+struct EncodedChunk {
+    bytes: bytes::Bytes,
+    close: parquet::column::writer::ColumnCloseResult,
+}
+
+/// Encodes column `i` of `g` into memory, with exactly the writer
+/// `SerializedRowGroupWriter::next_column` would use (the same pages).
+fn encode_column(
+    descr: parquet::schema::types::ColumnDescPtr,
+    props: &parquet::file::properties::WriterPropertiesPtr,
+    g: &Group,
+    i: usize,
+) -> Result<EncodedChunk, parquet::errors::ParquetError> {
+    use parquet::column::writer::{get_column_writer, ColumnWriter};
+    use parquet::file::writer::{SerializedPageWriter, TrackedWrite};
+    let mut buf = TrackedWrite::new(Vec::new());
+    let close = {
+        let pages = Box::new(SerializedPageWriter::new(&mut buf));
+        let mut w = get_column_writer(descr, props.clone(), pages);
+        match (&mut w, g.cols.get(i)) {
+            (ColumnWriter::DoubleColumnWriter(c), Some(col)) => {
+                c.write_batch(col, None, None)?;
+            }
+            (ColumnWriter::Int32ColumnWriter(c), None) => {
+                c.write_batch(&g.flags, None, None)?;
+            }
+            _ => {
+                return Err(parquet::errors::ParquetError::General(format!(
+                    "column {i} does not match the schema"
+                )))
+            }
+        }
+        w.close()?
+    };
+    Ok(EncodedChunk {
+        bytes: bytes::Bytes::from(buf.into_inner()?),
+        close,
+    })
+}
+
+/// Writes `g` as the next row group of `w`, its column chunks encoded by
+/// `workers` threads (this one and `workers - 1` more) and appended in
+/// schema order: the same file, byte for byte, as [`write_group`].
+fn write_group_parallel(
+    w: &mut SerializedFileWriter<File>,
+    g: &Group,
+    workers: usize,
+) -> Result<(), parquet::errors::ParquetError> {
+    use std::sync::atomic::{AtomicUsize, Ordering};
+    let ncols = VALUE_COLUMNS + 1;
+    let descrs: Vec<_> = (0..ncols).map(|i| w.schema_descr().column(i)).collect();
+    let props = w.properties().clone();
+    let next = AtomicUsize::new(0);
+    type Slot = std::sync::Mutex<Option<Result<EncodedChunk, parquet::errors::ParquetError>>>;
+    let slots: Vec<Slot> = (0..ncols).map(|_| std::sync::Mutex::new(None)).collect();
+    let work = || loop {
+        let i = next.fetch_add(1, Ordering::Relaxed);
+        let (Some(d), Some(slot)) = (descrs.get(i), slots.get(i)) else {
+            break;
+        };
+        let r = encode_column(d.clone(), &props, g, i);
+        if let Ok(mut s) = slot.lock() {
+            *s = Some(r);
+        }
+    };
+    std::thread::scope(|s| {
+        for _ in 1..workers.min(ncols) {
+            s.spawn(work);
+        }
+        work();
+    });
+    let mut rg = w.next_row_group()?;
+    for (i, slot) in slots.into_iter().enumerate() {
+        let chunk = slot
+            .into_inner()
+            .ok()
+            .flatten()
+            .ok_or_else(|| {
+                parquet::errors::ParquetError::General(format!("column {i} was not encoded"))
+            })??;
+        rg.append_column(&chunk.bytes, chunk.close)?;
+    }
+    rg.close()?;
+    Ok(())
+}
+
 /// The OS error inside a Parquet write error (or the error as one).
 fn io_error(e: parquet::errors::ParquetError) -> std::io::Error {
     match e {
@@ -184,7 +272,7 @@ struct Encoder {
 }
 
 impl Encoder {
-    fn start(mut w: SerializedFileWriter<File>) -> std::io::Result<Self> {
+    fn start(mut w: SerializedFileWriter<File>, workers: usize) -> std::io::Result<Self> {
         use std::sync::atomic::{AtomicU64, Ordering};
         let (tx, rx) = std::sync::mpsc::sync_channel::<Group>(0);
         let (back_tx, back) = std::sync::mpsc::sync_channel::<Group>(1);
@@ -196,7 +284,12 @@ impl Encoder {
             .spawn(move || {
                 for mut g in rx {
                     let rows = g.flags.len() as u64;
-                    if let Err(error) = write_group(&mut w, &g) {
+                    let res = if workers > 1 {
+                        write_group_parallel(&mut w, &g, workers)
+                    } else {
+                        write_group(&mut w, &g)
+                    };
+                    if let Err(error) = res {
                         return Err(Failed { error, rows });
                     }
                     wr.fetch_add(rows, Ordering::Release);
@@ -310,7 +403,7 @@ impl ParquetSink {
         let writer = SerializedFileWriter::new(file, schema(), Arc::new(props))
             .map_err(|e| StoreError::parquet(path, e))?;
         let writer = if opts.parquet_encode_thread {
-            match Encoder::start(writer) {
+            match Encoder::start(writer, opts.parquet_encode_workers) {
                 Ok(e) => Writer::Thread(e),
                 Err(e) => {
                     let _ = std::fs::remove_file(&tmp);
@@ -783,8 +876,8 @@ mod tests {
         assert!(b.next_row().unwrap().is_none());
     }
 
-    /// The encoder thread writes the same file, byte for byte, as the
-    /// inline writer, over many row groups (and a short last one), from
+    /// The encoder thread, alone or with column chunks encoded by several
+    /// workers, writes the same file, byte for byte, as the inline writer, over many row groups (and a short last one), from
     /// estimates and from CSV rows; every encoding reads back the same rows.
     #[test]
     fn encoder_thread_writes_the_same_bytes() {
@@ -800,12 +893,13 @@ mod tests {
             crate::ParquetEncoding::ByteStreamSplit,
         ] {
             let mut bytes = Vec::new();
-            for thread in [false, true] {
-                let p = d.path(&format!("{enc:?}-{thread}.parquet"));
+            for (thread, workers) in [(false, 1), (true, 1), (true, 2), (true, 5)] {
+                let p = d.path(&format!("{enc:?}-{thread}-{workers}.parquet"));
                 let opts = SinkOptions {
                     row_group_rows: 1_000,
                     parquet_encoding: enc,
                     parquet_encode_thread: thread,
+                    parquet_encode_workers: workers,
                     ..Default::default()
                 };
                 let mut s: Box<dyn EstimateSink> = Box::new(ParquetSink::create(&p, opts).unwrap());
@@ -824,10 +918,12 @@ mod tests {
                 assert_eq!(n, 23_456);
                 bytes.push(std::fs::read(&p).unwrap());
             }
-            assert!(
-                bytes[0] == bytes[1],
-                "{enc:?}: threaded and inline files differ"
-            );
+            for (i, b) in bytes.iter().enumerate().skip(1) {
+                assert!(
+                    bytes[0] == *b,
+                    "{enc:?}: threaded file {i} and the inline one differ"
+                );
+            }
         }
     }
 

@@ -110,10 +110,11 @@ pub fn run_counted(
     // byte what the station records), .csv.zst (zstd frames), .parquet; any
     // other extension is plain CSV, as it always was.
     let format = incline_store::Format::from_path(output).unwrap_or(incline_store::Format::Csv);
-    // Parquet row groups are encoded on a thread of their own (the same
-    // file, byte for byte).
+    // Parquet row groups are encoded on a thread of their own, their column
+    // chunks by two workers (the same file, byte for byte).
     let opts = incline_store::SinkOptions {
         parquet_encode_thread: true,
+        parquet_encode_workers: ENCODE_WORKERS,
         row_group_rows: ROW_GROUP_ROWS,
         ..Default::default()
     };
@@ -304,6 +305,10 @@ const CHUNK: usize = 8192;
 
 /// Estimates per batch to the writer thread.
 const BATCH: usize = 4096;
+
+/// Threads encoding the column chunks of a Parquet row group: the second
+/// core's share of the work.
+const ENCODE_WORKERS: usize = 2;
 
 /// Rows per Parquet row group here: with the encoder thread up to three
 /// groups exist (filling, encoding, one spare), ~9 MB each at this size.
