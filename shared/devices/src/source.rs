@@ -298,6 +298,46 @@ impl Source {
         }))
     }
 
+    /// Appends up to `max` samples, each with its temperature (degC, where
+    /// the file has one), to `out`: the samples and values
+    /// [`Source::next_sample`] hands out, in the same order, a `.cwa` file's
+    /// straight from the decoder's buffer. Returns how many were appended: 0
+    /// at the end of the file. On an error the samples read before it are
+    /// in `out`.
+    pub fn next_batch(
+        &mut self,
+        out: &mut Vec<(Sample, Option<f64>)>,
+        max: usize,
+    ) -> Result<usize, SourceError> {
+        let mut n = 0;
+        while n < max && !self.head.is_empty() {
+            let Some(s) = self.next_sample()? else { break };
+            out.push((s.sample, s.temperature_c));
+            n += 1;
+        }
+        if let (Inner::Cwa(c), false) = (&mut self.inner, self.ended) {
+            let got = c.take(out, max - n);
+            let k = match &got {
+                Ok(k) => *k,
+                Err((k, _)) => *k,
+            };
+            self.index += k as u64;
+            n += k;
+            match got {
+                Err((_, e)) => return Err(SourceError::io(&self.path, e)),
+                Ok(_) if n < max => self.ended = true,
+                Ok(_) => {}
+            }
+            return Ok(n);
+        }
+        while n < max {
+            let Some(s) = self.next_sample()? else { break };
+            out.push((s.sample, s.temperature_c));
+            n += 1;
+        }
+        Ok(n)
+    }
+
     /// The nominal sample rate from the head of the file: the median of the
     /// first 100,000 positive, finite time steps (what
     /// [`incline_filter::nominal_rate_hz`] finds on the whole recording),
@@ -566,11 +606,12 @@ impl CwaSource {
         })
     }
 
-    /// The next sample and its sector's temperature, degC.
-    fn next(&mut self) -> std::io::Result<Option<(Sample, Option<f64>)>> {
+    /// Decodes the next chunk of the file when every decoded sample has
+    /// been handed out; `false` at the end.
+    fn fill(&mut self) -> std::io::Result<bool> {
         while self.at >= self.out.len() {
             if self.eof {
-                return Ok(None);
+                return Ok(false);
             }
             self.out.clear();
             self.at = 0;
@@ -582,6 +623,12 @@ impl CwaSource {
                 self.dec.push(&self.buf[..n], &mut self.out);
             }
         }
+        Ok(true)
+    }
+
+    /// The decoded sample at `self.at`, clipped, and its temperature.
+    #[inline]
+    fn hand_out(&mut self) -> (Sample, Option<f64>) {
         let mut s = self.out[self.at];
         self.at += 1;
         if let (Some(range), Some(w)) = (self.dec.gyro_range_dps(), s.gyr) {
@@ -593,7 +640,40 @@ impl CwaSource {
         }
         let temp = self.dec.temperature_of(self.handed);
         self.handed += 1;
-        Ok(Some((s, temp)))
+        (s, temp)
+    }
+
+    /// The next sample and its sector's temperature, degC.
+    fn next(&mut self) -> std::io::Result<Option<(Sample, Option<f64>)>> {
+        if !self.fill()? {
+            return Ok(None);
+        }
+        Ok(Some(self.hand_out()))
+    }
+
+    /// Appends up to `max` samples (as [`CwaSource::next`] gives them) to
+    /// `out`; how many, fewer than `max` only at the end. On a read error,
+    /// how many were appended before it, and the error.
+    fn take(
+        &mut self,
+        out: &mut Vec<(Sample, Option<f64>)>,
+        max: usize,
+    ) -> Result<usize, (usize, std::io::Error)> {
+        let mut n = 0;
+        while n < max {
+            match self.fill() {
+                Ok(true) => {}
+                Ok(false) => break,
+                Err(e) => return Err((n, e)),
+            }
+            let k = (self.out.len() - self.at).min(max - n);
+            out.reserve(k);
+            for _ in 0..k {
+                out.push(self.hand_out());
+            }
+            n += k;
+        }
+        Ok(n)
     }
 }
 

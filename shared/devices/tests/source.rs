@@ -386,3 +386,70 @@ fn temperature_from_cwa_sectors_and_csv_columns() {
     assert_eq!(b.temperature_c, None);
     assert_eq!(b.sample.acc, [0.0, 0.0, 9.8]);
 }
+
+/// `next_batch` hands out what `next_sample` does, sample for sample and
+/// temperature for temperature, whatever the batch size, with or without a
+/// head read for the rate first; the summary (counts, clipping) agrees.
+#[test]
+fn batches_equal_sample_by_sample_reading() {
+    let Some(dir) = data_dir() else {
+        return;
+    };
+    let mut files = Vec::new();
+    for sub in ["cwa", "sim"] {
+        let Ok(rd) = std::fs::read_dir(dir.join(sub)) else {
+            continue;
+        };
+        for e in rd.flatten() {
+            let p = e.path();
+            let name = p.file_name().and_then(|n| n.to_str()).unwrap_or("");
+            if name.ends_with(".cwa") || (name.ends_with(".csv") && !name.ends_with(".truth.csv")) {
+                files.push(p);
+            }
+        }
+    }
+    files.sort();
+    assert!(
+        files
+            .iter()
+            .filter(|p| p.extension().is_some_and(|e| e == "cwa"))
+            .count()
+            >= 2
+    );
+    for p in files.iter().take(6) {
+        let mut one = Source::open(p).expect("open");
+        let mut want = Vec::new();
+        while let Some(s) = one.next_sample().expect("read") {
+            want.push((bits(&s.sample), s.temperature_c.map(f64::to_bits)));
+        }
+        for (batch, head) in [
+            (1, false),
+            (7, true),
+            (4096, false),
+            (8192, true),
+            (1 << 20, false),
+        ] {
+            let mut src = Source::open(p).expect("open");
+            if head {
+                src.nominal_rate_hz().expect("rate");
+            }
+            let mut got = Vec::new();
+            let mut buf = Vec::new();
+            loop {
+                buf.clear();
+                let n = src.next_batch(&mut buf, batch).expect("batch");
+                assert_eq!(n, buf.len());
+                assert!(n <= batch);
+                got.extend(buf.iter().map(|(s, t)| (bits(s), t.map(f64::to_bits))));
+                if n < batch {
+                    break;
+                }
+            }
+            assert_eq!(src.next_batch(&mut buf, batch).expect("end"), 0);
+            assert_eq!(got.len(), want.len(), "{} batch {batch}", p.display());
+            assert!(got == want, "{} batch {batch}: samples differ", p.display());
+            assert_eq!(src.index(), want.len() as u64);
+            assert_eq!(src.summary(), one.summary(), "{}", p.display());
+        }
+    }
+}

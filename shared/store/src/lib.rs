@@ -140,8 +140,9 @@ pub enum ParquetEncoding {
     /// 58 % larger than PLAIN.
     ByteStreamSplit,
     /// BYTE_STREAM_SPLIT for `t`, `incl_deg` and the up vector
-    /// ([`BYTE_STREAM_SPLIT_COLUMNS`]), dictionary for pitch, roll and free
-    /// acceleration ([`DICTIONARY_COLUMNS`]), PLAIN for the offset columns:
+    /// ([`BYTE_STREAM_SPLIT_COLUMNS`]), dictionary for pitch and free
+    /// acceleration ([`DICTIONARY_COLUMNS`]), PLAIN for roll and the offset
+    /// columns:
     /// on a day of a real AX3's estimates 12 % smaller than all PLAIN and
     /// much faster to compress. The default.
     #[default]

@@ -7,8 +7,8 @@
 //! Pages are zstd compressed. The value columns are encoded per column
 //! ([`crate::ParquetEncoding::PerColumn`], the default): BYTE_STREAM_SPLIT
 //! for `t`, `incl_deg` and the up vector ([`BYTE_STREAM_SPLIT_COLUMNS`]),
-//! dictionary for pitch, roll and free acceleration
-//! ([`DICTIONARY_COLUMNS`]), PLAIN for the offset columns; `flags` is
+//! dictionary for pitch and free acceleration
+//! ([`DICTIONARY_COLUMNS`]), PLAIN for roll and the offset columns; `flags` is
 //! dictionary/RLE encoded. Every encoding is lossless: the values read back
 //! are the same whichever. Statistics per column chunk (min/max of t per
 //! row group lets readers skip by time). A row group holds at most
@@ -54,11 +54,14 @@ pub const BYTE_STREAM_SPLIT_COLUMNS: [&str; 5] = ["t", "incl_deg", "upx", "upy",
 
 /// Value columns dictionary encoded by default (falling back on PLAIN
 /// within a column chunk when its dictionary outgrows the page limit):
-/// few distinct values at their decimals (pitch and roll in 0.001 deg,
-/// free acceleration in 0.0001 m/s^2), smaller than PLAIN and cheaper to
-/// compress. The offset columns stay PLAIN: long runs of one value, which
-/// zstd takes fastest.
-pub const DICTIONARY_COLUMNS: [&str; 5] = ["pitch_deg", "roll_deg", "fax", "fay", "faz"];
+/// few distinct values at their decimals (pitch in 0.001 deg, free
+/// acceleration in 0.0001 m/s^2), smaller than PLAIN and cheaper to
+/// compress. `roll_deg` (-180..180 deg, more distinct values) is PLAIN:
+/// on 3 M rows of a day of a real AX3's estimates 3.46 bytes/row and 36 ns
+/// per row to encode against 4.39 and 52 dictionary encoded
+/// (`colcost` example). The offset columns stay PLAIN: long runs of one
+/// value, which zstd takes fastest.
+pub const DICTIONARY_COLUMNS: [&str; 4] = ["pitch_deg", "fax", "fay", "faz"];
 
 fn properties(opts: &SinkOptions) -> Result<WriterProperties, parquet::errors::ParquetError> {
     use crate::ParquetEncoding;
@@ -223,13 +226,9 @@ fn write_group_parallel(
     });
     let mut rg = w.next_row_group()?;
     for (i, slot) in slots.into_iter().enumerate() {
-        let chunk = slot
-            .into_inner()
-            .ok()
-            .flatten()
-            .ok_or_else(|| {
-                parquet::errors::ParquetError::General(format!("column {i} was not encoded"))
-            })??;
+        let chunk = slot.into_inner().ok().flatten().ok_or_else(|| {
+            parquet::errors::ParquetError::General(format!("column {i} was not encoded"))
+        })??;
         rg.append_column(&chunk.bytes, chunk.close)?;
     }
     rg.close()?;

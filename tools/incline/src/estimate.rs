@@ -159,17 +159,7 @@ pub fn run_counted(
     let reader = std::thread::spawn(move || {
         loop {
             let mut chunk = Vec::with_capacity(CHUNK);
-            let mut failed = None;
-            while chunk.len() < CHUNK {
-                match src.next_sample() {
-                    Ok(Some(s)) => chunk.push((s.sample, s.temperature_c)),
-                    Ok(None) => break,
-                    Err(e) => {
-                        failed = Some(e);
-                        break;
-                    }
-                }
-            }
+            let failed = src.next_batch(&mut chunk, CHUNK).err();
             let end = chunk.len() < CHUNK;
             if !chunk.is_empty() && tx.send(Ok(chunk)).is_err() {
                 break;
