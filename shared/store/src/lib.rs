@@ -118,17 +118,16 @@ pub struct SinkOptions {
     /// Encoding of the Parquet value columns (the values are the same
     /// whichever: every encoding is lossless).
     pub parquet_encoding: ParquetEncoding,
-    /// Parquet: encode, compress and write on threads of their own: the
-    /// rows go in batches of 8,192 to column workers that stream them into
-    /// their column writers, and a writer thread appends each row group's
-    /// chunks in schema order (the same file, byte for byte, as the inline
-    /// writer; memory: a few batches and a row group's compressed chunks,
-    /// not its rows). `incline estimate` turns it on; off by default, so a
-    /// station's background conversion stays on one core.
+    /// Parquet: encode and compress row groups on a thread of their own,
+    /// one row group while the next fills (the same file, byte for byte;
+    /// memory: one more row group). `incline estimate` turns it on; off by
+    /// default, so a station's background conversion stays on one core.
     pub parquet_encode_thread: bool,
-    /// Parquet with the encoder thread: column workers, each with a share
-    /// of the columns by their encoding cost. 1 (the default): one worker
-    /// for all of them.
+    /// Parquet with the encoder thread: threads that encode the column
+    /// chunks of one row group (the encoder thread and `n - 1` more, each
+    /// chunk encoded into memory and appended in schema order: the same
+    /// file, byte for byte; memory: the group's compressed chunks, ~3 MB
+    /// at 65,536 rows). 1 (the default): the encoder thread alone.
     pub parquet_encode_workers: usize,
 }
 

@@ -151,6 +151,90 @@ fn write_group(
     Ok(())
 }
 
+/// One column chunk encoded apart, into memory, with what closing its
+/// writer reported (offsets relative to the buffer's start).
+struct EncodedChunk {
+    bytes: bytes::Bytes,
+    close: parquet::column::writer::ColumnCloseResult,
+}
+
+/// Encodes column `i` of `g` into memory, with exactly the writer
+/// `SerializedRowGroupWriter::next_column` would use (the same pages).
+fn encode_column(
+    descr: parquet::schema::types::ColumnDescPtr,
+    props: &parquet::file::properties::WriterPropertiesPtr,
+    g: &Group,
+    i: usize,
+) -> Result<EncodedChunk, parquet::errors::ParquetError> {
+    use parquet::column::writer::{get_column_writer, ColumnWriter};
+    use parquet::file::writer::{SerializedPageWriter, TrackedWrite};
+    let mut buf = TrackedWrite::new(Vec::new());
+    let close = {
+        let pages = Box::new(SerializedPageWriter::new(&mut buf));
+        let mut w = get_column_writer(descr, props.clone(), pages);
+        match (&mut w, g.cols.get(i)) {
+            (ColumnWriter::DoubleColumnWriter(c), Some(col)) => {
+                c.write_batch(col, None, None)?;
+            }
+            (ColumnWriter::Int32ColumnWriter(c), None) => {
+                c.write_batch(&g.flags, None, None)?;
+            }
+            _ => {
+                return Err(parquet::errors::ParquetError::General(format!(
+                    "column {i} does not match the schema"
+                )))
+            }
+        }
+        w.close()?
+    };
+    Ok(EncodedChunk {
+        bytes: bytes::Bytes::from(buf.into_inner()?),
+        close,
+    })
+}
+
+/// Writes `g` as the next row group of `w`, its column chunks encoded by
+/// `workers` threads (this one and `workers - 1` more) and appended in
+/// schema order: the same file, byte for byte, as [`write_group`].
+fn write_group_parallel(
+    w: &mut SerializedFileWriter<File>,
+    g: &Group,
+    workers: usize,
+) -> Result<(), parquet::errors::ParquetError> {
+    use std::sync::atomic::{AtomicUsize, Ordering};
+    let ncols = VALUE_COLUMNS + 1;
+    let descrs: Vec<_> = (0..ncols).map(|i| w.schema_descr().column(i)).collect();
+    let props = w.properties().clone();
+    let next = AtomicUsize::new(0);
+    type Slot = std::sync::Mutex<Option<Result<EncodedChunk, parquet::errors::ParquetError>>>;
+    let slots: Vec<Slot> = (0..ncols).map(|_| std::sync::Mutex::new(None)).collect();
+    let work = || loop {
+        let i = next.fetch_add(1, Ordering::Relaxed);
+        let (Some(d), Some(slot)) = (descrs.get(i), slots.get(i)) else {
+            break;
+        };
+        let r = encode_column(d.clone(), &props, g, i);
+        if let Ok(mut s) = slot.lock() {
+            *s = Some(r);
+        }
+    };
+    std::thread::scope(|s| {
+        for _ in 1..workers.min(ncols) {
+            s.spawn(work);
+        }
+        work();
+    });
+    let mut rg = w.next_row_group()?;
+    for (i, slot) in slots.into_iter().enumerate() {
+        let chunk = slot.into_inner().ok().flatten().ok_or_else(|| {
+            parquet::errors::ParquetError::General(format!("column {i} was not encoded"))
+        })??;
+        rg.append_column(&chunk.bytes, chunk.close)?;
+    }
+    rg.close()?;
+    Ok(())
+}
+
 /// The OS error inside a Parquet write error (or the error as one).
 fn io_error(e: parquet::errors::ParquetError) -> std::io::Error {
     match e {
@@ -170,183 +254,16 @@ struct Failed {
     rows: u64,
 }
 
-/// Rows handed to the column workers at a time (a multiple of the column
-/// writers' mini-batch of 1,024 values, so the pages are those one
-/// `write_batch` of the whole row group makes).
-const STREAM_BATCH: usize = 8192;
-
-/// A batch of rows for the column workers; `true`: the last of its row
-/// group.
-type Batch = Arc<(Group, bool)>;
-
-/// One column chunk encoded apart, into memory, with what closing its
-/// writer reported (offsets relative to the buffer's start).
-struct EncodedChunk {
-    bytes: bytes::Bytes,
-    close: parquet::column::writer::ColumnCloseResult,
-}
-
-/// A column worker's share of one row group: its columns' chunks.
-struct WorkerGroup {
-    rows: u64,
-    chunks: Vec<(usize, EncodedChunk)>,
-}
-
-/// Writes column `i` of the batch `g` to `w`.
-fn write_column(
-    w: &mut parquet::column::writer::ColumnWriter<'_>,
-    g: &Group,
-    i: usize,
-) -> Result<(), parquet::errors::ParquetError> {
-    use parquet::column::writer::ColumnWriter;
-    match (w, g.cols.get(i)) {
-        (ColumnWriter::DoubleColumnWriter(c), Some(col)) => {
-            c.write_batch(col, None, None)?;
-        }
-        (ColumnWriter::Int32ColumnWriter(c), None) => {
-            c.write_batch(&g.flags, None, None)?;
-        }
-        _ => {
-            return Err(parquet::errors::ParquetError::General(format!(
-                "column {i} does not match the schema"
-            )))
-        }
-    }
-    Ok(())
-}
-
-/// One row group of a column worker: its columns' writers (each into a
-/// buffer of its own, the writer `SerializedRowGroupWriter::next_column`
-/// would use) take batches until the one that ends the group. `None`: the
-/// input ended first (at a group boundary when the sink finished).
-fn encode_worker_group(
-    cols: &[usize],
-    descrs: &[parquet::schema::types::ColumnDescPtr],
-    props: &parquet::file::properties::WriterPropertiesPtr,
-    rx: &std::sync::mpsc::Receiver<Batch>,
-    back: &std::sync::mpsc::SyncSender<Group>,
-) -> Result<Option<WorkerGroup>, parquet::errors::ParquetError> {
-    use parquet::column::writer::get_column_writer;
-    use parquet::file::writer::{SerializedPageWriter, TrackedWrite};
-    let mut bufs: Vec<TrackedWrite<Vec<u8>>> =
-        cols.iter().map(|_| TrackedWrite::new(Vec::new())).collect();
-    let mut rows = 0u64;
-    let closes = {
-        let mut ws = Vec::with_capacity(cols.len());
-        for (&i, b) in cols.iter().zip(bufs.iter_mut()) {
-            let d = descrs
-                .get(i)
-                .cloned()
-                .ok_or_else(|| parquet::errors::ParquetError::General(format!("no column {i}")))?;
-            ws.push(get_column_writer(
-                d,
-                props.clone(),
-                Box::new(SerializedPageWriter::new(b)),
-            ));
-        }
-        loop {
-            let Ok(msg) = rx.recv() else {
-                return Ok(None);
-            };
-            for (w, &i) in ws.iter_mut().zip(cols) {
-                write_column(w, &msg.0, i)?;
-            }
-            rows += msg.0.flags.len() as u64;
-            let end = msg.1;
-            // The last worker done with the batch hands it back for reuse.
-            if let Ok((mut g, _)) = Arc::try_unwrap(msg) {
-                g.clear();
-                let _ = back.try_send(g);
-            }
-            if end {
-                break;
-            }
-        }
-        ws.into_iter()
-            .map(|w| w.close())
-            .collect::<Result<Vec<_>, _>>()?
-    };
-    let mut chunks = Vec::with_capacity(cols.len());
-    for ((&i, b), close) in cols.iter().zip(bufs).zip(closes) {
-        chunks.push((
-            i,
-            EncodedChunk {
-                bytes: bytes::Bytes::from(b.into_inner()?),
-                close,
-            },
-        ));
-    }
-    Ok(Some(WorkerGroup { rows, chunks }))
-}
-
-/// Rough encoding cost of column `i` under `props` (ns per row measured
-/// with the `colcost` example), to share the columns among the workers.
-fn column_cost(
-    descr: &parquet::schema::types::ColumnDescriptor,
-    props: &WriterProperties,
-    i: usize,
-) -> u32 {
-    let path = descr.path();
-    if i >= VALUE_COLUMNS {
-        5
-    } else if (5..=10).contains(&i) {
-        // The offset and its sd: long runs of one value.
-        if props.encoding(path) == Some(Encoding::BYTE_STREAM_SPLIT) {
-            9
-        } else {
-            4
-        }
-    } else if props.dictionary_enabled(path) {
-        35
-    } else if props.encoding(path) == Some(Encoding::BYTE_STREAM_SPLIT) {
-        22
-    } else {
-        36
-    }
-}
-
-/// Splits the columns among `workers` by [`column_cost`] (largest first,
-/// each to the least loaded worker).
-fn share_columns(w: &SerializedFileWriter<File>, workers: usize) -> Vec<Vec<usize>> {
-    let n = VALUE_COLUMNS + 1;
-    let schema = w.schema_descr();
-    let mut costs: Vec<(u32, usize)> = (0..n)
-        .map(|i| (column_cost(&schema.column(i), w.properties(), i), i))
-        .collect();
-    costs.sort_by(|a, b| b.0.cmp(&a.0).then(a.1.cmp(&b.1)));
-    let mut shares: Vec<(u32, Vec<usize>)> = vec![(0, Vec::new()); workers.clamp(1, n)];
-    for (c, i) in costs {
-        if let Some(s) = shares.iter_mut().min_by_key(|s| s.0) {
-            s.0 += c;
-            s.1.push(i);
-        }
-    }
-    shares
-        .into_iter()
-        .map(|(_, mut v)| {
-            v.sort_unstable();
-            v
-        })
-        .collect()
-}
-
-/// The encoder of [`SinkOptions::parquet_encode_thread`]: the sink hands
-/// batches of [`STREAM_BATCH`] rows to column workers
-/// ([`SinkOptions::parquet_encode_workers`] threads, each with a share of
-/// the columns), which stream them into their column writers and, at the
-/// end of a row group, hand their encoded chunks to the writer thread; it
-/// owns the file writer and appends the chunks in schema order. The file
-/// is the same bytes as the inline writer's (the same pages: the batches
-/// are whole mini-batches of the column writers). Memory: a few batches
-/// (~1.1 MB each) and the row group's compressed chunks, not the row
-/// group's rows.
+/// The encoder thread of [`SinkOptions::parquet_encode_thread`]: it owns
+/// the file writer and writes the row groups it is handed, in order, with
+/// exactly the calls the inline path makes (so the file is the same
+/// bytes). One group is encoded while the next fills; the channel holds
+/// none (a rendezvous), so at most two groups exist.
 struct Encoder {
-    /// One per worker.
-    tx: Vec<std::sync::mpsc::SyncSender<Batch>>,
-    /// Batches the workers are done with, for reuse.
+    tx: Option<std::sync::mpsc::SyncSender<Group>>,
+    /// Groups written and cleared, for reuse.
     back: std::sync::mpsc::Receiver<Group>,
-    workers: Vec<std::thread::JoinHandle<()>>,
-    /// The writer thread's writer at the end, or the failure.
+    /// The thread's writer at the end, or the failed group.
     handle: Option<std::thread::JoinHandle<Result<SerializedFileWriter<File>, Failed>>>,
     /// Rows and file bytes written so far by the thread.
     written_rows: Arc<std::sync::atomic::AtomicU64>,
@@ -356,138 +273,65 @@ struct Encoder {
 impl Encoder {
     fn start(mut w: SerializedFileWriter<File>, workers: usize) -> std::io::Result<Self> {
         use std::sync::atomic::{AtomicU64, Ordering};
-        use std::sync::mpsc::sync_channel;
-        let shares = share_columns(&w, workers);
-        let descrs: Arc<Vec<_>> = Arc::new(
-            (0..=VALUE_COLUMNS)
-                .map(|i| w.schema_descr().column(i))
-                .collect(),
-        );
-        let props = w.properties().clone();
-        let (back_tx, back) = sync_channel::<Group>(4);
-        let mut tx = Vec::new();
-        let mut outs = Vec::new();
-        let mut handles = Vec::new();
-        for (k, cols) in shares.into_iter().enumerate() {
-            let (btx, brx) = sync_channel::<Batch>(2);
-            let (otx, orx) = sync_channel::<Result<WorkerGroup, parquet::errors::ParquetError>>(1);
-            let (descrs, props, back_tx) = (descrs.clone(), props.clone(), back_tx.clone());
-            let h = std::thread::Builder::new()
-                .name(format!("parquet-col{k}"))
-                .spawn(move || loop {
-                    match encode_worker_group(&cols, &descrs, &props, &brx, &back_tx) {
-                        Ok(None) => return,
-                        Ok(Some(g)) => {
-                            if otx.send(Ok(g)).is_err() {
-                                return;
-                            }
-                        }
-                        Err(e) => {
-                            let _ = otx.send(Err(e));
-                            return;
-                        }
-                    }
-                })?;
-            tx.push(btx);
-            outs.push(orx);
-            handles.push(h);
-        }
+        let (tx, rx) = std::sync::mpsc::sync_channel::<Group>(0);
+        let (back_tx, back) = std::sync::mpsc::sync_channel::<Group>(1);
         let written_rows = Arc::new(AtomicU64::new(0));
         let bytes = Arc::new(AtomicU64::new(0));
         let (wr, by) = (written_rows.clone(), bytes.clone());
-        let fail = |error| Failed { error, rows: 0 };
         let handle = std::thread::Builder::new()
             .name("parquet-encode".into())
-            .spawn(move || loop {
-                let mut chunks: Vec<Option<EncodedChunk>> =
-                    (0..=VALUE_COLUMNS).map(|_| None).collect();
-                let mut rows = 0;
-                for (k, rx) in outs.iter().enumerate() {
-                    match rx.recv() {
-                        Ok(Ok(g)) => {
-                            rows = g.rows;
-                            for (i, c) in g.chunks {
-                                if let Some(slot) = chunks.get_mut(i) {
-                                    *slot = Some(c);
-                                }
-                            }
-                        }
-                        Ok(Err(e)) => return Err(fail(e)),
-                        // The input ended: every worker must have stopped
-                        // at the same boundary.
-                        Err(_) if k == 0 => {
-                            for rx in outs.iter().skip(1) {
-                                if let Ok(Err(e)) = rx.recv() {
-                                    return Err(fail(e));
-                                }
-                            }
-                            return Ok(w);
-                        }
-                        Err(_) => {
-                            return Err(fail(parquet::errors::ParquetError::General(
-                                "a Parquet column worker stopped".into(),
-                            )))
-                        }
+            .spawn(move || {
+                for mut g in rx {
+                    let rows = g.flags.len() as u64;
+                    let res = if workers > 1 {
+                        write_group_parallel(&mut w, &g, workers)
+                    } else {
+                        write_group(&mut w, &g)
+                    };
+                    if let Err(error) = res {
+                        return Err(Failed { error, rows });
                     }
+                    wr.fetch_add(rows, Ordering::Release);
+                    by.store(w.bytes_written() as u64, Ordering::Release);
+                    g.clear();
+                    // The sink may be gone or have enough spares: drop it then.
+                    let _ = back_tx.try_send(g);
                 }
-                let res = (|| {
-                    let mut rg = w.next_row_group()?;
-                    for (i, c) in chunks.into_iter().enumerate() {
-                        let c = c.ok_or_else(|| {
-                            parquet::errors::ParquetError::General(format!(
-                                "column {i} was not encoded"
-                            ))
-                        })?;
-                        rg.append_column(&c.bytes, c.close)?;
-                    }
-                    rg.close()?;
-                    Ok(())
-                })();
-                if let Err(e) = res {
-                    return Err(fail(e));
-                }
-                wr.fetch_add(rows, Ordering::Release);
-                by.store(w.bytes_written() as u64, Ordering::Release);
+                Ok(w)
             })?;
         Ok(Self {
-            tx,
+            tx: Some(tx),
             back,
-            workers: handles,
             handle: Some(handle),
             written_rows,
             bytes,
         })
     }
 
-    /// An empty batch to fill (a recycled one when there is one).
-    fn spare(&self) -> Group {
+    /// An empty group to fill (a recycled one when there is one).
+    fn spare(&self, n: usize) -> Group {
         self.back
             .try_recv()
-            .unwrap_or_else(|_| Group::with_capacity(STREAM_BATCH))
+            .unwrap_or_else(|_| Group::with_capacity(n))
     }
 
-    /// Hands a batch to every worker; `false` if one has stopped.
-    fn send(&self, g: Group, ends_group: bool) -> bool {
-        let b: Batch = Arc::new((g, ends_group));
-        self.tx.iter().all(|tx| tx.send(b.clone()).is_ok())
-    }
-
-    /// The threads' end: the file writer, or why they stopped.
+    /// The thread's end: its writer, or why it stopped.
     fn join(&mut self) -> Result<SerializedFileWriter<File>, Failed> {
-        self.tx.clear();
-        let mut panicked = false;
-        for h in self.workers.drain(..) {
-            panicked |= h.join().is_err();
-        }
-        let general = |m: &str| Failed {
-            error: parquet::errors::ParquetError::General(m.into()),
-            rows: 0,
-        };
+        self.tx = None;
         match self.handle.take().map(|h| h.join()) {
-            Some(Ok(Ok(_))) if panicked => Err(general("a Parquet column worker panicked")),
             Some(Ok(r)) => r,
-            Some(Err(_)) => Err(general("the Parquet encoder thread panicked")),
-            None => Err(general("the Parquet encoder already stopped")),
+            Some(Err(_)) => Err(Failed {
+                error: parquet::errors::ParquetError::General(
+                    "the Parquet encoder thread panicked".into(),
+                ),
+                rows: 0,
+            }),
+            None => Err(Failed {
+                error: parquet::errors::ParquetError::General(
+                    "the Parquet encoder already stopped".into(),
+                ),
+                rows: 0,
+            }),
         }
     }
 }
@@ -511,10 +355,6 @@ pub struct ParquetSink {
     writer: Option<Writer>,
     group: Group,
     row_group_rows: usize,
-    /// Encoder thread: rows of the current row group handed to it.
-    in_group: usize,
-    /// `finish` is handing over the last rows (they end the last group).
-    finishing: bool,
     rows: u64,
     /// Rows written by the inline writer.
     written_rows: u64,
@@ -578,14 +418,8 @@ impl ParquetSink {
             tmp,
             place,
             writer: Some(writer),
-            group: Group::with_capacity(if opts.parquet_encode_thread {
-                n.min(STREAM_BATCH)
-            } else {
-                n
-            }),
+            group: Group::with_capacity(n),
             row_group_rows: n,
-            in_group: 0,
-            finishing: false,
             rows: 0,
             written_rows: 0,
             finished: false,
@@ -599,11 +433,7 @@ impl ParquetSink {
         }
         self.group.flags.push(r.flags as i32);
         self.rows += 1;
-        let limit = match &self.writer {
-            Some(Writer::Thread(_)) => STREAM_BATCH.min(self.row_group_rows - self.in_group),
-            _ => self.row_group_rows,
-        };
-        if self.group.flags.len() >= limit {
+        if self.group.flags.len() >= self.row_group_rows {
             self.write_row_group()?;
         }
         Ok(())
@@ -658,26 +488,21 @@ impl ParquetSink {
                 }
             }
             Some(Writer::Thread(enc)) => {
-                // A batch of the row group; the last one ends it (here, or
-                // at `finish` for a short last group).
-                self.in_group += n;
-                let ends = self.in_group >= self.row_group_rows || self.finishing;
-                if ends {
-                    self.in_group = 0;
-                }
-                let spare = enc.spare();
+                let spare = enc.spare(self.row_group_rows);
                 let g = std::mem::replace(&mut self.group, spare);
-                if enc.send(g, ends) {
+                let sent = match &enc.tx {
+                    Some(tx) => tx.send(g).is_ok(),
+                    None => false,
+                };
+                if sent {
                     return Ok(());
                 }
-                // The threads stopped at a failure: every row not written
-                // is lost (those of the failed group and since).
+                // The thread stopped at a failed group: those rows and these.
                 let res = enc.join();
-                let lost = self.rows - enc.written_rows.load(std::sync::atomic::Ordering::Acquire);
                 self.writer = None;
                 match res {
-                    Err(f) => Err(self.failed(f, lost)),
-                    Ok(_) => Err(self.broken(lost)),
+                    Err(f) => Err(self.failed(f, n as u64)),
+                    Ok(_) => Err(self.broken(n as u64)),
                 }
             }
         }
@@ -759,7 +584,6 @@ impl EstimateSink for ParquetSink {
     }
 
     fn finish(mut self: Box<Self>) -> Result<FinishReport, StoreError> {
-        self.finishing = true;
         self.write_row_group()?;
         let (w, written_rows) = match self.writer.take() {
             None => return Err(self.broken(0)),
@@ -768,10 +592,7 @@ impl EstimateSink for ParquetSink {
                 let rows = |e: &Encoder| e.written_rows.load(std::sync::atomic::Ordering::Acquire);
                 match enc.join() {
                     Ok(w) => (w, rows(&enc)),
-                    Err(f) => {
-                        let lost = self.rows - rows(&enc);
-                        return Err(self.failed(f, lost));
-                    }
+                    Err(f) => return Err(self.failed(f, 0)),
                 }
             }
         };
@@ -1084,10 +905,7 @@ mod tests {
                     let mut s: Box<dyn EstimateSink> =
                         Box::new(ParquetSink::create(&p, opts).unwrap());
                     s.push_batch(&es[..12_000]).unwrap();
-                    // Pending: the sink's batch, two queued per worker, one
-                    // in the workers' writers, a finished group queued, one
-                    // being handed over and one being appended: groups here.
-                    assert!(s.flush().unwrap().pending_rows <= 7 * group as u64);
+                    assert!(s.flush().unwrap().pending_rows <= 2 * group as u64);
                     s.push_csv_rows(&text).unwrap();
                     let r = s.finish().unwrap();
                     assert_eq!(r.rows, 23_456);

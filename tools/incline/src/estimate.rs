@@ -110,9 +110,8 @@ pub fn run_counted(
     // byte what the station records), .csv.zst (zstd frames), .parquet; any
     // other extension is plain CSV, as it always was.
     let format = incline_store::Format::from_path(output).unwrap_or(incline_store::Format::Csv);
-    // Parquet: rows are streamed in batches to two column workers (each
-    // with a share of the columns), their chunks appended by a writer
-    // thread (the same file, byte for byte, as one thread writes).
+    // Parquet row groups are encoded on a thread of their own (the same
+    // file, byte for byte).
     let opts = incline_store::SinkOptions {
         parquet_encode_thread: true,
         parquet_encode_workers: ENCODE_WORKERS,
@@ -297,14 +296,15 @@ const CHUNK: usize = 8192;
 /// Estimates per batch to the writer thread.
 const BATCH: usize = 4096;
 
-/// Parquet column workers (threads, each encoding a share of the columns):
-/// the second core's share of the work.
-const ENCODE_WORKERS: usize = 2;
+/// Threads encoding the column chunks of a Parquet row group. One: on this
+/// 2-core machine the four threads (read, filter, rows, encode) already
+/// keep both cores busy, and two workers cost more CPU (a thread pair per
+/// group, caches shared) and memory (75-80 MB against 57-66 MB peak for
+/// the day) than they save; with more cores, more (the same file).
+const ENCODE_WORKERS: usize = 1;
 
-/// Rows per Parquet row group here. The rows are not held per group (the
-/// column workers stream batches of 8,192 into their writers), but a
-/// group's compressed chunks are: 131,072 peaked at ~67 MB against ~63 MB
-/// for the day (one run each, load ~10), its file 2.4 % smaller.
+/// Rows per Parquet row group here: with the encoder thread up to three
+/// groups exist (filling, encoding, one spare), ~9 MB each at this size.
 const ROW_GROUP_ROWS: usize = 1 << 16;
 
 /// Run `incline identify`.
