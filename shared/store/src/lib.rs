@@ -34,7 +34,10 @@ pub use convert::{
 pub use csv::CsvSink;
 pub use error::{FormatError, StoreError};
 pub use journal::{Frame, JournalReader, TornTail, ZstdJournal};
-pub use parquet_file::{ParquetRows, ParquetSink, BYTE_STREAM_SPLIT_COLUMNS, DICTIONARY_COLUMNS};
+pub use parquet_file::{
+    ParquetRows, ParquetSink, BYTE_STREAM_SPLIT_COLUMNS, DICTIONARY_COLUMNS,
+    UNCOMPRESSED_FAST_COLUMNS,
+};
 pub use row::Row;
 
 use incline_filter::Estimate;
@@ -147,6 +150,10 @@ pub enum ParquetEncoding {
     /// much faster to compress. The default.
     #[default]
     PerColumn,
+    /// [`ParquetEncoding::PerColumn`]'s encodings with the noisy columns
+    /// not zstd compressed ([`UNCOMPRESSED_FAST_COLUMNS`]): the same values,
+    /// about half the encoding CPU, a larger file (see the crate README).
+    Fast,
 }
 
 impl Default for SinkOptions {

@@ -63,6 +63,23 @@ pub const BYTE_STREAM_SPLIT_COLUMNS: [&str; 5] = ["t", "incl_deg", "upx", "upy",
 /// value, which zstd takes fastest.
 pub const DICTIONARY_COLUMNS: [&str; 4] = ["pitch_deg", "fax", "fay", "faz"];
 
+/// Columns [`crate::ParquetEncoding::Fast`] leaves uncompressed (their
+/// encodings as [`crate::ParquetEncoding::PerColumn`]'s): the noisy ones,
+/// whose zstd pass saves 1-3.5 bytes of 8 per value at 14-35 ns per row
+/// each (`colcost` example). `t` (2.5 bytes/row with zstd) and the offset
+/// columns (runs) stay compressed.
+pub const UNCOMPRESSED_FAST_COLUMNS: [&str; 9] = [
+    "incl_deg",
+    "upx",
+    "upy",
+    "upz",
+    "pitch_deg",
+    "roll_deg",
+    "fax",
+    "fay",
+    "faz",
+];
+
 fn properties(opts: &SinkOptions) -> Result<WriterProperties, parquet::errors::ParquetError> {
     use crate::ParquetEncoding;
     let mut b = WriterProperties::builder()
@@ -72,7 +89,9 @@ fn properties(opts: &SinkOptions) -> Result<WriterProperties, parquet::errors::P
         .set_dictionary_enabled(false)
         .set_encoding(match opts.parquet_encoding {
             ParquetEncoding::ByteStreamSplit => Encoding::BYTE_STREAM_SPLIT,
-            ParquetEncoding::Plain | ParquetEncoding::PerColumn => Encoding::PLAIN,
+            ParquetEncoding::Plain | ParquetEncoding::PerColumn | ParquetEncoding::Fast => {
+                Encoding::PLAIN
+            }
         })
         .set_statistics_enabled(EnabledStatistics::Chunk)
         .set_created_by(format!("incline-store {}", env!("CARGO_PKG_VERSION")))
@@ -91,12 +110,20 @@ fn properties(opts: &SinkOptions) -> Result<WriterProperties, parquet::errors::P
                     .join(","),
             ),
         ]));
-    if opts.parquet_encoding == ParquetEncoding::PerColumn {
+    if matches!(
+        opts.parquet_encoding,
+        ParquetEncoding::PerColumn | ParquetEncoding::Fast
+    ) {
         for c in BYTE_STREAM_SPLIT_COLUMNS {
             b = b.set_column_encoding(ColumnPath::from(c), Encoding::BYTE_STREAM_SPLIT);
         }
         for c in DICTIONARY_COLUMNS {
             b = b.set_column_dictionary_enabled(ColumnPath::from(c), true);
+        }
+    }
+    if opts.parquet_encoding == ParquetEncoding::Fast {
+        for c in UNCOMPRESSED_FAST_COLUMNS {
+            b = b.set_column_compression(ColumnPath::from(c), Compression::UNCOMPRESSED);
         }
     }
     let flags = ColumnPath::from("flags");
@@ -890,6 +917,7 @@ mod tests {
             crate::ParquetEncoding::PerColumn,
             crate::ParquetEncoding::Plain,
             crate::ParquetEncoding::ByteStreamSplit,
+            crate::ParquetEncoding::Fast,
         ] {
             for group in [1_000usize, 10_000] {
                 let mut bytes = Vec::new();
@@ -926,6 +954,30 @@ mod tests {
                     );
                 }
             }
+        }
+    }
+
+    /// `Fast` leaves exactly its noisy columns uncompressed, the others zstd.
+    #[test]
+    fn fast_leaves_the_noisy_columns_uncompressed() {
+        let d = TempDir::new("pq-fast");
+        let p = d.path("a.parquet");
+        let opts = SinkOptions {
+            parquet_encoding: crate::ParquetEncoding::Fast,
+            ..Default::default()
+        };
+        let mut s = ParquetSink::create(&p, opts).unwrap();
+        s.push_batch(&estimates(3_000, 5)).unwrap();
+        Box::new(s).finish().unwrap();
+        let r = SerializedFileReader::new(File::open(&p).unwrap()).unwrap();
+        let rg = r.metadata().row_group(0);
+        for (i, name) in COLUMNS.iter().enumerate() {
+            let want = if UNCOMPRESSED_FAST_COLUMNS.contains(name) {
+                Compression::UNCOMPRESSED
+            } else {
+                Compression::ZSTD(ZstdLevel::try_new(1).unwrap())
+            };
+            assert_eq!(rg.column(i).compression(), want, "{name}");
         }
     }
 

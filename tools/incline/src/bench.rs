@@ -65,7 +65,8 @@ pub enum BenchWhat {
         /// The recording (.cwa, CSV or raw).
         #[arg(long)]
         input: std::path::PathBuf,
-        /// Formats, comma separated: parquet, csv, csv.zst.
+        /// Formats, comma separated: parquet, parquet-fast (lightly
+        /// compressed: `ParquetEncoding::Fast`), csv, csv.zst.
         #[arg(long, default_value = "parquet,csv")]
         format: String,
         /// Repetitions per format; the best is reported.
@@ -256,9 +257,14 @@ fn estimate(
 ) -> Result<()> {
     let dir = dir.unwrap_or_else(std::env::temp_dir);
     for f in formats.split(',').map(str::trim).filter(|f| !f.is_empty()) {
-        let out = dir.join(format!("incline-bench-{}.{f}", std::process::id()));
+        // `parquet-fast`: Parquet with ParquetEncoding::Fast.
+        let (ext, encoding) = match f {
+            "parquet-fast" => ("parquet", incline_store::ParquetEncoding::Fast),
+            _ => (f, crate::estimate::PARQUET_ENCODING),
+        };
+        let out = dir.join(format!("incline-bench-{}.{ext}", std::process::id()));
         let format = incline_store::Format::from_path(&out)
-            .with_context(|| format!("--format {f}: give parquet, csv or csv.zst"))?;
+            .with_context(|| format!("--format {f}: give parquet, parquet-fast, csv or csv.zst"))?;
         let mut best: Option<(f64, f64, u64, u64)> = None;
         for _ in 0..repeat.max(1) {
             let (t, c) = (Instant::now(), cpu_seconds());
@@ -274,6 +280,7 @@ fn estimate(
                     on: false,
                     settings: None,
                 },
+                encoding,
             );
             let secs = t.elapsed().as_secs_f64();
             let cpu = cpu_seconds() - c;
@@ -290,6 +297,7 @@ fn estimate(
                 serde_json::json!({
                     "stage": "estimate",
                     "format": format.extension(),
+                    "parquet_encoding": format!("{encoding:?}"),
                     "input": input.display().to_string(),
                     "samples": n,
                     "seconds": secs,

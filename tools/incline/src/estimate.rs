@@ -36,6 +36,7 @@ pub fn run(
         saturation,
         rate,
         calibration,
+        PARQUET_ENCODING,
     )
     .map(|_| ())
 }
@@ -51,6 +52,7 @@ pub fn run_counted(
     saturation: Option<f64>,
     rate: Option<f64>,
     calibration: Calibration,
+    parquet_encoding: incline_store::ParquetEncoding,
 ) -> Result<u64> {
     let mut p = input::load_params(params)?;
     let cal_model = if calibration.on {
@@ -115,6 +117,7 @@ pub fn run_counted(
     let opts = incline_store::SinkOptions {
         parquet_encode_thread: true,
         parquet_encode_workers: ENCODE_WORKERS,
+        parquet_encoding,
         row_group_rows: ROW_GROUP_ROWS,
         ..Default::default()
     };
@@ -302,6 +305,10 @@ const BATCH: usize = 4096;
 /// group, caches shared) and memory (75-80 MB against 57-66 MB peak for
 /// the day) than they save; with more cores, more (the same file).
 const ENCODE_WORKERS: usize = 1;
+
+/// The Parquet encodings of `incline estimate`.
+pub const PARQUET_ENCODING: incline_store::ParquetEncoding =
+    incline_store::ParquetEncoding::PerColumn;
 
 /// Rows per Parquet row group here: with the encoder thread up to three
 /// groups exist (filling, encoding, one spare), ~9 MB each at this size.
