@@ -34,7 +34,10 @@ pub use convert::{
 pub use csv::CsvSink;
 pub use error::{FormatError, StoreError};
 pub use journal::{Frame, JournalReader, TornTail, ZstdJournal};
-pub use parquet_file::{ParquetRows, ParquetSink, BYTE_STREAM_SPLIT_COLUMNS, DICTIONARY_COLUMNS};
+pub use parquet_file::{
+    ParquetRows, ParquetSink, BYTE_STREAM_SPLIT_COLUMNS, DICTIONARY_COLUMNS,
+    UNCOMPRESSED_FAST_COLUMNS,
+};
 pub use row::Row;
 
 use incline_filter::Estimate;
@@ -123,6 +126,12 @@ pub struct SinkOptions {
     /// memory: one more row group). `incline estimate` turns it on; off by
     /// default, so a station's background conversion stays on one core.
     pub parquet_encode_thread: bool,
+    /// Parquet with the encoder thread: threads that encode the column
+    /// chunks of one row group (the encoder thread and `n - 1` more, each
+    /// chunk encoded into memory and appended in schema order: the same
+    /// file, byte for byte; memory: the group's compressed chunks, ~3 MB
+    /// at 65,536 rows). 1 (the default): the encoder thread alone.
+    pub parquet_encode_workers: usize,
 }
 
 /// How the Parquet value columns are encoded (all zstd compressed).
@@ -134,12 +143,17 @@ pub enum ParquetEncoding {
     /// 58 % larger than PLAIN.
     ByteStreamSplit,
     /// BYTE_STREAM_SPLIT for `t`, `incl_deg` and the up vector
-    /// ([`BYTE_STREAM_SPLIT_COLUMNS`]), dictionary for pitch, roll and free
-    /// acceleration ([`DICTIONARY_COLUMNS`]), PLAIN for the offset columns:
+    /// ([`BYTE_STREAM_SPLIT_COLUMNS`]), dictionary for pitch and free
+    /// acceleration ([`DICTIONARY_COLUMNS`]), PLAIN for roll and the offset
+    /// columns:
     /// on a day of a real AX3's estimates 12 % smaller than all PLAIN and
     /// much faster to compress. The default.
     #[default]
     PerColumn,
+    /// [`ParquetEncoding::PerColumn`]'s encodings with the noisy columns
+    /// not zstd compressed ([`UNCOMPRESSED_FAST_COLUMNS`]): the same values,
+    /// about half the encoding CPU, a larger file (see the crate README).
+    Fast,
 }
 
 impl Default for SinkOptions {
@@ -151,6 +165,7 @@ impl Default for SinkOptions {
             parquet_zstd_level: 1,
             parquet_encoding: ParquetEncoding::PerColumn,
             parquet_encode_thread: false,
+            parquet_encode_workers: 1,
         }
     }
 }

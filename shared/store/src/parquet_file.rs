@@ -7,8 +7,8 @@
 //! Pages are zstd compressed. The value columns are encoded per column
 //! ([`crate::ParquetEncoding::PerColumn`], the default): BYTE_STREAM_SPLIT
 //! for `t`, `incl_deg` and the up vector ([`BYTE_STREAM_SPLIT_COLUMNS`]),
-//! dictionary for pitch, roll and free acceleration
-//! ([`DICTIONARY_COLUMNS`]), PLAIN for the offset columns; `flags` is
+//! dictionary for pitch and free acceleration
+//! ([`DICTIONARY_COLUMNS`]), PLAIN for roll and the offset columns; `flags` is
 //! dictionary/RLE encoded. Every encoding is lossless: the values read back
 //! are the same whichever. Statistics per column chunk (min/max of t per
 //! row group lets readers skip by time). A row group holds at most
@@ -54,11 +54,31 @@ pub const BYTE_STREAM_SPLIT_COLUMNS: [&str; 5] = ["t", "incl_deg", "upx", "upy",
 
 /// Value columns dictionary encoded by default (falling back on PLAIN
 /// within a column chunk when its dictionary outgrows the page limit):
-/// few distinct values at their decimals (pitch and roll in 0.001 deg,
-/// free acceleration in 0.0001 m/s^2), smaller than PLAIN and cheaper to
-/// compress. The offset columns stay PLAIN: long runs of one value, which
-/// zstd takes fastest.
-pub const DICTIONARY_COLUMNS: [&str; 5] = ["pitch_deg", "roll_deg", "fax", "fay", "faz"];
+/// few distinct values at their decimals (pitch in 0.001 deg, free
+/// acceleration in 0.0001 m/s^2), smaller than PLAIN and cheaper to
+/// compress. `roll_deg` (-180..180 deg, more distinct values) is PLAIN:
+/// on 3 M rows of a day of a real AX3's estimates 3.46 bytes/row and 36 ns
+/// per row to encode against 4.39 and 52 dictionary encoded
+/// (`colcost` example). The offset columns stay PLAIN: long runs of one
+/// value, which zstd takes fastest.
+pub const DICTIONARY_COLUMNS: [&str; 4] = ["pitch_deg", "fax", "fay", "faz"];
+
+/// Columns [`crate::ParquetEncoding::Fast`] leaves uncompressed (their
+/// encodings as [`crate::ParquetEncoding::PerColumn`]'s): the noisy ones,
+/// whose zstd pass saves 1-3.5 bytes of 8 per value at 14-35 ns per row
+/// each (`colcost` example). `t` (2.5 bytes/row with zstd) and the offset
+/// columns (runs) stay compressed.
+pub const UNCOMPRESSED_FAST_COLUMNS: [&str; 9] = [
+    "incl_deg",
+    "upx",
+    "upy",
+    "upz",
+    "pitch_deg",
+    "roll_deg",
+    "fax",
+    "fay",
+    "faz",
+];
 
 fn properties(opts: &SinkOptions) -> Result<WriterProperties, parquet::errors::ParquetError> {
     use crate::ParquetEncoding;
@@ -69,7 +89,9 @@ fn properties(opts: &SinkOptions) -> Result<WriterProperties, parquet::errors::P
         .set_dictionary_enabled(false)
         .set_encoding(match opts.parquet_encoding {
             ParquetEncoding::ByteStreamSplit => Encoding::BYTE_STREAM_SPLIT,
-            ParquetEncoding::Plain | ParquetEncoding::PerColumn => Encoding::PLAIN,
+            ParquetEncoding::Plain | ParquetEncoding::PerColumn | ParquetEncoding::Fast => {
+                Encoding::PLAIN
+            }
         })
         .set_statistics_enabled(EnabledStatistics::Chunk)
         .set_created_by(format!("incline-store {}", env!("CARGO_PKG_VERSION")))
@@ -88,12 +110,20 @@ fn properties(opts: &SinkOptions) -> Result<WriterProperties, parquet::errors::P
                     .join(","),
             ),
         ]));
-    if opts.parquet_encoding == ParquetEncoding::PerColumn {
+    if matches!(
+        opts.parquet_encoding,
+        ParquetEncoding::PerColumn | ParquetEncoding::Fast
+    ) {
         for c in BYTE_STREAM_SPLIT_COLUMNS {
             b = b.set_column_encoding(ColumnPath::from(c), Encoding::BYTE_STREAM_SPLIT);
         }
         for c in DICTIONARY_COLUMNS {
             b = b.set_column_dictionary_enabled(ColumnPath::from(c), true);
+        }
+    }
+    if opts.parquet_encoding == ParquetEncoding::Fast {
+        for c in UNCOMPRESSED_FAST_COLUMNS {
+            b = b.set_column_compression(ColumnPath::from(c), Compression::UNCOMPRESSED);
         }
     }
     let flags = ColumnPath::from("flags");
@@ -148,6 +178,90 @@ fn write_group(
     Ok(())
 }
 
+/// One column chunk encoded apart, into memory, with what closing its
+/// writer reported (offsets relative to the buffer's start).
+struct EncodedChunk {
+    bytes: bytes::Bytes,
+    close: parquet::column::writer::ColumnCloseResult,
+}
+
+/// Encodes column `i` of `g` into memory, with exactly the writer
+/// `SerializedRowGroupWriter::next_column` would use (the same pages).
+fn encode_column(
+    descr: parquet::schema::types::ColumnDescPtr,
+    props: &parquet::file::properties::WriterPropertiesPtr,
+    g: &Group,
+    i: usize,
+) -> Result<EncodedChunk, parquet::errors::ParquetError> {
+    use parquet::column::writer::{get_column_writer, ColumnWriter};
+    use parquet::file::writer::{SerializedPageWriter, TrackedWrite};
+    let mut buf = TrackedWrite::new(Vec::new());
+    let close = {
+        let pages = Box::new(SerializedPageWriter::new(&mut buf));
+        let mut w = get_column_writer(descr, props.clone(), pages);
+        match (&mut w, g.cols.get(i)) {
+            (ColumnWriter::DoubleColumnWriter(c), Some(col)) => {
+                c.write_batch(col, None, None)?;
+            }
+            (ColumnWriter::Int32ColumnWriter(c), None) => {
+                c.write_batch(&g.flags, None, None)?;
+            }
+            _ => {
+                return Err(parquet::errors::ParquetError::General(format!(
+                    "column {i} does not match the schema"
+                )))
+            }
+        }
+        w.close()?
+    };
+    Ok(EncodedChunk {
+        bytes: bytes::Bytes::from(buf.into_inner()?),
+        close,
+    })
+}
+
+/// Writes `g` as the next row group of `w`, its column chunks encoded by
+/// `workers` threads (this one and `workers - 1` more) and appended in
+/// schema order: the same file, byte for byte, as [`write_group`].
+fn write_group_parallel(
+    w: &mut SerializedFileWriter<File>,
+    g: &Group,
+    workers: usize,
+) -> Result<(), parquet::errors::ParquetError> {
+    use std::sync::atomic::{AtomicUsize, Ordering};
+    let ncols = VALUE_COLUMNS + 1;
+    let descrs: Vec<_> = (0..ncols).map(|i| w.schema_descr().column(i)).collect();
+    let props = w.properties().clone();
+    let next = AtomicUsize::new(0);
+    type Slot = std::sync::Mutex<Option<Result<EncodedChunk, parquet::errors::ParquetError>>>;
+    let slots: Vec<Slot> = (0..ncols).map(|_| std::sync::Mutex::new(None)).collect();
+    let work = || loop {
+        let i = next.fetch_add(1, Ordering::Relaxed);
+        let (Some(d), Some(slot)) = (descrs.get(i), slots.get(i)) else {
+            break;
+        };
+        let r = encode_column(d.clone(), &props, g, i);
+        if let Ok(mut s) = slot.lock() {
+            *s = Some(r);
+        }
+    };
+    std::thread::scope(|s| {
+        for _ in 1..workers.min(ncols) {
+            s.spawn(work);
+        }
+        work();
+    });
+    let mut rg = w.next_row_group()?;
+    for (i, slot) in slots.into_iter().enumerate() {
+        let chunk = slot.into_inner().ok().flatten().ok_or_else(|| {
+            parquet::errors::ParquetError::General(format!("column {i} was not encoded"))
+        })??;
+        rg.append_column(&chunk.bytes, chunk.close)?;
+    }
+    rg.close()?;
+    Ok(())
+}
+
 /// The OS error inside a Parquet write error (or the error as one).
 fn io_error(e: parquet::errors::ParquetError) -> std::io::Error {
     match e {
@@ -184,7 +298,7 @@ struct Encoder {
 }
 
 impl Encoder {
-    fn start(mut w: SerializedFileWriter<File>) -> std::io::Result<Self> {
+    fn start(mut w: SerializedFileWriter<File>, workers: usize) -> std::io::Result<Self> {
         use std::sync::atomic::{AtomicU64, Ordering};
         let (tx, rx) = std::sync::mpsc::sync_channel::<Group>(0);
         let (back_tx, back) = std::sync::mpsc::sync_channel::<Group>(1);
@@ -196,7 +310,12 @@ impl Encoder {
             .spawn(move || {
                 for mut g in rx {
                     let rows = g.flags.len() as u64;
-                    if let Err(error) = write_group(&mut w, &g) {
+                    let res = if workers > 1 {
+                        write_group_parallel(&mut w, &g, workers)
+                    } else {
+                        write_group(&mut w, &g)
+                    };
+                    if let Err(error) = res {
                         return Err(Failed { error, rows });
                     }
                     wr.fetch_add(rows, Ordering::Release);
@@ -310,7 +429,7 @@ impl ParquetSink {
         let writer = SerializedFileWriter::new(file, schema(), Arc::new(props))
             .map_err(|e| StoreError::parquet(path, e))?;
         let writer = if opts.parquet_encode_thread {
-            match Encoder::start(writer) {
+            match Encoder::start(writer, opts.parquet_encode_workers) {
                 Ok(e) => Writer::Thread(e),
                 Err(e) => {
                     let _ = std::fs::remove_file(&tmp);
@@ -783,8 +902,8 @@ mod tests {
         assert!(b.next_row().unwrap().is_none());
     }
 
-    /// The encoder thread writes the same file, byte for byte, as the
-    /// inline writer, over many row groups (and a short last one), from
+    /// The encoder thread, alone or with column chunks encoded by several
+    /// workers, writes the same file, byte for byte, as the inline writer, over many row groups (and a short last one), from
     /// estimates and from CSV rows; every encoding reads back the same rows.
     #[test]
     fn encoder_thread_writes_the_same_bytes() {
@@ -798,36 +917,67 @@ mod tests {
             crate::ParquetEncoding::PerColumn,
             crate::ParquetEncoding::Plain,
             crate::ParquetEncoding::ByteStreamSplit,
+            crate::ParquetEncoding::Fast,
         ] {
-            let mut bytes = Vec::new();
-            for thread in [false, true] {
-                let p = d.path(&format!("{enc:?}-{thread}.parquet"));
-                let opts = SinkOptions {
-                    row_group_rows: 1_000,
-                    parquet_encoding: enc,
-                    parquet_encode_thread: thread,
-                    ..Default::default()
-                };
-                let mut s: Box<dyn EstimateSink> = Box::new(ParquetSink::create(&p, opts).unwrap());
-                s.push_batch(&es[..12_000]).unwrap();
-                assert!(s.flush().unwrap().pending_rows <= 2_000);
-                s.push_csv_rows(&text).unwrap();
-                let r = s.finish().unwrap();
-                assert_eq!(r.rows, 23_456);
-                let mut rd = ParquetRows::open(&p).unwrap();
-                assert_eq!(rd.num_row_groups(), 24);
-                let mut n = 0;
-                while let Some(row) = rd.next_row().unwrap() {
-                    assert!(row.same(&Row::from_estimate(&es[n])), "{enc:?} row {n}");
-                    n += 1;
+            for group in [1_000usize, 10_000] {
+                let mut bytes = Vec::new();
+                for (thread, workers) in [(false, 1), (true, 1), (true, 2), (true, 5)] {
+                    let p = d.path(&format!("{enc:?}-{group}-{thread}-{workers}.parquet"));
+                    let opts = SinkOptions {
+                        row_group_rows: group,
+                        parquet_encoding: enc,
+                        parquet_encode_thread: thread,
+                        parquet_encode_workers: workers,
+                        ..Default::default()
+                    };
+                    let mut s: Box<dyn EstimateSink> =
+                        Box::new(ParquetSink::create(&p, opts).unwrap());
+                    s.push_batch(&es[..12_000]).unwrap();
+                    assert!(s.flush().unwrap().pending_rows <= 2 * group as u64);
+                    s.push_csv_rows(&text).unwrap();
+                    let r = s.finish().unwrap();
+                    assert_eq!(r.rows, 23_456);
+                    let mut rd = ParquetRows::open(&p).unwrap();
+                    assert_eq!(rd.num_row_groups(), 23_456usize.div_ceil(group));
+                    let mut n = 0;
+                    while let Some(row) = rd.next_row().unwrap() {
+                        assert!(row.same(&Row::from_estimate(&es[n])), "{enc:?} row {n}");
+                        n += 1;
+                    }
+                    assert_eq!(n, 23_456);
+                    bytes.push(std::fs::read(&p).unwrap());
                 }
-                assert_eq!(n, 23_456);
-                bytes.push(std::fs::read(&p).unwrap());
+                for (i, b) in bytes.iter().enumerate().skip(1) {
+                    assert!(
+                        bytes[0] == *b,
+                        "{enc:?}: threaded file {i} and the inline one differ"
+                    );
+                }
             }
-            assert!(
-                bytes[0] == bytes[1],
-                "{enc:?}: threaded and inline files differ"
-            );
+        }
+    }
+
+    /// `Fast` leaves exactly its noisy columns uncompressed, the others zstd.
+    #[test]
+    fn fast_leaves_the_noisy_columns_uncompressed() {
+        let d = TempDir::new("pq-fast");
+        let p = d.path("a.parquet");
+        let opts = SinkOptions {
+            parquet_encoding: crate::ParquetEncoding::Fast,
+            ..Default::default()
+        };
+        let mut s = ParquetSink::create(&p, opts).unwrap();
+        s.push_batch(&estimates(3_000, 5)).unwrap();
+        Box::new(s).finish().unwrap();
+        let r = SerializedFileReader::new(File::open(&p).unwrap()).unwrap();
+        let rg = r.metadata().row_group(0);
+        for (i, name) in COLUMNS.iter().enumerate() {
+            let want = if UNCOMPRESSED_FAST_COLUMNS.contains(name) {
+                Compression::UNCOMPRESSED
+            } else {
+                Compression::ZSTD(ZstdLevel::try_new(1).unwrap())
+            };
+            assert_eq!(rg.column(i).compression(), want, "{name}");
         }
     }
 

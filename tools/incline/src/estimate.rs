@@ -36,6 +36,7 @@ pub fn run(
         saturation,
         rate,
         calibration,
+        PARQUET_ENCODING,
     )
     .map(|_| ())
 }
@@ -51,6 +52,7 @@ pub fn run_counted(
     saturation: Option<f64>,
     rate: Option<f64>,
     calibration: Calibration,
+    parquet_encoding: incline_store::ParquetEncoding,
 ) -> Result<u64> {
     let mut p = input::load_params(params)?;
     let cal_model = if calibration.on {
@@ -114,6 +116,8 @@ pub fn run_counted(
     // file, byte for byte).
     let opts = incline_store::SinkOptions {
         parquet_encode_thread: true,
+        parquet_encode_workers: ENCODE_WORKERS,
+        parquet_encoding,
         row_group_rows: ROW_GROUP_ROWS,
         ..Default::default()
     };
@@ -158,17 +162,7 @@ pub fn run_counted(
     let reader = std::thread::spawn(move || {
         loop {
             let mut chunk = Vec::with_capacity(CHUNK);
-            let mut failed = None;
-            while chunk.len() < CHUNK {
-                match src.next_sample() {
-                    Ok(Some(s)) => chunk.push((s.sample, s.temperature_c)),
-                    Ok(None) => break,
-                    Err(e) => {
-                        failed = Some(e);
-                        break;
-                    }
-                }
-            }
+            let failed = src.next_batch(&mut chunk, CHUNK).err();
             let end = chunk.len() < CHUNK;
             if !chunk.is_empty() && tx.send(Ok(chunk)).is_err() {
                 break;
@@ -304,6 +298,17 @@ const CHUNK: usize = 8192;
 
 /// Estimates per batch to the writer thread.
 const BATCH: usize = 4096;
+
+/// Threads encoding the column chunks of a Parquet row group. One: on this
+/// 2-core machine the four threads (read, filter, rows, encode) already
+/// keep both cores busy, and two workers cost more CPU (a thread pair per
+/// group, caches shared) and memory (75-80 MB against 57-66 MB peak for
+/// the day) than they save; with more cores, more (the same file).
+const ENCODE_WORKERS: usize = 1;
+
+/// The Parquet encodings of `incline estimate`.
+pub const PARQUET_ENCODING: incline_store::ParquetEncoding =
+    incline_store::ParquetEncoding::PerColumn;
 
 /// Rows per Parquet row group here: with the encoder thread up to three
 /// groups exist (filling, encoding, one spare), ~9 MB each at this size.
