@@ -321,15 +321,9 @@ pub(crate) mod testutil {
 
     /// Deterministic estimates that look like a recording (t at 100 Hz).
     pub fn estimates(n: usize, seed: u64) -> Vec<incline_filter::Estimate> {
-        let mut s = seed
-            .wrapping_mul(6364136223846793005)
-            .wrapping_add(1442695040888963407);
-        let mut next = move || {
-            s ^= s << 13;
-            s ^= s >> 7;
-            s ^= s << 17;
-            (s >> 11) as f64 / (1u64 << 53) as f64 * 2.0 - 1.0
-        };
+        // The workspace's one PRNG (incline-sim's, a dev-dependency).
+        let mut rng = incline_sim::rng::Rng::new(seed);
+        let mut next = move || rng.uniform() * 2.0 - 1.0;
         (0..n)
             .map(|i| {
                 let up = [next() * 0.3, next() * 0.3, 1.0];
