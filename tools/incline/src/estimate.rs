@@ -15,33 +15,8 @@ pub struct Calibration {
     pub settings: Option<std::path::PathBuf>,
 }
 
-/// Run `incline estimate`.
-#[allow(clippy::too_many_arguments)]
-pub fn run(
-    input_path: &Path,
-    output: &Path,
-    method: Method,
-    params: Option<&Path>,
-    axis: Option<Axis>,
-    saturation: Option<f64>,
-    rate: Option<f64>,
-    calibration: Calibration,
-) -> Result<()> {
-    run_counted(
-        input_path,
-        output,
-        method,
-        params,
-        axis,
-        saturation,
-        rate,
-        calibration,
-        PARQUET_ENCODING,
-    )
-    .map(|_| ())
-}
-
-/// [`run`], returning the number of estimates written.
+/// Run `incline estimate` with these Parquet encodings (for a `.parquet`
+/// output); returns the number of estimates written.
 #[allow(clippy::too_many_arguments)]
 pub fn run_counted(
     input_path: &Path,

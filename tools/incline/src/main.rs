@@ -91,6 +91,11 @@ enum Command {
         /// Calibration settings, TOML (with --calibrate).
         #[arg(long)]
         calibration: Option<PathBuf>,
+        /// With a `.parquet` output: `compact` (the station's encodings,
+        /// the smallest file) or `fast` (the noisy columns not compressed:
+        /// the same values, about a quarter less CPU, a third larger).
+        #[arg(long, default_value = "compact", value_parser = ["compact", "fast"])]
+        parquet_encoding: String,
     },
     /// Online gain, offset and temperature calibration of a recording, as
     /// the station computes it: one JSON object with the estimate at the end
@@ -316,7 +321,8 @@ fn main() -> ExitCode {
             rate,
             calibrate,
             calibration,
-        } => estimate::run(
+            parquet_encoding,
+        } => estimate::run_counted(
             &input,
             &output,
             method,
@@ -328,7 +334,13 @@ fn main() -> ExitCode {
                 on: calibrate,
                 settings: calibration,
             },
-        ),
+            if parquet_encoding == "fast" {
+                incline_store::ParquetEncoding::Fast
+            } else {
+                estimate::PARQUET_ENCODING
+            },
+        )
+        .map(|_| ()),
         Command::Calibrate(args) => calibrate::run(&args),
         Command::Identify {
             recording,

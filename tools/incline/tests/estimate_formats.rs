@@ -30,11 +30,16 @@ fn tmp(name: &str) -> PathBuf {
 }
 
 fn estimate(input: &Path, out: &Path) {
+    estimate_with(input, out, &[]);
+}
+
+fn estimate_with(input: &Path, out: &Path, extra: &[&str]) {
     let o = bin()
         .arg("estimate")
         .arg(input)
         .arg("-o")
         .arg(out)
+        .args(extra)
         .output()
         .unwrap();
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
@@ -49,9 +54,11 @@ fn every_format_holds_the_csv_values() {
         let csv = d.join(format!("{file}.csv"));
         let zst = d.join(format!("{file}.csv.zst"));
         let pq = d.join(format!("{file}.parquet"));
+        let fast = d.join(format!("{file}.fast.parquet"));
         for out in [&csv, &zst, &pq] {
             estimate(&input, out);
         }
+        estimate_with(&input, &fast, &["--parquet-encoding", "fast"]);
         let want = std::fs::read(&csv).unwrap();
         let body = &want[want.iter().position(|&b| b == b'\n').unwrap() + 1..];
         let mut j = JournalRows::open(&zst).unwrap();
@@ -66,6 +73,17 @@ fn every_format_holds_the_csv_values() {
             r.push_csv(&mut back);
         }
         assert_eq!(back, body, "{file}: Parquet back to CSV");
+        let mut fast_rows = ParquetRows::open(&fast).unwrap();
+        let mut fast_back = Vec::new();
+        while let Some(r) = fast_rows.next_row().unwrap() {
+            r.push_csv(&mut fast_back);
+        }
+        assert_eq!(fast_back, body, "{file}: the fast Parquet back to CSV");
+        assert_ne!(
+            std::fs::read(&fast).unwrap(),
+            std::fs::read(&pq).unwrap(),
+            "{file}: the fast encoding is another file"
+        );
         let mut j = JournalRows::open(&csv).unwrap();
         let mut n = 0;
         while j.next_row().unwrap().is_some() {
