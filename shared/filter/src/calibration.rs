@@ -353,6 +353,11 @@ pub struct Calibrator {
     st: CalibrationState,
     /// Applied coefficients at `cache_t`: offset and 1/gain per axis.
     cache: (u64, V3, V3, V3),
+    /// Per axis, the bits of the gain `s + d dT` that the cache's 1/gain
+    /// and gain were computed from (they are a function of it alone): a
+    /// new temperature whose gain is the same bits (no gain drift, or no
+    /// reference yet) reuses them instead of dividing again.
+    gain_bits: [u64; 3],
     reservoir_seed: u64,
     /// Refits that changed the parameters (since this calibrator started).
     refits: u64,
@@ -406,6 +411,8 @@ impl Calibrator {
             prior_sd,
             st,
             cache: (u64::MAX, [0.0; 3], [1.0; 3], [1.0; 3]),
+            // The 1/gain and gain of the cache above are those of a gain 1.
+            gain_bits: [1.0f64.to_bits(); 3],
             reservoir_seed: 0x9e37_79b9_7f4a_7c15,
             refits: 0,
             prev_theta: prior,
@@ -509,14 +516,17 @@ impl Calibrator {
             let dt = self.dt(temp);
             let th = &self.st.theta;
             let mut o = [0.0; 3];
-            let mut inv = [1.0; 3];
-            let mut gain = [1.0; 3];
+            let (_, _, mut inv, mut gain) = self.cache;
             for k in 0..3 {
                 o[k] = th[k] + th[6 + k] * dt;
                 let g = th[3 + k] + th[9 + k] * dt;
-                if g.abs() > 0.1 {
-                    inv[k] = 1.0 / g;
-                    gain[k] = g;
+                if g.to_bits() != self.gain_bits[k] {
+                    (inv[k], gain[k]) = if g.abs() > 0.1 {
+                        (1.0 / g, g)
+                    } else {
+                        (1.0, 1.0)
+                    };
+                    self.gain_bits[k] = g.to_bits();
                 }
             }
             self.cache = (key, o, inv, gain);

@@ -36,7 +36,7 @@
 //! directions gravity visits (§8.2-8.5).
 
 use crate::gyro::{GyroCoefficients, GyroState};
-use crate::math::{cross, dot, incl_deg, is_finite3, is_plausible3, norm, scale, sub, V3};
+use crate::math::{cross, dot, incl_deg, is_plausible3, norm, scale, sub, V3};
 use crate::offset::OffsetState;
 use crate::params::{AccelerationModel, GyroMethod, Params, ParamsError};
 use crate::strapdown::{StrapdownCoefficients, StrapdownState};
@@ -318,6 +318,10 @@ pub struct Kalman {
     seed_bias: Option<V3>,
     /// The sd of an offset set from outside (`set_offset_with_sd`).
     offset_sd: Option<V3>,
+    /// The offset estimator's sd (`OffsetState::sd`) for the bits of its
+    /// covariance's diagonal: it changes once a window, the output reports
+    /// it every sample (three square roots saved per sample).
+    offset_sd_memo: ([u64; 3], V3),
 }
 
 /// Gravity `h = g0 * up` and its rate `h'` with their shared per-axis
@@ -344,6 +348,7 @@ impl Kalman {
             record_priors: false,
             seed_bias: None,
             offset_sd: None,
+            offset_sd_memo: ([u64::MAX; 3], [0.0; 3]),
         })
     }
 
@@ -460,11 +465,9 @@ impl Kalman {
     pub fn step(&mut self, s: &Sample) -> Estimate {
         let mut fl = 0u32;
         let y = s.acc;
-        let usable = if !is_finite3(y) {
-            fl |= flags::NONFINITE;
-            false
-        } else if !is_plausible3(y) {
-            // Finite but no device's reading: as good as non-finite.
+        // Non-finite, or finite but no device's reading (as good as
+        // non-finite): `is_plausible3` is false for both.
+        let usable = if !is_plausible3(y) {
             fl |= flags::NONFINITE;
             false
         } else if y[0].abs() >= self.c.saturation
@@ -622,7 +625,12 @@ impl Kalman {
         let ok = g.step(w, y, usable, b, c.g0, c.dt, c.r_v, c.act_alpha, sc);
         self.joint_prior = None;
         let h = g.h_sensor();
-        let rate = g.rate_sensor(w);
+        // `g.rate_sensor(w)`, with the gravity just turned into the sensor
+        // frame (the same rotation of the same values).
+        let rate = match w {
+            Some(w) => cross(h, sub(w, g.bias)),
+            None => [0.0; 3],
+        };
         for k in 0..3 {
             self.st.x[k][0] = h[k];
             self.st.x[k][1] = rate[k];
@@ -710,7 +718,7 @@ impl Kalman {
     fn update<const N: usize>(&mut self, y: V3) {
         let c = &self.c;
         let [m0, m1, m2] = c.m;
-        let p = &mut self.st.p;
+        let p = &self.st.p;
         // P H^T with H = [1, 0, m0, m1, m2].
         let mut ph = [0.0; NS];
         for i in 0..N {
@@ -739,17 +747,6 @@ impl Kalman {
                 x[i] += k[i] * z;
             }
         }
-        for i in 0..N {
-            for j in 0..=i {
-                let v = p[i][j] - k[i] * ph[j];
-                p[i][j] = v;
-                p[j][i] = v;
-            }
-            p[i][i] = p[i][i].max(1e-12);
-        }
-        // Activity: innovation power per axis, less what the model explains
-        // without acceleration.
-        self.st.activity += c.act_alpha * ((z2 / 3.0 - c.r_v).max(0.0) - self.st.activity);
         // Back on the sphere |h| = g0, rate tangent to it (eq. 4).
         let h = [self.st.x[0][0], self.st.x[1][0], self.st.x[2][0]];
         let n = norm(h);
@@ -768,8 +765,39 @@ impl Kalman {
             // Free fall or a broken state: start again at the next sample.
             self.st.initialised = false;
         }
+        // The covariance and the activity last: nothing above depends on
+        // them, and the sphere's square root and division, which the output
+        // waits for, start sooner (the same operations on the same values).
+        let p = &mut self.st.p;
+        for i in 0..N {
+            for j in 0..=i {
+                let v = p[i][j] - k[i] * ph[j];
+                p[i][j] = v;
+                p[j][i] = v;
+            }
+            p[i][i] = p[i][i].max(1e-12);
+        }
+        // Activity: innovation power per axis, less what the model explains
+        // without acceleration.
+        self.st.activity += c.act_alpha * ((z2 / 3.0 - c.r_v).max(0.0) - self.st.activity);
     }
 
+    /// `self.st.offset.sd()`, recomputed only when the diagonal it is
+    /// taken from changed (compared bit for bit: the same bits give the
+    /// same square roots).
+    #[inline(always)]
+    fn offset_sd_now(&mut self) -> V3 {
+        let p = &self.st.offset.p;
+        let key = [p[0][0].to_bits(), p[1][1].to_bits(), p[2][2].to_bits()];
+        let m = &self.offset_sd_memo.0;
+        // Element by element: an array compare goes through memory.
+        if key[0] != m[0] || key[1] != m[1] || key[2] != m[2] {
+            self.offset_sd_memo = (key, self.st.offset.sd());
+        }
+        self.offset_sd_memo.1
+    }
+
+    #[inline(always)]
     fn output(&mut self, s: &Sample, y: V3, mut fl: u32, usable: bool) -> Estimate {
         let c = &self.c;
         let h = [self.st.x[0][0], self.st.x[1][0], self.st.x[2][0]];
@@ -814,7 +842,7 @@ impl Kalman {
             incl_deg: incl_deg(up, c.axis),
             up,
             offset: b,
-            offset_sd: self.st.offset.sd(),
+            offset_sd: self.offset_sd_now(),
             free_acc,
             flags: fl,
         }

@@ -155,6 +155,19 @@ fn rot_t(q: [f64; 4], v: V3) -> V3 {
     rot([q[0], -q[1], -q[2], -q[3]], v)
 }
 
+/// `P -= k ph^T` on the lower triangle, mirrored, the diagonal floored.
+#[inline(always)]
+fn p_update<const N: usize>(p: &mut MS, k: &[f64; NS], ph: &[f64; NS]) {
+    for i in 0..N {
+        for j in 0..=i {
+            let v = p[i][j] - k[i] * ph[j];
+            p[i][j] = v;
+            p[j][i] = v;
+        }
+        p[i][i] = p[i][i].max(1e-14);
+    }
+}
+
 impl StrapdownState {
     /// Start with gravity `h` (sensor frame, length g0): I is the sensor
     /// frame of this sample. `bias`: a bias kept across a gap.
@@ -206,14 +219,6 @@ impl StrapdownState {
     #[inline]
     pub(crate) fn gravity_var(&self) -> f64 {
         self.p[0][0]
-    }
-
-    /// Rate of gravity in the sensor frame, m/s^3 (for the output state).
-    pub(crate) fn rate_sensor(&self, w: Option<V3>) -> V3 {
-        match w {
-            Some(w) => cross(self.h_sensor(), sub(w, self.bias)),
-            None => [0.0; 3],
-        }
     }
 
     /// Rest detection and the bias at rest.
@@ -355,7 +360,7 @@ impl StrapdownState {
         let yb = sub(y, b);
         let f = rot(self.q, yb);
         let [m0, m1, m2] = c.m;
-        let p = &mut self.p;
+        let p = &self.p;
         let mut ph = [0.0; NS];
         for i in 0..N {
             let row = &p[i];
@@ -380,33 +385,28 @@ impl StrapdownState {
         let lim2 = c.reject_sigma * c.reject_sigma * s * 3.0;
         let wz = if z2 > lim2 { (lim2 / z2).sqrt() } else { 1.0 };
         let inv_s = 1.0 / s;
-        let mut k = [0.0; NS];
+        let mut k_gain = [0.0; NS];
         for i in 0..N {
-            k[i] = ph[i] * inv_s;
+            k_gain[i] = ph[i] * inv_s;
         }
         for (ax, x) in self.x.iter_mut().enumerate() {
             let zi = z[ax] * wz;
             for i in 0..N {
-                x[i] += k[i] * zi;
+                x[i] += k_gain[i] * zi;
             }
-        }
-        for i in 0..N {
-            for j in 0..=i {
-                let v = p[i][j] - k[i] * ph[j];
-                p[i][j] = v;
-                p[j][i] = v;
-            }
-            p[i][i] = p[i][i].max(1e-14);
         }
         // Activity: innovation power per axis less what the model explains
         // without acceleration.
         let expl = ph[0] + r_v;
         self.activity += act_alpha * ((z2 / 3.0 - expl).max(0.0) - self.activity);
         // Back on the sphere, drift tangent to it; the drift across gravity
-        // is the bias error: move it into the bias.
+        // is the bias error: move it into the bias. (The covariance update
+        // comes after: nothing here depends on it, and the square root and
+        // division the output waits for start sooner.)
         let h = [self.x[0][0], self.x[1][0], self.x[2][0]];
         let n = norm(h);
         if !(n > 1e-6 && n.is_finite()) {
+            p_update::<N>(&mut self.p, &k_gain, &ph);
             return false;
         }
         let u = scale(h, 1.0 / n);
@@ -480,6 +480,7 @@ impl StrapdownState {
             self.x[k][0] = g0 * u[k];
             self.x[k][1] = hd[k];
         }
+        p_update::<N>(&mut self.p, &k_gain, &ph);
         // A non-finite value anywhere reaches gravity within a step (the
         // norm check above) or is in the orientation or bias: checking
         // those is enough, and cheaper than every covariance entry.
