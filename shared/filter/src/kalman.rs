@@ -434,6 +434,7 @@ impl Kalman {
         self.st = Self::initial_state(&self.params);
     }
 
+    #[inline(never)]
     fn init_gravity(&mut self, y: V3) {
         let c = &self.c;
         let v = sub(y, self.st.offset.b);
@@ -572,6 +573,7 @@ impl Kalman {
 
     /// Start (or restart after a gap) the gyro path at the current gravity,
     /// keeping a bias estimate it already had.
+    #[inline(never)]
     fn start_gyro(&mut self) {
         let h = [self.st.x[0][0], self.st.x[1][0], self.st.x[2][0]];
         if let Some(sc) = &self.c.strapdown {
@@ -594,6 +596,10 @@ impl Kalman {
         self.st.gyro = Some(GyroState::start(h, keep, &self.c.gyro, self.c.g0));
     }
 
+    // The gyro paths and the (re)starts out of line: the accelerometer-only
+    // step stays a small function (it was 5,300 instructions with both gyro
+    // paths inlined, 1,600 without), with the same operations.
+    #[inline(never)]
     fn step_strapdown(&mut self, w: Option<V3>, y: V3, usable: bool) {
         let c = &self.c;
         let (Some(g), Some(sc)) = (self.st.strapdown.as_mut(), c.strapdown.as_ref()) else {
@@ -640,6 +646,7 @@ impl Kalman {
         }
     }
 
+    #[inline(never)]
     fn step_gyro(&mut self, w: Option<V3>, y: V3, usable: bool) {
         let c = &self.c;
         let Some(g) = self.st.gyro.as_mut() else {
