@@ -464,6 +464,18 @@ impl Kalman {
 
     /// One sample in, one estimate out. Never returns NaN.
     pub fn step(&mut self, s: &Sample) -> Estimate {
+        self.step_with::<true>(s)
+    }
+
+    /// [`Self::step`] without the inclination (`incl_deg` is NaN): for the
+    /// smoother's passes, which read the flags, `up` and the state, never
+    /// the angle, and so skip its `acos` (the same filter otherwise).
+    pub(crate) fn step_without_incl(&mut self, s: &Sample) -> Estimate {
+        self.step_with::<false>(s)
+    }
+
+    #[inline(always)]
+    fn step_with<const INCL: bool>(&mut self, s: &Sample) -> Estimate {
         let mut fl = 0u32;
         let y = s.acc;
         // Non-finite, or finite but no device's reading (as good as
@@ -532,7 +544,7 @@ impl Kalman {
                 }
             } else {
                 // Nothing to go on yet: report the configured start.
-                return self.output(s, y, fl | flags::SETTLING, false);
+                return self.output::<INCL>(s, y, fl | flags::SETTLING, false);
             }
         } else {
             if w.is_some() && self.st.gyro.is_none() && self.st.strapdown.is_none() {
@@ -568,7 +580,7 @@ impl Kalman {
         if self.st.since_init_s < self.c.settle_s {
             fl |= flags::SETTLING;
         }
-        self.output(s, y, fl, usable)
+        self.output::<INCL>(s, y, fl, usable)
     }
 
     /// Start (or restart after a gap) the gyro path at the current gravity,
@@ -805,7 +817,13 @@ impl Kalman {
     }
 
     #[inline(always)]
-    fn output(&mut self, s: &Sample, y: V3, mut fl: u32, usable: bool) -> Estimate {
+    fn output<const INCL: bool>(
+        &mut self,
+        s: &Sample,
+        y: V3,
+        mut fl: u32,
+        usable: bool,
+    ) -> Estimate {
         let c = &self.c;
         let h = [self.st.x[0][0], self.st.x[1][0], self.st.x[2][0]];
         let n = norm(h);
@@ -846,7 +864,7 @@ impl Kalman {
             } else {
                 self.st.t_last.unwrap_or(0.0)
             },
-            incl_deg: incl_deg(up, c.axis),
+            incl_deg: if INCL { incl_deg(up, c.axis) } else { f64::NAN },
             up,
             offset: b,
             offset_sd: self.offset_sd_now(),

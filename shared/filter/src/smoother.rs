@@ -94,7 +94,7 @@ fn offset_track(k: &mut Kalman, samples: &[Sample], backward: bool) -> OffsetTra
         } else {
             (j, samples[j])
         };
-        let e = k.step(&s);
+        let e = k.step_without_incl(&s);
         if e.flags & flags::OFFSET_UPDATED != 0 {
             track.push((i, k.state().offset.b, k.state().offset.p));
         }
@@ -575,7 +575,7 @@ fn gravity_passes(
         if let Some(sc) = sched {
             kf.set_schedule(sc[i].0, sc[i].1);
         }
-        let e = kf.step(s);
+        let e = kf.step_without_incl(s);
         let (h, v) = kf.gravity_posterior();
         fwd_g.push((h, v));
         if joint {
@@ -607,7 +607,7 @@ fn gravity_passes(
             let k = (i + 1).min(n - 1);
             kb.set_schedule(sc[k].0, sc[k].1);
         }
-        let eb = kb.step(&reversed(samples, i));
+        let eb = kb.step_without_incl(&reversed(samples, i));
         let (hb, vb) = kb.gravity_prior();
         let (hf, vf) = fwd_g[i];
         let fused_joint = if joint {
