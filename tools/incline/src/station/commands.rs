@@ -78,6 +78,26 @@ pub fn run_station(path: &Path, fresh: bool) -> Result<()> {
     Ok(())
 }
 
+/// The device each replayed sensor's calibration is kept under: its file's
+/// device id (else the sensor's name), with `@<sensor>` added where an
+/// earlier sensor already has that calibration file (two files of one
+/// device are calibrated apart, as `incline estimate --calibrate` does).
+fn distinct_devices(sensors: &[(String, Option<String>)]) -> Vec<String> {
+    let file = |d: &str| incline_process::checkpoint::calibration_path(Path::new(""), d);
+    let mut files = std::collections::BTreeSet::new();
+    sensors
+        .iter()
+        .map(|(name, id)| {
+            let mut device = id.clone().unwrap_or_else(|| name.clone());
+            if !files.insert(file(&device)) {
+                device = format!("{device}@{name}");
+                files.insert(file(&device));
+            }
+            device
+        })
+        .collect()
+}
+
 /// How `incline replay` runs (its flags beside the files and segments).
 pub struct ReplayOptions {
     /// `max` or a factor of real time.
@@ -138,14 +158,25 @@ pub fn replay(files: &[PathBuf], segments: &[String], out: &Path, o: ReplayOptio
     let mut cfg = cfg;
     cfg.recording = recording;
     if let Some(settings) = calibrate {
-        for s in &mut cfg.sensors {
-            let device = match &s.source {
-                SensorSource::File { path, .. } => incline_devices::source::device_id(path),
-                _ => None,
-            };
+        // Each file is calibrated on its own (as `incline estimate
+        // --calibrate` would): two files of one device (two days of it)
+        // must not share a calibration file, so the second is keyed by
+        // its sensor too.
+        let found: Vec<(String, Option<String>)> = cfg
+            .sensors
+            .iter()
+            .map(|s| {
+                let id = match &s.source {
+                    SensorSource::File { path, .. } => incline_devices::source::device_id(path),
+                    _ => None,
+                };
+                (s.name.clone(), id)
+            })
+            .collect();
+        for (s, device) in cfg.sensors.iter_mut().zip(distinct_devices(&found)) {
             s.calibration = Some(config::SensorCalibration {
                 settings: settings.clone(),
-                device: device.unwrap_or_else(|| s.name.clone()),
+                device,
             });
         }
     }
@@ -572,4 +603,28 @@ struct SuperviseFile {
     restart: config::RestartSection,
     /// The processes, in any order (started by role).
     process: Vec<supervisor::ProcessSpec>,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn two_files_of_one_device_are_calibrated_apart() {
+        let s = |name: &str, id: Option<&str>| (name.to_string(), id.map(str::to_string));
+        assert_eq!(
+            distinct_devices(&[
+                s("day1-src", Some("axivity-42")),
+                s("day2-src", Some("axivity-42")),
+                s("other-src", Some("axivity-7")),
+                s("sim-src", None),
+            ]),
+            ["axivity-42", "axivity-42@day2-src", "axivity-7", "sim-src"]
+        );
+        // Ids that differ only where the file name replaces characters.
+        assert_eq!(
+            distinct_devices(&[s("a", Some("AX3 #1")), s("b", Some("AX3__1"))]),
+            ["AX3 #1", "AX3__1@b"]
+        );
+    }
 }
