@@ -86,7 +86,6 @@ fn replay_and_compare(dur: f64, speed: &str) {
         );
         let worker = kids.spawn(
             &station,
-            "incline-worker",
             WORKER,
             &[
                 "--sensor",
@@ -104,7 +103,6 @@ fn replay_and_compare(dur: f64, speed: &str) {
         let started = Instant::now();
         let acquire = kids.spawn(
             &station,
-            "incline-acquire",
             ACQUIRE,
             &[
                 "--sensor",
@@ -280,7 +278,6 @@ fn worker_resumes_from_its_checkpoint() {
         let raw = RawPublisher::open(&node, "s1").expect("publisher");
         let worker = kids.spawn(
             &station,
-            "incline-worker",
             WORKER,
             &[
                 "--sensor",
@@ -392,7 +389,6 @@ fn a_fresh_start_and_a_cold_restart_are_told_apart() {
             let raw = RawPublisher::open(&node, "s1").expect("publisher");
             let worker = kids.spawn(
                 &station,
-                "incline-worker",
                 WORKER,
                 &[
                     "--sensor",

@@ -130,7 +130,6 @@ fn publisher_serves_metrics_that_promtool_accepts() {
     );
     let worker = kids.spawn(
         &station,
-        "incline-worker",
         WORKER,
         &[
             "--sensor",
@@ -145,7 +144,6 @@ fn publisher_serves_metrics_that_promtool_accepts() {
     );
     let acquire = kids.spawn(
         &station,
-        "incline-acquire",
         ACQUIRE,
         &[
             "--sensor",

@@ -71,7 +71,7 @@ fn a_killed_file_acquisition_resumes_without_duplicates_or_loss() {
 
     // Run 1: killed once it has published 1.5 s of data (and written its
     // position at least once).
-    let a = kids.spawn(&station, "incline-acquire", ACQUIRE, &args);
+    let a = kids.spawn(&station, ACQUIRE, &args);
     collect(&sub, &mut got, deadline, |v| {
         v.len() as u64 >= n / 3 && position.exists()
     });
@@ -94,7 +94,7 @@ fn a_killed_file_acquisition_resumes_without_duplicates_or_loss() {
     assert!(next_seq > 0);
 
     // Run 2: continues from the recorded position to the end.
-    let a = kids.spawn(&station, "incline-acquire", ACQUIRE, &args);
+    let a = kids.spawn(&station, ACQUIRE, &args);
     collect(&sub, &mut got, deadline, |v| v.last().is_some_and(is_end));
     let status = kids.wait(a, deadline);
     assert!(status.success(), "{status:?}");
@@ -140,7 +140,7 @@ fn a_killed_file_acquisition_resumes_without_duplicates_or_loss() {
     // shared memory with it: the marker may be gone before this subscriber
     // reads it. What must hold is that no sample is published again.
     let before = got.len();
-    let a = kids.spawn(&station, "incline-acquire", ACQUIRE, &args);
+    let a = kids.spawn(&station, ACQUIRE, &args);
     let status = kids.wait(a, deadline);
     assert!(status.success(), "{status:?}");
     collect(
@@ -160,7 +160,7 @@ fn a_killed_file_acquisition_resumes_without_duplicates_or_loss() {
     // The file rewritten: said and started over, numbered after the stream.
     std::fs::write(&recording, &bytes[..bytes.len() / 2]).expect("rewrite");
     let before = got.len();
-    let a = kids.spawn(&station, "incline-acquire", ACQUIRE, &args);
+    let a = kids.spawn(&station, ACQUIRE, &args);
     collect(&sub, &mut got, deadline, |v| {
         v.len() > before && v.last().is_some_and(is_end)
     });

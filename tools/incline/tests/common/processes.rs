@@ -10,22 +10,35 @@ use std::time::{Duration, Instant};
 use incline_ipc::{cleanup_station, Station};
 
 /// A station process: the `incline` binary with the role's (hidden)
-/// subcommand, as the supervisor starts it.
+/// subcommand, as the supervisor starts it, and the program name its logs
+/// carry.
 #[derive(Debug, Clone, Copy)]
-pub struct Role(pub &'static str);
+pub struct Role {
+    pub subcommand: &'static str,
+    pub name: &'static str,
+}
 
 impl Role {
     /// `incline <role>`, arguments still to add.
     pub fn command(self) -> Command {
         let mut cmd = Command::new(env!("CARGO_BIN_EXE_incline"));
-        cmd.arg(self.0);
+        cmd.arg(self.subcommand);
         cmd
     }
 }
 
-pub const ACQUIRE: Role = Role("acquire");
-pub const WORKER: Role = Role("worker");
-pub const PUBLISHER: Role = Role("publisher");
+pub const ACQUIRE: Role = Role {
+    subcommand: "acquire",
+    name: "incline-acquire",
+};
+pub const WORKER: Role = Role {
+    subcommand: "worker",
+    name: "incline-worker",
+};
+pub const PUBLISHER: Role = Role {
+    subcommand: "publisher",
+    name: "incline-publisher",
+};
 pub const TIMEOUT: Duration = Duration::from_secs(120);
 
 /// The station's children; every one still running is killed when the test
@@ -33,21 +46,17 @@ pub const TIMEOUT: Duration = Duration::from_secs(120);
 pub struct Children(pub Vec<(&'static str, Child)>);
 
 impl Children {
-    pub fn spawn(
-        &mut self,
-        station: &Station,
-        name: &'static str,
-        role: Role,
-        args: &[&str],
-    ) -> usize {
+    pub fn spawn(&mut self, station: &Station, role: Role, args: &[&str]) -> usize {
         let mut cmd = role.command();
         cmd.args(args)
             .stdin(Stdio::null())
             .stdout(Stdio::inherit())
             .stderr(Stdio::inherit());
         station.configure_command(&mut cmd);
-        let child = cmd.spawn().unwrap_or_else(|e| panic!("spawn {name}: {e}"));
-        self.0.push((name, child));
+        let child = cmd
+            .spawn()
+            .unwrap_or_else(|e| panic!("spawn {}: {e}", role.name));
+        self.0.push((role.name, child));
         self.0.len() - 1
     }
 
@@ -56,7 +65,7 @@ impl Children {
     /// recorder must subscribe before the worker publishes.
     pub fn spawn_publisher(&mut self, station: &Station, segment: &str, args: &[&str]) -> usize {
         let node = station.create_node("test/publisher-wait").expect("node");
-        let i = self.spawn(station, "incline-publisher", PUBLISHER, args);
+        let i = self.spawn(station, PUBLISHER, args);
         assert!(
             incline_process::wait_for_subscribers::<incline_layout::Estimate>(
                 &node, segment, 1, TIMEOUT
