@@ -718,7 +718,7 @@ fn resolve_file(
         .ok_or_else(|| anyhow!("`sensor[{i}].path`: required for kind = \"file\""))?;
     // Opened (its head read) now: a directory, a missing file or one that
     // is no recording is refused before anything starts, naming the cause.
-    incline_devices::source::Source::open(&path)
+    let mut source = incline_devices::source::Source::open(&path)
         .map_err(|e| anyhow!("`sensor[{i}].path`: {e:#}"))?;
     let speed = replay_speed(i, s)?;
     let rate_hz = match check_rate(i, s.rate_hz)? {
@@ -726,7 +726,7 @@ fn resolve_file(
         None => {
             // From the head of the file: the supervisor never reads a
             // recording whole.
-            file_rate_hz(&path)
+            rate_of(&mut source, &path)
                 .map_err(|e| anyhow!("`sensor[{i}].rate_hz`: not given and {e:#}"))?
         }
     };
@@ -954,7 +954,11 @@ pub fn file_station(
 /// The nominal sample rate of a recording from the head of the file
 /// (never reading it all).
 pub fn file_rate_hz(path: &Path) -> Result<f64> {
-    let mut src = incline_devices::source::Source::open(path)?;
+    rate_of(&mut incline_devices::source::Source::open(path)?, path)
+}
+
+/// The nominal sample rate of the recording `src` opened at `path`.
+fn rate_of(src: &mut incline_devices::source::Source, path: &Path) -> Result<f64> {
     src.nominal_rate_hz()?.with_context(|| {
         format!(
             "{}: cannot find the sample rate: fewer than two samples with increasing, finite time at its start",
