@@ -586,10 +586,15 @@ pub struct Report {
     pub unaccounted_spans: Vec<verify::Unaccounted>,
     /// The emulated serial devices: what each sent, what the station read.
     pub emulated: Vec<emulated::EmulatedReport>,
-    /// Worker restarts checked: offset resumed within its sd.
+    /// Worker restarts checked: offset resumed within its sd of one the
+    /// recording showed before the crash (the checkpoint's).
     pub offset_resumes_checked: u64,
-    /// Worst |offset after - offset before| / sd over them.
+    /// Worst over them of |offset after - the closest offset recorded in
+    /// the `verify::RESUME_LOOKBACK_S` before the gap| / that row's sd.
     pub offset_resume_worst_sd: f64,
+    /// How far behind the row before the gap that closest recorded offset
+    /// lay, worst case, simulated s: how old the checkpoints resumed were.
+    pub offset_resume_behind_s: f64,
     /// RSS growth after the first simulated day (or quarter of the run),
     /// max per role, MB: per process, the median of its last three hourly
     /// readings minus that of its first three after the baseline (a
@@ -1164,8 +1169,9 @@ fn soak(
     check(
         totals.offset_resume_worst <= 1.0,
         format!(
-            "an offset resumed {:.2} sd away from its value before the restart",
-            totals.offset_resume_worst
+            "an offset resumed {:.2} sd away from every offset recorded in the {:.0} s before the restart",
+            totals.offset_resume_worst,
+            verify::RESUME_LOOKBACK_S
         ),
     );
     check(
@@ -1218,6 +1224,7 @@ fn soak(
         emulated: device_reports,
         offset_resumes_checked: totals.offset_resumes,
         offset_resume_worst_sd: totals.offset_resume_worst,
+        offset_resume_behind_s: totals.offset_resume_behind_s,
         rss_growth_mb: rss_growth,
         anon_growth_mb: anon_growth,
         growth_processes,

@@ -44,6 +44,18 @@ pub const TOL_INCL_DEG: f64 = 0.05;
 /// offset, and at least this, m/s^2 (0.5 mg).
 pub const TOL_OFFSET: f64 = 0.005;
 
+/// How far back in the recording (device s) a resumed worker's offset is
+/// looked for. A worker resumes from its last checkpoint written, not from
+/// the last row recorded: checkpoints are made every
+/// `CHECKPOINT_INTERVAL_S` of data and written once the recording has
+/// them, so the one on disk may be an interval behind the recording, and
+/// further by the recording's progress report latency, which at soak speeds
+/// (150x, or as fast as the machine goes) is minutes of data per second.
+/// Measured at 150x with emulated devices: 224 and 252 s behind the last
+/// row recorded. Ten intervals holds that; a cold restart (the configured initial offset)
+/// still stands out from the settled offsets of the last ten minutes.
+pub const RESUME_LOOKBACK_S: f64 = 10.0 * incline_worker::segment::CHECKPOINT_INTERVAL_S;
+
 /// Rows per batch from the expected-row thread.
 const BATCH: usize = 8192;
 
@@ -71,6 +83,9 @@ pub struct Totals {
     pub diverged: u64,
     pub offset_resumes: u64,
     pub offset_resume_worst: f64,
+    /// How far the recorded state a resumed worker's offset matched lay
+    /// behind the row before the gap, worst case, device s.
+    pub offset_resume_behind_s: f64,
     /// Runs of lost rows that gap records do not account for in full.
     pub unaccounted: Vec<Unaccounted>,
     /// Rows out of tolerance outside a recovery window after samples were
@@ -113,6 +128,7 @@ impl Totals {
         self.diverged += o.diverged;
         self.offset_resumes += o.offset_resumes;
         self.offset_resume_worst = self.offset_resume_worst.max(o.offset_resume_worst);
+        self.offset_resume_behind_s = self.offset_resume_behind_s.max(o.offset_resume_behind_s);
         self.unaccounted.extend(o.unaccounted.iter().cloned());
         self.differ_after_upstream_loss += o.differ_after_upstream_loss;
     }
@@ -227,6 +243,7 @@ impl SegmentCheck {
             divergences: Vec::new(),
             last_recovery_t: None,
             last: None,
+            recent_offsets: RecentOffsets::default(),
             missing: Vec::new(),
             recovering: None,
             gaps: Vec::new(),
@@ -397,6 +414,9 @@ struct Verifier {
     /// Start of the last recovery.
     last_recovery_t: Option<f64>,
     last: Option<Row>,
+    /// The offsets (and their sd) the recording showed over the last
+    /// [`RESUME_LOOKBACK_S`], one entry per change: (time, offset, sd).
+    recent_offsets: RecentOffsets,
     /// Times of the expected rows skipped since the last recorded row.
     missing: Vec<f64>,
     /// A recovery under way: (its start, the last row out of tolerance).
@@ -406,6 +426,46 @@ struct Verifier {
     /// Samples were lost upstream of the worker: its input is not the
     /// offline filter's any more.
     input_differs: bool,
+}
+
+/// The offsets (and their sd) a segment's recording showed over the last
+/// [`RESUME_LOOKBACK_S`], one entry per change.
+#[derive(Debug, Default)]
+struct RecentOffsets {
+    /// (time, offset, sd), oldest first.
+    rows: std::collections::VecDeque<(f64, [f64; 3], [f64; 3])>,
+}
+
+impl RecentOffsets {
+    /// A recorded row's offset: kept if it changed; those older than
+    /// [`RESUME_LOOKBACK_S`] before it are forgotten (the newest stays).
+    fn push(&mut self, t: f64, off: [f64; 3], sd: [f64; 3]) {
+        if self.rows.back().is_none_or(|b| b.1 != off || b.2 != sd) {
+            self.rows.push_back((t, off, sd));
+        }
+        while self.rows.len() > 1
+            && self
+                .rows
+                .front()
+                .is_some_and(|f| f.0 < t - RESUME_LOOKBACK_S)
+        {
+            self.rows.pop_front();
+        }
+    }
+
+    /// The recorded offset closest to `off`, as (distance on the worst
+    /// axis in that row's sd, its time); `None` before any row.
+    fn closest(&self, off: [f64; 3]) -> Option<(f64, f64)> {
+        self.rows
+            .iter()
+            .map(|(t, then, sd)| {
+                let d = (0..3)
+                    .map(|i| (off[i] - then[i]).abs() / sd[i].max(1e-5))
+                    .fold(0.0, f64::max);
+                (d, *t)
+            })
+            .min_by(|a, b| a.0.total_cmp(&b.0))
+    }
 }
 
 fn t_of(line: &[u8]) -> Option<f64> {
@@ -618,16 +678,19 @@ impl Verifier {
                 self.input_differs = true;
             }
             if let (Some(prev), true) = (self.last, causes.iter().any(|c| c == "worker_restart")) {
-                // A replaced worker resumes its offset from the checkpoint:
-                // within its sd of the value before the crash.
-                let mut worst = 0.0f64;
-                for i in 0..3 {
-                    let d = (rec.values[5 + i] - prev.values[5 + i]).abs();
-                    let sd = prev.values[8 + i].max(1e-5);
-                    worst = worst.max(d / sd);
-                }
+                // A replaced worker resumes its offset from its checkpoint,
+                // a state the recording showed shortly before the crash
+                // (at most RESUME_LOOKBACK_S before): within its sd of one
+                // of the offsets recorded then. The closest one counts.
+                let off = [rec.values[5], rec.values[6], rec.values[7]];
+                let (worst, at) = self
+                    .recent_offsets
+                    .closest(off)
+                    .unwrap_or((f64::INFINITY, prev.values[0]));
                 self.totals.offset_resumes += 1;
                 self.totals.offset_resume_worst = self.totals.offset_resume_worst.max(worst);
+                self.totals.offset_resume_behind_s =
+                    self.totals.offset_resume_behind_s.max(prev.values[0] - at);
             }
             self.close_recovery();
             self.recovering = Some((t, t));
@@ -675,6 +738,11 @@ impl Verifier {
             None if !within => self.diverged(t, rec.flags, d_incl, d_off_sd),
             None => {}
         }
+        self.recent_offsets.push(
+            rec.values[0],
+            [rec.values[5], rec.values[6], rec.values[7]],
+            [rec.values[8], rec.values[9], rec.values[10]],
+        );
         self.last = Some(rec);
     }
 
@@ -767,5 +835,37 @@ impl Verifier {
         }
         self.missing.clear();
         causes
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_resumed_offset_is_matched_with_the_checkpoints_not_the_last_row() {
+        let mut r = RecentOffsets::default();
+        assert_eq!(r.closest([0.0; 3]), None);
+        let sd = [0.01; 3];
+        // The offset drifts 0.01 (one sd) per minute of recording.
+        for k in 0..20 {
+            let t = 60.0 * k as f64;
+            r.push(t, [0.1 + 0.01 * k as f64, 0.0, 0.0], sd);
+            // Rows in between with the same offset are not kept twice.
+            r.push(t + 30.0, [0.1 + 0.01 * k as f64, 0.0, 0.0], sd);
+        }
+        // Ten minutes kept: those not older than 1170 - 600 s.
+        assert_eq!(r.rows.len(), 10);
+        // A worker resumed from the checkpoint two minutes back: found
+        // there, exactly, although 2 sd from the last row.
+        let (d, t) = r.closest([0.27, 0.0, 0.0]).unwrap();
+        assert!(d < 1e-9, "{d}");
+        assert_eq!(t, 1020.0);
+        // A cold restart (offset 0) is far from all of them.
+        let (d, _) = r.closest([0.0, 0.0, 0.0]).unwrap();
+        assert!(d > 10.0, "{d}");
+        // Older than the lookback: forgotten.
+        let (d, _) = r.closest([0.1, 0.0, 0.0]).unwrap();
+        assert!((d - 10.0).abs() < 1e-6, "{d}");
     }
 }
