@@ -51,6 +51,12 @@
 use serde::{Deserialize, Serialize};
 
 use crate::math::V3;
+
+/// One value per axis (x, y, z). The calibration's parameters, window sums
+/// and bin means are per-axis quantities, kept as arrays (the checkpoint's
+/// and the summary's form); the few vector operations on them (a norm, a
+/// difference) go through nalgebra's [`V3`].
+type Axes = [f64; 3];
 use crate::params::ParamsError;
 
 /// Number of calibration parameters: offset, gain, offset temperature
@@ -203,14 +209,14 @@ impl CalibrationModel {
 struct Bin {
     key: [i32; 4],
     n: f64,
-    sum_m: V3,
+    sum_m: Axes,
     /// Sum of the products of the means with the bin's first, xx yy zz xy xz yz.
     sum_mm: [f64; 6],
-    first: V3,
+    first: Axes,
     sum_t: f64,
 }
 
-fn outer6(d: V3) -> [f64; 6] {
+fn outer6(d: Axes) -> [f64; 6] {
     [
         d[0] * d[0],
         d[1] * d[1],
@@ -223,7 +229,7 @@ fn outer6(d: V3) -> [f64; 6] {
 
 /// A bin as a point of the fit.
 struct Point {
-    m: V3,
+    m: Axes,
     dt: f64,
     w: f64,
     cov: [f64; 6],
@@ -235,9 +241,9 @@ struct Window {
     n: u64,
     t0: f64,
     t_last: f64,
-    first: V3,
-    d: V3,
-    dd: V3,
+    first: Axes,
+    d: Axes,
+    dd: Axes,
     temp_n: u64,
     temp: f64,
     broken: bool,
@@ -313,21 +319,21 @@ pub struct CalibrationSummary {
     /// Windows with sd exactly 0 on an axis (idle), not used.
     pub zero_sd_windows: u64,
     /// Offset per axis, mg.
-    pub offset_mg: V3,
+    pub offset_mg: Axes,
     /// Its sd, mg.
-    pub offset_mg_sd: V3,
+    pub offset_mg_sd: Axes,
     /// Gain per axis.
-    pub gain: V3,
+    pub gain: Axes,
     /// Its sd.
-    pub gain_sd: V3,
+    pub gain_sd: Axes,
     /// Offset temperature coefficient per axis, mg/degC.
-    pub temp_coeff_mg_per_c: V3,
+    pub temp_coeff_mg_per_c: Axes,
     /// Its sd.
-    pub temp_coeff_mg_per_c_sd: V3,
+    pub temp_coeff_mg_per_c_sd: Axes,
     /// Gain temperature coefficient per axis, per degC.
-    pub gain_temp_per_c: V3,
+    pub gain_temp_per_c: Axes,
     /// Its sd.
-    pub gain_temp_per_c_sd: V3,
+    pub gain_temp_per_c_sd: Axes,
     /// Whether each parameter is estimated, `[offset, gain, temp_coeff,
     /// gain_temp]` per axis (false: the prior, not excited by the data).
     pub observed: [[bool; 3]; 4],
@@ -352,7 +358,7 @@ pub struct Calibrator {
     prior_sd: [f64; NP],
     st: CalibrationState,
     /// Applied coefficients at `cache_t`: offset and 1/gain per axis.
-    cache: (u64, V3, V3, V3),
+    cache: (u64, Axes, Axes, Axes),
     /// Per axis, the bits of the gain `s + d dT` that the cache's 1/gain
     /// and gain were computed from (they are a function of it alone): a
     /// new temperature whose gain is the same bits (no gain drift, or no
@@ -461,7 +467,7 @@ impl Calibrator {
     }
 
     /// The offset in effect at temperature `temp`, m/s^2 (`o + c dT`).
-    pub fn offset_at(&self, temp: Option<f64>) -> V3 {
+    pub fn offset_at(&self, temp: Option<f64>) -> Axes {
         let dt = self.dt(temp);
         let th = &self.st.theta;
         [th[0] + th[6] * dt, th[1] + th[7] * dt, th[2] + th[8] * dt]
@@ -475,7 +481,7 @@ impl Calibrator {
 
     /// The offset and gain at temperature `temp` with the parameters
     /// before the last refit.
-    pub fn previous_at(&self, temp: Option<f64>) -> (V3, V3) {
+    pub fn previous_at(&self, temp: Option<f64>) -> (Axes, Axes) {
         let dt = self.dt(temp);
         let th = &self.prev_theta;
         (
@@ -485,14 +491,14 @@ impl Calibrator {
     }
 
     /// The gain in effect at temperature `temp` (`s + d dT`).
-    pub fn gain_at(&self, temp: Option<f64>) -> V3 {
+    pub fn gain_at(&self, temp: Option<f64>) -> Axes {
         let dt = self.dt(temp);
         let th = &self.st.theta;
         [th[3] + th[9] * dt, th[4] + th[10] * dt, th[5] + th[11] * dt]
     }
 
     /// The sd of the offset, m/s^2.
-    pub fn offset_sd(&self) -> V3 {
+    pub fn offset_sd(&self) -> Axes {
         [self.st.sd[0], self.st.sd[1], self.st.sd[2]]
     }
 
@@ -507,7 +513,7 @@ impl Calibrator {
     /// Calibrated acceleration of one sensor output `y` at temperature
     /// `temp`, m/s^2.
     #[inline]
-    pub fn apply(&mut self, y: V3, temp: Option<f64>) -> V3 {
+    pub fn apply(&mut self, y: Axes, temp: Option<f64>) -> Axes {
         let key = match temp {
             Some(t) if t.is_finite() => t.to_bits(),
             _ => u64::MAX,
@@ -542,16 +548,16 @@ impl Calibrator {
     /// The offset and the gain applied to the last sample calibrated
     /// ([`Self::apply`]).
     #[inline]
-    pub fn applied(&self) -> (V3, V3) {
+    pub fn applied(&self) -> (Axes, Axes) {
         (self.cache.1, self.cache.3)
     }
 
     /// Add one sample (time s, raw output m/s^2, temperature degC). When it
     /// closes a window, says what the window was.
     #[inline]
-    pub fn observe(&mut self, t: f64, y: V3, temp: Option<f64>) -> Option<WindowOutcome> {
+    pub fn observe(&mut self, t: f64, y: Axes, temp: Option<f64>) -> Option<WindowOutcome> {
         // NaN and infinities fail the plausibility bound too.
-        if !(t.is_finite() && crate::math::is_plausible3(y)) {
+        if !(t.is_finite() && crate::math::is_plausible3(&V3::from(y))) {
             self.st.win.broken = true;
             return None;
         }
@@ -611,7 +617,7 @@ impl Calibrator {
         let health = mean_ok && sd.iter().all(|s| *s < self.m.health_sd_g * g0);
         if health {
             self.st.health_windows += 1;
-            let before = ((crate::math::norm(mean) - g0).abs() / g0 * 1000.0).min(1e6);
+            let before = ((V3::from(mean).norm() - g0).abs() / g0 * 1000.0).min(1e6);
             self.st.health_before_sum_mg += before;
             self.keep(mean, temp);
         }
@@ -633,7 +639,7 @@ impl Calibrator {
         WindowOutcome { used, health }
     }
 
-    fn keep(&mut self, mean: V3, temp: Option<f64>) {
+    fn keep(&mut self, mean: Axes, temp: Option<f64>) {
         let v = [
             mean[0] as f32,
             mean[1] as f32,
@@ -656,7 +662,7 @@ impl Calibrator {
         }
     }
 
-    fn add_point(&mut self, mean: V3, temp: Option<f64>) -> bool {
+    fn add_point(&mut self, mean: Axes, temp: Option<f64>) -> bool {
         let g0 = self.g0;
         let st = &mut self.st;
         st.still_windows += 1;
@@ -676,7 +682,7 @@ impl Calibrator {
                 None => [t, t],
             });
         }
-        let nm = crate::math::norm(mean).max(1e-9);
+        let nm = V3::from(mean).norm().max(1e-9);
         let c = self.m.cells_per_unit;
         let key = [
             (mean[0] / nm * c).round() as i32,
@@ -691,7 +697,7 @@ impl Calibrator {
         match st.bins.iter_mut().find(|b| b.key == key) {
             Some(b) => {
                 b.n += 1.0;
-                let d = crate::math::sub(mean, b.first);
+                let d: Axes = (V3::from(mean) - V3::from(b.first)).into();
                 for k in 0..3 {
                     b.sum_m[k] += d[k];
                 }
@@ -717,7 +723,7 @@ impl Calibrator {
     }
 
     /// Residual `|a(m)| - g0` and its gradient over the 12 parameters.
-    fn residual(&self, th: &[f64; NP], m: V3, dt: f64) -> (f64, [f64; NP]) {
+    fn residual(&self, th: &[f64; NP], m: Axes, dt: f64) -> (f64, [f64; NP]) {
         self.residual_spread(th, m, dt, None)
     }
 
@@ -728,7 +734,7 @@ impl Calibrator {
     fn residual_spread(
         &self,
         th: &[f64; NP],
-        m: V3,
+        m: Axes,
         dt: f64,
         cov: Option<&[f64; 6]>,
     ) -> (f64, [f64; NP]) {
@@ -739,7 +745,7 @@ impl Calibrator {
             inv[k] = 1.0 / g;
             a[k] = (m[k] - th[k] - th[6 + k] * dt) * inv[k];
         }
-        let na = crate::math::norm(a).max(1e-9);
+        let na = V3::from(a).norm().max(1e-9);
         let mut j = [0.0; NP];
         for k in 0..3 {
             let u = a[k] / na;
@@ -782,7 +788,7 @@ impl Calibrator {
             .iter()
             .map(|b| {
                 let d = [b.sum_m[0] / b.n, b.sum_m[1] / b.n, b.sum_m[2] / b.n];
-                let m = crate::math::add(b.first, d);
+                let m = (V3::from(b.first) + V3::from(d)).into();
                 let o = outer6(d);
                 let mut cov = [0.0; 6];
                 for k in 0..6 {
@@ -1028,7 +1034,7 @@ pub struct CalibratedKalman {
     refits: u64,
     /// The filter's residual sd, the whole sd from it, at this refit count
     /// and gain.
-    sd_cache: (V3, V3, u64, V3),
+    sd_cache: (Axes, Axes, u64, Axes),
 }
 
 impl CalibratedKalman {
@@ -1073,12 +1079,12 @@ impl CalibratedKalman {
                 nb[k] = (g0[k] * b[k] - (o1[k] - o0[k])) / g1[k];
             }
             if nb.iter().all(|v| v.is_finite()) {
-                self.kalman.set_offset(nb);
+                self.kalman.set_offset(V3::from(nb));
             }
         }
         let y = s.acc;
         // A saturated or broken sample goes in as it came: the filter flags it.
-        let raw = !crate::math::is_finite3(y)
+        let raw = !crate::math::is_finite3(&V3::from(y))
             || y[0].abs() >= self.saturation
             || y[1].abs() >= self.saturation
             || y[2].abs() >= self.saturation;
@@ -1184,7 +1190,7 @@ mod tests {
         truth: &[f64; NP],
         postures: usize,
         temp: &dyn Fn(usize) -> Option<f64>,
-        orient: &dyn Fn(&mut Rng) -> V3,
+        orient: &dyn Fn(&mut Rng) -> Axes,
     ) {
         let fs = 50.0;
         let mut t = 0.0;
@@ -1217,9 +1223,9 @@ mod tests {
         25.0
     }
 
-    fn sphere(rng: &mut Rng) -> V3 {
+    fn sphere(rng: &mut Rng) -> Axes {
         let v = [rng.normal(), rng.normal(), rng.normal()];
-        let n = crate::math::norm(v);
+        let n = V3::from(v).norm();
         [v[0] / n, v[1] / n, v[2] / n]
     }
 
@@ -1368,7 +1374,7 @@ mod tests {
         let params = crate::Params::default();
         let model = CalibrationModel::default();
         let mut whole = CalibratedKalman::new(&params, fs, &model).expect("filter");
-        let sample = |&(t, acc, _): &(f64, V3, f64)| crate::Sample { t, acc, gyr: None };
+        let sample = |&(t, acc, _): &(f64, Axes, f64)| crate::Sample { t, acc, gyr: None };
         let all: Vec<crate::Estimate> = samples
             .iter()
             .map(|s| whole.step(&sample(s), Some(s.2)))

@@ -20,7 +20,7 @@
 //! is not observable from the accelerometer: its variance stays at the
 //! prior (plus the random walk), honestly.
 
-use crate::math::{cross, dot, norm, scale, sub, V3};
+use crate::math::{m3_rows, M3, V3};
 use serde::{Deserialize, Serialize};
 
 type M6 = [[f64; 6]; 6];
@@ -60,38 +60,26 @@ pub struct GyroState {
 
 /// `exp(-dt [w×]) x`: x turned by the angle `-|w| dt` about w (Rodrigues).
 #[inline]
-pub(crate) fn rotate(x: V3, w: V3, dt: f64) -> V3 {
-    let th = norm(w) * dt;
+pub(crate) fn rotate(x: &V3, w: &V3, dt: f64) -> V3 {
+    let th = w.norm() * dt;
     if th.is_nan() || th <= 1e-12 {
-        return sub(x, scale(cross(w, x), dt));
+        return x - w.cross(x) * dt;
     }
-    let k = scale(w, 1.0 / norm(w));
+    let k = w * (1.0 / w.norm());
     let (s, c) = (-th).sin_cos();
-    let kx = cross(k, x);
-    let kd = dot(k, x);
-    [
-        x[0] * c + kx[0] * s + k[0] * kd * (1.0 - c),
-        x[1] * c + kx[1] * s + k[1] * kd * (1.0 - c),
-        x[2] * c + kx[2] * s + k[2] * kd * (1.0 - c),
-    ]
+    let kx = k.cross(x);
+    let kd = k.dot(x);
+    // Per component in this order (Rodrigues), as the estimates were made.
+    V3::from_fn(|i, _| x[i] * c + kx[i] * s + k[i] * kd * (1.0 - c))
 }
 
-/// The rotation matrix of [`rotate`].
-fn rotation_matrix(w: V3, dt: f64) -> [[f64; 3]; 3] {
-    let mut r = [[0.0; 3]; 3];
-    for j in 0..3 {
-        let mut e = [0.0; 3];
-        e[j] = 1.0;
-        let c = rotate(e, w, dt);
-        for i in 0..3 {
-            r[i][j] = c[i];
-        }
-    }
-    r
-}
-
-fn skew(h: V3) -> [[f64; 3]; 3] {
-    [[0.0, -h[2], h[1]], [h[2], 0.0, -h[0]], [-h[1], h[0], 0.0]]
+/// The rotation matrix of [`rotate`]: the axes turned, as columns.
+fn rotation_matrix(w: &V3, dt: f64) -> M3 {
+    M3::from_columns(&[
+        rotate(&V3::x(), w, dt),
+        rotate(&V3::y(), w, dt),
+        rotate(&V3::z(), w, dt),
+    ])
 }
 
 impl GyroState {
@@ -104,7 +92,7 @@ impl GyroState {
         g0: f64,
     ) -> Self {
         let mut p = [[0.0; 6]; 6];
-        let u = scale(h, 1.0 / g0);
+        let u = h * (1.0 / g0);
         let v0 = (0.3 * g0).powi(2);
         for i in 0..3 {
             for j in 0..3 {
@@ -112,7 +100,7 @@ impl GyroState {
                 p[i][j] = v0 * (d - u[i] * u[j]);
             }
         }
-        let (b, vb) = bias.unwrap_or(([0.0; 3], [c.p_bias; 3]));
+        let (b, vb) = bias.unwrap_or((V3::zeros(), [c.p_bias; 3]));
         for k in 0..3 {
             p[3 + k][3 + k] = vb[k].max(1e-12);
             p[k][k] = p[k][k].max(1e-9);
@@ -134,7 +122,7 @@ impl GyroState {
     /// rotation and a rate variance.
     pub(crate) fn predict(&mut self, w: Option<V3>, dt: f64, c: &GyroCoefficients) {
         let h0 = self.h;
-        let sk = skew(h0);
+        let sk = h0.cross_matrix();
         // Noise of the rotation: gyro noise (or the unknown rate) across h.
         let var = match w {
             Some(_) => c.var_w,
@@ -142,18 +130,18 @@ impl GyroState {
         };
         let (r, b_gain) = match w {
             Some(w) => {
-                let wc = sub(w, self.bias);
-                self.h = rotate(h0, wc, dt);
-                (rotation_matrix(wc, dt), dt)
+                let wc = w - self.bias;
+                self.h = rotate(&h0, &wc, dt);
+                (rotation_matrix(&wc, dt), dt)
             }
-            None => ([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]], 0.0),
+            None => (M3::identity(), 0.0),
         };
         // F = [[R, -b_gain [h×]], [0, I]].
         let mut f = [[0.0; 6]; 6];
         for i in 0..3 {
             for j in 0..3 {
-                f[i][j] = r[i][j];
-                f[i][3 + j] = -b_gain * sk[i][j];
+                f[i][j] = r[(i, j)];
+                f[i][3 + j] = -b_gain * sk[(i, j)];
             }
             f[3 + i][3 + i] = 1.0;
         }
@@ -180,7 +168,7 @@ impl GyroState {
             }
         }
         // Q: dt^2 var [h×][h×]^T = dt^2 var (g0^2 I - h h^T); bias walk.
-        let g2 = dot(h0, h0);
+        let g2 = h0.dot(&h0);
         for i in 0..3 {
             for j in 0..3 {
                 let d = if i == j { g2 } else { 0.0 };
@@ -195,15 +183,15 @@ impl GyroState {
     /// `b`; returns false when the state broke (re-initialise).
     pub(crate) fn update(
         &mut self,
-        y: V3,
+        y: &V3,
         b: V3,
         g0: f64,
         r_v: f64,
         act_alpha: f64,
         c: &GyroCoefficients,
     ) -> bool {
-        let z = sub(sub(y, b), self.h);
-        let dn = norm(sub(y, b)) - g0;
+        let z = y - b - self.h;
+        let dn = (y - b).norm() - g0;
         let var_a = (c.gain * self.activity).clamp(c.var_min, c.var_max);
         let r = r_v + var_a + c.norm_gain * dn * dn;
         // S = P_hh + r I.
@@ -214,14 +202,14 @@ impl GyroState {
             }
             s[i][i] += r;
         }
-        let Some(si) = crate::math::inv3(&s) else {
+        let Some(si) = crate::math::inv3(&m3_rows(&s)) else {
             return false;
         };
         // K = P[:, 0..3] S^-1 (6x3).
         let mut k = [[0.0; 3]; 6];
         for i in 0..6 {
             for j in 0..3 {
-                k[i][j] = (0..3).map(|m| self.p[i][m] * si[m][j]).sum();
+                k[i][j] = (0..3).map(|m| self.p[i][m] * si[(m, j)]).sum();
             }
         }
         let mut dx = [0.0; 6];
@@ -240,15 +228,15 @@ impl GyroState {
         for i in 0..3 {
             expl += self.p[i][i];
         }
-        let z2 = dot(z, z);
+        let z2 = z.dot(&z);
         self.activity += act_alpha * (((z2 - expl) / 3.0 - r_v).max(0.0) - self.activity);
-        let h = [self.h[0] + dx[0], self.h[1] + dx[1], self.h[2] + dx[2]];
-        let n = norm(h);
+        let h = self.h + V3::new(dx[0], dx[1], dx[2]);
+        let n = h.norm();
         if !(n > 1e-6 && n.is_finite()) {
             return false;
         }
-        let u = scale(h, 1.0 / n);
-        self.h = scale(u, g0);
+        let u = h * (1.0 / n);
+        self.h = u * g0;
         for k in 0..3 {
             self.bias[k] += dx[3 + k];
         }

@@ -26,6 +26,11 @@
 //! [`Identified::apply`] writes the refinement into a [`Params`].
 
 use crate::math::{is_finite3, V3};
+
+/// One value per axis (x, y, z): the reference tracks come as arrays (the
+/// estimates' and the truth files' form), and the identification works per
+/// axis.
+type Axes = [f64; 3];
 use crate::params::Params;
 use crate::Sample;
 use serde::{Deserialize, Serialize};
@@ -58,12 +63,12 @@ pub struct Identified {
     /// Samples used.
     pub samples_used: usize,
     /// Offset used (the mean of the given one, or the least-squares one), m/s^2.
-    pub offset_mps2: V3,
+    pub offset_mps2: Axes,
     /// Whether the offset was estimated (no reference offset given).
     pub offset_estimated: bool,
     /// Mean free acceleration per axis after removing the offset (zero when
     /// the offset was estimated), m/s^2.
-    pub acc_mean_mps2: V3,
+    pub acc_mean_mps2: Axes,
     /// Standard deviation of the free acceleration, pooled per axis, m/s^2.
     pub acc_sd_mps2: f64,
     /// Accelerometer white-noise sd, m/s^2 per axis.
@@ -182,8 +187,8 @@ pub fn ar2_to_freq_damping(c: [f64; 2], dt: f64) -> (f64, f64) {
 /// Uses the default [`Params`] (gravity, zeros at DC); see [`identify_with`].
 pub fn identify(
     samples: &[Sample],
-    up: &[V3],
-    offset: Option<&[V3]>,
+    up: &[Axes],
+    offset: Option<&[Axes]>,
     fs: f64,
 ) -> Result<Identified, IdentifyError> {
     identify_with(samples, up, offset, fs, &Params::default())
@@ -192,8 +197,8 @@ pub fn identify(
 /// [`identify`] with the gravity and model form taken from `params`.
 pub fn identify_with(
     samples: &[Sample],
-    up: &[V3],
-    offset: Option<&[V3]>,
+    up: &[Axes],
+    offset: Option<&[Axes]>,
     fs: f64,
     params: &Params,
 ) -> Result<Identified, IdentifyError> {
@@ -218,9 +223,9 @@ pub fn identify_with(
     let dt = 1.0 / fs;
     // Usable samples, split into runs at unusable ones and at time gaps.
     let ok = |i: usize| {
-        is_finite3(samples[i].acc)
-            && is_finite3(up[i])
-            && offset.is_none_or(|b| is_finite3(b[i]))
+        is_finite3(&V3::from(samples[i].acc))
+            && is_finite3(&V3::from(up[i]))
+            && offset.is_none_or(|b| is_finite3(&V3::from(b[i])))
             && samples[i].t.is_finite()
     };
     let mut runs: Vec<Vec<usize>> = Vec::new();
@@ -249,7 +254,7 @@ pub fn identify_with(
         return Err(IdentifyError::TooFewSamples(used));
     }
     // y - g0 up.
-    let rest = |i: usize| -> V3 {
+    let rest = |i: usize| -> Axes {
         let y = samples[i].acc;
         let u = up[i];
         [y[0] - g0 * u[0], y[1] - g0 * u[1], y[2] - g0 * u[2]]
@@ -266,7 +271,7 @@ pub fn identify_with(
         }
     }
     let offset_estimated = offset.is_none();
-    let b_of = |i: usize| -> V3 {
+    let b_of = |i: usize| -> Axes {
         match offset {
             Some(b) => b[i],
             None => mean_rest,

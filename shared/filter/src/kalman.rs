@@ -36,7 +36,7 @@
 //! directions gravity visits (§8.2-8.5).
 
 use crate::gyro::{GyroCoefficients, GyroState};
-use crate::math::{cross, dot, incl_deg, is_plausible3, norm, scale, sub, V3};
+use crate::math::{incl_deg, is_plausible3, V3};
 use crate::offset::OffsetState;
 use crate::params::{AccelerationModel, GyroMethod, Params, ParamsError};
 use crate::strapdown::{StrapdownCoefficients, StrapdownState};
@@ -342,13 +342,13 @@ impl Kalman {
             params: params.clone(),
             c,
             st,
-            prior: ([0.0; 3], f64::INFINITY),
+            prior: (V3::zeros(), f64::INFINITY),
             schedule: None,
             joint_prior: None,
             record_priors: false,
             seed_bias: None,
             offset_sd: None,
-            offset_sd_memo: ([u64::MAX; 3], [0.0; 3]),
+            offset_sd_memo: ([u64::MAX; 3], V3::zeros()),
         })
     }
 
@@ -435,15 +435,11 @@ impl Kalman {
     }
 
     #[inline(never)]
-    fn init_gravity(&mut self, y: V3) {
+    fn init_gravity(&mut self, y: &V3) {
         let c = &self.c;
-        let v = sub(y, self.st.offset.b);
-        let n = norm(v);
-        let up = if n > 1e-6 {
-            scale(v, 1.0 / n)
-        } else {
-            [1.0, 0.0, 0.0]
-        };
+        let v = y - self.st.offset.b;
+        let n = v.norm();
+        let up = if n > 1e-6 { v * (1.0 / n) } else { V3::x() };
         let var_a = c.var_min.max(self.st.activity.min(c.var_max));
         for k in 0..3 {
             self.st.x[k] = [c.g0 * up[k], 0.0, 0.0, 0.0, 0.0];
@@ -477,10 +473,10 @@ impl Kalman {
     #[inline(always)]
     fn step_with<const INCL: bool>(&mut self, s: &Sample) -> Estimate {
         let mut fl = 0u32;
-        let y = s.acc;
+        let y = V3::from(s.acc);
         // Non-finite, or finite but no device's reading (as good as
         // non-finite): `is_plausible3` is false for both.
-        let usable = if !is_plausible3(y) {
+        let usable = if !is_plausible3(&y) {
             fl |= flags::NONFINITE;
             false
         } else if y[0].abs() >= self.c.saturation
@@ -525,9 +521,9 @@ impl Kalman {
         self.prior.1 = f64::INFINITY;
         self.joint_prior = None;
         // The rate of turn, when the device has one and it is to be used.
-        let w = match s.gyr {
+        let w = match s.gyr.map(V3::from) {
             Some(w) if self.c.gyro_enabled => {
-                if is_plausible3(w) {
+                if is_plausible3(&w) {
                     Some(w)
                 } else {
                     fl |= flags::GYRO_UNUSED;
@@ -538,13 +534,13 @@ impl Kalman {
         };
         if !self.st.initialised {
             if usable {
-                self.init_gravity(y);
+                self.init_gravity(&y);
                 if w.is_some() || self.st.gyro.is_some() || self.st.strapdown.is_some() {
                     self.start_gyro();
                 }
             } else {
                 // Nothing to go on yet: report the configured start.
-                return self.output::<INCL>(s, y, fl | flags::SETTLING, false);
+                return self.output::<INCL>(s, &y, fl | flags::SETTLING, false);
             }
         } else {
             if w.is_some() && self.st.gyro.is_none() && self.st.strapdown.is_none() {
@@ -562,16 +558,16 @@ impl Kalman {
                 }
                 if self.record_priors {
                     self.prior = (
-                        [self.st.x[0][0], self.st.x[1][0], self.st.x[2][0]],
+                        V3::new(self.st.x[0][0], self.st.x[1][0], self.st.x[2][0]),
                         self.st.p[0][0],
                     );
                     self.joint_prior = self.joint();
                 }
                 if usable {
                     if self.c.m[2] == 0.0 {
-                        self.update::<4>(y);
+                        self.update::<4>(&y);
                     } else {
-                        self.update::<NS>(y);
+                        self.update::<NS>(&y);
                     }
                 }
             }
@@ -580,14 +576,14 @@ impl Kalman {
         if self.st.since_init_s < self.c.settle_s {
             fl |= flags::SETTLING;
         }
-        self.output::<INCL>(s, y, fl, usable)
+        self.output::<INCL>(s, &y, fl, usable)
     }
 
     /// Start (or restart after a gap) the gyro path at the current gravity,
     /// keeping a bias estimate it already had.
     #[inline(never)]
     fn start_gyro(&mut self) {
-        let h = [self.st.x[0][0], self.st.x[1][0], self.st.x[2][0]];
+        let h = V3::new(self.st.x[0][0], self.st.x[1][0], self.st.x[2][0]);
         if let Some(sc) = &self.c.strapdown {
             let keep = self
                 .st
@@ -646,8 +642,8 @@ impl Kalman {
         // `g.rate_sensor(w)`, with the gravity just turned into the sensor
         // frame (the same rotation of the same values).
         let rate = match w {
-            Some(w) => cross(h, sub(w, g.bias)),
-            None => [0.0; 3],
+            Some(w) => h.cross(&(w - g.bias)),
+            None => V3::zeros(),
         };
         for k in 0..3 {
             self.st.x[k][0] = h[k];
@@ -669,12 +665,12 @@ impl Kalman {
         self.joint_prior = None;
         let mut ok = true;
         if usable {
-            ok = g.update(y, self.st.offset.b, c.g0, c.r_v, c.act_alpha, &c.gyro);
+            ok = g.update(&y, self.st.offset.b, c.g0, c.r_v, c.act_alpha, &c.gyro);
         }
         let h = g.h;
         let rate = match w {
-            Some(w) => cross(h, sub(w, g.bias)),
-            None => [0.0; 3],
+            Some(w) => h.cross(&(w - g.bias)),
+            None => V3::zeros(),
         };
         for k in 0..3 {
             self.st.x[k][0] = h[k];
@@ -734,7 +730,7 @@ impl Kalman {
     }
 
     #[inline(always)]
-    fn update<const N: usize>(&mut self, y: V3) {
+    fn update<const N: usize>(&mut self, y: &V3) {
         let c = &self.c;
         let [m0, m1, m2] = c.m;
         let p = &self.st.p;
@@ -750,7 +746,7 @@ impl Kalman {
         let b = self.st.offset.b;
         let mut s = ph[0] + m0 * ph[2] + m1 * ph[3] + m2 * ph[4] + c.r_v;
         if c.norm_gain > 0.0 {
-            let dn = norm(sub(y, b)) - c.g0;
+            let dn = (y - b).norm() - c.g0;
             s += c.norm_gain * dn * dn;
         }
         let inv_s = 1.0 / s;
@@ -767,12 +763,12 @@ impl Kalman {
             }
         }
         // Back on the sphere |h| = g0, rate tangent to it (eq. 4).
-        let h = [self.st.x[0][0], self.st.x[1][0], self.st.x[2][0]];
-        let n = norm(h);
+        let h = V3::new(self.st.x[0][0], self.st.x[1][0], self.st.x[2][0]);
+        let n = h.norm();
         if n > 1e-6 && n.is_finite() {
-            let u = scale(h, 1.0 / n);
-            let hd = [self.st.x[0][1], self.st.x[1][1], self.st.x[2][1]];
-            let radial = dot(hd, u);
+            let u = h * (1.0 / n);
+            let hd = V3::new(self.st.x[0][1], self.st.x[1][1], self.st.x[2][1]);
+            let radial = hd.dot(&u);
             let mut r2 = 0.0;
             for k in 0..3 {
                 self.st.x[k][0] = c.g0 * u[k];
@@ -820,22 +816,22 @@ impl Kalman {
     fn output<const INCL: bool>(
         &mut self,
         s: &Sample,
-        y: V3,
+        y: &V3,
         mut fl: u32,
         usable: bool,
     ) -> Estimate {
         let c = &self.c;
-        let h = [self.st.x[0][0], self.st.x[1][0], self.st.x[2][0]];
-        let n = norm(h);
+        let h = V3::new(self.st.x[0][0], self.st.x[1][0], self.st.x[2][0]);
+        let n = h.norm();
         let up = if n > 1e-6 && n.is_finite() {
-            scale(h, 1.0 / n)
+            h * (1.0 / n)
         } else {
-            let mut u = [0.0; 3];
+            let mut u = V3::zeros();
             u[c.axis] = 1.0;
             u
         };
         if usable && self.st.initialised {
-            self.st.offset.add(y, up);
+            self.st.offset.add(y, &up);
             if self.st.offset.window_len() >= c.window_n {
                 fl |= flags::OFFSET_UPDATED;
                 let nv = c.r_v;
@@ -854,9 +850,9 @@ impl Kalman {
         // may just have updated both).
         let b = self.st.offset.b;
         let free_acc = if usable {
-            sub(sub(y, scale(up, c.g0)), b)
+            y - up * c.g0 - b
         } else {
-            [0.0; 3]
+            V3::zeros()
         };
         Estimate {
             t: if s.t.is_finite() {
@@ -864,11 +860,15 @@ impl Kalman {
             } else {
                 self.st.t_last.unwrap_or(0.0)
             },
-            incl_deg: if INCL { incl_deg(up, c.axis) } else { f64::NAN },
-            up,
-            offset: b,
-            offset_sd: self.offset_sd_now(),
-            free_acc,
+            incl_deg: if INCL {
+                incl_deg(&up, c.axis)
+            } else {
+                f64::NAN
+            },
+            up: up.into(),
+            offset: b.into(),
+            offset_sd: self.offset_sd_now().into(),
+            free_acc: free_acc.into(),
             flags: fl,
         }
     }
@@ -887,8 +887,8 @@ impl Kalman {
         let x = &self.st.x;
         let p = &self.st.p;
         self.st.initialised.then_some(Joint {
-            h: [x[0][0], x[1][0], x[2][0]],
-            hd: [x[0][1], x[1][1], x[2][1]],
+            h: V3::new(x[0][0], x[1][0], x[2][0]),
+            hd: V3::new(x[0][1], x[1][1], x[2][1]),
             p: [p[0][0], p[0][1], p[1][1]],
         })
     }
@@ -920,7 +920,10 @@ impl Kalman {
         } else {
             f64::INFINITY
         };
-        ([self.st.x[0][0], self.st.x[1][0], self.st.x[2][0]], v)
+        (
+            V3::new(self.st.x[0][0], self.st.x[1][0], self.st.x[2][0]),
+            v,
+        )
     }
 
     /// The gyro bias estimate of the strapdown path, rad/s (`None` before

@@ -5,7 +5,7 @@
 //! standard deviation (what is known about it).
 
 use crate::butter::Butterworth;
-use crate::math::{incl_deg, is_finite3, is_plausible3, norm, scale, sub};
+use crate::math::{incl_deg, is_finite3, is_plausible3, V3};
 use crate::{flags, Estimate, EstimateError, Params, Sample};
 
 /// Low-pass estimates for a whole recording. Non-finite samples are
@@ -29,19 +29,17 @@ pub fn lowpass(
             })
         })?;
     let g0 = params.gravity_mps2;
-    let b = params.offset.initial_mps2;
+    let b = V3::from(params.offset.initial_mps2);
+    let usable = |a: &V3| is_finite3(a) && is_plausible3(a);
     let mut flag = vec![0u32; samples.len()];
-    let mut last = [0.0, 0.0, g0];
-    if let Some(s) = samples
-        .iter()
-        .find(|s| is_finite3(s.acc) && is_plausible3(s.acc))
-    {
-        last = s.acc;
+    let mut last = V3::new(0.0, 0.0, g0);
+    if let Some(s) = samples.iter().find(|s| usable(&V3::from(s.acc))) {
+        last = V3::from(s.acc);
     }
     let mut ch: [Vec<f64>; 3] = Default::default();
     for (i, s) in samples.iter().enumerate() {
-        let mut a = s.acc;
-        if !is_finite3(a) || !is_plausible3(a) {
+        let mut a = V3::from(s.acc);
+        if !usable(&a) {
             flag[i] |= flags::NONFINITE;
             a = last;
         } else if let Some(sat) = params.saturation_mps2 {
@@ -50,7 +48,7 @@ pub fn lowpass(
             }
         }
         last = a;
-        let a = sub(a, b);
+        let a = a - b;
         for k in 0..3 {
             ch[k].push(a[k]);
         }
@@ -68,7 +66,7 @@ pub fn lowpass(
         .collect();
     let axis = params.reference_axis.index();
     let sd = params.offset.prior_sd_mps2;
-    let mut prev_up = [1.0, 0.0, 0.0];
+    let mut prev_up = V3::x();
     let mut last_t = samples
         .iter()
         .map(|s| s.t)
@@ -78,31 +76,32 @@ pub fn lowpass(
         .iter()
         .enumerate()
         .map(|(i, s)| {
-            let v = [f[0][i], f[1][i], f[2][i]];
-            let n = norm(v);
+            let v = V3::new(f[0][i], f[1][i], f[2][i]);
+            let n = v.norm();
             let up = if n > 1e-9 && n.is_finite() {
-                scale(v, 1.0 / n)
+                v * (1.0 / n)
             } else {
                 prev_up
             };
             prev_up = up;
             // An unusable sample has no free acceleration to report (as in
             // the Kalman filter's output).
-            let free_acc = if is_finite3(s.acc) && is_plausible3(s.acc) {
-                sub(sub(s.acc, scale(up, g0)), b)
+            let acc = V3::from(s.acc);
+            let free_acc = if usable(&acc) {
+                acc - up * g0 - b
             } else {
-                [0.0; 3]
+                V3::zeros()
             };
             if s.t.is_finite() {
                 last_t = s.t;
             }
             Estimate {
                 t: last_t,
-                incl_deg: incl_deg(up, axis),
-                up,
-                offset: b,
+                incl_deg: incl_deg(&up, axis),
+                up: up.into(),
+                offset: b.into(),
                 offset_sd: [sd; 3],
-                free_acc,
+                free_acc: free_acc.into(),
                 flags: flag[i],
             }
         })

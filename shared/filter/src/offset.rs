@@ -18,7 +18,7 @@
 //! window also yields the offset-health figure: `| |mean(y) - b| - g0 |`
 //! (GGIR's calibration error), in mg.
 
-use crate::math::{dot, norm, sub, V3};
+use crate::math::V3;
 use crate::params::OffsetModel;
 use serde::{Deserialize, Serialize};
 
@@ -65,7 +65,7 @@ impl OffsetState {
     pub fn new(m: &OffsetModel) -> Self {
         let v = m.prior_sd_mps2 * m.prior_sd_mps2;
         Self {
-            b: m.initial_mps2,
+            b: V3::from(m.initial_mps2),
             p: [[v, 0.0, 0.0], [0.0, v, 0.0], [0.0, 0.0, v]],
             windows: 0,
             quasi_static_windows: 0,
@@ -77,24 +77,22 @@ impl OffsetState {
 
     /// Standard deviation per axis, m/s^2.
     pub fn sd(&self) -> V3 {
-        [
+        V3::new(
             self.p[0][0].max(0.0).sqrt(),
             self.p[1][1].max(0.0).sqrt(),
             self.p[2][2].max(0.0).sqrt(),
-        ]
+        )
     }
 
     /// Add one used sample: accelerometer output `y` and the estimated up `u`.
     #[inline]
-    pub fn add(&mut self, y: V3, u: V3) {
+    pub fn add(&mut self, y: &V3, u: &V3) {
         let a = &mut self.acc;
         a.n += 1;
-        a.uy += dot(u, y);
-        for k in 0..3 {
-            a.u[k] += u[k];
-            a.y[k] += y[k];
-        }
-        a.yy += dot(y, y);
+        a.uy += u.dot(y);
+        a.u += u;
+        a.y += y;
+        a.yy += y.dot(y);
     }
 
     /// Samples in the current window.
@@ -121,14 +119,14 @@ impl OffsetState {
             return None;
         }
         let n = a.n as f64;
-        let ybar = [a.y[0] / n, a.y[1] / n, a.y[2] / n];
-        let ubar = [a.u[0] / n, a.u[1] / n, a.u[2] / n];
+        let ybar = a.y / n;
+        let ubar = a.u / n;
         // Dynamic part: rms of |y - mean(y)| (per axis), m/s^2.
-        let dyn_var = ((a.yy / n) - dot(ybar, ybar)).max(0.0) / 3.0;
+        let dyn_var = ((a.yy / n) - ybar.dot(&ybar)).max(0.0) / 3.0;
         let dyn_rms = dyn_var.sqrt();
         let quasi_static = dyn_rms < m.quasi_static_sd_mps2;
         let health_mg =
-            quasi_static.then(|| ((norm(sub(ybar, self.b)) - g0).abs() / g0 * 1000.0).min(1e6));
+            quasi_static.then(|| (((ybar - self.b).norm() - g0).abs() / g0 * 1000.0).min(1e6));
         if quasi_static {
             self.quasi_static_windows += 1;
             self.last_health_mg = health_mg;
@@ -140,16 +138,16 @@ impl OffsetState {
             self.p[k][k] += q;
         }
         if m.estimate {
-            let z = a.uy / n - g0 - dot(ubar, self.b);
+            let z = a.uy / n - g0 - ubar.dot(&self.b);
             let vel = m.velocity_per_acc_s * dyn_rms * std::f64::consts::SQRT_2 / window_s;
             let bias = m.dynamic_sd_per_var * dyn_var;
             let r = m.floor_sd_mps2 * m.floor_sd_mps2 + vel * vel + bias * bias + noise_var / n;
-            let ph = [
-                dot(self.p[0], ubar),
-                dot(self.p[1], ubar),
-                dot(self.p[2], ubar),
-            ];
-            let s = dot(ubar, ph) + r;
+            let ph = V3::new(
+                V3::from(self.p[0]).dot(&ubar),
+                V3::from(self.p[1]).dot(&ubar),
+                V3::from(self.p[2]).dot(&ubar),
+            );
+            let s = ubar.dot(&ph) + r;
             // Innovation gate: a window whose offset measurement is
             // further than `gate_sigma` standard deviations from what the
             // estimate predicts is not gravity plus a small offset (a shaken
@@ -198,9 +196,9 @@ impl OffsetState {
 mod gate_tests {
     use super::*;
 
-    fn window(st: &mut OffsetState, y: V3, u: V3, n: usize) {
+    fn window(st: &mut OffsetState, y: [f64; 3], u: [f64; 3], n: usize) {
         for _ in 0..n {
-            st.add(y, u);
+            st.add(&V3::from(y), &V3::from(u));
         }
     }
 
@@ -216,7 +214,7 @@ mod gate_tests {
         window(&mut st, [g0 + 9.0, 0.0, 0.0], [1.0, 0.0, 0.0], 800);
         st.finish_window(&m, 8.0, 0.0025, g0);
         assert_eq!(st.rejected_windows, 1);
-        assert_eq!(st.b, [0.0; 3]);
+        assert_eq!(st.b, V3::zeros());
         assert!((st.sd()[0] - m.prior_sd_mps2).abs() < 1e-3);
         // A plausible one is used.
         window(&mut st, [g0 + 0.3, 0.0, 0.0], [1.0, 0.0, 0.0], 800);

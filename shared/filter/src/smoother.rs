@@ -63,7 +63,7 @@
 //! offset per window.
 
 use crate::kalman::Joint;
-use crate::math::{dot, inv3, is_finite3, mat_vec, norm, scale, sub, M3, V3};
+use crate::math::{inv3, is_finite3, is_plausible3, m3_rows, mat_vec, M3, V3};
 use crate::{flags, Estimate, EstimateError, Kalman, Params, Sample};
 
 /// Sample `i` seen backwards in time: t -> -t, and the rate of turn of
@@ -96,7 +96,7 @@ fn offset_track(k: &mut Kalman, samples: &[Sample], backward: bool) -> OffsetTra
         };
         let e = k.step_without_incl(&s);
         if e.flags & flags::OFFSET_UPDATED != 0 {
-            track.push((i, k.state().offset.b, k.state().offset.p));
+            track.push((i, k.state().offset.b, m3_rows(&k.state().offset.p)));
         }
     }
     track
@@ -117,12 +117,8 @@ pub fn smooth(
     let fwd = offset_track(&mut Kalman::new(params, fs)?, samples, false);
     let bwd = offset_track(&mut Kalman::new(params, fs)?, samples, true);
     let prior_var = params.offset.prior_sd_mps2.powi(2);
-    let b0 = params.offset.initial_mps2;
-    let prior_p: M3 = [
-        [prior_var, 0.0, 0.0],
-        [0.0, prior_var, 0.0],
-        [0.0, 0.0, prior_var],
-    ];
+    let b0 = V3::from(params.offset.initial_mps2);
+    let prior_p = M3::from_diagonal_element(prior_var);
     // Fused offset per sample: forward = last window ending at or before i;
     // backward = last (in reversed time) window ending at or after i.
     let mut fused: Vec<(V3, V3)> = Vec::with_capacity(n);
@@ -159,7 +155,7 @@ pub fn smooth(
             if changed {
                 cache = Some(fuse(&cur_f, &cur_b, b0, prior_var));
             }
-            fused.push(cache.unwrap_or((b0, [prior_var.sqrt(); 3])));
+            fused.push(cache.unwrap_or((b0, V3::repeat(prior_var.sqrt()))));
         }
         let _ = &mut bi;
     }
@@ -225,12 +221,12 @@ pub fn smooth(
             let usable = fl[i] & flags::NOT_USED == 0;
             Estimate {
                 t: fl_t[i],
-                incl_deg: crate::math::incl_deg(u, axis),
-                up: u,
-                offset: b,
-                offset_sd: sd,
+                incl_deg: crate::math::incl_deg(&u, axis),
+                up: u.into(),
+                offset: b.into(),
+                offset_sd: sd.into(),
                 free_acc: if usable {
-                    sub(sub(s.acc, scale(u, g0)), b)
+                    (V3::from(s.acc) - u * g0 - b).into()
                 } else {
                     [0.0; 3]
                 },
@@ -238,6 +234,12 @@ pub fn smooth(
             }
         })
         .collect())
+}
+
+/// A sample whose acceleration the filter uses (finite and plausible).
+fn usable(s: &Sample) -> bool {
+    let a = V3::from(s.acc);
+    is_finite3(&a) && is_plausible3(&a)
 }
 
 /// Zero-phase first-order low-pass in place: forward then backward, each
@@ -267,13 +269,13 @@ fn first_order_up(samples: &[Sample], fused: &[(V3, V3)], fc: f64, fs: f64) -> V
     let mut last = samples
         .iter()
         .zip(fused)
-        .find(|(s, _)| is_finite3(s.acc) && crate::math::is_plausible3(s.acc))
-        .map(|(s, f)| sub(s.acc, f.0))
-        .unwrap_or([1.0, 0.0, 0.0]);
+        .find(|(s, _)| usable(s))
+        .map(|(s, f)| V3::from(s.acc) - f.0)
+        .unwrap_or(V3::x());
     for (i, s) in samples.iter().enumerate() {
-        if is_finite3(s.acc) && crate::math::is_plausible3(s.acc) {
-            let a = sub(s.acc, fused[i].0);
-            if is_finite3(a) {
+        if usable(s) {
+            let a = V3::from(s.acc) - fused[i].0;
+            if is_finite3(&a) {
                 last = a;
             }
         }
@@ -284,7 +286,9 @@ fn first_order_up(samples: &[Sample], fused: &[(V3, V3)], fc: f64, fs: f64) -> V
     for c in ch.iter_mut() {
         forward_backward_first_order(c, fc, fs);
     }
-    (0..n).map(|i| [ch[0][i], ch[1][i], ch[2][i]]).collect()
+    (0..n)
+        .map(|i| V3::new(ch[0][i], ch[1][i], ch[2][i]))
+        .collect()
 }
 
 /// Spread of the inclination (sd of the 1 Hz first-order zero-phase
@@ -295,8 +299,8 @@ fn spread_t(pilot: &[V3], p: &Params) -> Option<f64> {
     let axis = p.reference_axis.index();
     let incl: Vec<f64> = pilot
         .iter()
-        .filter(|u| is_finite3(**u) && norm(**u) > 1e-6)
-        .map(|u| crate::math::incl_deg(scale(*u, 1.0 / norm(*u)), axis))
+        .filter(|u| is_finite3(u) && u.norm() > 1e-6)
+        .map(|u| crate::math::incl_deg(&(u * (1.0 / u.norm())), axis))
         .collect();
     if incl.len() < 2 {
         return None;
@@ -368,27 +372,27 @@ fn vertical_stage(samples: &[Sample], p: &Params, fs: f64, fused: &[(V3, V3)]) -
     if w <= 0.0 {
         return samples.to_vec();
     }
-    let ok = |s: &Sample| is_finite3(s.acc) && crate::math::is_plausible3(s.acc);
+    let ok = usable;
     // Offset-corrected specific force, held at the last good sample.
     let mut last = samples
         .iter()
         .zip(fused)
         .find(|(s, _)| ok(s))
-        .map(|(s, f)| sub(s.acc, f.0))
-        .unwrap_or([g0, 0.0, 0.0]);
+        .map(|(s, f)| V3::from(s.acc) - f.0)
+        .unwrap_or(V3::new(g0, 0.0, 0.0));
     let mut ch: [Vec<f64>; 3] = [vec![0.0; n], vec![0.0; n], vec![0.0; n]];
     let mut av = vec![0.0; n];
     for (i, s) in samples.iter().enumerate() {
         if ok(s) {
-            let a = sub(s.acc, fused[i].0);
-            if is_finite3(a) {
+            let a = V3::from(s.acc) - fused[i].0;
+            if is_finite3(&a) {
                 last = a;
             }
         }
         for k in 0..3 {
             ch[k][i] = last[k];
         }
-        av[i] = norm(last) - g0;
+        av[i] = last.norm() - g0;
     }
     // a_v at the baseline's bandwidth (the noise above it is no movement).
     forward_backward_first_order(&mut av, 4.0, fs);
@@ -406,7 +410,7 @@ fn vertical_stage(samples: &[Sample], p: &Params, fs: f64, fused: &[(V3, V3)]) -
     if !(det > 1e-12 * zz * ww && det.is_finite()) {
         return samples.to_vec();
     }
-    let mut kappa = [0.0; 3];
+    let mut kappa = V3::zeros();
     for k in 0..3 {
         let y = &mut ch[k];
         band_pass(y, lo, hi, fs);
@@ -414,7 +418,7 @@ fn vertical_stage(samples: &[Sample], p: &Params, fs: f64, fused: &[(V3, V3)]) -
         let wy: f64 = wb.iter().zip(y.iter()).map(|(a, b)| a * b).sum();
         kappa[k] = w * (zz * wy - zw * zy) / det;
     }
-    if !is_finite3(kappa) {
+    if !is_finite3(&kappa) {
         return samples.to_vec();
     }
     samples
@@ -422,16 +426,16 @@ fn vertical_stage(samples: &[Sample], p: &Params, fs: f64, fused: &[(V3, V3)]) -
         .enumerate()
         .map(|(i, s)| {
             let u = pilot[i];
-            let nu = norm(u);
+            let nu = u.norm();
             if !(ok(s) && nu > 1e-6 && nu.is_finite()) {
                 return *s;
             }
-            let u = scale(u, 1.0 / nu);
-            let c = scale(kappa, av[i]);
-            let c = sub(c, scale(u, dot(c, u)));
-            let acc = sub(s.acc, c);
+            let u = u * (1.0 / nu);
+            let c = kappa * av[i];
+            let c = c - u * c.dot(&u);
+            let acc = V3::from(s.acc) - c;
             Sample {
-                acc: if is_finite3(acc) { acc } else { s.acc },
+                acc: if is_finite3(&acc) { acc.into() } else { s.acc },
                 ..*s
             }
         })
@@ -454,8 +458,8 @@ fn lever_stage(samples: &[Sample], p: &Params, fs: f64, fused: &[(V3, V3)], up: 
     let pilot = first_order_up(samples, fused, 1.0, fs);
     let incl: Vec<f64> = pilot
         .iter()
-        .filter(|u| is_finite3(**u) && norm(**u) > 1e-6)
-        .map(|u| crate::math::incl_deg(scale(*u, 1.0 / norm(*u)), axis))
+        .filter(|u| is_finite3(u) && u.norm() > 1e-6)
+        .map(|u| crate::math::incl_deg(&(u * (1.0 / u.norm())), axis))
         .collect();
     if incl.len() < 2 {
         return;
@@ -470,18 +474,14 @@ fn lever_stage(samples: &[Sample], p: &Params, fs: f64, fused: &[(V3, V3)], up: 
     let w = sm.lever_weight_lo + t * (sm.lever_weight_hi - sm.lever_weight_lo);
     let lp = first_order_up(samples, fused, fc, fs);
     for (u, l) in up.iter_mut().zip(&lp) {
-        let nl = norm(*l);
+        let nl = l.norm();
         if !(nl > 1e-6 && nl.is_finite()) {
             continue;
         }
-        let b = [
-            w * u[0] + (1.0 - w) * l[0] / nl,
-            w * u[1] + (1.0 - w) * l[1] / nl,
-            w * u[2] + (1.0 - w) * l[2] / nl,
-        ];
-        let nb = norm(b);
+        let b = V3::from_fn(|k, _| w * u[k] + (1.0 - w) * l[k] / nl);
+        let nb = b.norm();
         if nb > 1e-6 && nb.is_finite() {
-            *u = scale(b, 1.0 / nb);
+            *u = b * (1.0 / nb);
         }
     }
 }
@@ -503,16 +503,15 @@ fn schedule(
     let mut rate = vec![0.0; n];
     let mut last_a = 0.0;
     for i in 0..n {
-        let y = samples[i].acc;
-        if is_finite3(y) && crate::math::is_plausible3(y) {
-            let a = sub(sub(y, fused[i].0), scale(up[i], g0));
-            last_a = dot(a, a) / 3.0;
+        if usable(&samples[i]) {
+            let a = V3::from(samples[i].acc) - fused[i].0 - up[i] * g0;
+            last_a = a.dot(&a) / 3.0;
         }
         acc[i] = last_a;
         let (lo, hi) = (i.saturating_sub(1), (i + 1).min(n - 1));
-        let d = sub(up[hi], up[lo]);
+        let d = up[hi] - up[lo];
         let span = (hi - lo).max(1) as f64 / fs;
-        rate[i] = g0 * g0 * dot(d, d) / (span * span) / 3.0;
+        rate[i] = g0 * g0 * d.dot(&d) / (span * span) / 3.0;
     }
     let alpha = 1.0 - (-1.0 / (fs * sm.schedule_tau_s)).exp();
     for x in [&mut acc, &mut rate] {
@@ -588,13 +587,13 @@ fn gravity_passes(
     // The backward pass starts with the gyro bias the forward pass ended
     // with (reversed time sees the rate, and so the bias, negated).
     if let Some(b) = kf.gyro_bias() {
-        kb.seed_gyro_bias([-b[0], -b[1], -b[2]]);
+        kb.seed_gyro_bias(-b);
     }
     let g0 = fixed.gravity_mps2;
     let axis = fixed.reference_axis.index();
-    let mut out = vec![[0.0; 3]; n];
+    let mut out = vec![V3::zeros(); n];
     let mut prev_up = {
-        let mut u = [0.0; 3];
+        let mut u = V3::zeros();
         u[axis] = 1.0;
         u
     };
@@ -624,20 +623,16 @@ fn gravity_passes(
             match (vf.is_finite(), vb.is_finite()) {
                 (true, true) => {
                     let w = vb / (vf + vb);
-                    [
-                        w * hf[0] + (1.0 - w) * hb[0],
-                        w * hf[1] + (1.0 - w) * hb[1],
-                        w * hf[2] + (1.0 - w) * hb[2],
-                    ]
+                    V3::from_fn(|k, _| w * hf[k] + (1.0 - w) * hb[k])
                 }
                 (true, false) => hf,
                 (false, true) => hb,
-                (false, false) => scale(eb.up, g0),
+                (false, false) => V3::from(eb.up) * g0,
             }
         };
-        let nh = norm(h);
+        let nh = h.norm();
         let up = if nh > 1e-6 && nh.is_finite() {
-            scale(h, 1.0 / nh)
+            h * (1.0 / nh)
         } else {
             prev_up
         };
@@ -660,7 +655,7 @@ fn fuse_joint(f: &Joint, b: &Joint) -> Option<V3> {
     let bi = inv2([b.p[0], -b.p[1], b.p[2]])?;
     let s = [fi[0] + bi[0], fi[1] + bi[1], fi[2] + bi[2]];
     let ps = inv2(s)?;
-    let mut h = [0.0; 3];
+    let mut h = V3::zeros();
     for k in 0..3 {
         let (xf0, xf1) = (f.h[k], f.hd[k]);
         let (xb0, xb1) = (b.h[k], -b.hd[k]);
@@ -674,37 +669,25 @@ fn fuse_joint(f: &Joint, b: &Joint) -> Option<V3> {
 /// Information-form fusion of two estimates that share one prior: the
 /// prior is subtracted once. Returns the offset and its sd per axis.
 fn fuse(f: &(V3, M3), b: &(V3, M3), b0: V3, prior_var: f64) -> (V3, V3) {
+    let forward_only = || (f.0, f.1.diagonal().map(f64::sqrt));
     let (Some(if_), Some(ib)) = (inv3(&f.1), inv3(&b.1)) else {
-        return (f.0, [f.1[0][0].sqrt(), f.1[1][1].sqrt(), f.1[2][2].sqrt()]);
+        return forward_only();
     };
     let ip = 1.0 / prior_var;
-    let mut is = [[0.0; 3]; 3];
-    for r in 0..3 {
-        for c in 0..3 {
-            is[r][c] = if_[r][c] + ib[r][c];
-        }
-        // Subtract the prior once, but never below it (drift widens it).
-        is[r][r] -= ip;
-    }
+    // Subtract the prior once, but never below it (drift widens it).
+    let is = if_ + ib - M3::from_diagonal_element(ip);
     let Some(ps) = inv3(&is) else {
-        return (f.0, [f.1[0][0].sqrt(), f.1[1][1].sqrt(), f.1[2][2].sqrt()]);
+        return forward_only();
     };
-    let yf = mat_vec(&if_, f.0);
-    let yb = mat_vec(&ib, b.0);
-    let mut y = [0.0; 3];
-    for k in 0..3 {
-        y[k] = yf[k] + yb[k] - ip * b0[k];
-    }
-    let bs = mat_vec(&ps, y);
-    let sd = [
-        ps[0][0].max(0.0).sqrt(),
-        ps[1][1].max(0.0).sqrt(),
-        ps[2][2].max(0.0).sqrt(),
-    ];
-    if bs.iter().chain(sd.iter()).all(|v| v.is_finite()) && (0..3).all(|k| ps[k][k] > 0.0) {
+    let yf = mat_vec(&if_, &f.0);
+    let yb = mat_vec(&ib, &b.0);
+    let y = V3::from_fn(|k, _| yf[k] + yb[k] - ip * b0[k]);
+    let bs = mat_vec(&ps, &y);
+    let sd = ps.diagonal().map(|v| v.max(0.0).sqrt());
+    if bs.iter().chain(sd.iter()).all(|v| v.is_finite()) && (0..3).all(|k| ps[(k, k)] > 0.0) {
         (bs, sd)
     } else {
-        (f.0, [f.1[0][0].sqrt(), f.1[1][1].sqrt(), f.1[2][2].sqrt()])
+        forward_only()
     }
 }
 

@@ -47,7 +47,7 @@
 //! Gravity in the sensor frame is `R(q)^T h`, its variance `P_hh` (the same
 //! per-axis variance the smoother fuses). Causal, one pass, no allocation.
 
-use crate::math::{cross, dot, norm, scale, sub, V3};
+use crate::math::{m3_rows, mat_vec, V3};
 use serde::{Deserialize, Serialize};
 
 /// Per-axis state length `[h, h', s_t, s_{t-1}, s_{t-2}]`.
@@ -138,20 +138,18 @@ fn qmul(a: [f64; 4], b: [f64; 4]) -> [f64; 4] {
 
 /// `R(q) v` (sensor to I).
 #[inline(always)]
-fn rot(q: [f64; 4], v: V3) -> V3 {
-    let u = [q[1], q[2], q[3]];
-    let t = scale(cross(u, v), 2.0);
-    let c = cross(u, t);
-    [
-        v[0] + q[0] * t[0] + c[0],
-        v[1] + q[0] * t[1] + c[1],
-        v[2] + q[0] * t[2] + c[2],
-    ]
+fn rot(q: [f64; 4], v: &V3) -> V3 {
+    let u = V3::new(q[1], q[2], q[3]);
+    let t = u.cross(v) * 2.0;
+    let c = u.cross(&t);
+    // `v + w t + c` in this order (nalgebra's `UnitQuaternion * v` adds
+    // them in another, which rounds differently).
+    (v + t * q[0]) + c
 }
 
 /// `R(q)^T v` (I to sensor).
 #[inline(always)]
-fn rot_t(q: [f64; 4], v: V3) -> V3 {
+fn rot_t(q: [f64; 4], v: &V3) -> V3 {
     rot([q[0], -q[1], -q[2], -q[3]], v)
 }
 
@@ -195,9 +193,9 @@ impl StrapdownState {
             q: [1.0, 0.0, 0.0, 0.0],
             x,
             p,
-            bias: bias.unwrap_or([0.0; 3]),
+            bias: bias.unwrap_or_else(V3::zeros),
             activity: 0.0,
-            w_mean: [0.0; 3],
+            w_mean: V3::zeros(),
             y_mean: h,
             rest_n: 0,
             bias_n: 0,
@@ -212,7 +210,7 @@ impl StrapdownState {
     /// Gravity in the sensor frame (length g0 after an update).
     #[inline]
     pub(crate) fn h_sensor(&self) -> V3 {
-        rot_t(self.q, [self.x[0][0], self.x[1][0], self.x[2][0]])
+        rot_t(self.q, &V3::new(self.x[0][0], self.x[1][0], self.x[2][0]))
     }
 
     /// Gravity variance per axis, (m/s^2)^2.
@@ -223,15 +221,15 @@ impl StrapdownState {
 
     /// Rest detection and the bias at rest.
     #[inline(always)]
-    fn rest(&mut self, w: V3, y: V3, c: &StrapdownCoefficients) {
+    fn rest(&mut self, w: &V3, y: &V3, c: &StrapdownCoefficients) {
         let a = c.rest_alpha;
         for k in 0..3 {
             self.w_mean[k] += a * (w[k] - self.w_mean[k]);
             self.y_mean[k] += a * (y[k] - self.y_mean[k]);
         }
-        let dw = sub(w, self.w_mean);
-        let dy = sub(y, self.y_mean);
-        if dot(dw, dw) < c.rest_w * c.rest_w && dot(dy, dy) < c.rest_a * c.rest_a {
+        let dw = w - self.w_mean;
+        let dy = y - self.y_mean;
+        if dw.dot(&dw) < c.rest_w * c.rest_w && dy.dot(&dy) < c.rest_a * c.rest_a {
             self.rest_n = self.rest_n.saturating_add(1);
         } else {
             self.rest_n = 0;
@@ -298,13 +296,13 @@ impl StrapdownState {
         match w {
             Some(w) => {
                 if usable {
-                    self.rest(w, y, c);
+                    self.rest(&w, &y, c);
                 }
-                let wc = sub(w, self.bias);
-                let th = norm(wc) * dt;
+                let wc = w - self.bias;
+                let th = wc.norm() * dt;
                 let dq = if th > 1e-9 {
                     let (s, co) = (0.5 * th).sin_cos();
-                    let k = s / norm(wc);
+                    let k = s / wc.norm();
                     [co, wc[0] * k, wc[1] * k, wc[2] * k]
                 } else {
                     [1.0, 0.5 * wc[0] * dt, 0.5 * wc[1] * dt, 0.5 * wc[2] * dt]
@@ -357,8 +355,8 @@ impl StrapdownState {
             return true;
         }
         // Update with f = R(q) (y - b).
-        let yb = sub(y, b);
-        let f = rot(self.q, yb);
+        let yb = y - b;
+        let f = rot(self.q, &yb);
         let [m0, m1, m2] = c.m;
         let p = &self.p;
         let mut ph = [0.0; NS];
@@ -371,7 +369,7 @@ impl StrapdownState {
         }
         let mut s = ph[0] + m0 * ph[2] + m1 * ph[3] + m2 * ph[4] + r_v;
         if c.norm_gain > 0.0 {
-            let dn = norm(yb) - g0;
+            let dn = yb.norm() - g0;
             s += c.norm_gain * dn * dn;
         }
         let mut z = [0.0; 3];
@@ -403,25 +401,24 @@ impl StrapdownState {
         // is the bias error: move it into the bias. (The covariance update
         // comes after: nothing here depends on it, and the square root and
         // division the output waits for start sooner.)
-        let h = [self.x[0][0], self.x[1][0], self.x[2][0]];
-        let n = norm(h);
+        let h = V3::new(self.x[0][0], self.x[1][0], self.x[2][0]);
+        let n = h.norm();
         if !(n > 1e-6 && n.is_finite()) {
             p_update::<N>(&mut self.p, &k_gain, &ph);
             return false;
         }
-        let u = scale(h, 1.0 / n);
-        let hd = [self.x[0][1], self.x[1][1], self.x[2][1]];
-        let radial = dot(hd, u);
-        let hd = sub(hd, scale(u, radial));
-        let mut hd = hd;
+        let u = h * (1.0 / n);
+        let hd = V3::new(self.x[0][1], self.x[1][1], self.x[2][1]);
+        let radial = hd.dot(&u);
+        let mut hd = hd - u * radial;
         self.bias_n = self.bias_n.wrapping_add(1);
         if c.bias_r > 0.0 && w.is_some() && self.bias_n.is_multiple_of(BIAS_EVERY) {
             // hd = e_I x h  =>  e_I = h x hd / g0^2 (across gravity): the
             // bias error seen by the drift, turned into the sensor frame, is
             // the measurement of a small Kalman filter on the bias error
             // (H projects across gravity: along it nothing is seen).
-            let z = rot_t(self.q, scale(cross(u, hd), 1.0 / g0));
-            let us = rot_t(self.q, u);
+            let z = rot_t(self.q, &(u.cross(&hd) * (1.0 / g0)));
+            let us = rot_t(self.q, &u);
             let mut hm = [[0.0; 3]; 3];
             for i in 0..3 {
                 for j in 0..3 {
@@ -443,14 +440,14 @@ impl StrapdownState {
                 }
                 sm[i][i] += c.bias_r / BIAS_EVERY as f64;
             }
-            if let Some(si) = crate::math::inv3(&sm) {
+            if let Some(si) = crate::math::inv3(&m3_rows(&sm)) {
                 let mut k = [[0.0; 3]; 3];
                 for i in 0..3 {
                     for j in 0..3 {
-                        k[i][j] = (0..3).map(|m| pht[i][m] * si[m][j]).sum();
+                        k[i][j] = (0..3).map(|m| pht[i][m] * si[(m, j)]).sum();
                     }
                 }
-                let de = crate::math::mat_vec(&k, z);
+                let de = mat_vec(&m3_rows(&k), &z);
                 let mut np = pb;
                 for i in 0..3 {
                     for j in 0..3 {
@@ -473,7 +470,7 @@ impl StrapdownState {
                     self.bias[k] = (self.bias[k] + de[k]).clamp(-c.bias_max, c.bias_max);
                 }
                 // The drift that correction explains leaves the drift state.
-                hd = sub(hd, scale(cross(rot(self.q, de), u), g0));
+                hd -= rot(self.q, &de).cross(&u) * g0;
             }
         }
         for k in 0..3 {
@@ -485,6 +482,8 @@ impl StrapdownState {
         // norm check above) or is in the orientation or bias: checking
         // those is enough, and cheaper than every covariance entry.
         let fin = |v: &[f64]| v.iter().fold(0.0, |a, x| a + x * 0.0) == 0.0;
-        fin(&self.q) && fin(&self.bias) && fin(&[self.x[0][1], self.x[1][1], self.x[2][1]])
+        fin(&self.q)
+            && fin(self.bias.as_slice())
+            && fin(&[self.x[0][1], self.x[1][1], self.x[2][1]])
     }
 }

@@ -17,7 +17,7 @@
 use std::collections::VecDeque;
 
 use crate::butter::Butterworth;
-use crate::math::{incl_deg, is_finite3, is_plausible3, norm, scale, sub};
+use crate::math::{incl_deg, is_finite3, is_plausible3, V3};
 use crate::{flags, Estimate, EstimateError, Kalman, Method, Params, Sample};
 
 /// Block layout of an offline run, in samples.
@@ -165,10 +165,10 @@ fn lowpass_causal<E: From<EstimateError>>(
             })
         })?;
     let g0 = params.gravity_mps2;
-    let b = params.offset.initial_mps2;
+    let b = V3::from(params.offset.initial_mps2);
     let axis = params.reference_axis.index();
     let sd = params.offset.prior_sd_mps2;
-    let usable = |a: [f64; 3]| is_finite3(a) && is_plausible3(a);
+    let usable = |a: &V3| is_finite3(a) && is_plausible3(a);
     // The whole-recording filter starts from the first usable sample and
     // the first finite time: hold the samples before them.
     let mut lead: VecDeque<Sample> = VecDeque::new();
@@ -178,8 +178,8 @@ fn lowpass_causal<E: From<EstimateError>>(
         let Some(x) = next()? else {
             break;
         };
-        if first_acc.is_none() && usable(x.acc) {
-            first_acc = Some(x.acc);
+        if first_acc.is_none() && usable(&V3::from(x.acc)) {
+            first_acc = Some(V3::from(x.acc));
         }
         if first_t.is_none() && x.t.is_finite() {
             first_t = Some(x.t);
@@ -192,16 +192,17 @@ fn lowpass_causal<E: From<EstimateError>>(
     let Some(&x0) = lead.front() else {
         return Ok(());
     };
-    let mut last = first_acc.unwrap_or([0.0, 0.0, g0]);
+    let mut last = first_acc.unwrap_or(V3::new(0.0, 0.0, g0));
     let mut last_t = first_t.unwrap_or(0.0);
-    let first_in = |a: [f64; 3], last: [f64; 3]| if usable(a) { a } else { last };
-    let x0 = sub(first_in(x0.acc, last), b);
+    let a0 = V3::from(x0.acc);
+    let x0 = if usable(&a0) { a0 } else { last } - b;
     let mut run = [bw.runner(x0[0]), bw.runner(x0[1]), bw.runner(x0[2])];
-    let mut prev_up = [1.0, 0.0, 0.0];
+    let mut prev_up = V3::x();
     let mut one = |s: Sample| -> Estimate {
         let mut flag = 0u32;
-        let mut a = s.acc;
-        if !usable(a) {
+        let acc = V3::from(s.acc);
+        let mut a = acc;
+        if !usable(&a) {
             flag |= flags::NONFINITE;
             a = last;
         } else if let Some(sat) = params.saturation_mps2 {
@@ -210,30 +211,30 @@ fn lowpass_causal<E: From<EstimateError>>(
             }
         }
         last = a;
-        let a = sub(a, b);
-        let v = [run[0].step(a[0]), run[1].step(a[1]), run[2].step(a[2])];
-        let n = norm(v);
+        let a = a - b;
+        let v = V3::new(run[0].step(a[0]), run[1].step(a[1]), run[2].step(a[2]));
+        let n = v.norm();
         let up = if n > 1e-9 && n.is_finite() {
-            scale(v, 1.0 / n)
+            v * (1.0 / n)
         } else {
             prev_up
         };
         prev_up = up;
-        let free_acc = if usable(s.acc) {
-            sub(sub(s.acc, scale(up, g0)), b)
+        let free_acc = if usable(&acc) {
+            acc - up * g0 - b
         } else {
-            [0.0; 3]
+            V3::zeros()
         };
         if s.t.is_finite() {
             last_t = s.t;
         }
         Estimate {
             t: last_t,
-            incl_deg: incl_deg(up, axis),
-            up,
-            offset: b,
+            incl_deg: incl_deg(&up, axis),
+            up: up.into(),
+            offset: b.into(),
             offset_sd: [sd; 3],
-            free_acc,
+            free_acc: free_acc.into(),
             flags: flag,
         }
     };

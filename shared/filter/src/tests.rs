@@ -430,6 +430,49 @@ fn broad_held_out_trials() {
 }
 
 #[test]
+fn checkpoint_vectors_are_plain_arrays() {
+    // The state's vectors are nalgebra's `Vector3`; in a checkpoint they
+    // are the arrays `[x, y, z]` they were when they were `[f64; 3]`, so
+    // checkpoints written before still load and new ones read the same.
+    let f = |t: f64| up_of(0.5 * (0.9 * t).sin(), 0.2);
+    let (mut s, up) = synth(3000, f, [0.2, 0.0, -0.1], 0.1, 8);
+    add_gyro(&mut s, &up, [0.01; 3]);
+    let is_triple = |v: &serde_json::Value| {
+        v.as_array()
+            .is_some_and(|a| a.len() == 3 && a.iter().all(|x| x.is_f64()))
+    };
+    for method in [
+        crate::params::GyroMethod::Strapdown,
+        crate::params::GyroMethod::Ekf,
+    ] {
+        let mut p = Params::default();
+        p.gyro.method = method;
+        let mut k = Kalman::new(&p, 100.0).expect("k");
+        k.run(&s[..1234]);
+        let v = serde_json::to_value(k.state()).expect("serialize");
+        assert!(is_triple(&v["offset"]["b"]), "{}", v["offset"]);
+        assert!(is_triple(&v["offset"]["acc"]["u"]), "{}", v["offset"]);
+        let path = match method {
+            crate::params::GyroMethod::Strapdown => "strapdown",
+            _ => "gyro",
+        };
+        let g = &v[path];
+        let fields: &[&str] = match method {
+            crate::params::GyroMethod::Strapdown => &["bias", "w_mean", "y_mean"],
+            _ => &["h", "bias"],
+        };
+        for f in fields {
+            assert!(is_triple(&g[f]), "{path}.{f}: {}", g[f]);
+        }
+        // Written by hand in the array form, it reads back.
+        let mut w = v.clone();
+        w["offset"]["b"] = serde_json::json!([0.25, -0.5, 0.125]);
+        let st: crate::State = serde_json::from_value(w).expect("array form reads");
+        assert_eq!(<[f64; 3]>::from(st.offset.b), [0.25, -0.5, 0.125]);
+    }
+}
+
+#[test]
 fn checkpoint_round_trip_continues_identically() {
     let f = |t: f64| up_of(0.5 * (0.9 * t).sin(), 0.2);
     let (mut s, up) = synth(3000, f, [0.2, 0.0, -0.1], 0.1, 8);
@@ -460,9 +503,12 @@ fn calibration_carries_over_and_reset_starts_afresh() {
     let mut next = Kalman::new(&p, 100.0).expect("next");
     next.set_calibration(cal.clone());
     let e = next.step(&s[0]);
-    assert_eq!(e.offset, cal.b);
+    assert_eq!(e.offset, <[f64; 3]>::from(cal.b));
     next.reset();
-    assert_eq!(next.state().offset.b, p.offset.initial_mps2);
+    assert_eq!(
+        <[f64; 3]>::from(next.state().offset.b),
+        p.offset.initial_mps2
+    );
 }
 
 #[test]
