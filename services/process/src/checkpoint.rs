@@ -20,6 +20,7 @@ use std::fs;
 use std::path::Path;
 
 use anyhow::Context;
+use incline_filter::calibration::HealthWindow;
 use serde::{Deserialize, Serialize};
 
 /// Version of the checkpoint file format.
@@ -127,6 +128,93 @@ pub fn load_calibration(path: &Path) -> anyhow::Result<Option<CalibrationFile>> 
         CALIBRATION_FILE_VERSION,
         "calibration file",
     )
+}
+
+/// The health-window log beside a sensor's calibration file
+/// (`<device>.health`): every health window of the "after" figure, so the
+/// figure continues across a worker's restart.
+pub fn health_log_path(calibration: &Path) -> std::path::PathBuf {
+    calibration.with_extension("health")
+}
+
+/// One record of the health-window log: the ordinal (u64), the mean per
+/// axis (3 x f32, m/s^2) and the temperature (f32, degC, NaN for none),
+/// little-endian.
+const HEALTH_RECORD: usize = 24;
+
+/// Appends health windows to the log at `path` (made if missing; `sync`:
+/// and syncs it). A crash mid-write leaves at most a torn last record,
+/// which [`load_health_log`] drops.
+pub fn append_health_log(path: &Path, windows: &[HealthWindow], sync: bool) -> anyhow::Result<()> {
+    use std::io::Write;
+    if windows.is_empty() {
+        if sync {
+            // What earlier unsynced appends left in the page cache.
+            if let Ok(f) = fs::OpenOptions::new().append(true).open(path) {
+                f.sync_data()
+                    .with_context(|| format!("syncing {}", path.display()))?;
+            }
+        }
+        return Ok(());
+    }
+    let mut bytes = Vec::with_capacity(windows.len() * HEALTH_RECORD);
+    for w in windows {
+        bytes.extend_from_slice(&w.ordinal.to_le_bytes());
+        for v in w.mean_mps2 {
+            bytes.extend_from_slice(&v.to_le_bytes());
+        }
+        bytes.extend_from_slice(&w.temp_c.to_le_bytes());
+    }
+    let mut f = fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(path)
+        .with_context(|| format!("opening {}", path.display()))?;
+    f.write_all(&bytes)
+        .and_then(|()| if sync { f.sync_data() } else { Ok(()) })
+        .with_context(|| format!("appending to {}", path.display()))
+}
+
+/// Reads the health-window log at `path` up to ordinal `upto` (the
+/// calibration state's `health_windows`: the windows after it were logged
+/// after the checkpoint resumed from, and will be seen again), and cuts the
+/// file after the last one taken, so that appends continue from there. A
+/// torn last record and records out of order (a damaged file) end the log.
+/// No file: an empty log.
+pub fn load_health_log(path: &Path, upto: u64) -> anyhow::Result<Vec<HealthWindow>> {
+    let bytes = match fs::read(path) {
+        Ok(b) => b,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(Vec::new()),
+        Err(e) => return Err(e).with_context(|| format!("reading {}", path.display())),
+    };
+    let mut out: Vec<HealthWindow> = Vec::new();
+    for r in bytes.chunks_exact(HEALTH_RECORD) {
+        let f32_at = |i: usize| f32::from_le_bytes([r[i], r[i + 1], r[i + 2], r[i + 3]]);
+        let mut ord = [0u8; 8];
+        ord.copy_from_slice(&r[..8]);
+        let w = HealthWindow {
+            ordinal: u64::from_le_bytes(ord),
+            mean_mps2: [f32_at(8), f32_at(12), f32_at(16)],
+            temp_c: f32_at(20),
+        };
+        if w.ordinal > upto || out.last().is_some_and(|l| w.ordinal <= l.ordinal) {
+            break;
+        }
+        out.push(w);
+    }
+    let keep = (out.len() * HEALTH_RECORD) as u64;
+    if keep < bytes.len() as u64 {
+        let f = fs::OpenOptions::new()
+            .write(true)
+            .open(path)
+            .with_context(|| format!("opening {}", path.display()))?;
+        f.set_len(keep)
+            .and_then(|()| f.sync_data())
+            .with_context(|| {
+                format!("cutting {} after the checkpoint's windows", path.display())
+            })?;
+    }
+    Ok(out)
 }
 
 /// Writes `cp` to `path` atomically (temporary file, fsync, rename).
@@ -395,6 +483,48 @@ mod tests {
         fs::write(&path, b"{\"version\":1,\"sens").expect("write");
         assert!(load(&path).is_err());
         fs::remove_dir_all(&dir).expect("clean");
+    }
+
+    #[test]
+    fn the_health_log_appends_and_resumes_at_the_checkpoints_windows() {
+        let dir = std::env::temp_dir().join(format!("incline-health-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        let cal = calibration_path(&dir, "AX3 #7");
+        let log = health_log_path(&cal);
+        assert_eq!(log, dir.join("AX3__7.health"));
+        // No file: no windows.
+        assert!(load_health_log(&log, 10).unwrap().is_empty());
+        let w = |i: u64| HealthWindow {
+            ordinal: i,
+            mean_mps2: [i as f32, -0.5, 9.75],
+            temp_c: if i.is_multiple_of(2) { 21.5 } else { f32::NAN },
+        };
+        append_health_log(&log, &(1..=3).map(w).collect::<Vec<_>>(), true).unwrap();
+        append_health_log(&log, &[], true).unwrap();
+        append_health_log(&log, &(4..=6).map(w).collect::<Vec<_>>(), false).unwrap();
+        let all = load_health_log(&log, 6).unwrap();
+        assert_eq!(all.len(), 6);
+        assert_eq!(all[3].ordinal, 4);
+        assert_eq!(all[3].mean_mps2, [4.0, -0.5, 9.75]);
+        assert_eq!(all[3].temp_c, 21.5);
+        assert!(all[2].temp_c.is_nan());
+        // A checkpoint at window 4: 5 and 6 are cut from the file, the
+        // resumed worker logs them again after 4.
+        assert_eq!(load_health_log(&log, 4).unwrap().len(), 4);
+        assert_eq!(std::fs::metadata(&log).unwrap().len(), 4 * 24);
+        append_health_log(&log, &[w(5)], true).unwrap();
+        assert_eq!(load_health_log(&log, 9).unwrap().len(), 5);
+        // A torn last record (a crash mid-write) is dropped and cut.
+        let mut bytes = std::fs::read(&log).unwrap();
+        bytes.extend_from_slice(&[1, 2, 3]);
+        std::fs::write(&log, &bytes).unwrap();
+        assert_eq!(load_health_log(&log, 9).unwrap().len(), 5);
+        assert_eq!(std::fs::metadata(&log).unwrap().len(), 5 * 24);
+        // Out of order (damage): the log ends before it.
+        append_health_log(&log, &[w(2)], false).unwrap();
+        assert_eq!(load_health_log(&log, 9).unwrap().len(), 5);
+        let _ = std::fs::remove_dir_all(&dir);
     }
 
     #[test]

@@ -458,7 +458,15 @@ impl WorkerState {
         }
     }
 
-    fn write_checkpoint(&self, cp: &Checkpoint) {
+    fn write_checkpoint(&mut self, cp: &Checkpoint) {
+        if self.cfg.checkpoint.is_none() {
+            return;
+        }
+        // The health windows of the checkpoint's state go to their log
+        // before it: resumed, it restores its first `health_windows` from
+        // there. Written, not synced (a crash of the process keeps them;
+        // the calibration file's writes sync the log).
+        self.log_health(false);
         let Some(path) = &self.cfg.checkpoint else {
             return;
         };
@@ -468,21 +476,49 @@ impl WorkerState {
         }
     }
 
+    /// Appends the health windows closed since the last call to the
+    /// sensor's health-window log (`sync`: and syncs it). Once per
+    /// checkpoint or calibration write, not per window: a replay at full
+    /// speed closes thousands a second.
+    fn log_health(&mut self, sync: bool) {
+        let (Filter::Calibrated(c), Some(cc)) = (&mut self.filter, &self.cfg.calibration) else {
+            return;
+        };
+        let Some(path) = &cc.file else {
+            return;
+        };
+        let log = c.cal.take_health_log();
+        let path = checkpoint::health_log_path(path);
+        if let Err(e) = checkpoint::append_health_log(&path, &log, sync) {
+            tracing::warn!(segment = %self.cfg.segment, device = %cc.device, windows = log.len(), error = format!("{e:#}"), "health windows not logged: the calibration error after a restart will leave them out");
+        }
+    }
+
     /// Writes the sensor's calibration file when it is due (`force`: now,
     /// when anything changed since the last one).
     fn write_calibration(&mut self, force: bool) {
         let (Filter::Calibrated(c), Some(cc)) = (&self.filter, &self.cfg.calibration) else {
             return;
         };
-        let Some(path) = &cc.file else {
+        if cc.file.is_none() {
             return;
-        };
+        }
         let windows = c.cal.state().windows;
         if let Some((at, w)) = self.calibration_written {
             if w == windows || (!force && at.elapsed() < CALIBRATION_WRITE_EVERY) {
                 return;
             }
         }
+        self.calibration_written = Some((std::time::Instant::now(), windows));
+        // The health windows closed since the last write, to their log
+        // first, synced: the file's "after" figure covers them.
+        self.log_health(true);
+        let (Filter::Calibrated(c), Some(cc)) = (&self.filter, &self.cfg.calibration) else {
+            return;
+        };
+        let Some(path) = &cc.file else {
+            return;
+        };
         let f = CalibrationFile {
             version: CALIBRATION_FILE_VERSION,
             device: cc.device.clone(),
@@ -495,7 +531,6 @@ impl WorkerState {
             summary: c.cal.summary(),
             state: c.cal.state().clone(),
         };
-        self.calibration_written = Some((std::time::Instant::now(), windows));
         // A failed write costs /metrics a fresh figure, not the estimates.
         if let Err(e) = checkpoint::save_calibration(path, &f) {
             tracing::warn!(segment = %self.cfg.segment, device = %cc.device, error = format!("{e:#}"), "calibration file not written");
@@ -886,6 +921,28 @@ pub fn run(station: &Station, cfg: WorkerConfig) -> anyhow::Result<()> {
                 error = format!("{e:#}"),
                 "unusable calibration file; starting from the prior"
             ),
+        }
+    }
+
+    if let (Filter::Calibrated(c), Some(cc)) = (&mut filter, &cfg.calibration) {
+        if let Some(path) = &cc.file {
+            // The "after" figure's health windows of the state resumed (its
+            // first `health_windows`): the figure continues, not restarts.
+            let log = checkpoint::health_log_path(path);
+            match checkpoint::load_health_log(&log, c.cal.state().health_windows) {
+                Ok(w) => {
+                    let n = c.cal.restore_health_windows(&w);
+                    if n > 0 {
+                        tracing::info!(segment = %cfg.segment, device = %cc.device, health_windows = n, "calibration health windows restored");
+                    }
+                }
+                Err(e) => tracing::warn!(
+                    segment = %cfg.segment,
+                    error = format!("{e:#}"),
+                    "unusable health-window log: the calibration error after starts again"
+                ),
+            }
+            c.cal.log_health_windows();
         }
     }
 

@@ -369,6 +369,24 @@ pub struct Calibrator {
     refits: u64,
     /// The parameters before the last refit.
     prev_theta: [f64; NP],
+    /// Health windows since the last [`Self::take_health_log`], when the
+    /// owner keeps a log of them ([`Self::log_health_windows`]).
+    health_log: Option<Vec<HealthWindow>>,
+}
+
+/// One health window (actipy's definition) as the "after" figure keeps it:
+/// its mean and temperature, and its ordinal among the calibration's health
+/// windows (1 for the first; `CalibrationState::health_windows` counts
+/// them). A worker logs them beside the sensor's calibration file, so the
+/// figure continues across a restart instead of starting again.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct HealthWindow {
+    /// Ordinal, from 1.
+    pub ordinal: u64,
+    /// Mean output per axis, m/s^2.
+    pub mean_mps2: [f32; 3],
+    /// Mean temperature, degC (NaN: none).
+    pub temp_c: f32,
 }
 
 fn prior_of(m: &CalibrationModel, g0: f64) -> ([f64; NP], [f64; NP]) {
@@ -422,6 +440,7 @@ impl Calibrator {
             reservoir_seed: 0x9e37_79b9_7f4a_7c15,
             refits: 0,
             prev_theta: prior,
+            health_log: None,
         };
         c.cache.0 = u64::MAX - 1;
         Ok(c)
@@ -646,6 +665,17 @@ impl Calibrator {
             mean[2] as f32,
             temp.map_or(f32::NAN, |t| t as f32),
         ];
+        if let Some(log) = &mut self.health_log {
+            log.push(HealthWindow {
+                ordinal: self.st.health_windows,
+                mean_mps2: [v[0], v[1], v[2]],
+                temp_c: v[3],
+            });
+        }
+        self.keep_value(v);
+    }
+
+    fn keep_value(&mut self, v: [f32; 4]) {
         let cap = self.m.health_windows_max.max(1);
         if self.st.kept.len() < cap {
             self.st.kept.push(v);
@@ -951,6 +981,40 @@ impl Calibrator {
             self.st.theta = th;
             self.refits += 1;
         }
+    }
+
+    /// Keep a log of the health windows from now on, for
+    /// [`Self::take_health_log`] (a worker writes it beside the sensor's
+    /// calibration file).
+    pub fn log_health_windows(&mut self) {
+        self.health_log.get_or_insert_with(Vec::new);
+    }
+
+    /// The health windows closed since the last call (empty without
+    /// [`Self::log_health_windows`]).
+    pub fn take_health_log(&mut self) -> Vec<HealthWindow> {
+        self.health_log
+            .as_mut()
+            .map(std::mem::take)
+            .unwrap_or_default()
+    }
+
+    /// Restore the health windows of the "after" figure after a
+    /// [`Self::resume`] or [`Self::set_state`] (which start it empty): those
+    /// of the state's past, ordinals 1 to its `health_windows`, in order;
+    /// later ones (logged after the checkpoint, to be seen again) are
+    /// skipped. Returns how many were taken.
+    pub fn restore_health_windows(&mut self, windows: &[HealthWindow]) -> usize {
+        let upto = self.st.health_windows;
+        let mut n = 0;
+        let usable = |w: &&HealthWindow| {
+            w.ordinal >= 1 && w.ordinal <= upto && w.mean_mps2.iter().all(|v| v.is_finite())
+        };
+        for w in windows.iter().filter(usable) {
+            self.keep_value([w.mean_mps2[0], w.mean_mps2[1], w.mean_mps2[2], w.temp_c]);
+            n += 1;
+        }
+        n
     }
 
     /// Calibration error after, mg, over the kept health windows with the
@@ -1374,12 +1438,23 @@ mod tests {
         let params = crate::Params::default();
         let model = CalibrationModel::default();
         let mut whole = CalibratedKalman::new(&params, fs, &model).expect("filter");
+        whole.cal.log_health_windows();
         let sample = |&(t, acc, _): &(f64, Axes, f64)| crate::Sample { t, acc, gyr: None };
         let all: Vec<crate::Estimate> = samples
             .iter()
             .map(|s| whole.step(&sample(s), Some(s.2)))
             .collect();
         assert!(whole.cal.state().still_windows > 20);
+        // Every health window, as a worker logs them beside the calibration.
+        let log = whole.cal.take_health_log();
+        assert_eq!(log.len() as u64, whole.cal.state().health_windows);
+        assert!(log
+            .iter()
+            .enumerate()
+            .all(|(i, w)| w.ordinal == i as u64 + 1));
+        assert!(whole.cal.take_health_log().is_empty());
+        let after = whole.cal.error_after_mg();
+        assert!(after.is_some());
         // Checkpoints before the first still window, mid-window after refits,
         // and near the end.
         for cut in [100, 20_000 + 137, samples.len() - 10] {
@@ -1394,6 +1469,11 @@ mod tests {
                 serde_json::from_str(&k).expect("kalman state"),
                 serde_json::from_str(&c).expect("calibration state"),
             );
+            // The "after" figure's windows of the checkpoint's past come
+            // from the log; the log's later ones (written after the
+            // checkpoint) are skipped: the resumed run sees them again.
+            let restored = b.cal.restore_health_windows(&log);
+            assert_eq!(restored as u64, b.cal.state().health_windows, "cut {cut}");
             for (i, s) in samples.iter().enumerate().skip(cut) {
                 let e = b.step(&sample(s), Some(s.2));
                 assert_eq!(
@@ -1402,7 +1482,21 @@ mod tests {
                     "cut {cut}, sample {i}"
                 );
             }
+            assert_eq!(b.cal.error_after_mg(), after, "cut {cut}");
+            assert_eq!(b.cal.summary(), whole.cal.summary(), "cut {cut}");
         }
+        // Without the log the figure starts again (what a restart did).
+        let mut c = CalibratedKalman::new(&params, fs, &model).expect("filter");
+        let cut = samples.len() - 10;
+        for s in &samples[..cut] {
+            c.step(&sample(s), Some(s.2));
+        }
+        let mut d = CalibratedKalman::new(&params, fs, &model).expect("filter");
+        d.resume(c.kalman.state().clone(), c.cal.state().clone());
+        for s in &samples[cut..] {
+            d.step(&sample(s), Some(s.2));
+        }
+        assert_ne!(d.cal.error_after_mg(), after);
     }
 
     #[test]

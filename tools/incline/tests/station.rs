@@ -850,6 +850,22 @@ fn a_calibrating_worker_killed_mid_run_records_the_offline_calibrated_estimates(
         after < before / 3.0,
         "calibration error {before} mg -> {after} mg"
     );
+    // The "after" figure covers every health window of the recording,
+    // those before the restart too (their log, `thigh-unit.health`): it is
+    // the offline calibration's, not one that started again at the restart.
+    let o = bin().arg("calibrate").arg(&input).output().unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let offline: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(
+        f["summary"]["health_windows"], offline["health_windows"],
+        "{offline}"
+    );
+    assert_eq!(
+        f["summary"]["error_after_mg"], offline["error_after_mg"],
+        "the station's calibration error after {after} mg, offline {}",
+        offline["error_after_mg"]
+    );
+    assert!(d.join("state/calibration/thigh-unit.health").exists());
     // The exposition orders labels by name.
     let still_m = metric(
         &m,
