@@ -21,7 +21,8 @@
 //!   descriptor ([`hid_descriptor`]: the general report-descriptor parser).
 //! - [`line`](mod@line): a configurable text line protocol for DIY wearables.
 //! - [`rawrec`]: the raw recording format (transport bytes with host times,
-//!   in checksummed blocks).
+//!   in checksummed blocks); [`replay`]: the one replay of its sessions and
+//!   connections (for `incline decode` and [`source::RawSource`]).
 #![warn(missing_docs)]
 
 pub mod csv;
@@ -32,6 +33,7 @@ pub mod hid_sensor;
 pub mod line;
 pub mod protocols;
 pub mod rawrec;
+pub mod replay;
 pub mod shimmer;
 pub mod source;
 pub mod stream;

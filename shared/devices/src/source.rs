@@ -24,7 +24,8 @@ use incline_filter::Sample;
 use crate::csv::{CsvHeaderError, CsvReadError, CsvReader};
 use crate::cwa::{CwaStream, HEADER_LEN as CWA_HEADER_LEN};
 use crate::protocols::{ProtocolKind, ProtocolSettings};
-use crate::rawrec::{BlockKind, RawReader, RawReport, SessionHeader};
+use crate::rawrec::{RawReport, SessionHeader};
+use crate::replay::{Decoded, DecoderLifetime, RawReplay, ReplayUser, SessionEnd, SessionStart};
 use crate::stream::{DeviceSample, Protocol, Rejections};
 use crate::timeline::{MappedSample, SampleMapper};
 
@@ -453,8 +454,8 @@ impl Source {
                 r.protocol.map(|k| k.name()).unwrap_or("?"),
                 r.sessions,
                 r.connections,
-                r.mapper.samples,
-                r.mapper.gaps
+                r.samples(),
+                r.gaps()
             ),
         }
     }
@@ -685,39 +686,37 @@ impl CwaSource {
 /// its samples mapped by the same [`SampleMapper`] with the recorded host
 /// times. So a replayed day gives the samples the station produced live.
 /// Bytes the host wrote are in the recording too; replay does not need them
-/// (the device's answers are in the bytes read).
+/// (the device's answers are in the bytes read). The sessions and
+/// connections are [`RawReplay`]'s, which `incline decode` shares.
 pub struct RawSource {
     file: Option<File>,
-    reader: RawReader,
     buf: Vec<u8>,
-    queue: VecDeque<MappedSample>,
-    decoded: Vec<DeviceSample>,
-    discard: Vec<u8>,
-    mapper: SampleMapper,
-    session: Option<RawSession>,
-    connected_before: bool,
-    last_host_ns: u64,
+    replay: RawReplay<OnTimeline>,
+    timeline: OnTimeline,
     /// Sessions (acquisition starts) seen.
     pub sessions: usize,
     /// Connections (link opened) seen.
     pub connections: usize,
     /// Frames the decoders rejected, by reason.
     pub rejections: Rejections,
-    /// Problems worth telling (sessions without a usable header).
+    /// Problems worth telling (sessions without a usable header, decoders
+    /// that cannot be built).
     pub problems: Vec<String>,
     /// The protocol of the last session.
     pub protocol: Option<ProtocolKind>,
-    bad_headers: u64,
     done: bool,
 }
 
-struct RawSession {
-    index: usize,
-    /// Settings and descriptor, or why the session's blocks are skipped.
-    settings: Result<(ProtocolSettings, Option<Vec<u8>>), SessionSettingsError>,
-    protocol: Option<Box<dyn Protocol>>,
-    skipped_blocks: usize,
-    failed: bool,
+/// What the station's replay does with a raw recording's sessions: the
+/// settings from the session header (a session without usable ones is
+/// skipped), the host-side protocol as live acquisition built it, and the
+/// samples mapped onto the time line.
+struct OnTimeline {
+    mapper: SampleMapper,
+    queue: VecDeque<MappedSample>,
+    /// Problems not yet moved to [`RawSource::problems`].
+    problems: Vec<String>,
+    protocol: Option<ProtocolKind>,
 }
 
 /// Why a raw recording's session cannot be decoded (its blocks are
@@ -756,6 +755,73 @@ fn settings_of(h: &SessionHeader) -> Result<ProtocolSettings, SessionSettingsErr
     })
 }
 
+impl ReplayUser for OnTimeline {
+    type Plan = (ProtocolSettings, Option<Vec<u8>>);
+    type Skip = SessionSettingsError;
+    type Error = std::convert::Infallible;
+
+    fn start_session(
+        &mut self,
+        start: &SessionStart<'_>,
+    ) -> Result<Result<Self::Plan, Self::Skip>, Self::Error> {
+        let plan = match start.header {
+            None => Err(SessionSettingsError::NoHeader),
+            Some(h) => settings_of(h).map(|s| (s, h.hid_descriptor.clone())),
+        };
+        if let Ok((s, _)) = &plan {
+            self.protocol = Some(s.kind());
+        }
+        // A restarted acquisition went on from where its time line was.
+        if let Some(c) = start.header.and_then(|h| h.continues) {
+            self.mapper.continue_from(c);
+        }
+        Ok(plan)
+    }
+
+    fn decoder(
+        &mut self,
+        session: usize,
+        (settings, descriptor): &Self::Plan,
+    ) -> Result<Option<Box<dyn Protocol>>, Self::Error> {
+        match settings.host(descriptor.as_deref()) {
+            Ok(p) => Ok(Some(p)),
+            Err(e) => {
+                self.problems.push(format!("session {session}: {e}"));
+                Ok(None)
+            }
+        }
+    }
+
+    fn connected(&mut self, reconnection: bool) {
+        if reconnection {
+            self.mapper.connection_lost();
+        }
+    }
+
+    fn samples(
+        &mut self,
+        from: &Decoded,
+        samples: &mut Vec<DeviceSample>,
+    ) -> Result<(), Self::Error> {
+        for d in samples.drain(..) {
+            if let Some(m) = self.mapper.convert(&d, from.host_mono_ns) {
+                self.queue.push_back(m);
+            }
+        }
+        Ok(())
+    }
+
+    fn end_session(&mut self, end: &SessionEnd<'_, Self::Skip>) -> Result<(), Self::Error> {
+        if let Some(why) = end.skipped {
+            self.problems.push(format!(
+                "session {}: {why}; its {} blocks are skipped",
+                end.index, end.skipped_blocks
+            ));
+        }
+        Ok(())
+    }
+}
+
 impl RawSource {
     fn new(file: File) -> Self {
         Self::with_file(Some(file))
@@ -764,21 +830,19 @@ impl RawSource {
     fn with_file(file: Option<File>) -> Self {
         Self {
             file,
-            reader: RawReader::new(),
             buf: vec![0; CHUNK],
-            queue: VecDeque::new(),
-            decoded: Vec::new(),
-            discard: Vec::new(),
-            mapper: SampleMapper::new(),
-            session: None,
-            connected_before: false,
-            last_host_ns: 0,
+            replay: RawReplay::new(DecoderLifetime::Connection),
+            timeline: OnTimeline {
+                mapper: SampleMapper::new(),
+                queue: VecDeque::new(),
+                problems: Vec::new(),
+                protocol: None,
+            },
             sessions: 0,
             connections: 0,
             rejections: Rejections::default(),
             problems: Vec::new(),
             protocol: None,
-            bad_headers: 0,
             done: false,
         }
     }
@@ -789,38 +853,32 @@ impl RawSource {
         let mut r = Self::with_file(None);
         let mut out = Vec::new();
         for chunk in bytes.chunks(CHUNK) {
-            r.reader.push(chunk);
-            r.drain_blocks();
-            out.extend(r.queue.drain(..));
+            r.push(chunk);
+            out.extend(r.timeline.queue.drain(..));
         }
-        r.reader.finish();
-        r.drain_blocks();
-        r.end_session();
-        r.done = true;
-        out.extend(r.queue.drain(..));
+        r.end();
+        out.extend(r.timeline.queue.drain(..));
         (out, r)
     }
 
     /// The block report (damaged blocks, torn tail, bad session headers).
     pub fn report(&self) -> RawReport {
-        let mut rep = *self.reader.report();
-        rep.bad_headers = self.bad_headers;
-        rep
+        self.replay.report()
     }
 
     /// Gaps flagged.
     pub fn gaps(&self) -> u64 {
-        self.mapper.gaps
+        self.timeline.mapper.gaps
     }
 
     /// Samples delivered.
     pub fn samples(&self) -> u64 {
-        self.mapper.samples
+        self.timeline.mapper.samples
     }
 
     fn next(&mut self) -> std::io::Result<Option<MappedSample>> {
         loop {
-            if let Some(s) = self.queue.pop_front() {
+            if let Some(s) = self.timeline.queue.pop_front() {
                 return Ok(Some(s));
             }
             if self.done {
@@ -831,154 +889,40 @@ impl RawSource {
                 None => 0,
             };
             if n == 0 {
-                self.reader.finish();
-                self.drain_blocks();
-                self.end_session();
-                self.done = true;
+                self.end();
             } else {
-                self.reader.push(&self.buf[..n]);
-                self.drain_blocks();
+                let Self {
+                    replay,
+                    timeline,
+                    buf,
+                    ..
+                } = self;
+                let Ok(()) = replay.push(buf.get(..n).unwrap_or(&[]), timeline);
+                self.sync();
             }
         }
     }
 
-    fn drain_blocks(&mut self) {
-        while let Some(b) = self.reader.next_block() {
-            self.block(b);
-        }
+    fn push(&mut self, bytes: &[u8]) {
+        let Ok(()) = self.replay.push(bytes, &mut self.timeline);
+        self.sync();
     }
 
-    fn end_connection(&mut self) {
-        let Some(s) = &mut self.session else {
-            return;
-        };
-        if let Some(mut p) = s.protocol.take() {
-            p.finish(&mut self.decoded);
-            self.rejections.merge(p.rejections());
-        }
-        let host = self.last_host_ns;
-        for d in self.decoded.drain(..) {
-            if let Some(m) = self.mapper.convert(&d, host) {
-                self.queue.push_back(m);
-            }
-        }
+    /// The end of the file: the last connection and session are flushed.
+    fn end(&mut self) {
+        let Ok(()) = self.replay.finish(&mut self.timeline);
+        self.done = true;
+        self.sync();
     }
 
-    fn end_session(&mut self) {
-        self.end_connection();
-        if let Some(s) = self.session.take() {
-            if let Err(why) = &s.settings {
-                self.problems.push(format!(
-                    "session {}: {why}; its {} blocks are skipped",
-                    s.index, s.skipped_blocks
-                ));
-            }
+    /// Brings the public tallies up to the replay's.
+    fn sync(&mut self) {
+        self.sessions = self.replay.sessions();
+        self.connections = self.replay.connections();
+        if self.rejections != *self.replay.rejections() {
+            self.rejections = self.replay.rejections().clone();
         }
-    }
-
-    fn start_session(&mut self, header: Option<SessionHeader>) {
-        self.end_session();
-        let index = self.sessions;
-        self.sessions += 1;
-        let settings = match &header {
-            None => Err(SessionSettingsError::NoHeader),
-            Some(h) => settings_of(h).map(|s| (s, h.hid_descriptor.clone())),
-        };
-        if let Ok((s, _)) = &settings {
-            self.protocol = Some(s.kind());
-        }
-        // A restarted acquisition went on from where its time line was.
-        if let Some(c) = header.as_ref().and_then(|h| h.continues) {
-            self.mapper.continue_from(c);
-        }
-        self.session = Some(RawSession {
-            index,
-            settings,
-            protocol: None,
-            skipped_blocks: 0,
-            failed: false,
-        });
-    }
-
-    fn new_protocol(&mut self) -> bool {
-        let Some(s) = &mut self.session else {
-            return false;
-        };
-        let Ok((settings, descriptor)) = &s.settings else {
-            return false;
-        };
-        match settings.host(descriptor.as_deref()) {
-            Ok(mut p) => {
-                p.on_connect(&mut self.discard);
-                self.discard.clear();
-                s.protocol = Some(p);
-                true
-            }
-            Err(e) => {
-                self.problems.push(format!("session {}: {e}", s.index));
-                false
-            }
-        }
-    }
-
-    fn block(&mut self, b: crate::rawrec::Block) {
-        if b.kind == BlockKind::Session {
-            let header = match SessionHeader::from_json(&b.data) {
-                Ok(h) => Some(h),
-                Err(_) => {
-                    self.bad_headers += 1;
-                    None
-                }
-            };
-            self.start_session(header);
-            return;
-        }
-        if self.session.is_none() {
-            self.start_session(None);
-        }
-        let usable = self.session.as_ref().is_some_and(|s| s.settings.is_ok());
-        if !usable {
-            if let Some(s) = &mut self.session {
-                s.skipped_blocks += 1;
-            }
-            return;
-        }
-        match b.kind {
-            BlockKind::Connected => {
-                self.end_connection();
-                if self.connected_before {
-                    self.mapper.connection_lost();
-                }
-                self.connected_before = true;
-                self.connections += 1;
-                if let Some(s) = &mut self.session {
-                    s.failed = false;
-                }
-                self.new_protocol();
-            }
-            BlockKind::FromDevice => {
-                let has = self.session.as_ref().is_some_and(|s| s.protocol.is_some());
-                let failed = self.session.as_ref().is_some_and(|s| s.failed);
-                if !has && !failed && !self.new_protocol() {
-                    // A recording that does not mark its connection and
-                    // whose protocol cannot be built: the session is lost.
-                    if let Some(s) = &mut self.session {
-                        s.failed = true;
-                    }
-                }
-                self.last_host_ns = b.host_mono_ns;
-                if let Some(p) = self.session.as_mut().and_then(|s| s.protocol.as_mut()) {
-                    p.push(&b.data, &mut self.decoded, &mut self.discard);
-                    self.discard.clear();
-                }
-                for d in self.decoded.drain(..) {
-                    if let Some(m) = self.mapper.convert(&d, b.host_mono_ns) {
-                        self.queue.push_back(m);
-                    }
-                }
-            }
-            BlockKind::Disconnected => self.end_connection(),
-            _ => {}
-        }
+        self.problems.append(&mut self.timeline.problems);
+        self.protocol = self.timeline.protocol;
     }
 }
