@@ -11,10 +11,11 @@ use std::path::{Path, PathBuf};
 use anyhow::{bail, Context};
 use incline_devices::hid_sensor::{ReportDescriptor, ReportKind};
 use incline_devices::protocols::{ProtocolKind, ProtocolSettings};
-use incline_devices::rawrec::{self, Block, BlockKind, RawReader, RawReport, SessionHeader};
-use incline_devices::shimmer::{ShimmerDecoder, ShimmerSettings};
+use incline_devices::rawrec::{self, HeaderError, RawReport};
+use incline_devices::replay::{
+    Decoded, DecoderLifetime, RawReplay, ReplayUser, SessionEnd, SessionStart,
+};
 use incline_devices::stream::{DeviceSample, LinkState, Protocol, Rejections};
-use incline_devices::xbus::{XbusDecoder, XbusSettings};
 
 const AFTER_HELP: &str = "\
 FILE is either
@@ -119,88 +120,27 @@ pub struct DecodeArgs {
     pub chunk: usize,
 }
 
-/// The passive host side, with `finish` where the decoder has one.
-enum Decoder {
-    Xbus(Box<XbusDecoder>),
-    Shimmer(Box<ShimmerDecoder>),
-    Other(Box<dyn Protocol>),
-}
-
-impl Decoder {
-    fn new(settings: &ProtocolSettings, descriptor: Option<&[u8]>) -> anyhow::Result<Self> {
-        let d = match settings {
-            // The same as `ProtocolSettings::passive`, kept concrete for
-            // `finish`.
-            ProtocolSettings::Xbus(s) => {
-                s.validate()?;
-                Decoder::Xbus(Box::new(XbusDecoder::new(XbusSettings {
-                    configure: false,
-                    ..s.clone()
-                })))
-            }
-            ProtocolSettings::Shimmer(s) => {
-                Decoder::Shimmer(Box::new(ShimmerDecoder::new(ShimmerSettings {
-                    configure: false,
-                    ..s.clone()
-                })?))
-            }
-            other => Decoder::Other(other.passive(descriptor).map_err(|e| {
-                if other.kind() == ProtocolKind::HidSensor && descriptor.is_none() {
-                    anyhow::anyhow!(
-                        "{e}: give --descriptor FILE (e.g. /sys/class/hidraw/hidrawN/device/report_descriptor), \
-                         or decode a raw recording whose session header holds it"
-                    )
-                } else {
-                    anyhow::Error::msg(e)
-                }
-            })?),
-        };
-        if let LinkState::Failed(m) = d.protocol().state() {
-            let advice = d.protocol().advice().unwrap_or_default();
-            bail!("{} cannot decode: {m}. {advice}", settings.kind());
+/// The passive host side of `settings` (nothing is sent, what arrives is
+/// decoded), refused when it cannot decode at all.
+fn passive_decoder(
+    settings: &ProtocolSettings,
+    descriptor: Option<&[u8]>,
+) -> anyhow::Result<Box<dyn Protocol>> {
+    let d = settings.passive(descriptor).map_err(|e| {
+        if settings.kind() == ProtocolKind::HidSensor && descriptor.is_none() {
+            anyhow::anyhow!(
+                "{e}: give --descriptor FILE (e.g. /sys/class/hidraw/hidrawN/device/report_descriptor), \
+                 or decode a raw recording whose session header holds it"
+            )
+        } else {
+            anyhow::Error::msg(e)
         }
-        Ok(d)
+    })?;
+    if let LinkState::Failed(m) = d.state() {
+        let advice = d.advice().unwrap_or_default();
+        bail!("{} cannot decode: {m}. {advice}", settings.kind());
     }
-
-    fn protocol(&self) -> &dyn Protocol {
-        match self {
-            Decoder::Xbus(d) => d.as_ref(),
-            Decoder::Shimmer(d) => d.as_ref(),
-            Decoder::Other(d) => d.as_ref(),
-        }
-    }
-
-    fn protocol_mut(&mut self) -> &mut dyn Protocol {
-        match self {
-            Decoder::Xbus(d) => d.as_mut(),
-            Decoder::Shimmer(d) => d.as_mut(),
-            Decoder::Other(d) => d.as_mut(),
-        }
-    }
-
-    fn connect(&mut self) {
-        let mut sink = Vec::new();
-        self.protocol_mut().on_connect(&mut sink);
-    }
-
-    fn push(&mut self, bytes: &[u8], out: &mut Vec<DeviceSample>) {
-        let mut sink = Vec::new();
-        self.protocol_mut().push(bytes, out, &mut sink);
-    }
-
-    /// End of a stream: decode what the decoder still holds back.
-    fn finish(&mut self, out: &mut Vec<DeviceSample>, ends_with_newline: bool) {
-        match self {
-            Decoder::Xbus(d) => d.finish(out),
-            Decoder::Shimmer(d) => d.finish(out),
-            Decoder::Other(d) => {
-                // A last text line without its line end.
-                if d.name() == ProtocolKind::Line.name() && !ends_with_newline {
-                    d.push(b"\n", out, &mut Vec::new());
-                }
-            }
-        }
-    }
+    Ok(d)
 }
 
 /// Where settings come from (besides a recording's session header).
@@ -320,7 +260,6 @@ struct Stats {
     advice: Vec<String>,
     notes: Vec<String>,
     sessions: usize,
-    bad_headers: u64,
     raw: Option<RawReport>,
 }
 
@@ -356,9 +295,9 @@ impl Pass<'_> {
         Ok(())
     }
 
-    fn end(&mut self, d: &Decoder) {
-        self.stats.rejections.merge(d.protocol().rejections());
-        if let Some(a) = d.protocol().advice() {
+    fn end(&mut self, d: &dyn Protocol) {
+        self.stats.rejections.merge(d.rejections());
+        if let Some(a) = d.advice() {
             if !self.stats.advice.contains(&a) {
                 self.stats.advice.push(a);
             }
@@ -487,62 +426,67 @@ fn capture_pass(
     pass: &mut Pass<'_>,
 ) -> anyhow::Result<()> {
     let settings = src.resolve(args.protocol, None)?;
-    let mut d = Decoder::new(&settings, descriptor)?;
+    let mut d = passive_decoder(&settings, descriptor)?;
     let mut splitter = match (args.protocol, descriptor) {
         (ProtocolKind::HidSensor, Some(desc)) => Some(ReportSplitter::new(desc, args.report_len)?),
         _ => None,
     };
-    d.connect();
+    let mut sink = Vec::new();
+    d.on_connect(&mut sink);
     let mut out = Vec::new();
-    let mut last = None;
     let total = read_chunks(&args.input, args.chunk, limit, |bytes| {
-        last = bytes.last().copied().or(last);
         match splitter.as_mut() {
-            Some(sp) => sp.feed(bytes, |r| d.push(r, &mut out)),
-            None => d.push(bytes, &mut out),
+            Some(sp) => sp.feed(bytes, |r| d.push(r, &mut out, &mut sink)),
+            None => d.push(bytes, &mut out, &mut sink),
         }
-        pass.take(0, None, d.protocol().rate_hz(), &mut out)
+        sink.clear();
+        pass.take(0, None, d.rate_hz(), &mut out)
     })?;
     if let Some(sp) = splitter.as_mut() {
-        sp.finish(|r| d.push(r, &mut out));
+        sp.finish(|r| d.push(r, &mut out, &mut sink));
     }
-    d.finish(&mut out, last.is_none_or(|b| b == b'\n'));
-    pass.take(0, None, d.protocol().rate_hz(), &mut out)?;
-    pass.end(&d);
+    // What the decoder holds back (a last text line without its line end).
+    d.finish(&mut out);
+    pass.take(0, None, d.rate_hz(), &mut out)?;
+    pass.end(d.as_ref());
     pass.stats.bytes = total;
     Ok(())
 }
 
-/// The session being replayed.
-struct Current {
-    index: usize,
-    d: Decoder,
-    last_host: Option<i64>,
-    ends_with_newline: bool,
-    to_device: u64,
-}
-
-/// Replays a raw recording's blocks, session by session.
-struct Replay<'a> {
+/// How `incline decode` replays a raw recording ([`RawReplay`], shared
+/// with the station's replay): one passive decoder per session (what it
+/// learned from the stream carries over a reconnection), its settings from
+/// --settings or the session header with --set over them, the descriptor
+/// from --descriptor or the header; a session whose settings are bad is an
+/// error, and one without a readable header is decoded with the given (or
+/// default) settings and a note.
+struct DecodeSessions<'a, 'p> {
     args: &'a DecodeArgs,
     src: &'a SettingsSource,
     cli_descriptor: Option<&'a [u8]>,
-    sessions: usize,
-    cur: Option<Current>,
+    pass: &'a mut Pass<'p>,
 }
 
-impl Replay<'_> {
-    fn start(
+impl ReplayUser for DecodeSessions<'_, '_> {
+    type Plan = (ProtocolSettings, Option<Vec<u8>>);
+    type Skip = std::convert::Infallible;
+    type Error = anyhow::Error;
+
+    fn bad_header(&mut self, session: usize, error: &HeaderError) -> anyhow::Result<()> {
+        self.pass
+            .stats
+            .notes
+            .push(format!("session {session}: {error}"));
+        Ok(())
+    }
+
+    fn start_session(
         &mut self,
-        header: Option<SessionHeader>,
-        unix_ns: Option<i64>,
-        pass: &mut Pass<'_>,
-    ) -> anyhow::Result<()> {
-        self.end(pass)?;
-        let i = self.sessions;
-        self.sessions += 1;
+        start: &SessionStart<'_>,
+    ) -> anyhow::Result<Result<Self::Plan, Self::Skip>> {
+        let i = start.index;
         let args = self.args;
-        if let Some(h) = &header {
+        if let Some(h) = start.header {
             let recorded: ProtocolKind = h
                 .protocol
                 .parse()
@@ -554,7 +498,7 @@ impl Replay<'_> {
                 );
             }
         } else {
-            pass.stats.notes.push(format!(
+            self.pass.stats.notes.push(format!(
                 "session {i} has no readable header: decoded with {}",
                 if args.settings.is_some() || !args.set.is_empty() {
                     "the given settings"
@@ -567,77 +511,35 @@ impl Replay<'_> {
             .src
             .resolve(
                 args.protocol,
-                header.as_ref().map(|h| h.settings_toml.as_str()),
+                start.header.map(|h| h.settings_toml.as_str()),
             )
             .with_context(|| format!("session {i} of the recording"))?;
         let descriptor = self
             .cli_descriptor
-            .or_else(|| header.as_ref().and_then(|h| h.hid_descriptor.as_deref()));
-        let mut d = Decoder::new(&settings, descriptor)
-            .with_context(|| format!("session {i} of the recording"))?;
-        d.connect();
-        self.cur = Some(Current {
-            index: i,
-            d,
-            last_host: unix_ns,
-            ends_with_newline: true,
-            to_device: 0,
-        });
-        Ok(())
+            .or_else(|| start.header.and_then(|h| h.hid_descriptor.as_deref()));
+        Ok(Ok((settings, descriptor.map(<[u8]>::to_vec))))
     }
 
-    fn block(&mut self, b: Block, pass: &mut Pass<'_>) -> anyhow::Result<()> {
-        if b.kind == BlockKind::Session {
-            let header = match SessionHeader::from_json(&b.data) {
-                Ok(h) => Some(h),
-                Err(e) => {
-                    pass.stats.bad_headers += 1;
-                    pass.stats
-                        .notes
-                        .push(format!("session {}: {e}", self.sessions));
-                    None
-                }
-            };
-            return self.start(header, Some(b.unix_ns), pass);
-        }
-        if self.cur.is_none() {
-            self.start(None, None, pass)?;
-        }
-        let Some(c) = self.cur.as_mut() else {
-            return Ok(());
-        };
-        let mut out = Vec::new();
-        match b.kind {
-            BlockKind::FromDevice => {
-                c.d.push(&b.data, &mut out);
-                if let Some(&last) = b.data.last() {
-                    c.ends_with_newline = last == b'\n';
-                }
-                c.last_host = Some(b.unix_ns);
-            }
-            BlockKind::Connected => c.d.connect(),
-            BlockKind::Disconnected => {
-                c.d.finish(&mut out, c.ends_with_newline);
-                c.ends_with_newline = true;
-            }
-            BlockKind::ToDevice => c.to_device += 1,
-            BlockKind::Session | BlockKind::Note | BlockKind::Unknown(_) => {}
-        }
-        pass.take(c.index, c.last_host, c.d.protocol().rate_hz(), &mut out)
+    fn decoder(
+        &mut self,
+        session: usize,
+        (settings, descriptor): &Self::Plan,
+    ) -> anyhow::Result<Option<Box<dyn Protocol>>> {
+        passive_decoder(settings, descriptor.as_deref())
+            .with_context(|| format!("session {session} of the recording"))
+            .map(Some)
     }
 
-    fn end(&mut self, pass: &mut Pass<'_>) -> anyhow::Result<()> {
-        let Some(mut c) = self.cur.take() else {
-            return Ok(());
-        };
-        let mut out = Vec::new();
-        c.d.finish(&mut out, c.ends_with_newline);
-        pass.take(c.index, c.last_host, c.d.protocol().rate_hz(), &mut out)?;
-        pass.end(&c.d);
-        if c.to_device > 0 {
-            pass.stats.notes.push(format!(
+    fn samples(&mut self, from: &Decoded, samples: &mut Vec<DeviceSample>) -> anyhow::Result<()> {
+        self.pass
+            .take(from.session, from.unix_ns, from.rate_hz, samples)
+    }
+
+    fn end_session(&mut self, end: &SessionEnd<'_, Self::Skip>) -> anyhow::Result<()> {
+        if end.to_device_blocks > 0 {
+            self.pass.stats.notes.push(format!(
                 "session {}: {} blocks of bytes sent to the device ignored",
-                c.index, c.to_device
+                end.index, end.to_device_blocks
             ));
         }
         Ok(())
@@ -651,31 +553,29 @@ fn recording_pass(
     limit: Option<u64>,
     pass: &mut Pass<'_>,
 ) -> anyhow::Result<()> {
-    let mut replay = Replay {
+    let mut replay = RawReplay::new(DecoderLifetime::Session);
+    let mut sessions = DecodeSessions {
         args,
         src,
         cli_descriptor,
-        sessions: 0,
-        cur: None,
+        pass: &mut *pass,
     };
-    let mut reader = RawReader::new();
     let total = read_chunks(&args.input, 1 << 16, limit, |bytes| {
-        reader.push(bytes);
-        while let Some(b) = reader.next_block() {
-            replay.block(b, pass)?;
-        }
-        Ok(())
+        replay.push(bytes, &mut sessions)
     })?;
-    reader.finish();
-    while let Some(b) = reader.next_block() {
-        replay.block(b, pass)?;
+    replay.finish(&mut sessions)?;
+    let (rejections, advice) = (replay.rejections().clone(), replay.advice().to_vec());
+    let (report, n_sessions) = (replay.report(), replay.sessions());
+    let st = &mut pass.stats;
+    st.rejections.merge(&rejections);
+    for a in advice {
+        if !st.advice.contains(&a) {
+            st.advice.push(a);
+        }
     }
-    replay.end(pass)?;
-    let mut report = *reader.report();
-    report.bad_headers = pass.stats.bad_headers;
-    pass.stats.raw = Some(report);
-    pass.stats.sessions = replay.sessions;
-    pass.stats.bytes = total;
+    st.raw = Some(report);
+    st.sessions = n_sessions;
+    st.bytes = total;
     Ok(())
 }
 
