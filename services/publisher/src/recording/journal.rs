@@ -95,11 +95,12 @@ impl Journal {
         self.len == 0
     }
 
-    /// The bytes that [`Journal::append`] would write for `csv`.
-    pub fn encode(&self, csv: &[u8]) -> std::io::Result<Vec<u8>> {
+    /// The bytes that [`Journal::append`] would write for `csv` (plain CSV:
+    /// `csv` itself, not a copy).
+    pub fn encode<'a>(&self, csv: &'a [u8]) -> std::io::Result<std::borrow::Cow<'a, [u8]>> {
         match self.compression {
-            Compression::None => Ok(csv.to_vec()),
-            Compression::Zstd => zstd::bulk::compress(csv, self.level),
+            Compression::None => Ok(std::borrow::Cow::Borrowed(csv)),
+            Compression::Zstd => zstd::bulk::compress(csv, self.level).map(std::borrow::Cow::Owned),
         }
     }
 

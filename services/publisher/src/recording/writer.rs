@@ -887,47 +887,18 @@ impl SegmentWriter {
         rows: &[Row],
     ) -> std::io::Result<()> {
         let n = rows.len() as u64;
-        let Some(last) = rows.last() else {
+        let Some(first) = rows.first() else {
             return Ok(());
         };
-        let first_t = rows[0].e.t;
+        let first_t = first.e.t;
         // The marks as they are once the run's file is open: what a failed
         // append goes back to.
         let mut marks = None;
-        let result = self.switch_to(opts, p).and_then(|()| {
-            let Some(j) = &self.journal else {
-                return Err(std::io::Error::other("no journal"));
-            };
-            self.csv.clear();
-            if j.is_empty() {
-                self.csv.extend_from_slice(estimate_csv::HEADER.as_bytes());
-                self.csv.push(b'\n');
-            }
-            for (i, r) in rows.iter().enumerate() {
-                if i == 0 && self.unwritten.is_some() {
-                    let mut e = r.e;
-                    e.flags |= flags::GAP_BEFORE;
-                    estimate_csv::push_row(&mut self.csv, &e);
-                } else {
-                    estimate_csv::push_row(&mut self.csv, &r.e);
-                }
-            }
-            j.encode(&self.csv)
-        });
-        let result = result.and_then(|encoded| {
-            marks = Some((self.cursor.before, self.cursor.after));
-            self.cursor.before = self.cursor.after;
-            self.cursor.after = Mark {
-                len: self.cursor.before.len + encoded.len() as u64,
-                seq: Some(last.seq),
-                t: Some(last.e.t),
-            };
-            self.write_cursor();
-            let Some(j) = &mut self.journal else {
-                return Err(std::io::Error::other("no journal"));
-            };
-            j.append(&encoded)
-        });
+        // The CSV buffer is lent out for the run, so a plain journal writes
+        // it as it is (no copy of every flush).
+        let mut csv = std::mem::take(&mut self.csv);
+        let result = self.append_run(opts, p, rows, &mut csv, &mut marks);
+        self.csv = csv;
         match result {
             Ok(bytes) => {
                 self.dirty = true;
@@ -960,6 +931,53 @@ impl SegmentWriter {
                 Err(e)
             }
         }
+    }
+
+    /// Formats `rows` into `csv` and appends them to the journal of
+    /// period `p` (the cursor moved first; its marks before that in
+    /// `marks`): the bytes written.
+    fn append_run(
+        &mut self,
+        opts: &RecordingOptions,
+        p: Option<i64>,
+        rows: &[Row],
+        csv: &mut Vec<u8>,
+        marks: &mut Option<(Mark, Mark)>,
+    ) -> std::io::Result<u64> {
+        let Some(last) = rows.last() else {
+            return Ok(0);
+        };
+        self.switch_to(opts, p)?;
+        let Some(j) = &self.journal else {
+            return Err(std::io::Error::other("no journal"));
+        };
+        csv.clear();
+        if j.is_empty() {
+            csv.extend_from_slice(estimate_csv::HEADER.as_bytes());
+            csv.push(b'\n');
+        }
+        for (i, r) in rows.iter().enumerate() {
+            if i == 0 && self.unwritten.is_some() {
+                let mut e = r.e;
+                e.flags |= flags::GAP_BEFORE;
+                estimate_csv::push_row(csv, &e);
+            } else {
+                estimate_csv::push_row(csv, &r.e);
+            }
+        }
+        let encoded = j.encode(csv)?;
+        *marks = Some((self.cursor.before, self.cursor.after));
+        self.cursor.before = self.cursor.after;
+        self.cursor.after = Mark {
+            len: self.cursor.before.len + encoded.len() as u64,
+            seq: Some(last.seq),
+            t: Some(last.e.t),
+        };
+        self.write_cursor();
+        let Some(j) = &mut self.journal else {
+            return Err(std::io::Error::other("no journal"));
+        };
+        j.append(&encoded)
     }
 
     fn write_gaps(&mut self) {
