@@ -251,6 +251,9 @@ pub struct FileTransport {
 /// Samples between the CSV row starts a position may seek to.
 const SNAP_EVERY: u64 = 1024;
 
+/// Samples between two looks at whether a position is due to be recorded.
+const POSITION_LOOK_EVERY: u64 = 64;
+
 impl FileTransport {
     /// Opens `path` (a raw recording or `.cwa` by content, otherwise CSV)
     /// from its start. Unreadable files and files that are no recording are
@@ -370,6 +373,11 @@ impl Transport for FileTransport {
         let Some(r) = &mut self.resume else {
             return;
         };
+        // Whether a position is due takes a clock read: looked at once per
+        // [`POSITION_LOOK_EVERY`] samples.
+        if !flush && !self.source.index().is_multiple_of(POSITION_LOOK_EVERY) {
+            return;
+        }
         let (done, at, snaps) = (self.done, self.source.index(), &self.snaps);
         r.record(
             next_seq,
@@ -715,6 +723,7 @@ pub fn run(
     let burst = matches!(cfg.speed, Speed::Max) && !live;
     let mut unannounced = 0usize;
     let mut batch: Vec<RawSample> = Vec::with_capacity(BATCH_LEN);
+    let mut batch_read_ns = 0u64;
     let send_batch = |batch: &mut Vec<RawSample>, n: &mut usize| -> anyhow::Result<()> {
         if !batch.is_empty() {
             let now = monotonic_ns();
@@ -755,7 +764,8 @@ pub fn run(
         // A live transport ends its stream itself on SIGTERM, after the
         // samples it has already read (and recorded raw): those are
         // published too, so the raw recording and the estimates agree.
-        if termination_requested() && !live {
+        // (At full speed a look per 16 samples: the look takes a lock.)
+        if !live && (!burst || seq.is_multiple_of(16)) && termination_requested() {
             report.elapsed_s = start.elapsed().as_secs_f64();
             transport.published(seq - batch.len() as u64, true, false);
             return Ok(report);
@@ -825,6 +835,13 @@ pub fn run(
         raw.seq = seq;
         raw.host_recv_ns = if ts.host_recv_ns > 0 {
             ts.host_recv_ns
+        } else if burst {
+            // At full speed a batch's samples are read together: one clock
+            // read for the batch, taken at its first sample's read.
+            if batch.is_empty() {
+                batch_read_ns = monotonic_ns();
+            }
+            batch_read_ns
         } else {
             monotonic_ns()
         };

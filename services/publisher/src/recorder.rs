@@ -414,7 +414,16 @@ struct RecorderState {
     latency: StageLatency,
     report_failing: bool,
     exit_at_end: bool,
+    /// The receive time of the estimates being drained, and how many more
+    /// take it (one clock read per [`RECV_CLOCK_EVERY`] estimates, which
+    /// arrive together in the worker's batches; read anew at each wake-up).
+    recv_ns: u64,
+    recv_left: u32,
 }
+
+/// Estimates of one drain that share a receive-time reading (the worker's
+/// batch: `incline_layout::services::BATCH_LEN`).
+const RECV_CLOCK_EVERY: u32 = incline_layout::services::BATCH_LEN as u32;
 
 impl RecorderState {
     /// Queues `msg` for the writer without waiting; gives it back when
@@ -544,7 +553,12 @@ impl RecorderState {
     }
 
     fn on_estimate(&mut self, i: usize, e: &Estimate) {
-        let recv_ns = monotonic_ns();
+        if self.recv_left == 0 {
+            self.recv_ns = monotonic_ns();
+            self.recv_left = RECV_CLOCK_EVERY;
+        }
+        self.recv_left -= 1;
+        let recv_ns = self.recv_ns;
         if e.flags & raw_flags::END_OF_STREAM != 0 {
             self.segs[i].ended = true;
         }
@@ -764,6 +778,8 @@ pub fn run(
         latency: StageLatency::default(),
         report_failing: false,
         exit_at_end: cfg.exit_at_end,
+        recv_ns: 0,
+        recv_left: 0,
     };
     let node = station
         .create_node("publisher/recorder")
@@ -797,6 +813,7 @@ pub fn run(
             );
         }
         lp.after_each_wake(|st: &mut RecorderState| {
+            st.recv_left = 0;
             st.ship_all();
             Flow::Continue
         });

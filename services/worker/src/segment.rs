@@ -333,6 +333,10 @@ struct WorkerState {
     unannounced: usize,
     /// Estimates made but not sent yet (at most [`SEND_BATCH`]).
     pending: Vec<Estimate>,
+    /// The receive time of the samples of the batch being made (one
+    /// clock read per batch: they are received together), cleared when the
+    /// batch is sent and after each wake-up.
+    recv_ns: Option<u64>,
     error: Option<anyhow::Error>,
     /// Waiting for the samples asked for at start.
     gate: Option<RewindGate>,
@@ -407,7 +411,7 @@ impl WorkerState {
 
     /// One raw sample through the resend check and the filter.
     fn take(&mut self, s: &RawSample, out: &EstimatePublisher) -> Flow {
-        let recv = monotonic_ns();
+        let recv = *self.recv_ns.get_or_insert_with(monotonic_ns);
         if self.drop_resend(s) {
             return Flow::Continue;
         }
@@ -670,6 +674,7 @@ impl WorkerState {
     /// Sends the pending estimates as one batch, stamping `worker_send_ns`.
     /// False (with `error` set) when sending failed.
     fn flush(&mut self, out: &EstimatePublisher) -> bool {
+        self.recv_ns = None;
         if self.pending.is_empty() {
             return true;
         }
@@ -948,6 +953,7 @@ pub fn run(station: &Station, cfg: WorkerConfig) -> anyhow::Result<()> {
         published: 0,
         unannounced: 0,
         pending: Vec::with_capacity(SEND_BATCH),
+        recv_ns: None,
         error: None,
         gate: Some(RewindGate {
             want,
