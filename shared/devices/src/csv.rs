@@ -358,11 +358,11 @@ impl<R: BufRead> CsvReader<R> {
                 let f = field.trim();
                 if slot == 7 {
                     // temp_c is optional per row: empty or not a number is none.
-                    temp = f.parse::<f64>().ok().filter(|v| v.is_finite());
+                    temp = parse_f64(f).ok().filter(|v| v.is_finite());
                     found += 1;
                     continue;
                 }
-                match f.parse::<f64>() {
+                match parse_f64(f) {
                     Ok(v) => {
                         if let Some(dst) = values.get_mut(slot) {
                             *dst = v;
@@ -444,6 +444,69 @@ pub fn decode(bytes: &[u8]) -> Result<(Vec<Sample>, CsvReport), CsvError> {
     read(bytes)
 }
 
+/// `s.parse::<f64>()`, the same value to the bit, with a fast path for the
+/// plain decimals recordings hold (`-12.345678`): those with at most 19
+/// digits whose digits as an integer `m` are at most 2^53 and that have at
+/// most 22 decimals are `m / 10^decimals`, one correctly rounded division
+/// of two exact doubles (Clinger's fast path, which `str::parse` takes for
+/// them too), hence the correctly rounded value `str::parse` returns.
+/// Everything else (exponents, `nan`, `inf`, long or malformed text) goes
+/// to `str::parse`.
+pub fn parse_f64(s: &str) -> Result<f64, std::num::ParseFloatError> {
+    match plain_decimal(s.as_bytes()) {
+        Some(v) => Ok(v),
+        None => s.parse(),
+    }
+}
+
+/// Powers of ten exact as doubles.
+const POW10: [f64; 23] = [
+    1e0, 1e1, 1e2, 1e3, 1e4, 1e5, 1e6, 1e7, 1e8, 1e9, 1e10, 1e11, 1e12, 1e13, 1e14, 1e15, 1e16,
+    1e17, 1e18, 1e19, 1e20, 1e21, 1e22,
+];
+
+/// `[+-]digits[.digits]` within the fast path's limits ([`parse_f64`]).
+#[inline]
+fn plain_decimal(b: &[u8]) -> Option<f64> {
+    let (neg, b) = match b.first()? {
+        b'-' => (true, &b[1..]),
+        b'+' => (false, &b[1..]),
+        _ => (false, b),
+    };
+    let mut m: u64 = 0;
+    let mut i = 0;
+    // Wrapping: more than 19 digits are refused below, before `m` is used.
+    while let Some(&c) = b.get(i).filter(|c| c.is_ascii_digit()) {
+        m = m.wrapping_mul(10).wrapping_add(u64::from(c - b'0'));
+        i += 1;
+    }
+    let int_digits = i;
+    if int_digits == 0 {
+        return None;
+    }
+    let mut decimals = 0;
+    if i < b.len() {
+        if b[i] != b'.' {
+            return None;
+        }
+        i += 1;
+        let start = i;
+        while let Some(&c) = b.get(i).filter(|c| c.is_ascii_digit()) {
+            m = m.wrapping_mul(10).wrapping_add(u64::from(c - b'0'));
+            i += 1;
+        }
+        decimals = i - start;
+        if decimals == 0 || i != b.len() {
+            return None;
+        }
+    }
+    if int_digits + decimals > 19 || m > 1 << 53 || decimals >= POW10.len() {
+        return None;
+    }
+    let v = m as f64 / POW10[decimals];
+    Some(if neg { -v } else { v })
+}
+
 /// The line without its `\n` or `\r\n`.
 fn trim_line_end(buf: &[u8]) -> &[u8] {
     let buf = buf.strip_suffix(b"\n").unwrap_or(buf);
@@ -453,6 +516,129 @@ fn trim_line_end(buf: &[u8]) -> &[u8] {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The fast path gives `str::parse`'s value to the bit (or its error)
+    /// on the recordings' decimals of every magnitude and length, the
+    /// limits of the fast path (19 digits, 2^53, 22 decimals), signs,
+    /// negative zero, leading zeros and text it leaves to `str::parse`.
+    #[test]
+    fn parse_f64_equals_std_parse() {
+        let check = |s: &str| {
+            let want = s.parse::<f64>();
+            let got = parse_f64(s);
+            match (want, got) {
+                (Ok(w), Ok(g)) => assert_eq!(w.to_bits(), g.to_bits(), "{s:?}: {g:e} vs {w:e}"),
+                (Err(_), Err(_)) => {}
+                (w, g) => panic!("{s:?}: {g:?} vs {w:?}"),
+            }
+        };
+        for s in [
+            "0",
+            "-0",
+            "+0",
+            "0.0",
+            "-0.0",
+            "-0.000000",
+            "00",
+            "007.50",
+            "1",
+            "-1",
+            "+1.5",
+            "0.1",
+            "0.2",
+            "0.3",
+            "2.5",
+            "-2.5",
+            "9007199254740992",
+            "9007199254740993",
+            "9007199254740991",
+            "-9007199254740993",
+            "900719925474099.2",
+            "900719925474099.3",
+            "0.9007199254740993",
+            "1234567890123456789",
+            "12345678901234567890",
+            "0.0000000000000000000001",
+            "0.00000000000000000000001",
+            "1.0000000000000000000001",
+            "4.9406564584124654e-324",
+            "1e5",
+            "1E5",
+            "-1e-5",
+            "inf",
+            "-inf",
+            "NaN",
+            "nan",
+            "infinity",
+            "",
+            "-",
+            "+",
+            ".",
+            ".5",
+            "5.",
+            "-.5",
+            "1.2.3",
+            "1,2",
+            " 1",
+            "1 ",
+            "0x10",
+            "1_000",
+            "--1",
+            "+-1",
+            "١",
+            "1.5\u{0}",
+            "179.99995",
+            "-98.7654",
+            "12.345678",
+            "9.80665",
+            "0.000001",
+            "-0.000001",
+            "99999999999999999999",
+            "0.30000000000000004",
+            "123456.789012",
+        ] {
+            check(s);
+        }
+        let mut rng = incline_sim::rng::Rng::new(0x5eed_f10a7);
+        for _ in 0..300_000 {
+            let r = rng.next_u64();
+            let unit = (rng.next_u64() >> 11) as f64 / (1u64 << 53) as f64 * 2.0 - 1.0;
+            let mag = 10f64.powi((r % 30) as i32 - 12);
+            let v = unit * mag;
+            // As recordings write them: fixed decimals, and the shortest.
+            let d = ((r >> 8) % 24) as usize;
+            check(&format!("{v:.d$}"));
+            check(&format!("{v}"));
+            // Random digit strings around the fast path's limits.
+            let int_len = ((r >> 16) % 21) as usize;
+            let dec_len = ((r >> 24) % 25) as usize;
+            let mut t = String::new();
+            if r >> 40 & 1 == 1 {
+                t.push('-');
+            }
+            let mut digits = rng.next_u64();
+            for k in 0..int_len + dec_len {
+                if k == int_len {
+                    t.push(if dec_len > 0 && int_len > 0 { '.' } else { '0' });
+                }
+                if digits < 10 {
+                    digits = rng.next_u64();
+                }
+                t.push(char::from(b'0' + (digits % 10) as u8));
+                digits /= 10;
+            }
+            check(&t);
+            // Integers at and around 2^53.
+            let m = (1u64 << 53).wrapping_add(r % 64).wrapping_sub(32);
+            let dec = ((r >> 32) % 23) as usize;
+            let text = m.to_string();
+            if dec < text.len() {
+                let (a, b) = text.split_at(text.len() - dec);
+                check(&format!("{a}.{b}"));
+                check(&format!("-{a}.{b}"));
+            }
+        }
+    }
 
     #[test]
     fn header_in_any_order_with_extras() {
