@@ -93,9 +93,137 @@ fn push_uint(out: &mut Vec<u8>, n: u64) {
     out.extend_from_slice(&buf[buf.len() - len..]);
 }
 
+/// Room for one field of [`fixed_field`]: a sign, 16 digits and a point.
+const FIELD: usize = 32;
+
+/// Room for one row of [`row_fast`]: 16 fields, a comma each, the flags and
+/// the newline.
+const ROW: usize = 17 * (FIELD + 1) + 16;
+
+const POW10_U64: [u64; 10] = [
+    1,
+    10,
+    100,
+    1_000,
+    10_000,
+    100_000,
+    1_000_000,
+    10_000_000,
+    100_000_000,
+    1_000_000_000,
+];
+
+/// [`push_fixed`]'s bytes for `v` with `d` (at most 9) decimals, written at
+/// the start of `dst`: their length; `None` where [`push_fixed`] takes its
+/// slower paths (non-finite, or `|v| * 10^d` from 2^52 on). Inlined with a
+/// constant `d`, the divisions are multiplications and each byte is
+/// stored in place: no call per field (the per-field `extend_from_slice`
+/// calls were a quarter of the recorder's writer thread).
+#[inline(always)]
+fn fixed_field(dst: &mut [u8; FIELD], v: f64, d: usize) -> Option<usize> {
+    const POW: [f64; 10] = [1.0, 1e1, 1e2, 1e3, 1e4, 1e5, 1e6, 1e7, 1e8, 1e9];
+    if !v.is_finite() || d > 9 {
+        return None;
+    }
+    let x = v.abs() * POW[d];
+    if x >= 4_503_599_627_370_496.0 {
+        return None;
+    }
+    // As in push_fixed: below 2^52 truncation and fraction are exact.
+    let t = x as i64;
+    let n = (t + i64::from(x - t as f64 >= 0.5)) as u64;
+    let mut int = n / POW10_U64[d];
+    let mut frac = n % POW10_U64[d];
+    let neg = usize::from(v < 0.0 && n != 0);
+    let int_len = int.checked_ilog10().map_or(1, |l| l as usize + 1);
+    let len = neg + int_len + if d > 0 { d + 1 } else { 0 };
+    // Right to left: the decimals, the point, the integer digits, the sign.
+    let mut p = len;
+    let mut k = d;
+    while k >= 2 {
+        let r = (frac % 100) as usize * 2;
+        frac /= 100;
+        p -= 2;
+        *dst.get_mut(p)? = PAIRS[r];
+        *dst.get_mut(p + 1)? = PAIRS[r + 1];
+        k -= 2;
+    }
+    if k == 1 {
+        p -= 1;
+        *dst.get_mut(p)? = b'0' + (frac % 10) as u8;
+    }
+    if d > 0 {
+        p -= 1;
+        *dst.get_mut(p)? = b'.';
+    }
+    while int >= 100 {
+        let r = (int % 100) as usize * 2;
+        int /= 100;
+        p -= 2;
+        *dst.get_mut(p)? = PAIRS[r];
+        *dst.get_mut(p + 1)? = PAIRS[r + 1];
+    }
+    if int >= 10 {
+        let r = int as usize * 2;
+        p -= 2;
+        *dst.get_mut(p)? = PAIRS[r];
+        *dst.get_mut(p + 1)? = PAIRS[r + 1];
+    } else {
+        p -= 1;
+        *dst.get_mut(p)? = b'0' + int as u8;
+    }
+    if neg == 1 {
+        *dst.get_mut(0)? = b'-';
+    }
+    Some(len)
+}
+
+/// One row into `row` (the bytes [`push_row_fields`] appends): its
+/// length; `None` when a value needs [`push_fixed`]'s slower paths.
+#[inline]
+fn row_fast(row: &mut [u8; ROW], e: &Estimate, pitch: f64, roll: f64) -> Option<usize> {
+    let mut pos = 0;
+    let field = |row: &mut [u8; ROW], v: f64, d: usize, pos: &mut usize| -> Option<()> {
+        let dst: &mut [u8; FIELD] = row.get_mut(*pos..*pos + FIELD)?.try_into().ok()?;
+        *pos += fixed_field(dst, v, d)?;
+        *row.get_mut(*pos)? = b',';
+        *pos += 1;
+        Some(())
+    };
+    field(row, e.t, 6, &mut pos)?;
+    field(row, e.incl_deg, 4, &mut pos)?;
+    for v in e.up {
+        field(row, v, 6, &mut pos)?;
+    }
+    for v in e.offset.iter().chain(e.offset_sd.iter()) {
+        field(row, *v, 5, &mut pos)?;
+    }
+    field(row, pitch, 3, &mut pos)?;
+    field(row, roll, 3, &mut pos)?;
+    for v in e.free_acc {
+        field(row, v, 4, &mut pos)?;
+    }
+    let mut buf = [b'0'; 24];
+    let len = write_digits(&mut buf, u64::from(e.flags));
+    row.get_mut(pos..pos + len)?
+        .copy_from_slice(&buf[buf.len() - len..]);
+    pos += len;
+    *row.get_mut(pos)? = b'\n';
+    Some(pos + 1)
+}
+
 /// Append one estimate as a CSV row, with the newline.
 pub fn push_row(out: &mut Vec<u8>, e: &Estimate) {
     let (pitch, roll) = e.pitch_roll_deg();
+    let mut row = [0u8; ROW];
+    match row_fast(&mut row, e, pitch, roll) {
+        Some(n) => out.extend_from_slice(&row[..n]),
+        None => push_row_fields(out, e, pitch, roll),
+    }
+}
+
+/// [`push_row`] field by field with [`push_fixed`] (any value).
+fn push_row_fields(out: &mut Vec<u8>, e: &Estimate, pitch: f64, roll: f64) {
     push_fixed(out, e.t, 6);
     out.push(b',');
     push_fixed(out, e.incl_deg, 4);
@@ -232,6 +360,119 @@ mod tests {
                 assert_eq!(a, b, "{v:e} with {d} decimals");
             }
         }
+    }
+
+    /// The in-place field and row writers give [`push_fixed`]'s bytes (or
+    /// leave the value to it), on random values of every magnitude, exact
+    /// halves of the last decimal, negative zero, the edges of the fast
+    /// range and non-finite values; rows of such values equal the rows
+    /// written field by field.
+    #[test]
+    fn in_place_rows_equal_push_fixed() {
+        let mut rng = incline_sim::rng::Rng::new(0x2545_f491_4f6c_dd1d);
+        let mut values = vec![
+            0.0,
+            -0.0,
+            0.5,
+            -0.5,
+            1.5,
+            2.5,
+            -0.000_04,
+            0.000_05,
+            -0.000_05,
+            179.999_95,
+            -179.999_95,
+            0.499_999_999_999_999_94,
+            4.503_599_627_370_495e15,
+            4.503_599_627_370_496e15,
+            4.503_599_627_370_497e15,
+            4_503_599.627_370_495,
+            4_503_599.627_370_497,
+            9.0e15,
+            1e300,
+            -1e300,
+            f64::MIN_POSITIVE,
+            -f64::MIN_POSITIVE,
+            5e-324,
+            f64::NAN,
+            f64::INFINITY,
+            f64::NEG_INFINITY,
+            99_999.999_999_5,
+            9.999_999_5,
+        ];
+        for _ in 0..200_000 {
+            let r = rng.next_u64();
+            let mag = 10f64.powi((r % 40) as i32 - 20);
+            let unit = (rng.next_u64() >> 11) as f64 / (1u64 << 53) as f64 * 2.0 - 1.0;
+            values.push(unit * mag);
+            let k = (rng.next_u64() % 2_000_000_000) as f64 - 1e9;
+            values.push((k + 0.5) / 10f64.powi((r % 10) as i32));
+            values.push(f64::from_bits(rng.next_u64()));
+        }
+        const POW: [f64; 10] = [1.0, 1e1, 1e2, 1e3, 1e4, 1e5, 1e6, 1e7, 1e8, 1e9];
+        for &v in &values {
+            for (d, pow) in POW.iter().enumerate() {
+                let mut want = Vec::new();
+                push_fixed(&mut want, v, d as u32);
+                let mut dst = [0u8; FIELD];
+                if let Some(n) = fixed_field(&mut dst, v, d) {
+                    assert_eq!(&dst[..n], &want[..], "{v:e} with {d} decimals");
+                } else {
+                    let x = v.abs() * pow;
+                    assert!(
+                        !v.is_finite() || x >= 4_503_599_627_370_496.0,
+                        "{v:e} {d}: left to push_fixed"
+                    );
+                }
+            }
+        }
+        let mut pick = {
+            let mut i = 0usize;
+            move || {
+                i = (i + 7919) % values.len();
+                values[i]
+            }
+        };
+        let (mut fast, mut fields) = (Vec::new(), Vec::new());
+        for k in 0..100_000u32 {
+            let mut e = Estimate {
+                t: pick().abs(),
+                incl_deg: pick(),
+                up: [pick(), pick(), pick()],
+                offset: [pick(), pick(), pick()],
+                offset_sd: [pick(), pick(), pick()],
+                free_acc: [pick(), pick(), pick()],
+                flags: k.wrapping_mul(2_654_435_761),
+            };
+            if k % 3 == 0 {
+                // Values as the filter makes them: all on the fast path.
+                e.t = f64::from(k) * 0.01;
+                e.incl_deg = e.incl_deg.clamp(-180.0, 180.0);
+                e.up = e.up.map(|u| u.clamp(-1.0, 1.0));
+            }
+            let (pitch, roll) = e.pitch_roll_deg();
+            fast.clear();
+            fields.clear();
+            push_row(&mut fast, &e);
+            push_row_fields(&mut fields, &e, pitch, roll);
+            assert_eq!(fast, fields, "{e:?}");
+        }
+        // Appending keeps what is there.
+        let e = Estimate {
+            t: 1.25,
+            incl_deg: -3.5,
+            up: [0.0, -0.0, 1.0],
+            offset: [0.1; 3],
+            offset_sd: [0.01; 3],
+            free_acc: [-0.2; 3],
+            flags: 0,
+        };
+        let mut out = b"x".to_vec();
+        push_row(&mut out, &e);
+        let mut want = b"x".to_vec();
+        let (pitch, roll) = e.pitch_roll_deg();
+        push_row_fields(&mut want, &e, pitch, roll);
+        assert_eq!(out, want);
     }
 
     #[test]
