@@ -113,15 +113,17 @@ const POW10_U64: [u64; 10] = [
     1_000_000_000,
 ];
 
-/// [`push_fixed`]'s bytes for `v` with `d` (at most 9) decimals, written at
+/// [`push_fixed`]'s bytes for `v` with `D` (at most 9) decimals, written at
 /// the start of `dst`: their length; `None` where [`push_fixed`] takes its
-/// slower paths (non-finite, or `|v| * 10^d` from 2^52 on). Inlined with a
-/// constant `d`, the divisions are multiplications and each byte is
-/// stored in place: no call per field (the per-field `extend_from_slice`
-/// calls were a quarter of the recorder's writer thread).
+/// slower paths (non-finite, or `|v| * 10^D` from 2^52 on). With `D` a
+/// constant the divisions are multiplications and the decimal loop is
+/// unrolled, and each byte is stored in place: no call per field (the
+/// per-field `extend_from_slice` calls were a quarter of the recorder's
+/// writer thread).
 #[inline(always)]
-fn fixed_field(dst: &mut [u8; FIELD], v: f64, d: usize) -> Option<usize> {
+fn fixed_field<const D: usize>(dst: &mut [u8; FIELD], v: f64) -> Option<usize> {
     const POW: [f64; 10] = [1.0, 1e1, 1e2, 1e3, 1e4, 1e5, 1e6, 1e7, 1e8, 1e9];
+    let d = D;
     if !v.is_finite() || d > 9 {
         return None;
     }
@@ -178,30 +180,34 @@ fn fixed_field(dst: &mut [u8; FIELD], v: f64, d: usize) -> Option<usize> {
     Some(len)
 }
 
+/// One field of `D` decimals and its comma at `row[*pos..]`.
+#[inline(always)]
+fn put<const D: usize>(row: &mut [u8; ROW], pos: &mut usize, v: f64) -> Option<()> {
+    let dst: &mut [u8; FIELD] = row.get_mut(*pos..*pos + FIELD)?.try_into().ok()?;
+    *pos += fixed_field::<D>(dst, v)?;
+    *row.get_mut(*pos)? = b',';
+    *pos += 1;
+    Some(())
+}
+
 /// One row into `row` (the bytes [`push_row_fields`] appends): its
 /// length; `None` when a value needs [`push_fixed`]'s slower paths.
 #[inline]
 fn row_fast(row: &mut [u8; ROW], e: &Estimate, pitch: f64, roll: f64) -> Option<usize> {
     let mut pos = 0;
-    let field = |row: &mut [u8; ROW], v: f64, d: usize, pos: &mut usize| -> Option<()> {
-        let dst: &mut [u8; FIELD] = row.get_mut(*pos..*pos + FIELD)?.try_into().ok()?;
-        *pos += fixed_field(dst, v, d)?;
-        *row.get_mut(*pos)? = b',';
-        *pos += 1;
-        Some(())
-    };
-    field(row, e.t, 6, &mut pos)?;
-    field(row, e.incl_deg, 4, &mut pos)?;
+    let p = &mut pos;
+    put::<6>(row, p, e.t)?;
+    put::<4>(row, p, e.incl_deg)?;
     for v in e.up {
-        field(row, v, 6, &mut pos)?;
+        put::<6>(row, p, v)?;
     }
     for v in e.offset.iter().chain(e.offset_sd.iter()) {
-        field(row, *v, 5, &mut pos)?;
+        put::<5>(row, p, *v)?;
     }
-    field(row, pitch, 3, &mut pos)?;
-    field(row, roll, 3, &mut pos)?;
+    put::<3>(row, p, pitch)?;
+    put::<3>(row, p, roll)?;
     for v in e.free_acc {
-        field(row, v, 4, &mut pos)?;
+        put::<4>(row, p, v)?;
     }
     let mut buf = [b'0'; 24];
     let len = write_digits(&mut buf, u64::from(e.flags));
@@ -415,7 +421,19 @@ mod tests {
                 let mut want = Vec::new();
                 push_fixed(&mut want, v, d as u32);
                 let mut dst = [0u8; FIELD];
-                if let Some(n) = fixed_field(&mut dst, v, d) {
+                let got = match d {
+                    0 => fixed_field::<0>(&mut dst, v),
+                    1 => fixed_field::<1>(&mut dst, v),
+                    2 => fixed_field::<2>(&mut dst, v),
+                    3 => fixed_field::<3>(&mut dst, v),
+                    4 => fixed_field::<4>(&mut dst, v),
+                    5 => fixed_field::<5>(&mut dst, v),
+                    6 => fixed_field::<6>(&mut dst, v),
+                    7 => fixed_field::<7>(&mut dst, v),
+                    8 => fixed_field::<8>(&mut dst, v),
+                    _ => fixed_field::<9>(&mut dst, v),
+                };
+                if let Some(n) = got {
                     assert_eq!(&dst[..n], &want[..], "{v:e} with {d} decimals");
                 } else {
                     let x = v.abs() * pow;
