@@ -227,17 +227,40 @@ pub struct PositionKeeper {
     last_write: Option<std::time::Instant>,
     /// The `next_seq` last written.
     last_written_seq: u64,
+    /// Writes the positions between flushes off the publishing loop (one
+    /// at a time: the file is at most one position behind, within
+    /// `incline_worker::RESEND_WINDOW`); `None`: written in place.
+    saver: Option<incline_process::save_thread::SaveThread<SourcePosition>>,
 }
 
 impl PositionKeeper {
     /// Keeps entry `entry` of `pos` in `file`.
     pub fn new(file: &Path, pos: SourcePosition, entry: usize) -> Self {
+        let path = file.to_path_buf();
+        let saver = incline_process::save_thread::SaveThread::start(
+            "position",
+            move |p: &SourcePosition| {
+                if let Err(e) = p.save(&path) {
+                    tracing::warn!(file = %path.display(), error = %format!("{e:#}"), "source position not written");
+                }
+            },
+        )
+        .map_err(|e| tracing::warn!(error = %e, "no position thread: positions are written in place"))
+        .ok();
         Self {
             file: file.to_path_buf(),
             last_written_seq: pos.next_seq,
             pos,
             entry,
             last_write: None,
+            saver,
+        }
+    }
+
+    /// Waits until every position recorded is in the file.
+    pub fn wait_written(&self) {
+        if let Some(s) = &self.saver {
+            s.wait_idle();
         }
     }
 
@@ -271,6 +294,14 @@ impl PositionKeeper {
         self.pos.next_seq = next_seq;
         self.last_write = Some(std::time::Instant::now());
         self.last_written_seq = next_seq;
+        // Between flushes on the position thread (the publishing loop
+        // does not wait for the disk); a flush (a stop, the end) is in
+        // the file, after any position before it, when this returns.
+        if let (Some(s), false) = (&self.saver, flush) {
+            s.submit(self.pos.clone());
+            return;
+        }
+        self.wait_written();
         if let Err(e) = self.pos.save(&self.file) {
             tracing::warn!(file = %self.file.display(), error = %format!("{e:#}"), "source position not written");
         }
@@ -306,11 +337,17 @@ mod tests {
         // The first record is written; within the second, a few more
         // samples are not; a block of them is, at once.
         k.record(10, false, |_| false, |_| None);
+        k.wait_written();
         assert_eq!(saved(&file), Some(10));
         k.record(10 + POSITION_EVERY_SAMPLES - 1, false, |_| false, |_| None);
+        k.wait_written();
         assert_eq!(saved(&file), Some(10));
         k.record(10 + POSITION_EVERY_SAMPLES, false, |_| false, |_| None);
+        k.wait_written();
         assert_eq!(saved(&file), Some(10 + POSITION_EVERY_SAMPLES));
+        // A flush is in the file when it returns.
+        k.record(11 + POSITION_EVERY_SAMPLES, true, |_| false, |_| None);
+        assert_eq!(saved(&file), Some(11 + POSITION_EVERY_SAMPLES));
         let _ = std::fs::remove_dir_all(&dir);
     }
 

@@ -20,6 +20,7 @@
 pub mod args;
 pub mod checkpoint;
 pub mod convert;
+pub mod save_thread;
 
 pub use args::{
     check_round_trip, finish, parse_or_exit, run_process, to_argv, ArgvError, FATAL_FILE_ENV,

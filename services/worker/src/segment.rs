@@ -38,6 +38,8 @@
 //! `incline_rows_refused_total{reason="duplicate"}`).
 
 use std::path::PathBuf;
+
+use incline_process::save_thread::SaveThread;
 use std::time::Duration;
 
 use anyhow::Context;
@@ -347,6 +349,9 @@ struct WorkerState {
     silence_report_at: Duration,
     /// Checkpoints waiting for the recording.
     held: checkpoint::Held,
+    /// Writes the checkpoints off the event loop (`None`: no checkpoint
+    /// file, or no thread: written here).
+    checkpoints: Option<SaveThread<Checkpoint>>,
     /// Estimates sent while no subscriber was connected, and since when.
     undelivered: u64,
     undelivered_since: Option<std::time::Instant>,
@@ -456,18 +461,24 @@ impl WorkerState {
             },
         };
         if !self.cfg.recorded {
-            self.write_checkpoint(&cp);
+            self.write_checkpoint(cp);
         } else if let Some(cp) = self.held.push(cp) {
-            self.write_checkpoint(&cp);
+            self.write_checkpoint(cp);
         }
     }
 
-    fn write_checkpoint(&self, cp: &Checkpoint) {
+    /// Writes `cp` on the checkpoint thread ([`SaveThread`]: the event loop
+    /// does not wait for the disk), or here when there is none.
+    fn write_checkpoint(&self, cp: Checkpoint) {
         let Some(path) = &self.cfg.checkpoint else {
             return;
         };
+        if let Some(w) = &self.checkpoints {
+            w.submit(cp);
+            return;
+        }
         // A failed checkpoint must not stop the segment's estimates.
-        if let Err(e) = checkpoint::save(path, cp) {
+        if let Err(e) = checkpoint::save(path, &cp) {
             tracing::warn!(segment = %self.cfg.segment, error = format!("{e:#}"), "checkpoint failed");
         }
     }
@@ -529,7 +540,7 @@ impl WorkerState {
             return;
         };
         if let Some(cp) = self.held.recorded(seq) {
-            self.write_checkpoint(&cp);
+            self.write_checkpoint(cp);
         }
     }
 
@@ -550,6 +561,10 @@ impl WorkerState {
                 recorded_seq = self.held.recorded_seq(),
                 "the recording did not catch up: the checkpoint kept is the newest it covers"
             );
+        }
+        // On disk before the worker says it stopped.
+        if let Some(w) = self.checkpoints.take() {
+            w.finish();
         }
     }
 
@@ -935,6 +950,17 @@ pub fn run(station: &Station, cfg: WorkerConfig) -> anyhow::Result<()> {
     tracing::info!(segment = %cfg.segment, from_seq = want, resumed, "asked acquisition for the samples after the checkpoint");
 
     let segment = cfg.segment.clone();
+    let checkpoints = cfg.checkpoint.as_ref().and_then(|path| {
+        let (path, seg) = (path.clone(), segment.clone());
+        SaveThread::start("checkpoint", move |cp: &Checkpoint| {
+            // A failed checkpoint must not stop the segment's estimates.
+            if let Err(e) = checkpoint::save(&path, cp) {
+                tracing::warn!(segment = %seg, error = format!("{e:#}"), "checkpoint failed");
+            }
+        })
+        .map_err(|e| tracing::warn!(segment = %segment, error = %e, "no checkpoint thread: checkpoints are written by the event loop"))
+            .ok()
+    });
     let mut st = WorkerState {
         filter,
         calibration_written: None,
@@ -964,6 +990,7 @@ pub fn run(station: &Station, cfg: WorkerConfig) -> anyhow::Result<()> {
         silence: Duration::ZERO,
         silence_report_at: SILENCE_DEADLINE,
         held: checkpoint::Held::default(),
+        checkpoints,
         undelivered: 0,
         undelivered_since: None,
         unconnected_since: None,
