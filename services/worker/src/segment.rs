@@ -38,6 +38,8 @@
 //! `incline_rows_refused_total{reason="duplicate"}`).
 
 use std::path::PathBuf;
+
+use incline_process::save_thread::SaveThread;
 use std::time::Duration;
 
 use anyhow::Context;
@@ -333,6 +335,10 @@ struct WorkerState {
     unannounced: usize,
     /// Estimates made but not sent yet (at most [`SEND_BATCH`]).
     pending: Vec<Estimate>,
+    /// The receive time of the samples of the batch being made (one
+    /// clock read per batch: they are received together), cleared when the
+    /// batch is sent and after each wake-up.
+    recv_ns: Option<u64>,
     error: Option<anyhow::Error>,
     /// Waiting for the samples asked for at start.
     gate: Option<RewindGate>,
@@ -343,6 +349,9 @@ struct WorkerState {
     silence_report_at: Duration,
     /// Checkpoints waiting for the recording.
     held: checkpoint::Held,
+    /// Writes the checkpoints off the event loop (`None`: no checkpoint
+    /// file, or no thread: written here).
+    checkpoints: Option<SaveThread<Checkpoint>>,
     /// Estimates sent while no subscriber was connected, and since when.
     undelivered: u64,
     undelivered_since: Option<std::time::Instant>,
@@ -407,7 +416,7 @@ impl WorkerState {
 
     /// One raw sample through the resend check and the filter.
     fn take(&mut self, s: &RawSample, out: &EstimatePublisher) -> Flow {
-        let recv = monotonic_ns();
+        let recv = *self.recv_ns.get_or_insert_with(monotonic_ns);
         if self.drop_resend(s) {
             return Flow::Continue;
         }
@@ -452,26 +461,33 @@ impl WorkerState {
             },
         };
         if !self.cfg.recorded {
-            self.write_checkpoint(&cp);
+            self.write_checkpoint(cp);
         } else if let Some(cp) = self.held.push(cp) {
-            self.write_checkpoint(&cp);
+            self.write_checkpoint(cp);
         }
     }
 
-    fn write_checkpoint(&mut self, cp: &Checkpoint) {
+    /// Writes `cp` on the checkpoint thread ([`SaveThread`]: the event loop
+    /// does not wait for the disk), or here when there is none.
+    fn write_checkpoint(&mut self, cp: Checkpoint) {
         if self.cfg.checkpoint.is_none() {
             return;
         }
         // The health windows of the checkpoint's state go to their log
-        // before it: resumed, it restores its first `health_windows` from
-        // there. Written, not synced (a crash of the process keeps them;
-        // the calibration file's writes sync the log).
+        // before it (here, before the checkpoint thread has it): resumed,
+        // it restores its first `health_windows` from there. Written, not
+        // synced (a crash of the process keeps them; the calibration
+        // file's writes sync the log).
         self.log_health(false);
         let Some(path) = &self.cfg.checkpoint else {
             return;
         };
+        if let Some(w) = &self.checkpoints {
+            w.submit(cp);
+            return;
+        }
         // A failed checkpoint must not stop the segment's estimates.
-        if let Err(e) = checkpoint::save(path, cp) {
+        if let Err(e) = checkpoint::save(path, &cp) {
             tracing::warn!(segment = %self.cfg.segment, error = format!("{e:#}"), "checkpoint failed");
         }
     }
@@ -560,7 +576,7 @@ impl WorkerState {
             return;
         };
         if let Some(cp) = self.held.recorded(seq) {
-            self.write_checkpoint(&cp);
+            self.write_checkpoint(cp);
         }
     }
 
@@ -581,6 +597,10 @@ impl WorkerState {
                 recorded_seq = self.held.recorded_seq(),
                 "the recording did not catch up: the checkpoint kept is the newest it covers"
             );
+        }
+        // On disk before the worker says it stopped.
+        if let Some(w) = self.checkpoints.take() {
+            w.finish();
         }
     }
 
@@ -705,6 +725,7 @@ impl WorkerState {
     /// Sends the pending estimates as one batch, stamping `worker_send_ns`.
     /// False (with `error` set) when sending failed.
     fn flush(&mut self, out: &EstimatePublisher) -> bool {
+        self.recv_ns = None;
         if self.pending.is_empty() {
             return true;
         }
@@ -987,6 +1008,17 @@ pub fn run(station: &Station, cfg: WorkerConfig) -> anyhow::Result<()> {
     tracing::info!(segment = %cfg.segment, from_seq = want, resumed, "asked acquisition for the samples after the checkpoint");
 
     let segment = cfg.segment.clone();
+    let checkpoints = cfg.checkpoint.as_ref().and_then(|path| {
+        let (path, seg) = (path.clone(), segment.clone());
+        SaveThread::start("checkpoint", move |cp: &Checkpoint| {
+            // A failed checkpoint must not stop the segment's estimates.
+            if let Err(e) = checkpoint::save(&path, cp) {
+                tracing::warn!(segment = %seg, error = format!("{e:#}"), "checkpoint failed");
+            }
+        })
+        .map_err(|e| tracing::warn!(segment = %segment, error = %e, "no checkpoint thread: checkpoints are written by the event loop"))
+            .ok()
+    });
     let mut st = WorkerState {
         filter,
         calibration_written: None,
@@ -1005,6 +1037,7 @@ pub fn run(station: &Station, cfg: WorkerConfig) -> anyhow::Result<()> {
         published: 0,
         unannounced: 0,
         pending: Vec::with_capacity(SEND_BATCH),
+        recv_ns: None,
         error: None,
         gate: Some(RewindGate {
             want,
@@ -1015,6 +1048,7 @@ pub fn run(station: &Station, cfg: WorkerConfig) -> anyhow::Result<()> {
         silence: Duration::ZERO,
         silence_report_at: SILENCE_DEADLINE,
         held: checkpoint::Held::default(),
+        checkpoints,
         undelivered: 0,
         undelivered_since: None,
         unconnected_since: None,
