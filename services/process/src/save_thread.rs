@@ -67,32 +67,26 @@ impl<T: Send + 'static> SaveThread<T> {
     /// Hands `state` over to be written, after the write in progress (if
     /// any) has finished.
     pub fn submit(&self, state: T) {
-        let (lock, cv) = &*self.shared;
-        let Ok(mut slot) = lock.lock() else {
-            return;
-        };
-        while slot.busy || slot.next.is_some() {
-            slot = match cv.wait(slot) {
-                Ok(s) => s,
-                Err(_) => return,
-            };
+        if let Some(mut slot) = self.idle_slot() {
+            slot.next = Some(state);
+            self.shared.1.notify_all();
         }
-        slot.next = Some(state);
-        cv.notify_all();
     }
 
     /// Waits until everything handed over is written.
     pub fn wait_idle(&self) {
+        let _ = self.idle_slot();
+    }
+
+    /// The slot, locked, once nothing is being written or waits to be
+    /// (`None`: the writer thread panicked holding the lock).
+    fn idle_slot(&self) -> Option<std::sync::MutexGuard<'_, Slot<T>>> {
         let (lock, cv) = &*self.shared;
-        let Ok(mut slot) = lock.lock() else {
-            return;
-        };
+        let mut slot = lock.lock().ok()?;
         while slot.busy || slot.next.is_some() {
-            slot = match cv.wait(slot) {
-                Ok(s) => s,
-                Err(_) => return,
-            };
+            slot = cv.wait(slot).ok()?;
         }
+        Some(slot)
     }
 
     /// Waits until everything handed over is written, and stops the
