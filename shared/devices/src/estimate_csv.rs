@@ -14,9 +14,27 @@ pub const HEADER: &str =
 
 /// Append `v` with `decimals` decimals (round half away from zero), fast
 /// for the common range; non-finite values are written as `nan`/`inf`.
+/// The common range (|v| 10^d below 2^52) is [`fixed_field`]'s, the one
+/// formatter of the rows; the rest is here.
 pub fn push_fixed(out: &mut Vec<u8>, v: f64, decimals: u32) {
-    const POW: [f64; 10] = [1.0, 1e1, 1e2, 1e3, 1e4, 1e5, 1e6, 1e7, 1e8, 1e9];
     let d = decimals.min(9) as usize;
+    let mut field = [0u8; FIELD];
+    let fast = match d {
+        0 => fixed_field::<0>(&mut field, v),
+        1 => fixed_field::<1>(&mut field, v),
+        2 => fixed_field::<2>(&mut field, v),
+        3 => fixed_field::<3>(&mut field, v),
+        4 => fixed_field::<4>(&mut field, v),
+        5 => fixed_field::<5>(&mut field, v),
+        6 => fixed_field::<6>(&mut field, v),
+        7 => fixed_field::<7>(&mut field, v),
+        8 => fixed_field::<8>(&mut field, v),
+        _ => fixed_field::<9>(&mut field, v),
+    };
+    if let Some(len) = fast {
+        out.extend_from_slice(&field[..len]);
+        return;
+    }
     if !v.is_finite() {
         out.extend_from_slice(if v.is_nan() {
             b"nan"
@@ -27,21 +45,14 @@ pub fn push_fixed(out: &mut Vec<u8>, v: f64, decimals: u32) {
         });
         return;
     }
-    let x = v.abs() * POW[d];
-    let n = if x < 4_503_599_627_370_496.0 {
-        // Below 2^52 the truncation and the fraction are exact: the same
-        // integer as `x.round()` (half away from zero), without its libm
-        // call, in signed integers (one instruction on x86-64).
-        let t = x as i64;
-        (t + i64::from(x - t as f64 >= 0.5)) as u64
-    } else {
-        let scaled = x.round();
-        if scaled >= 9.0e15 {
-            out.extend_from_slice(format!("{v:.d$}").as_bytes());
-            return;
-        }
-        scaled as u64
-    };
+    // From 2^52 on: rounded by libm, and beyond 9e15 by the formatter.
+    const POW: [f64; 10] = [1.0, 1e1, 1e2, 1e3, 1e4, 1e5, 1e6, 1e7, 1e8, 1e9];
+    let scaled = (v.abs() * POW[d]).round();
+    if scaled >= 9.0e15 {
+        out.extend_from_slice(format!("{v:.d$}").as_bytes());
+        return;
+    }
+    let n = scaled as u64;
     if v < 0.0 && n != 0 {
         out.push(b'-');
     }
@@ -131,7 +142,9 @@ fn fixed_field<const D: usize>(dst: &mut [u8; FIELD], v: f64) -> Option<usize> {
     if x >= 4_503_599_627_370_496.0 {
         return None;
     }
-    // As in push_fixed: below 2^52 truncation and fraction are exact.
+    // Below 2^52 the truncation and the fraction are exact: the same
+    // integer as `x.round()` (half away from zero), without its libm call,
+    // in signed integers (one instruction on x86-64).
     let t = x as i64;
     let n = (t + i64::from(x - t as f64 >= 0.5)) as u64;
     let mut int = n / POW10_U64[d];
