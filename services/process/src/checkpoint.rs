@@ -177,18 +177,37 @@ pub fn append_health_log(path: &Path, windows: &[HealthWindow], sync: bool) -> a
 
 /// Reads the health-window log at `path` up to ordinal `upto` (the
 /// calibration state's `health_windows`: the windows after it were logged
-/// after the checkpoint resumed from, and will be seen again), and cuts the
-/// file after the last one taken, so that appends continue from there. A
-/// torn last record and records out of order (a damaged file) end the log.
-/// No file: an empty log.
-pub fn load_health_log(path: &Path, upto: u64) -> anyhow::Result<Vec<HealthWindow>> {
-    let bytes = match fs::read(path) {
-        Ok(b) => b,
-        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(Vec::new()),
-        Err(e) => return Err(e).with_context(|| format!("reading {}", path.display())),
+/// after the checkpoint resumed from, and will be seen again), handing each
+/// to `take` in order, and cuts the file after the last one taken, so that
+/// appends continue from there. Streamed: the log grows with the
+/// recording (about 200 KB a day), the memory does not. A torn last record
+/// and records out of order (a damaged file) end the log. No file: none.
+/// Returns how many were read.
+pub fn load_health_log(
+    path: &Path,
+    upto: u64,
+    mut take: impl FnMut(HealthWindow),
+) -> anyhow::Result<u64> {
+    use std::io::Read;
+    let file = match fs::File::open(path) {
+        Ok(f) => f,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(0),
+        Err(e) => return Err(e).with_context(|| format!("opening {}", path.display())),
     };
-    let mut out: Vec<HealthWindow> = Vec::new();
-    for r in bytes.chunks_exact(HEALTH_RECORD) {
+    let len = file
+        .metadata()
+        .with_context(|| format!("reading {}", path.display()))?
+        .len();
+    let mut reader = std::io::BufReader::new(file);
+    let mut r = [0u8; HEALTH_RECORD];
+    let mut n = 0u64;
+    let mut last = 0u64;
+    loop {
+        match reader.read_exact(&mut r) {
+            Ok(()) => {}
+            Err(e) if e.kind() == std::io::ErrorKind::UnexpectedEof => break,
+            Err(e) => return Err(e).with_context(|| format!("reading {}", path.display())),
+        }
         let f32_at = |i: usize| f32::from_le_bytes([r[i], r[i + 1], r[i + 2], r[i + 3]]);
         let mut ord = [0u8; 8];
         ord.copy_from_slice(&r[..8]);
@@ -197,13 +216,15 @@ pub fn load_health_log(path: &Path, upto: u64) -> anyhow::Result<Vec<HealthWindo
             mean_mps2: [f32_at(8), f32_at(12), f32_at(16)],
             temp_c: f32_at(20),
         };
-        if w.ordinal > upto || out.last().is_some_and(|l| w.ordinal <= l.ordinal) {
+        if w.ordinal > upto || (n > 0 && w.ordinal <= last) {
             break;
         }
-        out.push(w);
+        last = w.ordinal;
+        n += 1;
+        take(w);
     }
-    let keep = (out.len() * HEALTH_RECORD) as u64;
-    if keep < bytes.len() as u64 {
+    let keep = n * HEALTH_RECORD as u64;
+    if keep < len {
         let f = fs::OpenOptions::new()
             .write(true)
             .open(path)
@@ -214,7 +235,7 @@ pub fn load_health_log(path: &Path, upto: u64) -> anyhow::Result<Vec<HealthWindo
                 format!("cutting {} after the checkpoint's windows", path.display())
             })?;
     }
-    Ok(out)
+    Ok(n)
 }
 
 /// Writes `cp` to `path` atomically (temporary file, fsync, rename).
@@ -493,8 +514,14 @@ mod tests {
         let cal = calibration_path(&dir, "AX3 #7");
         let log = health_log_path(&cal);
         assert_eq!(log, dir.join("AX3__7.health"));
+        let load = |upto: u64| {
+            let mut v = Vec::new();
+            let n = load_health_log(&log, upto, |w| v.push(w)).unwrap();
+            assert_eq!(n, v.len() as u64);
+            v
+        };
         // No file: no windows.
-        assert!(load_health_log(&log, 10).unwrap().is_empty());
+        assert!(load(10).is_empty());
         let w = |i: u64| HealthWindow {
             ordinal: i,
             mean_mps2: [i as f32, -0.5, 9.75],
@@ -503,7 +530,7 @@ mod tests {
         append_health_log(&log, &(1..=3).map(w).collect::<Vec<_>>(), true).unwrap();
         append_health_log(&log, &[], true).unwrap();
         append_health_log(&log, &(4..=6).map(w).collect::<Vec<_>>(), false).unwrap();
-        let all = load_health_log(&log, 6).unwrap();
+        let all = load(6);
         assert_eq!(all.len(), 6);
         assert_eq!(all[3].ordinal, 4);
         assert_eq!(all[3].mean_mps2, [4.0, -0.5, 9.75]);
@@ -511,19 +538,19 @@ mod tests {
         assert!(all[2].temp_c.is_nan());
         // A checkpoint at window 4: 5 and 6 are cut from the file, the
         // resumed worker logs them again after 4.
-        assert_eq!(load_health_log(&log, 4).unwrap().len(), 4);
+        assert_eq!(load(4).len(), 4);
         assert_eq!(std::fs::metadata(&log).unwrap().len(), 4 * 24);
         append_health_log(&log, &[w(5)], true).unwrap();
-        assert_eq!(load_health_log(&log, 9).unwrap().len(), 5);
+        assert_eq!(load(9).len(), 5);
         // A torn last record (a crash mid-write) is dropped and cut.
         let mut bytes = std::fs::read(&log).unwrap();
         bytes.extend_from_slice(&[1, 2, 3]);
         std::fs::write(&log, &bytes).unwrap();
-        assert_eq!(load_health_log(&log, 9).unwrap().len(), 5);
+        assert_eq!(load(9).len(), 5);
         assert_eq!(std::fs::metadata(&log).unwrap().len(), 5 * 24);
         // Out of order (damage): the log ends before it.
         append_health_log(&log, &[w(2)], false).unwrap();
-        assert_eq!(load_health_log(&log, 9).unwrap().len(), 5);
+        assert_eq!(load(9).len(), 5);
         let _ = std::fs::remove_dir_all(&dir);
     }
 

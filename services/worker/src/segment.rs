@@ -950,9 +950,13 @@ pub fn run(station: &Station, cfg: WorkerConfig) -> anyhow::Result<()> {
             // The "after" figure's health windows of the state resumed (its
             // first `health_windows`): the figure continues, not restarts.
             let log = checkpoint::health_log_path(path);
-            match checkpoint::load_health_log(&log, c.cal.state().health_windows) {
-                Ok(w) => {
-                    let n = c.cal.restore_health_windows(&w);
+            let upto = c.cal.state().health_windows;
+            let mut n = 0u64;
+            let read = checkpoint::load_health_log(&log, upto, |w| {
+                n += u64::from(c.cal.restore_health_window(&w));
+            });
+            match read {
+                Ok(_) => {
                     if n > 0 {
                         tracing::info!(segment = %cfg.segment, device = %cc.device, health_windows = n, "calibration health windows restored");
                     }

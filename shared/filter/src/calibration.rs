@@ -999,22 +999,20 @@ impl Calibrator {
             .unwrap_or_default()
     }
 
-    /// Restore the health windows of the "after" figure after a
-    /// [`Self::resume`] or [`Self::set_state`] (which start it empty): those
-    /// of the state's past, ordinals 1 to its `health_windows`, in order;
-    /// later ones (logged after the checkpoint, to be seen again) are
-    /// skipped. Returns how many were taken.
-    pub fn restore_health_windows(&mut self, windows: &[HealthWindow]) -> usize {
-        let upto = self.st.health_windows;
-        let mut n = 0;
-        let usable = |w: &&HealthWindow| {
-            w.ordinal >= 1 && w.ordinal <= upto && w.mean_mps2.iter().all(|v| v.is_finite())
-        };
-        for w in windows.iter().filter(usable) {
+    /// Restore one health window of the "after" figure after a
+    /// [`Self::resume`] or [`Self::set_state`] (which start it empty), in
+    /// order: those of the state's past, ordinals 1 to its
+    /// `health_windows`, are taken; later ones (logged after the
+    /// checkpoint, to be seen again) and damaged ones are not. Whether it
+    /// was taken.
+    pub fn restore_health_window(&mut self, w: &HealthWindow) -> bool {
+        let usable = w.ordinal >= 1
+            && w.ordinal <= self.st.health_windows
+            && w.mean_mps2.iter().all(|v| v.is_finite());
+        if usable {
             self.keep_value([w.mean_mps2[0], w.mean_mps2[1], w.mean_mps2[2], w.temp_c]);
-            n += 1;
         }
-        n
+        usable
     }
 
     /// Calibration error after, mg, over the kept health windows with the
@@ -1472,7 +1470,10 @@ mod tests {
             // The "after" figure's windows of the checkpoint's past come
             // from the log; the log's later ones (written after the
             // checkpoint) are skipped: the resumed run sees them again.
-            let restored = b.cal.restore_health_windows(&log);
+            let restored = log
+                .iter()
+                .filter(|w| b.cal.restore_health_window(w))
+                .count();
             assert_eq!(restored as u64, b.cal.state().health_windows, "cut {cut}");
             for (i, s) in samples.iter().enumerate().skip(cut) {
                 let e = b.step(&sample(s), Some(s.2));
