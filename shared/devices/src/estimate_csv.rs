@@ -19,19 +19,7 @@ pub const HEADER: &str =
 pub fn push_fixed(out: &mut Vec<u8>, v: f64, decimals: u32) {
     let d = decimals.min(9) as usize;
     let mut field = [0u8; FIELD];
-    let fast = match d {
-        0 => fixed_field::<0>(&mut field, v),
-        1 => fixed_field::<1>(&mut field, v),
-        2 => fixed_field::<2>(&mut field, v),
-        3 => fixed_field::<3>(&mut field, v),
-        4 => fixed_field::<4>(&mut field, v),
-        5 => fixed_field::<5>(&mut field, v),
-        6 => fixed_field::<6>(&mut field, v),
-        7 => fixed_field::<7>(&mut field, v),
-        8 => fixed_field::<8>(&mut field, v),
-        _ => fixed_field::<9>(&mut field, v),
-    };
-    if let Some(len) = fast {
+    if let Some(len) = fixed_field_of(&mut field, v, d) {
         out.extend_from_slice(&field[..len]);
         return;
     }
@@ -191,6 +179,23 @@ fn fixed_field<const D: usize>(dst: &mut [u8; FIELD], v: f64) -> Option<usize> {
         *dst.get_mut(0)? = b'-';
     }
     Some(len)
+}
+
+/// [`fixed_field`] with the decimals (at most 9) given at run time.
+#[inline]
+fn fixed_field_of(dst: &mut [u8; FIELD], v: f64, d: usize) -> Option<usize> {
+    match d {
+        0 => fixed_field::<0>(dst, v),
+        1 => fixed_field::<1>(dst, v),
+        2 => fixed_field::<2>(dst, v),
+        3 => fixed_field::<3>(dst, v),
+        4 => fixed_field::<4>(dst, v),
+        5 => fixed_field::<5>(dst, v),
+        6 => fixed_field::<6>(dst, v),
+        7 => fixed_field::<7>(dst, v),
+        8 => fixed_field::<8>(dst, v),
+        _ => fixed_field::<9>(dst, v),
+    }
 }
 
 /// One field of `D` decimals and its comma at `row[*pos..]`.
@@ -434,18 +439,7 @@ mod tests {
                 let mut want = Vec::new();
                 push_fixed(&mut want, v, d as u32);
                 let mut dst = [0u8; FIELD];
-                let got = match d {
-                    0 => fixed_field::<0>(&mut dst, v),
-                    1 => fixed_field::<1>(&mut dst, v),
-                    2 => fixed_field::<2>(&mut dst, v),
-                    3 => fixed_field::<3>(&mut dst, v),
-                    4 => fixed_field::<4>(&mut dst, v),
-                    5 => fixed_field::<5>(&mut dst, v),
-                    6 => fixed_field::<6>(&mut dst, v),
-                    7 => fixed_field::<7>(&mut dst, v),
-                    8 => fixed_field::<8>(&mut dst, v),
-                    _ => fixed_field::<9>(&mut dst, v),
-                };
+                let got = fixed_field_of(&mut dst, v, d);
                 if let Some(n) = got {
                     assert_eq!(&dst[..n], &want[..], "{v:e} with {d} decimals");
                 } else {

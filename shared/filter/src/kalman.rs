@@ -45,7 +45,7 @@ use serde::{Deserialize, Serialize};
 
 /// Per-axis state length: `[h, h', s_t, s_{t-1}, s_{t-2}]`.
 pub const NS: usize = 5;
-type MS = [[f64; NS]; NS];
+pub(crate) type MS = [[f64; NS]; NS];
 
 /// Coefficients derived from [`Params`] at one sample rate (VQF's
 /// `Coefficients`): private, recomputed on `new`.
@@ -294,6 +294,21 @@ pub struct State {
     pub unused: u64,
     /// Time gaps seen.
     pub gaps: u64,
+}
+
+/// `P -= k ph^T` on the lower triangle, mirrored, the diagonal floored at
+/// `floor` (the measurement update of the per-axis state, here and in the
+/// strapdown path).
+#[inline(always)]
+pub(crate) fn p_update<const N: usize>(p: &mut MS, k: &[f64; NS], ph: &[f64; NS], floor: f64) {
+    for i in 0..N {
+        for j in 0..=i {
+            let v = p[i][j] - k[i] * ph[j];
+            p[i][j] = v;
+            p[j][i] = v;
+        }
+        p[i][i] = p[i][i].max(floor);
+    }
 }
 
 /// The causal filter.
@@ -783,15 +798,7 @@ impl Kalman {
         // The covariance and the activity last: nothing above depends on
         // them, and the sphere's square root and division, which the output
         // waits for, start sooner (the same operations on the same values).
-        let p = &mut self.st.p;
-        for i in 0..N {
-            for j in 0..=i {
-                let v = p[i][j] - k[i] * ph[j];
-                p[i][j] = v;
-                p[j][i] = v;
-            }
-            p[i][i] = p[i][i].max(1e-12);
-        }
+        p_update::<N>(&mut self.st.p, &k, &ph, 1e-12);
         // Activity: innovation power per axis, less what the model explains
         // without acceleration.
         self.st.activity += c.act_alpha * ((z2 / 3.0 - c.r_v).max(0.0) - self.st.activity);

@@ -51,8 +51,7 @@ use crate::math::{m3_rows, mat_vec, V3};
 use serde::{Deserialize, Serialize};
 
 /// Per-axis state length `[h, h', s_t, s_{t-1}, s_{t-2}]`.
-const NS: usize = 5;
-type MS = [[f64; NS]; NS];
+use crate::kalman::{p_update, MS, NS};
 
 /// The bias filter runs every this many updates (the drift it reads
 /// changes over seconds; its measurement variance is scaled to match).
@@ -151,19 +150,6 @@ fn rot(q: [f64; 4], v: &V3) -> V3 {
 #[inline(always)]
 fn rot_t(q: [f64; 4], v: &V3) -> V3 {
     rot([q[0], -q[1], -q[2], -q[3]], v)
-}
-
-/// `P -= k ph^T` on the lower triangle, mirrored, the diagonal floored.
-#[inline(always)]
-fn p_update<const N: usize>(p: &mut MS, k: &[f64; NS], ph: &[f64; NS]) {
-    for i in 0..N {
-        for j in 0..=i {
-            let v = p[i][j] - k[i] * ph[j];
-            p[i][j] = v;
-            p[j][i] = v;
-        }
-        p[i][i] = p[i][i].max(1e-14);
-    }
 }
 
 impl StrapdownState {
@@ -404,7 +390,7 @@ impl StrapdownState {
         let h = V3::new(self.x[0][0], self.x[1][0], self.x[2][0]);
         let n = h.norm();
         if !(n > 1e-6 && n.is_finite()) {
-            p_update::<N>(&mut self.p, &k_gain, &ph);
+            p_update::<N>(&mut self.p, &k_gain, &ph, 1e-14);
             return false;
         }
         let u = h * (1.0 / n);
@@ -477,7 +463,7 @@ impl StrapdownState {
             self.x[k][0] = g0 * u[k];
             self.x[k][1] = hd[k];
         }
-        p_update::<N>(&mut self.p, &k_gain, &ph);
+        p_update::<N>(&mut self.p, &k_gain, &ph, 1e-14);
         // A non-finite value anywhere reaches gravity within a step (the
         // norm check above) or is in the orientation or bias: checking
         // those is enough, and cheaper than every covariance entry.
