@@ -74,6 +74,9 @@ struct Coefficients {
     var_max: f64,
     gain: f64,
     norm_gain: f64,
+    /// Huber threshold of the accelerometer-only update, squared, times the
+    /// 3 axes (infinite when off).
+    reject_lim2: f64,
     gap_s: f64,
     settle_s: f64,
     window_n: u64,
@@ -237,6 +240,11 @@ impl Coefficients {
             var_max: a.sd_max_mps2 * a.sd_max_mps2,
             gain: a.activity_gain,
             norm_gain: a.norm_gain,
+            reject_lim2: if a.reject_sigma > 0.0 {
+                3.0 * a.reject_sigma * a.reject_sigma
+            } else {
+                f64::INFINITY
+            },
             gap_s: p.gap_intervals * dt,
             settle_s: p.settle_s,
             window_n,
@@ -769,12 +777,20 @@ impl Kalman {
         for i in 0..N {
             k[i] = ph[i] * inv_s;
         }
+        let mut z = [0.0; 3];
         let mut z2 = 0.0;
+        for (ax, x) in self.st.x.iter().enumerate() {
+            z[ax] = y[ax] - b[ax] - (x[0] + m0 * x[2] + m1 * x[3] + m2 * x[4]);
+            z2 += z[ax] * z[ax];
+        }
+        // Huber: an innovation beyond the threshold counts as that size (its
+        // direction kept). The activity below sees it whole.
+        let lim2 = c.reject_lim2 * s;
+        let wz = if z2 > lim2 { (lim2 / z2).sqrt() } else { 1.0 };
         for (ax, x) in self.st.x.iter_mut().enumerate() {
-            let z = y[ax] - b[ax] - (x[0] + m0 * x[2] + m1 * x[3] + m2 * x[4]);
-            z2 += z * z;
+            let zi = z[ax] * wz;
             for i in 0..N {
-                x[i] += k[i] * z;
+                x[i] += k[i] * zi;
             }
         }
         // Back on the sphere |h| = g0, rate tangent to it (eq. 4).

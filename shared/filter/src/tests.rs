@@ -343,6 +343,45 @@ fn strapdown_rejects_taps() {
     );
 }
 
+/// Taps without a gyro: 60 m/s^2 spikes of 20 ms every 2 s on a sensor
+/// held still at a tilt. The accelerometer-only update counts an
+/// innovation beyond `acceleration.reject_sigma` sd as that size, so a tap
+/// moves gravity by a bounded step; with the limit off the same taps throw
+/// the estimate several times further.
+#[test]
+fn accelerometer_only_rejects_taps() {
+    let f = |_: f64| up_of(0.4, -0.3);
+    let (mut s, up) = synth(6000, f, [0.0; 3], 0.03, 29);
+    for (i, x) in s.iter_mut().enumerate() {
+        if i > 500 && i % 200 < 2 {
+            x.acc[0] -= 40.0;
+            x.acc[1] += 45.0;
+        }
+    }
+    let worst = |p: &Params| {
+        let est = Kalman::new(p, 100.0).expect("kalman").run(&s);
+        assert!(est.iter().all(all_finite));
+        est[500..]
+            .iter()
+            .zip(&up[500..])
+            .map(|(e, u)| {
+                let c = e.up[0] * u[0] + e.up[1] * u[1] + e.up[2] * u[2];
+                c.clamp(-1.0, 1.0).acos().to_degrees()
+            })
+            .fold(0.0, f64::max)
+    };
+    let p = Params::default();
+    assert!(p.acceleration.reject_sigma > 0.0);
+    let limited = worst(&p);
+    let mut q = p.clone();
+    q.acceleration.reject_sigma = 0.0;
+    let raw = worst(&q);
+    assert!(
+        limited < 0.5 * raw,
+        "worst tilt error with taps {limited} deg, {raw} deg without the limit"
+    );
+}
+
 /// The smoother's backward pass turns by the rate of the interval it
 /// crosses: a rotation about the sensor's z axis at a varying rate (no
 /// acceleration, no noise), each interval's rate stored at its end sample,

@@ -1,0 +1,97 @@
+//! The calibrated filter's hot path, for instruction counts and bit
+//! identity: `cargo run --release -p incline-filter --example calbench --
+//! [SAMPLES]` prints, per run (crate lifting without temperature, daily
+//! life with gain, offset and temperature errors; plain and calibrated), a
+//! digest of every output bit and the samples per second. Under
+//! `valgrind --tool=callgrind` the instruction count per sample is
+//! repeatable whatever the machine is doing (`incline bench filter` is the
+//! timing benchmark).
+
+use incline_filter::calibration::{CalibratedKalman, CalibrationModel};
+use incline_filter::{Estimate, Kalman, Params, Sample};
+use std::time::Instant;
+
+fn digest(h: &mut u64, e: &Estimate) {
+    let mut mix = |v: u64| {
+        *h ^= v;
+        *h = h.wrapping_mul(0x100_0000_01b3);
+    };
+    mix(e.t.to_bits());
+    mix(e.incl_deg.to_bits());
+    for k in 0..3 {
+        mix(e.up[k].to_bits());
+        mix(e.offset[k].to_bits());
+        mix(e.offset_sd[k].to_bits());
+        mix(e.free_acc[k].to_bits());
+    }
+    mix(u64::from(e.flags));
+}
+
+fn main() -> Result<(), Box<dyn std::error::Error>> {
+    let n: usize = std::env::args()
+        .nth(1)
+        .map(|v| v.parse())
+        .transpose()?
+        .unwrap_or(1_000_000);
+    // Optionally only one of the four runs (`lifting/kalman`, ...): for
+    // counting one run's instructions.
+    let only = std::env::args().nth(2);
+    let run = |name: &str, what: &str| {
+        only.as_deref()
+            .is_none_or(|o| o == format!("{name}/{what}"))
+    };
+    let crate_cfg = incline_sim::SimConfig {
+        dur: n as f64 / 100.0 + 1.0,
+        ..Default::default()
+    };
+    let lifting: Vec<(Sample, Option<f64>)> = incline_sim::Simulation::new(&crate_cfg)?
+        .take(n)
+        .map(|r| (r.sample, None))
+        .collect();
+    let adl_cfg = incline_sim::SimConfig {
+        scenario: incline_sim::Scenario::Adl,
+        dur: n as f64 / 100.0 + 1.0,
+        offset: [0.3, -0.4, 0.2],
+        gain: [0.02, -0.015, 0.01],
+        offset_per_c: [0.01, -0.005, 0.005],
+        temp: true,
+        temp_period: 7200.0,
+        ..Default::default()
+    };
+    let adl: Vec<(Sample, Option<f64>)> = incline_sim::Simulation::new(&adl_cfg)?
+        .take(n)
+        .map(|r| (r.sample, r.temp_c))
+        .collect();
+    let p = Params::default();
+    let model = CalibrationModel::default();
+    for (name, data) in [("lifting", &lifting), ("adl", &adl)] {
+        if run(name, "kalman") {
+            let mut k = Kalman::new(&p, 100.0)?;
+            let mut h = 0xcbf2_9ce4_8422_2325u64;
+            let t = Instant::now();
+            for (s, _) in data.iter() {
+                digest(&mut h, &k.step(s));
+            }
+            let plain = data.len() as f64 / t.elapsed().as_secs_f64();
+            println!(
+                "{name:8} kalman            digest {h:016x}  {:.2} M/s",
+                plain / 1e6
+            );
+        }
+        if !run(name, "calibrated") {
+            continue;
+        }
+        let mut k = CalibratedKalman::new(&p, 100.0, &model)?;
+        let mut h = 0xcbf2_9ce4_8422_2325u64;
+        let t = Instant::now();
+        for (s, temp) in data.iter() {
+            digest(&mut h, &k.step(s, *temp));
+        }
+        let cal = data.len() as f64 / t.elapsed().as_secs_f64();
+        println!(
+            "{name:8} kalman-calibrated digest {h:016x}  {:.2} M/s",
+            cal / 1e6
+        );
+    }
+    Ok(())
+}
