@@ -345,7 +345,58 @@ impl<R: BufRead> CsvReader<R> {
 
     /// Parses the row in `self.buf`: `Ok(None)` for a blank line.
     fn parse_row(&self) -> Result<Option<(Sample, Option<f64>)>, RowFault> {
-        let text = std::str::from_utf8(trim_line_end(&self.buf)).map_err(|_| RowFault::NotUtf8)?;
+        let line = trim_line_end(&self.buf);
+        match self.parse_ascii_row(line) {
+            Some(row) => Ok(Some(row)),
+            None => self.parse_text_row(line),
+        }
+    }
+
+    /// The common row, on its bytes: all ASCII, every wanted field a
+    /// number, as many columns as the header. For such a line (ASCII text
+    /// is UTF-8, and `str::trim` strips exactly [`is_space`] from it) this
+    /// is what [`CsvReader::parse_text_row`] gives, without the UTF-8
+    /// check, the `str` splitting and trimming per field (measured: about
+    /// half of acquisition's CPU per sample at full speed went to them).
+    /// Anything else (`None`: a blank line, a bad field, a wrong column
+    /// count, non-ASCII bytes) goes to that path, which says why.
+    #[inline]
+    fn parse_ascii_row(&self, line: &[u8]) -> Option<(Sample, Option<f64>)> {
+        if !line.is_ascii() {
+            return None;
+        }
+        let mut values = [0.0f64; 8];
+        let mut temp = None;
+        let mut found = 0usize;
+        for field in line.split(|&b| b == b',') {
+            if let Some(Some(slot)) = self.slot_of_column.get(found) {
+                let slot = usize::from(*slot);
+                let v = parse_ascii_f64(trim_space(field));
+                if slot == 7 {
+                    temp = v.filter(|v| v.is_finite());
+                } else {
+                    *values.get_mut(slot)? = v?;
+                }
+            }
+            found += 1;
+        }
+        if found != self.report.columns.count {
+            return None;
+        }
+        let [t, ax, ay, az, wx, wy, wz, _] = values;
+        Some((
+            Sample {
+                t,
+                acc: [ax, ay, az],
+                gyr: self.report.columns.gyr.map(|_| [wx, wy, wz]),
+            },
+            temp,
+        ))
+    }
+
+    /// Parses a row as text (any row; see [`CsvReader::parse_row`]).
+    fn parse_text_row(&self, line: &[u8]) -> Result<Option<(Sample, Option<f64>)>, RowFault> {
+        let text = std::str::from_utf8(line).map_err(|_| RowFault::NotUtf8)?;
         if text.trim().is_empty() {
             return Ok(None);
         }
@@ -507,6 +558,41 @@ fn plain_decimal(b: &[u8]) -> Option<f64> {
     Some(if neg { -v } else { v })
 }
 
+/// [`parse_f64`] of an ASCII field; `None` where that is an error.
+#[inline]
+fn parse_ascii_f64(b: &[u8]) -> Option<f64> {
+    match plain_decimal(b) {
+        Some(v) => Some(v),
+        None => std::str::from_utf8(b).ok()?.parse().ok(),
+    }
+}
+
+/// An ASCII byte that `char::is_whitespace` (hence `str::trim`) strips:
+/// tab, line feed, vertical tab, form feed, carriage return, space.
+#[inline]
+fn is_space(b: u8) -> bool {
+    matches!(b, b'\t' | b'\n' | 0x0b | 0x0c | b'\r' | b' ')
+}
+
+/// An ASCII field without the [`is_space`] bytes at its ends: `str::trim`
+/// of it.
+#[inline]
+fn trim_space(mut b: &[u8]) -> &[u8] {
+    while let [first, rest @ ..] = b {
+        if !is_space(*first) {
+            break;
+        }
+        b = rest;
+    }
+    while let [rest @ .., last] = b {
+        if !is_space(*last) {
+            break;
+        }
+        b = rest;
+    }
+    b
+}
+
 /// The line without its `\n` or `\r\n`.
 fn trim_line_end(buf: &[u8]) -> &[u8] {
     let buf = buf.strip_suffix(b"\n").unwrap_or(buf);
@@ -516,6 +602,99 @@ fn trim_line_end(buf: &[u8]) -> &[u8] {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The ASCII row path gives the text path's sample to the bit wherever
+    /// it gives one, and leaves every other row (blank, bad, short, long,
+    /// non-ASCII) to it.
+    #[test]
+    fn ascii_rows_parse_as_text_rows() {
+        let bits = |r: &Option<(Sample, Option<f64>)>| {
+            r.as_ref().map(|(s, temp)| {
+                let mut v = vec![s.t.to_bits()];
+                v.extend(s.acc.iter().map(|x| x.to_bits()));
+                v.extend(s.gyr.iter().flatten().map(|x| x.to_bits()));
+                (v, s.gyr.is_some(), temp.map(f64::to_bits))
+            })
+        };
+        let fields = [
+            "0",
+            "-0",
+            "+1",
+            "1.5",
+            "-12.345678",
+            " 2.25 ",
+            "\t3\x0b",
+            "\x0c4\r",
+            "",
+            " ",
+            "nan",
+            "NaN",
+            "inf",
+            "-inf",
+            "1e3",
+            "1E-3",
+            ".5",
+            "5.",
+            "00012.5000",
+            "12345678901234567890",
+            "9007199254740993",
+            "0.1234567890123456789012345",
+            "abc",
+            "1,5",
+            "1..2",
+            "--1",
+            "é",
+            "1\u{a0}",
+        ];
+        for header in [
+            "t,ax,ay,az",
+            "t,ax,ay,az,wx,wy,wz",
+            "az,extra,t,ay,ax,temp_c",
+            "t,ax,ay,az,wx,wy,wz,temp_c",
+        ] {
+            let head = format!("{header}\n");
+            let r = CsvReader::new(head.as_bytes()).unwrap();
+            let n = r.report.columns.count;
+            let mut lines = vec![String::new(), "   ".into(), ",,,".into()];
+            for (k, f) in fields.iter().enumerate() {
+                for cols in [n - 1, n, n + 1] {
+                    let row: Vec<String> = (0..cols)
+                        .map(|c| match (c + k) % 3 {
+                            0 => (*f).to_string(),
+                            1 => format!("{}.{}", c + 1, k),
+                            _ => format!("-{k}.0{c}"),
+                        })
+                        .collect();
+                    lines.push(row.join(","));
+                    let plain: Vec<String> = (0..cols).map(|c| format!("{c}.5")).collect();
+                    let mut one = plain.clone();
+                    one[k % cols] = (*f).to_string();
+                    lines.push(one.join(","));
+                }
+            }
+            let mut fast = 0;
+            for line in &lines {
+                let text = r.parse_text_row(line.as_bytes()).ok().flatten();
+                match r.parse_ascii_row(line.as_bytes()) {
+                    Some(row) => {
+                        fast += 1;
+                        assert_eq!(bits(&Some(row)), bits(&text), "{header}: {line:?}");
+                    }
+                    // Only a non-ASCII row with a sample may take the text
+                    // path (`str::trim` strips Unicode spaces too).
+                    None => assert!(
+                        text.is_none() || !line.is_ascii(),
+                        "{header}: {line:?} has a sample but took the text path"
+                    ),
+                }
+            }
+            assert!(
+                fast >= 20,
+                "{header}: {fast} of {} rows took the ASCII path",
+                lines.len()
+            );
+        }
+    }
 
     /// The fast path gives `str::parse`'s value to the bit (or its error)
     /// on the recordings' decimals of every magnitude and length, the
