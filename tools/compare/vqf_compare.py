@@ -68,6 +68,7 @@ def main():
     ap.add_argument("--speed", default=os.path.join(ROOT, "target", "release", "examples", "speed"))
     ap.add_argument("--speed-repeats", type=int, default=5)
     ap.add_argument("--json", help="also write the table as JSON here")
+    ap.add_argument("--speed-only", action="store_true", help="skip the accuracy table: only the side-by-side speed")
     a = ap.parse_args()
     if not os.path.isdir(a.data):
         sys.exit(f"no BROAD data at {a.data} (see ../shared/data/broad/README.md)")
@@ -75,6 +76,9 @@ def main():
         if not os.path.exists(b):
             sys.exit(f"{b} missing: cargo build --release --bin incline && cargo build --release -p incline-filter --example speed")
     names = sorted(f[:-4] for f in os.listdir(a.data) if f.endswith(".csv") and not f.endswith(".truth.csv"))
+    if a.speed_only:
+        speed(a, names)
+        return
     cols = ["kalman", "smoother", "vqf", "vqf_offline", "acc_kalman", "acc_lp_causal", "acc_lowpass", "acc_smoother"]
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
@@ -121,8 +125,11 @@ def main():
     worst = max(x["kalman"] / x["vqf"] for x in rows)
     worst_off = max(x["kalman"] / x["vqf_offline"] for x in rows)
     print(f"\nworst trial kalman / vqf (causal): {worst:.3f}; kalman / vqf_offline (acausal): {worst_off:.3f}")
+    speed(a, names, rows)
 
-    # Speed, side by side on one file.
+
+def speed(a, names, rows=None):
+    """Speed, side by side on one file, in this run."""
     f = os.path.join(a.data, names[0] + ".csv")
     r = np.loadtxt(f, delimiter=",", skiprows=1)
     acc, gyr = np.ascontiguousarray(r[:, 1:4]), np.ascontiguousarray(r[:, 4:7])
@@ -146,9 +153,10 @@ def main():
     print(f"  VQF updateBatch (C++ causal): {best_on / 1e6:.3f} M samples/s")
     print(f"  incline kalman, gyro:         {g / 1e6:.3f} M samples/s  ({g / best_off:.2f}x offlineVQF, {g / best_on:.2f}x updateBatch)")
     print(f"  incline kalman, acc only:     {ours['kalman-acc'] / 1e6:.3f} M samples/s")
+    print(f"  load average: {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
     if a.json:
         with open(a.json, "w") as fh:
-            json.dump({"trials": rows, "speed": {"vqf_offline": best_off, "vqf_online": best_on, **ours}}, fh, indent=1)
+            json.dump({"trials": rows or [], "speed": {"vqf_offline": best_off, "vqf_online": best_on, **ours}}, fh, indent=1)
 
 
 if __name__ == "__main__":

@@ -7,6 +7,8 @@
 //! (`t,ax,ay,az[,wx,wy,wz]`, e.g. a BROAD trial), REPEATS times (default 5),
 //! one JSON line per mode with the best samples/s: what
 //! `tools/compare/vqf_compare.py` times beside VQF on the same file.
+//! `speed FILE.csv REPEATS MODE` runs that one mode only (`kalman-gyro` or
+//! `kalman-acc`: for a profiler).
 use incline_filter::{Kalman, Params, Sample};
 use std::time::Instant;
 
@@ -53,7 +55,7 @@ fn read_csv(path: &str) -> Result<Vec<Sample>, String> {
     Ok(out)
 }
 
-fn file_mode(path: &str, repeats: usize) -> Result<(), String> {
+fn file_mode(path: &str, repeats: usize, only: Option<&str>) -> Result<(), String> {
     let samples = read_csv(path)?;
     let fs = incline_filter::nominal_rate_hz(&samples).map_err(|e| e.to_string())?;
     let acc_only: Vec<Sample> = samples.iter().map(|s| Sample { gyr: None, ..*s }).collect();
@@ -63,6 +65,9 @@ fn file_mode(path: &str, repeats: usize) -> Result<(), String> {
         vec![("kalman-acc", &acc_only)]
     };
     for (name, data) in modes {
+        if only.is_some_and(|m| m != name) {
+            continue;
+        }
         let mut best = 0.0f64;
         let mut check = 0.0;
         for _ in 0..repeats.max(1) {
@@ -91,7 +96,8 @@ fn main() {
             .nth(2)
             .and_then(|a| a.parse().ok())
             .unwrap_or(5);
-        if let Err(e) = file_mode(path, repeats) {
+        let only = std::env::args().nth(3);
+        if let Err(e) = file_mode(path, repeats, only.as_deref()) {
             eprintln!("speed: {e}");
             std::process::exit(1);
         }

@@ -152,6 +152,44 @@ fn rot_t(q: [f64; 4], v: &V3) -> V3 {
     rot([q[0], -q[1], -q[2], -q[3]], v)
 }
 
+/// The rotation over one interval at the rate `wc`, rad/s:
+/// `[cos(a), sin(a) wc / |wc|]` with `a = |wc| dt / 2`. Below `a = 0.1`
+/// (|wc| dt < 0.2 rad: 57 rad/s at 285 Hz) from the Taylor series of
+/// `cos a` and `sin(a) / a` in `a^2` (the first term left out is below
+/// 1e-20): no square root, division or `sin_cos` call; beyond that, exact.
+#[inline(always)]
+fn delta_q(wc: &V3, dt: f64) -> [f64; 4] {
+    let hdt = 0.5 * dt;
+    let a2 = wc.dot(wc) * (hdt * hdt);
+    if a2 < 0.01 {
+        let co = 1.0
+            - a2 * (1.0 / 2.0
+                - a2 * (1.0 / 24.0
+                    - a2 * (1.0 / 720.0 - a2 * (1.0 / 40_320.0 - a2 * (1.0 / 3_628_800.0)))));
+        let sinc = 1.0
+            - a2 * (1.0 / 6.0
+                - a2 * (1.0 / 120.0
+                    - a2 * (1.0 / 5_040.0 - a2 * (1.0 / 362_880.0 - a2 * (1.0 / 39_916_800.0)))));
+        let k = sinc * hdt;
+        [co, wc[0] * k, wc[1] * k, wc[2] * k]
+    } else {
+        let n = wc.norm();
+        let (s, co) = (n * hdt).sin_cos();
+        let k = s / n;
+        [co, wc[0] * k, wc[1] * k, wc[2] * k]
+    }
+}
+
+/// Innovations beyond the Huber limit scaled to it: `z * sqrt(lim2 / z2)`.
+#[cold]
+#[inline(never)]
+fn huber(z: &mut [f64; 3], lim2: f64, z2: f64) {
+    let wz = (lim2 / z2).sqrt();
+    for v in z.iter_mut() {
+        *v *= wz;
+    }
+}
+
 impl StrapdownState {
     /// Start with gravity `h` (sensor frame, length g0): I is the sensor
     /// frame of this sample. `bias`: a bias kept across a gap.
@@ -285,17 +323,18 @@ impl StrapdownState {
                     self.rest(&w, &y, c);
                 }
                 let wc = w - self.bias;
-                let th = wc.norm() * dt;
-                let dq = if th > 1e-9 {
-                    let (s, co) = (0.5 * th).sin_cos();
-                    let k = s / wc.norm();
-                    [co, wc[0] * k, wc[1] * k, wc[2] * k]
+                let q = qmul(self.q, delta_q(&wc, dt));
+                let n2 = q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3];
+                // |q| is 1 to rounding (both factors are unit quaternions):
+                // one Newton step of 1/sqrt from 1 is exact to ~(n2 - 1)^2,
+                // far below an ulp; the square root and division otherwise.
+                let d = n2 - 1.0;
+                let inv = if d.abs() < 1e-8 {
+                    1.0 - 0.5 * d
                 } else {
-                    [1.0, 0.5 * wc[0] * dt, 0.5 * wc[1] * dt, 0.5 * wc[2] * dt]
+                    1.0 / n2.sqrt()
                 };
-                let q = qmul(self.q, dq);
-                let n = (q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]).sqrt();
-                self.q = [q[0] / n, q[1] / n, q[2] / n, q[3] / n];
+                self.q = [q[0] * inv, q[1] * inv, q[2] * inv, q[3] * inv];
             }
             None => {
                 // No rate of turn: gravity may turn at the segment's rate.
@@ -367,14 +406,18 @@ impl StrapdownState {
         }
         // Huber: an innovation beyond reject_sigma sd counts as that size.
         let lim2 = c.reject_sigma * c.reject_sigma * s * 3.0;
-        let wz = if z2 > lim2 { (lim2 / z2).sqrt() } else { 1.0 };
         let inv_s = 1.0 / s;
         let mut k_gain = [0.0; NS];
         for i in 0..N {
             k_gain[i] = ph[i] * inv_s;
         }
+        // The down-weighting is the rare case (out of line: a branch, not
+        // a division and a square root every sample; `z * 1.0` is `z`).
+        if z2 > lim2 {
+            huber(&mut z, lim2, z2);
+        }
         for (ax, x) in self.x.iter_mut().enumerate() {
-            let zi = z[ax] * wz;
+            let zi = z[ax];
             for i in 0..N {
                 x[i] += k_gain[i] * zi;
             }
