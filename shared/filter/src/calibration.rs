@@ -1394,6 +1394,66 @@ mod tests {
         assert!(s.error_after_mg.expect("after") < 3.0, "{s:?}");
     }
 
+    /// The hand-over at a refit keeps the whole offset (calibration plus
+    /// the filter's residual) and lets the filter's offset estimator
+    /// unlearn what the new gains explain. A sensor with 3 % gain errors sits upright for 20 minutes (the
+    /// filter learns the apparent offset the gains make there), then goes
+    /// through still postures on the sphere (the calibration learns the
+    /// gains): at the end the residual is small and the postures' tilt
+    /// right (measured: residual below 5 mg, 0.14 deg).
+    #[test]
+    fn after_refits_the_residual_offset_unlearns_what_the_gains_explain() {
+        let fs = 50.0;
+        let tr = [
+            0.1, -0.2, 0.15, 1.03, 0.97, 1.02, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
+        ];
+        let mut rng = Rng::new(31);
+        let params = crate::Params::default();
+        let mut f =
+            CalibratedKalman::new(&params, fs, &CalibrationModel::default()).expect("filter");
+        let mut t = 0.0;
+        let mut err = Vec::new();
+        let upright = {
+            let v = V3::from([0.3, 0.2, 1.0]);
+            let n = v.norm();
+            [v[0] / n, v[1] / n, v[2] / n]
+        };
+        for p in 0..80 {
+            let up = if p == 0 { upright } else { sphere(&mut rng) };
+            let n = if p == 0 { 20 * 60 } else { 40 } as f64 * fs;
+            for i in 0..n as usize {
+                let mut y = [0.0; 3];
+                for k in 0..3 {
+                    y[k] = tr[3 + k] * G0 * up[k] + tr[k] + 0.02 * rng.normal();
+                }
+                let e = f.step(
+                    &crate::Sample {
+                        t,
+                        acc: y,
+                        gyr: None,
+                    },
+                    None,
+                );
+                t += 1.0 / fs;
+                if p >= 60 && i as f64 > 20.0 * fs {
+                    let c = (e.up[0] * up[0] + e.up[1] * up[1] + e.up[2] * up[2]).clamp(-1.0, 1.0);
+                    err.push(c.acos().to_degrees());
+                }
+            }
+        }
+        let b = f.kalman.state().offset.b;
+        let rms = (err.iter().map(|e| e * e).sum::<f64>() / err.len() as f64).sqrt();
+        let g = f.cal.gain_at(None);
+        for k in 0..3 {
+            assert!((g[k] - tr[3 + k]).abs() < 0.003, "gains {g:?}");
+            assert!(b[k].abs() < 0.02, "residual offset {b:?} m/s^2");
+        }
+        // (Taking the gain change times the present gravity out of the
+        // residual as well, which is right only for a residual learnt in
+        // the present posture: residual 0.3-0.6 m/s^2, 3.5 deg.)
+        assert!(rms < 0.3, "tilt rms {rms} deg in the last 20 postures");
+    }
+
     #[test]
     fn idle_windows_with_zero_sd_are_not_used() {
         let mut cal = Calibrator::new(&CalibrationModel::default(), G0).expect("calibrator");
