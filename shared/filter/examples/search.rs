@@ -1,5 +1,9 @@
 //! Developer harness: random search of the defaults on the tuning trials.
 //! `cargo run --release -p incline-filter --example search -- METHOD N [trial...]`
+//! Env: `PARAMS` (TOML) the start, `SEED` the random stream, `VAL` a
+//! space-separated list of further trials scored beside each improvement
+//! but never used to choose (a check on over-fitting the searched trials),
+//! `FIX` a comma-separated list of knob names to leave alone.
 #![allow(clippy::unwrap_used)] // a developer harness: a bad file should stop it loudly
 use incline_filter::{Method, Params, Sample};
 use std::io::BufRead;
@@ -42,41 +46,51 @@ fn main() {
         Ok(t) => toml::from_str(&t).unwrap(),
         Err(_) => Default::default(),
     };
-    let trials: Vec<Trial> = names
-        .iter()
-        .map(|nm| {
-            // A name with a '/' is a path (without .csv), e.g. a fresh trial.
-            let base = if nm.contains('/') {
-                nm.to_string()
-            } else {
-                format!("{dir}/{nm}")
-            };
-            let rec = read(&format!("{base}.csv"));
-            let truth = read(&format!("{base}.truth.csv"));
-            let samples: Vec<Sample> = rec
-                .iter()
-                .map(|r| Sample {
-                    t: r[0],
-                    acc: [r[1], r[2], r[3]],
-                    gyr: None,
-                })
-                .collect();
-            let incl: Vec<f64> = truth
-                .iter()
-                .map(|t| t[1].clamp(-1.0, 1.0).acos().to_degrees())
-                .collect();
-            let base = rms(
-                &incline_filter::estimate(&samples, &Params::default(), base_m).unwrap(),
-                &incl,
-            );
-            Trial {
-                samples,
-                incl,
-                base,
-            }
-        })
-        .collect();
-    let score = |p: &Params| -> (f64, f64) {
+    let load = |names: &[String]| -> Vec<Trial> {
+        names
+            .iter()
+            .map(|nm| {
+                // A name with a '/' is a path (without .csv), e.g. a fresh trial.
+                let base = if nm.contains('/') {
+                    nm.to_string()
+                } else {
+                    format!("{dir}/{nm}")
+                };
+                let rec = read(&format!("{base}.csv"));
+                let truth = read(&format!("{base}.truth.csv"));
+                let samples: Vec<Sample> = rec
+                    .iter()
+                    .map(|r| Sample {
+                        t: r[0],
+                        acc: [r[1], r[2], r[3]],
+                        gyr: None,
+                    })
+                    .collect();
+                let incl: Vec<f64> = truth
+                    .iter()
+                    .map(|t| t[1].clamp(-1.0, 1.0).acos().to_degrees())
+                    .collect();
+                let base = rms(
+                    &incline_filter::estimate(&samples, &Params::default(), base_m).unwrap(),
+                    &incl,
+                );
+                Trial {
+                    samples,
+                    incl,
+                    base,
+                }
+            })
+            .collect()
+    };
+    let trials = load(names);
+    let val_names: Vec<String> = std::env::var("VAL")
+        .map(|v| v.split_whitespace().map(String::from).collect())
+        .unwrap_or_default();
+    let val = load(&val_names);
+    let score_on = |trials: &[Trial], p: &Params| -> (f64, f64) {
+        if trials.is_empty() {
+            return (0.0, 0.0);
+        }
         let r: Vec<f64> = trials
             .iter()
             .map(|t| {
@@ -91,11 +105,16 @@ fn main() {
             r.iter().cloned().fold(0.0, f64::max),
         )
     };
+    let score = |p: &Params| score_on(&trials, p);
     let mut best = base_p.clone();
     let (m, x) = score(&best);
     let mut best_s = m + 0.5 * x;
-    println!("start mean {m:.3} max {x:.3}");
-    let mut rng = incline_sim::rng::Rng::new(0x9E3779B97F4A7C15);
+    let (vm, vx) = score_on(&val, &best);
+    println!("start mean {m:.3} max {x:.3}  val mean {vm:.3} max {vx:.3}");
+    let seed: u64 = std::env::var("SEED")
+        .map(|s| s.parse().unwrap())
+        .unwrap_or(0x9E3779B97F4A7C15);
+    let mut rng = incline_sim::rng::Rng::new(seed);
     let mut rnd = || rng.uniform();
     // Log-scaled knobs: (name, accessor). The smoother's runs read its own
     // overrides, so the search perturbs those for it.
@@ -121,6 +140,9 @@ fn main() {
             ("lev_fc_hi", |p| &mut p.smoother.lever_cutoff_hi_hz),
             ("lev_w_lo", |p| &mut p.smoother.lever_weight_lo),
             ("lev_w_hi", |p| &mut p.smoother.lever_weight_hi),
+            ("vert_shrink", |p| &mut p.smoother.vertical_shrink),
+            ("vert_lo", |p| &mut p.smoother.vertical_band_lo_hz),
+            ("vert_hi", |p| &mut p.smoother.vertical_band_hi_hz),
         ]
     } else {
         vec![
@@ -134,8 +156,16 @@ fn main() {
             ("noise", |p| &mut p.noise_sd_mps2),
             ("norm_gain", |p| &mut p.acceleration.norm_gain),
             ("rate_gain", |p| &mut p.rate_activity_gain),
+            ("reject", |p| &mut p.acceleration.reject_sigma),
         ]
     };
+    let fixed: Vec<String> = std::env::var("FIX")
+        .map(|v| v.split(',').map(|x| x.trim().to_string()).collect())
+        .unwrap_or_default();
+    let knobs: Vec<Knob> = knobs
+        .into_iter()
+        .filter(|(nm, _)| !fixed.iter().any(|f| f == nm))
+        .collect();
     for it in 0..n {
         let mut p = best.clone();
         let k = ((rnd() * knobs.len() as f64) as usize).min(knobs.len() - 1);
@@ -158,7 +188,11 @@ fn main() {
                 .iter()
                 .map(|(nm, g)| format!("{nm} {:.4}", *g(&mut q)))
                 .collect();
-            println!("{it}: mean {m:.3} max {x:.3}  {}", vals.join(" "));
+            let (vm, vx) = score_on(&val, &best);
+            println!(
+                "{it}: mean {m:.3} max {x:.3}  val mean {vm:.3} max {vx:.3}  {}",
+                vals.join(" ")
+            );
         }
     }
     println!("{}", toml::to_string(&best).unwrap_or_default());

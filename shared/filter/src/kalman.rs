@@ -38,7 +38,7 @@
 use crate::gyro::{GyroCoefficients, GyroState};
 use crate::math::{incl_deg, is_plausible3, V3};
 use crate::offset::OffsetState;
-use crate::params::{AccelerationModel, GyroMethod, Params, ParamsError};
+use crate::params::{AccelerationModel, GyroMethod, OffsetModel, Params, ParamsError};
 use crate::strapdown::{StrapdownCoefficients, StrapdownState};
 use crate::{flags, Estimate, Sample};
 use serde::{Deserialize, Serialize};
@@ -87,6 +87,9 @@ struct Coefficients {
     gyro: GyroCoefficients,
     strapdown: Option<StrapdownCoefficients>,
     offset_sd_max: f64,
+    /// The offset model of the accelerometer-only filter: `params.offset`
+    /// with `dynamic_sd_per_var_acc_only` in place of `dynamic_sd_per_var`.
+    offset_acc_only: OffsetModel,
 }
 
 /// AR(2) coefficients of the acceleration model at sample interval `dt`.
@@ -264,6 +267,10 @@ impl Coefficients {
             },
             strapdown,
             offset_sd_max: p.gyro.offset_sd_max_mps2,
+            offset_acc_only: OffsetModel {
+                dynamic_sd_per_var: p.offset.dynamic_sd_per_var_acc_only,
+                ..p.offset.clone()
+            },
         })
     }
 }
@@ -858,11 +865,14 @@ impl Kalman {
             if self.st.offset.window_len() >= c.window_n {
                 fl |= flags::OFFSET_UPDATED;
                 let nv = c.r_v;
-                if let Some(r) =
-                    self.st
-                        .offset
-                        .finish_window(&self.params.offset, c.window_s, nv, c.g0)
-                {
+                // Without a gyro the up estimate carries more of the free
+                // acceleration: its own weight for vigorous windows.
+                let model = if self.st.gyro.is_some() || self.st.strapdown.is_some() {
+                    &self.params.offset
+                } else {
+                    &c.offset_acc_only
+                };
+                if let Some(r) = self.st.offset.finish_window(model, c.window_s, nv, c.g0) {
                     if r.quasi_static {
                         fl |= flags::QUASI_STATIC;
                     }

@@ -182,6 +182,17 @@ pub struct OffsetModel {
     /// biases `mean(u·y)` by about `|a_h|^2 / g0` in every window alike, so
     /// averaging windows does not remove it (default 0.05).
     pub dynamic_sd_per_var: f64,
+    /// `dynamic_sd_per_var` while the filter runs on the accelerometer
+    /// alone (no gyro state), (m/s^2)^-1. Without a gyro the up estimate
+    /// follows the free acceleration much more closely, so the bias of
+    /// `mean(u·y)` is larger and a window of vigorous movement says less
+    /// about the offset. Default 1 (0.05 before): chosen on the tuning set
+    /// of issue 12 (the four tuning sims of ../shared/data/sim, `incline
+    /// simulate` seeds 1001-1014): kalman / lowpass-causal mean 0.705 ->
+    /// 0.688, max 0.890 -> 0.854; smoother / lowpass mean 0.552 -> 0.511,
+    /// max 1.281 -> 0.718 (a plateau from 0.7 to 2); the 30 min ADL trials
+    /// with an offset learn it as before.
+    pub dynamic_sd_per_var_acc_only: f64,
     /// A window is quasi-static when the rms of the dynamic acceleration
     /// in it is below this, m/s^2 (offset health, GGIR's criterion).
     pub quasi_static_sd_mps2: f64,
@@ -203,6 +214,7 @@ impl Default for OffsetModel {
             velocity_per_acc_s: 0.3,
             floor_sd_mps2: 0.03,
             dynamic_sd_per_var: 0.05,
+            dynamic_sd_per_var_acc_only: 1.0,
             quasi_static_sd_mps2: 0.13,
             estimate: true,
             gate_sigma: 4.0,
@@ -672,6 +684,10 @@ impl Params {
         non_negative("offset.velocity_per_acc_s", o.velocity_per_acc_s)?;
         positive("offset.floor_sd_mps2", o.floor_sd_mps2)?;
         non_negative("offset.dynamic_sd_per_var", o.dynamic_sd_per_var)?;
+        non_negative(
+            "offset.dynamic_sd_per_var_acc_only",
+            o.dynamic_sd_per_var_acc_only,
+        )?;
         positive("offset.quasi_static_sd_mps2", o.quasi_static_sd_mps2)?;
         non_negative("offset.gate_sigma", o.gate_sigma)?;
         let g = &self.gyro;

@@ -722,3 +722,56 @@ proptest! {
         }
     }
 }
+
+/// Vigorous movement biases the accelerometer-only offset measurement (the
+/// up estimate follows part of the free acceleration, so `mean(u·y)` reads
+/// more than g0); `offset.dynamic_sd_per_var_acc_only` weighs such windows
+/// down. Postures as above (the offset is observable), no offset, and a
+/// free acceleration of about 3 m/s^2 rms at a few Hz: with the default the
+/// offset stays nearer zero than with the gyro's 0.05, stays honest, and
+/// the setting does not touch a recording with a gyro.
+#[test]
+fn vigorous_windows_weigh_less_on_the_accelerometer_only_offset() {
+    let (mut s, up) = synth(18_000, postures, [0.0; 3], 0.05, 41);
+    // Band-limited free acceleration: white noise through two one-pole
+    // low-passes at 3 Hz, per axis.
+    let mut r = Rng::new(43);
+    let alpha = 1.0 - (-2.0 * std::f64::consts::PI * 3.0 * 0.01f64).exp();
+    let (mut l1, mut l2) = ([0.0f64; 3], [0.0f64; 3]);
+    for x in s.iter_mut() {
+        for k in 0..3 {
+            l1[k] += alpha * (12.0 * r.normal() - l1[k]);
+            l2[k] += alpha * (l1[k] - l2[k]);
+            x.acc[k] += l2[k];
+        }
+    }
+    let end_err = |p: &Params| {
+        let est = estimate(&s, p, Method::Kalman).expect("estimate");
+        // Worst |error| / (3 sd + 0.05) over samples and axes.
+        let worst = est
+            .iter()
+            .flat_map(|e| (0..3).map(move |k| e.offset[k].abs() / (3.0 * e.offset_sd[k] + 0.05)))
+            .fold(0.0, f64::max);
+        let b = est.last().expect("last").offset;
+        ((b[0] * b[0] + b[1] * b[1] + b[2] * b[2]).sqrt(), worst)
+    };
+    let p = Params::default();
+    let mut old = p.clone();
+    old.offset.dynamic_sd_per_var_acc_only = old.offset.dynamic_sd_per_var;
+    let ((new_err, new_worst), (old_err, old_worst)) = (end_err(&p), end_err(&old));
+    assert!(new_worst <= 1.0, "offset not honest: {new_worst}");
+    assert!(
+        new_err < 0.5 * old_err,
+        "offset error {new_err} m/s^2 with the default, {old_err} with {} \
+         (worst |error| / (3 sd + 0.05) {new_worst}, {old_worst})",
+        old.offset.dynamic_sd_per_var
+    );
+    // With a gyro the shared setting applies: outputs bit for bit the same.
+    add_gyro(&mut s, &up, [0.0; 3]);
+    let a = estimate(&s, &p, Method::Kalman).expect("estimate");
+    let b = estimate(&s, &old, Method::Kalman).expect("estimate");
+    assert!(a
+        .iter()
+        .zip(&b)
+        .all(|(x, y)| x.up == y.up && x.offset == y.offset && x.offset_sd == y.offset_sd));
+}
