@@ -3,7 +3,11 @@
 //! Env: `PARAMS` (TOML) the start, `SEED` the random stream, `VAL` a
 //! space-separated list of further trials scored beside each improvement
 //! but never used to choose (a check on over-fitting the searched trials),
-//! `FIX` a comma-separated list of knob names to leave alone.
+//! `FIX` a comma-separated list of knob names to leave alone, `CONSTRAIN`
+//! trials (paths) none of whose ratios may grow by more than 1 % over the
+//! start, `BROAD` the BROAD folder: the mean tilt RMS of its tuning half
+//! (accelerometer only) may not grow over the start. Constraints are checked
+//! only on a candidate that improves the score.
 #![allow(clippy::unwrap_used)] // a developer harness: a bad file should stop it loudly
 use incline_filter::{Method, Params, Sample};
 use std::io::BufRead;
@@ -106,6 +110,77 @@ fn main() {
         )
     };
     let score = |p: &Params| score_on(&trials, p);
+    let con_names: Vec<String> = std::env::var("CONSTRAIN")
+        .map(|v| v.split_whitespace().map(String::from).collect())
+        .unwrap_or_default();
+    let con = load(&con_names);
+    let ratios = |p: &Params| -> Vec<f64> {
+        con.iter()
+            .map(|t| {
+                rms(
+                    &incline_filter::estimate(&t.samples, p, method).unwrap(),
+                    &t.incl,
+                ) / t.base
+            })
+            .collect()
+    };
+    // BROAD tuning half, accelerometer only: (samples, truth rows).
+    type Broad = (Vec<Sample>, Vec<f64>, Vec<Vec<f64>>);
+    let broad: Vec<Broad> = match std::env::var("BROAD") {
+        Ok(d) => ["24_", "27_", "31_", "33_", "35_"]
+            .iter()
+            .map(|pre| {
+                let n = std::fs::read_dir(&d)
+                    .unwrap()
+                    .map(|e| e.unwrap().file_name().into_string().unwrap())
+                    .find(|n| {
+                        n.starts_with(pre) && n.ends_with(".csv") && !n.ends_with(".truth.csv")
+                    })
+                    .unwrap();
+                let base = format!("{d}/{}", n.trim_end_matches(".csv"));
+                let rec = read(&format!("{base}.csv"));
+                let truth = read(&format!("{base}.truth.csv"));
+                let samples = rec
+                    .iter()
+                    .map(|r| Sample {
+                        t: r[0],
+                        acc: [r[1], r[2], r[3]],
+                        gyr: None,
+                    })
+                    .collect();
+                (samples, rec.iter().map(|r| r[0]).collect(), truth)
+            })
+            .collect(),
+        Err(_) => Vec::new(),
+    };
+    let broad_mean = |p: &Params| -> f64 {
+        let mut sum = 0.0;
+        for (samples, t, truth) in &broad {
+            let est = incline_filter::estimate(samples, p, method).unwrap();
+            let mut j = 0;
+            let mut se = 0.0;
+            for tr in truth {
+                while j + 1 < t.len() && t[j] < tr[0] - 1e-4 {
+                    j += 1;
+                }
+                let u = est[j].up;
+                let nn = (tr[1] * tr[1] + tr[2] * tr[2] + tr[3] * tr[3]).sqrt();
+                let c = ((u[0] * tr[1] + u[1] * tr[2] + u[2] * tr[3]) / nn).clamp(-1.0, 1.0);
+                se += c.acos().to_degrees().powi(2);
+            }
+            sum += (se / truth.len() as f64).sqrt();
+        }
+        sum / broad.len().max(1) as f64
+    };
+    let con0 = ratios(&base_p);
+    let broad0 = broad_mean(&base_p);
+    if !broad.is_empty() {
+        println!("BROAD tune mean {broad0:.3}");
+    }
+    let allowed = |p: &Params| -> bool {
+        ratios(p).iter().zip(&con0).all(|(r, r0)| *r <= 1.01 * r0)
+            && (broad.is_empty() || broad_mean(p) <= broad0)
+    };
     let mut best = base_p.clone();
     let (m, x) = score(&best);
     let mut best_s = m + 0.5 * x;
@@ -180,7 +255,7 @@ fn main() {
         }
         let (m, x) = score(&p);
         let s = m + 0.5 * x;
-        if s < best_s {
+        if s < best_s && allowed(&p) {
             best_s = s;
             best = p;
             let mut q = best.clone();
