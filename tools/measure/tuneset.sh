@@ -1,9 +1,10 @@
 #!/usr/bin/env bash
 # The tuning set of issue 12's protocol: the four tuning trials of
 # ../shared/data/sim plus `incline simulate` seeds 1001-1014 (crate lifting,
-# trunk and pelvis, paces 2.0-7.0, two with a constant offset; four 30 min
-# ADL trials, two with an offset: seeds 1013/1014 once without and once
-# with), scored by the filter's `tune` example. Parameters are chosen on
+# trunk and pelvis, paces 2.0-7.0, four with a constant offset: seeds
+# 1011/1012 once with an offset and once with its opposite; four
+# 30 min ADL trials, two with an offset: seeds 1013/1014 once without and
+# once with), scored by the filter's `tune` example. Parameters are chosen on
 # these; tools/measure/heldout.sh is for reporting only.
 #
 #   tools/measure/tuneset.sh [DIR]        # DIR defaults to /tmp/incline-tuneset
@@ -44,6 +45,8 @@ sim crate_pelvis_p5.5_s1009 --scenario crate --segment pelvis --pace 5.5 --seed 
 sim crate_pelvis_p2.8_s1010 --scenario crate --segment pelvis --pace 2.8 --seed 1010
 sim crate_trunk_p3.8_off_s1011 --scenario crate --segment trunk --pace 3.8 --seed 1011 --offset 0.5,-0.3,0.2
 sim crate_pelvis_p4.0_off_s1012 --scenario crate --segment pelvis --pace 4.0 --seed 1012 --offset -0.4,0.3,0.5
+sim crate_trunk_p3.8_negoff_s1011 --scenario crate --segment trunk --pace 3.8 --seed 1011 --offset=-0.5,0.3,-0.2
+sim crate_pelvis_p4.0_negoff_s1012 --scenario crate --segment pelvis --pace 4.0 --seed 1012 --offset 0.4,-0.3,-0.5
 sim adl_trunk_30min_s1013 --scenario adl --segment trunk --duration 1800 --seed 1013
 sim adl_pelvis_30min_s1014 --scenario adl --segment pelvis --duration 1800 --seed 1014
 sim adl_trunk_30min_off_s1013 --scenario adl --segment trunk --duration 1800 --seed 1013 --offset 0.4,-0.3,0.5

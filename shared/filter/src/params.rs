@@ -187,11 +187,15 @@ pub struct OffsetModel {
     /// follows the free acceleration much more closely, so the bias of
     /// `mean(u·y)` is larger and a window of vigorous movement says less
     /// about the offset. Default 1 (0.05 before): chosen on the tuning set
-    /// of issue 12 (the four tuning sims of ../shared/data/sim, `incline
-    /// simulate` seeds 1001-1014): kalman / lowpass-causal mean 0.705 ->
-    /// 0.688, max 0.890 -> 0.854; smoother / lowpass mean 0.552 -> 0.511,
-    /// max 1.281 -> 0.718 (a plateau from 0.7 to 2); the 30 min ADL trials
-    /// with an offset learn it as before.
+    /// of issue 12 (`tools/measure/tuneset.sh`: the four tuning sims of
+    /// ../shared/data/sim, `incline simulate` seeds 1001-1014, 14 crate
+    /// trials, four with offsets of either sign): kalman / lowpass-causal
+    /// mean 0.703 -> 0.695, max 0.890 -> 0.854; smoother / lowpass mean
+    /// 0.533 -> 0.522, max 1.281 -> 0.824; the 30 min ADL trials with an
+    /// offset learn it as before. The price: in 2 min of vigorous crate
+    /// lifting the offset is no longer learned (its sd stays near the
+    /// prior), where before the bias, always towards a larger `u·y`, helped
+    /// an offset of that sign and hurt one of the other.
     pub dynamic_sd_per_var_acc_only: f64,
     /// A window is quasi-static when the rms of the dynamic acceleration
     /// in it is below this, m/s^2 (offset health, GGIR's criterion).
