@@ -186,16 +186,18 @@ pub struct OffsetModel {
     /// alone (no gyro state), (m/s^2)^-1. Without a gyro the up estimate
     /// follows the free acceleration much more closely, so the bias of
     /// `mean(u·y)` is larger and a window of vigorous movement says less
-    /// about the offset. Default 1 (0.05 before): chosen on the tuning set
-    /// of issue 12 (`tools/measure/tuneset.sh`: the four tuning sims of
-    /// ../shared/data/sim, `incline simulate` seeds 1001-1014, 14 crate
-    /// trials, four with offsets of either sign): kalman / lowpass-causal
-    /// mean 0.703 -> 0.695, max 0.890 -> 0.854; smoother / lowpass mean
-    /// 0.533 -> 0.522, max 1.281 -> 0.824; the 30 min ADL trials with an
-    /// offset learn it as before. The price: in 2 min of vigorous crate
-    /// lifting the offset is no longer learned (its sd stays near the
-    /// prior), where before the bias, always towards a larger `u·y`, helped
-    /// an offset of that sign and hurt one of the other.
+    /// about the offset. Default 0.05, the gyro path's value. 1 was chosen
+    /// on issue 12's tuning set (`tools/measure/tuneset.sh`: the four tuning
+    /// sims of ../shared/data/sim and `incline simulate` seeds 1001-1014):
+    /// kalman / lowpass-causal mean 0.703 -> 0.695, max 0.890 -> 0.854;
+    /// smoother / lowpass mean 0.533 -> 0.522, max 1.281 -> 0.824; held out
+    /// (`tools/measure/heldout.sh`) 0.728 / 0.921 -> 0.701 / 0.809 and
+    /// 0.521 / 0.997 -> 0.474 / 0.971. Not the default: in 2 min of vigorous
+    /// lifting the offset is no longer learned (crate_trunk_p3.5_offx end
+    /// error -0.10 -> -0.92 m/s^2, smoother 2.00 -> 2.86 deg), and with
+    /// `--calibrate` the hand-over at refits assumes the residual had
+    /// learned the offset the calibration takes over: adl_pelvis_30min
+    /// 1.30 -> 1.53 deg with calibration.
     pub dynamic_sd_per_var_acc_only: f64,
     /// A window is quasi-static when the rms of the dynamic acceleration
     /// in it is below this, m/s^2 (offset health, GGIR's criterion).
@@ -218,7 +220,7 @@ impl Default for OffsetModel {
             velocity_per_acc_s: 0.3,
             floor_sd_mps2: 0.03,
             dynamic_sd_per_var: 0.05,
-            dynamic_sd_per_var_acc_only: 1.0,
+            dynamic_sd_per_var_acc_only: 0.05,
             quasi_static_sd_mps2: 0.13,
             estimate: true,
             gate_sigma: 4.0,

@@ -727,9 +727,10 @@ proptest! {
 /// up estimate follows part of the free acceleration, so `mean(u·y)` reads
 /// more than g0); `offset.dynamic_sd_per_var_acc_only` weighs such windows
 /// down. Postures as above (the offset is observable), no offset, and a
-/// free acceleration of about 3 m/s^2 rms at a few Hz: with the default the
-/// offset stays nearer zero than with the gyro's 0.05, stays honest, and
-/// the setting does not touch a recording with a gyro.
+/// free acceleration of about 3 m/s^2 rms at a few Hz: with 1 the offset
+/// stays nearer zero than with the gyro's 0.05 (the default), stays honest
+/// (with 0.05 it does not: worst |error| / (3 sd + 0.05) 1.29), and the
+/// setting does not touch a recording with a gyro.
 #[test]
 fn vigorous_windows_weigh_less_on_the_accelerometer_only_offset() {
     let (mut s, up) = synth(18_000, postures, [0.0; 3], 0.05, 41);
@@ -755,14 +756,15 @@ fn vigorous_windows_weigh_less_on_the_accelerometer_only_offset() {
         let b = est.last().expect("last").offset;
         ((b[0] * b[0] + b[1] * b[1] + b[2] * b[2]).sqrt(), worst)
     };
-    let p = Params::default();
+    let mut p = Params::default();
+    p.offset.dynamic_sd_per_var_acc_only = 1.0;
     let mut old = p.clone();
     old.offset.dynamic_sd_per_var_acc_only = old.offset.dynamic_sd_per_var;
     let ((new_err, new_worst), (old_err, old_worst)) = (end_err(&p), end_err(&old));
     assert!(new_worst <= 1.0, "offset not honest: {new_worst}");
     assert!(
         new_err < 0.5 * old_err,
-        "offset error {new_err} m/s^2 with the default, {old_err} with {} \
+        "offset error {new_err} m/s^2 with 1, {old_err} with {} \
          (worst |error| / (3 sd + 0.05) {new_worst}, {old_worst})",
         old.offset.dynamic_sd_per_var
     );
