@@ -20,6 +20,22 @@ fn read(path: &str) -> Vec<Vec<f64>> {
         .collect()
 }
 
+/// `BASE.csv` (accelerometer only) and `BASE.truth.csv`: the samples, their
+/// times and the truth rows.
+fn recording(base: &str) -> (Vec<Sample>, Vec<f64>, Vec<Vec<f64>>) {
+    let rec = read(&format!("{base}.csv"));
+    let truth = read(&format!("{base}.truth.csv"));
+    let samples = rec
+        .iter()
+        .map(|r| Sample {
+            t: r[0],
+            acc: [r[1], r[2], r[3]],
+            gyr: None,
+        })
+        .collect();
+    (samples, rec.iter().map(|r| r[0]).collect(), truth)
+}
+
 struct Trial {
     samples: Vec<Sample>,
     incl: Vec<f64>,
@@ -60,16 +76,7 @@ fn main() {
                 } else {
                     format!("{dir}/{nm}")
                 };
-                let rec = read(&format!("{base}.csv"));
-                let truth = read(&format!("{base}.truth.csv"));
-                let samples: Vec<Sample> = rec
-                    .iter()
-                    .map(|r| Sample {
-                        t: r[0],
-                        acc: [r[1], r[2], r[3]],
-                        gyr: None,
-                    })
-                    .collect();
+                let (samples, _, truth) = recording(&base);
                 let incl: Vec<f64> = truth
                     .iter()
                     .map(|t| t[1].clamp(-1.0, 1.0).acos().to_degrees())
@@ -137,18 +144,7 @@ fn main() {
                         n.starts_with(pre) && n.ends_with(".csv") && !n.ends_with(".truth.csv")
                     })
                     .unwrap();
-                let base = format!("{d}/{}", n.trim_end_matches(".csv"));
-                let rec = read(&format!("{base}.csv"));
-                let truth = read(&format!("{base}.truth.csv"));
-                let samples = rec
-                    .iter()
-                    .map(|r| Sample {
-                        t: r[0],
-                        acc: [r[1], r[2], r[3]],
-                        gyr: None,
-                    })
-                    .collect();
-                (samples, rec.iter().map(|r| r[0]).collect(), truth)
+                recording(&format!("{d}/{}", n.trim_end_matches(".csv")))
             })
             .collect(),
         Err(_) => Vec::new(),
