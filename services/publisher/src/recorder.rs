@@ -208,7 +208,7 @@ struct SegmentState {
     shipped_t: Option<f64>,
     rows: u64,
     ended: bool,
-    latency_ns: Histogram<u64>,
+    latency_ns: RunLengthHistogram,
 }
 
 /// What a recorder run did for one segment.
@@ -222,6 +222,58 @@ pub struct SegmentReport {
     pub ended: bool,
     /// worker_send - host_recv per row, ns.
     pub latency_ns: Histogram<u64>,
+}
+
+/// A histogram fed one value at a time, whose equal consecutive values
+/// are recorded together (`saturating_record_n`): the same counts as one
+/// `saturating_record` each. The rows of a batch carry the same time
+/// stamps (acquisition reads the clock once per batch at full speed, the
+/// worker and the publisher once per batch too), so most of a full-speed
+/// run's values repeat the one before: measured, the recorder spent about
+/// a third of its CPU in seven `saturating_record` calls per row.
+#[derive(Debug, Clone)]
+pub struct RunLengthHistogram {
+    histogram: Histogram<u64>,
+    /// The value waiting to be recorded and how many times (0: none).
+    run: (u64, u64),
+}
+
+impl Default for RunLengthHistogram {
+    fn default() -> Self {
+        Self {
+            histogram: latency_histogram(),
+            run: (0, 0),
+        }
+    }
+}
+
+impl RunLengthHistogram {
+    /// Counts `value` once.
+    #[inline]
+    pub fn record(&mut self, value: u64) {
+        let (v, n) = &mut self.run;
+        if *n > 0 && *v == value {
+            *n += 1;
+            return;
+        }
+        self.settle();
+        self.run = (value, 1);
+    }
+
+    /// Records the waiting run into the histogram.
+    pub fn settle(&mut self) {
+        let (v, n) = self.run;
+        if n > 0 {
+            self.histogram.saturating_record_n(v, n);
+        }
+        self.run = (0, 0);
+    }
+
+    /// The histogram of every value counted so far.
+    pub fn into_histogram(mut self) -> Histogram<u64> {
+        self.settle();
+        self.histogram
+    }
 }
 
 /// Latency of every recorded row of every segment, per stage, ns: the
@@ -244,6 +296,12 @@ pub struct StageLatency {
     pub acquisition_to_worker: Histogram<u64>,
     /// The worker's receive -> its send (the filter and loaning).
     pub in_worker: Histogram<u64>,
+    /// Per stage (in the order of [`StageLatency::NAMES`]), the value
+    /// waiting to be recorded and how many times (0: none): the rows of a
+    /// batch carry the same time stamps, so equal consecutive values are
+    /// recorded together ([`RunLengthHistogram`]); [`StageLatency::settle`]
+    /// records them.
+    runs: [(u64, u64); 6],
 }
 
 impl Default for StageLatency {
@@ -255,6 +313,7 @@ impl Default for StageLatency {
             in_acquisition: latency_histogram(),
             acquisition_to_worker: latency_histogram(),
             in_worker: latency_histogram(),
+            runs: [(0, 0); 6],
         }
     }
 }
@@ -271,7 +330,8 @@ impl StageLatency {
         "in_worker",
     ];
 
-    /// The histograms, in the order of [`StageLatency::NAMES`].
+    /// The histograms, in the order of [`StageLatency::NAMES`] (what is
+    /// recorded up to the last [`StageLatency::settle`]).
     pub fn stages(&self) -> [&Histogram<u64>; 6] {
         [
             &self.device_to_worker,
@@ -289,26 +349,65 @@ impl StageLatency {
     pub fn record(&mut self, e: &Estimate, recv_ns: u64) {
         let d = |a: u64, b: u64| b.saturating_sub(a).clamp(1, LATENCY_MAX_NS);
         if e.host_recv_ns > 0 {
-            self.device_to_worker
-                .saturating_record(d(e.host_recv_ns, e.worker_recv_ns));
-            self.end_to_end
-                .saturating_record(d(e.host_recv_ns, recv_ns));
+            self.count(0, d(e.host_recv_ns, e.worker_recv_ns));
+            self.count(2, d(e.host_recv_ns, recv_ns));
             if e.acq_send_ns > 0 {
-                self.in_acquisition
-                    .saturating_record(d(e.host_recv_ns, e.acq_send_ns));
-                self.acquisition_to_worker
-                    .saturating_record(d(e.acq_send_ns, e.worker_recv_ns));
+                self.count(3, d(e.host_recv_ns, e.acq_send_ns));
+                self.count(4, d(e.acq_send_ns, e.worker_recv_ns));
             }
         }
-        self.in_worker
-            .saturating_record(d(e.worker_recv_ns, e.worker_send_ns));
-        self.worker_to_publisher
-            .saturating_record(d(e.worker_send_ns, recv_ns));
+        self.count(5, d(e.worker_recv_ns, e.worker_send_ns));
+        self.count(1, d(e.worker_send_ns, recv_ns));
+    }
+
+    /// Counts `value` once in stage `i` (of [`StageLatency::NAMES`]):
+    /// added to the waiting run when it repeats the run's value.
+    #[inline]
+    fn count(&mut self, i: usize, value: u64) {
+        let Some(run) = self.runs.get_mut(i) else {
+            return;
+        };
+        if run.1 > 0 && run.0 == value {
+            run.1 += 1;
+            return;
+        }
+        let before = *run;
+        *run = (value, 1);
+        self.record_run(i, before);
+    }
+
+    fn record_run(&mut self, i: usize, (value, n): (u64, u64)) {
+        if n == 0 {
+            return;
+        }
+        let h = match i {
+            0 => &mut self.device_to_worker,
+            1 => &mut self.worker_to_publisher,
+            2 => &mut self.end_to_end,
+            3 => &mut self.in_acquisition,
+            4 => &mut self.acquisition_to_worker,
+            _ => &mut self.in_worker,
+        };
+        h.saturating_record_n(value, n);
+    }
+
+    /// Records the waiting runs into the histograms: afterwards they hold
+    /// every value counted.
+    pub fn settle(&mut self) {
+        for i in 0..self.runs.len() {
+            let run = std::mem::take(&mut self.runs[i]);
+            self.record_run(i, run);
+        }
     }
 
     /// `{"<stage>": {"samples", "p50_us", "p99_us", "p999_us", "max_us"},
     /// ...}`; quantiles of an empty stage are 0.
     pub fn to_json(&self) -> serde_json::Value {
+        if self.runs.iter().any(|r| r.1 > 0) {
+            let mut settled = self.clone();
+            settled.settle();
+            return settled.to_json();
+        }
         let mut m = serde_json::Map::new();
         for (name, h) in Self::NAMES.iter().zip(self.stages()) {
             let us = |v: u64| if h.is_empty() { 0.0 } else { v as f64 / 1e3 };
@@ -380,6 +479,7 @@ impl RecorderState {
     /// stop recording.
     fn write_report(&mut self, cfg: &RecorderConfig) {
         let Some(path) = &cfg.report else { return };
+        self.latency.settle();
         let v = report_json(
             self.segs.iter().map(|s| (s.name.as_str(), s.rows, s.ended)),
             &self.latency,
@@ -638,7 +738,7 @@ impl RecorderState {
         let s = &mut self.segs[i];
         s.gap_from = Some(e.device_time_s);
         s.rows += 1;
-        s.latency_ns.saturating_record(
+        s.latency_ns.record(
             e.worker_send_ns
                 .saturating_sub(e.host_recv_ns)
                 .clamp(1, LATENCY_MAX_NS),
@@ -754,7 +854,7 @@ pub fn run(
             shipped_t: resume.t,
             rows: 0,
             ended: false,
-            latency_ns: latency_histogram(),
+            latency_ns: RunLengthHistogram::default(),
         });
         starts.push(writer::SegmentStart {
             paths,
@@ -834,6 +934,7 @@ pub fn run(
     }
     result?;
     st.write_report(cfg);
+    st.latency.settle();
     let elapsed_s = (monotonic_ns().saturating_sub(started)) as f64 * 1e-9;
     tracing::info!(elapsed_s, "recorder finished");
     Ok(RecorderReport {
@@ -844,7 +945,7 @@ pub fn run(
                 segment: s.name,
                 rows: s.rows,
                 ended: s.ended,
-                latency_ns: s.latency_ns,
+                latency_ns: s.latency_ns.into_histogram(),
             })
             .collect(),
         latency: st.latency,
@@ -864,6 +965,62 @@ fn probe_writable(dir: &Path) -> anyhow::Result<()> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn run_length_recording_counts_what_one_record_per_value_counts() {
+        // Batches of equal time stamps, runs cut by a change of value, by
+        // rows without a device time and by settling in the middle.
+        let mut plain: Vec<Histogram<u64>> = (0..6).map(|_| latency_histogram()).collect();
+        let mut seg_plain = latency_histogram();
+        let mut l = StageLatency::default();
+        let mut seg = RunLengthHistogram::default();
+        let mut x: u64 = 12345;
+        for i in 0..5_000u64 {
+            x = x
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            let batch = i / (1 + (x >> 60));
+            let e = Estimate {
+                host_recv_ns: if i % 97 == 0 { 0 } else { 1_000 + batch * 7 },
+                acq_send_ns: if i % 13 == 0 { 0 } else { 1_500 + batch * 11 },
+                worker_recv_ns: 3_000 + batch * 13,
+                worker_send_ns: 5_000 + batch * 17 + (x >> 62),
+                ..Estimate::default()
+            };
+            let recv = 9_000 + (batch / 2) * 19;
+            l.record(&e, recv);
+            let d = |a: u64, b: u64| b.saturating_sub(a).clamp(1, LATENCY_MAX_NS);
+            if e.host_recv_ns > 0 {
+                plain[0].saturating_record(d(e.host_recv_ns, e.worker_recv_ns));
+                plain[2].saturating_record(d(e.host_recv_ns, recv));
+                if e.acq_send_ns > 0 {
+                    plain[3].saturating_record(d(e.host_recv_ns, e.acq_send_ns));
+                    plain[4].saturating_record(d(e.acq_send_ns, e.worker_recv_ns));
+                }
+            }
+            plain[5].saturating_record(d(e.worker_recv_ns, e.worker_send_ns));
+            plain[1].saturating_record(d(e.worker_send_ns, recv));
+            let v = d(e.host_recv_ns, e.worker_send_ns);
+            seg.record(v);
+            seg_plain.saturating_record(v);
+            if i == 2_500 {
+                // A report in the middle (the minutely one).
+                let _ = l.to_json();
+                l.settle();
+                seg.settle();
+            }
+        }
+        let json = l.to_json();
+        l.settle();
+        assert_eq!(json, l.to_json());
+        for (i, h) in l.stages().iter().enumerate() {
+            assert_eq!(h.len(), plain[i].len(), "{}", StageLatency::NAMES[i]);
+            assert!(**h == plain[i], "{}", StageLatency::NAMES[i]);
+        }
+        let seg = seg.into_histogram();
+        assert_eq!(seg.len(), 5_000);
+        assert!(seg == seg_plain);
+    }
 
     #[test]
     fn stage_latency_times_each_stage_and_reports_in_microseconds() {
