@@ -98,6 +98,8 @@ struct Proc {
     cpu_s: f64,
     /// CPU time of the earlier incarnations, s.
     cpu_prev_s: f64,
+    /// The current incarnation's threads' CPU time as last read.
+    cpu: CpuTracker,
     /// Times it was killed as hung.
     hangs: u64,
     /// The backoff waited before the current (or next) start, s.
@@ -254,6 +256,7 @@ fn new_proc(
         next_start: Some(Instant::now()),
         cpu_s: 0.0,
         cpu_prev_s: 0.0,
+        cpu: CpuTracker::default(),
         hangs: 0,
         backoff_s: 0.0,
         last_beat_ns: None,
@@ -728,6 +731,7 @@ fn run_procs(cfg: &StationConfig, procs: Vec<Proc>, opts: &RunOptions) -> Result
         p.start_ticks = guard::start_ticks(child.id());
         p.child = Some(child);
         p.cpu_prev_s = p.cpu_s;
+        p.cpu = CpuTracker::default();
         p.state = ProcState::Running;
         p.next_start = None;
         p.last_beat_ns = None;
@@ -796,8 +800,9 @@ fn run_procs(cfg: &StationConfig, procs: Vec<Proc>, opts: &RunOptions) -> Result
                         continue;
                     };
                     let pid = child.id();
-                    // The last reading before it exits is its CPU time.
-                    if let Some(c) = cpu_seconds(pid) {
+                    // The last reading before it exits is its CPU time
+                    // (with the threads that ended before it).
+                    if let Some(c) = p.cpu.read(pid) {
                         p.cpu_s = p.cpu_prev_s + c;
                     }
                     let status = match child.try_wait() {
@@ -879,7 +884,7 @@ fn run_procs(cfg: &StationConfig, procs: Vec<Proc>, opts: &RunOptions) -> Result
     report.wall_s = started_at.elapsed().as_secs_f64();
     for p in procs.iter_mut() {
         if let Some(c) = &p.child {
-            if let Some(cpu) = cpu_seconds(c.id()) {
+            if let Some(cpu) = p.cpu.read(c.id()) {
                 p.cpu_s = p.cpu_prev_s + cpu;
             }
         }
@@ -1017,10 +1022,20 @@ pub fn cpu_seconds(pid: u32) -> Option<f64> {
 }
 
 fn schedstat_seconds(pid: u32) -> Option<f64> {
-    let mut ns: u64 = 0;
-    let mut any = false;
+    let tasks = task_run_ns(pid)?;
+    let ns = tasks.iter().fold(0u64, |a, (_, n)| a.saturating_add(*n));
+    Some(ns as f64 * 1e-9)
+}
+
+/// Each thread's scheduler run time (`/proc/PID/task/TID/schedstat`), ns;
+/// `None` when none could be read.
+fn task_run_ns(pid: u32) -> Option<Vec<(u64, u64)>> {
+    let mut tasks = Vec::new();
     for entry in std::fs::read_dir(format!("/proc/{pid}/task")).ok()? {
         let Ok(entry) = entry else { continue };
+        let Some(tid) = entry.file_name().to_str().and_then(|t| t.parse().ok()) else {
+            continue;
+        };
         let Ok(text) = std::fs::read_to_string(entry.path().join("schedstat")) else {
             continue;
         };
@@ -1029,11 +1044,49 @@ fn schedstat_seconds(pid: u32) -> Option<f64> {
             .next()
             .and_then(|f| f.parse::<u64>().ok())
         {
-            ns = ns.saturating_add(run);
-            any = true;
+            tasks.push((tid, run));
         }
     }
-    any.then_some(ns as f64 * 1e-9)
+    (!tasks.is_empty()).then_some(tasks)
+}
+
+/// The CPU time of one process as the supervisor reads it over the
+/// process's life ([`cpu_seconds`] per thread): each thread's run time as
+/// last read, so a thread that ended before the process still counts.
+/// Measured: the reading that finds the publisher exited saw its main
+/// thread only, and the station's report gave it 0.32 s of CPU where its
+/// main thread and its writer thread had run 0.32 + 1.00 s (the writer is
+/// joined before the process exits); the workers' checkpoint and the
+/// acquisitions' position threads were missing the same way.
+#[derive(Debug, Clone, Default)]
+pub struct CpuTracker {
+    /// Run time last read per thread id, ns.
+    threads: BTreeMap<u64, u64>,
+    /// Run time of threads whose id a later thread took, ns.
+    reused_ns: u64,
+}
+
+impl CpuTracker {
+    /// Reads `pid`'s threads and returns the CPU time of every thread seen
+    /// so far, s (without scheduler statistics: [`cpu_seconds`]' ticks).
+    pub fn read(&mut self, pid: u32) -> Option<f64> {
+        let Some(tasks) = task_run_ns(pid) else {
+            return tick_seconds(pid);
+        };
+        for (tid, ns) in tasks {
+            let seen = self.threads.entry(tid).or_insert(0);
+            if ns < *seen {
+                // A new thread with an ended one's id.
+                self.reused_ns = self.reused_ns.saturating_add(*seen);
+            }
+            *seen = ns;
+        }
+        let ns = self
+            .threads
+            .values()
+            .fold(self.reused_ns, |a, n| a.saturating_add(*n));
+        Some(ns as f64 * 1e-9)
+    }
 }
 
 fn tick_seconds(pid: u32) -> Option<f64> {
@@ -1108,6 +1161,28 @@ mod tests {
         while t.elapsed() < Duration::from_millis(60) {
             x = std::hint::black_box(x.wrapping_mul(6_364_136_223_846_793_005).wrapping_add(1));
         }
+        let mut tracker = CpuTracker::default();
+        let first = tracker.read(me).expect("cpu time");
+        // A thread that spins and ends: its time stays in the tracker's
+        // reading (read while it runs), not in a fresh one's.
+        let (tx, rx) = std::sync::mpsc::channel::<()>();
+        let spinner = std::thread::spawn(move || {
+            let t = Instant::now();
+            let mut y = 0u64;
+            while t.elapsed() < Duration::from_millis(60) {
+                y = std::hint::black_box(y.wrapping_mul(6_364_136_223_846_793_005).wrapping_add(1));
+            }
+            let _ = rx.recv();
+        });
+        std::thread::sleep(Duration::from_millis(80));
+        let during = tracker.read(me).expect("cpu time");
+        let _ = tx.send(());
+        let _ = spinner.join();
+        let kept = tracker.read(me).expect("cpu time");
+        assert!(
+            kept >= during && during > first,
+            "{first} -> {during} -> {kept}"
+        );
         let after = cpu_seconds(me).expect("cpu time");
         // 60 ms of wall time spinning is some time on a CPU, even on a
         // loaded machine.
