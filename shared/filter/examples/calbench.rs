@@ -48,16 +48,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         .take(n)
         .map(|r| (r.sample, None))
         .collect();
-    let adl_cfg = incline_sim::SimConfig {
-        scenario: incline_sim::Scenario::Adl,
-        dur: n as f64 / 100.0 + 1.0,
-        offset: [0.3, -0.4, 0.2],
-        gain: [0.02, -0.015, 0.01],
-        offset_per_c: [0.01, -0.005, 0.005],
-        temp: true,
-        temp_period: 7200.0,
-        ..Default::default()
-    };
+    let adl_cfg = incline_sim::SimConfig::daily_life_with_errors(n as f64 / 100.0 + 1.0);
     let adl: Vec<(Sample, Option<f64>)> = incline_sim::Simulation::new(&adl_cfg)?
         .take(n)
         .map(|r| (r.sample, r.temp_c))

@@ -262,6 +262,23 @@ fn non_negative(field: &'static str, x: f64) -> Result<(), SimError> {
 }
 
 impl SimConfig {
+    /// `dur` seconds of daily life at 100 Hz with gain, offset and
+    /// temperature errors and a 2 h temperature cycle: the calibrated
+    /// filter's benchmark case (`incline bench filter`'s
+    /// `kalman-calibrated-adl`, the filter's `calbench` example).
+    pub fn daily_life_with_errors(dur: f64) -> Self {
+        Self {
+            scenario: Scenario::Adl,
+            dur,
+            offset: [0.3, -0.4, 0.2],
+            gain: [0.02, -0.015, 0.01],
+            offset_per_c: [0.01, -0.005, 0.005],
+            temp: true,
+            temp_period: 7200.0,
+            ..Self::default()
+        }
+    }
+
     /// Check every setting; the error names the first offending field.
     pub fn validate(&self) -> Result<(), SimError> {
         positive("fs", self.fs)?;

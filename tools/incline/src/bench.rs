@@ -95,16 +95,7 @@ fn simulated(n: usize, gyro: bool) -> Result<Vec<Sample>> {
 
 /// Daily life with gain, offset and temperature errors (and its temperature).
 fn simulated_adl(n: usize) -> Result<Vec<(Sample, Option<f64>)>> {
-    let cfg = incline_sim::SimConfig {
-        scenario: incline_sim::Scenario::Adl,
-        dur: n as f64 / 100.0 + 1.0,
-        offset: [0.3, -0.4, 0.2],
-        gain: [0.02, -0.015, 0.01],
-        offset_per_c: [0.01, -0.005, 0.005],
-        temp: true,
-        temp_period: 7200.0,
-        ..Default::default()
-    };
+    let cfg = incline_sim::SimConfig::daily_life_with_errors(n as f64 / 100.0 + 1.0);
     Ok(incline_sim::Simulation::new(&cfg)?
         .take(n)
         .map(|r| (r.sample, r.temp_c))
