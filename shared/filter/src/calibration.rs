@@ -1396,11 +1396,12 @@ mod tests {
 
     /// The hand-over at a refit keeps the whole offset (calibration plus
     /// the filter's residual) and lets the filter's offset estimator
-    /// unlearn what the new gains explain. A sensor with 3 % gain errors sits upright for 20 minutes (the
-    /// filter learns the apparent offset the gains make there), then goes
-    /// through still postures on the sphere (the calibration learns the
-    /// gains): at the end the residual is small and the postures' tilt
-    /// right (measured: residual below 5 mg, 0.14 deg).
+    /// unlearn what the new gains explain. A sensor with 3 % gain errors
+    /// sits upright for 20 minutes (the filter learns the apparent offset
+    /// the gains make there), then goes through still postures on the
+    /// sphere (the calibration learns the gains): at the end the residual
+    /// is small and the postures' tilt right (measured: residual below
+    /// 5 mg, 0.14 deg).
     #[test]
     fn after_refits_the_residual_offset_unlearns_what_the_gains_explain() {
         let fs = 50.0;

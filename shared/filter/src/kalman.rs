@@ -311,6 +311,14 @@ pub struct State {
     pub gaps: u64,
 }
 
+impl State {
+    /// Whether a gyro-aided path (EKF or strapdown) has taken over.
+    #[inline]
+    fn gyro_in_use(&self) -> bool {
+        self.gyro.is_some() || self.strapdown.is_some()
+    }
+}
+
 /// `P -= k ph^T` on the lower triangle, mirrored, the diagonal floored at
 /// `floor` (the measurement update of the per-axis state, here and in the
 /// strapdown path).
@@ -565,7 +573,7 @@ impl Kalman {
         if !self.st.initialised {
             if usable {
                 self.init_gravity(&y);
-                if w.is_some() || self.st.gyro.is_some() || self.st.strapdown.is_some() {
+                if w.is_some() || self.st.gyro_in_use() {
                     self.start_gyro();
                 }
             } else {
@@ -573,7 +581,7 @@ impl Kalman {
                 return self.output::<INCL>(s, &y, fl | flags::SETTLING, false);
             }
         } else {
-            if w.is_some() && self.st.gyro.is_none() && self.st.strapdown.is_none() {
+            if w.is_some() && !self.st.gyro_in_use() {
                 self.start_gyro();
             }
             if self.st.strapdown.is_some() {
@@ -793,11 +801,12 @@ impl Kalman {
         // Huber: an innovation beyond the threshold counts as that size (its
         // direction kept). The activity below sees it whole.
         let lim2 = c.reject_lim2 * s;
-        let wz = if z2 > lim2 { (lim2 / z2).sqrt() } else { 1.0 };
+        if z2 > lim2 {
+            crate::math::huber(&mut z, lim2, z2);
+        }
         for (ax, x) in self.st.x.iter_mut().enumerate() {
-            let zi = z[ax] * wz;
             for i in 0..N {
-                x[i] += k[i] * zi;
+                x[i] += k[i] * z[ax];
             }
         }
         // Back on the sphere |h| = g0, rate tangent to it (eq. 4).
@@ -867,7 +876,7 @@ impl Kalman {
                 let nv = c.r_v;
                 // Without a gyro the up estimate carries more of the free
                 // acceleration: its own weight for vigorous windows.
-                let model = if self.st.gyro.is_some() || self.st.strapdown.is_some() {
+                let model = if self.st.gyro_in_use() {
                     &self.params.offset
                 } else {
                     &c.offset_acc_only
@@ -914,7 +923,7 @@ impl Kalman {
     }
 
     fn joint(&self) -> Option<Joint> {
-        if self.st.gyro.is_some() || self.st.strapdown.is_some() {
+        if self.st.gyro_in_use() {
             return None;
         }
         let x = &self.st.x;

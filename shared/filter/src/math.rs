@@ -19,6 +19,19 @@ pub(crate) type M3 = nalgebra::Matrix3<f64>;
 /// value is no reading of any device, and squaring it would overflow.
 pub(crate) const MAX_ABS: f64 = 1e6;
 
+/// Innovations beyond a Huber limit scaled to it, their direction kept:
+/// `z * sqrt(lim2 / z2)` for `z2 = |z|^2 > lim2` (the caller's test). The
+/// rare case of the accelerometer-only and strapdown updates, out of line:
+/// a branch on the hot path instead of a division and a square root.
+#[cold]
+#[inline(never)]
+pub(crate) fn huber(z: &mut [f64; 3], lim2: f64, z2: f64) {
+    let wz = (lim2 / z2).sqrt();
+    for v in z.iter_mut() {
+        *v *= wz;
+    }
+}
+
 /// Finite and within [`MAX_ABS`] on every axis.
 #[inline(always)]
 pub(crate) fn is_plausible3(a: &V3) -> bool {

@@ -180,16 +180,6 @@ fn delta_q(wc: &V3, dt: f64) -> [f64; 4] {
     }
 }
 
-/// Innovations beyond the Huber limit scaled to it: `z * sqrt(lim2 / z2)`.
-#[cold]
-#[inline(never)]
-fn huber(z: &mut [f64; 3], lim2: f64, z2: f64) {
-    let wz = (lim2 / z2).sqrt();
-    for v in z.iter_mut() {
-        *v *= wz;
-    }
-}
-
 impl StrapdownState {
     /// Start with gravity `h` (sensor frame, length g0): I is the sensor
     /// frame of this sample. `bias`: a bias kept across a gap.
@@ -414,7 +404,7 @@ impl StrapdownState {
         // The down-weighting is the rare case (out of line: a branch, not
         // a division and a square root every sample; `z * 1.0` is `z`).
         if z2 > lim2 {
-            huber(&mut z, lim2, z2);
+            crate::math::huber(&mut z, lim2, z2);
         }
         for (ax, x) in self.x.iter_mut().enumerate() {
             let zi = z[ax];

@@ -69,6 +69,19 @@ fn add_gyro(s: &mut [Sample], up: &[[f64; 3]], bias: [f64; 3]) {
     }
 }
 
+/// The largest angle between the estimated and the true up vector from
+/// sample `skip` on, degrees.
+fn worst_tilt_err(est: &[Estimate], up: &[[f64; 3]], skip: usize) -> f64 {
+    est[skip..]
+        .iter()
+        .zip(&up[skip..])
+        .map(|(e, u)| {
+            let c = e.up[0] * u[0] + e.up[1] * u[1] + e.up[2] * u[2];
+            c.clamp(-1.0, 1.0).acos().to_degrees()
+        })
+        .fold(0.0, f64::max)
+}
+
 fn rms_incl_err(est: &[Estimate], up: &[[f64; 3]], skip: usize) -> f64 {
     let se: f64 = est[skip..]
         .iter()
@@ -316,27 +329,13 @@ fn strapdown_rejects_taps() {
     }
     let p = Params::default();
     let est = Kalman::new(&p, 100.0).expect("kalman").run(&s);
-    let worst = est[500..]
-        .iter()
-        .zip(&up[500..])
-        .map(|(e, u)| {
-            let c = e.up[0] * u[0] + e.up[1] * u[1] + e.up[2] * u[2];
-            c.clamp(-1.0, 1.0).acos().to_degrees()
-        })
-        .fold(0.0, f64::max);
+    let worst = worst_tilt_err(&est, &up, 500);
     assert!(worst < 1.0, "worst tilt error with taps {worst} deg");
     // Without the Huber limit the same taps move it further.
     let mut q = p.clone();
     q.gyro.reject_sigma = 1e6;
     let est = Kalman::new(&q, 100.0).expect("kalman").run(&s);
-    let worst_raw = est[500..]
-        .iter()
-        .zip(&up[500..])
-        .map(|(e, u)| {
-            let c = e.up[0] * u[0] + e.up[1] * u[1] + e.up[2] * u[2];
-            c.clamp(-1.0, 1.0).acos().to_degrees()
-        })
-        .fold(0.0, f64::max);
+    let worst_raw = worst_tilt_err(&est, &up, 500);
     assert!(
         worst < 0.8 * worst_raw,
         "{worst} vs {worst_raw} without rejection"
@@ -361,14 +360,7 @@ fn accelerometer_only_rejects_taps() {
     let worst = |p: &Params| {
         let est = Kalman::new(p, 100.0).expect("kalman").run(&s);
         assert!(est.iter().all(all_finite));
-        est[500..]
-            .iter()
-            .zip(&up[500..])
-            .map(|(e, u)| {
-                let c = e.up[0] * u[0] + e.up[1] * u[1] + e.up[2] * u[2];
-                c.clamp(-1.0, 1.0).acos().to_degrees()
-            })
-            .fold(0.0, f64::max)
+        worst_tilt_err(&est, &up, 500)
     };
     let p = Params::default();
     assert!(p.acceleration.reject_sigma > 0.0);
