@@ -163,7 +163,7 @@ impl SourcePosition {
             std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
         }
         let text = serde_json::to_string_pretty(self).context("encoding the source position")?;
-        incline_process::replace_file(path, text.as_bytes(), true)
+        incline_process::replace_state_file(path, text.as_bytes())
     }
 
     /// Where to start `path` whose identity is `id` now: the file's entry

@@ -238,7 +238,8 @@ pub fn load_health_log(
     Ok(n)
 }
 
-/// Writes `cp` to `path` atomically (temporary file, fsync, rename).
+/// Writes `cp` to `path` atomically (the spare file written and synced,
+/// then swapped in: [`crate::replace_state_file`]).
 pub fn save(path: &Path, cp: &Checkpoint) -> anyhow::Result<()> {
     save_json(path, cp, "the checkpoint")
 }
@@ -256,7 +257,7 @@ pub fn load(path: &Path) -> anyhow::Result<Option<Checkpoint>> {
 /// `value` as JSON at `path`, atomically and synced.
 fn save_json<T: Serialize>(path: &Path, value: &T, what: &str) -> anyhow::Result<()> {
     let json = serde_json::to_vec(value).with_context(|| format!("serialising {what}"))?;
-    crate::replace_file(path, &json, true)
+    crate::replace_state_file(path, &json)
 }
 
 /// The JSON file at `path` (`None`: there is none), refused unless its
@@ -463,6 +464,7 @@ mod tests {
         // `calibration` key), and theirs load.
         let text = std::fs::read_to_string(&path).expect("read");
         assert!(!text.contains("calibration"), "{text}");
+        // The spare beside it: none after the first write (renamed in).
         assert!(!crate::tmp_path(&path).exists());
         let back = load(&path).expect("load").expect("some");
         assert_eq!(back.sensor, "s1");

@@ -267,8 +267,8 @@ fn read_resources(pid: u32) -> Option<(f64, f64, u64, u64)> {
 
 /// Open descriptors of `pid` that outlive the operation that opened them.
 /// Two kinds exist only for the length of one: a checkpoint's or
-/// position's temporary file (`*.tmp`, open while it is written, then
-/// renamed) and one epoll instance (a wait for acknowledgements creates its
+/// position's spare file (`*.tmp`, open while it is written, then
+/// swapped in) and one epoll instance (a wait for acknowledgements creates its
 /// WaitSet and drops it after); sampled hourly, they would show as growth
 /// by chance. Neither is counted, except a second or further epoll
 /// instance, which would be a leak.
