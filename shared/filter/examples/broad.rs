@@ -39,7 +39,19 @@ fn tilt_rms(
         let c = ((u[0] * tr[1] + u[1] * tr[2] + u[2] * tr[3]) / n).clamp(-1.0, 1.0);
         se += c.acos().to_degrees().powi(2);
         if let Some(o) = out.as_mut() {
-            writeln!(o, "{},{}", tr[0], c.acos().to_degrees()).unwrap();
+            writeln!(
+                o,
+                "{},{},{},{},{},{},{},{}",
+                tr[0],
+                c.acos().to_degrees(),
+                u[0],
+                u[1],
+                u[2],
+                tr[1] / n,
+                tr[2] / n,
+                tr[3] / n
+            )
+            .unwrap();
         }
     }
     (se / truth.len() as f64).sqrt()
@@ -100,6 +112,16 @@ fn main() {
                 .ok()
                 .map(|d| format!("{d}/{}_{}.csv", &n[..2], m.name()));
             let r = tilt_rms(&est, &rec, &truth, dump.as_deref());
+            if std::env::var("FREEACC").is_ok() {
+                // Truth-free: the power of the free acceleration (the
+                // accelerometer less the estimated gravity), m^2/s^4.
+                let pw = est
+                    .iter()
+                    .map(|e| e.free_acc.iter().map(|v| v * v).sum::<f64>())
+                    .sum::<f64>()
+                    / est.len().max(1) as f64;
+                print!(" [fa {pw:.4}]");
+            }
             sums[mi][split] += r;
             all[mi].push(r);
             print!(" {:>8.3}", r);

@@ -224,6 +224,7 @@ impl Coefficients {
                 rest_n: (gm.rest_time_s * fs).round().min(u32::MAX as f64) as u32,
                 rest_bias_k: 1.0 - (-dt / gm.rest_tau_s).exp(),
                 bias_max: gm.bias_max_radps,
+                midpoint: gm.midpoint_rate,
             }
         });
         Ok(Self {
@@ -354,6 +355,10 @@ pub struct Kalman {
     record_priors: bool,
     /// Gyro bias to start the strapdown path with (see `seed_gyro_bias`).
     seed_bias: Option<V3>,
+    /// The strapdown path's prediction (state and covariance, before the
+    /// update) of the last step, when priors are recorded (the smoother's
+    /// RTS pass); `None` when the last step made no strapdown prediction.
+    strapdown_prior: Option<([[f64; NS]; 3], MS)>,
     /// The sd of an offset set from outside (`set_offset_with_sd`).
     offset_sd: Option<V3>,
     /// The offset estimator's sd (`OffsetState::sd`) for the bits of its
@@ -385,6 +390,7 @@ impl Kalman {
             joint_prior: None,
             record_priors: false,
             seed_bias: None,
+            strapdown_prior: None,
             offset_sd: None,
             offset_sd_memo: ([u64::MAX; 3], V3::zeros()),
         })
@@ -558,6 +564,9 @@ impl Kalman {
         }
         self.prior.1 = f64::INFINITY;
         self.joint_prior = None;
+        if self.record_priors {
+            self.strapdown_prior = None;
+        }
         // The rate of turn, when the device has one and it is to be used.
         let w = match s.gyr.map(V3::from) {
             Some(w) if self.c.gyro_enabled => {
@@ -673,6 +682,7 @@ impl Kalman {
             let mut pr = g.clone();
             pr.step(w, y, false, b, c.g0, c.dt, c.r_v, c.act_alpha, sc);
             self.prior = (pr.h_sensor(), pr.gravity_var());
+            self.strapdown_prior = Some((pr.x, pr.p));
         }
         let ok = g.step(w, y, usable, b, c.g0, c.dt, c.r_v, c.act_alpha, sc);
         self.joint_prior = None;
@@ -972,6 +982,29 @@ impl Kalman {
     /// a sample with a rate of turn).
     pub fn gyro_bias(&self) -> Option<V3> {
         self.st.strapdown.as_ref().map(|g| g.bias)
+    }
+
+    /// The strapdown path's prediction of the last step (state per axis of
+    /// the strapdown frame and the shared covariance), recorded only with
+    /// `record_priors`; `None` when the step made none (a (re)start).
+    pub(crate) fn strapdown_prior(&self) -> Option<&([[f64; NS]; 3], MS)> {
+        self.strapdown_prior.as_ref()
+    }
+
+    /// The strapdown path's transition matrix per step (`x_t = F x_{t-1}`,
+    /// per axis) and the number of states in use (4 with one zero of the
+    /// acceleration at DC, else 5); `None` without the strapdown path.
+    pub(crate) fn strapdown_transition(&self) -> Option<(MS, usize)> {
+        let sc = self.c.strapdown.as_ref()?;
+        let mut f = [[0.0; NS]; NS];
+        f[0][0] = 1.0;
+        f[0][1] = self.c.dt;
+        f[1][1] = sc.rho;
+        f[2][2] = sc.c1;
+        f[2][3] = sc.c2;
+        f[3][2] = 1.0;
+        f[4][3] = 1.0;
+        Some((f, if sc.m[2] == 0.0 { 4 } else { NS }))
     }
 
     /// Start the strapdown path (when it starts) with this gyro bias, rad/s

@@ -284,6 +284,14 @@ pub struct GyroModel {
     /// at most this, m/s^2 (the others stay at `offset.initial_mps2`); the
     /// reported offset and sd are not changed.
     pub offset_sd_max_mps2: f64,
+    /// Strapdown: the rotation from one sample to the next from the mean
+    /// of their two rates of turn (the gyro samples the rate at its
+    /// instants: the midpoint rule) instead of the later one's alone
+    /// (default false: right for the simulator, whose rates are the
+    /// instants', kalman 0.303 -> 0.296 deg and smoother 0.316 -> 0.202 on
+    /// crate_trunk_p3.5_gyro; BROAD's tuning half went 0.640 -> 0.766 and
+    /// 0.495 -> 0.671 deg).
+    pub midpoint_rate: bool,
 }
 
 /// The gyro-aided filter ([`GyroModel::method`]).
@@ -317,6 +325,7 @@ impl Default for GyroModel {
             rest_tau_s: 0.5,
             bias_max_radps: 0.2,
             offset_sd_max_mps2: 0.1,
+            midpoint_rate: false,
         }
     }
 }
@@ -364,6 +373,14 @@ pub struct SmootherModel {
     /// Fuse the forward and backward gravity together with their rates
     /// (2x2 per axis) instead of gravity alone (default true).
     pub joint_fusion: bool,
+    /// With the strapdown gyro path: smooth the forward pass by
+    /// Rauch-Tung-Striebel in its strapdown frame (gravity, drift and
+    /// acceleration states together) instead of fusing the forward and
+    /// backward gravity (default false: on the simulated gyro trial
+    /// crate_trunk_p3.5_gyro it took the smoother 0.316 -> 0.260 deg, with
+    /// `gyro.midpoint_rate` 0.202 -> 0.063, but BROAD's tuning half went
+    /// 0.495 -> 0.504; see smoother.rs on why).
+    pub gyro_rts: bool,
     /// Use the two-sided noise schedule (default true).
     pub schedule: bool,
     /// Time constant of the two-sided (forward-backward exponential)
@@ -428,6 +445,7 @@ impl Default for SmootherModel {
             activity_gain: Some(0.467),
             norm_gain: Some(3.43),
             joint_fusion: true,
+            gyro_rts: false,
             schedule: true,
             schedule_tau_s: 0.121,
             schedule_acc_gain: 0.479,

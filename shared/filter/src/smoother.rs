@@ -57,12 +57,25 @@
 //!
 //! With a gyroscope the passes run the gyro-aided path and fuse gravity
 //! alone (per-axis variance); the lever-arm stage is skipped (the gyro
-//! separates rotation from acceleration already).
+//! separates rotation from acceleration already). With
+//! `smoother.gyro_rts` (strapdown path) passes 3-4 are instead one forward
+//! pass smoothed by Rauch-Tung-Striebel in its strapdown frame, where the
+//! model is linear: gravity, its drift and the acceleration states
+//! together, not the two gravity marginals (`gravity_rts`; memory: the
+//! forward state, orientation and one gain matrix per sample). On
+//! simulated rates it is the better smoother (crate_trunk_p3.5_gyro 0.316
+//! -> 0.260 deg, 0.202 -> 0.063 with `gyro.midpoint_rate`), and on BROAD
+//! it lowers the power of the free acceleration (truth-free) but not the
+//! tilt error against the optical truth (tuning half 0.495 -> 0.504): its
+//! estimate is coherent in the IMU's clock (error ~ 2.4 ms x the rate of
+//! up on all five tuning trials), while the two-filter fusion's apparent
+//! lag varies (0.8-2.6 ms), and the truth's clock is off by a sub-sample
+//! amount; so it is not the default.
 //!
 //! Memory: one gravity vector, rate and covariance per sample, plus one
 //! offset per window.
 
-use crate::kalman::Joint;
+use crate::kalman::{Joint, MS, NS};
 use crate::math::{inv3, is_finite3, is_plausible3, m3_rows, mat_vec, M3, V3};
 use crate::{flags, Estimate, EstimateError, Kalman, Params, Sample};
 
@@ -72,15 +85,30 @@ use crate::{flags, Estimate, EstimateError, Kalman, Params, Sample};
 /// `w_i` from sample i-1 to i), so the backward step from i+1 to i turns by
 /// `-w_{i+1}`; the last sample keeps its own. (Taking `-w_i` put the
 /// backward pass one sample out: 1.4 deg at 400 deg/s on BROAD.)
-fn reversed(samples: &[Sample], i: usize) -> Sample {
+fn reversed(samples: &[Sample], i: usize, midpoint: bool) -> Sample {
     let s = &samples[i];
-    let w = samples.get(i + 1).map_or(s.gyr, |n| n.gyr.or(s.gyr));
+    // With the midpoint rule the filter averages this sample's rate with
+    // the one before it in reversed time (i + 1): the sample's own rate.
+    let w = if midpoint {
+        s.gyr
+    } else {
+        samples.get(i + 1).map_or(s.gyr, |n| n.gyr.or(s.gyr))
+    };
     Sample {
         t: -s.t,
         acc: s.acc,
         gyr: s.gyr.and(w).map(|w| [-w[0], -w[1], -w[2]]),
     }
 }
+
+/// Whether the gyro path in use turns by the midpoint rule
+/// (`gyro.midpoint_rate`, strapdown only).
+fn midpoint(p: &Params) -> bool {
+    p.gyro.midpoint_rate && p.gyro.method == crate::params::GyroMethod::Strapdown
+}
+
+/// The strapdown path's state per axis of its frame.
+type AxisStates = [[f64; NS]; 3];
 
 /// Offset estimates at window ends: (sample index, b, P).
 type OffsetTrack = Vec<(usize, V3, M3)>;
@@ -90,7 +118,10 @@ fn offset_track(k: &mut Kalman, samples: &[Sample], backward: bool) -> OffsetTra
     let mut track = Vec::new();
     for j in 0..n {
         let (i, s) = if backward {
-            (n - 1 - j, reversed(samples, n - 1 - j))
+            (
+                n - 1 - j,
+                reversed(samples, n - 1 - j, midpoint(k.params())),
+            )
         } else {
             (j, samples[j])
         };
@@ -185,7 +216,11 @@ pub fn smooth(
         sp.clone()
     };
     fixed.offset.estimate = false;
-    let (mut up, fl) = gravity_passes(samples, &fixed, fs, &fused, None)?;
+    let (mut up, fl) = if strapdown && params.smoother.gyro_rts {
+        gravity_rts(samples, &fixed, fs, &fused)?
+    } else {
+        gravity_passes(samples, &fixed, fs, &fused, None)?
+    };
     // Passes 5-6: again, with the noise scheduled from the pilot, two-sided.
     if sp.smoother.schedule && n > 2 && !strapdown {
         let sched = schedule(samples, &sp, fs, &fused, &up);
@@ -606,7 +641,7 @@ fn gravity_passes(
             let k = (i + 1).min(n - 1);
             kb.set_schedule(sc[k].0, sc[k].1);
         }
-        let eb = kb.step_without_incl(&reversed(samples, i));
+        let eb = kb.step_without_incl(&reversed(samples, i, midpoint(fixed)));
         let (hb, vb) = kb.gravity_prior();
         let (hf, vf) = fwd_g[i];
         let fused_joint = if joint {
@@ -638,6 +673,148 @@ fn gravity_passes(
         };
         prev_up = up;
         out[i] = up;
+    }
+    Ok((out, fl))
+}
+
+/// Inverse of the leading `n` x `n` block of `a` (Gauss-Jordan with partial
+/// pivoting; the rest zero); `None` when that block is singular.
+fn inv_block(a: &MS, n: usize) -> Option<MS> {
+    let mut m = *a;
+    let mut inv = [[0.0; NS]; NS];
+    for (i, row) in inv.iter_mut().enumerate().take(n) {
+        row[i] = 1.0;
+    }
+    for col in 0..n {
+        let piv = (col..n).max_by(|&r, &s| m[r][col].abs().total_cmp(&m[s][col].abs()))?;
+        let d = m[piv][col];
+        if !(d.abs() > 1e-300 && d.is_finite()) {
+            return None;
+        }
+        m.swap(col, piv);
+        inv.swap(col, piv);
+        let r = 1.0 / d;
+        for j in 0..n {
+            m[col][j] *= r;
+            inv[col][j] *= r;
+        }
+        for row in 0..n {
+            if row != col {
+                let k = m[row][col];
+                if k != 0.0 {
+                    for j in 0..n {
+                        m[row][j] -= k * m[col][j];
+                        inv[row][j] -= k * inv[col][j];
+                    }
+                }
+            }
+        }
+    }
+    inv.iter().flatten().all(|v| v.is_finite()).then_some(inv)
+}
+
+/// The RTS gain of one step, `G = P_{t|t} F^T P_{t+1|t}^-1` (leading `n`
+/// states); `None` when the prediction's covariance is singular.
+fn rts_gain(p_post: &MS, f: &MS, p_pred: &MS, n: usize) -> Option<MS> {
+    let pi = inv_block(p_pred, n)?;
+    let mut c = [[0.0; NS]; NS];
+    for i in 0..n {
+        for j in 0..n {
+            c[i][j] = (0..n).map(|k| p_post[i][k] * f[j][k]).sum();
+        }
+    }
+    let mut g = [[0.0; NS]; NS];
+    for i in 0..n {
+        for j in 0..n {
+            g[i][j] = (0..n).map(|k| c[i][k] * pi[k][j]).sum();
+        }
+    }
+    Some(g)
+}
+
+/// The strapdown path's gravity smoothed by Rauch-Tung-Striebel over the
+/// forward pass: in the strapdown frame of the forward pass the model is
+/// linear per axis (gravity, its drift by the bias error, the acceleration
+/// process; one shared covariance), so the backward recursion
+/// `x_{t|n} = x_{t|t} + G_t (x_{t+1|n} - F x_{t|t})` is the optimal
+/// smoother of that model, its gravity and drift states together (the
+/// drift the forward pass saw late, as its bias estimate converged, is
+/// carried back to the start of the record), where the two-filter fusion
+/// combines only the two gravity marginals. The smoothed gravity is turned
+/// into the sensor frame with the forward orientation of its sample. A
+/// (re)start of the forward path breaks the chain. Returns the up vector
+/// and the forward flags per sample.
+fn gravity_rts(
+    samples: &[Sample],
+    fixed: &Params,
+    fs: f64,
+    fused: &[(V3, V3)],
+) -> Result<(Vec<V3>, Vec<u32>), EstimateError> {
+    let n = samples.len();
+    let mut kf = Kalman::new(fixed, fs)?;
+    kf.record_priors();
+    let Some((f, ns)) = kf.strapdown_transition() else {
+        return gravity_passes(samples, fixed, fs, fused, None);
+    };
+    // Per sample: the forward posterior (state per axis of I, orientation)
+    // and the gain linking it to the next sample.
+    let mut post: Vec<Option<(AxisStates, [f64; 4])>> = Vec::with_capacity(n);
+    let mut gain: Vec<Option<MS>> = Vec::with_capacity(n);
+    let mut out = Vec::with_capacity(n);
+    let mut fl = Vec::with_capacity(n);
+    let mut prev_p: Option<MS> = None;
+    for (i, s) in samples.iter().enumerate() {
+        kf.set_offset_with_sd(fused[i].0, fused[i].1);
+        let e = kf.step_without_incl(s);
+        fl.push(e.flags);
+        out.push(V3::from(e.up));
+        if i > 0 {
+            gain.push(match (&prev_p, kf.strapdown_prior()) {
+                (Some(pp), Some((_, pred))) => rts_gain(pp, &f, pred, ns),
+                _ => None,
+            });
+        }
+        let st = kf.state();
+        match st.strapdown.as_ref().filter(|_| st.initialised) {
+            Some(g) => {
+                post.push(Some((g.x, g.q)));
+                prev_p = Some(g.p);
+            }
+            None => {
+                post.push(None);
+                prev_p = None;
+            }
+        }
+    }
+    let mut next: Option<AxisStates> = None;
+    for i in (0..n).rev() {
+        let Some((x, q)) = post[i] else {
+            next = None;
+            continue;
+        };
+        let mut xs = x;
+        if let (Some(xn), Some(Some(g))) = (next, gain.get(i)) {
+            for ax in 0..3 {
+                let mut d = [0.0; NS];
+                for (r, dr) in d.iter_mut().enumerate().take(ns) {
+                    let pred: f64 = (0..ns).map(|k| f[r][k] * x[ax][k]).sum();
+                    *dr = xn[ax][r] - pred;
+                }
+                for r in 0..ns {
+                    xs[ax][r] += (0..ns).map(|k| g[r][k] * d[k]).sum::<f64>();
+                }
+            }
+        }
+        if xs.iter().flatten().all(|v| v.is_finite()) {
+            let h = crate::strapdown::to_sensor(q, &V3::new(xs[0][0], xs[1][0], xs[2][0]));
+            let nh = h.norm();
+            if nh > 1e-6 && nh.is_finite() {
+                out[i] = h * (1.0 / nh);
+            }
+            next = Some(xs);
+        } else {
+            next = None;
+        }
     }
     Ok((out, fl))
 }

@@ -95,6 +95,8 @@ pub(crate) struct StrapdownCoefficients {
     pub rest_var: f64,
     /// Largest bias magnitude accepted, rad/s.
     pub bias_max: f64,
+    /// The rotation between samples from the mean of their rates.
+    pub midpoint: bool,
 }
 
 /// The strapdown path's state (part of [`crate::State`]).
@@ -123,6 +125,9 @@ pub struct StrapdownState {
     /// `BIAS_EVERY`-th).
     #[serde(default)]
     pub bias_n: u32,
+    /// The previous sample's rate of turn (the midpoint rule), rad/s.
+    #[serde(default)]
+    pub w_prev: Option<V3>,
 }
 
 #[inline(always)]
@@ -150,6 +155,13 @@ fn rot(q: [f64; 4], v: &V3) -> V3 {
 #[inline(always)]
 fn rot_t(q: [f64; 4], v: &V3) -> V3 {
     rot([q[0], -q[1], -q[2], -q[3]], v)
+}
+
+/// `R(q)^T v`: a vector of the strapdown frame in the sensor frame (the
+/// smoother's RTS pass turns its smoothed gravity back with it).
+#[inline]
+pub(crate) fn to_sensor(q: [f64; 4], v: &V3) -> V3 {
+    rot_t(q, v)
 }
 
 /// The rotation over one interval at the rate `wc`, rad/s:
@@ -213,6 +225,7 @@ impl StrapdownState {
             y_mean: h,
             rest_n: 0,
             bias_n: 0,
+            w_prev: None,
             pb: [
                 [c.bias_p0, 0.0, 0.0],
                 [0.0, c.bias_p0, 0.0],
@@ -312,7 +325,16 @@ impl StrapdownState {
                 if usable {
                     self.rest(&w, &y, c);
                 }
-                let wc = w - self.bias;
+                // The rotation from the previous sample: its rate and this
+                // one's averaged (the midpoint rule: samples of the rate at
+                // their instants), or this one's alone (the rotation of the
+                // interval ending at it).
+                let wi = match self.w_prev {
+                    Some(p) if c.midpoint => (p + w) * 0.5,
+                    _ => w,
+                };
+                self.w_prev = Some(w);
+                let wc = wi - self.bias;
                 let q = qmul(self.q, delta_q(&wc, dt));
                 let n2 = q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3];
                 // |q| is 1 to rounding (both factors are unit quaternions):
@@ -327,6 +349,7 @@ impl StrapdownState {
                 self.q = [q[0] * inv, q[1] * inv, q[2] * inv, q[3] * inv];
             }
             None => {
+                self.w_prev = None;
                 // No rate of turn: gravity may turn at the segment's rate.
                 q_extra = (g0 * c.bias_max).powi(2) * dt;
             }

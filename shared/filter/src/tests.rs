@@ -769,3 +769,104 @@ fn vigorous_windows_weigh_less_on_the_accelerometer_only_offset() {
         .zip(&b)
         .all(|(x, y)| x.up == y.up && x.offset == y.offset && x.offset_sd == y.offset_sd));
 }
+
+/// A sensor turning about its z axis at a varying rate (the rate sampled
+/// at its instants, as the simulator and an ideal gyro give it), with free
+/// acceleration across gravity and noise: (samples, true up).
+fn instant_rate_case(seed: u64) -> (Vec<Sample>, Vec<[f64; 3]>) {
+    let n = 6000;
+    let fs = 100.0;
+    let angle = |t: f64| 0.5 - 1.5 * (1.3 * t).sin() + 0.4 * (3.1 * t).sin();
+    let rate = |t: f64| -(-1.5 * 1.3 * (1.3 * t).cos() + 0.4 * 3.1 * (3.1 * t).cos());
+    let mut r = Rng::new(seed);
+    let mut s = Vec::with_capacity(n);
+    let mut up = Vec::with_capacity(n);
+    for i in 0..n {
+        let t = i as f64 / fs;
+        let a = angle(t);
+        let u = [0.6 * a.cos(), 0.6 * a.sin(), 0.8];
+        // Free acceleration across gravity (zero mean), 1.5 m/s^2.
+        let e = [-(a.sin()), a.cos(), 0.0];
+        let fa = 1.5 * (2.0 * std::f64::consts::PI * 0.7 * t).sin();
+        let mut acc = [0.0; 3];
+        for k in 0..3 {
+            acc[k] = G0 * u[k] + fa * e[k] + 0.05 * r.normal();
+        }
+        s.push(Sample {
+            t,
+            acc,
+            gyr: Some([
+                0.002 * r.normal(),
+                0.002 * r.normal(),
+                rate(t) + 0.002 * r.normal(),
+            ]),
+        });
+        up.push(u);
+    }
+    (s, up)
+}
+
+/// Rates sampled at their instants: the midpoint rule (`gyro.midpoint_rate`)
+/// turns the strapdown frame by the interval's mean rate, where the
+/// later sample's rate alone runs half a sample ahead; with it the
+/// smoother's RTS pass (`smoother.gyro_rts`, gravity, drift and
+/// acceleration states smoothed together in the strapdown frame) beats the
+/// fusion of the forward and backward gravity.
+#[test]
+fn midpoint_rate_and_rts_smoother_on_instant_rates() {
+    let (s, up) = instant_rate_case(77);
+    let skip = 500;
+    let run = |mid: bool, rts: bool, m: Method| {
+        let mut p = Params::default();
+        p.gyro.midpoint_rate = mid;
+        p.smoother.gyro_rts = rts;
+        let est = estimate(&s, &p, m).expect("estimate");
+        assert!(est.iter().all(all_finite));
+        rms_incl_err(&est, &up, skip)
+    };
+    let k_end = run(false, false, Method::Kalman);
+    let k_mid = run(true, false, Method::Kalman);
+    let s_end = run(false, false, Method::Smoother);
+    let s_mid = run(true, false, Method::Smoother);
+    let s_rts = run(true, true, Method::Smoother);
+    let s_rts_end = run(false, true, Method::Smoother);
+    eprintln!("kalman end {k_end:.4} mid {k_mid:.4}; smoother end {s_end:.4} mid {s_mid:.4} rts+mid {s_rts:.4} rts+end {s_rts_end:.4}");
+    // Measured: kalman 0.239 -> 0.060, smoother 0.238 -> 0.049 -> 0.018.
+    assert!(
+        k_mid < 0.5 * k_end,
+        "kalman: midpoint {k_mid} vs end {k_end}"
+    );
+    assert!(
+        s_mid < 0.5 * s_end,
+        "smoother: midpoint {s_mid} vs end {s_end}"
+    );
+    assert!(
+        s_rts < 0.6 * s_mid,
+        "smoother: rts {s_rts} vs two-filter {s_mid}"
+    );
+}
+
+/// The RTS pass across a gap (the forward path restarts in a new strapdown
+/// frame: the chain is cut there), unusable samples and a missing rate:
+/// finite everywhere and as good as without them away from the gap.
+#[test]
+fn rts_smoother_across_a_gap_and_bad_samples() {
+    let (mut s, up) = instant_rate_case(78);
+    for v in s.iter_mut().skip(3000) {
+        v.t += 5.0;
+    }
+    s[1000].acc = [f64::NAN; 3];
+    s[1500].gyr = None;
+    s[2000].acc = [1e9; 3];
+    let mut p = Params::default();
+    p.gyro.midpoint_rate = true;
+    p.smoother.gyro_rts = true;
+    let est = estimate(&s, &p, Method::Smoother).expect("estimate");
+    assert!(est.iter().all(all_finite));
+    let before = rms_incl_err(&est[..2900], &up[..2900], 500);
+    let after = rms_incl_err(&est[3500..], &up[3500..], 0);
+    assert!(
+        before < 0.1 && after < 0.1,
+        "rts: {before} before, {after} after the gap"
+    );
+}
