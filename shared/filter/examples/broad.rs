@@ -107,7 +107,12 @@ fn main() {
         counts[split] += 1;
         print!("{n:36} {}", if split == 0 { "tune" } else { "test" });
         for (mi, &m) in methods.iter().enumerate() {
+            let t0 = std::time::Instant::now();
             let est = incline_filter::estimate(&samples, &params, m).unwrap();
+            if std::env::var("TIME").is_ok() {
+                let el = t0.elapsed().as_secs_f64();
+                print!(" [{:.2} M/s]", samples.len() as f64 / el / 1e6);
+            }
             let dump = std::env::var("DUMP")
                 .ok()
                 .map(|d| format!("{d}/{}_{}.csv", &n[..2], m.name()));
