@@ -858,15 +858,36 @@ fn rts_smoother_across_a_gap_and_bad_samples() {
     s[1000].acc = [f64::NAN; 3];
     s[1500].gyr = None;
     s[2000].acc = [1e9; 3];
-    let mut p = Params::default();
-    p.gyro.midpoint_rate = true;
-    p.smoother.gyro_rts = true;
-    let est = estimate(&s, &p, Method::Smoother).expect("estimate");
-    assert!(est.iter().all(all_finite));
-    let before = rms_incl_err(&est[..2900], &up[..2900], 500);
-    let after = rms_incl_err(&est[3500..], &up[3500..], 0);
-    assert!(
-        before < 0.1 && after < 0.1,
-        "rts: {before} before, {after} after the gap"
-    );
+    // Every acceleration model: 4 states (one zero at DC, the default, or
+    // none) and 5 (two zeros).
+    for zeros in 0..=2 {
+        let mut p = Params::default();
+        p.acceleration.zeros_at_dc = zeros;
+        p.gyro.midpoint_rate = true;
+        p.smoother.gyro_rts = true;
+        let est = estimate(&s, &p, Method::Smoother).expect("estimate");
+        assert!(est.iter().all(all_finite));
+        let before = rms_incl_err(&est[..2900], &up[..2900], 500);
+        let after = rms_incl_err(&est[3500..], &up[3500..], 0);
+        // As good as the two-filter fusion or better (measured: 1 zero
+        // 0.027 / 0.019 vs 0.059 / 0.048 deg, 2 zeros 0.035 / 0.026 vs
+        // 0.233 / 0.214; no zero, where the model lets slow acceleration
+        // pass for tilt, 0.340 / 0.049 vs 0.340 / 0.074).
+        let mut q = p.clone();
+        q.smoother.gyro_rts = false;
+        let e2 = estimate(&s, &q, Method::Smoother).expect("estimate");
+        let before2 = rms_incl_err(&e2[..2900], &up[..2900], 500);
+        let after2 = rms_incl_err(&e2[3500..], &up[3500..], 0);
+        assert!(
+            before < 1.02 * before2 && after < 1.02 * after2,
+            "rts, {zeros} zeros at DC: {before} before, {after} after the gap \
+             (two-filter {before2}, {after2})"
+        );
+        if zeros > 0 {
+            assert!(
+                before < 0.05 && after < 0.05,
+                "rts, {zeros} zeros at DC: {before} before, {after} after the gap"
+            );
+        }
+    }
 }
