@@ -1129,16 +1129,35 @@ impl CalibratedKalman {
     pub fn step(&mut self, s: &crate::Sample, temp: Option<f64>) -> crate::Estimate {
         self.cal.observe(s.t, s.acc, temp);
         if self.cal.refits() != self.refits {
-            // The calibration took over part of the offset: hand it over
-            // from the filter's residual, so the whole offset (calibration
-            // plus residual) does not count it twice.
+            // The calibration changed: the filter's residual offset is
+            // what its windows showed with the old calibration. It becomes
+            // what they would have shown with the new one: each window's
+            // acceleration would have been off by `((s0 - s1) a + (o0 -
+            // o1)) / s1` more, and the residual is linear in its windows,
+            // so it moves by `M (o0 - o1) / s1 + N (s0 - s1) / s1` (the
+            // sensitivities the offset estimator keeps: M the identity
+            // once it has seen every direction, zero before it has seen
+            // any). Why not `(s0 b - (o1 - o0)) / s1` (the whole offset
+            // kept, i.e. M the identity): that takes the calibration's
+            // offset change out of the residual whether or not the
+            // residual had learnt it; where it had not (an axis the
+            // residual never measured, or a calibration that had held the
+            // offset all along), the residual was left with the change's
+            // negative to unlearn, 0.1-0.4 m/s^2 for minutes.
             self.refits = self.cal.refits();
             let (o1, g1) = (self.cal.offset_at(temp), self.cal.gain_at(temp));
             let (o0, g0) = self.cal.previous_at(temp);
-            let b = self.kalman.state().offset.b;
+            let off = &self.kalman.state().offset;
+            let (m, n) = (&off.learnt_offset, &off.learnt_gain);
+            let b = off.b;
+            let d_off = [0, 1, 2].map(|k| (o0[k] - o1[k]) / g1[k]);
+            let d_gain = [0, 1, 2].map(|k| (g0[k] - g1[k]) / g1[k]);
             let mut nb = [0.0; 3];
-            for k in 0..3 {
-                nb[k] = (g0[k] * b[k] - (o1[k] - o0[k])) / g1[k];
+            for i in 0..3 {
+                nb[i] = g0[i] * b[i] / g1[i];
+                for j in 0..3 {
+                    nb[i] += m[i][j] * d_off[j] + n[i][j] * d_gain[j];
+                }
             }
             if nb.iter().all(|v| v.is_finite()) {
                 self.kalman.set_offset(V3::from(nb));

@@ -38,6 +38,21 @@ pub struct OffsetState {
     pub rejected_windows: u64,
     /// Offset health of the last quasi-static window, mg (`None` before one).
     pub last_health_mg: Option<f64>,
+    /// How `b` answers a change of the calibration its windows were
+    /// measured with: had every window's acceleration been off by `d`
+    /// more, `b` would be `learnt_offset * d` more (a constant `d`) and
+    /// `learnt_gain * e` more for `d = e * (mean u * mean y)` per axis (a
+    /// gain change). The estimate is linear in the windows' measurements,
+    /// so both follow from the Kalman gains exactly:
+    /// `M <- (I - k u^T) M + k w^T`, with `w` the window's mean up (or its
+    /// product with the window's mean acceleration). Zero: nothing learnt
+    /// (the prior), the identity: everything. The calibrated filter's
+    /// hand-over at a refit reads them (`CalibratedKalman`).
+    #[serde(default)]
+    pub learnt_offset: [[f64; 3]; 3],
+    /// See [`Self::learnt_offset`].
+    #[serde(default)]
+    pub learnt_gain: [[f64; 3]; 3],
     /// Running sums of the current window.
     acc: WindowSums,
 }
@@ -71,6 +86,8 @@ impl OffsetState {
             quasi_static_windows: 0,
             rejected_windows: 0,
             last_health_mg: None,
+            learnt_offset: [[0.0; 3]; 3],
+            learnt_gain: [[0.0; 3]; 3],
             acc: WindowSums::default(),
         }
     }
@@ -164,6 +181,9 @@ impl OffsetState {
                         self.p[i][j] -= kf[i] * ph[j];
                     }
                 }
+                let uy = ubar.component_mul(&ybar);
+                learn(&mut self.learnt_offset, &kf, &ubar, &ubar);
+                learn(&mut self.learnt_gain, &kf, &ubar, &uy);
                 // Keep P symmetric and positive.
                 for i in 0..3 {
                     for j in 0..i {
@@ -185,9 +205,29 @@ impl OffsetState {
     pub fn repair(&mut self, m: &OffsetModel) {
         let ok = self.b.iter().all(|v| v.is_finite())
             && self.p.iter().flatten().all(|v| v.is_finite())
+            && self
+                .learnt_offset
+                .iter()
+                .chain(self.learnt_gain.iter())
+                .flatten()
+                .all(|v| v.is_finite())
             && (0..3).all(|k| self.p[k][k] > 0.0);
         if !ok {
             *self = Self::new(m);
+        }
+    }
+}
+
+/// One window's update of a sensitivity of `b` ([`OffsetState::learnt_offset`]):
+/// `M <- (I - k u^T) M + k w^T`.
+fn learn(m: &mut [[f64; 3]; 3], k: &[f64; 3], u: &V3, w: &V3) {
+    let mut um = [0.0; 3];
+    for (j, v) in um.iter_mut().enumerate() {
+        *v = u[0] * m[0][j] + u[1] * m[1][j] + u[2] * m[2][j];
+    }
+    for i in 0..3 {
+        for j in 0..3 {
+            m[i][j] += k[i] * (w[j] - um[j]);
         }
     }
 }
@@ -200,6 +240,55 @@ mod gate_tests {
         for _ in 0..n {
             st.add(&V3::from(y), &V3::from(u));
         }
+    }
+
+    /// The sensitivities say exactly how the estimate would have moved had
+    /// every window's acceleration been off by a constant `d` more (the
+    /// estimate is linear in the measurements): `b(y + d) - b(y) = M d`,
+    /// and for a gain change `e` (`y_k (1 + e_k)`), `N e` to first order.
+    /// Seen only upright, M is zero across (nothing learnt there).
+    #[test]
+    fn the_learnt_sensitivities_predict_a_shifted_calibration() {
+        let m = OffsetModel::default();
+        let g0 = crate::STANDARD_GRAVITY;
+        let ups = [
+            [0.0, 0.0, 1.0],
+            [0.6, 0.0, 0.8],
+            [0.0, -0.6, 0.8],
+            [0.48, 0.36, 0.8],
+        ];
+        let offset = V3::new(0.2, -0.1, 0.3);
+        let run = |d: V3, e: V3, n_ups: usize| {
+            let mut st = OffsetState::new(&m);
+            for w in 0..40 {
+                let u = V3::from(ups[w % n_ups]);
+                let y0 = u * g0 + offset;
+                let y = y0 + d + y0.component_mul(&e);
+                window(&mut st, [y[0], y[1], y[2]], [u[0], u[1], u[2]], 500);
+                st.finish_window(&m, 5.0, 0.0025, g0);
+            }
+            st
+        };
+        for n_ups in [1, 4] {
+            let base = run(V3::zeros(), V3::zeros(), n_ups);
+            let d = V3::new(0.01, -0.02, 0.015);
+            let shifted = run(d, V3::zeros(), n_ups);
+            let want = shifted.b - base.b;
+            let got = nalgebra::Matrix3::from_fn(|i, j| base.learnt_offset[i][j]) * d;
+            assert!((want - got).norm() < 1e-9, "{n_ups}: {want:?} vs {got:?}");
+            let e = V3::new(0.002, -0.001, 0.003);
+            let scaled = run(V3::zeros(), e, n_ups);
+            let want = scaled.b - base.b;
+            let got = nalgebra::Matrix3::from_fn(|i, j| base.learnt_gain[i][j]) * e;
+            assert!(
+                (want - got).norm() < 2e-3 * want.norm() + 1e-6,
+                "{n_ups}: {want:?} vs {got:?}"
+            );
+        }
+        // Upright only: z learnt, x and y not.
+        let up = run(V3::zeros(), V3::zeros(), 1);
+        assert!(up.learnt_offset[2][2] > 0.9, "{:?}", up.learnt_offset);
+        assert!(up.learnt_offset[0][0].abs() < 1e-9 && up.learnt_offset[1][1].abs() < 1e-9);
     }
 
     // Regression: a shaken AX6 file drove the offset to 6 m/s^2 with an sd
