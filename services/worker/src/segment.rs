@@ -638,9 +638,15 @@ impl WorkerState {
         false
     }
 
+    /// Says a run of dropped resends once it ends. At `info`: they are the
+    /// protocol working (a source resumed from its last recorded position,
+    /// at most `POSITION_EVERY_SAMPLES` back; an acquisition that served
+    /// this worker's request after it had already published those samples,
+    /// seen at every clean start of a full-speed replay: up to 8,192 per
+    /// segment), counted in `resent_dropped`, never a loss.
     fn end_resend_run(&mut self) {
         if let Some((first, last, n)) = self.resent_run.take() {
-            tracing::warn!(
+            tracing::info!(
                 segment = %self.cfg.segment,
                 dropped = n,
                 first_seq = first,
