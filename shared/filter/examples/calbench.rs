@@ -5,7 +5,10 @@
 //! digest of every output bit and the samples per second. Under
 //! `valgrind --tool=callgrind` the instruction count per sample is
 //! repeatable whatever the machine is doing (`incline bench filter` is the
-//! timing benchmark).
+//! timing benchmark). A third argument REPEAT runs each filter that many
+//! times over the same samples and prints the best rate (the simulation,
+//! which takes longer than the filter, runs once): for comparing two
+//! builds on a noisy machine.
 
 use incline_filter::calibration::{CalibratedKalman, CalibrationModel};
 use incline_filter::{Estimate, Kalman, Params, Sample};
@@ -36,6 +39,12 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     // Optionally only one of the four runs (`lifting/kalman`, ...): for
     // counting one run's instructions.
     let only = std::env::args().nth(2);
+    let repeat: usize = std::env::args()
+        .nth(3)
+        .map(|v| v.parse())
+        .transpose()?
+        .unwrap_or(1)
+        .max(1);
     let run = |name: &str, what: &str| {
         only.as_deref()
             .is_none_or(|o| o == format!("{name}/{what}"))
@@ -57,13 +66,17 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let model = CalibrationModel::default();
     for (name, data) in [("lifting", &lifting), ("adl", &adl)] {
         if run(name, "kalman") {
-            let mut k = Kalman::new(&p, 100.0)?;
-            let mut h = 0xcbf2_9ce4_8422_2325u64;
-            let t = Instant::now();
-            for (s, _) in data.iter() {
-                digest(&mut h, &k.step(s));
+            let mut h = 0;
+            let mut plain = 0.0f64;
+            for _ in 0..repeat {
+                let mut k = Kalman::new(&p, 100.0)?;
+                h = 0xcbf2_9ce4_8422_2325u64;
+                let t = Instant::now();
+                for (s, _) in data.iter() {
+                    digest(&mut h, &k.step(s));
+                }
+                plain = plain.max(data.len() as f64 / t.elapsed().as_secs_f64());
             }
-            let plain = data.len() as f64 / t.elapsed().as_secs_f64();
             println!(
                 "{name:8} kalman            digest {h:016x}  {:.2} M/s",
                 plain / 1e6
@@ -72,13 +85,17 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         if !run(name, "calibrated") {
             continue;
         }
-        let mut k = CalibratedKalman::new(&p, 100.0, &model)?;
-        let mut h = 0xcbf2_9ce4_8422_2325u64;
-        let t = Instant::now();
-        for (s, temp) in data.iter() {
-            digest(&mut h, &k.step(s, *temp));
+        let mut h = 0;
+        let mut cal = 0.0f64;
+        for _ in 0..repeat {
+            let mut k = CalibratedKalman::new(&p, 100.0, &model)?;
+            h = 0xcbf2_9ce4_8422_2325u64;
+            let t = Instant::now();
+            for (s, temp) in data.iter() {
+                digest(&mut h, &k.step(s, *temp));
+            }
+            cal = cal.max(data.len() as f64 / t.elapsed().as_secs_f64());
         }
-        let cal = data.len() as f64 / t.elapsed().as_secs_f64();
         println!(
             "{name:8} kalman-calibrated digest {h:016x}  {:.2} M/s",
             cal / 1e6
