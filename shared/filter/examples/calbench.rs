@@ -30,6 +30,43 @@ fn digest(h: &mut u64, e: &Estimate) {
     mix(u64::from(e.flags));
 }
 
+/// This thread's time on a CPU so far, s, from the scheduler's account
+/// (`/proc/thread-self/schedstat`; None where there is none). On a shared
+/// machine the wall clock counts the time other processes had the core
+/// too; this does not (to within the scheduler tick it is updated at).
+fn on_cpu_s() -> Option<f64> {
+    let s = std::fs::read_to_string("/proc/thread-self/schedstat").ok()?;
+    let ns: f64 = s.split_whitespace().next()?.parse().ok()?;
+    Some(ns * 1e-9)
+}
+
+/// Run `f` `repeat` times (it returns the digest, the same each time) and
+/// say how fast: the best run by the wall clock, and all runs together by
+/// the time on a CPU.
+fn timed(
+    repeat: usize,
+    n: usize,
+    mut f: impl FnMut() -> Result<u64, Box<dyn std::error::Error>>,
+) -> Result<(u64, String), Box<dyn std::error::Error>> {
+    let mut h = 0;
+    let mut best = f64::INFINITY;
+    let cpu0 = on_cpu_s();
+    for _ in 0..repeat {
+        let t = Instant::now();
+        h = f()?;
+        best = best.min(t.elapsed().as_secs_f64());
+    }
+    let wall = n as f64 / best / 1e6;
+    let rate = match (cpu0, on_cpu_s()) {
+        (Some(a), Some(b)) if b > a => {
+            let cpu = (n * repeat) as f64 / (b - a) / 1e6;
+            format!("{wall:.2} M/s  {cpu:.2} M/s on-CPU")
+        }
+        _ => format!("{wall:.2} M/s"),
+    };
+    Ok((h, rate))
+}
+
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let n: usize = std::env::args()
         .nth(1)
@@ -66,40 +103,27 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let model = CalibrationModel::default();
     for (name, data) in [("lifting", &lifting), ("adl", &adl)] {
         if run(name, "kalman") {
-            let mut h = 0;
-            let mut plain = 0.0f64;
-            for _ in 0..repeat {
+            let (h, rate) = timed(repeat, data.len(), || {
                 let mut k = Kalman::new(&p, 100.0)?;
-                h = 0xcbf2_9ce4_8422_2325u64;
-                let t = Instant::now();
+                let mut h = 0xcbf2_9ce4_8422_2325u64;
                 for (s, _) in data.iter() {
                     digest(&mut h, &k.step(s));
                 }
-                plain = plain.max(data.len() as f64 / t.elapsed().as_secs_f64());
-            }
-            println!(
-                "{name:8} kalman            digest {h:016x}  {:.2} M/s",
-                plain / 1e6
-            );
+                Ok(h)
+            })?;
+            println!("{name:8} kalman            digest {h:016x}  {rate}");
         }
-        if !run(name, "calibrated") {
-            continue;
+        if run(name, "calibrated") {
+            let (h, rate) = timed(repeat, data.len(), || {
+                let mut k = CalibratedKalman::new(&p, 100.0, &model)?;
+                let mut h = 0xcbf2_9ce4_8422_2325u64;
+                for (s, temp) in data.iter() {
+                    digest(&mut h, &k.step(s, *temp));
+                }
+                Ok(h)
+            })?;
+            println!("{name:8} kalman-calibrated digest {h:016x}  {rate}");
         }
-        let mut h = 0;
-        let mut cal = 0.0f64;
-        for _ in 0..repeat {
-            let mut k = CalibratedKalman::new(&p, 100.0, &model)?;
-            h = 0xcbf2_9ce4_8422_2325u64;
-            let t = Instant::now();
-            for (s, temp) in data.iter() {
-                digest(&mut h, &k.step(s, *temp));
-            }
-            cal = cal.max(data.len() as f64 / t.elapsed().as_secs_f64());
-        }
-        println!(
-            "{name:8} kalman-calibrated digest {h:016x}  {:.2} M/s",
-            cal / 1e6
-        );
     }
     Ok(())
 }
