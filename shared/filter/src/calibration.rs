@@ -357,13 +357,8 @@ pub struct Calibrator {
     prior: [f64; NP],
     prior_sd: [f64; NP],
     st: CalibrationState,
-    /// Applied coefficients at `cache_t`: offset and 1/gain per axis.
-    cache: (u64, Axes, Axes, Axes),
-    /// Per axis, the bits of the gain `s + d dT` that the cache's 1/gain
-    /// and gain were computed from (they are a function of it alone): a
-    /// new temperature whose gain is the same bits (no gain drift, or no
-    /// reference yet) reuses them instead of dividing again.
-    gain_bits: [u64; 3],
+    /// The coefficients applied to the samples, at one temperature.
+    cache: Applied,
     reservoir_seed: u64,
     /// Refits that changed the parameters (since this calibrator started).
     refits: u64,
@@ -373,6 +368,34 @@ pub struct Calibrator {
     /// owner keeps a log of them ([`Self::log_health_windows`]).
     health_log: Option<Vec<HealthWindow>>,
 }
+
+/// The coefficients [`Calibrator::apply`] uses, kept from one sample to
+/// the next: they change only with the temperature and at a refit.
+#[derive(Debug, Clone)]
+struct Applied {
+    /// The bits of the temperature they are for (`u64::MAX`: none;
+    /// [`STALE`]: none yet, or the parameters changed).
+    key: u64,
+    /// Offset `o + c dT`, m/s^2.
+    offset: Axes,
+    /// 1/gain.
+    inv: Axes,
+    /// The gain `s + d dT` (1 where it is implausibly small, as `inv`).
+    gain: Axes,
+    /// The bits of the gain that `inv` and `gain` were computed from (they
+    /// are a function of it alone): a new temperature whose gain is the
+    /// same bits (no gain drift, or no reference yet) reuses them instead
+    /// of dividing again.
+    gain_bits: [u64; 3],
+    /// Moves whenever `gain` or the calibration's offset sd may have
+    /// changed, so that what is derived from them ([`CalibratedKalman`]'s
+    /// whole offset sd) is keyed on one integer.
+    epoch: u64,
+}
+
+/// An [`Applied::key`] no temperature has (a NaN pattern, and not
+/// `u64::MAX`, which stands for no temperature).
+const STALE: u64 = u64::MAX - 1;
 
 /// One health window (actipy's definition) as the "after" figure keeps it:
 /// its mean and temperature, and its ordinal among the calibration's health
@@ -428,22 +451,26 @@ impl Calibrator {
             win: Window::default(),
             kept: Vec::new(),
         };
-        let mut c = Self {
+        Ok(Self {
             m: m.clone(),
             g0,
             prior,
             prior_sd,
             st,
-            cache: (u64::MAX, [0.0; 3], [1.0; 3], [1.0; 3]),
-            // The 1/gain and gain of the cache above are those of a gain 1.
-            gain_bits: [1.0f64.to_bits(); 3],
+            cache: Applied {
+                key: STALE,
+                offset: [0.0; 3],
+                // The 1/gain and gain of a gain 1.
+                inv: [1.0; 3],
+                gain: [1.0; 3],
+                gain_bits: [1.0f64.to_bits(); 3],
+                epoch: 0,
+            },
             reservoir_seed: 0x9e37_79b9_7f4a_7c15,
             refits: 0,
             prev_theta: prior,
             health_log: None,
-        };
-        c.cache.0 = u64::MAX - 1;
-        Ok(c)
+        })
     }
 
     /// The settings.
@@ -482,7 +509,9 @@ impl Calibrator {
         }
         st.kept.clear();
         self.st = st;
-        self.cache.0 = u64::MAX - 1;
+        self.cache.key = STALE;
+        // The offset sd changed with the state.
+        self.cache.epoch = self.cache.epoch.wrapping_add(1);
     }
 
     /// The offset in effect at temperature `temp`, m/s^2 (`o + c dT`).
@@ -537,46 +566,79 @@ impl Calibrator {
             Some(t) if t.is_finite() => t.to_bits(),
             _ => u64::MAX,
         };
-        if key != self.cache.0 {
-            let dt = self.dt(temp);
-            let th = &self.st.theta;
-            let mut o = [0.0; 3];
-            let (_, _, mut inv, mut gain) = self.cache;
-            for k in 0..3 {
-                o[k] = th[k] + th[6 + k] * dt;
-                let g = th[3 + k] + th[9 + k] * dt;
-                if g.to_bits() != self.gain_bits[k] {
-                    (inv[k], gain[k]) = if g.abs() > 0.1 {
-                        (1.0 / g, g)
-                    } else {
-                        (1.0, 1.0)
-                    };
-                    self.gain_bits[k] = g.to_bits();
-                }
-            }
-            self.cache = (key, o, inv, gain);
+        if key != self.cache.key {
+            self.recache(key, temp);
         }
-        let (_, o, inv, _) = &self.cache;
+        let c = &self.cache;
         [
-            (y[0] - o[0]) * inv[0],
-            (y[1] - o[1]) * inv[1],
-            (y[2] - o[2]) * inv[2],
+            (y[0] - c.offset[0]) * c.inv[0],
+            (y[1] - c.offset[1]) * c.inv[1],
+            (y[2] - c.offset[2]) * c.inv[2],
         ]
+    }
+
+    /// The coefficients at a new temperature (or after a refit). A
+    /// temperature that moves at every sample (a simulated one, not
+    /// quantised as a device's is) comes here every sample, so this is
+    /// written for the compiler to pair the axes: the three gains compared
+    /// in turn, and when one moved all three divided again (the same gain
+    /// gives the same bits, and two divisions side by side are one
+    /// instruction: `divpd` and `divsd` where there were three `divsd`).
+    #[inline(always)]
+    fn recache(&mut self, key: u64, temp: Option<f64>) {
+        let dt = self.dt(temp);
+        let th = &self.st.theta;
+        let c = &mut self.cache;
+        c.key = key;
+        c.offset = [th[0] + th[6] * dt, th[1] + th[7] * dt, th[2] + th[8] * dt];
+        let g = [th[3] + th[9] * dt, th[4] + th[10] * dt, th[5] + th[11] * dt];
+        let bits = g.map(f64::to_bits);
+        if bits[0] != c.gain_bits[0] || bits[1] != c.gain_bits[1] || bits[2] != c.gain_bits[2] {
+            let q = [1.0 / g[0], 1.0 / g[1], 1.0 / g[2]];
+            for k in 0..3 {
+                // A gain this far from 1 is no gain (a broken fit): none.
+                let ok = g[k].abs() > 0.1;
+                c.inv[k] = if ok { q[k] } else { 1.0 };
+                c.gain[k] = if ok { g[k] } else { 1.0 };
+            }
+            c.gain_bits = bits;
+            c.epoch = c.epoch.wrapping_add(1);
+        }
     }
 
     /// The offset and the gain applied to the last sample calibrated
     /// ([`Self::apply`]).
     #[inline]
     pub fn applied(&self) -> (Axes, Axes) {
-        (self.cache.1, self.cache.3)
+        (self.cache.offset, self.cache.gain)
+    }
+
+    /// A number that moves whenever the gain of [`Self::applied`] or the
+    /// offset sd ([`Self::offset_sd`]) may have changed.
+    #[inline]
+    pub(crate) fn epoch(&self) -> u64 {
+        self.cache.epoch
     }
 
     /// Add one sample (time s, raw output m/s^2, temperature degC). When it
     /// closes a window, says what the window was.
     #[inline]
     pub fn observe(&mut self, t: f64, y: Axes, temp: Option<f64>) -> Option<WindowOutcome> {
+        self.observe_checked(t, y, temp, crate::math::is_plausible3(&V3::from(y)))
+    }
+
+    /// [`Self::observe`] with `plausible = is_plausible3(y)` already known
+    /// (the calibrated filter asks it once for the calibration and itself).
+    #[inline(always)]
+    fn observe_checked(
+        &mut self,
+        t: f64,
+        y: Axes,
+        temp: Option<f64>,
+        plausible: bool,
+    ) -> Option<WindowOutcome> {
         // NaN and infinities fail the plausibility bound too.
-        if !(t.is_finite() && crate::math::is_plausible3(&V3::from(y))) {
+        if !(t.is_finite() && plausible) {
             self.st.win.broken = true;
             return None;
         }
@@ -705,7 +767,7 @@ impl Calibrator {
             st.temp_windows += 1;
             if st.temp_ref_c.is_none() {
                 st.temp_ref_c = Some((t * 10.0).round() / 10.0);
-                self.cache.0 = u64::MAX - 1;
+                self.cache.key = STALE;
             }
             st.temp_range_c = Some(match st.temp_range_c {
                 Some([a, b]) => [a.min(t), b.max(t)],
@@ -976,7 +1038,9 @@ impl Calibrator {
             self.st.sd = sd;
             self.st.observed = observed;
             self.st.residual_sd_g = sigma2.sqrt() / self.g0;
-            self.cache.0 = u64::MAX - 1;
+            self.cache.key = STALE;
+            // The offset sd changed.
+            self.cache.epoch = self.cache.epoch.wrapping_add(1);
             self.prev_theta = self.st.theta;
             self.st.theta = th;
             self.refits += 1;
@@ -1094,9 +1158,9 @@ pub struct CalibratedKalman {
     pub kalman: crate::Kalman,
     saturation: f64,
     refits: u64,
-    /// The filter's residual sd, the whole sd from it, at this refit count
-    /// and gain.
-    sd_cache: (Axes, Axes, u64, Axes),
+    /// The filter's residual sd, and the whole sd from it at the
+    /// calibration's epoch ([`Calibrator::epoch`]).
+    sd_cache: (Axes, Axes, u64),
 }
 
 impl CalibratedKalman {
@@ -1111,7 +1175,8 @@ impl CalibratedKalman {
             kalman: crate::Kalman::new(params, fs)?,
             saturation: params.saturation_mps2.unwrap_or(f64::INFINITY),
             refits: 0,
-            sd_cache: ([f64::NAN; 3], [0.0; 3], 0, [f64::NAN; 3]),
+            // NaN: no sd compares equal to it, so the first sample computes.
+            sd_cache: ([f64::NAN; 3], [0.0; 3], u64::MAX),
         })
     }
 
@@ -1127,52 +1192,62 @@ impl CalibratedKalman {
     /// in, one estimate out.
     #[inline]
     pub fn step(&mut self, s: &crate::Sample, temp: Option<f64>) -> crate::Estimate {
-        self.cal.observe(s.t, s.acc, temp);
-        if self.cal.refits() != self.refits {
-            // The calibration took over part of the offset: hand it over
-            // from the filter's residual, so the whole offset (calibration
-            // plus residual) does not count it twice.
-            self.refits = self.cal.refits();
-            let (o1, g1) = (self.cal.offset_at(temp), self.cal.gain_at(temp));
-            let (o0, g0) = self.cal.previous_at(temp);
-            let b = self.kalman.state().offset.b;
-            let mut nb = [0.0; 3];
-            for k in 0..3 {
-                nb[k] = (g0[k] * b[k] - (o1[k] - o0[k])) / g1[k];
-            }
-            if nb.iter().all(|v| v.is_finite()) {
-                self.kalman.set_offset(V3::from(nb));
-            }
-        }
         let y = s.acc;
-        // A saturated or broken sample goes in as it came: the filter flags it.
-        let raw = !crate::math::is_finite3(&V3::from(y))
-            || y[0].abs() >= self.saturation
-            || y[1].abs() >= self.saturation
-            || y[2].abs() >= self.saturation;
+        let plausible = crate::math::is_plausible3(&V3::from(y));
+        self.cal.observe_checked(s.t, y, temp, plausible);
+        if self.cal.refits() != self.refits {
+            self.hand_over(temp);
+        }
+        // A saturated or broken sample goes in as it came: the filter flags
+        // it. A plausible one is finite and below MAX_ABS, so below a
+        // saturation at or beyond it too: no test to make.
+        let raw = !(plausible && self.saturation >= crate::math::MAX_ABS)
+            && (!crate::math::is_finite3(&V3::from(y))
+                || y[0].abs() >= self.saturation
+                || y[1].abs() >= self.saturation
+                || y[2].abs() >= self.saturation);
         let acc = if raw { y } else { self.cal.apply(y, temp) };
         let mut e = self.kalman.step(&crate::Sample { acc, ..*s });
         let (o, gain) = self.cal.applied();
-        // Keyed on everything it depends on: the filter's sd, the gain in
-        // effect (it moves with temperature) and the calibration's sd (it
+        // Keyed on everything it depends on: the filter's sd and the
+        // calibration's epoch (it moves with the gain in effect, which
+        // moves with temperature, and with the calibration's sd, which
         // moves at a refit).
-        if e.offset_sd != self.sd_cache.0
-            || gain != self.sd_cache.3
-            || self.refits != self.sd_cache.2
-        {
+        let epoch = self.cal.epoch();
+        if epoch != self.sd_cache.2 || e.offset_sd != self.sd_cache.0 {
             let osd = self.cal.offset_sd();
             let mut c = [0.0; 3];
             for k in 0..3 {
                 let r = e.offset_sd[k] * gain[k];
                 c[k] = (osd[k] * osd[k] + r * r).sqrt();
             }
-            self.sd_cache = (e.offset_sd, c, self.refits, gain);
+            self.sd_cache = (e.offset_sd, c, epoch);
         }
         for k in 0..3 {
             e.offset[k] = o[k] + e.offset[k] * gain[k];
         }
         e.offset_sd = self.sd_cache.1;
         e
+    }
+
+    /// After a refit: the calibration took over part of the offset, so it
+    /// is handed over from the filter's residual, and the whole offset
+    /// (calibration plus residual) does not count it twice. Once in many
+    /// windows: out of the per-sample path.
+    #[cold]
+    #[inline(never)]
+    fn hand_over(&mut self, temp: Option<f64>) {
+        self.refits = self.cal.refits();
+        let (o1, g1) = (self.cal.offset_at(temp), self.cal.gain_at(temp));
+        let (o0, g0) = self.cal.previous_at(temp);
+        let b = self.kalman.state().offset.b;
+        let mut nb = [0.0; 3];
+        for k in 0..3 {
+            nb[k] = (g0[k] * b[k] - (o1[k] - o0[k])) / g1[k];
+        }
+        if nb.iter().all(|v| v.is_finite()) {
+            self.kalman.set_offset(V3::from(nb));
+        }
     }
 }
 
