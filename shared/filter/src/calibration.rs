@@ -1157,6 +1157,9 @@ pub struct CalibratedKalman {
     /// The inclination filter.
     pub kalman: crate::Kalman,
     saturation: f64,
+    /// The saturation is at or beyond [`crate::math::MAX_ABS`]: a plausible
+    /// sample is never saturated.
+    saturation_beyond_plausible: bool,
     refits: u64,
     /// The filter's residual sd, and the whole sd from it at the
     /// calibration's epoch ([`Calibrator::epoch`]).
@@ -1174,6 +1177,9 @@ impl CalibratedKalman {
             cal: Calibrator::new(model, params.gravity_mps2)?,
             kalman: crate::Kalman::new(params, fs)?,
             saturation: params.saturation_mps2.unwrap_or(f64::INFINITY),
+            saturation_beyond_plausible: params
+                .saturation_mps2
+                .is_none_or(|v| v >= crate::math::MAX_ABS),
             refits: 0,
             // NaN: no sd compares equal to it, so the first sample computes.
             sd_cache: ([f64::NAN; 3], [0.0; 3], u64::MAX),
@@ -1201,7 +1207,7 @@ impl CalibratedKalman {
         // A saturated or broken sample goes in as it came: the filter flags
         // it. A plausible one is finite and below MAX_ABS, so below a
         // saturation at or beyond it too: no test to make.
-        let raw = !(plausible && self.saturation >= crate::math::MAX_ABS)
+        let raw = !(plausible && self.saturation_beyond_plausible)
             && (!crate::math::is_finite3(&V3::from(y))
                 || y[0].abs() >= self.saturation
                 || y[1].abs() >= self.saturation
