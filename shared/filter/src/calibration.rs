@@ -927,14 +927,18 @@ impl Calibrator {
             }
             rss += w0 * r * r;
             let w = w / sigma2;
-            for a in 0..NP {
-                let ja = j[a] * w;
+            // Row by row of the lower triangle, each over slices of the
+            // same length (no index to check, so the compiler pairs the
+            // products); every element gets the same one product per
+            // point, in the same order of points, as it did.
+            for (a, (row, &jr)) in h.chunks_exact_mut(NP).zip(&j).enumerate() {
+                let ja = jr * w;
                 if ja == 0.0 {
                     continue;
                 }
                 g[a] += ja * r;
-                for b in 0..=a {
-                    h[a * NP + b] += ja * j[b];
+                for (hb, &jb) in row[..=a].iter_mut().zip(&j[..=a]) {
+                    *hb += ja * jb;
                 }
             }
         }
