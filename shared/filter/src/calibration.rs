@@ -927,20 +927,23 @@ impl Calibrator {
             }
             rss += w0 * r * r;
             let w = w / sigma2;
-            // Row by row of the lower triangle, each over slices of the
-            // same length (no index to check, so the compiler pairs the
-            // products); every element gets the same one product per
-            // point, in the same order of points, as it did.
-            for (a, (row, &jr)) in h.chunks_exact_mut(NP).zip(&j).enumerate() {
-                let ja = jr * w;
-                if ja == 0.0 {
-                    continue;
-                }
-                g[a] += ja * r;
-                for (hb, &jb) in row[..=a].iter_mut().zip(&j[..=a]) {
-                    *hb += ja * jb;
-                }
+            // Row by row of the lower triangle, written out so that every
+            // row has a length the compiler knows (it pairs the products
+            // and runs no loop); every element gets the same one product
+            // per point, in the same order of points, as in a loop.
+            macro_rules! lower_rows {
+                ($($a:literal)*) => {$(
+                    let ja = j[$a] * w;
+                    if ja != 0.0 {
+                        g[$a] += ja * r;
+                        for b in 0..=$a {
+                            h[$a * NP + b] += ja * j[b];
+                        }
+                    }
+                )*};
             }
+            const _: () = assert!(NP == 12, "one row each below");
+            lower_rows!(0 1 2 3 4 5 6 7 8 9 10 11);
         }
         (h, g, rss)
     }
