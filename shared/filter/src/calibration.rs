@@ -1310,15 +1310,35 @@ fn solve(h: &[f64], g: &[f64], p: usize) -> Option<Vec<f64>> {
     Some(chol_solve(&l, g, p))
 }
 
-/// The diagonal of `h^-1`.
+/// The diagonal of `h^-1`: element `i` of `chol_solve(l, e_i)` for each
+/// unit vector `e_i`, without the operations that cannot change it.
+/// Forward, the rows above `i` solve zeros into exactly +0 (a finite `l`
+/// times +0 is a zero, and +0 less a zero is +0), and those +0s only
+/// subtract zeros from the sums below, which start at +0 or 1 and stay
+/// there: the pass starts at row `i`. Backward, element `i` needs only the
+/// rows after it. The same values, bit for bit, in about a third of the
+/// operations (a Cholesky factor that exists is finite: [`cholesky`]
+/// refuses a non-finite or non-positive pivot).
 fn diag_inverse(h: &[f64], p: usize) -> Option<Vec<f64>> {
     let l = cholesky(h, p)?;
     let mut d = vec![0.0; p];
-    let mut e = vec![0.0; p];
+    let mut y = vec![0.0; p];
     for i in 0..p {
-        e.iter_mut().for_each(|v| *v = 0.0);
-        e[i] = 1.0;
-        d[i] = chol_solve(&l, &e, p)[i];
+        for r in i..p {
+            let mut s = if r == i { 1.0 } else { 0.0 };
+            for k in i..r {
+                s -= l[r * p + k] * y[k];
+            }
+            y[r] = s / l[r * p + r];
+        }
+        for r in (i..p).rev() {
+            let mut s = y[r];
+            for k in r + 1..p {
+                s -= l[k * p + r] * y[k];
+            }
+            y[r] = s / l[r * p + r];
+        }
+        d[i] = y[i];
     }
     Some(d)
 }
@@ -1647,6 +1667,33 @@ mod tests {
             d.step(&sample(s), Some(s.2));
         }
         assert_ne!(d.cal.error_after_mg(), after);
+    }
+
+    #[test]
+    fn diag_inverse_is_the_full_solves_diagonal_bit_for_bit() {
+        let mut rng = Rng::new(11);
+        for p in 1..=NP {
+            for _ in 0..50 {
+                // A random positive definite matrix, scales as in a fit.
+                let a: Vec<f64> = (0..p * p).map(|_| rng.normal()).collect();
+                let mut h = vec![0.0; p * p];
+                for i in 0..p {
+                    for j in 0..p {
+                        for k in 0..p {
+                            h[i * p + j] += a[i * p + k] * a[j * p + k];
+                        }
+                    }
+                    h[i * p + i] += 1e-3 * 10f64.powi((i % 5) as i32);
+                }
+                let d = diag_inverse(&h, p).expect("positive definite");
+                let l = cholesky(&h, p).expect("positive definite");
+                for i in 0..p {
+                    let mut e = vec![0.0; p];
+                    e[i] = 1.0;
+                    assert_eq!(d[i].to_bits(), chol_solve(&l, &e, p)[i].to_bits());
+                }
+            }
+        }
     }
 
     #[test]
