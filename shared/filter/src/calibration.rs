@@ -562,10 +562,14 @@ impl Calibrator {
     /// `temp`, m/s^2.
     #[inline]
     pub fn apply(&mut self, y: Axes, temp: Option<f64>) -> Axes {
-        let key = match temp {
-            Some(t) if t.is_finite() => t.to_bits(),
-            _ => u64::MAX,
-        };
+        self.apply_finite(y, temp.filter(|t| t.is_finite()))
+    }
+
+    /// [`Self::apply`] of a temperature known to be finite (or none): the
+    /// calibrated filter tests it once for all its uses.
+    #[inline(always)]
+    fn apply_finite(&mut self, y: Axes, temp: Option<f64>) -> Axes {
+        let key = temp.map_or(u64::MAX, f64::to_bits);
         if key != self.cache.key {
             self.recache(key, temp);
         }
@@ -586,7 +590,11 @@ impl Calibrator {
     /// instruction: `divpd` and `divsd` where there were three `divsd`).
     #[inline(always)]
     fn recache(&mut self, key: u64, temp: Option<f64>) {
-        let dt = self.dt(temp);
+        // `temp` is finite (or none): `apply_finite`'s.
+        let dt = match (temp, self.st.temp_ref_c) {
+            (Some(t), Some(r)) => t - r,
+            _ => 0.0,
+        };
         let th = &self.st.theta;
         let c = &mut self.cache;
         c.key = key;
@@ -624,11 +632,13 @@ impl Calibrator {
     /// closes a window, says what the window was.
     #[inline]
     pub fn observe(&mut self, t: f64, y: Axes, temp: Option<f64>) -> Option<WindowOutcome> {
-        self.observe_checked(t, y, temp, crate::math::is_plausible3(&V3::from(y)))
+        let plausible = crate::math::is_plausible3(&V3::from(y));
+        self.observe_checked(t, y, temp.filter(|v| v.is_finite()), plausible)
     }
 
     /// [`Self::observe`] with `plausible = is_plausible3(y)` already known
-    /// (the calibrated filter asks it once for the calibration and itself).
+    /// and the temperature known to be finite or none (the calibrated
+    /// filter asks both once for the calibration and itself).
     #[inline(always)]
     fn observe_checked(
         &mut self,
@@ -666,7 +676,7 @@ impl Calibrator {
             w.d[k] += d;
             w.dd[k] += d * d;
         }
-        if let Some(tc) = temp.filter(|v| v.is_finite()) {
+        if let Some(tc) = temp {
             w.temp_n += 1;
             w.temp += tc;
         }
@@ -1205,6 +1215,8 @@ impl CalibratedKalman {
     /// in, one estimate out.
     #[inline]
     pub fn step(&mut self, s: &crate::Sample, temp: Option<f64>) -> crate::Estimate {
+        // A non-finite temperature is none to every use of it below.
+        let temp = temp.filter(|t| t.is_finite());
         let y = s.acc;
         let plausible = crate::math::is_plausible3(&V3::from(y));
         self.cal.observe_checked(s.t, y, temp, plausible);
@@ -1219,7 +1231,11 @@ impl CalibratedKalman {
                 || y[0].abs() >= self.saturation
                 || y[1].abs() >= self.saturation
                 || y[2].abs() >= self.saturation);
-        let acc = if raw { y } else { self.cal.apply(y, temp) };
+        let acc = if raw {
+            y
+        } else {
+            self.cal.apply_finite(y, temp)
+        };
         let mut e = self.kalman.step(&crate::Sample { acc, ..*s });
         let (o, gain) = self.cal.applied();
         // Keyed on everything it depends on: the filter's sd and the
