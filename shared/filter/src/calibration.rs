@@ -357,13 +357,8 @@ pub struct Calibrator {
     prior: [f64; NP],
     prior_sd: [f64; NP],
     st: CalibrationState,
-    /// Applied coefficients at `cache_t`: offset and 1/gain per axis.
-    cache: (u64, Axes, Axes, Axes),
-    /// Per axis, the bits of the gain `s + d dT` that the cache's 1/gain
-    /// and gain were computed from (they are a function of it alone): a
-    /// new temperature whose gain is the same bits (no gain drift, or no
-    /// reference yet) reuses them instead of dividing again.
-    gain_bits: [u64; 3],
+    /// The coefficients applied to the samples, at one temperature.
+    cache: Applied,
     reservoir_seed: u64,
     /// Refits that changed the parameters (since this calibrator started).
     refits: u64,
@@ -373,6 +368,34 @@ pub struct Calibrator {
     /// owner keeps a log of them ([`Self::log_health_windows`]).
     health_log: Option<Vec<HealthWindow>>,
 }
+
+/// The coefficients [`Calibrator::apply`] uses, kept from one sample to
+/// the next: they change only with the temperature and at a refit.
+#[derive(Debug, Clone)]
+struct Applied {
+    /// The bits of the temperature they are for (`u64::MAX`: none;
+    /// [`STALE`]: none yet, or the parameters changed).
+    key: u64,
+    /// Offset `o + c dT`, m/s^2.
+    offset: Axes,
+    /// 1/gain.
+    inv: Axes,
+    /// The gain `s + d dT` (1 where it is implausibly small, as `inv`).
+    gain: Axes,
+    /// The bits of the gain that `inv` and `gain` were computed from (they
+    /// are a function of it alone): a new temperature whose gain is the
+    /// same bits (no gain drift, or no reference yet) reuses them instead
+    /// of dividing again.
+    gain_bits: [u64; 3],
+    /// Moves whenever `gain` or the calibration's offset sd may have
+    /// changed, so that what is derived from them ([`CalibratedKalman`]'s
+    /// whole offset sd) is keyed on one integer.
+    epoch: u64,
+}
+
+/// An [`Applied::key`] no temperature has (a NaN pattern, and not
+/// `u64::MAX`, which stands for no temperature).
+const STALE: u64 = u64::MAX - 1;
 
 /// One health window (actipy's definition) as the "after" figure keeps it:
 /// its mean and temperature, and its ordinal among the calibration's health
@@ -428,22 +451,26 @@ impl Calibrator {
             win: Window::default(),
             kept: Vec::new(),
         };
-        let mut c = Self {
+        Ok(Self {
             m: m.clone(),
             g0,
             prior,
             prior_sd,
             st,
-            cache: (u64::MAX, [0.0; 3], [1.0; 3], [1.0; 3]),
-            // The 1/gain and gain of the cache above are those of a gain 1.
-            gain_bits: [1.0f64.to_bits(); 3],
+            cache: Applied {
+                key: STALE,
+                offset: [0.0; 3],
+                // The 1/gain and gain of a gain 1.
+                inv: [1.0; 3],
+                gain: [1.0; 3],
+                gain_bits: [1.0f64.to_bits(); 3],
+                epoch: 0,
+            },
             reservoir_seed: 0x9e37_79b9_7f4a_7c15,
             refits: 0,
             prev_theta: prior,
             health_log: None,
-        };
-        c.cache.0 = u64::MAX - 1;
-        Ok(c)
+        })
     }
 
     /// The settings.
@@ -482,7 +509,9 @@ impl Calibrator {
         }
         st.kept.clear();
         self.st = st;
-        self.cache.0 = u64::MAX - 1;
+        self.cache.key = STALE;
+        // The offset sd changed with the state.
+        self.cache.epoch = self.cache.epoch.wrapping_add(1);
     }
 
     /// The offset in effect at temperature `temp`, m/s^2 (`o + c dT`).
@@ -533,50 +562,93 @@ impl Calibrator {
     /// `temp`, m/s^2.
     #[inline]
     pub fn apply(&mut self, y: Axes, temp: Option<f64>) -> Axes {
-        let key = match temp {
-            Some(t) if t.is_finite() => t.to_bits(),
-            _ => u64::MAX,
-        };
-        if key != self.cache.0 {
-            let dt = self.dt(temp);
-            let th = &self.st.theta;
-            let mut o = [0.0; 3];
-            let (_, _, mut inv, mut gain) = self.cache;
-            for k in 0..3 {
-                o[k] = th[k] + th[6 + k] * dt;
-                let g = th[3 + k] + th[9 + k] * dt;
-                if g.to_bits() != self.gain_bits[k] {
-                    (inv[k], gain[k]) = if g.abs() > 0.1 {
-                        (1.0 / g, g)
-                    } else {
-                        (1.0, 1.0)
-                    };
-                    self.gain_bits[k] = g.to_bits();
-                }
-            }
-            self.cache = (key, o, inv, gain);
+        self.apply_finite(y, temp.filter(|t| t.is_finite()))
+    }
+
+    /// [`Self::apply`] of a temperature known to be finite (or none): the
+    /// calibrated filter tests it once for all its uses.
+    #[inline(always)]
+    fn apply_finite(&mut self, y: Axes, temp: Option<f64>) -> Axes {
+        let key = temp.map_or(u64::MAX, f64::to_bits);
+        if key != self.cache.key {
+            self.recache(key, temp);
         }
-        let (_, o, inv, _) = &self.cache;
+        let c = &self.cache;
         [
-            (y[0] - o[0]) * inv[0],
-            (y[1] - o[1]) * inv[1],
-            (y[2] - o[2]) * inv[2],
+            (y[0] - c.offset[0]) * c.inv[0],
+            (y[1] - c.offset[1]) * c.inv[1],
+            (y[2] - c.offset[2]) * c.inv[2],
         ]
+    }
+
+    /// The coefficients at a new temperature (or after a refit). A
+    /// temperature that moves at every sample (a simulated one, not
+    /// quantised as a device's is) comes here every sample, so this is
+    /// written for the compiler to pair the axes: the three gains compared
+    /// in turn, and when one moved all three divided again (the same gain
+    /// gives the same bits, and two divisions side by side are one
+    /// instruction: `divpd` and `divsd` where there were three `divsd`).
+    #[inline(always)]
+    fn recache(&mut self, key: u64, temp: Option<f64>) {
+        // `temp` is finite (or none): `apply_finite`'s.
+        let dt = match (temp, self.st.temp_ref_c) {
+            (Some(t), Some(r)) => t - r,
+            _ => 0.0,
+        };
+        let th = &self.st.theta;
+        let c = &mut self.cache;
+        c.key = key;
+        c.offset = [th[0] + th[6] * dt, th[1] + th[7] * dt, th[2] + th[8] * dt];
+        let g = [th[3] + th[9] * dt, th[4] + th[10] * dt, th[5] + th[11] * dt];
+        let bits = g.map(f64::to_bits);
+        if bits[0] != c.gain_bits[0] || bits[1] != c.gain_bits[1] || bits[2] != c.gain_bits[2] {
+            let q = [1.0 / g[0], 1.0 / g[1], 1.0 / g[2]];
+            for k in 0..3 {
+                // A gain this far from 1 is no gain (a broken fit): none.
+                let ok = g[k].abs() > 0.1;
+                c.inv[k] = if ok { q[k] } else { 1.0 };
+                c.gain[k] = if ok { g[k] } else { 1.0 };
+            }
+            c.gain_bits = bits;
+            c.epoch = c.epoch.wrapping_add(1);
+        }
     }
 
     /// The offset and the gain applied to the last sample calibrated
     /// ([`Self::apply`]).
     #[inline]
     pub fn applied(&self) -> (Axes, Axes) {
-        (self.cache.1, self.cache.3)
+        (self.cache.offset, self.cache.gain)
+    }
+
+    /// A number that moves whenever the gain of [`Self::applied`] or the
+    /// offset sd ([`Self::offset_sd`]) may have changed.
+    #[inline]
+    pub(crate) fn epoch(&self) -> u64 {
+        self.cache.epoch
     }
 
     /// Add one sample (time s, raw output m/s^2, temperature degC). When it
     /// closes a window, says what the window was.
     #[inline]
     pub fn observe(&mut self, t: f64, y: Axes, temp: Option<f64>) -> Option<WindowOutcome> {
+        let plausible = crate::math::is_plausible3(&V3::from(y));
+        self.observe_checked(t, y, temp.filter(|v| v.is_finite()), plausible)
+    }
+
+    /// [`Self::observe`] with `plausible = is_plausible3(y)` already known
+    /// and the temperature known to be finite or none (the calibrated
+    /// filter asks both once for the calibration and itself).
+    #[inline(always)]
+    fn observe_checked(
+        &mut self,
+        t: f64,
+        y: Axes,
+        temp: Option<f64>,
+        plausible: bool,
+    ) -> Option<WindowOutcome> {
         // NaN and infinities fail the plausibility bound too.
-        if !(t.is_finite() && crate::math::is_plausible3(&V3::from(y))) {
+        if !(t.is_finite() && plausible) {
             self.st.win.broken = true;
             return None;
         }
@@ -604,7 +676,7 @@ impl Calibrator {
             w.d[k] += d;
             w.dd[k] += d * d;
         }
-        if let Some(tc) = temp.filter(|v| v.is_finite()) {
+        if let Some(tc) = temp {
             w.temp_n += 1;
             w.temp += tc;
         }
@@ -705,7 +777,7 @@ impl Calibrator {
             st.temp_windows += 1;
             if st.temp_ref_c.is_none() {
                 st.temp_ref_c = Some((t * 10.0).round() / 10.0);
-                self.cache.0 = u64::MAX - 1;
+                self.cache.key = STALE;
             }
             st.temp_range_c = Some(match st.temp_range_c {
                 Some([a, b]) => [a.min(t), b.max(t)],
@@ -865,16 +937,23 @@ impl Calibrator {
             }
             rss += w0 * r * r;
             let w = w / sigma2;
-            for a in 0..NP {
-                let ja = j[a] * w;
-                if ja == 0.0 {
-                    continue;
-                }
-                g[a] += ja * r;
-                for b in 0..=a {
-                    h[a * NP + b] += ja * j[b];
-                }
+            // Row by row of the lower triangle, written out so that every
+            // row has a length the compiler knows (it pairs the products
+            // and runs no loop); every element gets the same one product
+            // per point, in the same order of points, as in a loop.
+            macro_rules! lower_rows {
+                ($($a:literal)*) => {$(
+                    let ja = j[$a] * w;
+                    if ja != 0.0 {
+                        g[$a] += ja * r;
+                        for b in 0..=$a {
+                            h[$a * NP + b] += ja * j[b];
+                        }
+                    }
+                )*};
             }
+            const _: () = assert!(NP == 12, "one row each below");
+            lower_rows!(0 1 2 3 4 5 6 7 8 9 10 11);
         }
         (h, g, rss)
     }
@@ -976,7 +1055,9 @@ impl Calibrator {
             self.st.sd = sd;
             self.st.observed = observed;
             self.st.residual_sd_g = sigma2.sqrt() / self.g0;
-            self.cache.0 = u64::MAX - 1;
+            self.cache.key = STALE;
+            // The offset sd changed.
+            self.cache.epoch = self.cache.epoch.wrapping_add(1);
             self.prev_theta = self.st.theta;
             self.st.theta = th;
             self.refits += 1;
@@ -1093,10 +1174,13 @@ pub struct CalibratedKalman {
     /// The inclination filter.
     pub kalman: crate::Kalman,
     saturation: f64,
+    /// The saturation is at or beyond [`crate::math::MAX_ABS`]: a plausible
+    /// sample is never saturated.
+    saturation_beyond_plausible: bool,
     refits: u64,
-    /// The filter's residual sd, the whole sd from it, at this refit count
-    /// and gain.
-    sd_cache: (Axes, Axes, u64, Axes),
+    /// The filter's residual sd, and the whole sd from it at the
+    /// calibration's epoch ([`Calibrator::epoch`]).
+    sd_cache: (Axes, Axes, u64),
 }
 
 impl CalibratedKalman {
@@ -1110,8 +1194,12 @@ impl CalibratedKalman {
             cal: Calibrator::new(model, params.gravity_mps2)?,
             kalman: crate::Kalman::new(params, fs)?,
             saturation: params.saturation_mps2.unwrap_or(f64::INFINITY),
+            saturation_beyond_plausible: params
+                .saturation_mps2
+                .is_none_or(|v| v >= crate::math::MAX_ABS),
             refits: 0,
-            sd_cache: ([f64::NAN; 3], [0.0; 3], 0, [f64::NAN; 3]),
+            // NaN: no sd compares equal to it, so the first sample computes.
+            sd_cache: ([f64::NAN; 3], [0.0; 3], u64::MAX),
         })
     }
 
@@ -1127,71 +1215,86 @@ impl CalibratedKalman {
     /// in, one estimate out.
     #[inline]
     pub fn step(&mut self, s: &crate::Sample, temp: Option<f64>) -> crate::Estimate {
-        self.cal.observe(s.t, s.acc, temp);
-        if self.cal.refits() != self.refits {
-            // The calibration changed: the filter's residual offset is
-            // what its windows showed with the old calibration. It becomes
-            // what they would have shown with the new one: each window's
-            // acceleration would have been off by `((s0 - s1) a + (o0 -
-            // o1)) / s1` more, and the residual is linear in its windows,
-            // so it moves by `M (o0 - o1) / s1 + N (s0 - s1) / s1` (the
-            // sensitivities the offset estimator keeps: M the identity
-            // once it has seen every direction, zero before it has seen
-            // any). Why not `(s0 b - (o1 - o0)) / s1` (the whole offset
-            // kept, i.e. M the identity): that takes the calibration's
-            // offset change out of the residual whether or not the
-            // residual had learnt it; where it had not (an axis the
-            // residual never measured, or a calibration that had held the
-            // offset all along), the residual was left with the change's
-            // negative to unlearn, 0.1-0.4 m/s^2 for minutes.
-            self.refits = self.cal.refits();
-            let (o1, g1) = (self.cal.offset_at(temp), self.cal.gain_at(temp));
-            let (o0, g0) = self.cal.previous_at(temp);
-            let off = &self.kalman.state().offset;
-            let (m, n) = (&off.learnt_offset, &off.learnt_gain);
-            let b = off.b;
-            let d_off = [0, 1, 2].map(|k| (o0[k] - o1[k]) / g1[k]);
-            let d_gain = [0, 1, 2].map(|k| (g0[k] - g1[k]) / g1[k]);
-            let mut nb = [0.0; 3];
-            for i in 0..3 {
-                nb[i] = g0[i] * b[i] / g1[i];
-                for j in 0..3 {
-                    nb[i] += m[i][j] * d_off[j] + n[i][j] * d_gain[j];
-                }
-            }
-            if nb.iter().all(|v| v.is_finite()) {
-                self.kalman.set_offset(V3::from(nb));
-            }
-        }
+        // A non-finite temperature is none to every use of it below.
+        let temp = temp.filter(|t| t.is_finite());
         let y = s.acc;
-        // A saturated or broken sample goes in as it came: the filter flags it.
-        let raw = !crate::math::is_finite3(&V3::from(y))
-            || y[0].abs() >= self.saturation
-            || y[1].abs() >= self.saturation
-            || y[2].abs() >= self.saturation;
-        let acc = if raw { y } else { self.cal.apply(y, temp) };
+        let plausible = crate::math::is_plausible3(&V3::from(y));
+        self.cal.observe_checked(s.t, y, temp, plausible);
+        if self.cal.refits() != self.refits {
+            self.hand_over(temp);
+        }
+        // A saturated or broken sample goes in as it came: the filter flags
+        // it. A plausible one is finite and below MAX_ABS, so below a
+        // saturation at or beyond it too: no test to make.
+        let raw = !(plausible && self.saturation_beyond_plausible)
+            && (!crate::math::is_finite3(&V3::from(y))
+                || y[0].abs() >= self.saturation
+                || y[1].abs() >= self.saturation
+                || y[2].abs() >= self.saturation);
+        let acc = if raw {
+            y
+        } else {
+            self.cal.apply_finite(y, temp)
+        };
         let mut e = self.kalman.step(&crate::Sample { acc, ..*s });
         let (o, gain) = self.cal.applied();
-        // Keyed on everything it depends on: the filter's sd, the gain in
-        // effect (it moves with temperature) and the calibration's sd (it
+        // Keyed on everything it depends on: the filter's sd and the
+        // calibration's epoch (it moves with the gain in effect, which
+        // moves with temperature, and with the calibration's sd, which
         // moves at a refit).
-        if e.offset_sd != self.sd_cache.0
-            || gain != self.sd_cache.3
-            || self.refits != self.sd_cache.2
-        {
+        let epoch = self.cal.epoch();
+        if epoch != self.sd_cache.2 || e.offset_sd != self.sd_cache.0 {
             let osd = self.cal.offset_sd();
             let mut c = [0.0; 3];
             for k in 0..3 {
                 let r = e.offset_sd[k] * gain[k];
                 c[k] = (osd[k] * osd[k] + r * r).sqrt();
             }
-            self.sd_cache = (e.offset_sd, c, self.refits, gain);
+            self.sd_cache = (e.offset_sd, c, epoch);
         }
         for k in 0..3 {
             e.offset[k] = o[k] + e.offset[k] * gain[k];
         }
         e.offset_sd = self.sd_cache.1;
         e
+    }
+
+    /// After a refit: the filter's residual offset is what its windows
+    /// showed with the old calibration, and it becomes what they would have
+    /// shown with the new one: each window's acceleration would have been
+    /// off by `((s0 - s1) a + (o0 - o1)) / s1` more, and the residual is
+    /// linear in its windows, so it moves by `M (o0 - o1) / s1 + N (s0 -
+    /// s1) / s1` (the sensitivities the offset estimator keeps:
+    /// `OffsetState::learnt_offset`, M the identity once it has seen every
+    /// direction, zero before it has seen any). Why not `(s0 b - (o1 -
+    /// o0)) / s1` (the whole offset kept, i.e. M the identity): that takes
+    /// the calibration's offset change out of the residual whether or not
+    /// the residual had learnt it; where it had not (an axis the residual
+    /// never measured, or a calibration that had held the offset all
+    /// along), the residual was left with the change's negative to
+    /// unlearn, 0.1-0.4 m/s^2 for minutes. Once in many windows: out of
+    /// the per-sample path.
+    #[cold]
+    #[inline(never)]
+    fn hand_over(&mut self, temp: Option<f64>) {
+        self.refits = self.cal.refits();
+        let (o1, g1) = (self.cal.offset_at(temp), self.cal.gain_at(temp));
+        let (o0, g0) = self.cal.previous_at(temp);
+        let off = &self.kalman.state().offset;
+        let (m, n) = (&off.learnt_offset, &off.learnt_gain);
+        let b = off.b;
+        let d_off = [0, 1, 2].map(|k| (o0[k] - o1[k]) / g1[k]);
+        let d_gain = [0, 1, 2].map(|k| (g0[k] - g1[k]) / g1[k]);
+        let mut nb = [0.0; 3];
+        for i in 0..3 {
+            nb[i] = g0[i] * b[i] / g1[i];
+            for j in 0..3 {
+                nb[i] += m[i][j] * d_off[j] + n[i][j] * d_gain[j];
+            }
+        }
+        if nb.iter().all(|v| v.is_finite()) {
+            self.kalman.set_offset(V3::from(nb));
+        }
     }
 }
 
@@ -1241,15 +1344,35 @@ fn solve(h: &[f64], g: &[f64], p: usize) -> Option<Vec<f64>> {
     Some(chol_solve(&l, g, p))
 }
 
-/// The diagonal of `h^-1`.
+/// The diagonal of `h^-1`: element `i` of `chol_solve(l, e_i)` for each
+/// unit vector `e_i`, without the operations that cannot change it.
+/// Forward, the rows above `i` solve zeros into exactly +0 (a finite `l`
+/// times +0 is a zero, and +0 less a zero is +0), and those +0s only
+/// subtract zeros from the sums below, which start at +0 or 1 and stay
+/// there: the pass starts at row `i`. Backward, element `i` needs only the
+/// rows after it. The same values, bit for bit, in about a third of the
+/// operations (a Cholesky factor that exists is finite: [`cholesky`]
+/// refuses a non-finite or non-positive pivot).
 fn diag_inverse(h: &[f64], p: usize) -> Option<Vec<f64>> {
     let l = cholesky(h, p)?;
     let mut d = vec![0.0; p];
-    let mut e = vec![0.0; p];
+    let mut y = vec![0.0; p];
     for i in 0..p {
-        e.iter_mut().for_each(|v| *v = 0.0);
-        e[i] = 1.0;
-        d[i] = chol_solve(&l, &e, p)[i];
+        for r in i..p {
+            let mut s = if r == i { 1.0 } else { 0.0 };
+            for k in i..r {
+                s -= l[r * p + k] * y[k];
+            }
+            y[r] = s / l[r * p + r];
+        }
+        for r in (i..p).rev() {
+            let mut s = y[r];
+            for k in r + 1..p {
+                s -= l[k * p + r] * y[k];
+            }
+            y[r] = s / l[r * p + r];
+        }
+        d[i] = y[i];
     }
     Some(d)
 }
@@ -1578,6 +1701,33 @@ mod tests {
             d.step(&sample(s), Some(s.2));
         }
         assert_ne!(d.cal.error_after_mg(), after);
+    }
+
+    #[test]
+    fn diag_inverse_is_the_full_solves_diagonal_bit_for_bit() {
+        let mut rng = Rng::new(11);
+        for p in 1..=NP {
+            for _ in 0..50 {
+                // A random positive definite matrix, scales as in a fit.
+                let a: Vec<f64> = (0..p * p).map(|_| rng.normal()).collect();
+                let mut h = vec![0.0; p * p];
+                for i in 0..p {
+                    for j in 0..p {
+                        for k in 0..p {
+                            h[i * p + j] += a[i * p + k] * a[j * p + k];
+                        }
+                    }
+                    h[i * p + i] += 1e-3 * 10f64.powi((i % 5) as i32);
+                }
+                let d = diag_inverse(&h, p).expect("positive definite");
+                let l = cholesky(&h, p).expect("positive definite");
+                for i in 0..p {
+                    let mut e = vec![0.0; p];
+                    e[i] = 1.0;
+                    assert_eq!(d[i].to_bits(), chol_solve(&l, &e, p)[i].to_bits());
+                }
+            }
+        }
     }
 
     #[test]
