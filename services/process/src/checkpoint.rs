@@ -268,13 +268,28 @@ fn load_json<T: serde::de::DeserializeOwned>(
     version: u32,
     what: &str,
 ) -> anyhow::Result<Option<T>> {
-    let bytes = match fs::read(path) {
-        Ok(b) => b,
-        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(None),
-        Err(e) => return Err(e).with_context(|| format!("reading {}", path.display())),
+    let read = || match fs::read(path) {
+        Ok(b) => Ok(Some(b)),
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(None),
+        Err(e) => Err(e).with_context(|| format!("reading {}", path.display())),
     };
-    let v: T =
-        serde_json::from_slice(&bytes).with_context(|| format!("parsing {}", path.display()))?;
+    let Some(bytes) = read()? else {
+        return Ok(None);
+    };
+    let v: T = match serde_json::from_slice(&bytes) {
+        Ok(v) => v,
+        // A running writer swaps a new file in and later overwrites the
+        // old one in place (`replace_state_file`): a reader that opened
+        // the old one just before a swap and read it slowly can see that
+        // overwrite. The name always holds a whole file: read it again,
+        // once.
+        Err(_) => {
+            let Some(bytes) = read()? else {
+                return Ok(None);
+            };
+            serde_json::from_slice(&bytes).with_context(|| format!("parsing {}", path.display()))?
+        }
+    };
     if version_of(&v) != version {
         anyhow::bail!(
             "{}: {what} version {} (this version reads {version})",

@@ -69,10 +69,13 @@ pub fn replace_file(path: &std::path::Path, bytes: &[u8], sync: bool) -> anyhow:
 /// a second, and that churn was 12 % of the whole station's CPU (perf, 8
 /// sensors at `--speed max`). With the swap the same two inodes take
 /// turns: the spare keeps the previous content until the next write
-/// overwrites it. Not for files read while they are rewritten (a reader
-/// holding the old file open would see it overwritten at the next write):
-/// those take [`replace_file`]. Where the filesystem cannot swap (or on
-/// the first write, when `path` does not exist yet) it is a plain rename.
+/// overwrites it. A reader that opened the old file just before a swap
+/// and is still reading it at the next write would see that overwrite:
+/// files read while they are rewritten take [`replace_file`]; the
+/// checkpoint reader (acquisition reads a running worker's checkpoint
+/// when it restarts alone) reads again once when what it read does not
+/// parse. Where the filesystem cannot swap (or on the first write, when
+/// `path` does not exist yet) it is a plain rename.
 pub fn replace_state_file(path: &std::path::Path, bytes: &[u8]) -> anyhow::Result<()> {
     use anyhow::Context;
     use rustix::fs::{renameat_with, RenameFlags, CWD};
