@@ -162,6 +162,9 @@ pub struct LiveTransport<L: Link> {
     session_rejections: Rejections,
     sink: Option<RawSink>,
     failed_reported: bool,
+    /// The device identifier last said (the protocol's, e.g. an Xsens
+    /// DeviceID read during the configuration).
+    device_id_said: Option<String>,
     last_report: Instant,
     /// The state file ([`LiveState`]), and what was last written to it.
     timeline_file: Option<std::fs::File>,
@@ -258,6 +261,7 @@ impl<L: Link> LiveTransport<L> {
             session_rejections: Rejections::default(),
             sink,
             failed_reported: false,
+            device_id_said: None,
             last_report: now,
         })
     }
@@ -476,6 +480,18 @@ impl<L: Link> LiveTransport<L> {
                 self.buf = buf;
                 self.disconnect(&why.to_string());
             }
+        }
+        // Who is on the port: said once per identifier (a reconnection to
+        // another device says the new one).
+        let id = self.protocol.as_ref().and_then(|p| p.device_id());
+        if id.is_some() && id != self.device_id_said {
+            tracing::info!(
+                sensor = %self.cfg.sensor,
+                device = %self.link.describe(),
+                device_id = id.as_deref().unwrap_or(""),
+                "the device said its identifier"
+            );
+            self.device_id_said = id;
         }
         if let Some(p) = &self.protocol {
             if let LinkState::Failed(msg) = p.state() {

@@ -149,6 +149,12 @@ pub trait Protocol: Send {
         None
     }
 
+    /// The device's own identifier (a serial number, an Xsens DeviceID),
+    /// once it said it; `None` for a protocol that has none or before.
+    fn device_id(&self) -> Option<String> {
+        None
+    }
+
     /// What is wrong with the stream seen so far and what to configure, for
     /// the user (e.g. "MTData2 messages carry no Acceleration (0x4020):
     /// add it to the device's output configuration"); `None` when fine.

@@ -552,6 +552,11 @@ fn configuration_exchange_reaches_streaming_and_round_trips_samples() {
         assert!(device.is_streaming());
         assert_eq!(device.rate_hz(), 200.0);
         assert_eq!(host.rate_hz(), Some(200.0));
+        // It said who it is on the way (ReqDID in configuration mode).
+        assert_eq!(
+            Protocol::device_id(&host).as_deref(),
+            Some(format!("xsens-{:08X}", xbus::EMULATED_DEVICE_ID).as_str())
+        );
         let cfg: Vec<u16> = device
             .output_configuration()
             .iter()
@@ -683,6 +688,46 @@ fn an_error_during_configuration_fails_with_the_code_explained() {
     host.on_connect(&mut to_device);
     exchange(&mut host, &mut device, &mut to_device);
     assert_eq!(host.state(), LinkState::Streaming);
+}
+
+/// A device that answers ReqDID with an error still streams, without an
+/// identifier; an 8-byte DeviceID reads as 16 hex digits; a reconnection
+/// forgets the identifier until the device says it again.
+#[test]
+fn the_device_identifier_is_asked_for_and_optional() {
+    let configured = |reply_to_did: &dyn Fn(&mut Vec<u8>)| {
+        let mut host = XbusDecoder::new(XbusSettings::default());
+        let mut to_device = Vec::new();
+        host.on_connect(&mut to_device);
+        let mut reply = Vec::new();
+        encode_frame(mid::GO_TO_CONFIG_ACK, &[], &mut reply);
+        encode_frame(mid::SET_OUTPUT_CONFIGURATION_ACK, &[], &mut reply);
+        let mut out = Vec::new();
+        to_device.clear();
+        host.push(&reply, &mut out, &mut to_device);
+        let mut did = Vec::new();
+        encode_frame(mid::REQ_DID, &[], &mut did);
+        // The output configuration, then (on its acknowledgement) ReqDID.
+        assert!(to_device.ends_with(&did), "{to_device:?}");
+        let mut reply = Vec::new();
+        reply_to_did(&mut reply);
+        encode_frame(mid::GO_TO_MEASUREMENT_ACK, &[], &mut reply);
+        to_device.clear();
+        host.push(&reply, &mut out, &mut to_device);
+        host
+    };
+    let host = configured(&|r| encode_frame(mid::ERROR, &[4], r));
+    assert_eq!(host.state(), LinkState::Streaming);
+    assert_eq!(host.device_id(), None);
+    let mut host =
+        configured(&|r| encode_frame(mid::DEVICE_ID, &0x0123_4567_89AB_CDEFu64.to_be_bytes(), r));
+    assert_eq!(host.state(), LinkState::Streaming);
+    assert_eq!(host.device_id(), Some("xsens-0123456789ABCDEF"));
+    host.on_connect(&mut Vec::new());
+    assert_eq!(host.device_id(), None);
+    // Passive (a file, a device configured elsewhere): never asked.
+    let host = XbusDecoder::passive();
+    assert_eq!(host.device_id(), None);
 }
 
 #[test]

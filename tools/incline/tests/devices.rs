@@ -62,25 +62,39 @@ fn assert_offline_equals_station(dir: &Path, rate: f64) {
     );
 }
 
-fn run_protocol(protocol: &str, station_extra: &str, emu_extra: &[&str], rate: f64) {
+/// Runs the station on the emulated device until 300 rows are recorded,
+/// checks the recording against the offline estimate; returns the
+/// station's log (every process's lines).
+fn run_protocol(protocol: &str, station_extra: &str, emu_extra: &[&str], rate: f64) -> String {
     let d = tmp(&format!("dev-{protocol}"));
     let emu = Emulator::start(protocol, &d.join("dev"), emu_extra);
     let port = free_port();
     let st = serial_station(&d, &unique(protocol), port, protocol, station_extra);
-    let mut run = Running::start(&st, &d.join("state"), Duration::from_secs(120));
+    let log = d.join("station.log");
+    let mut run = Running::start_logged(&st, &d.join("state"), Duration::from_secs(120), &log);
     run.wait_for("300 estimates recorded", |_| recorded_rows(&d) >= 300);
     let status = run.stop();
-    assert!(status.success(), "incline run: {status}");
+    let text = std::fs::read_to_string(&log).unwrap_or_default();
+    assert!(status.success(), "incline run: {status}\n{text}");
     drop(emu);
     assert_offline_equals_station(&d, rate);
     let _ = std::fs::remove_dir_all(&d);
+    text
 }
 
 #[test]
 fn xbus_device_over_a_pty_equals_the_offline_estimate() {
     // The station configures the device (GoToConfig, SetOutputConfiguration,
-    // GoToMeasurement) and reads MTData2 at 100 Hz.
-    run_protocol("xbus", "", &[], 100.0);
+    // ReqDID, GoToMeasurement) and reads MTData2 at 100 Hz; the device's
+    // identifier is said once.
+    let log = run_protocol("xbus", "", &[], 100.0);
+    let id = format!("xsens-{:08X}", incline_devices::xbus::EMULATED_DEVICE_ID);
+    let said: Vec<&str> = log
+        .lines()
+        .filter(|l| l.contains("the device said its identifier"))
+        .collect();
+    assert_eq!(said.len(), 1, "{log}");
+    assert!(said[0].contains(&id), "{}", said[0]);
 }
 
 #[test]

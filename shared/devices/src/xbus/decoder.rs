@@ -196,6 +196,9 @@ pub struct XbusDecoder {
     last_device_error: Option<u8>,
     rate_hz: Option<f64>,
     last_sample_ticks: Option<u64>,
+    /// The device's identifier (DeviceID, the answer to ReqDID during the
+    /// configuration), once it answered.
+    device_id: Option<String>,
 }
 
 impl XbusDecoder {
@@ -239,6 +242,7 @@ impl XbusDecoder {
             last_device_error: None,
             rate_hz,
             last_sample_ticks: None,
+            device_id: None,
         }
     }
 
@@ -275,6 +279,21 @@ impl XbusDecoder {
         self.phase = Phase::Awaiting { command, ack, data };
         self.resends = 0;
         self.bytes_since_command = 0;
+    }
+
+    fn go_to_measurement(&mut self, to_device: &mut Vec<u8>) {
+        self.send(
+            mid::GO_TO_MEASUREMENT,
+            mid::GO_TO_MEASUREMENT_ACK,
+            Vec::new(),
+            to_device,
+        );
+    }
+
+    /// The device's identifier, once it answered ReqDID (`xsens-` and the
+    /// DeviceID's 8 or 16 hex digits, as Xsens prints it).
+    pub fn device_id(&self) -> Option<&str> {
+        self.device_id.as_deref()
     }
 
     fn start_configuration(&mut self, to_device: &mut Vec<u8>) {
@@ -339,6 +358,19 @@ impl XbusDecoder {
             }
             mid::ERROR => {
                 let code = m.data.first().copied().unwrap_or(0);
+                if matches!(
+                    &self.phase,
+                    Phase::Awaiting {
+                        command: mid::REQ_DID,
+                        ..
+                    }
+                ) {
+                    // A device that does not say who it is still measures:
+                    // on without the identifier.
+                    self.last_device_error = Some(code);
+                    self.go_to_measurement(to_device);
+                    return;
+                }
                 if let Phase::Awaiting { command, .. } = &self.phase {
                     self.phase = Phase::Failed(format!(
                         "the Xsens device answered {} (0x{:02X}) with error {} ({}){}",
@@ -394,12 +426,13 @@ impl XbusDecoder {
                                 return;
                             }
                         }
-                        self.send(
-                            mid::GO_TO_MEASUREMENT,
-                            mid::GO_TO_MEASUREMENT_ACK,
-                            Vec::new(),
-                            to_device,
-                        );
+                        // Who it is, still in configuration mode: the
+                        // identifier a calibration is kept under.
+                        self.send(mid::REQ_DID, mid::DEVICE_ID, Vec::new(), to_device);
+                    }
+                    mid::DEVICE_ID => {
+                        self.device_id = device_id_text(&m.data);
+                        self.go_to_measurement(to_device);
                     }
                     _ => {
                         self.phase = Phase::Streaming;
@@ -587,6 +620,8 @@ impl Protocol for XbusDecoder {
         self.pending_missing = 0;
         self.ignored_mtdata2 = 0;
         self.rejections_at_sample = self.rejections.total();
+        // Another device may be on the port now: it says who it is again.
+        self.device_id = None;
         if self.settings.configure {
             self.start_configuration(to_device);
         } else {
@@ -642,6 +677,10 @@ impl Protocol for XbusDecoder {
         &self.rejections
     }
 
+    fn device_id(&self) -> Option<String> {
+        self.device_id.clone()
+    }
+
     fn rate_hz(&self) -> Option<f64> {
         self.rate_hz
     }
@@ -670,6 +709,22 @@ impl Protocol for XbusDecoder {
             );
         }
         None
+    }
+}
+
+/// DeviceID's data as text: 4 bytes (MTi 1, 10, 100 and 600 series) or 8
+/// (newer), big-endian, in hex; `None` for any other length.
+fn device_id_text(data: &[u8]) -> Option<String> {
+    match data.len() {
+        4 => Some(format!(
+            "xsens-{:08X}",
+            u32::from_be_bytes(data.try_into().ok()?)
+        )),
+        8 => Some(format!(
+            "xsens-{:016X}",
+            u64::from_be_bytes(data.try_into().ok()?)
+        )),
+        _ => None,
     }
 }
 
