@@ -11,7 +11,7 @@ use crate::stream::{CounterUnwrapper, DeviceSample, LinkState, Protocol, Rejecti
 #[serde(deny_unknown_fields, default)]
 pub struct XbusSettings {
     /// Configure the device on connect (GoToConfig, SetOutputConfiguration,
-    /// GoToMeasurement); `false` takes the stream as it comes.
+    /// ReqDID, GoToMeasurement); `false` takes the stream as it comes.
     pub configure: bool,
     /// Output rate to configure, Hz (MTi devices accept divisors of their
     /// maximum rate, e.g. 400 or 100).
