@@ -349,8 +349,10 @@ impl XbusDecoder {
             }
             mid::MTDATA => self.legacy_mtdata += 1,
             mid::WAKE_UP => {
-                // The device has just powered up: a new session.
+                // The device has just powered up: a new session (and
+                // perhaps another device: it says who it is again).
                 self.new_session();
+                self.device_id = None;
                 if self.settings.configure {
                     encode_frame(mid::WAKE_UP_ACK, &[], to_device);
                     self.start_configuration(to_device);
