@@ -116,12 +116,10 @@ type OffsetTrack = Vec<(usize, V3, M3)>;
 fn offset_track(k: &mut Kalman, samples: &[Sample], backward: bool) -> OffsetTrack {
     let n = samples.len();
     let mut track = Vec::new();
+    let mid = midpoint(k.params());
     for j in 0..n {
         let (i, s) = if backward {
-            (
-                n - 1 - j,
-                reversed(samples, n - 1 - j, midpoint(k.params())),
-            )
+            (n - 1 - j, reversed(samples, n - 1 - j, mid))
         } else {
             (j, samples[j])
         };
@@ -632,6 +630,7 @@ fn gravity_passes(
         u[axis] = 1.0;
         u
     };
+    let mid = midpoint(fixed);
     for j in 0..n {
         let i = n - 1 - j;
         kb.set_offset_with_sd(fused[i].0, fused[i].1);
@@ -641,7 +640,7 @@ fn gravity_passes(
             let k = (i + 1).min(n - 1);
             kb.set_schedule(sc[k].0, sc[k].1);
         }
-        let eb = kb.step_without_incl(&reversed(samples, i, midpoint(fixed)));
+        let eb = kb.step_without_incl(&reversed(samples, i, mid));
         let (hb, vb) = kb.gravity_prior();
         let (hf, vf) = fwd_g[i];
         let fused_joint = if joint {
