@@ -125,7 +125,8 @@ pub struct StrapdownState {
     /// `BIAS_EVERY`-th).
     #[serde(default)]
     pub bias_n: u32,
-    /// The previous sample's rate of turn (the midpoint rule), rad/s.
+    /// The previous sample's rate of turn, rad/s, kept only with the
+    /// midpoint rule (`None` without it).
     #[serde(default)]
     pub w_prev: Option<V3>,
 }
@@ -329,11 +330,15 @@ impl StrapdownState {
                 // one's averaged (the midpoint rule: samples of the rate at
                 // their instants), or this one's alone (the rotation of the
                 // interval ending at it).
-                let wi = match self.w_prev {
-                    Some(p) if c.midpoint => (p + w) * 0.5,
-                    _ => w,
+                // (The previous rate is kept only for the midpoint rule:
+                // nothing to store per sample otherwise.)
+                let wi = if c.midpoint {
+                    let wi = self.w_prev.map_or(w, |p| (p + w) * 0.5);
+                    self.w_prev = Some(w);
+                    wi
+                } else {
+                    w
                 };
-                self.w_prev = Some(w);
                 let wc = wi - self.bias;
                 let q = qmul(self.q, delta_q(&wc, dt));
                 let n2 = q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3];
