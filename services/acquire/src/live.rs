@@ -483,15 +483,16 @@ impl<L: Link> LiveTransport<L> {
         }
         // Who is on the port: said once per identifier (a reconnection to
         // another device says the new one).
-        let id = self.protocol.as_ref().and_then(|p| p.device_id());
-        if id.is_some() && id != self.device_id_said {
-            tracing::info!(
-                sensor = %self.cfg.sensor,
-                device = %self.link.describe(),
-                device_id = id.as_deref().unwrap_or(""),
-                "the device said its identifier"
-            );
-            self.device_id_said = id;
+        if let Some(id) = self.protocol.as_ref().and_then(|p| p.device_id()) {
+            if self.device_id_said.as_deref() != Some(id) {
+                tracing::info!(
+                    sensor = %self.cfg.sensor,
+                    device = %self.link.describe(),
+                    device_id = id,
+                    "the device said its identifier"
+                );
+                self.device_id_said = Some(id.to_string());
+            }
         }
         if let Some(p) = &self.protocol {
             if let LinkState::Failed(msg) = p.state() {

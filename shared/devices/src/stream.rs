@@ -151,7 +151,7 @@ pub trait Protocol: Send {
 
     /// The device's own identifier (a serial number, an Xsens DeviceID),
     /// once it said it; `None` for a protocol that has none or before.
-    fn device_id(&self) -> Option<String> {
+    fn device_id(&self) -> Option<&str> {
         None
     }
 

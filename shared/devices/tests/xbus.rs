@@ -554,7 +554,7 @@ fn configuration_exchange_reaches_streaming_and_round_trips_samples() {
         assert_eq!(host.rate_hz(), Some(200.0));
         // It said who it is on the way (ReqDID in configuration mode).
         assert_eq!(
-            Protocol::device_id(&host).as_deref(),
+            host.device_id(),
             Some(format!("xsens-{:08X}", xbus::EMULATED_DEVICE_ID).as_str())
         );
         let cfg: Vec<u16> = device

@@ -290,12 +290,6 @@ impl XbusDecoder {
         );
     }
 
-    /// The device's identifier, once it answered ReqDID (`xsens-` and the
-    /// DeviceID's 8 or 16 hex digits, as Xsens prints it).
-    pub fn device_id(&self) -> Option<&str> {
-        self.device_id.as_deref()
-    }
-
     fn start_configuration(&mut self, to_device: &mut Vec<u8>) {
         self.send(
             mid::GO_TO_CONFIG,
@@ -679,8 +673,10 @@ impl Protocol for XbusDecoder {
         &self.rejections
     }
 
-    fn device_id(&self) -> Option<String> {
-        self.device_id.clone()
+    /// The identifier it answered ReqDID with (`xsens-` and the
+    /// DeviceID's 8 or 16 hex digits, as Xsens prints it).
+    fn device_id(&self) -> Option<&str> {
+        self.device_id.as_deref()
     }
 
     fn rate_hz(&self) -> Option<f64> {

@@ -52,7 +52,7 @@
 //!   SampleTimeFine on every message, Acceleration and optionally RateOfTurn
 //!   and Temperature at `rate_hz` in the chosen precision); on that
 //!   acknowledgement ReqDID (0x00: the DeviceID it answers is
-//!   [`XbusDecoder::device_id`]; an Error answer goes on without one); then
+//!   `Protocol::device_id`; an Error answer goes on without one); then
 //!   GoToMeasurement (0x10); on its acknowledgement it is
 //!   [`LinkState::Streaming`](crate::stream::LinkState::Streaming). MTData2 arriving meanwhile (a device still
 //!   streaming its previous configuration) is ignored. An Error (0x42) during
