@@ -73,6 +73,12 @@ pub struct AcquireArgs {
     /// one before, and says so in its raw recording.
     #[arg(long)]
     pub timeline_state: Option<PathBuf>,
+    /// Note here which device the samples come from (a live source;
+    /// `incline_process::device_file`): an Xsens unit's DeviceID, from the
+    /// first sample of each connection on, so a calibrating worker takes
+    /// that unit's calibration.
+    #[arg(long)]
+    pub device_file: Option<PathBuf>,
     /// Longest wait between reconnection attempts, s.
     #[arg(long, default_value_t = 1.0)]
     pub reconnect_max_s: f64,
@@ -125,6 +131,7 @@ impl AcquireArgs {
             flow_control: "none".into(),
             record_raw: None,
             timeline_state: None,
+            device_file: None,
             reconnect_max_s: 1.0,
             fake_rate: 100.0,
             speed: Speed::Factor(1.0),
@@ -158,6 +165,7 @@ pub fn transport_from_args(args: &AcquireArgs) -> anyhow::Result<Box<dyn Transpo
         c.sensor = args.sensor.clone();
         c.record_raw = args.record_raw.clone();
         c.timeline_state = args.timeline_state.clone();
+        c.device_file = args.device_file.clone();
         c.reconnect_max =
             std::time::Duration::from_secs_f64(args.reconnect_max_s.clamp(0.05, 3600.0));
         c

@@ -24,6 +24,7 @@ use incline_layout::raw_flags;
 use crate::rawsink::{BlockKind, RawSink};
 use crate::{Transport, TransportSample};
 use anyhow::Context;
+use incline_process::device_file::DeviceFile;
 
 /// What one read from a link found.
 #[derive(Debug)]
@@ -98,6 +99,9 @@ pub struct LiveConfig {
     /// Where the time line's state is kept across restarts
     /// ([`TimelineState`]), if anywhere.
     pub timeline_state: Option<std::path::PathBuf>,
+    /// Where the devices seen on the port are noted
+    /// ([`incline_process::device_file`]), if anywhere.
+    pub device_file: Option<std::path::PathBuf>,
 }
 
 impl LiveConfig {
@@ -114,6 +118,7 @@ impl LiveConfig {
             settings_text: String::new(),
             sensor: String::new(),
             timeline_state: None,
+            device_file: None,
         }
     }
 }
@@ -165,6 +170,10 @@ pub struct LiveTransport<L: Link> {
     /// The device identifier last said (the protocol's, e.g. an Xsens
     /// DeviceID read during the configuration).
     device_id_said: Option<String>,
+    /// The devices noted on the port ([`LiveConfig::device_file`]).
+    devices: Option<DeviceFile>,
+    /// The connection and identifier the samples were last checked against.
+    device_checked: Option<(u64, Option<String>)>,
     last_report: Instant,
     /// The state file ([`LiveState`]), and what was last written to it.
     timeline_file: Option<std::fs::File>,
@@ -235,8 +244,24 @@ impl<L: Link> LiveTransport<L> {
             tracing::info!(sensor = %cfg.sensor, last_t = b.timeline.last_t, next_seq = b.next_seq, "continuing the time line and the numbering of the acquisition before");
             mapper.continue_from(b.timeline);
         }
+        let devices = cfg.device_file.as_deref().map(|p| {
+            match incline_process::device_file::load(p) {
+                Ok(Some(f)) if f.sensor == cfg.sensor => f,
+                Ok(Some(f)) => {
+                    tracing::warn!(sensor = %cfg.sensor, file = %p.display(), of = %f.sensor, "the device file is of another sensor: started again");
+                    DeviceFile::new(&cfg.sensor)
+                }
+                Ok(None) => DeviceFile::new(&cfg.sensor),
+                Err(e) => {
+                    tracing::warn!(sensor = %cfg.sensor, error = format!("{e:#}"), "unusable device file: started again");
+                    DeviceFile::new(&cfg.sensor)
+                }
+            }
+        });
         let now = Instant::now();
         Ok(Self {
+            devices,
+            device_checked: None,
             timeline_file,
             timeline_written: before,
             continues: before.map(|b| b.timeline),
@@ -554,7 +579,12 @@ impl<L: Link> LiveTransport<L> {
     }
 
     fn convert(&mut self, d: DeviceSample, recv_ns: u64) -> Option<TransportSample> {
-        let s = self.mapper.convert(&d, recv_ns).map(transport_sample);
+        let mut s = self.mapper.convert(&d, recv_ns).map(transport_sample);
+        if let Some(t) = &mut s {
+            if self.devices.is_some() && self.device_changed() {
+                t.flags |= raw_flags::DEVICE_NOTED;
+            }
+        }
         if s.is_none() && self.mapper.without_acceleration == 1 {
             let advice = self
                 .protocol
@@ -564,6 +594,58 @@ impl<L: Link> LiveTransport<L> {
             self.warn(&format!("a sample without acceleration: {advice}"));
         }
         s
+    }
+}
+
+impl<L: Link> LiveTransport<L> {
+    /// Whether the sample just mapped comes from another device than the
+    /// one the device file names last (a new connection's first sample, or
+    /// the first after the device said its identifier): if so it is noted,
+    /// from this sample's seq on, before the sample is published. Samples
+    /// flushed at a disconnection (the protocol gone) are the connection's
+    /// own.
+    fn device_changed(&mut self) -> bool {
+        let Some(p) = &self.protocol else {
+            return false;
+        };
+        let id = p.device_id();
+        let connection = self.stats.connects;
+        if let Some((c, checked)) = &self.device_checked {
+            if *c == connection && checked.as_deref() == id {
+                return false;
+            }
+        }
+        let id = id.map(str::to_string);
+        self.device_checked = Some((connection, id.clone()));
+        let Some(devices) = &mut self.devices else {
+            return false;
+        };
+        if devices.current().is_some_and(|d| d.device_id == id) {
+            return false;
+        }
+        let from_seq = (self.first_seq + self.mapper.samples).saturating_sub(1);
+        devices.note(incline_process::device_file::DeviceEntry {
+            from_seq,
+            device_id: id.clone(),
+            connection,
+            noted_unix_s: std::time::SystemTime::now()
+                .duration_since(std::time::UNIX_EPOCH)
+                .map_or(0.0, |d| d.as_secs_f64()),
+        });
+        tracing::info!(
+            sensor = %self.cfg.sensor,
+            device = %self.link.describe(),
+            device_id = id.as_deref().unwrap_or("(none said)"),
+            from_seq,
+            "device noted for the samples from here on"
+        );
+        if let Some(path) = &self.cfg.device_file {
+            // Unwritten, a calibrating worker keeps the device it had.
+            if let Err(e) = incline_process::device_file::save(path, devices) {
+                tracing::warn!(sensor = %self.cfg.sensor, error = format!("{e:#}"), "device file not written");
+            }
+        }
+        true
     }
 }
 

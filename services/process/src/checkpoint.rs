@@ -255,14 +255,14 @@ pub fn load(path: &Path) -> anyhow::Result<Option<Checkpoint>> {
 }
 
 /// `value` as JSON at `path`, atomically and synced.
-fn save_json<T: Serialize>(path: &Path, value: &T, what: &str) -> anyhow::Result<()> {
+pub(crate) fn save_json<T: Serialize>(path: &Path, value: &T, what: &str) -> anyhow::Result<()> {
     let json = serde_json::to_vec(value).with_context(|| format!("serialising {what}"))?;
     crate::replace_state_file(path, &json)
 }
 
 /// The JSON file at `path` (`None`: there is none), refused unless its
 /// version (`version_of`) is `version`.
-fn load_json<T: serde::de::DeserializeOwned>(
+pub(crate) fn load_json<T: serde::de::DeserializeOwned>(
     path: &Path,
     version_of: impl Fn(&T) -> u32,
     version: u32,

@@ -3,7 +3,8 @@
 //! the command-line plumbing of the roles' typed arguments ([`args`]), the
 //! exact conversions between the layout payloads and the filter's types
 //! ([`convert`]), the worker's checkpoint and calibration files that
-//! acquisition and the publisher read too ([`checkpoint`]), atomic file
+//! acquisition and the publisher read too ([`checkpoint`]), which device a
+//! live sensor's samples come from ([`device_file`]), atomic file
 //! replacement and the startup handshake.
 //!
 //! The roles, one crate each, in data-flow order: incline-acquire (a
@@ -20,6 +21,7 @@
 pub mod args;
 pub mod checkpoint;
 pub mod convert;
+pub mod device_file;
 pub mod save_thread;
 
 pub use args::{

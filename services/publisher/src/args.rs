@@ -42,6 +42,13 @@ pub struct PublisherArgs {
     /// metrics; missing or unreadable: the figures are NaN.
     #[arg(long = "calibration-of", value_name = "SEGMENT=PATH", value_parser = parse_calibration_of)]
     pub calibration_of: Vec<(String, PathBuf)>,
+    /// A calibrating segment whose device is learnt from the device,
+    /// `SEGMENT=PATH` of its sensor's device file
+    /// (`incline_process::device_file`): the calibration reported is that
+    /// of the device the file names last (its file beside the
+    /// `--calibration-of` one), else the `--calibration-of` file.
+    #[arg(long = "device-file-of", value_name = "SEGMENT=PATH", value_parser = parse_calibration_of)]
+    pub device_file_of: Vec<(String, PathBuf)>,
     /// Write the run's figures here as JSON, every minute and when the
     /// recording ends: rows per segment and the latency per stage over every
     /// row since this process started (`{"segments": {..}, "stages":
@@ -146,6 +153,13 @@ fn publisher_main(args: PublisherArgs) -> anyhow::Result<()> {
             )));
         }
     }
+    for (seg, _) in &args.device_file_of {
+        if !args.calibration_of.iter().any(|(s, _)| s == seg) {
+            return Err(config_err(anyhow::anyhow!(
+                "--device-file-of names segment {seg:?}, which has no --calibration-of"
+            )));
+        }
+    }
     for seg in cfg.sensor_of.keys() {
         if !cfg.segments.contains(seg) {
             return Err(config_err(anyhow::anyhow!(
@@ -164,11 +178,25 @@ fn publisher_main(args: PublisherArgs) -> anyhow::Result<()> {
                 .as_ref()
                 .and_then(|p| p.parent().map(Path::to_path_buf));
             let calibration = args.calibration_of.clone();
+            let device_files = args.device_file_of.clone();
             let server = incline_telemetry::serve(addr, move || {
                 if let Some(p) = &status {
                     sync_restarts(&served, p);
                 }
-                sync_calibration(&served.calibration, &calibration);
+                // A device that says who it is chooses its file.
+                let files: Vec<(String, PathBuf)> = calibration
+                    .iter()
+                    .map(|(seg, path)| {
+                        let path = match device_files.iter().find(|(s, _)| s == seg) {
+                            Some((_, d)) => {
+                                incline_process::device_file::current_calibration_path(d, path)
+                            }
+                            None => path.clone(),
+                        };
+                        (seg.clone(), path)
+                    })
+                    .collect();
+                sync_calibration(&served.calibration, &files);
                 sync_disk(&served, &record_dir, state_dir.as_deref());
                 served.render()
             })

@@ -174,7 +174,9 @@ pub struct SensorSection {
     /// under (`state_dir/calibration/<device_id>.json`), so it follows the
     /// sensor to another segment or station file. Default: a `.cwa`
     /// recording's device id (`axivity-<id>`), a HID device chosen by its
-    /// serial number (`hid-<vid>-<pid>-<serial>`), else the sensor's name.
+    /// serial number (`hid-<vid>-<pid>-<serial>`), what a live device says
+    /// it is at each connection (an Xsens DeviceID, `xsens-<id>`), else the
+    /// sensor's name.
     /// Two calibrating sensors may not share a file.
     #[serde(default)]
     pub device_id: Option<String>,
@@ -342,6 +344,11 @@ pub struct SensorCalibration {
     /// The physical sensor (`device_id`, a `.cwa` file's device id, or the
     /// sensor's name).
     pub device: String,
+    /// A live sensor without `device_id`: the device file its acquisition
+    /// writes (`state_dir/devices/<sensor>.json`), whose identifier (an
+    /// Xsens DeviceID, said at every connection) chooses the calibration
+    /// from each sample on; `device` stands for a device that says none.
+    pub device_file: Option<PathBuf>,
 }
 
 /// Where a sensor's samples come from.
@@ -595,6 +602,7 @@ fn resolve_calibration(
         incline_worker::load_calibration_model(Some(p))
             .map_err(|e| anyhow!("`sensor[{i}].calibration`: {e:#}"))?;
     }
+    let mut device_file = None;
     let device = match &s.device_id {
         Some(d) => {
             let d = d.trim();
@@ -622,11 +630,19 @@ fn resolve_calibration(
                         sel.vendor_id, sel.product_id
                     ))
                 })
-                .unwrap_or_else(|| s.name.clone()),
+                .unwrap_or_else(|| {
+                    // Else what the device says at its connections.
+                    device_file.clone_from(&acquire.device_file);
+                    s.name.clone()
+                }),
             SensorSource::Simulated { .. } => s.name.clone(),
         },
     };
-    Ok(Some(SensorCalibration { settings, device }))
+    Ok(Some(SensorCalibration {
+        settings,
+        device,
+        device_file,
+    }))
 }
 
 fn check_rate(i: usize, r: Option<f64>) -> Result<Option<f64>> {
@@ -861,6 +877,8 @@ fn resolve_live(
             .join("sources")
             .join(format!("{}.timeline", s.name)),
     );
+    // Which device is on the port (an Xsens unit says its DeviceID).
+    args.device_file = Some(incline_process::device_file::path_in(state_dir, &s.name));
     if let Some(r) = s.reconnect_max_s {
         if !(r.is_finite() && r > 0.0) {
             bail!("`sensor[{i}].reconnect_max_s` = {r}: must be > 0");
@@ -1111,5 +1129,38 @@ mod tests {
         // No serial: the sensor's name (another device may take the port).
         assert_eq!(device("0483:5740"), "d");
         assert_eq!(device("fake"), "d");
+    }
+
+    #[test]
+    fn a_serial_sensor_without_device_id_learns_its_device_from_the_device() {
+        let text = |extra: &str| {
+            format!(
+                "[station]\nname = \"e\"\nstate_dir = \"/tmp/x\"\nmetrics = \"off\"\n\
+                 [[segment]]\nname = \"s\"\nsensor = \"d\"\n\
+                 [[sensor]]\nname = \"d\"\nkind = \"serial\"\nport = \"/dev/ttyUSB0\"\nprotocol = \"xbus\"\ncalibrate = true\n{extra}"
+            )
+        };
+        let resolve = |extra: &str| {
+            StationFile::parse(&text(extra))
+                .and_then(|f| f.resolve(Path::new("/")))
+                .unwrap_or_else(|e| panic!("{extra}: {e:#}"))
+        };
+        let cfg = resolve("");
+        let c = cfg.sensors[0].calibration.as_ref().unwrap();
+        assert_eq!(c.device, "d", "the name stands for a device that says none");
+        let devices = Path::new("/tmp/x/devices/d.json");
+        assert_eq!(c.device_file.as_deref(), Some(devices));
+        // The acquisition writes that file.
+        let SensorSource::Live { acquire } = &cfg.sensors[0].source else {
+            panic!("a live source");
+        };
+        assert_eq!(acquire.device_file.as_deref(), Some(devices));
+        // A configured id is the device, whatever the device says.
+        let cfg = resolve("device_id = \"MT-7\"\n");
+        let c = cfg.sensors[0].calibration.as_ref().unwrap();
+        assert_eq!(
+            (c.device.as_str(), c.device_file.as_deref()),
+            ("MT-7", None)
+        );
     }
 }

@@ -312,6 +312,14 @@ fn processes(cfg: &StationConfig, until_complete: bool) -> Result<Vec<Proc>> {
                 Some((g.name.clone(), calibration_path(cfg, &c.device)))
             })
             .collect(),
+        device_file_of: cfg
+            .segments
+            .iter()
+            .filter_map(|g| {
+                let c = cfg.sensors[g.sensor].calibration.as_ref()?;
+                Some((g.name.clone(), c.device_file.clone()?))
+            })
+            .collect(),
         latency_report: Some(latency_report_path(cfg)),
         rotate: rec.rotation,
         compression: rec.compression,
@@ -350,6 +358,7 @@ fn processes(cfg: &StationConfig, until_complete: bool) -> Result<Vec<Proc>> {
                 .calibration
                 .as_ref()
                 .map(|c| calibration_path(cfg, &c.device)),
+            device_file: s.calibration.as_ref().and_then(|c| c.device_file.clone()),
         };
         let name = format!("worker/{}", g.name);
         let mut w = mk(name.clone(), Role::Worker, argv(&name, to_argv(&worker))?);

@@ -52,6 +52,13 @@ pub struct WorkerArgs {
     /// calibration).
     #[arg(long, requires = "calibrate")]
     pub calibration_file: Option<PathBuf>,
+    /// The sensor's device file (`incline_process::device_file`, written by
+    /// its live acquisition): the device it names for each sample is the
+    /// one calibrated (its calibration file beside --calibration-file);
+    /// --device and --calibration-file stand for a device that says no
+    /// identifier.
+    #[arg(long, requires = "calibration_file")]
+    pub device_file: Option<PathBuf>,
 }
 
 /// Runs `incline-worker`; returns the exit code.
@@ -68,6 +75,7 @@ fn worker_main(args: WorkerArgs) -> anyhow::Result<()> {
             model: crate::load_calibration_model(args.calibration.as_deref())?,
             device: args.device.unwrap_or_else(|| args.sensor.clone()),
             file: args.calibration_file,
+            device_file: args.device_file,
         })
     } else {
         None

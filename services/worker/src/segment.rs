@@ -57,6 +57,7 @@ use incline_process::checkpoint::{
 };
 use incline_process::config_err;
 use incline_process::convert;
+use incline_process::device_file;
 
 /// Estimates sent per notification at most, within a burst.
 const NOTIFY_EVERY: usize = 256;
@@ -231,6 +232,96 @@ pub struct CalibrationConfig {
     pub device: String,
     /// The sensor's calibration file ([`CalibrationFile`]), if kept.
     pub file: Option<PathBuf>,
+    /// The sensor's device file ([`device_file`], written by its live
+    /// acquisition): the device it names for a sample is the one
+    /// calibrated from that sample on (its identifier's calibration file
+    /// beside `file`); `device` and `file` stand for a device that says
+    /// no identifier. The worker follows it at each sample flagged
+    /// [`raw_flags::DEVICE_NOTED`] and at its first sample.
+    pub device_file: Option<PathBuf>,
+}
+
+/// The device an identifier names (`None`: the configured one,
+/// `fallback`), with its calibration file beside the configured one.
+fn device_named(
+    fallback: &(String, Option<PathBuf>),
+    id: Option<&str>,
+) -> (String, Option<PathBuf>) {
+    match id {
+        Some(id) if id != fallback.0 => (
+            id.to_string(),
+            fallback.1.as_deref().map(|f| {
+                checkpoint::calibration_path(f.parent().unwrap_or(std::path::Path::new("")), id)
+            }),
+        ),
+        _ => fallback.clone(),
+    }
+}
+
+/// Resumes `c`'s calibration from the sensor's own file (`from_file`:
+/// unless a checkpoint already gave it), then its health windows from
+/// their log. A damaged file costs the calibration, never the segment.
+fn resume_device_calibration(
+    c: &mut CalibratedKalman,
+    cc: &CalibrationConfig,
+    segment: &str,
+    from_file: bool,
+) {
+    if from_file {
+        // A new day, or the sensor on another segment: its own calibration.
+        match cc.file.as_deref().map(checkpoint::load_calibration) {
+            None | Some(Ok(None)) => tracing::info!(
+                segment,
+                device = %cc.device,
+                "calibration starts from its prior"
+            ),
+            Some(Ok(Some(f))) if f.device == cc.device => {
+                c.cal.set_state(f.state);
+                tracing::info!(
+                    segment,
+                    device = %cc.device,
+                    from_segment = %f.segment,
+                    still_windows = c.cal.state().still_windows,
+                    "calibration resumed from the sensor's file"
+                );
+            }
+            Some(Ok(Some(f))) => tracing::warn!(
+                segment,
+                device = %cc.device,
+                of = %f.device,
+                "the calibration file is of another device; starting from the prior"
+            ),
+            Some(Err(e)) => tracing::warn!(
+                segment,
+                error = format!("{e:#}"),
+                "unusable calibration file; starting from the prior"
+            ),
+        }
+    }
+    let Some(path) = &cc.file else {
+        return;
+    };
+    // The "after" figure's health windows of the state resumed (its
+    // first `health_windows`): the figure continues, not restarts.
+    let log = checkpoint::health_log_path(path);
+    let upto = c.cal.state().health_windows;
+    let mut n = 0u64;
+    let read = checkpoint::load_health_log(&log, upto, |w| {
+        n += u64::from(c.cal.restore_health_window(&w));
+    });
+    match read {
+        Ok(_) => {
+            if n > 0 {
+                tracing::info!(segment, device = %cc.device, health_windows = n, "calibration health windows restored");
+            }
+        }
+        Err(e) => tracing::warn!(
+            segment,
+            error = format!("{e:#}"),
+            "unusable health-window log: the calibration error after starts again"
+        ),
+    }
+    c.cal.log_health_windows();
 }
 
 /// The filter a worker runs.
@@ -311,6 +402,17 @@ struct WorkerState {
     filter: Filter,
     /// When the calibration file was last written, and the windows closed then.
     calibration_written: Option<(std::time::Instant, u64)>,
+    /// The configured device and its calibration file, which a device
+    /// that says no identifier stands for ([`CalibrationConfig::device_file`]).
+    device_fallback: Option<(String, Option<PathBuf>)>,
+    /// The device file is to be read at the next sample (the first one).
+    device_check_pending: bool,
+    /// The filter started again for another device before the next
+    /// estimate ([`filter_flags::RESET`] on it).
+    device_switched: bool,
+    /// A sample was filtered with the calibrated device (since the start
+    /// or the last switch).
+    device_filtered: bool,
     cfg: WorkerConfig,
     last_seq: Option<u64>,
     /// `seq` and device time of the last data sample filtered (kept in the
@@ -420,6 +522,12 @@ impl WorkerState {
         if self.drop_resend(s) {
             return Flow::Continue;
         }
+        if (self.device_check_pending || s.has(raw_flags::DEVICE_NOTED))
+            && !s.has(raw_flags::NO_DATA)
+        {
+            self.device_check_pending = false;
+            self.follow_device(s.seq);
+        }
         let e = self.estimate(s, recv);
         self.pending.push(e);
         if self.pending.len() >= SEND_BATCH && !self.flush(out) {
@@ -516,7 +624,8 @@ impl WorkerState {
         let (Filter::Calibrated(c), Some(cc)) = (&self.filter, &self.cfg.calibration) else {
             return;
         };
-        if cc.file.is_none() {
+        // A device learnt from the device is known at the first sample.
+        if cc.file.is_none() || self.device_check_pending {
             return;
         }
         let windows = c.cal.state().windows;
@@ -657,6 +766,84 @@ impl WorkerState {
         }
     }
 
+    /// Reads the sensor's device file for the device that sample `seq`
+    /// came from; another one than the calibrated device is switched to.
+    fn follow_device(&mut self, seq: u64) {
+        let (Some(cc), Some(fallback)) = (&self.cfg.calibration, &self.device_fallback) else {
+            return;
+        };
+        let Some(path) = &cc.device_file else {
+            return;
+        };
+        let named = match device_file::load(path) {
+            Ok(Some(f)) => match f.at(seq) {
+                Some(d) => device_named(fallback, d.device_id.as_deref()),
+                // Not back that far: the device stays.
+                None => return,
+            },
+            Ok(None) => return,
+            Err(e) => {
+                tracing::warn!(segment = %self.cfg.segment, seq, error = format!("{e:#}"), "device file unreadable: the calibrated device stays");
+                return;
+            }
+        };
+        if named.0 != cc.device {
+            self.switch_device(named, seq);
+        }
+    }
+
+    /// Another device on the sensor from sample `seq` on: the one before
+    /// keeps what it learnt (its file written), this one gets its own
+    /// calibration, and the filter starts again (its state was the other
+    /// device's; the estimate says [`filter_flags::RESET`]).
+    fn switch_device(&mut self, (device, file): (String, Option<PathBuf>), seq: u64) {
+        // What the one before learnt, if it filtered anything here.
+        let filtered = std::mem::take(&mut self.device_filtered);
+        if filtered {
+            self.write_calibration(true);
+        }
+        let Some(cc) = &mut self.cfg.calibration else {
+            return;
+        };
+        if !matches!(self.filter, Filter::Calibrated(_)) {
+            return;
+        }
+        let mut p = self.cfg.params.clone();
+        p.sample_rate_hz = Some(self.cfg.rate_hz);
+        let mut c = match CalibratedKalman::new(&p, self.cfg.rate_hz, &cc.model) {
+            Ok(c) => c,
+            // Validated at the start: cannot fail here.
+            Err(e) => {
+                tracing::error!(segment = %self.cfg.segment, error = %e, "filter not made for the new device: the device stays");
+                return;
+            }
+        };
+        if filtered {
+            tracing::info!(
+                segment = %self.cfg.segment,
+                from = %cc.device,
+                to = %device,
+                seq,
+                "another device on the sensor: its own calibration, the filter started again"
+            );
+        } else {
+            tracing::info!(
+                segment = %self.cfg.segment,
+                instead_of = %cc.device,
+                device = %device,
+                seq,
+                "calibrating the device its acquisition noted"
+            );
+        }
+        cc.device = device;
+        cc.file = file;
+        resume_device_calibration(&mut c, cc, &self.cfg.segment, true);
+        self.filter = Filter::Calibrated(Box::new(c));
+        self.calibration_written = None;
+        // A state resumed from the checkpoint is dropped too.
+        self.device_switched = filtered || self.resumed_pending;
+    }
+
     /// The estimate for one raw sample (without `worker_send_ns`).
     fn estimate(&mut self, s: &RawSample, worker_recv_ns: u64) -> Estimate {
         if s.has(raw_flags::GAP_BEFORE) || self.last_seq.is_some_and(|l| s.seq != l.wrapping_add(1))
@@ -672,6 +859,10 @@ impl WorkerState {
             let k = self.filter.step(s);
             let mut e = Estimate::default();
             convert::fill_estimate(&mut e, &k);
+            if std::mem::take(&mut self.device_switched) {
+                e.filter_flags |= filter_flags::RESET;
+            }
+            self.device_filtered = true;
             let st = self.filter.kalman().state();
             e.offset_health_mg = st.offset.last_health_mg.unwrap_or(f64::NAN);
             e.quasi_static_fraction = if st.offset.windows == 0 {
@@ -857,8 +1048,45 @@ fn nudge_connections(
 }
 
 /// Runs the worker until SIGINT/SIGTERM; checkpoints on the way out.
-pub fn run(station: &Station, cfg: WorkerConfig) -> anyhow::Result<()> {
+pub fn run(station: &Station, mut cfg: WorkerConfig) -> anyhow::Result<()> {
     incline_ipc::install_termination_handler();
+    let loaded = cfg.checkpoint.as_deref().map(checkpoint::load);
+    let device_fallback = cfg
+        .calibration
+        .as_ref()
+        .filter(|c| c.device_file.is_some())
+        .map(|c| (c.device.clone(), c.file.clone()));
+    if let (Some(cc), Some(fallback)) = (&mut cfg.calibration, &device_fallback) {
+        // The device of the first sample asked for: the device file's, else
+        // the checkpoint's, else the one it names last, else the
+        // configured one (the first sample taken checks again).
+        let cp = match &loaded {
+            Some(Ok(Some(cp))) if cp.sensor == cfg.sensor => Some(cp),
+            _ => None,
+        };
+        let want = cp.and_then(|cp| cp.last_seq).map_or(0, |s| s + 1);
+        let file = cc
+            .device_file
+            .as_deref()
+            .and_then(|p| device_file::load(p).ok().flatten());
+        let named = match (&file, cp.and_then(|cp| cp.calibration.as_ref())) {
+            (Some(f), _) if f.at(want).is_some() => f
+                .at(want)
+                .map(|d| device_named(fallback, d.device_id.as_deref())),
+            (_, Some(sc)) => Some(device_named(fallback, Some(&sc.device))),
+            (Some(f), None) => f
+                .current()
+                .map(|d| device_named(fallback, d.device_id.as_deref())),
+            (None, None) => None,
+        };
+        if let Some((device, file)) = named {
+            if device != cc.device {
+                tracing::info!(segment = %cfg.segment, device = %device, "the device its acquisition noted");
+            }
+            cc.device = device;
+            cc.file = file;
+        }
+    }
     let mut filter = match &cfg.calibration {
         None => Filter::Plain(Box::new(
             Kalman::new(&cfg.params, cfg.rate_hz).map_err(config_err)?,
@@ -876,8 +1104,8 @@ pub fn run(station: &Station, cfg: WorkerConfig) -> anyhow::Result<()> {
     // sensor's own file, or its prior).
     let mut calibration_resumed = false;
     let mut last = (None, None);
-    if let Some(path) = &cfg.checkpoint {
-        match checkpoint::load(path) {
+    if let (Some(path), Some(loaded)) = (&cfg.checkpoint, loaded) {
+        match loaded {
             Ok(Some(cp)) if cp.sensor == cfg.sensor => {
                 match (&mut filter, cp.calibration, &cfg.calibration) {
                     (Filter::Plain(k), _, _) => k.set_state(cp.state),
@@ -916,65 +1144,8 @@ pub fn run(station: &Station, cfg: WorkerConfig) -> anyhow::Result<()> {
         }
     }
 
-    if let (Filter::Calibrated(c), Some(cc), false) =
-        (&mut filter, &cfg.calibration, calibration_resumed)
-    {
-        // A new day, or the sensor on another segment: its own calibration.
-        match cc.file.as_deref().map(checkpoint::load_calibration) {
-            None | Some(Ok(None)) => tracing::info!(
-                segment = %cfg.segment,
-                device = %cc.device,
-                "calibration starts from its prior"
-            ),
-            Some(Ok(Some(f))) if f.device == cc.device => {
-                c.cal.set_state(f.state);
-                tracing::info!(
-                    segment = %cfg.segment,
-                    device = %cc.device,
-                    from_segment = %f.segment,
-                    still_windows = c.cal.state().still_windows,
-                    "calibration resumed from the sensor's file"
-                );
-            }
-            Some(Ok(Some(f))) => tracing::warn!(
-                segment = %cfg.segment,
-                device = %cc.device,
-                of = %f.device,
-                "the calibration file is of another device; starting from the prior"
-            ),
-            // A damaged file costs the calibration, not the segment.
-            Some(Err(e)) => tracing::warn!(
-                segment = %cfg.segment,
-                error = format!("{e:#}"),
-                "unusable calibration file; starting from the prior"
-            ),
-        }
-    }
-
     if let (Filter::Calibrated(c), Some(cc)) = (&mut filter, &cfg.calibration) {
-        if let Some(path) = &cc.file {
-            // The "after" figure's health windows of the state resumed (its
-            // first `health_windows`): the figure continues, not restarts.
-            let log = checkpoint::health_log_path(path);
-            let upto = c.cal.state().health_windows;
-            let mut n = 0u64;
-            let read = checkpoint::load_health_log(&log, upto, |w| {
-                n += u64::from(c.cal.restore_health_window(&w));
-            });
-            match read {
-                Ok(_) => {
-                    if n > 0 {
-                        tracing::info!(segment = %cfg.segment, device = %cc.device, health_windows = n, "calibration health windows restored");
-                    }
-                }
-                Err(e) => tracing::warn!(
-                    segment = %cfg.segment,
-                    error = format!("{e:#}"),
-                    "unusable health-window log: the calibration error after starts again"
-                ),
-            }
-            c.cal.log_health_windows();
-        }
+        resume_device_calibration(c, cc, &cfg.segment, !calibration_resumed);
     }
 
     let node = station
@@ -1032,6 +1203,10 @@ pub fn run(station: &Station, cfg: WorkerConfig) -> anyhow::Result<()> {
     let mut st = WorkerState {
         filter,
         calibration_written: None,
+        device_check_pending: device_fallback.is_some(),
+        device_fallback,
+        device_switched: false,
+        device_filtered: false,
         cfg,
         last_seq: last.0,
         last_data_seq: last.0,

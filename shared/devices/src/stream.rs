@@ -181,6 +181,13 @@ pub trait DeviceModel: Send {
     /// Encodes one sample (specific force m/s^2, optional rate of turn
     /// rad/s) as the device would send it, advancing the device's counter.
     fn encode_sample(&mut self, acc: [f64; 3], gyr: Option<[f64; 3]>, to_host: &mut Vec<u8>);
+
+    /// Makes the device report `id` as its identifier, where the protocol
+    /// has one (an Xsens DeviceID); false where it has none.
+    fn set_device_id(&mut self, id: u32) -> bool {
+        let _ = id;
+        false
+    }
 }
 
 /// Unwraps a device counter of `bits` bits (e.g. 16 for an Xbus

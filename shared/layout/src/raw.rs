@@ -39,7 +39,15 @@ pub mod raw_flags {
     pub const REPLAYED: u32 = 1 << 8;
     /// The sample comes from the simulator.
     pub const SIMULATED: u32 = 1 << 9;
-    /// All bits that `incline::RawSample/v1` defines.
+    /// Live acquisition noted, from this sample on, another device on the
+    /// sensor's port (the first it saw, or one that said another identifier
+    /// after a reconnection): the sensor's device file
+    /// (`state_dir/devices/<sensor>.json`, `incline_process::device_file`)
+    /// names it from this sample's `seq` on. A calibrating worker reads it
+    /// there to choose the device's calibration. Added within `v1` (a
+    /// reader that does not know it loses nothing but the notice).
+    pub const DEVICE_NOTED: u32 = 1 << 10;
+    /// The bits that `incline::RawSample/v1` defined first.
     pub const ALL_V1: u32 = HAS_GYRO
         | HAS_TEMPERATURE
         | SATURATED
@@ -50,6 +58,8 @@ pub mod raw_flags {
         | COUNTER_WRAPPED
         | REPLAYED
         | SIMULATED;
+    /// All bits that `incline::RawSample/v1` defines now.
+    pub const ALL: u32 = ALL_V1 | DEVICE_NOTED;
 }
 
 /// One accelerometer sample (with optional gyroscope and temperature) as
@@ -162,6 +172,7 @@ mod tests {
             raw_flags::COUNTER_WRAPPED,
             raw_flags::REPLAYED,
             raw_flags::SIMULATED,
+            raw_flags::DEVICE_NOTED,
         ];
         let mut seen = 0u32;
         for f in all {
@@ -169,8 +180,9 @@ mod tests {
             assert_eq!(seen & f, 0);
             seen |= f;
         }
-        assert_eq!(seen, raw_flags::ALL_V1);
-        assert_eq!(raw_flags::ALL_V1 & 0xFFFF_0000, 0);
+        assert_eq!(seen, raw_flags::ALL);
+        assert_eq!(raw_flags::ALL & 0xFFFF_0000, 0);
+        assert_eq!(raw_flags::ALL_V1 & raw_flags::DEVICE_NOTED, 0);
     }
 
     #[test]

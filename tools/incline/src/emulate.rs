@@ -83,6 +83,10 @@ pub struct EmulateArgs {
     /// closed and, after that long, a new one opened, as `--unplug-at`).
     #[arg(long)]
     pub commands: bool,
+    /// The identifier the device reports (an Xsens DeviceID, hex, e.g.
+    /// 0B0B0B0B; default the model's own): another unit on the same port.
+    #[arg(long, value_parser = parse_hex_u32)]
+    pub device_id: Option<u32>,
     /// Write what was sent (samples, unplugs, dropped writes) to this JSON
     /// file at the end.
     #[arg(long)]
@@ -194,10 +198,19 @@ pub fn run(args: &EmulateArgs) -> Result<()> {
         ProtocolKind::Shimmer => 51.2,
         _ => 100.0,
     };
-    let make_model = || {
-        settings
+    let make_model = || -> Result<Box<dyn DeviceModel>> {
+        let mut m = settings
             .device(args.rate.unwrap_or(default_rate))
-            .map_err(|e| anyhow::anyhow!(e))
+            .map_err(|e| anyhow::anyhow!(e))?;
+        if let Some(id) = args.device_id {
+            if !m.set_device_id(id) {
+                bail!(
+                    "--device-id: a {} device reports no identifier",
+                    args.protocol
+                );
+            }
+        }
+        Ok(m)
     };
     incline_ipc::install_termination_handler();
 
@@ -391,4 +404,9 @@ fn write_out(
         // the bytes too.
         stats.2 += 1;
     }
+}
+
+fn parse_hex_u32(s: &str) -> Result<u32, String> {
+    let h = s.trim_start_matches("0x").trim_start_matches("0X");
+    u32::from_str_radix(h, 16).map_err(|e| format!("{s:?}: 8 hex digits, e.g. 0B0B0B0B ({e})"))
 }

@@ -98,6 +98,98 @@ fn xbus_device_over_a_pty_equals_the_offline_estimate() {
 }
 
 #[test]
+fn another_xbus_unit_on_the_port_gets_its_own_calibration() {
+    // A calibrating serial sensor without `device_id`: the unit's DeviceID
+    // chooses its calibration file. Unit A streams, is unplugged, unit B
+    // comes up on the same port: from B's first sample the worker
+    // calibrates B (its own file), and A's file keeps what A learnt.
+    let d = tmp("dev-units");
+    let link = d.join("dev");
+    let emu_a = Emulator::start("xbus", &link, &[]);
+    let port = free_port();
+    let st = serial_station(&d, &unique("units"), port, "xbus", "calibrate = true");
+    let log = d.join("station.log");
+    let state = d.join("state");
+    let mut run = Running::start_logged(&st, &state, Duration::from_secs(180), &log);
+    let a = format!("xsens-{:08X}", incline_devices::xbus::EMULATED_DEVICE_ID);
+    let b = "xsens-0B0B0B0B";
+    let cal = |id: &str| state.join("calibration").join(format!("{id}.json"));
+    run.wait_for("unit A's rows and calibration file", |_| {
+        recorded_rows(&d) >= 300 && cal(&a).exists()
+    });
+    drop(emu_a);
+    let before = recorded_rows(&d);
+    let _emu_b = Emulator::start("xbus", &link, &["--device-id", "0B0B0B0B"]);
+    // /metrics reports the unit on the port now.
+    run.wait_for("unit B's rows, calibration file and metrics", |_| {
+        recorded_rows(&d) >= before + 300
+            && cal(b).exists()
+            && scrape(port).contains(&format!("device=\"{b}\""))
+    });
+    let status = run.stop();
+    let text = std::fs::read_to_string(&log).unwrap_or_default();
+    assert!(status.success(), "incline run: {status}\n{text}");
+    // The acquisition noted both units, B from a later seq.
+    let devices: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(state.join("devices/dev.json")).unwrap()).unwrap();
+    let noted: Vec<(u64, String)> = devices["devices"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|e| {
+            (
+                e["from_seq"].as_u64().unwrap(),
+                e["device_id"].as_str().unwrap_or("").to_string(),
+            )
+        })
+        .collect();
+    assert_eq!(noted.len(), 2, "{noted:?}\n{text}");
+    assert_eq!(noted[0], (0, a.clone()), "{noted:?}");
+    assert_eq!(noted[1].1, b, "{noted:?}");
+    assert!(noted[1].0 >= 300, "{noted:?}");
+    // Each unit's calibration in its own file; none under the sensor's name.
+    for id in [a.as_str(), b] {
+        let f: serde_json::Value =
+            serde_json::from_slice(&std::fs::read(cal(id)).unwrap()).unwrap();
+        assert_eq!(f["device"], id, "{}", cal(id).display());
+    }
+    assert!(
+        !cal("dev").exists(),
+        "a calibration file under the sensor's name\n{text}"
+    );
+    let switched: Vec<&str> = text
+        .lines()
+        .filter(|l| l.contains("another device on the sensor"))
+        .collect();
+    assert_eq!(switched.len(), 1, "{text}");
+    assert!(switched[0].contains(b), "{}", switched[0]);
+    // The checkpoint carries B's calibration (a restart resumes B).
+    let cp: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(state.join("checkpoints/trunk.json")).unwrap())
+            .unwrap();
+    assert_eq!(cp["calibration"]["device"], b);
+    // Restarted with B still on the port: B's calibration goes on.
+    let rows = recorded_rows(&d);
+    let log2 = d.join("station2.log");
+    let mut run = Running::start_logged(&st, &state, Duration::from_secs(180), &log2);
+    run.wait_for("rows after the restart", |_| {
+        recorded_rows(&d) >= rows + 100
+    });
+    let status = run.stop();
+    let text = std::fs::read_to_string(&log2).unwrap_or_default();
+    assert!(status.success(), "incline run again: {status}\n{text}");
+    assert!(
+        !text.contains("another device on the sensor") && !text.contains("calibrating the device"),
+        "{text}"
+    );
+    let cp: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(state.join("checkpoints/trunk.json")).unwrap())
+            .unwrap();
+    assert_eq!(cp["calibration"]["device"], b);
+    let _ = std::fs::remove_dir_all(&d);
+}
+
+#[test]
 fn shimmer_device_over_a_pty_equals_the_offline_estimate() {
     // Stop, inquiry, calibration read-out, start; 51.2 Hz, calibrated.
     run_protocol("shimmer", "rate_hz = 51.2", &["--rate", "51.2"], 51.2);

@@ -21,6 +21,7 @@ pub struct XbusDevice {
     stf_origin: u32,
     sample_index: u64,
     temperature_c: f64,
+    device_id: u32,
 }
 
 impl Default for XbusDevice {
@@ -50,6 +51,7 @@ impl XbusDevice {
             stf_origin: 0,
             sample_index: 0,
             temperature_c: 25.0,
+            device_id: EMULATED_DEVICE_ID,
         };
         d.adopt(config);
         d
@@ -125,9 +127,7 @@ impl XbusDevice {
                 // Reboots into measurement mode.
                 self.measuring = true;
             }
-            mid::REQ_DID => {
-                encode_frame(mid::DEVICE_ID, &EMULATED_DEVICE_ID.to_be_bytes(), to_host)
-            }
+            mid::REQ_DID => encode_frame(mid::DEVICE_ID, &self.device_id.to_be_bytes(), to_host),
             mid::REQ_PRODUCT_CODE => {
                 encode_frame(mid::PRODUCT_CODE, EMULATED_PRODUCT_CODE.as_bytes(), to_host)
             }
@@ -232,5 +232,10 @@ impl DeviceModel for XbusDevice {
         self.sample_index += 1;
         let ticks = (self.sample_index * 10_000) / base;
         self.sample_time_fine = self.stf_origin.wrapping_add(ticks as u32);
+    }
+
+    fn set_device_id(&mut self, id: u32) -> bool {
+        self.device_id = id;
+        true
     }
 }

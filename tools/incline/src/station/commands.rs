@@ -177,6 +177,7 @@ pub fn replay(files: &[PathBuf], segments: &[String], out: &Path, o: ReplayOptio
             s.calibration = Some(config::SensorCalibration {
                 settings: settings.clone(),
                 device,
+                device_file: None,
             });
         }
     }
