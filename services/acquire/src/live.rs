@@ -620,10 +620,16 @@ impl<L: Link> LiveTransport<L> {
         let Some(devices) = &mut self.devices else {
             return false;
         };
-        if devices.current().is_some_and(|d| d.device_id == id) {
+        let from_seq = (self.first_seq + self.mapper.samples).saturating_sub(1);
+        // The same unit as noted last: nothing new, unless that note is
+        // ahead of this sample (a predecessor killed between noting and
+        // keeping its numbering: this seq comes again).
+        if devices
+            .current()
+            .is_some_and(|d| d.device_id == id && d.from_seq <= from_seq)
+        {
             return false;
         }
-        let from_seq = (self.first_seq + self.mapper.samples).saturating_sub(1);
         devices.note(incline_process::device_file::DeviceEntry {
             from_seq,
             device_id: id.clone(),
