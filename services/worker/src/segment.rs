@@ -1057,9 +1057,11 @@ pub fn run(station: &Station, mut cfg: WorkerConfig) -> anyhow::Result<()> {
         .filter(|c| c.device_file.is_some())
         .map(|c| (c.device.clone(), c.file.clone()));
     if let (Some(cc), Some(fallback)) = (&mut cfg.calibration, &device_fallback) {
-        // The device of the first sample asked for: the device file's, else
-        // the checkpoint's, else the one it names last, else the
-        // configured one (the first sample taken checks again).
+        // The device the state resumed is of: the checkpoint's; without
+        // one, the device file's for the first sample asked for, else the
+        // one it names last, else the configured one. The first sample
+        // taken checks again (another device there starts the filter
+        // again, as at a switch).
         let cp = match &loaded {
             Some(Ok(Some(cp))) if cp.sensor == cfg.sensor => Some(cp),
             _ => None,
@@ -1069,13 +1071,11 @@ pub fn run(station: &Station, mut cfg: WorkerConfig) -> anyhow::Result<()> {
             .device_file
             .as_deref()
             .and_then(|p| device_file::load(p).ok().flatten());
-        let named = match (&file, cp.and_then(|cp| cp.calibration.as_ref())) {
-            (Some(f), _) if f.at(want).is_some() => f
+        let named = match (cp.and_then(|cp| cp.calibration.as_ref()), &file) {
+            (Some(sc), _) => Some(device_named(fallback, Some(&sc.device))),
+            (None, Some(f)) => f
                 .at(want)
-                .map(|d| device_named(fallback, d.device_id.as_deref())),
-            (_, Some(sc)) => Some(device_named(fallback, Some(&sc.device))),
-            (Some(f), None) => f
-                .current()
+                .or(f.current())
                 .map(|d| device_named(fallback, d.device_id.as_deref())),
             (None, None) => None,
         };
