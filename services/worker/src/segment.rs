@@ -818,23 +818,18 @@ impl WorkerState {
                 return;
             }
         };
-        if filtered {
-            tracing::info!(
-                segment = %self.cfg.segment,
-                from = %cc.device,
-                to = %device,
-                seq,
+        tracing::info!(
+            segment = %self.cfg.segment,
+            from = %cc.device,
+            to = %device,
+            seq,
+            "{}",
+            if filtered {
                 "another device on the sensor: its own calibration, the filter started again"
-            );
-        } else {
-            tracing::info!(
-                segment = %self.cfg.segment,
-                instead_of = %cc.device,
-                device = %device,
-                seq,
+            } else {
                 "calibrating the device its acquisition noted"
-            );
-        }
+            }
+        );
         cc.device = device;
         cc.file = file;
         resume_device_calibration(&mut c, cc, &self.cfg.segment, true);
