@@ -126,6 +126,14 @@ fn another_xbus_unit_on_the_port_gets_its_own_calibration() {
             && cal(b).exists()
             && scrape(port).contains(&format!("device=\"{b}\""))
     });
+    // The worker SIGKILLed after the switch: the one restarted (no
+    // checkpoint yet: cold, sent the samples again from A's first) finds
+    // each sample's unit in the device file again and ends on B.
+    let rows_at_kill = recorded_rows(&d);
+    run.kill_and_await_restart("worker/trunk");
+    run.wait_for("rows after the worker's restart", |_| {
+        recorded_rows(&d) >= rows_at_kill + 200
+    });
     let status = run.stop();
     let text = std::fs::read_to_string(&log).unwrap_or_default();
     assert!(status.success(), "incline run: {status}\n{text}");
@@ -157,12 +165,15 @@ fn another_xbus_unit_on_the_port_gets_its_own_calibration() {
         !cal("dev").exists(),
         "a calibration file under the sensor's name\n{text}"
     );
+    // Once per worker life: the first at the unplug, the second when the
+    // restarted worker came to B's first sample again.
     let switched: Vec<&str> = text
         .lines()
         .filter(|l| l.contains("another device on the sensor"))
         .collect();
-    assert_eq!(switched.len(), 1, "{text}");
-    assert!(switched[0].contains(b), "{}", switched[0]);
+    assert!(!switched.is_empty() && switched.len() <= 2, "{text}");
+    assert!(switched.iter().all(|l| l.contains(b)), "{switched:?}");
+    eprintln!("device switches logged: {switched:?}");
     // The checkpoint carries B's calibration (a restart resumes B).
     let cp: serde_json::Value =
         serde_json::from_slice(&std::fs::read(state.join("checkpoints/trunk.json")).unwrap())
