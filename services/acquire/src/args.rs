@@ -363,6 +363,8 @@ mod tests {
                 "/s/raw/m.raw",
                 "--timeline-state",
                 "/s/sources/m.timeline",
+                "--device-file",
+                "/s/devices/m.json",
                 "--reconnect-max-s",
                 "2.5",
                 "--speed",

@@ -262,6 +262,8 @@ mod tests {
                 "pelvis=p=dev",
                 "--calibration-of",
                 "trunk=/s/c/x.json",
+                "--device-file-of",
+                "trunk=/s/devices/t-dev.json",
                 "--latency-report",
                 "/s/latency.json",
                 "--rotate",

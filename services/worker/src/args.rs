@@ -124,6 +124,8 @@ mod tests {
                 "AX3 #42",
                 "--calibration-file",
                 "/s/calibration/AX3__42.json",
+                "--device-file",
+                "/s/devices/s1.json",
             ]),
             Ok(())
         );
