@@ -381,6 +381,20 @@ pub struct SmootherModel {
     /// `gyro.midpoint_rate` 0.202 -> 0.063, but BROAD's tuning half went
     /// 0.495 -> 0.504; see smoother.rs on why).
     pub gyro_rts: bool,
+    /// With the strapdown gyro path (and `gyro_rts` off): the weight of
+    /// the Rauch-Tung-Striebel pass in the up estimate, the rest the
+    /// two-filter fusion's (0: the fusion alone; 1: as `gyro_rts`; in
+    /// between: the weighted mean of the two unit vectors, normalised).
+    /// Both passes then run, one after the other. Default 0.5, the plain
+    /// mean, chosen on BROAD's tuning half (24, 27, 31, 33, 35; weights 0,
+    /// 0.25, 0.5, 0.75, 1: smoother mean 0.495, 0.486, 0.485, 0.491,
+    /// 0.504 deg); held out: BROAD's other half 0.525 -> 0.498, the
+    /// simulated gyro trials crate_trunk_p3.5_gyro 0.316 -> 0.271 and
+    /// seeds 917 / 919 0.346 / 0.164 -> 0.308 / 0.159 deg. Costs the
+    /// second pass (~1.35x the smoother's CPU with a gyro) and ~170 bytes
+    /// a sample more within a block (472 MB at a full block of 1.06 M
+    /// samples, 301 MB without it).
+    pub gyro_rts_weight: f64,
     /// Use the two-sided noise schedule (default true).
     pub schedule: bool,
     /// Time constant of the two-sided (forward-backward exponential)
@@ -446,6 +460,7 @@ impl Default for SmootherModel {
             norm_gain: Some(3.43),
             joint_fusion: true,
             gyro_rts: false,
+            gyro_rts_weight: 0.5,
             schedule: true,
             schedule_tau_s: 0.121,
             schedule_acc_gain: 0.479,
@@ -752,6 +767,13 @@ impl Params {
             if let Some(v) = v {
                 non_negative(key, v)?;
             }
+        }
+        if !(0.0..=1.0).contains(&sm.gyro_rts_weight) {
+            return Err(ParamsError {
+                key: "smoother.gyro_rts_weight",
+                value: sm.gyro_rts_weight.to_string(),
+                why: "must be between 0 and 1",
+            });
         }
         positive("smoother.schedule_tau_s", sm.schedule_tau_s)?;
         non_negative("smoother.schedule_acc_gain", sm.schedule_acc_gain)?;

@@ -70,10 +70,16 @@
 //! estimate is coherent in the IMU's clock (error ~ 2.4 ms x the rate of
 //! up on all five tuning trials), while the two-filter fusion's apparent
 //! lag varies (0.8-2.6 ms), and the truth's clock is off by a sub-sample
-//! amount; so it is not the default.
+//! amount; so it is not the default alone. By default
+//! (`smoother.gyro_rts_weight` 0.5) both run and their up vectors are
+//! averaged and renormalised: their errors are partly independent, and
+//! the mean beats either on BROAD's tuning half (0.485 deg against 0.495
+//! and 0.504) and on every held-out set (BROAD's other half 0.525 -> 0.498;
+//! crate_trunk_p3.5_gyro 0.316 -> 0.271).
 //!
 //! Memory: one gravity vector, rate and covariance per sample, plus one
-//! offset per window.
+//! offset per window; with the RTS pass also its forward state,
+//! orientation and one gain matrix (single precision) per sample.
 
 use crate::kalman::{Joint, MS, NS};
 use crate::math::{inv3, is_finite3, is_plausible3, m3_rows, mat_vec, M3, V3};
@@ -214,8 +220,23 @@ pub fn smooth(
         sp.clone()
     };
     fixed.offset.estimate = false;
-    let (mut up, fl) = if strapdown && params.smoother.gyro_rts {
+    let w_rts = params.smoother.gyro_rts_weight;
+    let (mut up, fl) = if strapdown && (params.smoother.gyro_rts || w_rts >= 1.0) {
         gravity_rts(samples, &fixed, fs, &fused)?
+    } else if strapdown && w_rts > 0.0 {
+        // Both smoothers, their up vectors averaged: their errors are
+        // partly independent (the fusion's from the backward pass, the
+        // RTS pass's from its one model of drift and acceleration).
+        let (mut up, fl) = gravity_passes(samples, &fixed, fs, &fused, None)?;
+        let (rts, _) = gravity_rts(samples, &fixed, fs, &fused)?;
+        for (u, r) in up.iter_mut().zip(&rts) {
+            let m = *u * (1.0 - w_rts) + r * w_rts;
+            let norm = m.norm();
+            if norm > 1e-9 && norm.is_finite() {
+                *u = m / norm;
+            }
+        }
+        (up, fl)
     } else {
         gravity_passes(samples, &fixed, fs, &fused, None)?
     };
@@ -758,7 +779,10 @@ fn gravity_rts(
     // Per sample: the forward posterior (state per axis of I, orientation)
     // and the gain linking it to the next sample.
     let mut post: Vec<Option<(AxisStates, [f64; 4])>> = Vec::with_capacity(n);
-    let mut gain: Vec<Option<MS>> = Vec::with_capacity(n);
+    // The gains in single precision: 100 bytes a sample instead of 200 (the
+    // corrections they scale are small: on the ten BROAD trials the up
+    // vector moved by at most 5.5e-6 deg against double-precision gains).
+    let mut gain: Vec<Option<[[f32; NS]; NS]>> = Vec::with_capacity(n);
     let mut out = Vec::with_capacity(n);
     let mut fl = Vec::with_capacity(n);
     let mut prev_p: Option<MS> = None;
@@ -769,7 +793,9 @@ fn gravity_rts(
         out.push(V3::from(e.up));
         if i > 0 {
             gain.push(match (&prev_p, kf.strapdown_prior()) {
-                (Some(pp), Some((_, pred))) => rts_gain(pp, &f, pred, ns),
+                (Some(pp), Some((_, pred))) => {
+                    rts_gain(pp, &f, pred, ns).map(|g| g.map(|row| row.map(|v| v as f32)))
+                }
                 _ => None,
             });
         }
@@ -800,7 +826,7 @@ fn gravity_rts(
                     *dr = xn[ax][r] - pred;
                 }
                 for r in 0..ns {
-                    xs[ax][r] += (0..ns).map(|k| g[r][k] * d[k]).sum::<f64>();
+                    xs[ax][r] += (0..ns).map(|k| f64::from(g[r][k]) * d[k]).sum::<f64>();
                 }
             }
         }

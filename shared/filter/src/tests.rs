@@ -816,21 +816,31 @@ fn instant_rate_case(seed: u64) -> (Vec<Sample>, Vec<[f64; 3]>) {
 fn midpoint_rate_and_rts_smoother_on_instant_rates() {
     let (s, up) = instant_rate_case(77);
     let skip = 500;
-    let run = |mid: bool, rts: bool, m: Method| {
+    // `rts`: false the two-filter fusion alone, true the RTS pass alone.
+    let run_w = |mid: bool, rts: bool, w: f64, m: Method| {
         let mut p = Params::default();
         p.gyro.midpoint_rate = mid;
         p.smoother.gyro_rts = rts;
+        p.smoother.gyro_rts_weight = w;
         let est = estimate(&s, &p, m).expect("estimate");
         assert!(est.iter().all(all_finite));
         rms_incl_err(&est, &up, skip)
     };
+    let run = |mid: bool, rts: bool, m: Method| run_w(mid, rts, 0.0, m);
     let k_end = run(false, false, Method::Kalman);
     let k_mid = run(true, false, Method::Kalman);
     let s_end = run(false, false, Method::Smoother);
     let s_mid = run(true, false, Method::Smoother);
     let s_rts = run(true, true, Method::Smoother);
     let s_rts_end = run(false, true, Method::Smoother);
-    eprintln!("kalman end {k_end:.4} mid {k_mid:.4}; smoother end {s_end:.4} mid {s_mid:.4} rts+mid {s_rts:.4} rts+end {s_rts_end:.4}");
+    // The default: both, averaged.
+    let s_mean = run_w(true, false, 0.5, Method::Smoother);
+    let s_mean_end = run_w(false, false, 0.5, Method::Smoother);
+    eprintln!("kalman end {k_end:.4} mid {k_mid:.4}; smoother end {s_end:.4} mid {s_mid:.4} rts+mid {s_rts:.4} rts+end {s_rts_end:.4} mean+mid {s_mean:.4} mean+end {s_mean_end:.4}");
+    assert!(
+        s_mean < s_mid && s_mean_end < s_end,
+        "smoother: the mean of both {s_mean} / {s_mean_end} vs two-filter {s_mid} / {s_end}"
+    );
     // Measured: kalman 0.239 -> 0.060, smoother 0.238 -> 0.049 -> 0.018.
     assert!(
         k_mid < 0.5 * k_end,
@@ -875,6 +885,7 @@ fn rts_smoother_across_a_gap_and_bad_samples() {
         // pass for tilt, 0.340 / 0.049 vs 0.340 / 0.074).
         let mut q = p.clone();
         q.smoother.gyro_rts = false;
+        q.smoother.gyro_rts_weight = 0.0;
         let e2 = estimate(&s, &q, Method::Smoother).expect("estimate");
         let before2 = rms_incl_err(&e2[..2900], &up[..2900], 500);
         let after2 = rms_incl_err(&e2[3500..], &up[3500..], 0);
