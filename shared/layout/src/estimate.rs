@@ -22,7 +22,8 @@ pub mod filter_flags {
     /// configured threshold on every axis).
     pub const OFFSET_CONVERGED: u32 = 1 << 2;
     /// The filter was reset before this sample (after a long gap or a
-    /// non-finite state).
+    /// non-finite state, or by a calibrating worker for another unit on
+    /// the sensor's port: `raw_flags::DEVICE_NOTED`).
     pub const RESET: u32 = 1 << 3;
     /// The state was resumed from a checkpoint (calibration outlived a
     /// process).
