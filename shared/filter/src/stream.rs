@@ -44,7 +44,8 @@ impl Blocks {
 /// Default block length of an offline run, s (3 h) ...
 pub const BLOCK_S: f64 = 3.0 * 3600.0;
 /// ... and at most this many samples (the smoother holds about 370 bytes
-/// per sample: a block of 10^6 with its overlap stays under 512 MB).
+/// per sample, ~445 with a gyro, where it runs two smoothers: a block of
+/// 10^6 with its overlap stays under 512 MB; measured 472 MB with a gyro).
 pub const MAX_BLOCK_SAMPLES: usize = 1_000_000;
 /// Default context on each side of a block, s (10 min).
 pub const OVERLAP_S: f64 = 600.0;
