@@ -107,6 +107,9 @@ struct Proc {
     /// Its heartbeat file and the file it writes its fatal error to.
     heartbeat: PathBuf,
     fatal: PathBuf,
+    /// The heartbeat file of this incarnation, held open for the polls
+    /// (`None`: read by path).
+    heartbeat_file: Option<std::fs::File>,
     /// Last heartbeat of this incarnation (`CLOCK_MONOTONIC` ns); `None`
     /// while it starts.
     last_beat_ns: Option<u64>,
@@ -245,6 +248,7 @@ fn new_proc(
     Proc {
         heartbeat: run.join(format!("{stem}.heartbeat")),
         fatal: run.join(format!("{stem}.error")),
+        heartbeat_file: None,
         name,
         role,
         program,
@@ -690,6 +694,7 @@ fn run_procs(cfg: &StationConfig, procs: Vec<Proc>, opts: &RunOptions) -> Result
     let start = |p: &mut Proc| -> Result<()> {
         incline_ipc::heartbeat::reset(&p.heartbeat)
             .with_context(|| format!("creating {}", p.heartbeat.display()))?;
+        p.heartbeat_file = std::fs::File::open(&p.heartbeat).ok();
         let _ = std::fs::remove_file(&p.fatal);
         let mut cmd = match &p.program {
             None => {
@@ -969,7 +974,11 @@ fn liveness(procs: &mut [Proc], cfg: &StationConfig, now_ns: u64) -> Vec<bool> {
             if p.state != ProcState::Running {
                 return false;
             }
-            if let Ok(Some(t)) = incline_ipc::heartbeat::read(&p.heartbeat) {
+            let beat = match &p.heartbeat_file {
+                Some(f) => incline_ipc::heartbeat::read_file(f),
+                None => incline_ipc::heartbeat::read(&p.heartbeat),
+            };
+            if let Ok(Some(t)) = beat {
                 p.last_beat_ns = Some(p.last_beat_ns.map_or(t, |l| l.max(t)));
             }
             match (p.last_beat_ns, limit) {
@@ -1058,34 +1067,146 @@ fn task_run_ns(pid: u32) -> Option<Vec<(u64, u64)>> {
 /// main thread and its writer thread had run 0.32 + 1.00 s (the writer is
 /// joined before the process exits); the workers' checkpoint and the
 /// acquisitions' position threads were missing the same way.
-#[derive(Debug, Clone, Default)]
+///
+/// Read every poll (50 ms), so each `schedstat` file is opened once per
+/// thread and read again in place (`pread`), and the process's thread list
+/// is listed again only when its thread count (`/proc/PID/stat`) differs
+/// from the threads held open, or once a second ([`TASK_RESCAN`]).
+/// Measured: listing `/proc/PID/task` and opening every thread's file at
+/// every poll was 1,697 opens in a 3 s replay, most of the supervisor's
+/// CPU (path walks through procfs).
+#[derive(Debug, Default)]
 pub struct CpuTracker {
-    /// Run time last read per thread id, ns.
-    threads: BTreeMap<u64, u64>,
+    /// Per thread id: run time last read, ns, and its `schedstat` file
+    /// while the thread lives.
+    threads: BTreeMap<u64, TaskStat>,
     /// Run time of threads whose id a later thread took, ns.
     reused_ns: u64,
+    /// The process these threads belong to, its `/proc/PID/stat` and when
+    /// its thread list is listed again at the latest.
+    pid: Option<u32>,
+    stat: Option<std::fs::File>,
+    rescan_at: Option<Instant>,
+}
+
+/// One thread's run time as last read and its open `schedstat`.
+#[derive(Debug)]
+struct TaskStat {
+    ns: u64,
+    file: Option<std::fs::File>,
+}
+
+/// Longest time a [`CpuTracker`] goes without listing the thread ids
+/// (a thread started as another ended keeps the count the same).
+const TASK_RESCAN: Duration = Duration::from_secs(1);
+
+/// The first number of a `/proc` file read in place from its start.
+fn read_first_u64(f: &std::fs::File, buf: &mut [u8]) -> Option<u64> {
+    use std::os::unix::fs::FileExt;
+    let n = f.read_at(buf, 0).ok()?;
+    let text = std::str::from_utf8(buf.get(..n)?).ok()?;
+    text.split_whitespace().next()?.parse().ok()
+}
+
+/// `num_threads` of a `/proc/PID/stat` read in place.
+fn read_num_threads(f: &std::fs::File) -> Option<usize> {
+    use std::os::unix::fs::FileExt;
+    let mut buf = [0u8; 1024];
+    let n = f.read_at(&mut buf, 0).ok()?;
+    let text = std::str::from_utf8(buf.get(..n)?).ok()?;
+    // Fields after the command name (which may contain spaces) in
+    // parentheses: the state is field 3, num_threads field 20.
+    let rest = text.get(text.rfind(')')? + 2..)?;
+    rest.split_whitespace().nth(17)?.parse().ok()
 }
 
 impl CpuTracker {
     /// Reads `pid`'s threads and returns the CPU time of every thread seen
     /// so far, s (without scheduler statistics: [`cpu_seconds`]' ticks).
     pub fn read(&mut self, pid: u32) -> Option<f64> {
-        let Some(tasks) = task_run_ns(pid) else {
-            return tick_seconds(pid);
-        };
-        for (tid, ns) in tasks {
-            let seen = self.threads.entry(tid).or_insert(0);
-            if ns < *seen {
-                // A new thread with an ended one's id.
-                self.reused_ns = self.reused_ns.saturating_add(*seen);
+        if self.pid != Some(pid) {
+            // Another process: nothing of the files held applies to it.
+            for t in self.threads.values_mut() {
+                t.file = None;
             }
-            *seen = ns;
+            self.pid = Some(pid);
+            self.stat = std::fs::File::open(format!("/proc/{pid}/stat")).ok();
+            self.rescan_at = None;
+        }
+        let mut buf = [0u8; 128];
+        let mut live = 0usize;
+        for t in self.threads.values_mut() {
+            if let Some(f) = &t.file {
+                match read_first_u64(f, &mut buf) {
+                    Some(ns) => {
+                        t.ns = ns;
+                        live += 1;
+                    }
+                    // The thread ended: its last reading stays.
+                    None => t.file = None,
+                }
+            }
+        }
+        let now = Instant::now();
+        let due = self.rescan_at.is_none_or(|t| now >= t)
+            || self
+                .stat
+                .as_ref()
+                .and_then(read_num_threads)
+                .is_none_or(|n| n != live);
+        if due {
+            self.rescan_at = Some(now + TASK_RESCAN);
+            self.scan(pid, &mut buf);
+        }
+        if self.threads.is_empty() {
+            return tick_seconds(pid);
         }
         let ns = self
             .threads
             .values()
-            .fold(self.reused_ns, |a, n| a.saturating_add(*n));
+            .fold(self.reused_ns, |a, t| a.saturating_add(t.ns));
         Some(ns as f64 * 1e-9)
+    }
+
+    /// Opens the `schedstat` of every thread of `pid` not held open yet.
+    fn scan(&mut self, pid: u32, buf: &mut [u8]) {
+        let Ok(dir) = std::fs::read_dir(format!("/proc/{pid}/task")) else {
+            return;
+        };
+        for entry in dir {
+            let Ok(entry) = entry else { continue };
+            let Some(tid) = entry.file_name().to_str().and_then(|t| t.parse().ok()) else {
+                continue;
+            };
+            if self.threads.get(&tid).is_some_and(|t| t.file.is_some()) {
+                continue;
+            }
+            let Ok(file) = std::fs::File::open(entry.path().join("schedstat")) else {
+                continue;
+            };
+            let Some(ns) = read_first_u64(&file, buf) else {
+                continue;
+            };
+            match self.threads.get_mut(&tid) {
+                Some(t) => {
+                    if ns < t.ns {
+                        // A new thread with an ended one's id.
+                        self.reused_ns = self.reused_ns.saturating_add(t.ns);
+                    }
+                    t.ns = ns;
+                    t.file = Some(file);
+                }
+                None => {
+                    self.threads.insert(
+                        tid,
+                        TaskStat {
+                            ns,
+                            file: Some(file),
+                        },
+                    );
+                }
+            }
+        }
     }
 }
 

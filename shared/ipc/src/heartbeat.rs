@@ -110,7 +110,12 @@ pub fn reset(path: &Path) -> std::io::Result<()> {
 /// [`monotonic_ns`]); `None` when there was none yet, or the read caught a
 /// write half-way (read again later).
 pub fn read(path: &Path) -> std::io::Result<Option<u64>> {
-    let f = File::open(path)?;
+    read_file(&File::open(path)?)
+}
+
+/// [`read`] from the heartbeat file held open (the supervisor reads every
+/// child's every 50 ms: opening the file each time was most of it).
+pub fn read_file(f: &File) -> std::io::Result<Option<u64>> {
     let mut buf = [0u8; 16];
     let n = f.read_at(&mut buf, 0)?;
     if n < 16 {
