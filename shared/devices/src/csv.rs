@@ -343,12 +343,18 @@ impl<R: BufRead> CsvReader<R> {
         }
     }
 
-    /// Parses the row in `self.buf`: `Ok(None)` for a blank line.
-    fn parse_row(&self) -> Result<Option<(Sample, Option<f64>)>, RowFault> {
-        let line = trim_line_end(&self.buf);
-        match self.parse_ascii_row(line) {
+    /// Parses the row `line` (with or without its line end): `Ok(None)`
+    /// for a blank line. An associated function over the fields it reads,
+    /// so the line can be the reader's own buffer.
+    fn parse_row(
+        slots: &[Option<u8>],
+        columns: &Columns,
+        line: &[u8],
+    ) -> Result<Option<(Sample, Option<f64>)>, RowFault> {
+        let line = trim_line_end(line);
+        match Self::parse_ascii_row(slots, columns, line) {
             Some(row) => Ok(Some(row)),
-            None => self.parse_text_row(line),
+            None => Self::parse_text_row(slots, columns, line),
         }
     }
 
@@ -361,7 +367,11 @@ impl<R: BufRead> CsvReader<R> {
     /// Anything else (`None`: a blank line, a bad field, a wrong column
     /// count, non-ASCII bytes) goes to that path, which says why.
     #[inline]
-    fn parse_ascii_row(&self, line: &[u8]) -> Option<(Sample, Option<f64>)> {
+    fn parse_ascii_row(
+        slots: &[Option<u8>],
+        columns: &Columns,
+        line: &[u8],
+    ) -> Option<(Sample, Option<f64>)> {
         if !line.is_ascii() {
             return None;
         }
@@ -369,7 +379,7 @@ impl<R: BufRead> CsvReader<R> {
         let mut temp = None;
         let mut found = 0usize;
         for field in line.split(|&b| b == b',') {
-            if let Some(Some(slot)) = self.slot_of_column.get(found) {
+            if let Some(Some(slot)) = slots.get(found) {
                 let slot = usize::from(*slot);
                 let v = parse_ascii_f64(trim_space(field));
                 if slot == 7 {
@@ -380,7 +390,7 @@ impl<R: BufRead> CsvReader<R> {
             }
             found += 1;
         }
-        if found != self.report.columns.count {
+        if found != columns.count {
             return None;
         }
         let [t, ax, ay, az, wx, wy, wz, _] = values;
@@ -388,14 +398,18 @@ impl<R: BufRead> CsvReader<R> {
             Sample {
                 t,
                 acc: [ax, ay, az],
-                gyr: self.report.columns.gyr.map(|_| [wx, wy, wz]),
+                gyr: columns.gyr.map(|_| [wx, wy, wz]),
             },
             temp,
         ))
     }
 
     /// Parses a row as text (any row; see [`CsvReader::parse_row`]).
-    fn parse_text_row(&self, line: &[u8]) -> Result<Option<(Sample, Option<f64>)>, RowFault> {
+    fn parse_text_row(
+        slots: &[Option<u8>],
+        columns: &Columns,
+        line: &[u8],
+    ) -> Result<Option<(Sample, Option<f64>)>, RowFault> {
         let text = std::str::from_utf8(line).map_err(|_| RowFault::NotUtf8)?;
         if text.trim().is_empty() {
             return Ok(None);
@@ -404,7 +418,7 @@ impl<R: BufRead> CsvReader<R> {
         let mut temp = None;
         let mut found = 0usize;
         for field in text.split(',') {
-            if let Some(Some(slot)) = self.slot_of_column.get(found) {
+            if let Some(Some(slot)) = slots.get(found) {
                 let slot = usize::from(*slot);
                 let f = field.trim();
                 if slot == 7 {
@@ -429,7 +443,7 @@ impl<R: BufRead> CsvReader<R> {
             }
             found += 1;
         }
-        let expected = self.report.columns.count;
+        let expected = columns.count;
         if found != expected {
             return Err(RowFault::ColumnCount { expected, found });
         }
@@ -438,7 +452,7 @@ impl<R: BufRead> CsvReader<R> {
             Sample {
                 t,
                 acc: [ax, ay, az],
-                gyr: self.report.columns.gyr.map(|_| [wx, wy, wz]),
+                gyr: columns.gyr.map(|_| [wx, wy, wz]),
             },
             temp,
         )))
@@ -450,33 +464,115 @@ impl<R: BufRead> Iterator for CsvReader<R> {
 
     fn next(&mut self) -> Option<Self::Item> {
         while !self.done {
-            self.buf.clear();
-            match self.reader.read_until(b'\n', &mut self.buf) {
-                Ok(0) => self.done = true,
-                Ok(n) => {
-                    self.line += 1;
-                    self.offset += n as u64;
-                    match self.parse_row() {
-                        Ok(Some((s, temp))) => {
-                            self.temp = temp;
-                            self.report.rows_read += 1;
-                            return Some(Ok(s));
+            // A line whole in the reader's buffer is parsed there; one
+            // across its end (or the last, without a newline) is gathered
+            // in `buf` first. Measured: copying every line out of the
+            // buffer (`read_until`) was a fifth of reading a CSV recording.
+            let (n, parsed) = match self.reader.fill_buf() {
+                Ok([]) => {
+                    self.done = true;
+                    continue;
+                }
+                Ok(avail) => {
+                    if let Some((n, sample, temp)) =
+                        plain_row(&self.slot_of_column, &self.report.columns, avail)
+                    {
+                        self.reader.consume(n);
+                        self.line += 1;
+                        self.offset += n as u64;
+                        self.temp = temp;
+                        self.report.rows_read += 1;
+                        return Some(Ok(sample));
+                    }
+                    match avail.iter().position(|&b| b == b'\n') {
+                        Some(i) => {
+                            let line = &avail[..=i];
+                            let parsed =
+                                Self::parse_row(&self.slot_of_column, &self.report.columns, line);
+                            (i + 1, parsed)
                         }
-                        Ok(None) => self.report.blank_lines += 1,
-                        Err(fault) => self.skip(fault),
+                        None => {
+                            self.buf.clear();
+                            match self.reader.read_until(b'\n', &mut self.buf) {
+                                Ok(0) => {
+                                    self.done = true;
+                                    continue;
+                                }
+                                Ok(n) => {
+                                    let parsed = Self::parse_row(
+                                        &self.slot_of_column,
+                                        &self.report.columns,
+                                        &self.buf,
+                                    );
+                                    // Consumed by `read_until` already.
+                                    self.line += 1;
+                                    self.offset += n as u64;
+                                    match self.accept(parsed) {
+                                        Some(item) => return Some(item),
+                                        None => continue,
+                                    }
+                                }
+                                Err(e) => match self.io_error(e) {
+                                    Some(item) => return Some(item),
+                                    None => continue,
+                                },
+                            }
+                        }
                     }
                 }
-                Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
-                Err(source) => {
-                    self.done = true;
-                    return Some(Err(CsvReadError::Io {
-                        line: self.line + 1,
-                        source,
-                    }));
-                }
+                Err(e) => match self.io_error(e) {
+                    Some(item) => return Some(item),
+                    None => continue,
+                },
+            };
+            self.reader.consume(n);
+            self.line += 1;
+            self.offset += n as u64;
+            if let Some(item) = self.accept(parsed) {
+                return Some(item);
             }
         }
         None
+    }
+}
+
+impl<R: BufRead> CsvReader<R> {
+    /// Counts a parsed line: the sample to hand out, or `None` for a blank
+    /// or skipped line (read the next).
+    #[inline]
+    fn accept(
+        &mut self,
+        parsed: Result<Option<(Sample, Option<f64>)>, RowFault>,
+    ) -> Option<Result<Sample, CsvReadError>> {
+        match parsed {
+            Ok(Some((s, temp))) => {
+                self.temp = temp;
+                self.report.rows_read += 1;
+                Some(Ok(s))
+            }
+            Ok(None) => {
+                self.report.blank_lines += 1;
+                None
+            }
+            Err(fault) => {
+                self.skip(fault);
+                None
+            }
+        }
+    }
+
+    /// A read error: `None` to try again (interrupted), else the error,
+    /// after which the iterator ends.
+    #[cold]
+    fn io_error(&mut self, e: std::io::Error) -> Option<Result<Sample, CsvReadError>> {
+        if e.kind() == std::io::ErrorKind::Interrupted {
+            return None;
+        }
+        self.done = true;
+        Some(Err(CsvReadError::Io {
+            line: self.line + 1,
+            source: e,
+        }))
     }
 }
 
@@ -493,6 +589,104 @@ pub fn read<R: BufRead>(reader: R) -> Result<(Vec<Sample>, CsvReport), CsvError>
 /// Reads CSV text already in memory (see [`read`]).
 pub fn decode(bytes: &[u8]) -> Result<(Vec<Sample>, CsvReport), CsvError> {
     read(bytes)
+}
+
+/// The row at the start of `avail` when it is the plain form recordings
+/// hold, in one pass over its bytes up to its `\n`: every wanted field
+/// `-?digits[.digits]` within [`plain_decimal`]'s limits (the same value:
+/// the same digits, checks and division), the other fields ASCII, as
+/// many fields as the header, no `\r`. Returns the bytes it takes (with
+/// the `\n`), the sample and the temperature; `None` for anything else,
+/// a line not ended within `avail` included, which the general path
+/// ([`CsvReader::parse_row`]) reads instead: for the rows this takes it
+/// gives the same sample (measured: splitting, trimming and the ASCII
+/// check were separate passes over each line, and finding its end
+/// another).
+#[inline]
+fn plain_row(
+    slots: &[Option<u8>],
+    columns: &Columns,
+    avail: &[u8],
+) -> Option<(usize, Sample, Option<f64>)> {
+    let mut values = [0.0f64; 8];
+    let mut temp = None;
+    let mut col = 0usize;
+    let mut i = 0usize;
+    loop {
+        match slots.get(col).copied().flatten() {
+            None => loop {
+                let b = *avail.get(i)?;
+                if b == b',' || b == b'\n' {
+                    break;
+                }
+                if !b.is_ascii() || b == b'\r' {
+                    return None;
+                }
+                i += 1;
+            },
+            Some(slot) => {
+                let neg = avail.get(i) == Some(&b'-');
+                i += usize::from(neg);
+                let mut m: u64 = 0;
+                let int_start = i;
+                // Wrapping: more than 19 digits are refused below.
+                while let Some(&c) = avail.get(i).filter(|c| c.is_ascii_digit()) {
+                    m = m.wrapping_mul(10).wrapping_add(u64::from(c - b'0'));
+                    i += 1;
+                }
+                let int_digits = i - int_start;
+                let mut decimals = 0;
+                if avail.get(i) == Some(&b'.') {
+                    i += 1;
+                    let start = i;
+                    while let Some(&c) = avail.get(i).filter(|c| c.is_ascii_digit()) {
+                        m = m.wrapping_mul(10).wrapping_add(u64::from(c - b'0'));
+                        i += 1;
+                    }
+                    decimals = i - start;
+                    if decimals == 0 {
+                        return None;
+                    }
+                }
+                if int_digits == 0
+                    || int_digits + decimals > 19
+                    || m > 1 << 53
+                    || decimals >= POW10.len()
+                {
+                    return None;
+                }
+                let b = *avail.get(i)?;
+                if b != b',' && b != b'\n' {
+                    return None;
+                }
+                let v = m as f64 / POW10[decimals];
+                let v = if neg { -v } else { v };
+                if slot == 7 {
+                    temp = Some(v);
+                } else {
+                    *values.get_mut(usize::from(slot))? = v;
+                }
+            }
+        }
+        col += 1;
+        if *avail.get(i)? == b'\n' {
+            break;
+        }
+        i += 1;
+    }
+    if col != columns.count {
+        return None;
+    }
+    let [t, ax, ay, az, wx, wy, wz, _] = values;
+    Some((
+        i + 1,
+        Sample {
+            t,
+            acc: [ax, ay, az],
+            gyr: columns.gyr.map(|_| [wx, wy, wz]),
+        },
+        temp,
+    ))
 }
 
 /// `s.parse::<f64>()`, the same value to the bit, with a fast path for the
@@ -673,9 +867,25 @@ mod tests {
                 }
             }
             let mut fast = 0;
+            let mut plain = 0;
             for line in &lines {
-                let text = r.parse_text_row(line.as_bytes()).ok().flatten();
-                match r.parse_ascii_row(line.as_bytes()) {
+                let (slots, cols) = (&r.slot_of_column, &r.report.columns);
+                let text = CsvReader::<&[u8]>::parse_text_row(slots, cols, line.as_bytes())
+                    .ok()
+                    .flatten();
+                let ended = format!("{line}\n");
+                if let Some((n, sample, temp)) = plain_row(slots, cols, ended.as_bytes()) {
+                    plain += 1;
+                    assert_eq!(n, ended.len(), "{header}: {line:?}");
+                    assert_eq!(
+                        bits(&Some((sample, temp))),
+                        bits(&text),
+                        "{header}: {line:?}"
+                    );
+                }
+                // Not ended within the buffer: left to the general path.
+                assert!(plain_row(slots, cols, line.as_bytes()).is_none());
+                match CsvReader::<&[u8]>::parse_ascii_row(slots, cols, line.as_bytes()) {
                     Some(row) => {
                         fast += 1;
                         assert_eq!(bits(&Some(row)), bits(&text), "{header}: {line:?}");
@@ -688,12 +898,70 @@ mod tests {
                     ),
                 }
             }
+            assert!(plain >= 10, "{header}: {plain} plain rows");
             assert!(
                 fast >= 20,
                 "{header}: {fast} of {} rows took the ASCII path",
                 lines.len()
             );
         }
+    }
+
+    /// Lines parsed in the reader's buffer and lines that cross its end
+    /// (gathered first) give the same samples, temperatures, offsets, line
+    /// numbers and report, whatever the buffer's size.
+    #[test]
+    fn rows_across_the_buffer_end_read_as_rows_within_it() {
+        let mut text = String::from("t,ax,ay,az,temp_c\n");
+        for k in 0..40 {
+            match k % 8 {
+                0 => text.push_str(&format!("{}.01,9.81,-0.{k},0.5,21.5\n", k)),
+                1 => text.push_str(&format!("{}.02,1,2,3,\r\n", k)),
+                2 => text.push('\n'),
+                3 => text.push_str("1,2,x,4,5\n"),
+                4 => text.push_str(&format!(
+                    "{k}.000000000000000000001,  9.80665000000000000000001 ,1e-3,-0.0,nan\n"
+                )),
+                5 => text.push_str("2,\u{e9},3,4,5\n"),
+                6 => text.push_str("1,2,3\n"),
+                _ => text.push_str(&format!("{k},0.25,0.5,0.75,-3\n")),
+            }
+        }
+        text.push_str("99,1,2,3,4");
+        let read_all = |r: &mut dyn Iterator<Item = Result<Sample, CsvReadError>>| {
+            r.map(|s| format!("{:?}", s.map_err(|e| e.to_string())))
+                .collect::<Vec<_>>()
+        };
+        let mut whole = CsvReader::new(text.as_bytes()).unwrap();
+        let mut want = Vec::new();
+        while let Some(s) = whole.next() {
+            want.push((
+                format!("{:?}", s.map_err(|e| e.to_string())),
+                whole.temperature().map(f64::to_bits),
+                whole.offset(),
+                whole.line(),
+            ));
+        }
+        assert_eq!(whole.offset(), text.len() as u64);
+        let report = whole.into_report();
+        assert!(report.rows_read > 20 && report.rows_skipped > 5 && report.blank_lines > 3);
+        for cap in [1, 2, 3, 7, 16, 31, 64, 4096] {
+            let mut r =
+                CsvReader::new(std::io::BufReader::with_capacity(cap, text.as_bytes())).unwrap();
+            let mut got = Vec::new();
+            while let Some(s) = r.next() {
+                got.push((
+                    format!("{:?}", s.map_err(|e| e.to_string())),
+                    r.temperature().map(f64::to_bits),
+                    r.offset(),
+                    r.line(),
+                ));
+            }
+            assert_eq!(got, want, "buffer of {cap} bytes");
+            assert_eq!(r.into_report(), report, "buffer of {cap} bytes");
+        }
+        let mut again = CsvReader::new(text.as_bytes()).unwrap();
+        assert_eq!(read_all(&mut again).len(), want.len());
     }
 
     /// The fast path gives `str::parse`'s value to the bit (or its error)
