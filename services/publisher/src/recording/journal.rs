@@ -126,6 +126,12 @@ impl Journal {
     pub fn sync(&self) -> std::io::Result<()> {
         self.file.sync_all()
     }
+
+    /// Another handle on the file (a duplicated descriptor) for an fsync
+    /// on another thread: it flushes what was written through this one.
+    pub fn sync_handle(&self) -> std::io::Result<File> {
+        self.file.try_clone()
+    }
 }
 
 /// Plain CSV: where to cut (the durable length, or after the last `\n`) and

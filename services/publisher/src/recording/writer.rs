@@ -359,6 +359,11 @@ struct SegmentWriter {
     last_error_logged: Option<Instant>,
     csv: Vec<u8>,
     dirty: bool,
+    /// The syncer's queue (`None`: fsync on this thread), and whether it
+    /// still holds this segment's last sync (then the next waits: a disk
+    /// slower than one sync a second does not pile them up).
+    syncer: Option<crossbeam_channel::Sender<Syncing>>,
+    syncing: Arc<AtomicBool>,
     convert: Option<crossbeam_channel::Sender<Conversion>>,
     /// Parquet files converted by earlier runs.
     base_parquet: u64,
@@ -398,6 +403,19 @@ pub fn run(
     } else {
         (None, None)
     };
+    let (sync_tx, syncer) = {
+        let (tx, rx) = crossbeam_channel::unbounded::<Syncing>();
+        match std::thread::Builder::new()
+            .name("recorder-sync".into())
+            .spawn(move || sync_files(rx))
+        {
+            Ok(h) => (Some(tx), Some(h)),
+            Err(e) => {
+                tracing::warn!(error = %e, "no sync thread: the recordings are synced on the writer thread");
+                (None, None)
+            }
+        }
+    };
     let mut segs: Vec<SegmentWriter> = segments
         .into_iter()
         .map(|s| {
@@ -435,6 +453,8 @@ pub fn run(
                 last_error_logged: None,
                 csv: Vec::with_capacity(CSV_CAPACITY),
                 dirty: false,
+                syncer: sync_tx.clone(),
+                syncing: Arc::new(AtomicBool::new(false)),
                 convert: convert_tx.clone(),
                 base_parquet,
                 retry_at: None,
@@ -443,6 +463,7 @@ pub fn run(
         })
         .collect();
     drop(convert_tx);
+    drop(sync_tx);
     for s in &mut segs {
         s.write_cursor();
         s.acknowledge();
@@ -499,7 +520,7 @@ pub fn run(
         } else {
             for s in &mut segs {
                 s.flush(&opts);
-                s.sync();
+                s.sync_soon();
                 s.settle_unwritten();
                 // Gap records a full disk refused, again.
                 s.write_gaps();
@@ -530,6 +551,12 @@ pub fn run(
     }
     for s in &mut segs {
         s.convert = None;
+        s.syncer = None;
+    }
+    if let Some(h) = syncer {
+        // The periodic syncs still queued end before the writer does (the
+        // files are synced above in any case).
+        let _ = h.join();
     }
     if let Some(h) = converter {
         // Conversions in progress finish: their count goes in the cursor.
@@ -537,6 +564,25 @@ pub fn run(
         for s in &mut segs {
             s.write_cursor();
         }
+    }
+}
+
+/// A journal for the syncer: its path (for the log), a handle on it, and
+/// the flag cleared once it is synced.
+struct Syncing {
+    path: PathBuf,
+    file: File,
+    done: Arc<AtomicBool>,
+}
+
+/// The syncer thread: fsyncs the journals it is handed until the writer
+/// drops its queue.
+fn sync_files(rx: Receiver<Syncing>) {
+    for job in rx {
+        if let Err(e) = job.file.sync_all() {
+            tracing::warn!(path = %job.path.display(), error = %e, "fsync failed");
+        }
+        job.done.store(false, Ordering::Release);
     }
 }
 
@@ -663,6 +709,43 @@ impl SegmentWriter {
         if let Err(e) = p.publish(r) {
             tracing::debug!(segment = %self.paths.segment, error = %e, "acknowledgement not sent");
         }
+    }
+
+    /// The periodic fsync, on the syncer's thread: the writer goes on
+    /// formatting and writing (and acknowledging) meanwhile. Measured: the
+    /// eight segments' syncs in a row held the writer 7 ms each (60 ms of
+    /// every second at full speed), and acquisition, paced on the
+    /// acknowledgements, waited with it. The stop and a rotation still sync
+    /// on this thread ([`SegmentWriter::sync`]).
+    fn sync_soon(&mut self) {
+        if !self.dirty {
+            return;
+        }
+        let (Some(tx), Some(j)) = (&self.syncer, &self.journal) else {
+            return self.sync();
+        };
+        if self.syncing.load(Ordering::Acquire) {
+            // The last one is still on its way: this one next second.
+            return;
+        }
+        let file = match j.sync_handle() {
+            Ok(f) => f,
+            Err(e) => {
+                tracing::debug!(path = %j.path().display(), error = %e, "no second handle: synced here");
+                return self.sync();
+            }
+        };
+        let job = Syncing {
+            path: j.path().to_path_buf(),
+            file,
+            done: self.syncing.clone(),
+        };
+        self.syncing.store(true, Ordering::Release);
+        if tx.send(job).is_err() {
+            self.syncing.store(false, Ordering::Release);
+            return self.sync();
+        }
+        self.dirty = false;
     }
 
     fn sync(&mut self) {
