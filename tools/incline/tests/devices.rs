@@ -256,6 +256,12 @@ fn unplug_and_replug_reconnects_within_two_seconds_and_counts_the_gap() {
         "unplug 1 s: outage {dt:.3} s, reconnected {:.3} s after the replug",
         dt - 1.0
     );
+    // The same unit again after the replug: noted once, at the start.
+    let devices: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(d.join("state/devices/dev.json")).unwrap()).unwrap();
+    let noted = devices["devices"].as_array().unwrap();
+    assert_eq!(noted.len(), 1, "{devices}");
+    assert_eq!(noted[0]["from_seq"], 0, "{devices}");
     // Still the same estimates as offline, across the reconnection.
     assert_offline_equals_station(&d, 100.0);
     let _ = std::fs::remove_dir_all(&d);
