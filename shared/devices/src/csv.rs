@@ -593,8 +593,8 @@ pub fn decode(bytes: &[u8]) -> Result<(Vec<Sample>, CsvReport), CsvError> {
 
 /// The row at the start of `avail` when it is the plain form recordings
 /// hold, in one pass over its bytes up to its `\n`: every wanted field
-/// `-?digits[.digits]` within [`plain_decimal`]'s limits (the same value:
-/// the same digits, checks and division), the other fields ASCII, as
+/// `[-+]?digits[.digits]` within [`plain_decimal`]'s limits (the same
+/// value: [`plain_decimal_prefix`] reads both), the other fields ASCII, as
 /// many fields as the header, no `\r`. Returns the bytes it takes (with
 /// the `\n`), the sample and the temperature; `None` for anything else,
 /// a line not ended within `avail` included, which the general path
@@ -625,42 +625,12 @@ fn plain_row(
                 i += 1;
             },
             Some(slot) => {
-                let neg = avail.get(i) == Some(&b'-');
-                i += usize::from(neg);
-                let mut m: u64 = 0;
-                let int_start = i;
-                // Wrapping: more than 19 digits are refused below.
-                while let Some(&c) = avail.get(i).filter(|c| c.is_ascii_digit()) {
-                    m = m.wrapping_mul(10).wrapping_add(u64::from(c - b'0'));
-                    i += 1;
-                }
-                let int_digits = i - int_start;
-                let mut decimals = 0;
-                if avail.get(i) == Some(&b'.') {
-                    i += 1;
-                    let start = i;
-                    while let Some(&c) = avail.get(i).filter(|c| c.is_ascii_digit()) {
-                        m = m.wrapping_mul(10).wrapping_add(u64::from(c - b'0'));
-                        i += 1;
-                    }
-                    decimals = i - start;
-                    if decimals == 0 {
-                        return None;
-                    }
-                }
-                if int_digits == 0
-                    || int_digits + decimals > 19
-                    || m > 1 << 53
-                    || decimals >= POW10.len()
-                {
-                    return None;
-                }
+                let (v, n) = plain_decimal_prefix(avail.get(i..)?)?;
+                i += n;
                 let b = *avail.get(i)?;
                 if b != b',' && b != b'\n' {
                     return None;
                 }
-                let v = m as f64 / POW10[decimals];
-                let v = if neg { -v } else { v };
                 if slot == 7 {
                     temp = Some(v);
                 } else {
@@ -713,35 +683,42 @@ const POW10: [f64; 23] = [
 /// `[+-]digits[.digits]` within the fast path's limits ([`parse_f64`]).
 #[inline]
 fn plain_decimal(b: &[u8]) -> Option<f64> {
-    let (neg, b) = match b.first()? {
-        b'-' => (true, &b[1..]),
-        b'+' => (false, &b[1..]),
-        _ => (false, b),
+    let (v, n) = plain_decimal_prefix(b)?;
+    (n == b.len()).then_some(v)
+}
+
+/// The plain decimal `[-+]?digits[.digits]` at the start of `b`, within
+/// [`plain_decimal`]'s limits: its value and the bytes it takes (what
+/// follows is the caller's to check). Shared by [`plain_decimal`] (a whole
+/// field) and [`plain_row`] (a field read in place, up to its delimiter).
+#[inline]
+fn plain_decimal_prefix(b: &[u8]) -> Option<(f64, usize)> {
+    let (neg, start) = match b.first() {
+        Some(b'-') => (true, 1),
+        Some(b'+') => (false, 1),
+        _ => (false, 0),
     };
     let mut m: u64 = 0;
-    let mut i = 0;
+    let mut i = start;
     // Wrapping: more than 19 digits are refused below, before `m` is used.
     while let Some(&c) = b.get(i).filter(|c| c.is_ascii_digit()) {
         m = m.wrapping_mul(10).wrapping_add(u64::from(c - b'0'));
         i += 1;
     }
-    let int_digits = i;
+    let int_digits = i - start;
     if int_digits == 0 {
         return None;
     }
     let mut decimals = 0;
-    if i < b.len() {
-        if b[i] != b'.' {
-            return None;
-        }
+    if b.get(i) == Some(&b'.') {
         i += 1;
-        let start = i;
+        let first = i;
         while let Some(&c) = b.get(i).filter(|c| c.is_ascii_digit()) {
             m = m.wrapping_mul(10).wrapping_add(u64::from(c - b'0'));
             i += 1;
         }
-        decimals = i - start;
-        if decimals == 0 || i != b.len() {
+        decimals = i - first;
+        if decimals == 0 {
             return None;
         }
     }
@@ -749,7 +726,7 @@ fn plain_decimal(b: &[u8]) -> Option<f64> {
         return None;
     }
     let v = m as f64 / POW10[decimals];
-    Some(if neg { -v } else { v })
+    Some((if neg { -v } else { v }, i))
 }
 
 /// [`parse_f64`] of an ASCII field; `None` where that is an error.
