@@ -1040,32 +1040,9 @@ pub fn cpu_seconds(pid: u32) -> Option<f64> {
 }
 
 fn schedstat_seconds(pid: u32) -> Option<f64> {
-    let tasks = task_run_ns(pid)?;
-    let ns = tasks.iter().fold(0u64, |a, (_, n)| a.saturating_add(*n));
-    Some(ns as f64 * 1e-9)
-}
-
-/// Each thread's scheduler run time (`/proc/PID/task/TID/schedstat`), ns;
-/// `None` when none could be read.
-fn task_run_ns(pid: u32) -> Option<Vec<(u64, u64)>> {
-    let mut tasks = Vec::new();
-    for entry in std::fs::read_dir(format!("/proc/{pid}/task")).ok()? {
-        let Ok(entry) = entry else { continue };
-        let Some(tid) = entry.file_name().to_str().and_then(|t| t.parse().ok()) else {
-            continue;
-        };
-        let Ok(text) = std::fs::read_to_string(entry.path().join("schedstat")) else {
-            continue;
-        };
-        if let Some(run) = text
-            .split_whitespace()
-            .next()
-            .and_then(|f| f.parse::<u64>().ok())
-        {
-            tasks.push((tid, run));
-        }
-    }
-    (!tasks.is_empty()).then_some(tasks)
+    let mut t = CpuTracker::default();
+    t.scan(pid, &mut [0u8; 128]);
+    (!t.threads.is_empty()).then(|| t.total_ns() as f64 * 1e-9)
 }
 
 /// The CPU time of one process as the supervisor reads it over the
@@ -1170,11 +1147,14 @@ impl CpuTracker {
         if self.threads.is_empty() {
             return tick_seconds(pid);
         }
-        let ns = self
-            .threads
+        Some((self.total_ns().saturating_add(self.reused_ns)) as f64 * 1e-9)
+    }
+
+    /// The run time of the threads held, ns (the ids reused aside).
+    fn total_ns(&self) -> u64 {
+        self.threads
             .values()
-            .fold(self.reused_ns, |a, t| a.saturating_add(t.ns));
-        Some(ns as f64 * 1e-9)
+            .fold(0u64, |a, t| a.saturating_add(t.ns))
     }
 
     /// Opens the `schedstat` of every thread of `pid` not held open yet.
