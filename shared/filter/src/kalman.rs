@@ -270,6 +270,7 @@ impl Coefficients {
             offset_sd_max: p.gyro.offset_sd_max_mps2,
             offset_acc_only: OffsetModel {
                 dynamic_sd_per_var: p.offset.dynamic_sd_per_var_acc_only,
+                rate_bias_s2: p.offset.rate_bias_s2_acc_only,
                 ..p.offset.clone()
             },
         })
@@ -880,7 +881,9 @@ impl Kalman {
             u
         };
         if usable && self.st.initialised {
-            self.st.offset.add(y, &up);
+            let x = &self.st.x;
+            let hd2 = x[0][1] * x[0][1] + x[1][1] * x[1][1] + x[2][1] * x[2][1];
+            self.st.offset.add(y, &up, hd2);
             if self.st.offset.window_len() >= c.window_n {
                 fl |= flags::OFFSET_UPDATED;
                 let nv = c.r_v;

@@ -64,6 +64,10 @@ struct WindowSums {
     u: V3,
     y: V3,
     yy: f64,
+    /// Sum of the squared rate of the estimated gravity, |h'|^2,
+    /// (m/s^3)^2 (the leak correction of `rate_bias_s2`).
+    #[serde(default)]
+    hd2: f64,
 }
 
 /// What a finished window produced.
@@ -101,15 +105,18 @@ impl OffsetState {
         )
     }
 
-    /// Add one used sample: accelerometer output `y` and the estimated up `u`.
+    /// Add one used sample: accelerometer output `y`, the estimated up `u`
+    /// and the squared rate of the estimated gravity `hd2` = |h'|^2,
+    /// (m/s^3)^2 (0 when not known).
     #[inline]
-    pub fn add(&mut self, y: &V3, u: &V3) {
+    pub fn add(&mut self, y: &V3, u: &V3, hd2: f64) {
         let a = &mut self.acc;
         a.n += 1;
         a.uy += u.dot(y);
         a.u += u;
         a.y += y;
         a.yy += y.dot(y);
+        a.hd2 += hd2;
     }
 
     /// Samples in the current window.
@@ -155,7 +162,10 @@ impl OffsetState {
             self.p[k][k] += q;
         }
         if m.estimate {
-            let z = a.uy / n - g0 - ubar.dot(&self.b);
+            // The up estimate's leak of the free acceleration biases
+            // mean(u·y) upwards; the bias grows with how fast the estimate
+            // turns: `rate_bias_s2 * mean|h'|^2 / g0` is taken off.
+            let z = a.uy / n - g0 - ubar.dot(&self.b) - m.rate_bias_s2 * (a.hd2 / n) / g0;
             let vel = m.velocity_per_acc_s * dyn_rms * std::f64::consts::SQRT_2 / window_s;
             let bias = m.dynamic_sd_per_var * dyn_var;
             let r = m.floor_sd_mps2 * m.floor_sd_mps2 + vel * vel + bias * bias + noise_var / n;
@@ -238,7 +248,7 @@ mod gate_tests {
 
     fn window(st: &mut OffsetState, y: [f64; 3], u: [f64; 3], n: usize) {
         for _ in 0..n {
-            st.add(&V3::from(y), &V3::from(u));
+            st.add(&V3::from(y), &V3::from(u), 0.0);
         }
     }
 

@@ -199,6 +199,25 @@ pub struct OffsetModel {
     /// learned the offset the calibration takes over: adl_pelvis_30min
     /// 1.30 -> 1.53 deg with calibration.
     pub dynamic_sd_per_var_acc_only: f64,
+    /// Leak correction of a window's measurement, s^2: an up estimate that
+    /// follows part of the free acceleration makes `mean(u·y)` larger than
+    /// g0 (by `k (1 - k/2) |a_h|^2 / g0` for a leaked fraction k), and how
+    /// much is predicted by how fast the estimate turns:
+    /// `rate_bias_s2 * mean|h'|^2 / g0` (h' the rate of the estimated
+    /// gravity, m/s^3) is taken off the measurement. Default 0 (the gyro
+    /// path: its up estimate hardly leaks).
+    pub rate_bias_s2: f64,
+    /// `rate_bias_s2` while the filter runs on the accelerometer alone, s^2.
+    /// Default 0.007, chosen on issue 12's tuning set
+    /// (`tools/measure/tuneset.sh`) as the value that minimises the end
+    /// offset error (rms over axes and trials 0.125 -> 0.107 m/s^2; the
+    /// trunk's axial offset error +0.046 -> -0.010 on average, worst
+    /// |error| / (3 sd + 0.05) 0.86 -> 0.34): kalman / lowpass-causal mean
+    /// 0.703 -> 0.693, max 0.890 -> 0.855; smoother / lowpass 0.533 ->
+    /// 0.532, max 1.281 -> 1.260. Held out (`tools/measure/heldout.sh`),
+    /// measured once after the choice: 0.728 / 0.921 -> 0.713 / 0.892 and
+    /// 0.521 / 0.997 -> 0.499 / 1.012.
+    pub rate_bias_s2_acc_only: f64,
     /// A window is quasi-static when the rms of the dynamic acceleration
     /// in it is below this, m/s^2 (offset health, GGIR's criterion).
     pub quasi_static_sd_mps2: f64,
@@ -221,6 +240,8 @@ impl Default for OffsetModel {
             floor_sd_mps2: 0.03,
             dynamic_sd_per_var: 0.05,
             dynamic_sd_per_var_acc_only: 0.05,
+            rate_bias_s2: 0.0,
+            rate_bias_s2_acc_only: 0.007,
             quasi_static_sd_mps2: 0.13,
             estimate: true,
             gate_sigma: 4.0,
@@ -727,6 +748,8 @@ impl Params {
             "offset.dynamic_sd_per_var_acc_only",
             o.dynamic_sd_per_var_acc_only,
         )?;
+        non_negative("offset.rate_bias_s2", o.rate_bias_s2)?;
+        non_negative("offset.rate_bias_s2_acc_only", o.rate_bias_s2_acc_only)?;
         positive("offset.quasi_static_sd_mps2", o.quasi_static_sd_mps2)?;
         non_negative("offset.gate_sigma", o.gate_sigma)?;
         let g = &self.gyro;

@@ -770,6 +770,78 @@ fn vigorous_windows_weigh_less_on_the_accelerometer_only_offset() {
         .all(|(x, y)| x.up == y.up && x.offset == y.offset && x.offset_sd == y.offset_sd));
 }
 
+/// Fast crate lifting (the simulator's trunk, 2 s per crate, no offset, a
+/// seed no tuning used): the accelerometer-only up estimate follows part
+/// of the free acceleration, so each window's `mean(u·y)` reads more than
+/// g0 and, uncorrected, the offset along the trunk's axis is learnt ~0.3
+/// m/s^2 too large. `offset.rate_bias_s2_acc_only` (default 0.007 s^2)
+/// takes `k mean|h'|^2 / g0` off each window: the error shrinks to a small
+/// fraction, the estimate stays honest, and a recording with a gyro is not
+/// touched (its up estimate hardly leaks; `offset.rate_bias_s2` is 0).
+#[test]
+fn the_leak_correction_keeps_the_offset_of_vigorous_lifting_unbiased() {
+    let cfg = incline_sim::SimConfig {
+        pace: 2.0,
+        seed: 4242,
+        gyro: true,
+        ..incline_sim::SimConfig::default()
+    };
+    let rows: Vec<_> = incline_sim::Simulation::new(&cfg)
+        .expect("simulation")
+        .collect();
+    // The simulator's `Sample` is another build of this crate's: by field.
+    let with_gyro: Vec<Sample> = rows
+        .iter()
+        .map(|r| Sample {
+            t: r.sample.t,
+            acc: r.sample.acc,
+            gyr: r.sample.gyr,
+        })
+        .collect();
+    let acc_only: Vec<Sample> = with_gyro
+        .iter()
+        .map(|s| Sample { gyr: None, ..*s })
+        .collect();
+    let run = |s: &[Sample], p: &Params| {
+        let est = estimate(s, p, Method::Kalman).expect("estimate");
+        let worst = est
+            .iter()
+            .zip(&rows)
+            .flat_map(|(e, r)| {
+                (0..3)
+                    .map(move |k| (e.offset[k] - r.offset[k]).abs() / (3.0 * e.offset_sd[k] + 0.05))
+            })
+            .fold(0.0, f64::max);
+        (est, worst)
+    };
+    let p = Params::default();
+    let mut off = p.clone();
+    off.offset.rate_bias_s2_acc_only = 0.0;
+    let ((new, new_worst), (old, old_worst)) = (run(&acc_only, &p), run(&acc_only, &off));
+    let (bn, bo) = (
+        new.last().expect("last").offset[0],
+        old.last().expect("last").offset[0],
+    );
+    assert!(
+        bo > 0.15,
+        "uncorrected x offset {bo} m/s^2: the bias this corrects is not there"
+    );
+    assert!(
+        bn.abs() < 0.3 * bo,
+        "x offset {bn} m/s^2 corrected, {bo} uncorrected"
+    );
+    assert!(
+        new_worst <= old_worst && new_worst < 1.0,
+        "honesty {new_worst} vs {old_worst}"
+    );
+    // With a gyro the correction is off: bit for bit what it was.
+    let (a, b) = (run(&with_gyro, &p).0, run(&with_gyro, &off).0);
+    assert!(a
+        .iter()
+        .zip(&b)
+        .all(|(x, y)| x.up == y.up && x.offset == y.offset));
+}
+
 /// A sensor turning about its z axis at a varying rate (the rate sampled
 /// at its instants, as the simulator and an ideal gyro give it), with free
 /// acceleration across gravity and noise: (samples, true up).
