@@ -20,6 +20,12 @@
 //! * the acceleration variance adapts to the measured activity (a running
 //!   mean of the innovation power, `activity_tau_s`): quiet periods trust the
 //!   accelerometer, vigorous ones the model.
+//! * the centripetal acceleration of a segment turning about a joint below
+//!   the sensor is not zero-mean: it always shortens the reading along the
+//!   reference axis, so the inclination looks larger whenever the segment
+//!   turns. `r |h'|^2 / g0^2` (lever `acceleration.centripetal_lever_m`,
+//!   bounded by `centripetal_max_mps2`) is added back along that axis in
+//!   the update, from the predicted rate.
 //!
 //! The three axes share dynamics and isotropic noise, so they share one
 //! covariance and one gain: one small Riccati step per sample serves all
@@ -78,6 +84,11 @@ struct Coefficients {
     /// 3 axes (infinite when off).
     reject_lim2: f64,
     gap_s: f64,
+    /// `acceleration.centripetal_lever_m / g0^2`, m/(m/s^2)^2: times
+    /// |h'|^2 it is the centripetal acceleration along the reference axis.
+    centripetal: f64,
+    /// `acceleration.centripetal_max_mps2`.
+    centripetal_max: f64,
     settle_s: f64,
     window_n: u64,
     window_s: f64,
@@ -250,6 +261,8 @@ impl Coefficients {
                 f64::INFINITY
             },
             gap_s: p.gap_intervals * dt,
+            centripetal: a.centripetal_lever_m / (g0 * g0),
+            centripetal_max: a.centripetal_max_mps2,
             settle_s: p.settle_s,
             window_n,
             window_s: window_n as f64 * dt,
@@ -804,11 +817,19 @@ impl Kalman {
             k[i] = ph[i] * inv_s;
         }
         let mut z = [0.0; 3];
-        let mut z2 = 0.0;
         for (ax, x) in self.st.x.iter().enumerate() {
             z[ax] = y[ax] - b[ax] - (x[0] + m0 * x[2] + m1 * x[3] + m2 * x[4]);
-            z2 += z[ax] * z[ax];
         }
+        if c.centripetal != 0.0 {
+            // The segment turning at |h'| / g0 about a joint a lever below
+            // the sensor: its centripetal acceleration points down the
+            // reference axis, so the accelerometer reads that much less
+            // along it than gravity alone (the predicted rate's square).
+            let x = &self.st.x;
+            let a = c.centripetal * (x[0][1] * x[0][1] + x[1][1] * x[1][1] + x[2][1] * x[2][1]);
+            z[c.axis] += a.clamp(-c.centripetal_max, c.centripetal_max);
+        }
+        let z2 = z[0] * z[0] + z[1] * z[1] + z[2] * z[2];
         // Huber: an innovation beyond the threshold counts as that size (its
         // direction kept). The activity below sees it whole.
         let lim2 = c.reject_lim2 * s;

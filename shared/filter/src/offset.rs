@@ -165,7 +165,10 @@ impl OffsetState {
             // The up estimate's leak of the free acceleration biases
             // mean(u·y) upwards; the bias grows with how fast the estimate
             // turns: `rate_bias_s2 * mean|h'|^2 / g0` is taken off.
-            let z = a.uy / n - g0 - ubar.dot(&self.b) - m.rate_bias_s2 * (a.hd2 / n) / g0;
+            let mut z = a.uy / n - g0 - ubar.dot(&self.b);
+            if m.rate_bias_s2 > 0.0 {
+                z -= m.rate_bias_s2 * (a.hd2 / n) / g0;
+            }
             let vel = m.velocity_per_acc_s * dyn_rms * std::f64::consts::SQRT_2 / window_s;
             let bias = m.dynamic_sd_per_var * dyn_var;
             let r = m.floor_sd_mps2 * m.floor_sd_mps2 + vel * vel + bias * bias + noise_var / n;

@@ -135,6 +135,33 @@ pub struct AccelerationModel {
     /// half (accelerometer only) and the tuning simulations; the tapping
     /// trial of the held-out half goes from 51 to 8 deg RMS.
     pub reject_sigma: f64,
+    /// Lever of the centripetal term, m (0 turns it off; accelerometer-only
+    /// filter): a segment turning at rate w about a joint `r` below the
+    /// sensor along the reference axis accelerates towards the joint by
+    /// `r w^2`, so the accelerometer reads that much less along the axis
+    /// than gravity and the inclination looks larger than it is, whichever
+    /// way the segment turns (a bias, not noise: the causal estimates of
+    /// fast lifting were 7 deg too inclined on average). The update adds
+    /// `r |h'|^2 / g0^2` back along the reference axis, with the filter's
+    /// own predicted rate. Default 0.5 m (the trunk's T4 sensor is ~0.47 m
+    /// above the hips), chosen on issue 12's tuning set over 0 / 0.3 / 0.5 /
+    /// 0.7 / 0.9 / 1.2 (uncapped): kalman / lowpass-causal mean 0.693 ->
+    /// 0.653, max 0.855 -> 0.801; with the cap below 0.645 / 0.801 (the
+    /// daily-life trials 1.2-1.3 % better, the smoother within 0.003). It
+    /// is not only the physical lever: the estimated rate lags, and a
+    /// simulated thigh (joint above the sensor: the physical sign is the
+    /// other; never used to choose) is also better with +0.5 in crate
+    /// lifting (5.57 -> 5.42 deg), 0.6 % worse in daily life (1.856 ->
+    /// 1.868). Bounded by `centripetal_max_mps2`.
+    pub centripetal_lever_m: f64,
+    /// Largest centripetal correction, m/s^2 (default 1.5): a body segment
+    /// does not keep turning fast about a far joint, and a device spun in
+    /// the hand turns about itself. Scanned 0.3 / 0.6 / 1.0 / 1.5 / 2 / 3 /
+    /// 5 / none with the lever at 0.5 m: best at 1.5 both on the tuning
+    /// sims (kalman / lowpass-causal mean 0.653 uncapped -> 0.645) and on
+    /// BROAD's tuning half accelerometer-only (27.06 deg uncapped, 24.94
+    /// without the term, 23.97 at 1.5).
+    pub centripetal_max_mps2: f64,
 }
 
 impl Default for AccelerationModel {
@@ -151,6 +178,8 @@ impl Default for AccelerationModel {
             activity_gain: 1.52,
             norm_gain: 0.0,
             reject_sigma: 5.0,
+            centripetal_lever_m: 0.5,
+            centripetal_max_mps2: 1.5,
         }
     }
 }
@@ -216,7 +245,10 @@ pub struct OffsetModel {
     /// 0.703 -> 0.693, max 0.890 -> 0.855; smoother / lowpass 0.533 ->
     /// 0.532, max 1.281 -> 1.260. Held out (`tools/measure/heldout.sh`),
     /// measured once after the choice: 0.728 / 0.921 -> 0.713 / 0.892 and
-    /// 0.521 / 0.997 -> 0.499 / 1.012.
+    /// 0.521 / 0.997 -> 0.499 / 1.012. Checked again with the centripetal
+    /// term (`acceleration.centripetal_lever_m`): end offset rms 0.108 at
+    /// 0.007, 0.107 at 0.009 (the minimum), mean axial error -0.0005 and
+    /// -0.013: 0.007 kept.
     pub rate_bias_s2_acc_only: f64,
     /// A window is quasi-static when the rms of the dynamic acceleration
     /// in it is below this, m/s^2 (offset health, GGIR's criterion).
@@ -728,6 +760,17 @@ impl Params {
                 }
             }
         }
+        if !self.acceleration.centripetal_lever_m.is_finite() {
+            return Err(ParamsError {
+                key: "acceleration.centripetal_lever_m",
+                value: self.acceleration.centripetal_lever_m.to_string(),
+                why: "must be finite",
+            });
+        }
+        non_negative(
+            "acceleration.centripetal_max_mps2",
+            self.acceleration.centripetal_max_mps2,
+        )?;
         let o = &self.offset;
         for (i, v) in o.initial_mps2.iter().enumerate() {
             if !v.is_finite() {

@@ -775,9 +775,11 @@ fn vigorous_windows_weigh_less_on_the_accelerometer_only_offset() {
 /// of the free acceleration, so each window's `mean(u·y)` reads more than
 /// g0 and, uncorrected, the offset along the trunk's axis is learnt ~0.3
 /// m/s^2 too large. `offset.rate_bias_s2_acc_only` (default 0.007 s^2)
-/// takes `k mean|h'|^2 / g0` off each window: the error shrinks to a small
-/// fraction, the estimate stays honest, and a recording with a gyro is not
-/// touched (its up estimate hardly leaks; `offset.rate_bias_s2` is 0).
+/// takes `k mean|h'|^2 / g0` off each window: the error is less than half
+/// (measured 0.338 -> 0.149 m/s^2 with the centripetal term; 0.382 ->
+/// 0.034 without it), the estimate stays honest, and a recording with a
+/// gyro is not touched (its up estimate hardly leaks; `offset.rate_bias_s2`
+/// is 0).
 #[test]
 fn the_leak_correction_keeps_the_offset_of_vigorous_lifting_unbiased() {
     let cfg = incline_sim::SimConfig {
@@ -827,7 +829,7 @@ fn the_leak_correction_keeps_the_offset_of_vigorous_lifting_unbiased() {
         "uncorrected x offset {bo} m/s^2: the bias this corrects is not there"
     );
     assert!(
-        bn.abs() < 0.3 * bo,
+        bn.abs() < 0.5 * bo,
         "x offset {bn} m/s^2 corrected, {bo} uncorrected"
     );
     assert!(
@@ -840,6 +842,80 @@ fn the_leak_correction_keeps_the_offset_of_vigorous_lifting_unbiased() {
         .iter()
         .zip(&b)
         .all(|(x, y)| x.up == y.up && x.offset == y.offset));
+}
+
+/// Fast crate lifting again (trunk, 2 s per crate, seed 4242): the trunk
+/// turns about the hips ~0.47 m below the sensor, and its centripetal
+/// acceleration makes the accelerometer read less along the trunk than
+/// gravity: without the centripetal term the causal estimate is inclined
+/// too far on average. `acceleration.centripetal_lever_m` (default 0.5 m,
+/// capped at `centripetal_max_mps2`) takes part of that lean out (measured:
+/// mean error 7.57 -> 6.03 deg, rms 11.52 -> 9.98); with a gyro the term
+/// is not used (bit for bit).
+#[test]
+fn the_centripetal_term_takes_some_lean_out_of_fast_lifting() {
+    let cfg = incline_sim::SimConfig {
+        pace: 2.0,
+        seed: 4242,
+        gyro: true,
+        ..incline_sim::SimConfig::default()
+    };
+    let rows: Vec<_> = incline_sim::Simulation::new(&cfg)
+        .expect("simulation")
+        .collect();
+    let with_gyro: Vec<Sample> = rows
+        .iter()
+        .map(|r| Sample {
+            t: r.sample.t,
+            acc: r.sample.acc,
+            gyr: r.sample.gyr,
+        })
+        .collect();
+    let acc_only: Vec<Sample> = with_gyro
+        .iter()
+        .map(|s| Sample { gyr: None, ..*s })
+        .collect();
+    // (mean, rms) of the inclination error, deg.
+    let score = |p: &Params| {
+        let est = estimate(&acc_only, p, Method::Kalman).expect("estimate");
+        let e: Vec<f64> = est
+            .iter()
+            .zip(&rows)
+            .map(|(e, r)| e.incl_deg - r.up[0].clamp(-1.0, 1.0).acos().to_degrees())
+            .collect();
+        let n = e.len() as f64;
+        (
+            e.iter().sum::<f64>() / n,
+            (e.iter().map(|v| v * v).sum::<f64>() / n).sqrt(),
+        )
+    };
+    let p = Params::default();
+    let mut off = p.clone();
+    off.acceleration.centripetal_lever_m = 0.0;
+    let ((mean, rms), (mean0, rms0)) = (score(&p), score(&off));
+    assert!(
+        mean0 > 2.0,
+        "without the term the lean is {mean0} deg: not the case this tests"
+    );
+    assert!(
+        mean.abs() < 0.9 * mean0,
+        "mean error {mean} deg with the term, {mean0} without"
+    );
+    assert!(
+        rms < 0.95 * rms0,
+        "rms {rms} deg with the term, {rms0} without"
+    );
+    let a = estimate(&with_gyro, &p, Method::Kalman).expect("estimate");
+    let b = estimate(&with_gyro, &off, Method::Kalman).expect("estimate");
+    assert!(a
+        .iter()
+        .zip(&b)
+        .all(|(x, y)| x.up == y.up && x.offset == y.offset));
+    // A lever that is not a number is refused by name.
+    let mut bad = Params::default();
+    bad.acceleration.centripetal_lever_m = f64::NAN;
+    let err = bad.validate().expect_err("NaN lever");
+    assert_eq!(err.key, "acceleration.centripetal_lever_m");
 }
 
 /// A sensor turning about its z axis at a varying rate (the rate sampled
