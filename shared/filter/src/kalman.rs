@@ -84,8 +84,8 @@ struct Coefficients {
     /// 3 axes (infinite when off).
     reject_lim2: f64,
     gap_s: f64,
-    /// `acceleration.centripetal_lever_m / g0^2`, m/(m/s^2)^2: times
-    /// |h'|^2 it is the centripetal acceleration along the reference axis.
+    /// `acceleration.centripetal_lever_m / g0^4`: times |(h x h') x e|^2
+    /// it is the centripetal acceleration along the reference axis e.
     centripetal: f64,
     /// `acceleration.centripetal_max_mps2`.
     centripetal_max: f64,
@@ -261,7 +261,7 @@ impl Coefficients {
                 f64::INFINITY
             },
             gap_s: p.gap_intervals * dt,
-            centripetal: a.centripetal_lever_m / (g0 * g0),
+            centripetal: a.centripetal_lever_m / (g0 * g0 * g0 * g0),
             centripetal_max: a.centripetal_max_mps2,
             settle_s: p.settle_s,
             window_n,
@@ -821,12 +821,20 @@ impl Kalman {
             z[ax] = y[ax] - b[ax] - (x[0] + m0 * x[2] + m1 * x[3] + m2 * x[4]);
         }
         if c.centripetal != 0.0 {
-            // The segment turning at |h'| / g0 about a joint a lever below
-            // the sensor: its centripetal acceleration points down the
-            // reference axis, so the accelerometer reads that much less
-            // along it than gravity alone (the predicted rate's square).
+            // The segment turning about a joint a lever below the sensor:
+            // its centripetal acceleration points down the reference axis
+            // e, `r |w x e|^2`, so the accelerometer reads that much less
+            // along it than gravity alone. The rate seen is the part across
+            // gravity, `w = h x h' / g0^2` (predicted); of it, the part
+            // about e itself (a lying trunk rolling over) turns nothing
+            // about the joint: only w's components across e count.
             let x = &self.st.x;
-            let a = c.centripetal * (x[0][1] * x[0][1] + x[1][1] * x[1][1] + x[2][1] * x[2][1]);
+            let cross = |i: usize| {
+                let (j, k) = ((i + 1) % 3, (i + 2) % 3);
+                x[j][0] * x[k][1] - x[k][0] * x[j][1]
+            };
+            let (wb, wc) = (cross((c.axis + 1) % 3), cross((c.axis + 2) % 3));
+            let a = c.centripetal * (wb * wb + wc * wc);
             z[c.axis] += a.clamp(-c.centripetal_max, c.centripetal_max);
         }
         let z2 = z[0] * z[0] + z[1] * z[1] + z[2] * z[2];

@@ -137,30 +137,34 @@ pub struct AccelerationModel {
     pub reject_sigma: f64,
     /// Lever of the centripetal term, m (0 turns it off; accelerometer-only
     /// filter): a segment turning at rate w about a joint `r` below the
-    /// sensor along the reference axis accelerates towards the joint by
-    /// `r w^2`, so the accelerometer reads that much less along the axis
-    /// than gravity and the inclination looks larger than it is, whichever
-    /// way the segment turns (a bias, not noise: the causal estimates of
-    /// fast lifting were 7 deg too inclined on average). The update adds
-    /// `r |h'|^2 / g0^2` back along the reference axis, with the filter's
-    /// own predicted rate. Default 0.5 m (the trunk's T4 sensor is ~0.47 m
-    /// above the hips), chosen on issue 12's tuning set over 0 / 0.3 / 0.5 /
-    /// 0.7 / 0.9 / 1.2 (uncapped): kalman / lowpass-causal mean 0.693 ->
-    /// 0.653, max 0.855 -> 0.801; with the cap below 0.645 / 0.801 (the
-    /// daily-life trials 1.2-1.3 % better, the smoother within 0.003). It
-    /// is not only the physical lever: the estimated rate lags, and a
-    /// simulated thigh (joint above the sensor: the physical sign is the
-    /// other; never used to choose) is also better with +0.5 in crate
-    /// lifting (5.57 -> 5.42 deg), 0.6 % worse in daily life (1.856 ->
-    /// 1.868). Bounded by `centripetal_max_mps2`.
+    /// sensor along the reference axis e accelerates towards the joint by
+    /// `r |w x e|^2`, so the accelerometer reads that much less along the
+    /// axis than gravity and the inclination looks larger than it is,
+    /// whichever way the segment turns (a bias, not noise: the causal
+    /// estimates of fast lifting were ~7 deg too inclined on average). The
+    /// update adds it back along e, with the rate across gravity the filter
+    /// predicts, `w = h x h' / g0^2` (its part about e itself, a lying trunk
+    /// rolling over, adds nothing). Default 0.5 m (the trunk's T4 sensor is
+    /// ~0.47 m above the hips), chosen on issue 12's tuning set over 0 / 0.3
+    /// / 0.5 / 0.7 with the cap below: kalman / lowpass-causal mean 0.693 /
+    /// 0.658 / 0.647 / 0.640, max 0.855 / 0.789 / 0.801 / 0.813 (0.5 for the
+    /// mean and max together and the physical lever; the smoother within
+    /// 0.003), BROAD's tuning half accelerometer-only 24.94 / 24.42 / 24.21
+    /// / 24.14 deg. It is not only the physical lever: the estimated rate
+    /// lags, and a simulated thigh (joint above the sensor: the physical
+    /// sign is the other; never used to choose) is also better with +0.5 in
+    /// crate lifting (5.57 -> 5.42 deg), 0.4 % worse in daily life (1.856
+    /// -> 1.864). A first form with all of |h'|^2 (the roll about e
+    /// included) made the handbook's lying daily-life trunk 0.455 -> 0.494
+    /// deg; this one 0.455 -> 0.438.
     pub centripetal_lever_m: f64,
     /// Largest centripetal correction, m/s^2 (default 1.5): a body segment
     /// does not keep turning fast about a far joint, and a device spun in
-    /// the hand turns about itself. Scanned 0.3 / 0.6 / 1.0 / 1.5 / 2 / 3 /
-    /// 5 / none with the lever at 0.5 m: best at 1.5 both on the tuning
-    /// sims (kalman / lowpass-causal mean 0.653 uncapped -> 0.645) and on
-    /// BROAD's tuning half accelerometer-only (27.06 deg uncapped, 24.94
-    /// without the term, 23.97 at 1.5).
+    /// the hand turns about itself. Scanned 1.0 / 1.5 / 2 / 3 with the lever
+    /// at 0.5 m: tuning sims kalman / lowpass-causal mean 0.649 / 0.647 /
+    /// 0.648 / 0.650, BROAD's tuning half accelerometer-only 24.28 / 24.21 /
+    /// 24.36 / 24.83 deg (27.06 uncapped with the first form; 24.94 without
+    /// the term): best at 1.5 on both.
     pub centripetal_max_mps2: f64,
 }
 

@@ -776,7 +776,7 @@ fn vigorous_windows_weigh_less_on_the_accelerometer_only_offset() {
 /// g0 and, uncorrected, the offset along the trunk's axis is learnt ~0.3
 /// m/s^2 too large. `offset.rate_bias_s2_acc_only` (default 0.007 s^2)
 /// takes `k mean|h'|^2 / g0` off each window: the error is less than half
-/// (measured 0.338 -> 0.149 m/s^2 with the centripetal term; 0.382 ->
+/// (measured 0.337 -> 0.147 m/s^2 with the centripetal term; 0.382 ->
 /// 0.034 without it), the estimate stays honest, and a recording with a
 /// gyro is not touched (its up estimate hardly leaks; `offset.rate_bias_s2`
 /// is 0).
@@ -850,7 +850,7 @@ fn the_leak_correction_keeps_the_offset_of_vigorous_lifting_unbiased() {
 /// gravity: without the centripetal term the causal estimate is inclined
 /// too far on average. `acceleration.centripetal_lever_m` (default 0.5 m,
 /// capped at `centripetal_max_mps2`) takes part of that lean out (measured:
-/// mean error 7.57 -> 6.03 deg, rms 11.52 -> 9.98); with a gyro the term
+/// mean error 7.57 -> 6.06 deg, rms 11.52 -> 10.03); with a gyro the term
 /// is not used (bit for bit).
 #[test]
 fn the_centripetal_term_takes_some_lean_out_of_fast_lifting() {
