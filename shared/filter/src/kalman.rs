@@ -910,8 +910,19 @@ impl Kalman {
             u
         };
         if usable && self.st.initialised {
-            let x = &self.st.x;
-            let hd2 = x[0][1] * x[0][1] + x[1][1] * x[1][1] + x[2][1] * x[2][1];
+            // The rate's square only where the window measurement uses it
+            // (the leak correction, on by default without a gyro).
+            let rate_bias = if self.st.gyro_in_use() {
+                self.params.offset.rate_bias_s2
+            } else {
+                c.offset_acc_only.rate_bias_s2
+            };
+            let hd2 = if rate_bias > 0.0 {
+                let x = &self.st.x;
+                x[0][1] * x[0][1] + x[1][1] * x[1][1] + x[2][1] * x[2][1]
+            } else {
+                0.0
+            };
             self.st.offset.add(y, &up, hd2);
             if self.st.offset.window_len() >= c.window_n {
                 fl |= flags::OFFSET_UPDATED;
