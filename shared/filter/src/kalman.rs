@@ -49,6 +49,12 @@ use crate::strapdown::{StrapdownCoefficients, StrapdownState};
 use crate::{flags, Estimate, Sample};
 use serde::{Deserialize, Serialize};
 
+/// Time constant of the running mean of up along the reference axis that
+/// tells how the sensor is worn (the centripetal term's sign), s.
+const MOUNT_TAU_S: f64 = 60.0;
+/// That mean beyond -this: worn upside down; beyond +this: as mounted.
+const MOUNT_SWITCH: f64 = 0.3;
+
 /// Per-axis state length: `[h, h', s_t, s_{t-1}, s_{t-2}]`.
 pub const NS: usize = 5;
 pub(crate) type MS = [[f64; NS]; NS];
@@ -89,6 +95,8 @@ struct Coefficients {
     centripetal: f64,
     /// `acceleration.centripetal_max_mps2`.
     centripetal_max: f64,
+    /// Gain per step of the running mean `axis_mean`.
+    mount_alpha: f64,
     settle_s: f64,
     window_n: u64,
     window_s: f64,
@@ -263,6 +271,7 @@ impl Coefficients {
             gap_s: p.gap_intervals * dt,
             centripetal: a.centripetal_lever_m / (g0 * g0 * g0 * g0),
             centripetal_max: a.centripetal_max_mps2,
+            mount_alpha: 1.0 - (-dt / MOUNT_TAU_S).exp(),
             settle_s: p.settle_s,
             window_n,
             window_s: window_n as f64 * dt,
@@ -324,6 +333,15 @@ pub struct State {
     pub unused: u64,
     /// Time gaps seen.
     pub gaps: u64,
+    /// Running mean of the up vector's component along the reference
+    /// axis (time constant `MOUNT_TAU_S`): which way the sensor is worn.
+    #[serde(default)]
+    pub axis_mean: f64,
+    /// +1 while the reference axis points up on the whole (worn as the
+    /// paper mounts it), -1 while it points down (worn upside down): the
+    /// sign of the centripetal term's lever. 0 before the first sample.
+    #[serde(default)]
+    pub mount_sign: f64,
 }
 
 impl State {
@@ -412,6 +430,8 @@ impl Kalman {
 
     fn initial_state(params: &Params) -> State {
         State {
+            axis_mean: 0.0,
+            mount_sign: 0.0,
             x: [[0.0; NS]; 3],
             p: [[0.0; NS]; NS],
             activity: 0.0,
@@ -512,6 +532,11 @@ impl Kalman {
             }
         }
         self.st.p = p;
+        if self.st.mount_sign == 0.0 {
+            let ua = up[c.axis];
+            self.st.axis_mean = ua;
+            self.st.mount_sign = if ua < -MOUNT_SWITCH { -1.0 } else { 1.0 };
+        }
         self.st.initialised = true;
         self.st.since_init_s = 0.0;
     }
@@ -834,7 +859,18 @@ impl Kalman {
                 x[j][0] * x[k][1] - x[k][0] * x[j][1]
             };
             let (wb, wc) = (cross((c.axis + 1) % 3), cross((c.axis + 2) % 3));
-            let a = c.centripetal * (wb * wb + wc * wc);
+            let ha = x[c.axis][0];
+            // Worn upside down, the joint is the other way along e: the
+            // sign follows which way e has pointed on the whole (a
+            // minute's mean of up along e, switched past +-0.3).
+            let st = &mut self.st;
+            st.axis_mean += c.mount_alpha * (ha / c.g0 - st.axis_mean);
+            if st.axis_mean < -MOUNT_SWITCH {
+                st.mount_sign = -1.0;
+            } else if st.axis_mean > MOUNT_SWITCH {
+                st.mount_sign = 1.0;
+            }
+            let a = st.mount_sign * c.centripetal * (wb * wb + wc * wc);
             z[c.axis] += a.clamp(-c.centripetal_max, c.centripetal_max);
         }
         let z2 = z[0] * z[0] + z[1] * z[1] + z[2] * z[2];

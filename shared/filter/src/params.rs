@@ -156,7 +156,14 @@ pub struct AccelerationModel {
     /// crate lifting (5.57 -> 5.42 deg), 0.4 % worse in daily life (1.856
     /// -> 1.864). A first form with all of |h'|^2 (the roll about e
     /// included) made the handbook's lying daily-life trunk 0.455 -> 0.494
-    /// deg; this one 0.455 -> 0.438.
+    /// deg; this one 0.455 -> 0.438. The lever's sign follows how the
+    /// sensor is worn: a minute's running mean of up along e, past -0.3
+    /// (e points to the feet on the whole: worn upside down) the joint is
+    /// taken to be the other way (the tuning trial trunk at 3.2 s turned
+    /// upside down: 12.38 deg with a fixed sign, 9.25 with it, 10.46
+    /// without the term; no other figure changes). A segment whose joint
+    /// is above the sensor as mounted (a thigh) keeps +: measured better
+    /// so, see above.
     pub centripetal_lever_m: f64,
     /// Largest centripetal correction, m/s^2 (default 1.5): a body segment
     /// does not keep turning fast about a far joint, and a device spun in

@@ -850,8 +850,8 @@ fn the_leak_correction_keeps_the_offset_of_vigorous_lifting_unbiased() {
 /// gravity: without the centripetal term the causal estimate is inclined
 /// too far on average. `acceleration.centripetal_lever_m` (default 0.5 m,
 /// capped at `centripetal_max_mps2`) takes part of that lean out (measured:
-/// mean error 7.57 -> 6.06 deg, rms 11.52 -> 10.03); with a gyro the term
-/// is not used (bit for bit).
+/// mean error 7.57 -> 6.06 deg, rms 11.52 -> 10.03), the same worn upside
+/// down; with a gyro the term is not used (bit for bit).
 #[test]
 fn the_centripetal_term_takes_some_lean_out_of_fast_lifting() {
     let cfg = incline_sim::SimConfig {
@@ -904,6 +904,30 @@ fn the_centripetal_term_takes_some_lean_out_of_fast_lifting() {
     assert!(
         rms < 0.95 * rms0,
         "rms {rms} deg with the term, {rms0} without"
+    );
+    // Worn upside down (turned half a turn about z: x points to the feet),
+    // the joint is the other way along x: the term follows (the mean of up
+    // along x says how the sensor is worn) and gains as much.
+    let flipped: Vec<Sample> = acc_only
+        .iter()
+        .map(|s| Sample {
+            acc: [-s.acc[0], -s.acc[1], s.acc[2]],
+            ..*s
+        })
+        .collect();
+    let rms_of = |p: &Params| {
+        let est = estimate(&flipped, p, Method::Kalman).expect("estimate");
+        let e2: f64 = est
+            .iter()
+            .zip(&rows)
+            .map(|(e, r)| (e.incl_deg - (-r.up[0]).clamp(-1.0, 1.0).acos().to_degrees()).powi(2))
+            .sum();
+        (e2 / est.len() as f64).sqrt()
+    };
+    let (frms, frms0) = (rms_of(&p), rms_of(&off));
+    assert!(
+        frms < 0.95 * frms0,
+        "upside down: rms {frms} deg with the term, {frms0} without"
     );
     let a = estimate(&with_gyro, &p, Method::Kalman).expect("estimate");
     let b = estimate(&with_gyro, &off, Method::Kalman).expect("estimate");
