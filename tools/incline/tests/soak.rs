@@ -21,8 +21,11 @@ fn short_soak_with_every_fault_kind_loses_nothing_unaccounted() {
             "soak",
             "--sensors",
             "2",
-            // Twelve simulated hours: at full speed two take about ten
-            // seconds, less than the seven faults and their recoveries.
+            // Twelve simulated hours: at full speed two take about twenty
+            // seconds on a quiet machine, about what the seven faults and
+            // their recoveries take: a kind not reached by the end of the
+            // input is injected then (the supervisor's kill, at simulated
+            // hour 12.0, in the run that showed it).
             "--days",
             "0.5",
             "--faults-per-hour",

@@ -900,8 +900,17 @@ fn soak(
         // A fault on a station that is whole again and has beaten since
         // (two heartbeat intervals after the last fault's recovery).
         let settled = fault_done.elapsed() >= Duration::from_millis(1100);
+        let input_done = progress >= end_t;
+        if input_done {
+            // Faults fell behind their schedule (at full speed each takes
+            // seconds of wall time while the input races on): a kind not
+            // injected yet comes now, on the station that has all its input
+            // (it must still lose and duplicate nothing); a second fault of
+            // a kind already seen is dropped.
+            schedule.retain(|f| !fault_log.iter().any(|r| r.kind == f.kind.name()));
+        }
         if let Some(f) = schedule.first() {
-            if sim_h >= f.at_h && settled {
+            if (sim_h >= f.at_h || input_done) && settled {
                 let f = schedule.remove(0);
                 let before = read_status(state_dir);
                 let at_t: BTreeMap<String, f64> = checks
@@ -947,7 +956,7 @@ fn soak(
                 fault_done = Instant::now();
             }
         }
-        if progress >= end_t {
+        if input_done && schedule.is_empty() {
             break;
         }
     }
