@@ -22,10 +22,11 @@
 //!   accelerometer, vigorous ones the model.
 //! * the centripetal acceleration of a segment turning about a joint below
 //!   the sensor is not zero-mean: it always shortens the reading along the
-//!   reference axis, so the inclination looks larger whenever the segment
-//!   turns. `r |h'|^2 / g0^2` (lever `acceleration.centripetal_lever_m`,
-//!   bounded by `centripetal_max_mps2`) is added back along that axis in
-//!   the update, from the predicted rate.
+//!   reference axis e, so the inclination looks larger whenever the segment
+//!   turns. `r |w x e|^2` (lever `acceleration.centripetal_lever_m`, its
+//!   sign from how the sensor is worn, bounded by `centripetal_max_mps2`)
+//!   is added back along e in the update, with `w = h x h' / g0^2` the
+//!   predicted rate across gravity.
 //!
 //! The three axes share dynamics and isotropic noise, so they share one
 //! covariance and one gain: one small Riccati step per sample serves all
