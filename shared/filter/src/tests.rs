@@ -770,18 +770,10 @@ fn vigorous_windows_weigh_less_on_the_accelerometer_only_offset() {
         .all(|(x, y)| x.up == y.up && x.offset == y.offset && x.offset_sd == y.offset_sd));
 }
 
-/// Fast crate lifting (the simulator's trunk, 2 s per crate, no offset, a
-/// seed no tuning used): the accelerometer-only up estimate follows part
-/// of the free acceleration, so each window's `mean(u·y)` reads more than
-/// g0 and, uncorrected, the offset along the trunk's axis is learnt ~0.3
-/// m/s^2 too large. `offset.rate_bias_s2_acc_only` (default 0.007 s^2)
-/// takes `k mean|h'|^2 / g0` off each window: the error is less than half
-/// (measured 0.337 -> 0.147 m/s^2 with the centripetal term; 0.382 ->
-/// 0.034 without it), the estimate stays honest, and a recording with a
-/// gyro is not touched (its up estimate hardly leaks; `offset.rate_bias_s2`
-/// is 0).
-#[test]
-fn the_leak_correction_keeps_the_offset_of_vigorous_lifting_unbiased() {
+/// The simulator's trunk lifting a crate every 2 s (seed 4242, no
+/// tuning set has it), with a gyro: its rows (truth), the samples, and
+/// the samples without the gyro.
+fn fast_lifting() -> (Vec<incline_sim::SimRow>, Vec<Sample>, Vec<Sample>) {
     let cfg = incline_sim::SimConfig {
         pace: 2.0,
         seed: 4242,
@@ -800,10 +792,26 @@ fn the_leak_correction_keeps_the_offset_of_vigorous_lifting_unbiased() {
             gyr: r.sample.gyr,
         })
         .collect();
-    let acc_only: Vec<Sample> = with_gyro
+    let acc_only = with_gyro
         .iter()
         .map(|s| Sample { gyr: None, ..*s })
         .collect();
+    (rows, with_gyro, acc_only)
+}
+
+/// Fast crate lifting (the simulator's trunk, 2 s per crate, no offset, a
+/// seed no tuning used): the accelerometer-only up estimate follows part
+/// of the free acceleration, so each window's `mean(u·y)` reads more than
+/// g0 and, uncorrected, the offset along the trunk's axis is learnt ~0.3
+/// m/s^2 too large. `offset.rate_bias_s2_acc_only` (default 0.007 s^2)
+/// takes `k mean|h'|^2 / g0` off each window: the error is less than half
+/// (measured 0.337 -> 0.147 m/s^2 with the centripetal term; 0.382 ->
+/// 0.034 without it), the estimate stays honest, and a recording with a
+/// gyro is not touched (its up estimate hardly leaks; `offset.rate_bias_s2`
+/// is 0).
+#[test]
+fn the_leak_correction_keeps_the_offset_of_vigorous_lifting_unbiased() {
+    let (rows, with_gyro, acc_only) = fast_lifting();
     let run = |s: &[Sample], p: &Params| {
         let est = estimate(s, p, Method::Kalman).expect("estimate");
         let worst = est
@@ -854,27 +862,7 @@ fn the_leak_correction_keeps_the_offset_of_vigorous_lifting_unbiased() {
 /// down; with a gyro the term is not used (bit for bit).
 #[test]
 fn the_centripetal_term_takes_some_lean_out_of_fast_lifting() {
-    let cfg = incline_sim::SimConfig {
-        pace: 2.0,
-        seed: 4242,
-        gyro: true,
-        ..incline_sim::SimConfig::default()
-    };
-    let rows: Vec<_> = incline_sim::Simulation::new(&cfg)
-        .expect("simulation")
-        .collect();
-    let with_gyro: Vec<Sample> = rows
-        .iter()
-        .map(|r| Sample {
-            t: r.sample.t,
-            acc: r.sample.acc,
-            gyr: r.sample.gyr,
-        })
-        .collect();
-    let acc_only: Vec<Sample> = with_gyro
-        .iter()
-        .map(|s| Sample { gyr: None, ..*s })
-        .collect();
+    let (rows, with_gyro, acc_only) = fast_lifting();
     // (mean, rms) of the inclination error, deg.
     let score = |p: &Params| {
         let est = estimate(&acc_only, p, Method::Kalman).expect("estimate");
