@@ -906,8 +906,12 @@ fn soak(
             // seconds of wall time while the input races on): a kind not
             // injected yet comes now, on the station that has all its input
             // (it must still lose and duplicate nothing); a second fault of
-            // a kind already seen is dropped.
-            schedule.retain(|f| !fault_log.iter().any(|r| r.kind == f.kind.name()));
+            // a kind already seen is dropped, and so is an unplug (a device
+            // that has sent everything cannot show it came back: reported
+            // not reached, as before).
+            schedule.retain(|f| {
+                f.kind != FaultKind::Unplug && !fault_log.iter().any(|r| r.kind == f.kind.name())
+            });
         }
         if let Some(f) = schedule.first() {
             if (sim_h >= f.at_h || input_done) && settled {
