@@ -447,6 +447,12 @@ fn station_calls(trace: &str, exe: &str) -> Vec<(u32, String, String)> {
         let Some((pid, name, args, resumed)) = parse_trace_line(line) else {
             continue;
         };
+        // `???` is strace's name for a call it lost track of (a thread
+        // leaving mid-call as its process exits: `<... ??? resumed>`), not
+        // a system call (seen once in CI, 2026-12-25).
+        if name == "???" {
+            continue;
+        }
         let args = match resumed {
             true => begun.remove(&pid).unwrap_or_default() + &args,
             false => args,
