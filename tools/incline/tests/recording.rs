@@ -190,7 +190,7 @@ fn worker_killed_before_its_first_checkpoint_gets_the_stream_again() {
     r.wait_rows_past(&rec, 10.0);
     assert!(!d.join("state/checkpoints/pelvis.json").exists());
     r.kill_and_await_restart("worker/pelvis");
-    r.wait_rows_past(&rec, 119.0);
+    r.wait_rows_past(&rec, 119.98);
     let status = r.stop();
     assert!(status.success());
     let got = std::fs::read(&rec).unwrap();

@@ -200,7 +200,7 @@ fn killed_worker_is_resumed_with_the_samples_after_its_checkpoint() {
     // Past the first checkpoint (every 60 s of data), well before the next.
     r.wait_rows_past(&rec, 90.0);
     r.kill_and_await_restart("worker/pelvis");
-    r.wait_rows_past(&rec, 299.0);
+    r.wait_rows_past(&rec, 299.98);
     let m = scrape(port);
     let status = r.stop();
     assert!(status.success());
@@ -247,7 +247,7 @@ fn killed_worker_is_restarted_and_resumes_its_offset() {
     // Scraped while the stream still runs (the publisher ends with it).
     r.wait_rows_past(&rec, 300.0);
     let m = scrape(port);
-    r.wait_rows_past(&rec, 399.0);
+    r.wait_rows_past(&rec, 399.98);
     let after = rows(&rec);
     let status = r.stop();
     assert!(status.success());
@@ -292,7 +292,7 @@ fn killed_publisher_is_restarted_and_the_recording_continues() {
     let rec = d.join("state/recordings/trunk.csv");
     r.wait_rows_past(&rec, 50.0);
     r.kill_and_await_restart("publisher");
-    r.wait_rows_past(&rec, 199.0);
+    r.wait_rows_past(&rec, 199.98);
     let status = r.stop();
     assert!(status.success());
     let text = std::fs::read_to_string(&rec).unwrap();

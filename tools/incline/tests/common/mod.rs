@@ -167,7 +167,12 @@ impl Running {
         pid
     }
 
-    /// Waits until the recording `rec` has a row after `t` s.
+    /// Waits until the recording `rec` has a row after `t` s. Before a stop that is to
+    /// leave the whole recording, wait past the last sample (duration -
+    /// 0.02 at 100 Hz): a stop while the last second is still being read
+    /// leaves it for the next start (a paced replay at 5x has 0.2 s of wall
+    /// time left after `duration - 1`; the cold-restart recording test
+    /// once missed its last 28 rows so, 2026-12-25).
     pub fn wait_rows_past(&mut self, rec: &Path, t: f64) {
         self.wait_for(&format!("rows after {t} s"), |_| {
             rows(rec).last().is_some_and(|x| x[0] > t)
