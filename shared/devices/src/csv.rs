@@ -909,32 +909,30 @@ mod tests {
             r.map(|s| format!("{:?}", s.map_err(|e| e.to_string())))
                 .collect::<Vec<_>>()
         };
-        let mut whole = CsvReader::new(text.as_bytes()).unwrap();
-        let mut want = Vec::new();
-        while let Some(s) = whole.next() {
-            want.push((
-                format!("{:?}", s.map_err(|e| e.to_string())),
-                whole.temperature().map(f64::to_bits),
-                whole.offset(),
-                whole.line(),
-            ));
-        }
-        assert_eq!(whole.offset(), text.len() as u64);
-        let report = whole.into_report();
-        assert!(report.rows_read > 20 && report.rows_skipped > 5 && report.blank_lines > 3);
-        for cap in [1, 2, 3, 7, 16, 31, 64, 4096] {
-            let mut r =
-                CsvReader::new(std::io::BufReader::with_capacity(cap, text.as_bytes())).unwrap();
-            let mut got = Vec::new();
+        // Every sample (or error) with what the reader says beside it.
+        fn observe<R: std::io::BufRead>(
+            r: &mut CsvReader<R>,
+        ) -> Vec<(String, Option<u64>, u64, u64)> {
+            let mut v = Vec::new();
             while let Some(s) = r.next() {
-                got.push((
+                v.push((
                     format!("{:?}", s.map_err(|e| e.to_string())),
                     r.temperature().map(f64::to_bits),
                     r.offset(),
                     r.line(),
                 ));
             }
-            assert_eq!(got, want, "buffer of {cap} bytes");
+            v
+        }
+        let mut whole = CsvReader::new(text.as_bytes()).unwrap();
+        let want = observe(&mut whole);
+        assert_eq!(whole.offset(), text.len() as u64);
+        let report = whole.into_report();
+        assert!(report.rows_read > 20 && report.rows_skipped > 5 && report.blank_lines > 3);
+        for cap in [1, 2, 3, 7, 16, 31, 64, 4096] {
+            let mut r =
+                CsvReader::new(std::io::BufReader::with_capacity(cap, text.as_bytes())).unwrap();
+            assert_eq!(observe(&mut r), want, "buffer of {cap} bytes");
             assert_eq!(r.into_report(), report, "buffer of {cap} bytes");
         }
         let mut again = CsvReader::new(text.as_bytes()).unwrap();
