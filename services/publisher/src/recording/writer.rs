@@ -158,6 +158,19 @@ struct Conversion {
 /// Converts closed periods to Parquet on a thread of its own (a day takes
 /// seconds; the writer must not wait for it). The journal is removed only
 /// after the Parquet file is written, synced, read back and verified.
+/// A thread named `name` running `run` on the receiving end of a new
+/// unbounded channel: the sending end and the thread.
+fn behind_channel<T: Send + 'static>(
+    name: &str,
+    run: fn(Receiver<T>),
+) -> std::io::Result<(crossbeam_channel::Sender<T>, std::thread::JoinHandle<()>)> {
+    let (tx, rx) = crossbeam_channel::unbounded();
+    let h = std::thread::Builder::new()
+        .name(name.into())
+        .spawn(move || run(rx))?;
+    Ok((tx, h))
+}
+
 fn convert_closed(rx: Receiver<Conversion>) {
     for c in rx {
         if c.parquet.exists() {
@@ -389,12 +402,8 @@ pub fn run(
         }
     });
     let (convert_tx, converter) = if opts.parquet {
-        let (tx, rx) = crossbeam_channel::unbounded();
-        match std::thread::Builder::new()
-            .name("recorder-parquet".into())
-            .spawn(move || convert_closed(rx))
-        {
-            Ok(h) => (Some(tx), Some(h)),
+        match behind_channel("recorder-parquet", convert_closed) {
+            Ok((tx, h)) => (Some(tx), Some(h)),
             Err(e) => {
                 tracing::error!(error = %e, "no Parquet converter thread: closed periods stay journals");
                 (None, None)
@@ -403,17 +412,11 @@ pub fn run(
     } else {
         (None, None)
     };
-    let (sync_tx, syncer) = {
-        let (tx, rx) = crossbeam_channel::unbounded::<Syncing>();
-        match std::thread::Builder::new()
-            .name("recorder-sync".into())
-            .spawn(move || sync_files(rx))
-        {
-            Ok(h) => (Some(tx), Some(h)),
-            Err(e) => {
-                tracing::warn!(error = %e, "no sync thread: the recordings are synced on the writer thread");
-                (None, None)
-            }
+    let (sync_tx, syncer) = match behind_channel("recorder-sync", sync_files) {
+        Ok((tx, h)) => (Some(tx), Some(h)),
+        Err(e) => {
+            tracing::warn!(error = %e, "no sync thread: the recordings are synced on the writer thread");
+            (None, None)
         }
     };
     let mut segs: Vec<SegmentWriter> = segments
