@@ -1106,14 +1106,22 @@ mod tests {
         assert!(resolve(station("AX3-1", "AX3-2")).is_ok());
     }
 
+    /// A station file with one segment `s` on one sensor `d`, whose
+    /// settings after its name are `sensor`.
+    fn one_sensor_station(sensor: &str) -> String {
+        format!(
+            "[station]\nname = \"e\"\nstate_dir = \"/tmp/x\"\nmetrics = \"off\"\n\
+             [[segment]]\nname = \"s\"\nsensor = \"d\"\n\
+             [[sensor]]\nname = \"d\"\n{sensor}"
+        )
+    }
+
     #[test]
     fn a_hid_sensor_chosen_by_serial_calibrates_as_that_device() {
         let text = |hid: &str| {
-            format!(
-                "[station]\nname = \"e\"\nstate_dir = \"/tmp/x\"\nmetrics = \"off\"\n\
-                 [[segment]]\nname = \"s\"\nsensor = \"d\"\n\
-                 [[sensor]]\nname = \"d\"\nkind = \"hid\"\nhid = {hid:?}\nrate_hz = 100.0\ncalibrate = true\n"
-            )
+            one_sensor_station(&format!(
+                "kind = \"hid\"\nhid = {hid:?}\nrate_hz = 100.0\ncalibrate = true\n"
+            ))
         };
         let device = |hid: &str| -> String {
             let cfg = StationFile::parse(&text(hid))
@@ -1134,11 +1142,9 @@ mod tests {
     #[test]
     fn a_serial_sensor_without_device_id_learns_its_device_from_the_device() {
         let text = |extra: &str| {
-            format!(
-                "[station]\nname = \"e\"\nstate_dir = \"/tmp/x\"\nmetrics = \"off\"\n\
-                 [[segment]]\nname = \"s\"\nsensor = \"d\"\n\
-                 [[sensor]]\nname = \"d\"\nkind = \"serial\"\nport = \"/dev/ttyUSB0\"\nprotocol = \"xbus\"\ncalibrate = true\n{extra}"
-            )
+            one_sensor_station(&format!(
+                "kind = \"serial\"\nport = \"/dev/ttyUSB0\"\nprotocol = \"xbus\"\ncalibrate = true\n{extra}"
+            ))
         };
         let resolve = |extra: &str| {
             StationFile::parse(&text(extra))
