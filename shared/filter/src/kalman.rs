@@ -947,14 +947,16 @@ impl Kalman {
             u
         };
         if usable && self.st.initialised {
-            // The rate's square only where the window measurement uses it
-            // (the leak correction, on by default without a gyro).
-            let rate_bias = if self.st.gyro_in_use() {
-                self.params.offset.rate_bias_s2
+            // Without a gyro the up estimate carries more of the free
+            // acceleration: its own weight for vigorous windows, and its
+            // leak correction.
+            let model = if self.st.gyro_in_use() {
+                &self.params.offset
             } else {
-                c.offset_acc_only.rate_bias_s2
+                &c.offset_acc_only
             };
-            let hd2 = if rate_bias > 0.0 {
+            // The rate's square only where the window measurement uses it.
+            let hd2 = if model.rate_bias_s2 > 0.0 {
                 let x = &self.st.x;
                 x[0][1] * x[0][1] + x[1][1] * x[1][1] + x[2][1] * x[2][1]
             } else {
@@ -964,13 +966,6 @@ impl Kalman {
             if self.st.offset.window_len() >= c.window_n {
                 fl |= flags::OFFSET_UPDATED;
                 let nv = c.r_v;
-                // Without a gyro the up estimate carries more of the free
-                // acceleration: its own weight for vigorous windows.
-                let model = if self.st.gyro_in_use() {
-                    &self.params.offset
-                } else {
-                    &c.offset_acc_only
-                };
                 if let Some(r) = self.st.offset.finish_window(model, c.window_s, nv, c.g0) {
                     if r.quasi_static {
                         fl |= flags::QUASI_STATIC;
