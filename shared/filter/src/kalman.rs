@@ -855,12 +855,10 @@ impl Kalman {
             // about e itself (a lying trunk rolling over) turns nothing
             // about the joint: only w's components across e count.
             let x = &self.st.x;
-            let cross = |i: usize| {
-                let (j, k) = ((i + 1) % 3, (i + 2) % 3);
-                x[j][0] * x[k][1] - x[k][0] * x[j][1]
-            };
-            let (wb, wc) = (cross((c.axis + 1) % 3), cross((c.axis + 2) % 3));
-            let ha = x[c.axis][0];
+            let h = V3::new(x[0][0], x[1][0], x[2][0]);
+            let w = h.cross(&V3::new(x[0][1], x[1][1], x[2][1]));
+            let (wb, wc) = (w[(c.axis + 1) % 3], w[(c.axis + 2) % 3]);
+            let ha = h[c.axis];
             // Worn upside down, the joint is the other way along e: the
             // sign follows which way e has pointed on the whole (a
             // minute's mean of up along e, switched past +-0.3).
